@@ -1,0 +1,25 @@
+"""Exceptions raised by the slicemap library.
+
+The library never imports click; ``slicemap_cli.cli.main`` turns every ``SlicemapError`` into a
+one-line message on stderr and exit status 1.
+"""
+
+
+class SlicemapError(Exception):
+    """Base class: a failure the user can act on, reported without a traceback."""
+
+
+class SceneError(SlicemapError):
+    """A scene file is missing, unreadable, malformed or has no usable triangles."""
+
+
+class FormatError(SlicemapError):
+    """A slicemap file is unreadable, truncated, foreign or inconsistent with its metadata."""
+
+
+class GridError(SlicemapError):
+    """A grid request that cannot be honoured (empty bounds, absurd sizes, limits exceeded)."""
+
+
+class GLUnavailable(SlicemapError):
+    """No usable EGL/OpenGL 3.3 context could be created."""

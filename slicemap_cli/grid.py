@@ -1,0 +1,266 @@
+"""The voxel grid a slicemap lives on.
+
+A grid is W x H columns (pixels) of D slices, seen along a view. Grid coordinates (u, v, w) are
+continuous: voxel (i, j, k) is the box [i, i+1] x [j, j+1] x [k, k+1], pixel (i, j) is the column
+(i, j, 0..D-1) and slice 0 is nearest to the viewer. ``grid_to_world`` (4x4, float64) maps
+homogeneous (u, v, w, 1) to world space; a reader divides by the last component, so projective
+(perspective) grids fit the same description.
+
+numpy only: no GL, no click.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any, Sequence
+
+import numpy as np
+
+from .errors import GridError
+
+#: Slices are stored 32 to a uint32 word, so D is always a multiple of this.
+WORD_BITS = 32
+
+#: For an axis-aligned view along ``axis``, the world axes that grid u, v, w follow. The
+#: permutations are cyclic so the (u, v, w) frame stays right-handed.
+AXIS_FRAMES = {"x": (1, 2, 0), "y": (2, 0, 1), "z": (0, 1, 2)}
+
+#: Hard ceiling on any one grid dimension: beyond it a request is refused, not attempted.
+MAX_DIMENSION = 65536
+
+
+def round_up_depth(depth: int) -> int:
+    """Smallest multiple of 32 that is >= ``depth`` (and >= 32)."""
+    return max(WORD_BITS, -(-int(depth) // WORD_BITS) * WORD_BITS)
+
+
+def _ceil_count(extent: float, voxel: float) -> int:
+    # A tolerance on ceil so that an extent of exactly N voxels (up to float noise) gives N,
+    # not N + 1: "--bounds with --resolution N on a cube gives exactly N^3".
+    return max(1, int(math.ceil(extent / voxel - 1e-9)))
+
+
+@dataclass(frozen=True, eq=False)
+class Grid:
+    """W x H x D voxels placed in the world by ``grid_to_world``.
+
+    Attributes
+    ----------
+    width, height, depth : int
+        Columns along u, rows along v, slices along w. ``depth`` is a multiple of 32.
+    grid_to_world : (4, 4) float64
+        Maps homogeneous grid coordinates (u, v, w, 1) to homogeneous world coordinates.
+    view : dict
+        How the grid was made, for people and for metadata (``{"kind": "axis", "axis": "z"}``).
+    """
+
+    width: int
+    height: int
+    depth: int
+    grid_to_world: np.ndarray
+    view: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        for name in ("width", "height", "depth"):
+            value = getattr(self, name)
+            if int(value) != value or value < 1 or value > MAX_DIMENSION:
+                raise GridError(f"grid {name} must be an integer in 1..{MAX_DIMENSION}, got {value}")
+            object.__setattr__(self, name, int(value))
+        if self.depth % WORD_BITS:
+            raise GridError(f"grid depth must be a multiple of {WORD_BITS}, got {self.depth}")
+        matrix = np.asarray(self.grid_to_world, dtype=np.float64)
+        if matrix.shape != (4, 4) or not np.all(np.isfinite(matrix)):
+            raise GridError("grid_to_world must be a finite 4x4 matrix")
+        if abs(np.linalg.det(matrix)) < 1e-300:
+            raise GridError("grid_to_world is singular")
+        matrix = matrix.copy()
+        matrix.setflags(write=False)
+        object.__setattr__(self, "grid_to_world", matrix)
+
+    # -- construction ----------------------------------------------------------------------
+
+    @classmethod
+    def for_bounds(
+        cls,
+        bounds: np.ndarray | Sequence[Sequence[float]],
+        axis: str = "z",
+        resolution: int | None = 256,
+        size: Sequence[int] | None = None,
+        voxel_size: float | None = None,
+    ) -> "Grid":
+        """A regular orthographic grid over an axis-aligned world box, looking along ``axis``.
+
+        Exactly one of ``size`` (W, H, D), ``voxel_size`` or ``resolution`` (voxels on the
+        longest side) decides the voxel size; ``size`` wins over ``voxel_size`` over
+        ``resolution``. With ``size`` the voxels may be non-cubic and fill the box exactly;
+        otherwise voxels are cubic and W, H, D are rounded up to cover the box. D is then
+        rounded up to a multiple of 32, extending the grid past the far bound; compare
+        ``grid.depth`` with the requested depth to tell the user.
+        """
+        if axis not in AXIS_FRAMES:
+            raise GridError(f"unknown axis {axis!r} (known: x, y, z)")
+        box = np.asarray(bounds, dtype=np.float64).reshape(2, 3)
+        if not np.all(np.isfinite(box)):
+            raise GridError("bounds must be finite")
+        if np.any(box[1] < box[0]):
+            raise GridError(f"bounds have max < min: {box.tolist()}")
+        frame = AXIS_FRAMES[axis]
+        extent = box[1] - box[0]
+        extent_uvw = np.array([extent[a] for a in frame])
+        if size is not None:
+            counts = [int(s) for s in size]
+            if len(counts) != 3 or min(counts) < 1:
+                raise GridError(f"--size needs three positive integers, got {list(size)}")
+            if max(counts) > MAX_DIMENSION:
+                raise GridError(f"--size {counts} exceeds the limit of {MAX_DIMENSION} per axis")
+            if np.any(extent_uvw <= 0):
+                # A flat box: give its zero-extent axes the mean voxel size of the others.
+                positive = extent_uvw[extent_uvw > 0]
+                fill = float(np.mean(positive / np.array(counts)[extent_uvw > 0])) if positive.size else 1.0
+                spacing = np.where(extent_uvw > 0, extent_uvw / np.array(counts), fill)
+            else:
+                spacing = extent_uvw / np.array(counts)
+            width, height, depth_requested = counts
+        else:
+            if voxel_size is not None:
+                if not (voxel_size > 0 and math.isfinite(voxel_size)):
+                    raise GridError(f"--voxel-size must be a positive number, got {voxel_size}")
+                voxel = float(voxel_size)
+            else:
+                if resolution is None or int(resolution) < 1:
+                    raise GridError(f"--resolution must be a positive integer, got {resolution}")
+                if int(resolution) > MAX_DIMENSION:
+                    raise GridError(f"--resolution {resolution} exceeds the limit of {MAX_DIMENSION}")
+                longest = float(extent.max())
+                voxel = longest / int(resolution) if longest > 0 else 1.0
+            width, height, depth_requested = (_ceil_count(e, voxel) for e in extent_uvw)
+            if max(width, height, depth_requested) > MAX_DIMENSION:
+                raise GridError(
+                    f"--voxel-size {voxel:g} gives {width}x{height}x{depth_requested} voxels, "
+                    f"over the limit of {MAX_DIMENSION} per axis"
+                )
+            spacing = np.full(3, voxel)
+        depth = round_up_depth(depth_requested)
+        matrix = np.eye(4)
+        for grid_axis, world_axis in enumerate(frame):
+            matrix[:, grid_axis] = 0.0
+            matrix[world_axis, grid_axis] = spacing[grid_axis]
+        matrix[:3, 3] = box[0]
+        view = {"kind": "axis", "axis": axis, "requested_depth": int(depth_requested)}
+        return cls(width, height, depth, matrix, view)
+
+    # -- derived -------------------------------------------------------------------------
+
+    @property
+    def shape(self) -> tuple[int, int, int]:
+        """(D, H, W): the axis order of ``Slicemap.to_dense``."""
+        return (self.depth, self.height, self.width)
+
+    @property
+    def words(self) -> int:
+        """uint32 words per column (D / 32)."""
+        return self.depth // WORD_BITS
+
+    @property
+    def world_to_grid(self) -> np.ndarray:
+        """(4, 4) float64 inverse of ``grid_to_world``."""
+        return np.linalg.inv(self.grid_to_world)
+
+    @property
+    def is_affine(self) -> bool:
+        """True when the last row is (0, 0, 0, 1): orthographic, voxels all the same size."""
+        return bool(np.array_equal(self.grid_to_world[3], [0.0, 0.0, 0.0, 1.0]))
+
+    @property
+    def voxel_size(self) -> np.ndarray:
+        """(3,) float64 world lengths of a voxel's u, v, w edges (affine grids)."""
+        return np.linalg.norm(self.grid_to_world[:3, :3], axis=0)
+
+    @property
+    def voxel_volume(self) -> float:
+        """World volume of one voxel (affine grids)."""
+        return float(abs(np.linalg.det(self.grid_to_world[:3, :3])))
+
+    def corners_world(self) -> np.ndarray:
+        """(8, 3) float64 world positions of the grid's corners."""
+        uvw = np.array(
+            [[u, v, w] for u in (0, self.width) for v in (0, self.height) for w in (0, self.depth)],
+            dtype=np.float64,
+        )
+        return self.to_world(uvw)
+
+    def world_bounds(self) -> np.ndarray:
+        """(2, 3) float64 axis-aligned world box around the grid."""
+        corners = self.corners_world()
+        return np.stack([corners.min(axis=0), corners.max(axis=0)])
+
+    # -- mapping ---------------------------------------------------------------------------
+
+    def to_grid(self, points: np.ndarray) -> np.ndarray:
+        """World points (N, 3) -> continuous grid coordinates (N, 3) float64 (u, v, w)."""
+        return _apply(self.world_to_grid, points)
+
+    def to_world(self, uvw: np.ndarray) -> np.ndarray:
+        """Grid coordinates (N, 3) -> world points (N, 3) float64."""
+        return _apply(self.grid_to_world, uvw)
+
+    def voxel_of(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """World points (N, 3) -> (ijk (N, 3) int64, inside (N,) bool).
+
+        Closed-box rule: a point on the grid's far face belongs to the last voxel.
+        """
+        uvw = self.to_grid(points)
+        dims = np.array([self.width, self.height, self.depth])
+        inside = np.all((uvw >= 0) & (uvw <= dims), axis=1) & np.all(np.isfinite(uvw), axis=1)
+        ijk = np.floor(np.where(np.isfinite(uvw), uvw, 0)).astype(np.int64)
+        ijk = np.clip(ijk, 0, dims - 1)
+        return ijk, inside
+
+    # -- metadata ------------------------------------------------------------------------
+
+    def to_metadata(self) -> dict[str, Any]:
+        """JSON-ready description (the keys of docs/FORMAT.md)."""
+        return {
+            "width": self.width,
+            "height": self.height,
+            "slices": self.depth,
+            "grid_to_world": [[float(x) for x in row] for row in self.grid_to_world],
+            "view": dict(self.view),
+        }
+
+    @classmethod
+    def from_metadata(cls, meta: dict[str, Any]) -> "Grid":
+        """Inverse of ``to_metadata``; raises ``GridError`` on missing or bad fields."""
+        try:
+            width, height, depth = int(meta["width"]), int(meta["height"]), int(meta["slices"])
+            matrix = np.array(meta["grid_to_world"], dtype=np.float64)
+        except (KeyError, TypeError, ValueError) as exc:
+            raise GridError(f"grid metadata is incomplete or malformed ({exc})") from None
+        view = meta.get("view") or {}
+        if not isinstance(view, dict):
+            raise GridError("grid metadata field 'view' must be an object")
+        return cls(width, height, depth, matrix, view)
+
+    def same_as(self, other: "Grid") -> bool:
+        """Same dimensions and placement (view description ignored)."""
+        return (
+            self.shape == other.shape
+            and np.allclose(self.grid_to_world, other.grid_to_world, rtol=1e-12, atol=0)
+        )
+
+    def describe(self) -> str:
+        """One line for logs: '256x256x256 voxels of 0.01 along z'."""
+        size = self.voxel_size
+        edge = f"{size[0]:.4g}" if np.allclose(size, size[0]) else "x".join(f"{s:.4g}" for s in size)
+        along = self.view.get("axis", self.view.get("kind", "view"))
+        return f"{self.width}x{self.height}x{self.depth} voxels of {edge} along {along}"
+
+
+def _apply(matrix: np.ndarray, points: np.ndarray) -> np.ndarray:
+    pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    homo = pts @ matrix[:3, :3].T + matrix[:3, 3]
+    last = pts @ matrix[3, :3] + matrix[3, 3]
+    if np.all(last == 1.0):
+        return homo
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return homo / last[:, None]

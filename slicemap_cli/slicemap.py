@@ -1,0 +1,139 @@
+"""The Slicemap value type: bit-packed voxel columns plus the grid they live on.
+
+``words`` is a uint32 array of shape (D/32, H, W): bit b (least significant first) of
+``words[q, j, i]`` is voxel (i, j, 32*q + b). Every command reads and writes this one type.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .errors import FormatError
+from .grid import WORD_BITS, Grid
+
+MODES = ("surface", "solid", "conservative")
+
+#: popcount of every byte value, for counting set voxels without unpacking.
+_BYTE_POPCOUNT = np.array([bin(b).count("1") for b in range(256)], dtype=np.uint8)
+
+
+def popcount(words: np.ndarray) -> np.ndarray:
+    """Per-word bit counts of a uint32 array (same shape, uint8)."""
+    as_bytes = np.ascontiguousarray(words, dtype=np.uint32).view(np.uint8)
+    counts = _BYTE_POPCOUNT[as_bytes].reshape(*np.shape(words), 4)
+    return counts.sum(axis=-1, dtype=np.uint8)
+
+
+@dataclass(eq=False)
+class Slicemap:
+    """Voxels as bits, with their grid.
+
+    Attributes
+    ----------
+    words : (D/32, H, W) uint32
+        The bits; see the module docstring for the layout.
+    grid : Grid
+        Dimensions and placement.
+    mode : str
+        How the voxels were made: 'surface', 'solid' or 'conservative'.
+    meta : dict
+        Provenance carried through files: ``source`` (file name), ``source_sha256``,
+        ``objects`` (names voxelized), anything a command adds.
+    """
+
+    words: np.ndarray
+    grid: Grid
+    mode: str = "surface"
+    meta: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        expected = (self.grid.words, self.grid.height, self.grid.width)
+        if self.words.dtype != np.uint32 or self.words.shape != expected:
+            raise FormatError(
+                f"slicemap words must be uint32 of shape {expected}, "
+                f"got {self.words.dtype} {self.words.shape}"
+            )
+        if self.mode not in MODES:
+            raise FormatError(f"unknown slicemap mode {self.mode!r} (known: {', '.join(MODES)})")
+
+    # -- construction ----------------------------------------------------------------------
+
+    @classmethod
+    def empty(cls, grid: Grid, mode: str = "surface", meta: dict[str, Any] | None = None) -> "Slicemap":
+        """All voxels clear."""
+        return cls(np.zeros((grid.words, grid.height, grid.width), np.uint32), grid, mode, dict(meta or {}))
+
+    @classmethod
+    def from_dense(
+        cls, dense: np.ndarray, grid: Grid, mode: str = "surface", meta: dict[str, Any] | None = None
+    ) -> "Slicemap":
+        """Pack a bool array of shape (D, H, W) (``to_dense`` order)."""
+        dense = np.asarray(dense, dtype=bool)
+        if dense.shape != grid.shape:
+            raise FormatError(f"dense voxels have shape {dense.shape}, grid needs {grid.shape}")
+        d, h, w = dense.shape
+        # (D, H, W) -> (D/32, 32, H, W); pack the 32 slices of each word little-endian.
+        bits = dense.reshape(d // WORD_BITS, WORD_BITS, h, w).transpose(0, 2, 3, 1)
+        packed = np.packbits(bits, axis=-1, bitorder="little")  # (D/32, H, W, 4) uint8
+        words = np.ascontiguousarray(packed).view("<u4")[..., 0].astype(np.uint32)
+        return cls(np.ascontiguousarray(words), grid, mode, dict(meta or {}))
+
+    # -- queries ---------------------------------------------------------------------------
+
+    def to_dense(self) -> np.ndarray:
+        """bool array of shape (D, H, W): ``dense[k, j, i]`` is voxel (i, j, k)."""
+        q, h, w = self.words.shape
+        as_bytes = np.ascontiguousarray(self.words.astype("<u4")).view(np.uint8).reshape(q, h, w, 4)
+        bits = np.unpackbits(as_bytes, axis=-1, bitorder="little")  # (Q, H, W, 32)
+        return np.ascontiguousarray(bits.transpose(0, 3, 1, 2).reshape(q * WORD_BITS, h, w).astype(bool))
+
+    def count(self) -> int:
+        """Number of set voxels."""
+        return int(popcount(self.words).sum(dtype=np.int64))
+
+    def column_counts(self) -> np.ndarray:
+        """(H, W) int64: set voxels per column."""
+        return popcount(self.words).sum(axis=0, dtype=np.int64)
+
+    def occupied(self, ijk: np.ndarray) -> np.ndarray:
+        """Look up voxels (N, 3) int (i, j, k) -> (N,) bool. Out-of-grid indices are False."""
+        ijk = np.asarray(ijk, dtype=np.int64).reshape(-1, 3)
+        i, j, k = ijk.T
+        ok = (i >= 0) & (i < self.grid.width) & (j >= 0) & (j < self.grid.height) & (k >= 0) & (k < self.grid.depth)
+        out = np.zeros(len(ijk), dtype=bool)
+        sel = np.nonzero(ok)[0]
+        word = self.words[k[sel] // WORD_BITS, j[sel], i[sel]]
+        out[sel] = ((word >> (k[sel] % WORD_BITS).astype(np.uint32)) & 1).astype(bool)
+        return out
+
+    def occupied_at(self, points: np.ndarray) -> np.ndarray:
+        """World points (N, 3) -> (N,) bool: is the voxel containing each point set."""
+        ijk, inside = self.grid.voxel_of(points)
+        return self.occupied(ijk) & inside
+
+    @property
+    def nbytes(self) -> int:
+        """Size of the bits in memory."""
+        return int(self.words.nbytes)
+
+    def equals(self, other: "Slicemap") -> bool:
+        """Same grid and identical bits."""
+        return self.grid.same_as(other.grid) and np.array_equal(self.words, other.words)
+
+    # -- files -----------------------------------------------------------------------------
+
+    @classmethod
+    def read(cls, path: str | Path, format: str | None = None) -> "Slicemap":
+        """Read any slicemap file the format registry knows (.exr, .npy, .u32)."""
+        from . import formats
+
+        return formats.read(path, format=format)
+
+    def write(self, path: str | Path, format: str | None = None) -> Path:
+        """Write atomically (temporary file in the target folder, then rename)."""
+        from . import formats
+
+        return formats.write(self, path, format=format)
