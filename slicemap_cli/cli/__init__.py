@@ -1,0 +1,1 @@
+"""The ``slicemap`` command line: a thin click layer over the library."""

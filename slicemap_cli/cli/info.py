@@ -1,0 +1,127 @@
+"""``slicemap info``: what is in a slicemap or a scene file."""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any
+
+import click
+
+from .. import formats
+from ..scene import Scene, load_scene
+from ..slicemap import Slicemap
+from . import options
+
+SCENE_EXTENSIONS = (".glb", ".gltf", ".obj", ".ply")
+
+
+@click.command(short_help="Describe a slicemap or a scene.")
+@click.argument("path", metavar="FILE")
+@options.format_option
+@options.json_option
+def info(path: str, fmt: str | None, as_json: bool) -> None:
+    """Describe FILE: a slicemap (.exr, .npy, .u32, or '-' for stdin) or a scene (.glb, .gltf,
+    .obj, .ply).
+
+    For a slicemap: W x H x D, voxel size, world bounds, mode, occupied voxels and their
+    fraction, bytes. For a scene: triangles, objects with their triangle counts, bounds and
+    whether each object is watertight.
+
+    \b
+    Examples:
+      slicemap info tree.exr
+      slicemap info room.gltf --json
+      slicemap voxelize tree.glb -f exr -o - | slicemap info -
+    """
+    if path != "-" and Path(path).suffix.lower() in SCENE_EXTENSIONS and fmt is None:
+        report = scene_report(load_scene(path))
+    else:
+        slicemap = formats.read(path, format=fmt)
+        report = slicemap_report(slicemap, path)
+    if as_json:
+        options.emit_json(report)
+    else:
+        click.echo(render_text(report))
+
+
+def slicemap_report(slicemap: Slicemap, path: str) -> dict[str, Any]:
+    grid = slicemap.grid
+    count = slicemap.count()
+    voxels = grid.width * grid.height * grid.depth
+    return {
+        "kind": "slicemap",
+        "file": path,
+        "mode": slicemap.mode,
+        "width": grid.width,
+        "height": grid.height,
+        "slices": grid.depth,
+        "view": grid.view,
+        "voxel_size": grid.voxel_size.tolist(),
+        "world_bounds": grid.world_bounds().tolist(),
+        "grid_to_world": grid.grid_to_world.tolist(),
+        "voxels": voxels,
+        "voxels_set": count,
+        "fraction": count / voxels,
+        "bits_bytes": slicemap.nbytes,
+        "file_bytes": os.path.getsize(path) if path != "-" and os.path.isfile(path) else None,
+        "source": slicemap.meta.get("source", ""),
+        "source_sha256": slicemap.meta.get("source_sha256", ""),
+    }
+
+
+def scene_report(scene: Scene) -> dict[str, Any]:
+    counts = {o.id: o.face_count for o in scene.objects}
+    return {
+        "kind": "scene",
+        "file": scene.source,
+        "sha256": scene.sha256,
+        "triangles": scene.triangle_count,
+        "bounds": scene.bounds().tolist(),
+        "watertight": all(o.watertight for o in scene.objects),
+        "objects": [
+            {"id": o.id, "name": o.name, "triangles": counts[o.id], "watertight": o.watertight,
+             "opacity": o.opacity, "alpha_mode": o.alpha_mode}
+            for o in scene.objects
+        ],
+        "warnings": list(scene.warnings),
+    }
+
+
+def _vec(values: Any) -> str:
+    return "(" + ", ".join(f"{v:.6g}" for v in values) + ")"
+
+
+def render_text(report: dict[str, Any]) -> str:
+    if report["kind"] == "slicemap":
+        size = report["voxel_size"]
+        edge = f"{size[0]:.6g}" if max(size) - min(size) <= 1e-12 * max(size) else " x ".join(f"{s:.6g}" for s in size)
+        lines = [
+            f"file:        {report['file']}",
+            f"grid:        {report['width']} x {report['height']} x {report['slices']} voxels ({report['mode']})",
+            f"view:        {report['view'].get('axis', report['view'].get('kind', '?'))}",
+            f"voxel size:  {edge}",
+            f"world box:   {_vec(report['world_bounds'][0])} .. {_vec(report['world_bounds'][1])}",
+            f"occupied:    {report['voxels_set']} of {report['voxels']} ({100 * report['fraction']:.4g}%)",
+            f"bits:        {report['bits_bytes']} bytes in memory"
+            + (f", {report['file_bytes']} bytes on disk" if report["file_bytes"] is not None else ""),
+        ]
+        if report["source"]:
+            lines.append(f"source:      {report['source']} (sha256 {report['source_sha256'][:16]}...)")
+        return "\n".join(lines)
+    lines = [
+        f"file:        {report['file']}",
+        f"triangles:   {report['triangles']}",
+        f"bounds:      {_vec(report['bounds'][0])} .. {_vec(report['bounds'][1])}",
+        f"watertight:  {'yes' if report['watertight'] else 'no'}",
+        f"objects:     {len(report['objects'])}",
+    ]
+    width = max((len(o["name"]) for o in report["objects"]), default=4)
+    for o in report["objects"]:
+        flags = [] if o["watertight"] else ["open"]
+        if o["opacity"] < 1:
+            flags.append(f"opacity {o['opacity']:.3g}")
+        lines.append(f"  {o['id']:>4}  {o['name']:<{width}}  {o['triangles']:>9} triangles"
+                     + (f"  ({', '.join(flags)})" if flags else ""))
+    for warning in report["warnings"]:
+        lines.append(f"warning:     {warning}")
+    return "\n".join(lines)

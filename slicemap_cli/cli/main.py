@@ -1,0 +1,103 @@
+"""The ``slicemap`` group: logging from -v/-q, lazy subcommands, one error translation point."""
+from __future__ import annotations
+
+import importlib
+import logging
+import sys
+from typing import Any
+
+import click
+
+from ..errors import SlicemapError
+
+#: Subcommand name -> "module:function", imported only when the command runs (fast --help).
+COMMANDS = {
+    "voxelize": "slicemap_cli.cli.voxelize:voxelize",
+    "info": "slicemap_cli.cli.info:info",
+}
+
+EXIT_CODES = """\b
+Exit codes: 0 success, 1 runtime failure (bad input file, GL unavailable, ...),
+2 usage error (bad option or argument), 130 interrupted."""
+
+
+class _StderrFormatter(logging.Formatter):
+    def format(self, record: logging.LogRecord) -> str:
+        prefix = {logging.WARNING: "warning: ", logging.ERROR: "error: "}.get(record.levelno, "")
+        return f"slicemap: {prefix}{record.getMessage()}"
+
+
+class LazyGroup(click.Group):
+    """Loads each subcommand's module on first use, and turns library errors into exit 1."""
+
+    def list_commands(self, ctx: click.Context) -> list[str]:
+        return sorted(COMMANDS)
+
+    def get_command(self, ctx: click.Context, name: str) -> click.Command | None:
+        target = COMMANDS.get(name)
+        if target is None:
+            return None
+        module, attr = target.split(":")
+        return getattr(importlib.import_module(module), attr)
+
+    def invoke(self, ctx: click.Context) -> Any:
+        try:
+            return super().invoke(ctx)
+        except SlicemapError as exc:
+            logging.getLogger("slicemap").debug("details", exc_info=True)
+            raise click.ClickException(str(exc)) from None
+        except KeyboardInterrupt:
+            click.echo("slicemap: interrupted", err=True)
+            ctx.exit(130)
+        except MemoryError:
+            raise click.ClickException("out of memory; use a smaller --resolution") from None
+        except (click.exceptions.Exit, click.ClickException, click.Abort):
+            raise
+        except Exception as exc:  # a bug: one line by default, the traceback with -v
+            verbose = (ctx.obj or {}).get("verbosity", 0) > 0
+            if verbose:
+                raise
+            raise click.ClickException(
+                f"internal error: {type(exc).__name__}: {exc} (rerun with -v for the traceback)"
+            ) from None
+
+
+@click.group(cls=LazyGroup, epilog=EXIT_CODES)
+@click.version_option(package_name="slicemap", prog_name="slicemap")
+@click.option("-v", "--verbose", count=True, help="More log output on stderr (-v: stage timings).")
+@click.option("-q", "--quiet", is_flag=True, help="Only errors on stderr; no progress bars.")
+@click.pass_context
+def cli(ctx: click.Context, verbose: int, quiet: bool) -> None:
+    """Voxelize 3D scenes into bit-packed slicemaps on headless OpenGL.
+
+    A slicemap stores a W x H x D voxel grid as images: each pixel is a column of D voxels,
+    one bit each, 32 to a uint32 channel. Files are OpenEXR (.exr, 32-bit UINT channels) or
+    uint32 stacks (.npy, .u32) with a JSON sidecar; see docs/FORMAT.md.
+
+    \b
+    Examples:
+      slicemap voxelize scene.glb -o scene.exr
+      slicemap voxelize statue.obj --mode solid --resolution 512 -o statue.exr
+      slicemap info scene.exr --json
+    """
+    level = logging.ERROR if quiet else (logging.DEBUG if verbose else logging.INFO)
+    logger = logging.getLogger("slicemap")
+    logger.handlers[:] = []
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(_StderrFormatter())
+    logger.addHandler(handler)
+    logger.setLevel(level)
+    logger.propagate = False
+    lib_logger = logging.getLogger("slicemap_cli")
+    lib_logger.handlers[:] = [handler]
+    lib_logger.setLevel(level)
+    lib_logger.propagate = False
+    ctx.obj = {"verbosity": -1 if quiet else verbose, "quiet": quiet}
+
+
+def main() -> None:  # pragma: no cover - console entry point
+    cli(prog_name="slicemap")
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(cli(prog_name="slicemap"))

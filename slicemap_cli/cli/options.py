@@ -1,0 +1,123 @@
+"""Options shared by several commands, written once and stacked as decorators."""
+from __future__ import annotations
+
+import json
+import logging
+import sys
+from contextlib import contextmanager
+from typing import Any, Callable, Iterator, Sequence
+
+import click
+
+F = Callable[..., Any]
+
+log = logging.getLogger("slicemap")
+
+
+def _positive_int(ctx: click.Context, param: click.Parameter, value: Any) -> Any:
+    if value is not None and value < 1:
+        raise click.BadParameter(f"must be a positive integer, got {value}")
+    return value
+
+
+def _positive_float(ctx: click.Context, param: click.Parameter, value: Any) -> Any:
+    if value is not None and not value > 0:
+        raise click.BadParameter(f"must be a positive number, got {value}")
+    return value
+
+
+def _sizes(ctx: click.Context, param: click.Parameter, value: Any) -> Any:
+    if value is not None and min(value) < 1:
+        raise click.BadParameter(f"W H D must be positive integers, got {' '.join(map(str, value))}")
+    return value
+
+
+def _bounds(ctx: click.Context, param: click.Parameter, value: Any) -> Any:
+    if value is None:
+        return None
+    lo, hi = value[:3], value[3:]
+    if any(h < l for l, h in zip(lo, hi)):
+        raise click.BadParameter("needs XMIN YMIN ZMIN XMAX YMAX ZMAX with each max >= its min")
+    return (lo, hi)
+
+
+def grid_options(f: F) -> F:
+    """--axis, --resolution, --bounds, --size, --voxel-size."""
+    decorators = [
+        click.option("--axis", type=click.Choice(["x", "y", "z"]), default="z", show_default=True,
+                     help="View direction: columns run along this world axis, slice 0 at its minimum."),
+        click.option("-r", "--resolution", type=int, default=256, show_default=True, callback=_positive_int,
+                     help="Voxels on the longest side of the bounds (cubic voxels)."),
+        click.option("--bounds", type=float, nargs=6, default=None, callback=_bounds,
+                     metavar="XMIN YMIN ZMIN XMAX YMAX ZMAX",
+                     help="World box to voxelize (default: the scene's bounds). Exact: no padding."),
+        click.option("--size", type=int, nargs=3, default=None, callback=_sizes, metavar="W H D",
+                     help="Grid size in voxels; voxels stretch to fill the bounds exactly."),
+        click.option("--voxel-size", type=float, default=None, callback=_positive_float, metavar="S",
+                     help="Cubic voxel edge in world units (instead of --resolution)."),
+    ]
+    for decorator in reversed(decorators):
+        f = decorator(f)
+    return f
+
+
+def backend_option(f: F) -> F:
+    return click.option(
+        "--backend", type=click.Choice(["gl", "cpu"]), default="gl", show_default=True,
+        help="gl: headless EGL OpenGL (llvmpipe or a GPU driver). cpu: the same rules in numba.",
+    )(f)
+
+
+def json_option(f: F) -> F:
+    return click.option("--json", "as_json", is_flag=True, help="Print one JSON object on stdout.")(f)
+
+
+def format_option(f: F) -> F:
+    return click.option("-f", "--format", "fmt", default=None, metavar="EXT",
+                        help="File format (exr, npy, u32) when the extension does not say.")(f)
+
+
+def emit_json(obj: Any) -> None:
+    """One JSON object on stdout, for pipelines."""
+    click.echo(json.dumps(obj, indent=None, sort_keys=False, default=_json_default))
+
+
+def _json_default(value: Any) -> Any:
+    import numpy as np
+
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    raise TypeError(f"not JSON serializable: {type(value).__name__}")
+
+
+@contextmanager
+def progress_bar(label: str, enabled: bool = True) -> Iterator[Callable[[int, int], None]]:
+    """A ``progress(done, total)`` callback drawing a bar on stderr, only on a terminal."""
+    ctx = click.get_current_context(silent=True)
+    quiet = bool(ctx and ctx.find_root().obj and ctx.find_root().obj.get("quiet"))
+    if not enabled or quiet or not sys.stderr.isatty():
+        yield lambda done, total: None
+        return
+    state: dict[str, Any] = {}
+
+    def update(done: int, total: int) -> None:
+        if "bar" not in state:
+            if total <= 1:
+                return
+            state["bar"] = click.progressbar(length=total, label=label, file=sys.stderr)
+            state["bar"].__enter__()
+            state["shown"] = 0
+        state["bar"].update(done - state["shown"])
+        state["shown"] = done
+
+    try:
+        yield update
+    finally:
+        if "bar" in state:
+            state["bar"].__exit__(None, None, None)
+
+
+def scene_extensions() -> Sequence[str]:
+    return (".glb", ".gltf", ".obj", ".ply")

@@ -1,0 +1,163 @@
+"""``slicemap voxelize``: scenes in, slicemap files out."""
+from __future__ import annotations
+
+import logging
+import time
+from pathlib import Path
+from typing import Any
+
+import click
+
+from .. import formats
+from ..errors import SlicemapError
+from ..grid import Grid
+from ..scene import load_scene
+from ..voxelize import Timings, voxelize as run_voxelize
+from . import options
+
+log = logging.getLogger("slicemap")
+
+
+@click.command(short_help="Voxelize scenes into slicemap files.")
+@click.argument("scenes", nargs=-1, required=True, metavar="SCENE...")
+@click.option("-o", "--output", default=None, metavar="PATH",
+              help="Output file (.exr, .npy, .u32; '-' for stdout with --format), or a folder "
+                   "when several scenes are given. Default: SCENE's name with .exr, here.")
+@click.option("--mode", type=click.Choice(["surface", "solid"]), default="surface", show_default=True,
+              help="surface: the paper's method, one voxel per covered pixel centre (steep or tiny "
+                   "triangles leave holes). solid: voxels whose centre is inside a closed mesh (parity).")
+@options.grid_options
+@options.backend_option
+@options.format_option
+@options.json_option
+@click.pass_context
+def voxelize(
+    ctx: click.Context,
+    scenes: tuple[str, ...],
+    output: str | None,
+    mode: str,
+    axis: str,
+    resolution: int,
+    bounds: Any,
+    size: Any,
+    voxel_size: float | None,
+    backend: str,
+    fmt: str | None,
+    as_json: bool,
+) -> None:
+    """Voxelize SCENE (glTF .gltf/.glb, .obj, .ply) into a slicemap.
+
+    The grid looks along --axis at the scene's bounds (or --bounds), with --resolution voxels
+    on the longest side. Slices come 32 to a word, so the depth is rounded up to a multiple of
+    32 (the command says when). Every object of the scene is voxelized, node transforms applied.
+
+    \b
+    Examples:
+      slicemap voxelize tree.glb -o tree.exr
+      slicemap voxelize statue.obj --mode solid -r 512 -o statue.npy
+      slicemap voxelize room.gltf --axis y --size 256 64 256 -o room.u32
+      slicemap voxelize a.glb b.obj c.gltf -o outdir/
+      slicemap voxelize tree.glb -f exr -o - | slicemap info -
+    """
+    if output == "-" and as_json:
+        raise click.UsageError("--json and -o - both write to stdout; pick one")
+    if output == "-" and not fmt:
+        raise click.UsageError("writing to stdout ('-o -') needs --format (exr or npy)")
+    batch = len(scenes) > 1
+    if batch and output == "-":
+        raise click.UsageError("several scenes cannot all go to stdout; give -o FOLDER")
+    if batch and output is not None and not Path(output).is_dir():
+        raise click.UsageError(f"with several scenes, -o must be an existing folder: {output}")
+    quiet = ctx.find_root().obj.get("quiet", False)
+
+    results: list[dict[str, Any]] = []
+    failures = 0
+    gl_ctx = None
+    try:
+        if backend == "gl":
+            from .. import gl
+
+            gl_ctx = gl.create_context()
+            log.debug("GL renderer: %s", gl.renderer(gl_ctx))
+        for scene_path in scenes:
+            target = _output_for(scene_path, output, fmt, batch)
+            try:
+                results.append(_one(scene_path, target, mode, axis, resolution, bounds, size,
+                                    voxel_size, backend, fmt, gl_ctx, quiet))
+            except SlicemapError as exc:
+                if not batch:
+                    raise
+                failures += 1
+                log.error("%s", exc)
+                results.append({"input": scene_path, "error": str(exc)})
+    finally:
+        if gl_ctx is not None:
+            gl_ctx.release()
+
+    if as_json:
+        options.emit_json(results[0] if not batch else {"results": results, "failed": failures})
+    if batch:
+        log.info("%d of %d scenes voxelized%s", len(scenes) - failures, len(scenes),
+                 f", {failures} failed" if failures else "")
+        if failures:
+            ctx.exit(1)
+
+
+def _output_for(scene_path: str, output: str | None, fmt: str | None, batch: bool) -> str:
+    ext = "." + (fmt or "exr").lstrip(".")
+    stem = Path(scene_path).stem
+    if output is None:
+        return stem + ext
+    if batch or Path(output).is_dir():
+        return str(Path(output) / (stem + ext))
+    return output
+
+
+def _one(scene_path: str, target: str, mode: str, axis: str, resolution: int, bounds: Any,
+         size: Any, voxel_size: float | None, backend: str, fmt: str | None, gl_ctx: Any,
+         quiet: bool) -> dict[str, Any]:
+    timings = Timings()
+    start = time.perf_counter()
+    with timings.timed("load"):
+        scene = load_scene(scene_path)
+    for warning in scene.warnings:
+        log.warning("%s: %s", scene_path, warning)
+    box = scene.bounds() if bounds is None else bounds
+    grid = Grid.for_bounds(box, axis=axis, resolution=resolution, size=size, voxel_size=voxel_size)
+    requested = grid.view.get("requested_depth", grid.depth)
+    if requested != grid.depth:
+        log.info("depth rounded up from %d to %d slices (a multiple of 32); the grid extends "
+                 "past the far bound", requested, grid.depth)
+    if mode == "solid":
+        open_objects = [o.name for o in scene.objects if not o.watertight]
+        if open_objects:
+            shown = ", ".join(open_objects[:5]) + (" ..." if len(open_objects) > 5 else "")
+            log.warning("%s: not watertight (%s); solid voxels may be wrong in columns that "
+                        "cross an open surface", scene_path, shown)
+    with options.progress_bar(f"voxelizing {Path(scene_path).name}", enabled=not quiet) as progress:
+        slicemap = run_voxelize(scene, grid, mode=mode, backend=backend, ctx=gl_ctx,
+                                timings=timings, progress=progress)
+    with timings.timed("write"):
+        written = formats.write(slicemap, target, format=fmt)
+    total = time.perf_counter() - start
+    count = slicemap.count()
+    voxels = grid.width * grid.height * grid.depth
+    log.debug("%s: %s", scene_path, timings.summary())
+    if str(target) != "-":
+        log.info("%s -> %s: %s, %d voxels set (%.3g%%) in %.2f s", scene_path, written,
+                 grid.describe(), count, 100.0 * count / voxels, total)
+    return {
+        "input": scene_path,
+        "output": str(written),
+        "mode": mode,
+        "backend": backend,
+        "width": grid.width,
+        "height": grid.height,
+        "slices": grid.depth,
+        "voxel_size": grid.voxel_size.tolist(),
+        "voxels_set": count,
+        "fraction": count / voxels,
+        "triangles": scene.triangle_count,
+        "objects": len(scene.objects),
+        "seconds": {k: round(v, 6) for k, v in timings.stages.items()} | {"total": round(total, 6)},
+    }

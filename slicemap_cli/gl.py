@@ -1,0 +1,132 @@
+"""The one place that talks to OpenGL.
+
+Creates headless EGL contexts through moderngl, reaches the two GL entry points moderngl does not
+wrap (``glEnable(GL_COLOR_LOGIC_OP)`` and ``glLogicOp``) through ``eglGetProcAddress``, and loads
+the ``.glsl`` files that sit next to the modules that use them. Nothing else in the library
+imports moderngl.
+"""
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import logging
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any, Iterator
+
+from .errors import GLUnavailable
+
+log = logging.getLogger(__name__)
+
+GL_COLOR_LOGIC_OP = 0x0BF2
+GL_DEPTH_CLAMP = 0x864F
+LOGIC_OPS = {"or": 0x1507, "xor": 0x1506, "copy": 0x1503}
+
+#: What to install when EGL is missing (Debian/Ubuntu names).
+EGL_PACKAGES = "libegl1 libgl1-mesa-dri libegl-mesa0"
+
+def _egl_library() -> ctypes.CDLL:
+    name = ctypes.util.find_library("EGL") or "libEGL.so.1"
+    try:
+        return ctypes.CDLL(name)
+    except OSError:
+        try:
+            return ctypes.CDLL("libEGL.so.1")
+        except OSError as exc:
+            raise GLUnavailable(
+                f"libEGL.so.1 not found ({exc}); install it with: apt-get install {EGL_PACKAGES}, "
+                "or use --backend cpu"
+            ) from None
+
+
+class LogicOp:
+    """``glEnable(GL_COLOR_LOGIC_OP)`` / ``glLogicOp`` for the current context, via EGL."""
+
+    def __init__(self) -> None:
+        egl = _egl_library()
+        egl.eglGetProcAddress.restype = ctypes.c_void_p
+        egl.eglGetProcAddress.argtypes = [ctypes.c_char_p]
+        functions = {}
+        for name, argtypes in (("glEnable", [ctypes.c_uint]), ("glDisable", [ctypes.c_uint]), ("glLogicOp", [ctypes.c_uint])):
+            address = egl.eglGetProcAddress(name.encode())
+            if not address:
+                raise GLUnavailable(f"EGL does not provide {name}; use --backend cpu")
+            functions[name] = ctypes.CFUNCTYPE(None, *argtypes)(address)
+        self._enable = functions["glEnable"]
+        self._disable = functions["glDisable"]
+        self._logic_op = functions["glLogicOp"]
+
+    def set(self, op: str) -> None:
+        """Combine fragments with ``op`` ('or', 'xor', 'copy') on every draw buffer."""
+        self._enable(GL_COLOR_LOGIC_OP)
+        self._logic_op(LOGIC_OPS[op])
+
+    def off(self) -> None:
+        self._disable(GL_COLOR_LOGIC_OP)
+
+    def depth_clamp(self, on: bool = True) -> None:
+        (self._enable if on else self._disable)(GL_DEPTH_CLAMP)
+
+
+def create_context() -> Any:
+    """A headless OpenGL 3.3+ core context on EGL (llvmpipe or a vendor driver)."""
+    try:
+        import moderngl
+    except ImportError as exc:  # pragma: no cover - moderngl is a hard dependency
+        raise GLUnavailable(f"moderngl is not installed ({exc}); use --backend cpu") from None
+    _egl_library()
+    try:
+        ctx = moderngl.create_standalone_context(backend="egl", require=330)
+    except Exception as exc:  # moderngl/glcontext raise plain Exceptions with driver text
+        reason = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise GLUnavailable(
+            f"cannot create an EGL OpenGL 3.3 context ({reason}); install a driver "
+            f"(apt-get install {EGL_PACKAGES}) or use --backend cpu"
+        ) from None
+    log.debug("GL: %s, %s", ctx.info.get("GL_RENDERER"), ctx.info.get("GL_VERSION"))
+    return ctx
+
+
+@contextmanager
+def context() -> Iterator[Any]:
+    """``with gl.context() as ctx:`` — created here, released on exit."""
+    ctx = create_context()
+    try:
+        yield ctx
+    finally:
+        ctx.release()
+
+
+def available() -> bool:
+    """True when a headless context can be created on this machine."""
+    try:
+        with context():
+            return True
+    except GLUnavailable:
+        return False
+
+
+def limits(ctx: Any) -> dict[str, int]:
+    """The limits voxelization plans around."""
+    viewport = ctx.info.get("GL_MAX_VIEWPORT_DIMS", (4096, 4096))
+    return {
+        "max_draw_buffers": int(ctx.info.get("GL_MAX_DRAW_BUFFERS", 8)),
+        "max_texture_size": int(ctx.info.get("GL_MAX_TEXTURE_SIZE", 4096)),
+        "max_viewport": int(min(viewport)),
+    }
+
+
+def shader_source(next_to: str, name: str, defines: dict[str, Any] | None = None) -> str:
+    """Text of the ``.glsl`` file ``name`` beside the module file ``next_to`` (pass ``__file__``),
+    with ``#define``s inserted after its ``#version`` line."""
+    text = (Path(next_to).parent / name).read_text()
+    if not defines:
+        return text
+    lines = text.splitlines()
+    block = [f"#define {key} {value}" for key, value in defines.items()]
+    version_at = next((n for n, line in enumerate(lines) if line.startswith("#version")), -1)
+    return "\n".join(lines[: version_at + 1] + block + lines[version_at + 1 :]) + "\n"
+
+
+def renderer(ctx: Any) -> str:
+    return f"{ctx.info.get('GL_RENDERER', '?')} ({ctx.info.get('GL_VERSION', '?')})"

@@ -1,0 +1,37 @@
+#version 330 core
+// One fragment per covered pixel centre. Its depth w (grid units) becomes bits of the column:
+//   SOLID == 0 (surface): the bit of slice min(floor(w), D-1), for 0 <= w <= D; OR-combined.
+//   SOLID == 1: the bits of every slice whose centre lies beyond w (k + 0.5 > w); XOR-combined,
+//               so a closed surface leaves exactly the slices whose centres are inside.
+// The pass covers slices [u_first_slice, u_first_slice + 128 * N_TARGETS): 4 uint words per target.
+// Injected: N_TARGETS, SOLID.
+noperspective in float v_depth;
+uniform int u_first_slice;
+uniform int u_depth;
+layout(location = 0) out uvec4 slab[N_TARGETS];
+
+void main() {
+    // Clamp before int conversion: geometry far outside the grid must not overflow.
+    float w = clamp(v_depth, -1.0, float(u_depth) + 1.0);
+#if SOLID
+    int first_inside = int(floor(w - 0.5)) + 1;   // first slice whose centre is beyond w
+    for (int t = 0; t < N_TARGETS; ++t) {
+        uvec4 word;
+        for (int c = 0; c < 4; ++c) {
+            int lo = u_first_slice + 128 * t + 32 * c;
+            int shift = first_inside - lo;
+            word[c] = shift <= 0 ? 0xFFFFFFFFu : (shift >= 32 ? 0u : (0xFFFFFFFFu << uint(shift)));
+        }
+        slab[t] = word;
+    }
+#else
+    if (w < 0.0 || w > float(u_depth)) discard;
+    int local = min(int(floor(w)), u_depth - 1) - u_first_slice;
+    if (local < 0 || local >= 128 * N_TARGETS) discard;
+    uvec4 word = uvec4(0u);
+    word[(local >> 5) & 3] = 1u << uint(local & 31);
+    for (int t = 0; t < N_TARGETS; ++t) {
+        slab[t] = (t == (local >> 7)) ? word : uvec4(0u);
+    }
+#endif
+}

@@ -1,0 +1,238 @@
+"""Scene + grid -> Slicemap, on headless GL or on the CPU.
+
+Both backends follow the same sampling rules (see ``raster_cpu``): pixel-centre coverage, the
+fragment's depth w in grid units, surface = bit floor(w) OR-combined, solid = bits of the slices
+whose centres lie beyond w XOR-combined. The triangles are moved into grid coordinates once, in
+float64, then rounded to float32; both backends see exactly those float32 positions.
+"""
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+from typing import Any, Callable, Iterator
+
+import numpy as np
+
+from . import gl
+from .errors import GridError, SlicemapError
+from .grid import WORD_BITS, Grid
+from .scene import Scene
+from .slicemap import Slicemap
+
+log = logging.getLogger(__name__)
+
+BACKENDS = ("gl", "cpu")
+VOXEL_MODES = ("surface", "solid")
+
+#: Largest render target edge: 8 RGBA32UI targets of 2048^2 are 512 MiB per pass.
+MAX_TILE = 2048
+
+Progress = Callable[[int, int], None]
+
+
+@dataclass
+class Timings:
+    """Seconds per stage, filled in as a run goes."""
+
+    stages: dict[str, float] = field(default_factory=dict)
+
+    def add(self, stage: str, seconds: float) -> None:
+        self.stages[stage] = self.stages.get(stage, 0.0) + seconds
+
+    def timed(self, stage: str) -> "_Timer":
+        return _Timer(self, stage)
+
+    def summary(self) -> str:
+        return ", ".join(f"{k} {v * 1000:.1f} ms" for k, v in self.stages.items())
+
+
+class _Timer:
+    def __init__(self, timings: Timings, stage: str) -> None:
+        self.timings, self.stage = timings, stage
+
+    def __enter__(self) -> "_Timer":
+        self.start = time.perf_counter()
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.timings.add(self.stage, time.perf_counter() - self.start)
+
+
+def grid_triangles(scene: Scene, grid: Grid) -> tuple[np.ndarray, np.ndarray]:
+    """Scene vertices in grid coordinates: ((V, 3) float32, (F, 3) uint32 faces).
+
+    The float64 transform is rounded to float32 once; both backends use these exact values.
+    """
+    if not grid.is_affine:
+        raise GridError("this voxelizer handles orthographic (affine) grids only")
+    vertices = grid.to_grid(scene.vertices).astype(np.float32)
+    if len(scene.vertices) >= 2**32:
+        raise SlicemapError("scene has too many vertices for 32-bit indices")
+    return vertices, np.ascontiguousarray(scene.faces, dtype=np.uint32)
+
+
+def voxelize(
+    scene: Scene,
+    grid: Grid,
+    mode: str = "surface",
+    backend: str = "gl",
+    ctx: Any = None,
+    timings: Timings | None = None,
+    progress: Progress | None = None,
+) -> Slicemap:
+    """Voxelize ``scene`` into ``grid``.
+
+    Parameters
+    ----------
+    scene : Scene
+        World-space triangles.
+    grid : Grid
+        Where the voxels are; see ``Grid.for_bounds``.
+    mode : {'surface', 'solid'}
+        'surface' is the paper's method: one voxel per covered pixel centre per triangle, so steep
+        or small triangles leave holes. 'solid' fills closed meshes by parity at voxel centres.
+    backend : {'gl', 'cpu'}
+        'gl' rasterizes on a headless EGL context (``ctx``, or one made and released here);
+        'cpu' runs the exact same rules in numba.
+    timings : Timings, optional
+        Receives seconds per stage (upload, raster, readback).
+    progress : callable(done, total), optional
+        Called after each pass/tile.
+    """
+    if mode not in VOXEL_MODES:
+        raise SlicemapError(f"unknown mode {mode!r} (known: {', '.join(VOXEL_MODES)})")
+    if backend not in BACKENDS:
+        raise SlicemapError(f"unknown backend {backend!r} (known: {', '.join(BACKENDS)})")
+    timings = timings if timings is not None else Timings()
+    with timings.timed("transform"):
+        vertices, faces = grid_triangles(scene, grid)
+    if backend == "cpu":
+        from .raster_cpu import voxelize_cpu
+
+        with timings.timed("raster"):
+            triangles = vertices.astype(np.float64)[faces]
+            words = voxelize_cpu(triangles, grid.width, grid.height, grid.depth, mode)
+        if progress:
+            progress(1, 1)
+    elif ctx is not None:
+        words = GLVoxelizer(ctx).run(vertices, faces, grid, mode, timings, progress)
+    else:
+        with gl.context() as own_ctx:
+            words = GLVoxelizer(own_ctx).run(vertices, faces, grid, mode, timings, progress)
+    meta = {
+        "source": scene.source.rsplit("/", 1)[-1] if scene.source else "",
+        "source_sha256": scene.sha256,
+        "objects": scene.object_names(),
+        "backend": backend,
+    }
+    return Slicemap(words, grid, mode, meta)
+
+
+@dataclass(frozen=True)
+class _Pass:
+    first_word: int  # first uint32 word (of D/32) this pass writes
+    targets: int  # RGBA32UI render targets, 4 words each
+
+
+class GLVoxelizer:
+    """Logic-op voxelization on one GL context; programs are built once per layout and reused."""
+
+    def __init__(self, ctx: Any) -> None:
+        self.ctx = ctx
+        self.logic = gl.LogicOp()
+        self.limits = gl.limits(ctx)
+        self._programs: dict[tuple[int, bool], Any] = {}
+
+    def program(self, targets: int, solid: bool) -> Any:
+        key = (targets, solid)
+        if key not in self._programs:
+            self._programs[key] = self.ctx.program(
+                vertex_shader=gl.shader_source(__file__, "voxelize.vert.glsl"),
+                fragment_shader=gl.shader_source(
+                    __file__, "voxelize.frag.glsl", {"N_TARGETS": targets, "SOLID": int(solid)}
+                ),
+            )
+        return self._programs[key]
+
+    def passes(self, grid: Grid) -> list[_Pass]:
+        """Split D/32 words into passes of at most GL_MAX_DRAW_BUFFERS targets (<= 8)."""
+        per_pass = max(1, min(8, self.limits["max_draw_buffers"]))
+        out, word = [], 0
+        while word < grid.words:
+            remaining = grid.words - word
+            targets = min(per_pass, -(-remaining // 4))
+            out.append(_Pass(word, targets))
+            word += targets * 4
+        return out
+
+    def tiles(self, grid: Grid) -> Iterator[tuple[int, int, int, int]]:
+        edge = min(MAX_TILE, self.limits["max_viewport"], self.limits["max_texture_size"])
+        for v0 in range(0, grid.height, edge):
+            for u0 in range(0, grid.width, edge):
+                yield u0, v0, min(edge, grid.width - u0), min(edge, grid.height - v0)
+
+    def run(
+        self,
+        vertices: np.ndarray,
+        faces: np.ndarray,
+        grid: Grid,
+        mode: str,
+        timings: Timings,
+        progress: Progress | None = None,
+    ) -> np.ndarray:
+        """Rasterize; returns words (D/32, H, W) uint32."""
+        import moderngl
+
+        ctx = self.ctx
+        solid = mode == "solid"
+        words = np.zeros((grid.words, grid.height, grid.width), dtype=np.uint32)
+        if len(faces) == 0:
+            return words
+        with timings.timed("upload"):
+            vbo = ctx.buffer(np.ascontiguousarray(vertices, dtype=np.float32))
+            ibo = ctx.buffer(faces)
+        passes, tiles = self.passes(grid), list(self.tiles(grid))
+        tile_w = max(t[2] for t in tiles)
+        tile_h = max(t[3] for t in tiles)
+        total, done = len(passes) * len(tiles), 0
+        try:
+            for slab in passes:
+                program = self.program(slab.targets, solid)
+                vao = ctx.vertex_array(program, [(vbo, "3f", "in_grid")], index_buffer=ibo, index_element_size=4)
+                targets = [ctx.texture((tile_w, tile_h), 4, dtype="u4") for _ in range(slab.targets)]
+                fbo = ctx.framebuffer(color_attachments=targets)
+                try:
+                    program["u_first_slice"].value = slab.first_word * WORD_BITS
+                    program["u_depth"].value = grid.depth
+                    for u0, v0, tw, th in tiles:
+                        with timings.timed("raster"):
+                            fbo.use()
+                            ctx.disable(moderngl.DEPTH_TEST | moderngl.CULL_FACE | moderngl.BLEND)
+                            self.logic.off()
+                            fbo.clear(0, 0, 0, 0)
+                            ctx.viewport = (0, 0, tw, th)
+                            program["u_tile"].value = (float(u0), float(v0), float(tw), float(th))
+                            self.logic.set("xor" if solid else "or")
+                            vao.render(moderngl.TRIANGLES)
+                            self.logic.off()
+                            ctx.finish()
+                        with timings.timed("readback"):
+                            for t in range(slab.targets):
+                                raw = fbo.read(viewport=(0, 0, tw, th), components=4, attachment=t, dtype="u4")
+                                block = np.frombuffer(raw, dtype=np.uint32).reshape(th, tw, 4)
+                                first = slab.first_word + 4 * t
+                                count = min(4, grid.words - first)
+                                words[first : first + count, v0 : v0 + th, u0 : u0 + tw] = np.moveaxis(block[:, :, :count], 2, 0)
+                        done += 1
+                        if progress:
+                            progress(done, total)
+                finally:
+                    fbo.release()
+                    for tex in targets:
+                        tex.release()
+                    vao.release()
+        finally:
+            vbo.release()
+            ibo.release()
+        return words
