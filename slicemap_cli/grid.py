@@ -105,19 +105,74 @@ class Grid:
         if np.any(box[1] < box[0]):
             raise GridError(f"bounds have max < min: {box.tolist()}")
         frame = AXIS_FRAMES[axis]
+        axes = np.zeros((3, 3))
+        for grid_axis, world_axis in enumerate(frame):
+            axes[world_axis, grid_axis] = 1.0
         extent = box[1] - box[0]
         extent_uvw = np.array([extent[a] for a in frame])
+        view = {"kind": "axis", "axis": axis}
+        return cls._fit(box[0], axes, extent_uvw, resolution, size, voxel_size, view)
+
+    @classmethod
+    def for_view(
+        cls,
+        points: np.ndarray,
+        direction: Sequence[float],
+        up: Sequence[float] | None = None,
+        resolution: int | None = 256,
+        size: Sequence[int] | None = None,
+        voxel_size: float | None = None,
+    ) -> "Grid":
+        """An orthographic grid looking along ``direction``, fitted to ``points`` (N, 3).
+
+        w runs along ``direction`` (slice 0 nearest the viewer), v along ``up`` made
+        orthogonal to it (default: world +z, or +y when looking along z), u = v x w so the frame
+        is right-handed. The box is the points' extent in that frame.
+        """
+        w_axis = np.asarray(direction, dtype=np.float64)
+        if w_axis.shape != (3,) or not np.all(np.isfinite(w_axis)) or np.linalg.norm(w_axis) == 0:
+            raise GridError(f"view direction must be three finite numbers, not all zero: {direction}")
+        w_axis = w_axis / np.linalg.norm(w_axis)
+        if up is None:
+            up = (0.0, 0.0, 1.0) if abs(w_axis[2]) < 0.9 else (0.0, 1.0, 0.0)
+        up_axis = np.asarray(up, dtype=np.float64)
+        v_axis = up_axis - w_axis * float(up_axis @ w_axis)
+        if not np.all(np.isfinite(v_axis)) or np.linalg.norm(v_axis) < 1e-9 * max(np.linalg.norm(up_axis), 1e-300):
+            raise GridError(f"--up {list(up)} is parallel to the view direction")
+        v_axis /= np.linalg.norm(v_axis)
+        u_axis = np.cross(v_axis, w_axis)
+        axes = np.stack([u_axis, v_axis, w_axis], axis=1)
+        pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        if len(pts) == 0 or not np.all(np.isfinite(pts)):
+            raise GridError("cannot fit a view grid to no points or to non-finite points")
+        local = pts @ axes
+        lo, hi = local.min(axis=0), local.max(axis=0)
+        view = {"kind": "ortho", "direction": w_axis.tolist(), "up": v_axis.tolist()}
+        return cls._fit(axes @ lo, axes, hi - lo, resolution, size, voxel_size, view)
+
+    @classmethod
+    def _fit(
+        cls,
+        origin: np.ndarray,
+        axes: np.ndarray,
+        extent_uvw: np.ndarray,
+        resolution: int | None,
+        size: Sequence[int] | None,
+        voxel_size: float | None,
+        view: dict[str, Any],
+    ) -> "Grid":
+        """Grid from a world origin, unit axes (3, 3) as columns u, v, w, and extents along them."""
         if size is not None:
             counts = [int(s) for s in size]
             if len(counts) != 3 or min(counts) < 1:
                 raise GridError(f"--size needs three positive integers, got {list(size)}")
             if max(counts) > MAX_DIMENSION:
                 raise GridError(f"--size {counts} exceeds the limit of {MAX_DIMENSION} per axis")
-            if np.any(extent_uvw <= 0):
+            positive = extent_uvw > 0
+            if not np.all(positive):
                 # A flat box: give its zero-extent axes the mean voxel size of the others.
-                positive = extent_uvw[extent_uvw > 0]
-                fill = float(np.mean(positive / np.array(counts)[extent_uvw > 0])) if positive.size else 1.0
-                spacing = np.where(extent_uvw > 0, extent_uvw / np.array(counts), fill)
+                fill = float(np.mean(extent_uvw[positive] / np.array(counts)[positive])) if positive.any() else 1.0
+                spacing = np.where(positive, extent_uvw / np.array(counts), fill)
             else:
                 spacing = extent_uvw / np.array(counts)
             width, height, depth_requested = counts
@@ -131,7 +186,7 @@ class Grid:
                     raise GridError(f"--resolution must be a positive integer, got {resolution}")
                 if int(resolution) > MAX_DIMENSION:
                     raise GridError(f"--resolution {resolution} exceeds the limit of {MAX_DIMENSION}")
-                longest = float(extent.max())
+                longest = float(extent_uvw.max())
                 voxel = longest / int(resolution) if longest > 0 else 1.0
             width, height, depth_requested = (_ceil_count(e, voxel) for e in extent_uvw)
             if max(width, height, depth_requested) > MAX_DIMENSION:
@@ -140,14 +195,11 @@ class Grid:
                     f"over the limit of {MAX_DIMENSION} per axis"
                 )
             spacing = np.full(3, voxel)
-        depth = round_up_depth(depth_requested)
         matrix = np.eye(4)
-        for grid_axis, world_axis in enumerate(frame):
-            matrix[:, grid_axis] = 0.0
-            matrix[world_axis, grid_axis] = spacing[grid_axis]
-        matrix[:3, 3] = box[0]
-        view = {"kind": "axis", "axis": axis, "requested_depth": int(depth_requested)}
-        return cls(width, height, depth, matrix, view)
+        matrix[:3, :3] = axes * spacing[None, :]
+        matrix[:3, 3] = origin
+        view = dict(view, requested_depth=int(depth_requested))
+        return cls(width, height, round_up_depth(depth_requested), matrix, view)
 
     # -- derived -------------------------------------------------------------------------
 
