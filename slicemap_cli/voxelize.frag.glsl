@@ -11,6 +11,9 @@ uniform int u_depth;
 layout(location = 0) out uvec4 slab[N_TARGETS];
 
 void main() {
+    // A sliver's depth plane can overflow: drop non-finite depths (the CPU backend's
+    // zero-area triangles cover nothing, and slivers are tie cases for the comparison).
+    if (isnan(v_depth) || isinf(v_depth)) discard;
     // Clamp before int conversion: geometry far outside the grid must not overflow.
     float w = clamp(v_depth, -1.0, float(u_depth) + 1.0);
 #if SOLID

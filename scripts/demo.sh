@@ -1,0 +1,49 @@
+#!/usr/bin/env bash
+# The `make demo` job: voxelize each scene in sample_scenes/ into out/ and
+# describe each result with `slicemap info`. Stops at the first failure and
+# echoes every command before running it.
+#
+# Environment: SLICEMAP (default .venv/bin/slicemap), OUT (default out),
+# RESOLUTION (optional: passed as --resolution N to every voxelize).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+SLICEMAP=${SLICEMAP:-.venv/bin/slicemap}
+OUT=${OUT:-out}
+SCENES=sample_scenes
+
+resolution_opt=()
+if [[ -n ${RESOLUTION:-} ]]; then
+    resolution_opt=(--resolution "$RESOLUTION")
+fi
+
+run() {
+    printf '+ %s\n' "$*"
+    "$@"
+}
+
+# voxelize SCENE_FILE MODE: writes $OUT/NAME.MODE.exr, then prints its summary.
+voxelize() {
+    local scene=$1 mode=$2
+    local name
+    name=$(basename "${scene%.*}")
+    local target=$OUT/$name.$mode.exr
+    run "$SLICEMAP" voxelize "$scene" --mode "$mode" "${resolution_opt[@]}" -o "$target"
+    run "$SLICEMAP" info "$target"
+}
+
+mkdir -p "$OUT"
+
+# Surface voxelization: every scene, closed or not.
+voxelize "$SCENES/creature.obj" surface
+voxelize "$SCENES/room.gltf" surface
+voxelize "$SCENES/tree.glb" surface
+
+# Solid voxelization fills the inside, so it needs a closed (watertight) mesh:
+# only the creature is one.
+voxelize "$SCENES/creature.obj" solid
+
+# The machine-readable summary, as a script would consume it.
+run "$SLICEMAP" info "$OUT/creature.solid.exr" --json
+
+echo "demo: results in $OUT/"

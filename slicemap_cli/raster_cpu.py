@@ -1,0 +1,512 @@
+"""CPU voxelization: the ``--backend cpu`` rasterizer and the reference the GL backend is tested against.
+
+Input is triangles already in grid coordinates, ``tri_grid`` of shape (F, 3, 3) float64 holding
+(u, v, w) per vertex (see :mod:`slicemap_cli.grid`). Output is slicemap words of shape
+(D/32, H, W) uint32: bit ``k % 32`` of ``words[k // 32, j, i]`` is voxel (i, j, k).
+
+Sampling rules
+--------------
+These rules define the product; the GL backend follows the same ones.
+
+Coverage
+    Pixel (i, j) is sampled once, at its centre p = (i + 0.5, j + 0.5); pixels outside
+    [0, W) x [0, H) are never sampled, and triangles reaching outside the grid are clipped to
+    the grid's pixel range. A triangle covers p when p is strictly inside its projection on the
+    (u, v) plane. A centre exactly on an edge or a vertex is decided by *simulation of
+    simplicity*: p is treated as p + (e, e^2) for an infinitesimal e > 0. For the edge function
+    ``E(p) = (b.u - a.u) * (p.v - a.v) - (b.v - a.v) * (p.u - a.u)`` that means: when E == 0,
+    use the sign of ``-(b.v - a.v)``, and when that is 0 too, the sign of ``(b.u - a.u)``. The
+    perturbed point lies on no edge, so on a closed mesh every centre is covered by exactly one
+    of the two triangles sharing an edge, and by exactly one triangle of a fan around a shared
+    vertex: the crossing parity of a column is exact. Each edge is evaluated with its endpoints
+    in canonical order (lexicographically smaller (u, v) first) and the sign flipped for the
+    triangle's orientation and the edge's direction, so both triangles of a shared edge compute
+    bit-identical values. Orientation (CW or CCW) does not matter. A triangle whose projected
+    area (computed in float64) is exactly zero covers nothing. With vertex coordinates that are
+    multiples of 1/256 and below 2**16 in magnitude every edge function is exact in float64; in
+    general it is rounded, but consistently per edge.
+
+Depth
+    w at a covered centre is the triangle's plane there (barycentric interpolation, float64;
+    a face of constant w gives exactly that w).
+
+surface
+    A covered centre with 0 <= w <= D sets slice ``k = min(floor(w), D - 1)``: the box is closed,
+    so geometry on the far face w == D belongs to the last slice. w < 0 or w > D sets nothing.
+    Fragments are OR-combined. A triangle seen edge-on covers nothing.
+
+solid
+    A covered centre sets every slice whose centre lies beyond w, i.e. ``k + 0.5 > w``:
+    ``k >= kstart = floor(w - 0.5) + 1`` clamped to [0, D] (w < 0: all slices; w > D - 0.5:
+    none). Fragments are XOR-combined, so on a closed mesh a voxel is set exactly when its centre
+    is inside (crossing parity along the column). Implemented as one toggle bit at kstart per
+    fragment and a prefix-XOR scan along each column at the end.
+
+Ambiguity (ties)
+----------------
+A GPU snaps vertex positions to fixed point (8 or more subpixel bits) and interpolates depth
+in float32, so near-ties may go the other way there. :func:`ambiguous_cpu` marks the voxels
+whose value two correct implementations of the rules may legitimately disagree on:
+
+1. Coverage: a centre within ``coverage_eps`` pixels (perpendicular distance, edge function
+   over edge length) of one of a triangle's edges while inside the triangle grown by
+   ``coverage_eps`` (for a zero-area triangle: within ``coverage_eps`` of one of its edges).
+   A sliver (projected height under ``SLIVER_HEIGHT`` = 1/16 pixel, zero area included)
+   flags the whole of every column it covers or passes within ``coverage_eps`` of: the GPU
+   sets up its depth plane by dividing by the snapped area, so such a fragment may land at
+   any depth, or be dropped when that depth is not finite.
+   surface: the slices that triangle would set in the column if it covered the centre;
+   solid: the rest of the column from the earliest slice its toggle could land on (a missing or
+   doubled crossing flips the parity of everything beyond it).
+2. Depth: w known only to ``depth_eps``; by default
+   ``1e-3 + 4e-7 * (|dw/du| * W + |dw/dv| * H + |w|)`` (a float32 plane-evaluation error
+   bound: steep triangles have large gradients), clamped to the triangle's own w range.
+   surface: when [w - eps, w + eps] crosses a slice boundary or the near/far face (w near 0 or
+   D: a fragment may be dropped), every slice it reaches; solid: when it crosses a slice centre
+   k + 0.5, the slices between the possible kstart values.
+
+numba-compiled (``cache=True``), single-threaded: one pass over the triangles, each visiting the
+pixel centres of its bounding box (row spans for larger triangles). No GL, no click.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from .errors import GridError
+from .grid import MAX_DIMENSION, WORD_BITS
+
+#: Modes this backend rasterizes.
+MODES = ("surface", "solid")
+
+#: Default coverage tie radius, in pixels (a GPU's 8 subpixel bits are 1/256).
+COVERAGE_EPS = 1.0 / 64.0
+
+#: Default depth tie bound ``DEPTH_EPS_ABS + DEPTH_EPS_REL * (|dw/du| W + |dw/dv| H + |w|)``.
+DEPTH_EPS_ABS = 1e-3
+DEPTH_EPS_REL = 4e-7
+
+#: Triangles whose projected height (twice the area over the longest edge) is under this many
+#: pixels count as slivers: every column they may touch is ambiguous (see "Ambiguity").
+SLIVER_HEIGHT = 1.0 / 16.0
+
+# Triangles whose bounding box is at most this many pixels wide test every centre in it;
+# wider ones first narrow each row to the span the edges allow (saves work on big faces).
+_SPAN_MIN_WIDTH = 8.0
+
+
+# -- numba kernels -----------------------------------------------------------------------------
+
+
+@njit(cache=True)
+def _setup(tris, t, edges):
+    """Per-triangle constants; fills ``edges`` (3, 5): lo.u, lo.v, du, dv, sign.
+
+    Returns (ok, u0, u1, v0, v1, au, av, aw, gu, gv, wmin, wmax). ``ok`` is False for a
+    non-finite or zero-area triangle. The sign of edge e makes ``sign * E_canonical(p) > 0``
+    mean "p on the inner side".
+    """
+    au = tris[t, 0, 0]
+    av = tris[t, 0, 1]
+    aw = tris[t, 0, 2]
+    bu = tris[t, 1, 0]
+    bv = tris[t, 1, 1]
+    bw = tris[t, 1, 2]
+    cu = tris[t, 2, 0]
+    cv = tris[t, 2, 1]
+    cw = tris[t, 2, 2]
+    u0 = min(au, bu, cu)
+    u1 = max(au, bu, cu)
+    v0 = min(av, bv, cv)
+    v1 = max(av, bv, cv)
+    wmin = min(aw, bw, cw)
+    wmax = max(aw, bw, cw)
+    area = (bu - au) * (cv - av) - (bv - av) * (cu - au)
+    finite = (
+        math.isfinite(u0) and math.isfinite(u1) and math.isfinite(v0) and math.isfinite(v1)
+        and math.isfinite(wmin) and math.isfinite(wmax) and math.isfinite(area)
+    )
+    if not finite or area == 0.0:
+        return False, u0, u1, v0, v1, au, av, aw, 0.0, 0.0, wmin, wmax
+    orient = 1.0 if area > 0.0 else -1.0
+    for e in range(3):
+        pu = tris[t, e, 0]
+        pv = tris[t, e, 1]
+        qu = tris[t, (e + 1) % 3, 0]
+        qv = tris[t, (e + 1) % 3, 1]
+        if pu < qu or (pu == qu and pv < qv):
+            edges[e, 0] = pu
+            edges[e, 1] = pv
+            edges[e, 2] = qu - pu
+            edges[e, 3] = qv - pv
+            edges[e, 4] = orient
+        else:
+            # Reversed edge: E_{q->p} == -E_{p->q} exactly, so evaluate canonically and flip.
+            edges[e, 0] = qu
+            edges[e, 1] = qv
+            edges[e, 2] = pu - qu
+            edges[e, 3] = pv - qv
+            edges[e, 4] = -orient
+    # Plane w = aw + gu (u - au) + gv (v - av): barycentric interpolation written so that a
+    # face of constant w gives exactly that w (no 1 - l1 - l2 rounding).
+    gu = ((bw - aw) * (cv - av) - (cw - aw) * (bv - av)) / area
+    gv = ((cw - aw) * (bu - au) - (bw - aw) * (cu - au)) / area
+    return True, u0, u1, v0, v1, au, av, aw, gu, gv, wmin, wmax
+
+
+@njit(cache=True)
+def _edge_value(edges, e, x, y):
+    """Canonical edge function of edge e at (x, y), with the tie rule applied when it is 0."""
+    du = edges[e, 2]
+    dv = edges[e, 3]
+    value = du * (y - edges[e, 1]) - dv * (x - edges[e, 0])
+    if value == 0.0:
+        # p + (eps, eps^2): the sign of -dv, else of du (> 0 in canonical order when dv == 0).
+        value = 1.0 if dv <= 0.0 else -1.0
+    return value
+
+
+@njit(cache=True)
+def _covers(edges, x, y):
+    for e in range(3):
+        if _edge_value(edges, e, x, y) * edges[e, 4] <= 0.0:
+            return False
+    return True
+
+
+@njit(cache=True)
+def _pixel_range(lo, hi, n):
+    """Indices i in [0, n) with lo <= i + 0.5 <= hi, as (first, last); first > last if none."""
+    a = max(lo - 0.5, 0.0)
+    b = min(hi - 0.5, n - 1.0)
+    if not (a <= b):
+        return 0, -1
+    return int(np.ceil(a)), int(np.floor(b))
+
+
+@njit(cache=True)
+def _row_span(edges, y, i0, i1):
+    """Narrow [i0, i1] to the centres of row y that the edges can allow, with a 1-pixel margin."""
+    xlo = i0 + 0.5
+    xhi = i1 + 0.5
+    for e in range(3):
+        s = edges[e, 4]
+        slope = -s * edges[e, 3]
+        if slope == 0.0:
+            continue  # a horizontal edge: the bounding box already bounds it
+        offset = s * (edges[e, 2] * (y - edges[e, 1]) + edges[e, 3] * edges[e, 0])
+        x = -offset / slope
+        if slope > 0.0:
+            xlo = max(xlo, x)
+        else:
+            xhi = min(xhi, x)
+    a = max(xlo - 0.5 - 1.0, float(i0))
+    b = min(xhi - 0.5 + 1.0, float(i1))
+    if not (a <= b):
+        return 0, -1
+    return int(np.ceil(a)), int(np.floor(b))
+
+
+@njit(cache=True)
+def _rasterize(tris, width, height, depth, solid, words):
+    """Write every fragment into ``words``: OR one bit (surface) or XOR a toggle bit (solid)."""
+    edges = np.zeros((3, 5))
+    for t in range(tris.shape[0]):
+        ok, u0, u1, v0, v1, au, av, aw, gu, gv, wmin, wmax = _setup(tris, t, edges)
+        if not ok:
+            continue
+        i0, i1 = _pixel_range(u0, u1, width)
+        j0, j1 = _pixel_range(v0, v1, height)
+        if i0 > i1 or j0 > j1:
+            continue
+        wide = u1 - u0 > _SPAN_MIN_WIDTH
+        for j in range(j0, j1 + 1):
+            y = j + 0.5
+            a, b = i0, i1
+            if wide:
+                a, b = _row_span(edges, y, i0, i1)
+            for i in range(a, b + 1):
+                x = i + 0.5
+                if not _covers(edges, x, y):
+                    continue
+                w = aw + gu * (x - au) + gv * (y - av)
+                if solid:
+                    # kstart = floor(w - 0.5) + 1 clamped to [0, D], in float so huge w is safe.
+                    ks = min(max(np.floor(w - 0.5) + 1.0, 0.0), float(depth))
+                    if not (ks < depth):
+                        continue  # beyond the last slice centre (or NaN): toggles nothing
+                    k = int(ks)
+                    words[k >> 5, j, i] ^= np.uint32(1 << (k & 31))
+                else:
+                    if not (w >= 0.0 and w <= depth):
+                        continue
+                    k = min(int(np.floor(w)), depth - 1)
+                    words[k >> 5, j, i] |= np.uint32(1 << (k & 31))
+
+
+@njit(cache=True)
+def _prefix_xor(words):
+    """Turn toggle bits into spans: bit k becomes the XOR of toggles 0..k of its column."""
+    nq, h, w = words.shape
+    carry = np.zeros((h, w), np.uint64)
+    mask32 = np.uint64(0xFFFFFFFF)
+    for q in range(nq):
+        for j in range(h):
+            for i in range(w):
+                # uint64 so the shifts cannot spill into a sign bit; the low 32 bits are the word.
+                x = np.uint64(words[q, j, i])
+                x ^= x << np.uint64(1)
+                x ^= x << np.uint64(2)
+                x ^= x << np.uint64(4)
+                x ^= x << np.uint64(8)
+                x ^= x << np.uint64(16)
+                x = (x & mask32) ^ carry[j, i]
+                words[q, j, i] = np.uint32(x)
+                carry[j, i] = mask32 if (x >> np.uint64(31)) & np.uint64(1) else np.uint64(0)
+
+
+@njit(cache=True)
+def _count(tris, width, height, counts):
+    """counts[j, i] += number of triangles covering centre (i, j), at any depth."""
+    edges = np.zeros((3, 5))
+    for t in range(tris.shape[0]):
+        ok, u0, u1, v0, v1, au, av, aw, gu, gv, wmin, wmax = _setup(tris, t, edges)
+        if not ok:
+            continue
+        i0, i1 = _pixel_range(u0, u1, width)
+        j0, j1 = _pixel_range(v0, v1, height)
+        for j in range(j0, j1 + 1):
+            for i in range(i0, i1 + 1):
+                if _covers(edges, i + 0.5, j + 0.5):
+                    counts[j, i] += 1
+
+
+@njit(cache=True)
+def _flag_range(mask, j, i, k0, k1):
+    """Set bits k0..k1 (inclusive) of column (i, j)."""
+    k = k0
+    while k <= k1:
+        q = k >> 5
+        lo = k & 31
+        hi = min(k1 - (q << 5), 31)
+        bits = ((1 << (hi - lo + 1)) - 1) << lo
+        mask[q, j, i] |= np.uint32(bits)
+        k = (q + 1) << 5
+
+
+@njit(cache=True)
+def _surface_slice(x, depth):
+    return min(int(np.floor(x)), depth - 1)
+
+
+@njit(cache=True)
+def _kstart(x, depth):
+    return int(min(max(np.floor(x - 0.5) + 1.0, 0.0), float(depth)))
+
+
+@njit(cache=True)
+def _flag_depths(mask, j, i, lo, hi, near, depth, solid):
+    """Flag what a fragment whose w lies somewhere in [lo, hi] may change in column (i, j)."""
+    if solid:
+        a = _kstart(lo, depth)
+        if near:
+            b = depth  # coverage in doubt: the whole rest of the column may flip
+        else:
+            b = _kstart(hi, depth)
+        if a < b:
+            _flag_range(mask, j, i, a, b - 1)
+        return
+    x0 = max(lo, 0.0)
+    x1 = min(hi, float(depth))
+    if not (x0 <= x1):
+        return  # entirely in front of or behind the grid: sets nothing either way
+    k0 = _surface_slice(x0, depth)
+    k1 = _surface_slice(x1, depth)
+    # Ambiguous when coverage is in doubt, when w may cross a slice boundary, or when the
+    # fragment may fall off the near (w < 0) or far (w > D) face.
+    if near or k0 != k1 or lo < 0.0 or hi > depth:
+        _flag_range(mask, j, i, k0, k1)
+
+
+@njit(cache=True)
+def _ambiguous(tris, width, height, depth, solid, coverage_eps, depth_eps, mask):
+    edges = np.zeros((3, 5))
+    inv_len = np.zeros(3)
+    for t in range(tris.shape[0]):
+        ok, u0, u1, v0, v1, au, av, aw, gu, gv, wmin, wmax = _setup(tris, t, edges)
+        if not (
+            math.isfinite(u0) and math.isfinite(u1) and math.isfinite(v0) and math.isfinite(v1)
+            and math.isfinite(wmin) and math.isfinite(wmax)
+        ):
+            continue
+        i0, i1 = _pixel_range(u0 - coverage_eps, u1 + coverage_eps, width)
+        j0, j1 = _pixel_range(v0 - coverage_eps, v1 + coverage_eps, height)
+        if i0 > i1 or j0 > j1:
+            continue
+        wabs = max(abs(wmin), abs(wmax))
+        eps0 = DEPTH_EPS_ABS + DEPTH_EPS_REL * wabs if depth_eps < 0.0 else depth_eps
+        sliver = not ok
+        if ok:
+            area2 = abs((tris[t, 1, 0] - tris[t, 0, 0]) * (tris[t, 2, 1] - tris[t, 0, 1])
+                        - (tris[t, 1, 1] - tris[t, 0, 1]) * (tris[t, 2, 0] - tris[t, 0, 0]))
+            longest = 0.0
+            for e in range(3):
+                longest = max(longest, math.hypot(tris[t, (e + 1) % 3, 0] - tris[t, e, 0],
+                                                  tris[t, (e + 1) % 3, 1] - tris[t, e, 1]))
+            sliver = area2 < SLIVER_HEIGHT * longest
+        if sliver:
+            # Zero or sliver projected area (height under SLIVER_HEIGHT pixels): a GPU's snapped
+            # copy may cover centres near it, and its depth plane, set up by dividing by that
+            # tiny area, may put the fragment at any depth: flag whole columns.
+            for j in range(j0, j1 + 1):
+                y = j + 0.5
+                for i in range(i0, i1 + 1):
+                    x = i + 0.5
+                    near = False
+                    for e in range(3):
+                        pu = tris[t, e, 0]
+                        pv = tris[t, e, 1]
+                        du = tris[t, (e + 1) % 3, 0] - pu
+                        dv = tris[t, (e + 1) % 3, 1] - pv
+                        ll = du * du + dv * dv
+                        s = 0.0
+                        if ll > 0.0:
+                            s = min(max(((x - pu) * du + (y - pv) * dv) / ll, 0.0), 1.0)
+                        ex = x - (pu + s * du)
+                        ey = y - (pv + s * dv)
+                        if ex * ex + ey * ey < coverage_eps * coverage_eps:
+                            near = True
+                    if near or (ok and _covers(edges, x, y)):
+                        _flag_range(mask, j, i, 0, depth - 1)
+            continue
+        for e in range(3):
+            inv_len[e] = 1.0 / math.hypot(edges[e, 2], edges[e, 3])
+        grad = abs(gu) * width + abs(gv) * height
+        for j in range(j0, j1 + 1):
+            y = j + 0.5
+            for i in range(i0, i1 + 1):
+                x = i + 0.5
+                near_edge = False
+                in_grown = True
+                for e in range(3):
+                    du = edges[e, 2]
+                    dv = edges[e, 3]
+                    dist = edges[e, 4] * (du * (y - edges[e, 1]) - dv * (x - edges[e, 0])) * inv_len[e]
+                    if dist <= -coverage_eps:
+                        in_grown = False
+                    if abs(dist) < coverage_eps:
+                        near_edge = True
+                near = near_edge and in_grown
+                if not near and not _covers(edges, x, y):
+                    continue
+                w = aw + gu * (x - au) + gv * (y - av)
+                if w != w:
+                    continue
+                eps = DEPTH_EPS_ABS + DEPTH_EPS_REL * (grad + abs(w)) if depth_eps < 0.0 else depth_eps
+                # A fragment's w stays (up to eps0) within the triangle's own w range, however
+                # steep it is: clamp the interval so edge-on faces don't flag whole columns.
+                wc = min(max(w, wmin), wmax)
+                lo = max(wc - eps, wmin - eps0)
+                hi = min(wc + eps, wmax + eps0)
+                _flag_depths(mask, j, i, lo, hi, near, depth, solid)
+
+
+# -- public API --------------------------------------------------------------------------------
+
+
+def _check(tri_grid: np.ndarray, width: int, height: int, depth: int, mode: str | None) -> np.ndarray:
+    tris = np.ascontiguousarray(tri_grid, dtype=np.float64)
+    if tris.ndim != 3 or tris.shape[1:] != (3, 3):
+        raise ValueError(f"tri_grid must have shape (F, 3, 3), got {tris.shape}")
+    for name, value in (("width", width), ("height", height), ("depth", depth)):
+        if int(value) != value or not 1 <= value <= MAX_DIMENSION:
+            raise GridError(f"grid {name} must be an integer in 1..{MAX_DIMENSION}, got {value}")
+    if depth % WORD_BITS:
+        raise GridError(f"grid depth must be a multiple of {WORD_BITS}, got {depth}")
+    if mode is not None and mode not in MODES:
+        raise ValueError(f"unknown mode {mode!r} for the CPU backend (known: {', '.join(MODES)})")
+    return tris
+
+
+def voxelize_cpu(tri_grid: np.ndarray, width: int, height: int, depth: int, mode: str = "surface") -> np.ndarray:
+    """Voxelize triangles given in grid coordinates (see the module docstring for the rules).
+
+    Parameters
+    ----------
+    tri_grid : (F, 3, 3) float64
+        Vertex (u, v, w) grid coordinates per triangle. Any winding; may reach outside the grid.
+    width, height, depth : int
+        Grid size W, H, D; D a multiple of 32.
+    mode : {'surface', 'solid'}
+        'surface': one bit per covered pixel centre, OR-combined. 'solid': voxel centres inside
+        a closed mesh (XOR parity along each column).
+
+    Returns
+    -------
+    words : (D/32, H, W) uint32
+        Bit ``k % 32`` of ``words[k // 32, j, i]`` is voxel (i, j, k).
+    """
+    tris = _check(tri_grid, width, height, depth, mode)
+    words = np.zeros((depth // WORD_BITS, height, width), np.uint32)
+    _rasterize(tris, int(width), int(height), int(depth), mode == "solid", words)
+    if mode == "solid":
+        _prefix_xor(words)
+    return words
+
+
+def count_fragments(tri_grid: np.ndarray, width: int, height: int) -> np.ndarray:
+    """How many triangles cover each pixel centre, at any depth (the coverage rule alone).
+
+    Returns
+    -------
+    counts : (H, W) int32
+        ``counts[j, i]`` for centre (i + 0.5, j + 0.5). On a closed mesh every entry is even.
+    """
+    tris = _check(tri_grid, width, height, WORD_BITS, None)
+    counts = np.zeros((height, width), np.int32)
+    _count(tris, int(width), int(height), counts)
+    return counts
+
+
+def ambiguous_cpu(
+    tri_grid: np.ndarray,
+    width: int,
+    height: int,
+    depth: int,
+    mode: str = "surface",
+    coverage_eps: float = COVERAGE_EPS,
+    depth_eps: float | None = None,
+) -> np.ndarray:
+    """Voxels whose value two correct implementations of the rules may disagree on.
+
+    See "Ambiguity" in the module docstring. Compare a GL result with :func:`voxelize_cpu` as
+    ``(gl ^ cpu) & ~ambiguous == 0``.
+
+    Parameters
+    ----------
+    tri_grid, width, height, depth, mode
+        As for :func:`voxelize_cpu`.
+    coverage_eps : float
+        Distance in pixels from an edge within which coverage is a tie.
+    depth_eps : float or None
+        Depth tie bound in slices; None uses ``DEPTH_EPS_ABS + DEPTH_EPS_REL *
+        (|dw/du| W + |dw/dv| H + |w|)`` per fragment.
+
+    Returns
+    -------
+    mask : (D/32, H, W) uint32
+        Packed like the words: a set bit marks an ambiguous voxel.
+    """
+    tris = _check(tri_grid, width, height, depth, mode)
+    if not coverage_eps >= 0.0:
+        raise ValueError(f"coverage_eps must be >= 0, got {coverage_eps}")
+    if depth_eps is not None and not depth_eps >= 0.0:
+        raise ValueError(f"depth_eps must be >= 0 or None, got {depth_eps}")
+    mask = np.zeros((depth // WORD_BITS, height, width), np.uint32)
+    _ambiguous(
+        tris, int(width), int(height), int(depth), mode == "solid", float(coverage_eps),
+        -1.0 if depth_eps is None else float(depth_eps), mask,
+    )
+    return mask

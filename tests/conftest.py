@@ -1,0 +1,56 @@
+"""Shared fixtures. GL contexts are created here and nowhere else in the tests."""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Iterator
+
+import pytest
+from click.testing import CliRunner
+
+REPO = Path(__file__).resolve().parents[1]
+SAMPLE_SCENES = REPO / "sample_scenes"
+SHARED_SCENES = REPO.parent / "shared" / "scenes"
+
+
+@pytest.fixture(scope="session")
+def gl_ctx() -> Iterator[Any]:
+    """One headless EGL context for the whole session; skips GL tests where there is none."""
+    from slicemap_cli import gl
+    from slicemap_cli.errors import GLUnavailable
+
+    try:
+        ctx = gl.create_context()
+    except GLUnavailable as exc:
+        pytest.skip(f"no EGL OpenGL context: {exc}")
+    assert ctx.error == "GL_NO_ERROR"
+    yield ctx
+    assert ctx.error == "GL_NO_ERROR"
+    ctx.release()
+
+
+@pytest.fixture
+def runner() -> CliRunner:
+    return CliRunner()
+
+
+@pytest.fixture
+def invoke(runner: CliRunner) -> Any:
+    """``invoke(args...)`` runs the ``slicemap`` group in-process and returns click's Result."""
+    from slicemap_cli.cli.main import cli
+
+    def run(*args: str, input: bytes | None = None) -> Any:
+        return runner.invoke(cli, [str(a) for a in args], input=input, catch_exceptions=False)
+
+    return run
+
+
+@pytest.fixture(scope="session")
+def sample_scenes() -> Path:
+    return SAMPLE_SCENES
+
+
+@pytest.fixture(scope="session")
+def shared_scenes() -> Path:
+    if not SHARED_SCENES.is_dir():
+        pytest.skip("../shared/scenes is not present")
+    return SHARED_SCENES
