@@ -78,7 +78,6 @@ def voxelize(
             from .. import gl
 
             gl_ctx = gl.create_context()
-            log.debug("GL renderer: %s", gl.renderer(gl_ctx))
         for scene_path in scenes:
             target = _output_for(scene_path, output, fmt, batch)
             try:

@@ -1,0 +1,100 @@
+"""The JSON sidecar that carries the grid of the array formats (.npy, .u32).
+
+``out.npy`` is described by ``out.npy.json`` (the data file's full name plus ``.json``). Both
+are written through temporary files and renamed, data first, then the JSON.
+"""
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Any, BinaryIO, Callable
+
+import numpy as np
+
+from ..grid import Grid
+from ..slicemap import Slicemap
+from .atomic import replace_atomically
+from .base import LAYOUT, check_metadata, dumps, expected_shape, fail, metadata_of, slicemap_of
+
+#: Reads the words of a data file once its metadata is known: (path, metadata, grid) -> words.
+WordReader = Callable[[Path, dict[str, Any], Grid], np.ndarray]
+
+
+def sidecar_path(path: Path) -> Path:
+    """``out.npy`` -> ``out.npy.json``."""
+    return path.with_name(path.name + ".json")
+
+
+def sidecar_json(slicemap: Slicemap, data_path: Path) -> bytes:
+    """The sidecar's bytes: indented, key order fixed, newline at the end (deterministic)."""
+    md = metadata_of(slicemap, str(data_path))
+    md["data"] = data_path.name
+    md["layout"] = LAYOUT
+    # One top-level field per line, each value compact, so the matrix reads as four rows.
+    lines = [f"  {dumps(key)}: {dumps(value, spaced=True)}" for key, value in md.items()]
+    return ("{\n" + ",\n".join(lines) + "\n}\n").encode("ascii")
+
+
+def read_sidecar(path: Path) -> dict[str, Any]:
+    """Parse and check the sidecar of data file ``path``; return its metadata dict.
+
+    Raises ``FormatError`` naming the file when the sidecar is missing, is not JSON, is not a
+    slicemap sidecar, or has an unknown version or bad fields.
+    """
+    side = sidecar_path(path)
+    try:
+        text = side.read_bytes()
+    except FileNotFoundError:
+        raise fail(path, f"sidecar {side.name} is missing (the grid and mode live there; keep it beside the data)") from None
+    except OSError as exc:
+        raise fail(side, f"cannot read sidecar ({exc.strerror or exc})") from None
+    try:
+        md = json.loads(text.decode("utf-8"))
+    except UnicodeDecodeError:
+        raise fail(side, "sidecar is not UTF-8 text") from None
+    except json.JSONDecodeError as exc:
+        raise fail(side, f"sidecar is not valid JSON ({exc.msg} at line {exc.lineno} column {exc.colno})") from None
+    if not isinstance(md, dict):
+        raise fail(side, "sidecar must hold a JSON object")
+    if md.get("format") != "slicemap":
+        raise fail(side, f"not a slicemap sidecar (format is {md.get('format')!r}, expected 'slicemap')")
+    return md
+
+
+def read_with_sidecar(path: Path, read_words: WordReader) -> Slicemap:
+    """Read sidecar, check it, then let ``read_words`` load the data; assemble the slicemap."""
+    file_size(path)  # a missing data file is the first thing to report, before its sidecar
+    md = read_sidecar(path)
+    grid = check_metadata(md, str(sidecar_path(path)))
+    words = read_words(path, md, grid)
+    if words.shape != expected_shape(md):  # a reader bug, not a user error; keep the check cheap
+        raise fail(path, f"decoded words have shape {words.shape}, metadata says {expected_shape(md)}")
+    return slicemap_of(md, grid, words, str(path))
+
+
+def metadata_with_sidecar(path: Path) -> dict[str, Any]:
+    """The sidecar's metadata dict, validated, without touching the data file's words."""
+    file_size(path)
+    md = read_sidecar(path)
+    check_metadata(md, str(sidecar_path(path)))
+    return md
+
+
+def write_with_sidecar(slicemap: Slicemap, path: Path, fill_data: Callable[[BinaryIO], None]) -> Path:
+    """Write data file ``path`` (through ``fill_data``) and its sidecar, both atomically."""
+    payload = sidecar_json(slicemap, path)
+    replace_atomically([(path, fill_data), (sidecar_path(path), lambda fp: fp.write(payload))])
+    return path
+
+
+def file_size(path: Path) -> int:
+    """Size in bytes, or a ``FormatError`` naming the file when it cannot be opened."""
+    if os.path.isdir(path):
+        raise fail(path, "is a folder, not a slicemap file")
+    try:
+        return os.stat(path).st_size
+    except FileNotFoundError:
+        raise fail(path, "no such file") from None
+    except OSError as exc:
+        raise fail(path, f"cannot read ({exc.strerror or exc})") from None
