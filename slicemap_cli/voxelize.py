@@ -72,6 +72,30 @@ def grid_triangles(scene: Scene, grid: Grid) -> tuple[np.ndarray, np.ndarray]:
     return vertices, np.ascontiguousarray(scene.faces, dtype=np.uint32)
 
 
+def available_memory() -> int | None:
+    """Bytes the kernel says a new allocation can get (MemAvailable), or None if unknown."""
+    try:
+        with open("/proc/meminfo") as meminfo:
+            for line in meminfo:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return None
+
+
+def check_memory(grid: Grid) -> None:
+    """Refuse, with the numbers, a grid whose bits cannot fit in memory (before allocating)."""
+    needed = grid.words * grid.height * grid.width * 4
+    available = available_memory()
+    # The words, plus one readback tile and the transform arrays: 1.25x is a safe margin.
+    if available is not None and needed * 1.25 > available:
+        raise GridError(
+            f"a {grid.width}x{grid.height}x{grid.depth} grid needs {needed / 2**30:.1f} GiB, "
+            f"{available / 2**30:.1f} GiB available; use a smaller --resolution"
+        )
+
+
 def voxelize(
     scene: Scene,
     grid: Grid,
@@ -104,6 +128,7 @@ def voxelize(
         raise SlicemapError(f"unknown mode {mode!r} (known: {', '.join(VOXEL_MODES)})")
     if backend not in BACKENDS:
         raise SlicemapError(f"unknown backend {backend!r} (known: {', '.join(BACKENDS)})")
+    check_memory(grid)
     timings = timings if timings is not None else Timings()
     with timings.timed("transform"):
         vertices, faces = grid_triangles(scene, grid)

@@ -1,0 +1,216 @@
+"""`slicemap voxelize` and `slicemap info` from the command line, on real files."""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+
+from slicemap_cli import formats
+from slicemap_cli.cli.main import COMMANDS
+
+SLICEMAP = [sys.executable, "-m", "slicemap_cli.cli.main"]
+
+
+def write_box_obj(path: Path, lo=(0, 0, 0), hi=(1, 1, 1)) -> Path:
+    trimesh.creation.box(bounds=[lo, hi]).export(path)
+    return path
+
+
+@pytest.mark.parametrize("command", sorted(COMMANDS))
+def test_every_subcommand_has_help(invoke, command):
+    result = invoke(command, "--help")
+    assert result.exit_code == 0
+    assert "Usage: " in result.output and "Examples" in result.output
+
+
+def test_group_help_lists_commands_and_exit_codes(invoke):
+    result = invoke("--help")
+    assert result.exit_code == 0
+    for command in COMMANDS:
+        assert command in result.output
+    assert "Exit codes" in result.output
+
+
+@pytest.mark.gl
+@pytest.mark.parametrize("ext", ["exr", "npy", "u32"])
+def test_voxelize_sample_scene_to_each_format(invoke, sample_scenes, tmp_path, ext, gl_ctx):
+    out = tmp_path / f"tree.{ext}"
+    result = invoke("voxelize", sample_scenes / "tree.glb", "-r", "64", "-o", out)
+    assert result.exit_code == 0, result.output
+    slicemap = formats.read(out)
+    assert slicemap.grid.width == 64 or slicemap.grid.height == 64
+    assert slicemap.count() > 0
+    assert slicemap.meta["source"] == "tree.glb"
+    assert set(slicemap.meta["objects"]) >= {"trunk", "ground", "leaves_0"}
+
+
+@pytest.mark.gl
+def test_exact_bounds_give_exactly_n_cubed(invoke, tmp_path, gl_ctx):
+    box = write_box_obj(tmp_path / "box.obj", (0.25, 0.25, 0.25), (0.75, 0.75, 0.75))
+    out = tmp_path / "b.npy"
+    result = invoke("voxelize", box, "--bounds", "0", "0", "0", "1", "1", "1", "-r", "64", "--mode", "solid", "-o", out)
+    assert result.exit_code == 0, result.output
+    slicemap = formats.read(out)
+    assert slicemap.grid.shape == (64, 64, 64)
+    assert np.allclose(slicemap.grid.world_bounds(), [[0, 0, 0], [1, 1, 1]])
+    dense = slicemap.to_dense()
+    # The box [0.25, 0.75]^3 holds exactly the voxel centres of indices 16..47.
+    expected = np.zeros((64, 64, 64), bool)
+    expected[16:48, 16:48, 16:48] = True
+    assert np.array_equal(dense, expected)
+
+
+@pytest.mark.gl
+def test_depth_rounding_is_announced(invoke, tmp_path, gl_ctx):
+    box = write_box_obj(tmp_path / "flat.obj", (0, 0, 0), (1, 1, 0.1))
+    result = invoke("voxelize", box, "-r", "100", "-o", tmp_path / "f.exr")
+    assert result.exit_code == 0
+    assert "depth rounded up from 10 to 32 slices" in result.stderr
+
+
+@pytest.mark.gl
+def test_solid_on_an_open_mesh_warns_and_still_writes(invoke, sample_scenes, tmp_path, gl_ctx):
+    out = tmp_path / "room.exr"
+    result = invoke("voxelize", sample_scenes / "room.gltf", "--mode", "solid", "-r", "32", "-o", out)
+    assert result.exit_code == 0
+    assert "not watertight" in result.stderr
+    assert out.exists()
+
+
+@pytest.mark.gl
+def test_json_summary(invoke, sample_scenes, tmp_path, gl_ctx):
+    out = tmp_path / "c.exr"
+    result = invoke("voxelize", sample_scenes / "creature.obj", "--mode", "solid", "-r", "48", "-o", out, "--json")
+    assert result.exit_code == 0
+    summary = json.loads(result.stdout)
+    assert summary["output"] == str(out) and summary["mode"] == "solid"
+    assert summary["voxels_set"] == formats.read(out).count() > 0
+    assert set(summary["seconds"]) >= {"load", "raster", "write", "total"}
+
+
+@pytest.mark.gl
+def test_cpu_and_gl_backends_write_the_same_bits(invoke, sample_scenes, tmp_path, gl_ctx):
+    for backend in ("gl", "cpu"):
+        assert invoke("voxelize", sample_scenes / "creature.obj", "-r", "40", "--backend", backend,
+                      "-o", tmp_path / f"{backend}.npy").exit_code == 0
+    gl_words = formats.read(tmp_path / "gl.npy").words
+    cpu_words = formats.read(tmp_path / "cpu.npy").words
+    # A handful of tie voxels may differ (see raster_cpu); the bulk must not.
+    assert np.count_nonzero(gl_words != cpu_words) <= 0.01 * np.count_nonzero(cpu_words)
+
+
+@pytest.mark.gl
+def test_batch_reports_failures_and_does_the_rest(invoke, sample_scenes, tmp_path, gl_ctx):
+    bad = tmp_path / "broken.glb"
+    bad.write_bytes(b"glTF\x02\x00\x00\x00garbage")
+    out_dir = tmp_path / "out"
+    out_dir.mkdir()
+    result = invoke("voxelize", sample_scenes / "creature.obj", bad, sample_scenes / "tree.glb",
+                    "-r", "32", "-o", out_dir, "--json")
+    assert result.exit_code == 1
+    summary = json.loads(result.stdout)
+    assert summary["failed"] == 1
+    assert sorted(p.name for p in out_dir.iterdir()) == ["creature.exr", "tree.exr"]
+    assert "broken.glb" in result.stderr and "2 of 3 scenes voxelized" in result.stderr
+
+
+@pytest.mark.gl
+def test_pipe_exr_through_stdout_into_info(sample_scenes, tmp_path, gl_ctx):
+    producer = subprocess.run(SLICEMAP + ["-q", "voxelize", str(sample_scenes / "creature.obj"), "-r", "32",
+                                          "-f", "exr", "-o", "-"], capture_output=True, check=True)
+    assert producer.stdout[:4] == b"\x76\x2f\x31\x01"
+    consumer = subprocess.run(SLICEMAP + ["info", "-", "--json"], input=producer.stdout, capture_output=True, check=True)
+    report = json.loads(consumer.stdout)
+    assert report["kind"] == "slicemap" and report["voxels_set"] > 0
+
+
+def test_info_on_a_scene(invoke, sample_scenes):
+    result = invoke("info", sample_scenes / "room.gltf", "--json")
+    assert result.exit_code == 0
+    report = json.loads(result.stdout)
+    names = [o["name"] for o in report["objects"]]
+    assert {"floor", "table", "lamp", "balloon", "satellite"} <= set(names)
+    assert report["triangles"] == sum(o["triangles"] for o in report["objects"])
+    text = invoke("info", sample_scenes / "creature.obj")
+    assert "watertight:  yes" in text.output
+
+
+def test_info_on_a_slicemap_counts_independently(invoke, tmp_path):
+    from slicemap_cli.grid import Grid
+    from slicemap_cli.slicemap import Slicemap
+
+    rng = np.random.default_rng(3)
+    dense = rng.random((64, 5, 7)) < 0.3
+    grid = Grid.for_bounds([[0, 0, 0], [7, 5, 64]], size=(7, 5, 64))
+    Slicemap.from_dense(dense, grid).write(tmp_path / "r.exr")
+    report = json.loads(invoke("info", tmp_path / "r.exr", "--json").stdout)
+    assert report["voxels_set"] == int(dense.sum())
+    assert (report["width"], report["height"], report["slices"]) == (7, 5, 64)
+
+
+# -- bad input: one line on stderr, documented exit code, no traceback, no output file --------
+
+BAD_SCENES = {
+    "missing.obj": None,
+    "scene.xyz": b"solid nothing",
+    "truncated.glb": b"glTF\x02\x00\x00\x00\xff\x00\x00\x00JSON",
+    "bad.gltf": b"{ this is not json",
+    "nan.obj": b"v nan 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n",
+    "points.obj": b"v 0 0 0\nv 1 0 0\nv 0 1 0\n",
+    "index.obj": b"v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 9\n",
+}
+
+
+@pytest.mark.parametrize("name", sorted(BAD_SCENES))
+def test_bad_scene_gives_one_clean_line(tmp_path, name):
+    scene = tmp_path / name
+    if BAD_SCENES[name] is not None:
+        scene.write_bytes(BAD_SCENES[name])
+    out = tmp_path / "out.exr"
+    proc = subprocess.run(SLICEMAP + ["voxelize", str(scene), "--backend", "cpu", "-o", str(out)],
+                          capture_output=True, text=True)
+    assert proc.returncode == 1, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("Error: ") and name in lines[0], proc.stderr
+    assert "Traceback" not in proc.stderr
+    assert not out.exists() and list(tmp_path.glob(".*tmp")) == []
+
+
+@pytest.mark.parametrize("args, phrase", [
+    (["-r", "0"], "positive integer"),
+    (["--size", "0", "4", "4"], "positive integers"),
+    (["--voxel-size", "-1"], "positive number"),
+    (["--bounds", "1", "0", "0", "0", "1", "1"], "max >= its min"),
+    (["--mode", "fuzzy"], "fuzzy"),
+])
+def test_absurd_options_are_usage_errors(invoke, tmp_path, args, phrase):
+    box = write_box_obj(tmp_path / "box.obj")
+    result = invoke("voxelize", box, *args, "-o", tmp_path / "o.exr")
+    assert result.exit_code == 2
+    assert phrase in result.stderr
+    assert not (tmp_path / "o.exr").exists()
+
+
+@pytest.mark.parametrize("args, phrase", [
+    (["--size", "4", "4", "1000000000"], "limit of 65536"),
+    (["-r", "60000"], "GiB available"),
+])
+def test_huge_grids_are_refused_before_allocating(invoke, tmp_path, args, phrase):
+    box = write_box_obj(tmp_path / "box.obj")
+    result = invoke("voxelize", box, "--backend", "cpu", *args, "-o", tmp_path / "o.exr")
+    assert result.exit_code == 1
+    assert phrase in result.stderr
+    assert not (tmp_path / "o.exr").exists()
+
+
+def test_unreadable_slicemap_is_one_line(tmp_path):
+    fake = tmp_path / "fake.exr"
+    fake.write_bytes(b"\x76\x2f\x31\x01" + b"\x00" * 20)
+    proc = subprocess.run(SLICEMAP + ["info", str(fake)], capture_output=True, text=True)
+    assert proc.returncode == 1
+    assert len(proc.stderr.strip().splitlines()) == 1 and "fake.exr" in proc.stderr
