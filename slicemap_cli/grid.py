@@ -25,6 +25,12 @@ WORD_BITS = 32
 #: permutations are cyclic so the (u, v, w) frame stays right-handed.
 AXIS_FRAMES = {"x": (1, 2, 0), "y": (2, 0, 1), "z": (0, 1, 2)}
 
+#: How the third grid coordinate becomes a slice coordinate (docs/FORMAT.md, "Slice mapping").
+#: linear: w is the coordinate ``grid_to_world`` takes. eye_linear: ``grid_to_world`` takes a
+#: projective depth s, and w = D r t / (1 - t (1 - r)) with t = s / D and r = near / far, so
+#: slices are uniform in eye depth between the view's near and far planes.
+SLICE_MAPPINGS = ("linear", "eye_linear")
+
 #: Hard ceiling on any one grid dimension: beyond it a request is refused, not attempted.
 MAX_DIMENSION = 65536
 
@@ -59,8 +65,15 @@ class Grid:
     depth: int
     grid_to_world: np.ndarray
     view: dict[str, Any] = field(default_factory=dict)
+    slice_mapping: str = "linear"
 
     def __post_init__(self) -> None:
+        if self.slice_mapping not in SLICE_MAPPINGS:
+            raise GridError(f"unknown slice mapping {self.slice_mapping!r} (known: {', '.join(SLICE_MAPPINGS)})")
+        if self.slice_mapping == "eye_linear":
+            near, far = self.view.get("near"), self.view.get("far")
+            if not (isinstance(near, (int, float)) and isinstance(far, (int, float)) and 0 < near < far):
+                raise GridError("an eye_linear grid needs view near and far with 0 < near < far")
         for name in ("width", "height", "depth"):
             value = getattr(self, name)
             if int(value) != value or value < 1 or value > MAX_DIMENSION:
@@ -151,6 +164,83 @@ class Grid:
         return cls._fit(axes @ lo, axes, hi - lo, resolution, size, voxel_size, view)
 
     @classmethod
+    def for_perspective(
+        cls,
+        eye: Sequence[float],
+        target: Sequence[float],
+        fov: float,
+        up: Sequence[float] | None = None,
+        near: float | None = None,
+        far: float | None = None,
+        points: np.ndarray | None = None,
+        resolution: int = 256,
+        size: Sequence[int] | None = None,
+        spacing: str = "linear",
+    ) -> "Grid":
+        """A perspective (frustum) grid: what a spot or point light at ``eye`` sees.
+
+        Columns are the pixels of a square ``fov``-degree view (or ``size`` W x H with that
+        vertical fov); slices run from ``near`` to ``far`` along the view axis, uniform in eye
+        depth (``spacing='linear'``) or in projective depth (``spacing='ndc'``, the GPU depth
+        buffer's spacing). Without near/far the frustum is fitted to ``points`` (N, 3). The grid
+        frame follows ``for_view``: u = v x w, v along ``up``, w along the view.
+        """
+        eye_pt = np.asarray(eye, dtype=np.float64)
+        forward = np.asarray(target, dtype=np.float64) - eye_pt
+        if eye_pt.shape != (3,) or forward.shape != (3,) or not np.all(np.isfinite(forward)) or not np.any(forward):
+            raise GridError("--eye and --look-at must be two different finite points")
+        if not (0.0 < float(fov) < 179.0):
+            raise GridError(f"--fov must be between 0 and 179 degrees, got {fov}")
+        if spacing not in ("linear", "ndc"):
+            raise GridError(f"unknown slice spacing {spacing!r} (known: linear, ndc)")
+        frame = cls.for_view(np.zeros((1, 3)), forward, up, resolution=1)
+        axes = frame.grid_to_world[:3, :3]  # unit u, v, w columns (resolution 1, zero extent)
+        axes = axes / np.linalg.norm(axes, axis=0)
+        if near is None or far is None:
+            if points is None:
+                raise GridError("a perspective grid needs --near and --far, or geometry to fit them to")
+            depths = (np.asarray(points, dtype=np.float64).reshape(-1, 3) - eye_pt) @ axes[:, 2]
+            in_front = depths[depths > 0]
+            if in_front.size == 0:
+                raise GridError("nothing lies in front of the eye: check --eye and --look-at")
+            near = float(in_front.min()) * 0.999 if near is None else near
+            far = float(in_front.max()) * 1.001 if far is None else far
+        near, far = float(near), float(far)
+        if not (0.0 < near < far and math.isfinite(far)):
+            raise GridError(f"need 0 < near < far, got near {near:g}, far {far:g}")
+        if size is not None:
+            width, height, depth_requested = (int(x) for x in size)
+        else:
+            width = height = depth_requested = int(resolution)
+        if min(width, height, depth_requested) < 1 or max(width, height, depth_requested) > MAX_DIMENSION:
+            raise GridError(f"perspective grid size must be within 1..{MAX_DIMENSION} per axis")
+        depth = round_up_depth(depth_requested)
+        tan_y = math.tan(math.radians(float(fov)) / 2.0)
+        tan_x = tan_y * width / height
+        # world -> eye (x_e, y_e, z_e) with z_e the distance along the view axis
+        to_eye = np.eye(4)
+        to_eye[:3, :3] = axes.T
+        to_eye[:3, 3] = -axes.T @ eye_pt
+        # eye -> homogeneous grid (u q, v q, s q, q) with q = z_e; s = A - B / z_e is 0 at near
+        # and D at far (projective depth, affine in screen space).
+        a = depth * far / (far - near)
+        b = depth * far * near / (far - near)
+        project = np.array([
+            [width / (2 * tan_x), 0.0, width / 2, 0.0],
+            [0.0, height / (2 * tan_y), height / 2, 0.0],
+            [0.0, 0.0, a, -b],
+            [0.0, 0.0, 1.0, 0.0],
+        ])
+        world_to_grid = project @ to_eye
+        view = {
+            "kind": "perspective", "eye": eye_pt.tolist(), "target": [float(x) for x in target],
+            "up": axes[:, 1].tolist(), "fov": float(fov), "near": near, "far": far,
+            "spacing": spacing, "requested_depth": depth_requested,
+        }
+        mapping = "eye_linear" if spacing == "linear" else "linear"
+        return cls(width, height, depth, np.linalg.inv(world_to_grid), view, mapping)
+
+    @classmethod
     def _fit(
         cls,
         origin: np.ndarray,
@@ -219,6 +309,34 @@ class Grid:
         return np.linalg.inv(self.grid_to_world)
 
     @property
+    def eye_linear_ratio(self) -> float:
+        """near / far for eye_linear grids; 1.0 (identity mapping) otherwise."""
+        if self.slice_mapping != "eye_linear":
+            return 1.0
+        return float(self.view["near"]) / float(self.view["far"])
+
+    def slice_coordinate(self, s: np.ndarray) -> np.ndarray:
+        """Third coordinate of ``grid_to_world`` -> slice coordinate w (slice k is [k, k+1])."""
+        s = np.asarray(s, dtype=np.float64)
+        r = self.eye_linear_ratio
+        if r == 1.0:
+            return s
+        t = s / self.depth
+        with np.errstate(divide="ignore", invalid="ignore"):
+            denominator = 1.0 - t * (1.0 - r)
+            return np.where(denominator > 0, self.depth * r * t / denominator, np.inf)
+
+    def projective_depth(self, w: np.ndarray) -> np.ndarray:
+        """Inverse of ``slice_coordinate``."""
+        w = np.asarray(w, dtype=np.float64)
+        r = self.eye_linear_ratio
+        if r == 1.0:
+            return w
+        x = w / self.depth
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return self.depth * x / (r + x * (1.0 - r))
+
+    @property
     def is_affine(self) -> bool:
         """True when the last row is (0, 0, 0, 1): orthographic, voxels all the same size."""
         return bool(np.array_equal(self.grid_to_world[3], [0.0, 0.0, 0.0, 1.0]))
@@ -249,11 +367,20 @@ class Grid:
     # -- mapping ---------------------------------------------------------------------------
 
     def to_grid(self, points: np.ndarray) -> np.ndarray:
-        """World points (N, 3) -> continuous grid coordinates (N, 3) float64 (u, v, w)."""
-        return _apply(self.world_to_grid, points)
+        """World points (N, 3) -> continuous grid coordinates (N, 3) float64 (u, v, w).
+
+        Points behind a perspective grid's eye come out non-finite or with w < 0.
+        """
+        uvw = _apply(self.world_to_grid, points)
+        if self.slice_mapping != "linear":
+            uvw[:, 2] = self.slice_coordinate(uvw[:, 2])
+        return uvw
 
     def to_world(self, uvw: np.ndarray) -> np.ndarray:
         """Grid coordinates (N, 3) -> world points (N, 3) float64."""
+        uvw = np.array(uvw, dtype=np.float64).reshape(-1, 3)
+        if self.slice_mapping != "linear":
+            uvw[:, 2] = self.projective_depth(uvw[:, 2])
         return _apply(self.grid_to_world, uvw)
 
     def voxel_of(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -278,6 +405,7 @@ class Grid:
             "slices": self.depth,
             "grid_to_world": [[float(x) for x in row] for row in self.grid_to_world],
             "view": dict(self.view),
+            "slice_mapping": self.slice_mapping,
         }
 
     @classmethod
@@ -291,12 +419,15 @@ class Grid:
         view = meta.get("view") or {}
         if not isinstance(view, dict):
             raise GridError("grid metadata field 'view' must be an object")
-        return cls(width, height, depth, matrix, view)
+        mapping = meta.get("slice_mapping") or "linear"
+        return cls(width, height, depth, matrix, view, mapping)
 
     def same_as(self, other: "Grid") -> bool:
         """Same dimensions and placement (view description ignored)."""
         return (
             self.shape == other.shape
+            and self.slice_mapping == other.slice_mapping
+            and self.eye_linear_ratio == other.eye_linear_ratio
             and np.allclose(self.grid_to_world, other.grid_to_world, rtol=1e-12, atol=0)
         )
 

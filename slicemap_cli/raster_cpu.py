@@ -59,8 +59,9 @@ whose value two correct implementations of the rules may legitimately disagree o
    solid: the rest of the column from the earliest slice its toggle could land on (a missing or
    doubled crossing flips the parity of everything beyond it).
 2. Depth: w known only to ``depth_eps``; by default
-   ``1e-3 + 4e-7 * (|dw/du| * W + |dw/dv| * H + |w|)`` (a float32 plane-evaluation error
-   bound: steep triangles have large gradients), clamped to the triangle's own w range.
+   ``1e-3 + 4e-7 * (|dw/du| * max(W, |u|) + |dw/dv| * max(H, |v|) + |w|) + (|dw/du| + |dw/dv|) / 256``
+   (a float32 plane-evaluation error bound over the coordinates the triangle reaches, plus the
+   tilt of the plane when its vertices snap to 1/256 pixel; steep triangles have large gradients), clamped to the triangle's own w range.
    surface: when [w - eps, w + eps] crosses a slice boundary or the near/far face (w near 0 or
    D: a fragment may be dropped), every slice it reaches; solid: when it crosses a slice centre
    k + 0.5, the slices between the possible kstart values.
@@ -83,6 +84,9 @@ MODES = ("surface", "solid")
 
 #: Default coverage tie radius, in pixels (a GPU's 8 subpixel bits are 1/256).
 COVERAGE_EPS = 1.0 / 64.0
+
+#: A GPU's vertex snapping step, in pixels (8 subpixel bits).
+SNAP_PIXELS = 1.0 / 256.0
 
 #: Default depth tie bound ``DEPTH_EPS_ABS + DEPTH_EPS_REL * (|dw/du| W + |dw/dv| H + |w|)``.
 DEPTH_EPS_ABS = 1e-3
@@ -210,7 +214,20 @@ def _row_span(edges, y, i0, i1):
 
 
 @njit(cache=True)
-def _rasterize(tris, width, height, depth, solid, words):
+def _eye_linear(s, depth, ratio):
+    """Slice coordinate of projective depth ``s`` for a grid whose slices are uniform in eye
+    depth; ``ratio`` is near / far (see ``Grid.slice_coordinate``). 1.0 means identity."""
+    if ratio == 1.0:
+        return s
+    t = s / depth
+    denominator = 1.0 - t * (1.0 - ratio)
+    if not (denominator > 0.0):
+        return math.inf
+    return depth * ratio * t / denominator
+
+
+@njit(cache=True)
+def _rasterize(tris, width, height, depth, solid, words, ratio):
     """Write every fragment into ``words``: OR one bit (surface) or XOR a toggle bit (solid)."""
     edges = np.zeros((3, 5))
     for t in range(tris.shape[0]):
@@ -231,7 +248,7 @@ def _rasterize(tris, width, height, depth, solid, words):
                 x = i + 0.5
                 if not _covers(edges, x, y):
                     continue
-                w = aw + gu * (x - au) + gv * (y - av)
+                w = _eye_linear(aw + gu * (x - au) + gv * (y - av), depth, ratio)
                 if solid:
                     # kstart = floor(w - 0.5) + 1 clamped to [0, D], in float so huge w is safe.
                     ks = min(max(np.floor(w - 0.5) + 1.0, 0.0), float(depth))
@@ -331,7 +348,7 @@ def _flag_depths(mask, j, i, lo, hi, near, depth, solid):
 
 
 @njit(cache=True)
-def _ambiguous(tris, width, height, depth, solid, coverage_eps, depth_eps, mask):
+def _ambiguous(tris, width, height, depth, solid, coverage_eps, depth_eps, mask, ratio):
     edges = np.zeros((3, 5))
     inv_len = np.zeros(3)
     for t in range(tris.shape[0]):
@@ -383,7 +400,13 @@ def _ambiguous(tris, width, height, depth, solid, coverage_eps, depth_eps, mask)
             continue
         for e in range(3):
             inv_len[e] = 1.0 / math.hypot(edges[e, 2], edges[e, 3])
-        grad = abs(gu) * width + abs(gv) * height
+        # float32 plane evaluation error grows with the coordinates involved (a clipped or huge
+        # triangle reaches far outside the grid), and snapping the vertices to 1/256 pixel
+        # tilts the plane by up to a gradient times that.
+        reach_u = max(float(width), abs(u0), abs(u1))
+        reach_v = max(float(height), abs(v0), abs(v1))
+        grad = abs(gu) * reach_u + abs(gv) * reach_v
+        snap = (abs(gu) + abs(gv)) * SNAP_PIXELS
         for j in range(j0, j1 + 1):
             y = j + 0.5
             for i in range(i0, i1 + 1):
@@ -404,12 +427,12 @@ def _ambiguous(tris, width, height, depth, solid, coverage_eps, depth_eps, mask)
                 w = aw + gu * (x - au) + gv * (y - av)
                 if w != w:
                     continue
-                eps = DEPTH_EPS_ABS + DEPTH_EPS_REL * (grad + abs(w)) if depth_eps < 0.0 else depth_eps
+                eps = DEPTH_EPS_ABS + DEPTH_EPS_REL * (grad + abs(w)) + snap if depth_eps < 0.0 else depth_eps
                 # A fragment's w stays (up to eps0) within the triangle's own w range, however
                 # steep it is: clamp the interval so edge-on faces don't flag whole columns.
                 wc = min(max(w, wmin), wmax)
-                lo = max(wc - eps, wmin - eps0)
-                hi = min(wc + eps, wmax + eps0)
+                lo = _eye_linear(max(wc - eps, wmin - eps0), depth, ratio)
+                hi = _eye_linear(min(wc + eps, wmax + eps0), depth, ratio)
                 _flag_depths(mask, j, i, lo, hi, near, depth, solid)
 
 
@@ -430,7 +453,9 @@ def _check(tri_grid: np.ndarray, width: int, height: int, depth: int, mode: str 
     return tris
 
 
-def voxelize_cpu(tri_grid: np.ndarray, width: int, height: int, depth: int, mode: str = "surface") -> np.ndarray:
+def voxelize_cpu(
+    tri_grid: np.ndarray, width: int, height: int, depth: int, mode: str = "surface", eye_linear_ratio: float = 1.0
+) -> np.ndarray:
     """Voxelize triangles given in grid coordinates (see the module docstring for the rules).
 
     Parameters
@@ -442,6 +467,9 @@ def voxelize_cpu(tri_grid: np.ndarray, width: int, height: int, depth: int, mode
     mode : {'surface', 'solid'}
         'surface': one bit per covered pixel centre, OR-combined. 'solid': voxel centres inside
         a closed mesh (XOR parity along each column).
+    eye_linear_ratio : float
+        1.0: w is the slice coordinate. Otherwise w is projective depth and slices are uniform
+        in eye depth with near / far = this ratio (``Grid.slice_coordinate``).
 
     Returns
     -------
@@ -450,7 +478,7 @@ def voxelize_cpu(tri_grid: np.ndarray, width: int, height: int, depth: int, mode
     """
     tris = _check(tri_grid, width, height, depth, mode)
     words = np.zeros((depth // WORD_BITS, height, width), np.uint32)
-    _rasterize(tris, int(width), int(height), int(depth), mode == "solid", words)
+    _rasterize(tris, int(width), int(height), int(depth), mode == "solid", words, float(eye_linear_ratio))
     if mode == "solid":
         _prefix_xor(words)
     return words
@@ -478,6 +506,7 @@ def ambiguous_cpu(
     mode: str = "surface",
     coverage_eps: float = COVERAGE_EPS,
     depth_eps: float | None = None,
+    eye_linear_ratio: float = 1.0,
 ) -> np.ndarray:
     """Voxels whose value two correct implementations of the rules may disagree on.
 
@@ -507,6 +536,6 @@ def ambiguous_cpu(
     mask = np.zeros((depth // WORD_BITS, height, width), np.uint32)
     _ambiguous(
         tris, int(width), int(height), int(depth), mode == "solid", float(coverage_eps),
-        -1.0 if depth_eps is None else float(depth_eps), mask,
+        -1.0 if depth_eps is None else float(depth_eps), mask, float(eye_linear_ratio),
     )
     return mask

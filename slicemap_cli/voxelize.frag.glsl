@@ -8,14 +8,22 @@
 noperspective in float v_depth;
 uniform int u_first_slice;
 uniform int u_depth;
+uniform float u_eye_ratio;   // near / far when slices are uniform in eye depth, else 1
 layout(location = 0) out uvec4 slab[N_TARGETS];
 
 void main() {
     // A sliver's depth plane can overflow: drop non-finite depths (the CPU backend's
     // zero-area triangles cover nothing, and slivers are tie cases for the comparison).
     if (isnan(v_depth) || isinf(v_depth)) discard;
+    float w = v_depth;
+    if (u_eye_ratio != 1.0) {
+        // v_depth is projective depth (affine in screen space); map it to eye-linear slices.
+        float t = w / float(u_depth);
+        float denominator = 1.0 - t * (1.0 - u_eye_ratio);
+        w = denominator > 0.0 ? float(u_depth) * u_eye_ratio * t / denominator : float(u_depth) + 1.0;
+    }
     // Clamp before int conversion: geometry far outside the grid must not overflow.
-    float w = clamp(v_depth, -1.0, float(u_depth) + 1.0);
+    w = clamp(w, -1.0, float(u_depth) + 1.0);
 #if SOLID
     int first_inside = int(floor(w - 0.5)) + 1;   // first slice whose centre is beyond w
     for (int t = 0; t < N_TARGETS; ++t) {

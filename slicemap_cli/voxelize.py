@@ -59,17 +59,93 @@ class _Timer:
         self.timings.add(self.stage, time.perf_counter() - self.start)
 
 
-def grid_triangles(scene: Scene, grid: Grid) -> tuple[np.ndarray, np.ndarray]:
-    """Scene vertices in grid coordinates: ((V, 3) float32, (F, 3) uint32 faces).
+#: Triangles are clipped to the grid's columns grown by this many pixels: what lies outside
+#: covers no pixel centre, and huge screen coordinates lose float32 precision on a GPU.
+CLIP_MARGIN = 2.0
 
-    The float64 transform is rounded to float32 once; both backends use these exact values.
+
+def grid_triangles(scene: Scene, grid: Grid) -> tuple[np.ndarray, np.ndarray]:
+    """Scene triangles in grid coordinates: ((V, 3) float32 vertices, (F, 3) uint32 faces).
+
+    The third coordinate is the one ``grid_to_world`` takes (projective depth for perspective
+    grids); the slice mapping is applied per fragment. Triangles reaching outside the grid's
+    columns (or behind a perspective eye) are clipped there, in homogeneous coordinates and
+    float64, and perspective grids are divided here; depth is never clipped, so every crossing
+    of a column is kept. The result is rounded to float32 once: both backends use these exact
+    values.
     """
-    if not grid.is_affine:
-        raise GridError("this voxelizer handles orthographic (affine) grids only")
-    vertices = grid.to_grid(scene.vertices).astype(np.float32)
     if len(scene.vertices) >= 2**32:
         raise SlicemapError("scene has too many vertices for 32-bit indices")
-    return vertices, np.ascontiguousarray(scene.faces, dtype=np.uint32)
+    homogeneous = np.c_[scene.vertices, np.ones(len(scene.vertices))] @ grid.world_to_grid.T
+    q_min = 1.0
+    if not grid.is_affine:
+        near = float(grid.view.get("near", 0.0)) or float(np.abs(homogeneous[:, 3]).max()) * 1e-3
+        # Half the near distance: nearer geometry is in front of the grid anyway (surface
+        # ignores it) and would give huge screen coordinates.
+        q_min = 0.5 * near
+    m = CLIP_MARGIN
+    planes = np.array([
+        [1.0, 0.0, 0.0, m],                   # u >= -m
+        [-1.0, 0.0, 0.0, grid.width + m],     # u <= W + m
+        [0.0, 1.0, 0.0, m],                   # v >= -m
+        [0.0, -1.0, 0.0, grid.height + m],    # v <= H + m
+    ])
+    if not grid.is_affine:
+        planes = np.vstack([[0.0, 0.0, 0.0, 1.0], planes])  # q >= q_min first
+        offsets = np.array([q_min, 0, 0, 0, 0])
+    else:
+        offsets = np.zeros(4)
+    outside = (homogeneous @ planes.T) < offsets
+    if grid.is_affine and not outside.any():
+        return homogeneous[:, :3].astype(np.float32), np.ascontiguousarray(scene.faces, dtype=np.uint32)
+    corners = homogeneous[scene.faces]
+    if not grid.is_affine:
+        near_eye = outside[scene.faces][:, :, 0] & (corners[:, :, 3] > 0)
+        if near_eye.any():
+            log.warning("geometry lies closer than half the near distance (%.4g) to the eye and is "
+                        "clipped; solid columns through it may be inverted", q_min)
+    for plane, offset in zip(planes, offsets):
+        corners = clip_triangles(corners, plane, offset)
+    divided = corners[..., :3] / corners[..., 3:4]
+    vertices = divided.reshape(-1, 3).astype(np.float32)
+    return vertices, np.arange(len(vertices), dtype=np.uint32).reshape(-1, 3)
+
+
+def clip_triangles(corners: np.ndarray, plane: np.ndarray, offset: float = 0.0) -> np.ndarray:
+    """Clip homogeneous triangles (F, 3, 4) to ``corners @ plane >= offset``; returns (F', 3, 4).
+
+    A triangle with one corner outside becomes two, with two outside becomes one. Homogeneous
+    coordinates are linear in world space, so interpolating them along an edge is exact. Each
+    cut is computed from (inside corner, outside corner) in that order, so the two triangles
+    sharing an edge get bit-identical new vertices and stay watertight.
+    """
+    distance = corners @ plane - offset
+    outside = distance < 0
+    count = outside.sum(axis=1)
+    if not count.any():
+        return corners
+    keep = [corners[count == 0]]
+
+    def cut(a: np.ndarray, da: np.ndarray, b: np.ndarray, db: np.ndarray) -> np.ndarray:
+        t = da / (da - db)  # a inside (da >= 0), b outside (db < 0)
+        return a + t[:, None] * (b - a)
+
+    for n_out in (1, 2):
+        rows = count == n_out
+        if not rows.any():
+            continue
+        sel, dist, flags = corners[rows], distance[rows], outside[rows]
+        # rotate so the odd corner (the outside one, or the inside one) comes first, keeping the winding
+        odd = np.argmax(flags if n_out == 1 else ~flags, axis=1)
+        order = (odd[:, None] + np.arange(3)[None, :]) % 3
+        a, b, c = (np.take_along_axis(sel, order[:, k : k + 1, None], axis=1)[:, 0] for k in range(3))
+        da, db, dc = (np.take_along_axis(dist, order[:, k : k + 1], axis=1)[:, 0] for k in range(3))
+        if n_out == 1:  # a outside: the quad (ab, b, c, ca) as two triangles
+            ab, ca = cut(b, db, a, da), cut(c, dc, a, da)
+            keep += [np.stack([ab, b, c], axis=1), np.stack([ab, c, ca], axis=1)]
+        else:  # only a inside
+            keep.append(np.stack([a, cut(a, da, b, db), cut(a, da, c, dc)], axis=1))
+    return np.concatenate(keep, axis=0)
 
 
 def available_memory() -> int | None:
@@ -137,7 +213,7 @@ def voxelize(
 
         with timings.timed("raster"):
             triangles = vertices.astype(np.float64)[faces]
-            words = voxelize_cpu(triangles, grid.width, grid.height, grid.depth, mode)
+            words = voxelize_cpu(triangles, grid.width, grid.height, grid.depth, mode, grid.eye_linear_ratio)
         if progress:
             progress(1, 1)
     elif ctx is not None:
@@ -230,6 +306,7 @@ class GLVoxelizer:
                 try:
                     program["u_first_slice"].value = slab.first_word * WORD_BITS
                     program["u_depth"].value = grid.depth
+                    program["u_eye_ratio"].value = grid.eye_linear_ratio
                     for u0, v0, tw, th in tiles:
                         with timings.timed("raster"):
                             fbo.use()

@@ -16,14 +16,14 @@ from typing import Any, Callable, Optional
 import numpy as np
 
 from ..errors import FormatError, GridError
-from ..grid import WORD_BITS, Grid
+from ..grid import SLICE_MAPPINGS, WORD_BITS, Grid
 from ..slicemap import Slicemap
 
 #: The version this code writes and the only one it reads.
 FORMAT_VERSION = 1
 
-#: How slice k maps to depth; only "linear" exists so far (slice k spans w in [k, k+1]).
-SLICE_MAPPINGS = ("linear",)
+
+
 
 #: ``Slicemap.meta`` keys stored as fields of their own; every other key goes to "meta".
 PROVENANCE_KEYS = ("source", "source_sha256")
@@ -125,7 +125,7 @@ def metadata_of(slicemap: Slicemap, where: str) -> dict[str, Any]:
         "mode": slicemap.mode,
         "grid_to_world": grid["grid_to_world"],
         "view": grid["view"],
-        "slice_mapping": "linear",
+        "slice_mapping": grid["slice_mapping"],
         "source": provenance["source"],
         "source_sha256": provenance["source_sha256"],
         "tool_version": tool_version(),
