@@ -433,10 +433,18 @@ class Grid:
 
     def describe(self) -> str:
         """One line for logs: '256x256x256 voxels of 0.01 along z'."""
+        dims = f"{self.width}x{self.height}x{self.depth} voxels"
+        if not self.is_affine:
+            v = self.view
+            return (f"{dims} in a {v.get('fov', 0):.4g} degree perspective frustum, "
+                    f"depth {v.get('near', 0):.4g}..{v.get('far', 0):.4g} ({v.get('spacing', 'ndc')} slices)")
         size = self.voxel_size
         edge = f"{size[0]:.4g}" if np.allclose(size, size[0]) else "x".join(f"{s:.4g}" for s in size)
-        along = self.view.get("axis", self.view.get("kind", "view"))
-        return f"{self.width}x{self.height}x{self.depth} voxels of {edge} along {along}"
+        if self.view.get("kind") == "axis":
+            along = self.view["axis"]
+        else:
+            along = "(" + ", ".join(f"{x:.3g}" for x in self.grid_to_world[:3, 2] / size[2]) + ")"
+        return f"{dims} of {edge} along {along}"
 
 
 def _apply(matrix: np.ndarray, points: np.ndarray) -> np.ndarray:

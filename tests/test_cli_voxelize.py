@@ -214,3 +214,34 @@ def test_unreadable_slicemap_is_one_line(tmp_path):
     proc = subprocess.run(SLICEMAP + ["info", str(fake)], capture_output=True, text=True)
     assert proc.returncode == 1
     assert len(proc.stderr.strip().splitlines()) == 1 and "fake.exr" in proc.stderr
+
+
+@pytest.mark.gl
+def test_view_dir_and_perspective_grids_from_the_cli(invoke, sample_scenes, tmp_path, gl_ctx):
+    out = tmp_path / "light.exr"
+    result = invoke("voxelize", sample_scenes / "tree.glb", "--view-dir", "-0.4", "-1", "-0.3", "-r", "64", "-o", out)
+    assert result.exit_code == 0, result.output
+    grid = formats.read(out).grid
+    w_axis = grid.grid_to_world[:3, 2] / np.linalg.norm(grid.grid_to_world[:3, 2])
+    assert np.allclose(w_axis, np.array([-0.4, -1, -0.3]) / np.linalg.norm([-0.4, -1, -0.3]))
+    out = tmp_path / "spot.npy"
+    result = invoke("voxelize", sample_scenes / "room.gltf", "--eye", "2", "3", "1", "--look-at", "0", "0", "0",
+                    "--fov", "70", "-r", "64", "-o", out)
+    assert result.exit_code == 0, result.output
+    spot = formats.read(out)
+    assert spot.grid.view["kind"] == "perspective" and spot.count() > 0
+    assert "perspective frustum" in invoke("info", out).output
+
+
+@pytest.mark.parametrize("args, phrase", [
+    (["--eye", "1", "1", "1"], "--eye and --look-at go together"),
+    (["--near", "1"], "apply to perspective"),
+    (["--up", "0", "0", "1"], "--up applies"),
+    (["--view-dir", "0", "0", "0"], "not all zero"),
+])
+def test_view_option_mistakes(invoke, tmp_path, args, phrase):
+    box = write_box_obj(tmp_path / "box.obj")
+    result = invoke("voxelize", box, "--backend", "cpu", *args, "-o", tmp_path / "o.exr")
+    assert result.exit_code in (1, 2)
+    assert phrase in result.stderr
+    assert not (tmp_path / "o.exr").exists()

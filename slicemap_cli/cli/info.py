@@ -56,7 +56,9 @@ def slicemap_report(slicemap: Slicemap, path: str) -> dict[str, Any]:
         "height": grid.height,
         "slices": grid.depth,
         "view": grid.view,
-        "voxel_size": grid.voxel_size.tolist(),
+        "voxel_size": grid.voxel_size.tolist() if grid.is_affine else None,
+        "grid": grid.describe(),
+        "slice_mapping": grid.slice_mapping,
         "world_bounds": grid.world_bounds().tolist(),
         "grid_to_world": grid.grid_to_world.tolist(),
         "voxels": voxels,
@@ -94,11 +96,15 @@ def _vec(values: Any) -> str:
 def render_text(report: dict[str, Any]) -> str:
     if report["kind"] == "slicemap":
         size = report["voxel_size"]
-        edge = f"{size[0]:.6g}" if max(size) - min(size) <= 1e-12 * max(size) else " x ".join(f"{s:.6g}" for s in size)
+        if size is None:
+            edge = "varies (perspective grid)"
+        elif max(size) - min(size) <= 1e-12 * max(size):
+            edge = f"{size[0]:.6g}"
+        else:
+            edge = " x ".join(f"{s:.6g}" for s in size)
         lines = [
             f"file:        {report['file']}",
-            f"grid:        {report['width']} x {report['height']} x {report['slices']} voxels ({report['mode']})",
-            f"view:        {report['view'].get('axis', report['view'].get('kind', '?'))}",
+            f"grid:        {report['grid']} ({report['mode']})",
             f"voxel size:  {edge}",
             f"world box:   {_vec(report['world_bounds'][0])} .. {_vec(report['world_bounds'][1])}",
             f"occupied:    {report['voxels_set']} of {report['voxels']} ({100 * report['fraction']:.4g}%)",

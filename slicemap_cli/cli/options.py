@@ -61,6 +61,64 @@ def grid_options(f: F) -> F:
     return f
 
 
+def view_options(f: F) -> F:
+    """--view-dir/--up (orthographic, any direction) and --eye/--look-at/--fov/--near/--far
+    /--slice-spacing (perspective)."""
+    decorators = [
+        click.option("--view-dir", type=float, nargs=3, default=None, metavar="DX DY DZ",
+                     help="Orthographic view along this direction, fitted to the scene (instead of --axis)."),
+        click.option("--up", type=float, nargs=3, default=None, metavar="UX UY UZ",
+                     help="Up direction of a --view-dir or --eye view (default +z, or +y when looking along z)."),
+        click.option("--eye", type=float, nargs=3, default=None, metavar="X Y Z",
+                     help="Perspective grid from this point (a spot or point light); needs --look-at."),
+        click.option("--look-at", type=float, nargs=3, default=None, metavar="X Y Z",
+                     help="Point the perspective grid looks at."),
+        click.option("--fov", type=float, default=60.0, show_default=True, metavar="DEG",
+                     help="Vertical field of view of a perspective grid."),
+        click.option("--near", type=float, default=None, callback=_positive_float,
+                     help="Near distance of a perspective grid (default: fitted to the scene)."),
+        click.option("--far", type=float, default=None, callback=_positive_float,
+                     help="Far distance of a perspective grid (default: fitted to the scene)."),
+        click.option("--slice-spacing", type=click.Choice(["linear", "ndc"]), default="linear", show_default=True,
+                     help="Perspective slices uniform in eye depth (linear) or in GPU depth (ndc)."),
+    ]
+    for decorator in reversed(decorators):
+        f = decorator(f)
+    return f
+
+
+def build_grid(points: Any, bounds: Any, options: dict[str, Any]) -> Any:
+    """The grid the grid and view options describe, fitted to ``points`` (N, 3) or ``bounds``."""
+    from ..grid import Grid
+
+    eye, look_at, view_dir = options.get("eye"), options.get("look_at"), options.get("view_dir")
+    if (eye is None) != (look_at is None):
+        raise click.UsageError("--eye and --look-at go together")
+    if eye is not None and view_dir is not None:
+        raise click.UsageError("use either --view-dir (orthographic) or --eye/--look-at (perspective)")
+    if (options.get("near") is not None or options.get("far") is not None) and eye is None:
+        raise click.UsageError("--near and --far apply to perspective grids (--eye/--look-at)")
+    size, resolution = options.get("size"), options.get("resolution", 256)
+    if eye is not None:
+        if options.get("voxel_size") is not None or options.get("bounds") is not None:
+            raise click.UsageError("--voxel-size and --bounds do not apply to perspective grids")
+        return Grid.for_perspective(eye, look_at, options.get("fov", 60.0), up=options.get("up"),
+                                    near=options.get("near"), far=options.get("far"), points=points,
+                                    resolution=resolution, size=size,
+                                    spacing=options.get("slice_spacing", "linear"))
+    if view_dir is not None:
+        fit = points
+        if bounds is not None:
+            lo, hi = (list(map(float, b)) for b in bounds)
+            fit = [[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])]
+        return Grid.for_view(fit, view_dir, up=options.get("up"), resolution=resolution, size=size,
+                             voxel_size=options.get("voxel_size"))
+    if options.get("up") is not None:
+        raise click.UsageError("--up applies to --view-dir and --eye views")
+    return Grid.for_bounds(bounds, axis=options.get("axis", "z"), resolution=resolution, size=size,
+                           voxel_size=options.get("voxel_size"))
+
+
 def backend_option(f: F) -> F:
     return click.option(
         "--backend", type=click.Choice(["gl", "cpu"]), default="gl", show_default=True,

@@ -7,10 +7,10 @@ from pathlib import Path
 from typing import Any
 
 import click
+import numpy as np
 
 from .. import formats
 from ..errors import SlicemapError
-from ..grid import Grid
 from ..scene import load_scene
 from ..voxelize import Timings, voxelize as run_voxelize
 from . import options
@@ -27,6 +27,7 @@ log = logging.getLogger("slicemap")
               help="surface: the paper's method, one voxel per covered pixel centre (steep or tiny "
                    "triangles leave holes). solid: voxels whose centre is inside a closed mesh (parity).")
 @options.grid_options
+@options.view_options
 @options.backend_option
 @options.format_option
 @options.json_option
@@ -44,11 +45,13 @@ def voxelize(
     backend: str,
     fmt: str | None,
     as_json: bool,
+    **view: Any,
 ) -> None:
     """Voxelize SCENE (glTF .gltf/.glb, .obj, .ply) into a slicemap.
 
     The grid looks along --axis at the scene's bounds (or --bounds), with --resolution voxels
-    on the longest side. Slices come 32 to a word, so the depth is rounded up to a multiple of
+    on the longest side; --view-dir looks along any direction, --eye/--look-at makes a
+    perspective (light frustum) grid. Slices come 32 to a word, so the depth is rounded up to a multiple of
     32 (the command says when). Every object of the scene is voxelized, node transforms applied.
 
     \b
@@ -56,6 +59,8 @@ def voxelize(
       slicemap voxelize tree.glb -o tree.exr
       slicemap voxelize statue.obj --mode solid -r 512 -o statue.npy
       slicemap voxelize room.gltf --axis y --size 256 64 256 -o room.u32
+      slicemap voxelize tree.glb --view-dir -0.4 -1 -0.3 -r 512 -o light.exr
+      slicemap voxelize room.gltf --eye 2 3 1 --look-at 0 0 0 --fov 70 -o spot.exr
       slicemap voxelize a.glb b.obj c.gltf -o outdir/
       slicemap voxelize tree.glb -f exr -o - | slicemap info -
     """
@@ -81,8 +86,9 @@ def voxelize(
         for scene_path in scenes:
             target = _output_for(scene_path, output, fmt, batch)
             try:
-                results.append(_one(scene_path, target, mode, axis, resolution, bounds, size,
-                                    voxel_size, backend, fmt, gl_ctx, quiet))
+                grid_opts = dict(view, axis=axis, resolution=resolution, size=size, voxel_size=voxel_size,
+                                 bounds=bounds)
+                results.append(_one(scene_path, target, mode, grid_opts, backend, fmt, gl_ctx, quiet))
             except SlicemapError as exc:
                 if not batch:
                     raise
@@ -112,17 +118,17 @@ def _output_for(scene_path: str, output: str | None, fmt: str | None, batch: boo
     return output
 
 
-def _one(scene_path: str, target: str, mode: str, axis: str, resolution: int, bounds: Any,
-         size: Any, voxel_size: float | None, backend: str, fmt: str | None, gl_ctx: Any,
-         quiet: bool) -> dict[str, Any]:
+def _one(scene_path: str, target: str, mode: str, grid_opts: dict[str, Any], backend: str,
+         fmt: str | None, gl_ctx: Any, quiet: bool) -> dict[str, Any]:
     timings = Timings()
     start = time.perf_counter()
     with timings.timed("load"):
         scene = load_scene(scene_path)
     for warning in scene.warnings:
         log.warning("%s: %s", scene_path, warning)
-    box = scene.bounds() if bounds is None else bounds
-    grid = Grid.for_bounds(box, axis=axis, resolution=resolution, size=size, voxel_size=voxel_size)
+    bounds = grid_opts.get("bounds")
+    grid = options.build_grid(scene.vertices[np.unique(scene.faces)], scene.bounds() if bounds is None else bounds,
+                              grid_opts)
     requested = grid.view.get("requested_depth", grid.depth)
     if requested != grid.depth:
         log.info("depth rounded up from %d to %d slices (a multiple of 32); the grid extends "
@@ -153,7 +159,8 @@ def _one(scene_path: str, target: str, mode: str, axis: str, resolution: int, bo
         "width": grid.width,
         "height": grid.height,
         "slices": grid.depth,
-        "voxel_size": grid.voxel_size.tolist(),
+        "voxel_size": grid.voxel_size.tolist() if grid.is_affine else None,
+        "view": grid.view,
         "voxels_set": count,
         "fraction": count / voxels,
         "triangles": scene.triangle_count,
