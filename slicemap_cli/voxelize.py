@@ -23,7 +23,7 @@ from .slicemap import Slicemap
 log = logging.getLogger(__name__)
 
 BACKENDS = ("gl", "cpu")
-VOXEL_MODES = ("surface", "solid")
+VOXEL_MODES = ("surface", "solid", "conservative")
 
 #: Largest render target edge: 8 RGBA32UI targets of 2048^2 are 512 MiB per pass.
 MAX_TILE = 2048
@@ -204,6 +204,8 @@ def voxelize(
         raise SlicemapError(f"unknown mode {mode!r} (known: {', '.join(VOXEL_MODES)})")
     if backend not in BACKENDS:
         raise SlicemapError(f"unknown backend {backend!r} (known: {', '.join(BACKENDS)})")
+    if mode == "conservative" and not grid.is_affine:
+        raise GridError("--mode conservative needs an orthographic grid (not --eye/--look-at)")
     check_memory(grid)
     timings = timings if timings is not None else Timings()
     with timings.timed("transform"):
@@ -245,15 +247,24 @@ class GLVoxelizer:
         self.limits = gl.limits(ctx)
         self._programs: dict[tuple[int, bool], Any] = {}
 
-    def program(self, targets: int, solid: bool) -> Any:
-        key = (targets, solid)
+    def program(self, targets: int, mode: str) -> Any:
+        key = (targets, mode)
         if key not in self._programs:
-            self._programs[key] = self.ctx.program(
-                vertex_shader=gl.shader_source(__file__, "voxelize.vert.glsl"),
-                fragment_shader=gl.shader_source(
-                    __file__, "voxelize.frag.glsl", {"N_TARGETS": targets, "SOLID": int(solid)}
-                ),
-            )
+            if mode == "conservative":
+                self._programs[key] = self.ctx.program(
+                    vertex_shader=gl.shader_source(__file__, "voxelize_conservative.vert.glsl"),
+                    geometry_shader=gl.shader_source(__file__, "voxelize_conservative.geom.glsl"),
+                    fragment_shader=gl.shader_source(
+                        __file__, "voxelize_conservative.frag.glsl", {"N_TARGETS": targets}
+                    ),
+                )
+            else:
+                self._programs[key] = self.ctx.program(
+                    vertex_shader=gl.shader_source(__file__, "voxelize.vert.glsl"),
+                    fragment_shader=gl.shader_source(
+                        __file__, "voxelize.frag.glsl", {"N_TARGETS": targets, "SOLID": int(mode == "solid")}
+                    ),
+                )
         return self._programs[key]
 
     def passes(self, grid: Grid) -> list[_Pass]:
@@ -299,14 +310,15 @@ class GLVoxelizer:
         total, done = len(passes) * len(tiles), 0
         try:
             for slab in passes:
-                program = self.program(slab.targets, solid)
+                program = self.program(slab.targets, mode)
                 vao = ctx.vertex_array(program, [(vbo, "3f", "in_grid")], index_buffer=ibo, index_element_size=4)
                 targets = [ctx.texture((tile_w, tile_h), 4, dtype="u4") for _ in range(slab.targets)]
                 fbo = ctx.framebuffer(color_attachments=targets)
                 try:
                     program["u_first_slice"].value = slab.first_word * WORD_BITS
                     program["u_depth"].value = grid.depth
-                    program["u_eye_ratio"].value = grid.eye_linear_ratio
+                    if mode != "conservative":
+                        program["u_eye_ratio"].value = grid.eye_linear_ratio
                     for u0, v0, tw, th in tiles:
                         with timings.timed("raster"):
                             fbo.use()

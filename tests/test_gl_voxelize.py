@@ -7,11 +7,15 @@ import trimesh
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from slicemap_cli import voxelize as vox
+import importlib
+
 from slicemap_cli.grid import Grid
 from slicemap_cli.raster_cpu import ambiguous_cpu, voxelize_cpu
 from slicemap_cli.scene import Scene
 from slicemap_cli.slicemap import Slicemap, popcount
+
+# The module, not the function ``slicemap_cli.voxelize`` that the package re-exports.
+vox = importlib.import_module("slicemap_cli.voxelize")
 
 pytestmark = pytest.mark.gl
 
