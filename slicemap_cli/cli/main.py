@@ -14,6 +14,7 @@ from ..errors import SlicemapError
 COMMANDS = {
     "voxelize": "slicemap_cli.cli.voxelize:voxelize",
     "info": "slicemap_cli.cli.info:info",
+    "convert": "slicemap_cli.cli.convert:convert",
 }
 
 EXIT_CODES = """\b

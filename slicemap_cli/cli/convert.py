@@ -1,0 +1,178 @@
+"""``slicemap convert``: between our slicemap files and the formats other tools read."""
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+from typing import Any
+
+import click
+
+from .. import exchange, formats
+from ..errors import FormatError
+from ..exchange.grids import prepare
+from ..slicemap import Slicemap
+from . import options
+
+log = logging.getLogger("slicemap")
+
+def _all_writers() -> list[str]:
+    """Every output format name, ours first, for errors."""
+    return list(formats.registry) + [n for n in exchange.known_writers() if n != "ply-mesh"]
+
+
+def _all_readers() -> list[str]:
+    return list(formats.registry) + exchange.known_readers()
+
+
+def _positive_float(ctx: click.Context, param: click.Parameter, value: Any) -> Any:
+    if value is not None and not value > 0:
+        raise click.BadParameter(f"must be a positive number, got {value}")
+    return value
+
+
+@click.command(short_help="Convert slicemaps to and from other voxel and mesh formats.")
+@click.argument("source", metavar="IN")
+@click.argument("target", metavar="OUT")
+@click.option("-f", "--format", "fmt", default=None, metavar="NAME",
+              help="OUT's format when its extension does not say it (or to override it): exr, npy, "
+                   "u32 (ours); binvox, vox, dense (bool .npy), npz, ply, obj, glb.")
+@click.option("--from", "from_fmt", default=None, metavar="NAME",
+              help="IN's format when its extension does not say it: exr, npy, u32, binvox, vox, "
+                   "dense, npz.")
+@click.option("--mesh", type=click.Choice(list(exchange.MESH_KINDS)), default=None,
+              help="Mesh outputs (.obj, .glb; makes .ply a mesh instead of points): boxes, the "
+                   "voxel cubes' outer faces (default); marching-cubes, a smooth surface "
+                   "(needs scikit-image).")
+@click.option("--resample", is_flag=True,
+              help="Resample a grid OUT cannot carry (rotated, perspective, stretched voxels: "
+                   ".binvox and .vox hold only axis-aligned cubes) into an axis-aligned world grid, "
+                   "nearest voxel centre. Without it such a grid is refused.")
+@click.option("--voxel-size", type=float, default=None, callback=_positive_float, metavar="S",
+              help="Voxel edge of the --resample grid (default: the smallest voxel edge of IN).")
+@click.option("--axis", type=click.Choice(["x", "y", "z"]), default="z", show_default=True,
+              help="View axis of the grid that .binvox, .vox and dense inputs are read into, and "
+                   "of the --resample grid.")
+@click.option("--no-split", is_flag=True,
+              help=".vox: refuse grids over 256 voxels per axis instead of splitting them into "
+                   "several models.")
+@options.json_option
+def convert(
+    source: str,
+    target: str,
+    fmt: str | None,
+    from_fmt: str | None,
+    mesh: str | None,
+    resample: bool,
+    voxel_size: float | None,
+    axis: str,
+    no_split: bool,
+    as_json: bool,
+) -> None:
+    """Convert IN to OUT, each format told by its extension (or --from / --format).
+
+    \b
+    Ours:    .exr, .npy (uint32 words + .json sidecar), .u32 (+ sidecar)
+    Foreign: .binvox (read and write), .vox MagicaVoxel (read and write),
+             --format dense (bool .npy, W x H x D; read and write), .npz (read and write),
+             .ply voxel centres in world coordinates, .obj / .glb meshes (write)
+
+    .binvox and .vox hold axis-aligned grids of cubic voxels only: other grids are refused
+    unless --resample is given. A .binvox is padded to a cube; a .vox keeps the box of the set
+    voxels, split into models of at most 256 per axis. docs/CONVERT.md has each format's axis
+    order.
+
+    \b
+    Examples:
+      slicemap convert statue.exr statue.binvox
+      slicemap convert tree.exr tree.vox --resample
+      slicemap convert statue.exr statue.obj --mesh boxes
+      slicemap convert statue.exr statue.npy -f dense
+      slicemap convert chair.binvox chair.exr
+      slicemap convert statue.exr - -f ply | other-tool
+    """
+    if as_json and target == "-":
+        raise click.UsageError("--json and OUT '-' both write to stdout; pick one")
+    if voxel_size is not None and not resample:
+        raise click.UsageError("--voxel-size sets the --resample grid; give --resample too")
+    opts = exchange.Options(resample=resample, voxel_size=voxel_size, mesh=mesh, split=not no_split, axis=axis)
+
+    ours_out, foreign_out = _output_format(target, fmt, mesh)
+    if mesh is not None and foreign_out not in ("obj", "glb", "ply-mesh"):
+        raise click.UsageError(f"--mesh applies to .obj, .glb and .ply outputs, not {foreign_out or ours_out}")
+
+    slicemap, read_as = _read(source, from_fmt, opts)
+    before, count = slicemap.grid, slicemap.count()
+    if ours_out is not None:
+        slicemap = prepare(slicemap, opts, target)
+        written = formats.write(slicemap, target, format=fmt)
+        wrote_as = ours_out
+    else:
+        assert foreign_out is not None
+        written = exchange.write(slicemap, target, format=foreign_out, options=opts)
+        wrote_as = foreign_out
+
+    if target != "-":
+        log.info("%s (%s) -> %s (%s): %s, %d voxels set", source, read_as, written, wrote_as,
+                 before.describe(), count)
+    if as_json:
+        options.emit_json({
+            "input": source,
+            "input_format": read_as,
+            "output": str(written),
+            "output_format": wrote_as,
+            "input_grid": [before.width, before.height, before.depth],
+            "voxels_set": count,
+        })
+
+
+def _output_format(target: str, fmt: str | None, mesh: str | None) -> tuple[str | None, str | None]:
+    """(our format name, None) or (None, exchange name) for OUT; FormatError when unknown."""
+    if fmt is not None:
+        name = fmt.lower().lstrip(".")
+        if name in formats.registry:
+            return name, None
+        foreign = exchange.name_for(target, fmt, mesh=mesh)
+        if foreign is not None and foreign in exchange.writers:
+            return None, foreign
+        raise FormatError(f"unknown output format {fmt!r} (known: {', '.join(_all_writers())})")
+    if target == "-":
+        raise click.UsageError("OUT '-' (stdout) has no extension to tell the format; pass --format")
+    suffix = Path(target).suffix.lower()
+    if suffix[1:] in formats.registry:
+        return suffix[1:], None
+    foreign = exchange.name_for(target, mesh=mesh)
+    if foreign is not None and foreign in exchange.writers:
+        return None, foreign
+    shown = f"'{suffix}'" if suffix else "(no extension)"
+    raise FormatError(
+        f"{target}: unknown output format {shown} (known: "
+        f"{', '.join('.' + n for n in formats.registry)}, .binvox, .vox, .npz, .ply, .obj, .glb; "
+        f"--format dense for a bool .npy); pass --format"
+    )
+
+
+def _read(source: str, from_fmt: str | None, opts: exchange.Options) -> tuple[Slicemap, str]:
+    """Read IN through our formats or the exchange registry; returns (slicemap, format name)."""
+    if from_fmt is not None:
+        name = from_fmt.lower().lstrip(".")
+        if name in formats.registry:
+            return formats.read(source, format=name), name
+        foreign = exchange.name_for(source, from_fmt)
+        if foreign is not None and foreign in exchange.readers:
+            return exchange.read(source, format=foreign, options=opts), foreign
+        raise FormatError(f"unknown input format {from_fmt!r} (known: {', '.join(_all_readers())})")
+    if source == "-":  # stdin: ours, told apart by magic number
+        slicemap = formats.read(source)
+        return slicemap, "stdin"
+    suffix = Path(source).suffix.lower()
+    if suffix[1:] in formats.registry:
+        return formats.read(source), suffix[1:]
+    foreign = exchange.name_for(source)
+    if foreign is not None and foreign in exchange.readers:
+        return exchange.read(source, format=foreign, options=opts), foreign
+    shown = f"'{suffix}'" if suffix else "(no extension)"
+    raise FormatError(
+        f"{source}: unknown input format {shown} (known: "
+        f"{', '.join('.' + n for n in formats.registry)}, .binvox, .vox, .npz; --from dense "
+        f"for a bool .npy); pass --from"
+    )

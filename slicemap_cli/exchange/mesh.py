@@ -1,0 +1,257 @@
+"""Meshes of the set voxels: ``.obj``, ``.glb`` and (with ``--mesh``) ``.ply``.
+
+``boxes`` (the default): the surface of the union of the voxel cubes. Only faces between a set
+and an empty voxel are kept (no interior faces), two triangles per face, vertices shared, all
+faces wound outward, in world coordinates (``grid_to_world`` of the lattice points, so rotated
+and perspective grids give their own boxes). The mesh is closed and its volume is exactly the
+set voxels' count times the voxel volume (affine grids).
+
+Where two set voxels touch only along an edge, four faces meet there. So that every edge still
+belongs to exactly two triangles (``trimesh``'s ``is_watertight``), each cube keeps its own copy
+of that edge: the faces touching it are fanned from their centre through the edge's midpoint,
+one midpoint vertex per cube. The two copies coincide in space, so a reader that welds vertices
+by position (``trimesh.load`` with its default ``process=True``) merges them back into one
+four-face edge; ``trimesh.load(..., process=False)`` keeps the mesh as written.
+
+``marching-cubes``: a smooth surface through the voxel centres at level 0.5, by scikit-image's
+marching cubes (Lorensen's table) on the occupancy padded with one empty voxel all round, so
+that it is closed. Needs the optional ``scikit-image`` (``pip install 'slicemap[mesh]'``).
+
+Files: .obj (text, 17 significant digits), .glb (glTF 2.0 binary, float32 positions, via trimesh; glTF
+readers assume y is up, and the coordinates are the slicemap's world coordinates as they are),
+.ply (binary little-endian, float64 x, y, z and int32 triangles).
+"""
+from __future__ import annotations
+
+import importlib.util
+from typing import Any
+
+import numpy as np
+
+from ..errors import SlicemapError
+from ..slicemap import Slicemap
+from .base import Decoder, Options
+from .dense import occupancy
+from .grids import prepare
+
+
+def boxes(occupied: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The union of the set voxels' cubes, interior faces removed.
+
+    Parameters
+    ----------
+    occupied : (W, H, D) bool
+        ``occupied[i, j, k]`` is voxel (i, j, k), the cube [i, i+1] x [j, j+1] x [k, k+1].
+
+    Returns
+    -------
+    vertices : (V, 3) float64
+        Grid coordinates (lattice points, edge midpoints, face centres).
+    faces : (F, 3) int64
+        Triangles, counter-clockwise seen from outside (right-handed grid coordinates).
+    """
+    occupied = np.asarray(occupied, dtype=bool)
+    if occupied.ndim != 3:
+        raise ValueError(f"occupancy must be 3-D, got shape {occupied.shape}")
+    padded = np.pad(occupied, 1)
+    pinched = _pinched_edges(padded)
+    corners, cells = _boundary_faces(padded)  # (F, 4, 3) lattice points, (F, 3) set voxel
+    if len(corners) == 0:
+        return np.zeros((0, 3)), np.zeros((0, 3), dtype=np.int64)
+
+    # Each quad edge q runs corners[:, q] -> corners[:, q + 1].
+    start, end = corners, np.roll(corners, -1, axis=1)
+    axis = np.argmax(start != end, axis=2)  # (F, 4): the axis the edge runs along
+    low = np.minimum(start, end)  # the edge's first lattice point
+    split = np.zeros(axis.shape, dtype=bool)
+    for e in range(3):
+        sel = axis == e
+        t, m, n = low[sel][:, e], low[sel][:, (e + 1) % 3], low[sel][:, (e + 2) % 3]
+        split[sel] = pinched[e][t, m, n]
+
+    # Lattice vertices, shared by every face that has them.
+    shape = np.array(occupied.shape, dtype=np.int64) + 1
+    linear = corners[..., 0] + shape[0] * (corners[..., 1] + shape[1] * corners[..., 2])
+    unique, corner_ids = np.unique(linear.ravel(), return_inverse=True)
+    corner_ids = corner_ids.reshape(linear.shape)
+    lattice = np.stack([unique % shape[0], (unique // shape[0]) % shape[1], unique // (shape[0] * shape[1])], axis=1)
+    vertices = [lattice.astype(np.float64)]
+    count = len(lattice)
+
+    # One midpoint per (pinched edge, set voxel owning the face): the cube's own copy. The
+    # owner is one of the edge's four voxels, told apart by two bits (its offset from the edge
+    # on the two other axes), so (axis, first lattice point, bits) is one int64 key.
+    mid_ids = np.full(axis.shape, -1, dtype=np.int64)
+    rows = np.nonzero(split)
+    if len(rows[0]):
+        e = axis[rows]
+        edge_low = low[rows]
+        owner = cells[rows[0]]
+        pick = np.arange(len(e))
+        bits = (2 * (owner[pick, (e + 1) % 3] - edge_low[pick, (e + 1) % 3] + 1)
+                + (owner[pick, (e + 2) % 3] - edge_low[pick, (e + 2) % 3] + 1))
+        point = edge_low[:, 0] + shape[0] * (edge_low[:, 1] + shape[1] * edge_low[:, 2])
+        keys, mid_index = np.unique((point * 3 + e) * 4 + bits, return_inverse=True)
+        point, e = np.divmod(keys // 4, 3)
+        mids = np.stack([point % shape[0], (point // shape[0]) % shape[1], point // (shape[0] * shape[1])],
+                        axis=1).astype(np.float64)
+        mids[np.arange(len(keys)), e] += 0.5
+        mid_ids[rows] = count + mid_index.reshape(-1)
+        vertices.append(mids)
+        count += len(keys)
+
+    fanned = split.any(axis=1)
+    plain = corner_ids[~fanned]
+    triangles = [plain[:, [0, 1, 2]], plain[:, [0, 2, 3]]]
+    if fanned.any():
+        centre_ids = count + np.arange(int(fanned.sum()))
+        vertices.append(corners[fanned].mean(axis=1))
+        a = corner_ids[fanned]
+        b = np.roll(a, -1, axis=1)
+        mid = mid_ids[fanned]
+        cut = split[fanned]
+        centre = np.broadcast_to(centre_ids[:, None], a.shape)
+        triangles.append(np.stack([centre[~cut], a[~cut], b[~cut]], axis=1))
+        triangles.append(np.stack([centre[cut], a[cut], mid[cut]], axis=1))
+        triangles.append(np.stack([centre[cut], mid[cut], b[cut]], axis=1))
+    return np.concatenate(vertices), np.concatenate(triangles).astype(np.int64)
+
+
+def _pinched_edges(padded: np.ndarray) -> list[np.ndarray]:
+    """Per axis e, bool [t, m, n]: is the unit edge along e at cell t, lattice (m, n) of the
+    next two axes, one where exactly two diagonally opposite voxels of its four are set."""
+    found = []
+    for e in range(3):
+        cells = np.moveaxis(padded, (e, (e + 1) % 3, (e + 2) % 3), (0, 1, 2))[1:-1]
+        a, b = cells[:, :-1, :-1], cells[:, 1:, :-1]
+        c, d = cells[:, :-1, 1:], cells[:, 1:, 1:]
+        found.append((a & d & ~b & ~c) | (b & c & ~a & ~d))
+    return found
+
+
+def _boundary_faces(padded: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Quads between a set and an empty voxel: corners (F, 4, 3), wound outward, and the set
+    voxel (F, 3), in unpadded lattice / voxel coordinates."""
+    all_corners, all_cells = [], []
+    for a in range(3):
+        b, c = (a + 1) % 3, (a + 2) % 3
+        cells = np.moveaxis(padded, (a, b, c), (0, 1, 2))[:, 1:-1, 1:-1]
+        below, above = cells[:-1], cells[1:]  # voxels p - 1 and p on either side of plane p
+        for mask, outward in ((below & ~above, 1), (above & ~below, -1)):
+            p, jb, jc = np.nonzero(mask)
+            # (b, c) corners (0,0) (1,0) (1,1) (0,1): counter-clockwise seen from +a, since
+            # e_b x e_c = e_a for the cyclic (a, b, c)
+            local = np.stack([
+                np.stack([p, jb, jc], axis=1), np.stack([p, jb + 1, jc], axis=1),
+                np.stack([p, jb + 1, jc + 1], axis=1), np.stack([p, jb, jc + 1], axis=1),
+            ], axis=1)
+            if outward < 0:
+                local = local[:, [0, 3, 2, 1]]
+            corners = np.zeros_like(local)
+            corners[..., [a, b, c]] = local
+            cell = np.zeros((len(p), 3), dtype=np.int64)
+            cell[:, [a, b, c]] = np.stack([p - 1 if outward > 0 else p, jb, jc], axis=1)
+            all_corners.append(corners)
+            all_cells.append(cell)
+    return np.concatenate(all_corners).astype(np.int64), np.concatenate(all_cells)
+
+
+def has_marching_cubes() -> bool:
+    """True when scikit-image (for ``--mesh marching-cubes``) can be imported."""
+    return importlib.util.find_spec("skimage") is not None
+
+
+def marching_cubes(occupied: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Level-0.5 surface through the voxel centres of (W, H, D) bool ``occupied``.
+
+    Returns vertices (V, 3) float64 in grid coordinates and faces (F, 3) int64 (winding as
+    scikit-image gives it; ``mesh_of`` orients it outward).
+
+    Raises
+    ------
+    SlicemapError
+        scikit-image is not installed.
+    """
+    if not has_marching_cubes():
+        raise SlicemapError(
+            "--mesh marching-cubes needs scikit-image, which is not installed "
+            "(pip install 'slicemap[mesh]'); --mesh boxes needs nothing more"
+        )
+    from skimage import measure
+
+    occupied = np.asarray(occupied, dtype=bool)
+    if not occupied.any():
+        return np.zeros((0, 3)), np.zeros((0, 3), dtype=np.int64)
+    volume = np.pad(occupied, 1).astype(np.float32)
+    # Lorensen's table, not the default Lewiner: on 0/1 data Lewiner leaves some edges with
+    # four triangles (non-manifold) where voxels touch diagonally; Lorensen's closes cleanly.
+    vertices, faces, _, _ = measure.marching_cubes(volume, level=0.5, method="lorensen", allow_degenerate=False)
+    # index n of the padded array is the centre of voxel n - 1, at grid coordinate n - 0.5
+    return vertices.astype(np.float64) - 0.5, faces.astype(np.int64)
+
+
+def mesh_of(slicemap: Slicemap, kind: str = "boxes") -> tuple[np.ndarray, np.ndarray]:
+    """World-space mesh of a slicemap: vertices (V, 3) float64, faces (F, 3) int64, outward."""
+    occupied = occupancy(slicemap)
+    if kind == "boxes":
+        vertices, faces = boxes(occupied)
+    elif kind == "marching-cubes":
+        vertices, faces = marching_cubes(occupied)
+    else:
+        raise ValueError(f"unknown mesh kind {kind!r}")
+    world = slicemap.grid.to_world(vertices)
+    if len(faces) and _signed_volume(world, faces) < 0:  # a left-handed grid_to_world
+        faces = faces[:, ::-1]
+    return world, np.ascontiguousarray(faces)
+
+
+def _signed_volume(vertices: np.ndarray, faces: np.ndarray) -> float:
+    a, b, c = (vertices[faces[:, q]] for q in range(3))
+    return float(np.einsum("ij,ij->", a, np.cross(b, c)) / 6.0)
+
+
+def _trimesh(slicemap: Slicemap, where: str, options: Options) -> Any:
+    import trimesh
+
+    vertices, faces = mesh_of(prepare(slicemap, options, where), options.mesh or "boxes")
+    return trimesh.Trimesh(vertices, faces, process=False)
+
+
+def encode_obj(slicemap: Slicemap, where: str, options: Options) -> bytes:
+    """Wavefront OBJ text: ``v x y z`` lines (17 significant digits: the doubles exactly), then
+    ``f a b c`` triangles (1-based), no normals or materials."""
+    kind = options.mesh or "boxes"
+    vertices, faces = mesh_of(prepare(slicemap, options, where), kind)
+    # %-formatting one joined template per block: several times faster than trimesh's writer
+    lines = [f"# slicemap {kind} mesh, world coordinates\n"]
+    if len(vertices):
+        lines.append(("v %.17g %.17g %.17g\n" * len(vertices)) % tuple(vertices.ravel().tolist()))
+    if len(faces):
+        lines.append(("f %d %d %d\n" * len(faces)) % tuple((faces + 1).ravel().tolist()))
+    return "".join(lines).encode("ascii")
+
+
+def encode_glb(slicemap: Slicemap, where: str, options: Options) -> bytes:
+    """glTF 2.0 binary with one mesh (trimesh's exporter)."""
+    from trimesh.exchange.gltf import export_glb
+
+    return bytes(export_glb(_trimesh(slicemap, where, options)))
+
+
+def encode_ply(slicemap: Slicemap, where: str, options: Options) -> bytes:
+    """Binary little-endian PLY mesh with float64 vertices."""
+    vertices, faces = mesh_of(prepare(slicemap, options, where), options.mesh or "boxes")
+    header = (
+        "ply\nformat binary_little_endian 1.0\n"
+        f"comment slicemap {options.mesh or 'boxes'} mesh, world coordinates\n"
+        f"element vertex {len(vertices)}\nproperty double x\nproperty double y\nproperty double z\n"
+        f"element face {len(faces)}\nproperty list uchar int vertex_indices\nend_header\n"
+    )
+    records = np.zeros(len(faces), dtype=[("n", "u1"), ("v", "<i4", (3,))])
+    records["n"] = 3
+    records["v"] = faces
+    return header.encode("ascii") + np.ascontiguousarray(vertices, dtype="<f8").tobytes() + records.tobytes()
+
+
+writers = {"obj": encode_obj, "glb": encode_glb, "ply-mesh": encode_ply}
+readers: dict[str, Decoder] = {}
