@@ -78,7 +78,9 @@ def worker(tool: str, mesh_path: str, resolution: int, mode: str, repeats: int) 
             stages.append(timings.stages)
         out["stages"] = {k: statistics.median(s[k] for s in stages) for k in stages[0]}
         out["voxels_set"] = result.count()
-    elif tool == "open3d":
+    elif tool == "open3d" and mode == "conservative":
+        mode = "surface"  # same call: Open3D has one (exact) mode
+    if tool == "open3d":
         import open3d as o3d
 
         o3d_mesh = o3d.geometry.TriangleMesh(
@@ -152,8 +154,11 @@ def main() -> None:
     resolutions = [int(r) for r in args.resolutions.split(",")]
     rows = []
     for resolution in resolutions:
-        for mode in ("surface", "solid"):
-            plan = ["slicemap-gl", "slicemap-cpu", "open3d" if mode == "surface" else None, "trimesh"]
+        for mode in ("surface", "conservative", "solid"):
+            # Open3D's voxelization is exact (triangle/box): the peer of conservative mode; it is
+            # listed beside surface mode too, since that is what users compare against.
+            plan = ["slicemap-gl", "slicemap-cpu", "open3d" if mode != "solid" else None,
+                    "trimesh" if mode != "conservative" else None]
             for tool in filter(None, plan):
                 if tool == "trimesh" and resolution > 512:
                     rows.append({"tool": tool, "resolution": resolution, "mode": mode,
@@ -177,7 +182,10 @@ def main() -> None:
             print(f"{row['resolution']:>5} {row['mode']:8} {row['tool']:14} {'-':>9} {'-':>8} {'-':>11}  skipped: {row['skipped']}")
             continue
         ours = find("slicemap-gl", row["resolution"], row["mode"])
-        ratio = f"{row['seconds'] / ours['seconds']:.1f}x slower" if ours and row is not ours else ""
+        ratio = ""
+        if ours and row is not ours:
+            factor = row["seconds"] / ours["seconds"]
+            ratio = f"{factor:.1f}x slower" if factor >= 1 else f"{1 / factor:.1f}x faster"
         row["ratio_to_slicemap_gl"] = row["seconds"] / ours["seconds"] if ours else None
         print(f"{row['resolution']:>5} {row['mode']:8} {row['tool']:14} {row['seconds']:9.3f} {row['peak_rss_mb']:8.0f} "
               f"{row['voxels_set']:>11}  {ratio}")

@@ -93,10 +93,17 @@ class Scene:
 
     def bounds(self) -> np.ndarray:
         """(2, 3) float64 axis-aligned world bounds of the vertices the faces use."""
+        used = self.used_vertices()
+        return np.stack([used.min(axis=0), used.max(axis=0)])
+
+    def used_vertices(self) -> np.ndarray:
+        """(N, 3) float64: the vertices some face refers to (in vertex order)."""
         if len(self.faces) == 0:
             raise SceneError(f"{self.source or 'scene'}: no triangles")
-        used = self.vertices[np.unique(self.faces)]
-        return np.stack([used.min(axis=0), used.max(axis=0)])
+        # A mask, not np.unique: no sort of the 3F indices (0.7 s on a 1M-triangle scene).
+        used = np.zeros(len(self.vertices), dtype=bool)
+        used[self.faces.ravel()] = True
+        return self.vertices if used.all() else self.vertices[used]
 
     def object_names(self) -> list[str]:
         return [o.name for o in self.objects]

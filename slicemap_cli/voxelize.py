@@ -76,7 +76,7 @@ def grid_triangles(scene: Scene, grid: Grid) -> tuple[np.ndarray, np.ndarray]:
     """
     if len(scene.vertices) >= 2**32:
         raise SlicemapError("scene has too many vertices for 32-bit indices")
-    homogeneous = np.c_[scene.vertices, np.ones(len(scene.vertices))] @ grid.world_to_grid.T
+    homogeneous = _transform(grid.world_to_grid, scene.vertices)
     q_min = 1.0
     if not grid.is_affine:
         near = float(grid.view.get("near", 0.0)) or float(np.abs(homogeneous[:, 3]).max()) * 1e-3
@@ -109,6 +109,20 @@ def grid_triangles(scene: Scene, grid: Grid) -> tuple[np.ndarray, np.ndarray]:
     divided = corners[..., :3] / corners[..., 3:4]
     vertices = divided.reshape(-1, 3).astype(np.float32)
     return vertices, np.arange(len(vertices), dtype=np.uint32).reshape(-1, 3)
+
+
+def _transform(matrix: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """(N, 3) points -> (N, 4) homogeneous ``matrix @ (x, y, z, 1)``, row by row.
+
+    Elementwise rather than BLAS: the same bits on every machine (no FMA or blocking choices),
+    so the same scene and grid give byte-identical slicemaps everywhere.
+    """
+    pts = np.asarray(points, dtype=np.float64)
+    out = np.empty((len(pts), 4))
+    for row in range(4):
+        m = matrix[row]
+        out[:, row] = pts[:, 0] * m[0] + pts[:, 1] * m[1] + pts[:, 2] * m[2] + m[3]
+    return out
 
 
 def clip_triangles(corners: np.ndarray, plane: np.ndarray, offset: float = 0.0) -> np.ndarray:
@@ -215,7 +229,12 @@ def voxelize(
 
         with timings.timed("raster"):
             triangles = vertices.astype(np.float64)[faces]
-            words = voxelize_cpu(triangles, grid.width, grid.height, grid.depth, mode, grid.eye_linear_ratio)
+            if mode == "conservative":
+                from .exact import conservative_cpu
+
+                words = conservative_cpu(triangles, grid.width, grid.height, grid.depth)
+            else:
+                words = voxelize_cpu(triangles, grid.width, grid.height, grid.depth, mode, grid.eye_linear_ratio)
         if progress:
             progress(1, 1)
     elif ctx is not None:

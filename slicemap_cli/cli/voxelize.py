@@ -7,7 +7,6 @@ from pathlib import Path
 from typing import Any
 
 import click
-import numpy as np
 
 from .. import formats
 from ..errors import SlicemapError
@@ -23,9 +22,11 @@ log = logging.getLogger("slicemap")
 @click.option("-o", "--output", default=None, metavar="PATH",
               help="Output file (.exr, .npy, .u32; '-' for stdout with --format), or a folder "
                    "when several scenes are given. Default: SCENE's name with .exr, here.")
-@click.option("--mode", type=click.Choice(["surface", "solid"]), default="surface", show_default=True,
+@click.option("--mode", type=click.Choice(["surface", "solid", "conservative"]), default="surface",
+              show_default=True,
               help="surface: the paper's method, one voxel per covered pixel centre (steep or tiny "
-                   "triangles leave holes). solid: voxels whose centre is inside a closed mesh (parity).")
+                   "triangles leave holes). solid: voxels whose centre is inside a closed mesh (parity). "
+                   "conservative: every voxel whose closed box touches a triangle (no holes).")
 @options.grid_options
 @options.view_options
 @options.backend_option
@@ -127,8 +128,7 @@ def _one(scene_path: str, target: str, mode: str, grid_opts: dict[str, Any], bac
     for warning in scene.warnings:
         log.warning("%s: %s", scene_path, warning)
     bounds = grid_opts.get("bounds")
-    grid = options.build_grid(scene.vertices[np.unique(scene.faces)], scene.bounds() if bounds is None else bounds,
-                              grid_opts)
+    grid = options.build_grid(scene.used_vertices(), scene.bounds() if bounds is None else bounds, grid_opts)
     requested = grid.view.get("requested_depth", grid.depth)
     if requested != grid.depth:
         log.info("depth rounded up from %d to %d slices (a multiple of 32); the grid extends "
