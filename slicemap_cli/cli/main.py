@@ -14,7 +14,10 @@ from ..errors import SlicemapError
 COMMANDS = {
     "voxelize": "slicemap_cli.cli.voxelize:voxelize",
     "info": "slicemap_cli.cli.info:info",
+    "check": "slicemap_cli.cli.check:check",
     "convert": "slicemap_cli.cli.convert:convert",
+    "volume": "slicemap_cli.cli.volume:volume",
+    "refract": "slicemap_cli.cli.refract:refract",
 }
 
 EXIT_CODES = """\b

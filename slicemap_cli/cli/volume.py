@@ -1,0 +1,143 @@
+"""``slicemap volume``: volume, centroid and error bound of closed objects."""
+from __future__ import annotations
+
+import logging
+import time
+from pathlib import Path
+from typing import Any
+
+import click
+
+from .. import formats
+from ..effects.volume import estimate_volume, object_volumes, require_solid
+from ..grid import Grid
+from ..scene import load_scene
+from ..voxelize import Timings, voxelize as run_voxelize
+from . import options
+
+log = logging.getLogger("slicemap")
+
+SCENE_EXTENSIONS = (".glb", ".gltf", ".obj", ".ply")
+
+
+@click.command(short_help="Volume and centroid of closed objects, with an error bound.")
+@click.argument("path", metavar="SCENE_OR_SLICEMAP")
+@options.grid_options
+@options.backend_option
+@options.format_option
+@click.option("--per-object/--no-per-object", default=True, show_default=True,
+              help="For a scene: also voxelize each object alone and report its volume.")
+@options.json_option
+@click.pass_context
+def volume(
+    ctx: click.Context,
+    path: str,
+    axis: str,
+    resolution: int,
+    bounds: Any,
+    size: Any,
+    voxel_size: float | None,
+    backend: str,
+    fmt: str | None,
+    per_object: bool,
+    as_json: bool,
+) -> None:
+    """Estimate the volume of SCENE_OR_SLICEMAP: a scene (.glb, .gltf, .obj, .ply), voxelized
+    solid here, or a solid slicemap file (.exr, .npy, .u32, '-' for stdin).
+
+    Volume = set voxels x voxel volume. Centroid = mean of the set voxel centres (uniform
+    density). The error bound counts the boundary voxels (set voxels with a clear 26-neighbour
+    plus clear voxels with a set one) times the voxel volume; it holds where the surface is flat
+    at the scale of three voxels. Meant for closed (watertight) objects: parity filling is wrong
+    in columns that cross an open surface, and the command warns about those objects.
+
+    For a scene each object is also voxelized alone on the same grid (--no-per-object skips it).
+    A slicemap file carries no per-object split.
+
+    \b
+    Examples:
+      slicemap volume statue.obj
+      slicemap volume statue.obj -r 1024 --json
+      slicemap voxelize statue.obj --mode solid -o statue.exr && slicemap volume statue.exr
+    """
+    start = time.perf_counter()
+    timings = Timings()
+    is_scene = path != "-" and Path(path).suffix.lower() in SCENE_EXTENSIONS and fmt is None
+    report: dict[str, Any] = {"input": path, "kind": "scene" if is_scene else "slicemap"}
+    if is_scene:
+        with timings.timed("load"):
+            scene = load_scene(path)
+        for warning in scene.warnings:
+            log.warning("%s: %s", path, warning)
+        open_objects = [o.name for o in scene.objects if not o.watertight]
+        if open_objects:
+            shown = ", ".join(open_objects[:5]) + (" ..." if len(open_objects) > 5 else "")
+            log.warning("%s: not watertight (%s); their volumes are unreliable", path, shown)
+        box = scene.bounds() if bounds is None else bounds
+        grid = Grid.for_bounds(box, axis=axis, resolution=resolution, size=size, voxel_size=voxel_size)
+        gl_ctx = None
+        try:
+            if backend == "gl":
+                from .. import gl
+
+                gl_ctx = gl.create_context()
+            with timings.timed("voxelize"):
+                solid = run_voxelize(scene, grid, mode="solid", backend=backend, ctx=gl_ctx)
+            with timings.timed("measure"):
+                total = estimate_volume(solid)
+            objects = []
+            if per_object:
+                with timings.timed("objects"):
+                    objects = object_volumes(scene, grid, backend=backend, ctx=gl_ctx, whole=solid)
+        finally:
+            if gl_ctx is not None:
+                gl_ctx.release()
+        report.update(backend=backend, watertight=not open_objects, triangles=scene.triangle_count)
+    else:
+        with timings.timed("read"):
+            solid = formats.read(path, format=fmt)
+        require_solid(solid, what="<stdin>" if path == "-" else path)
+        grid = solid.grid
+        with timings.timed("measure"):
+            total = estimate_volume(solid)
+        objects = []
+        report.update(source=solid.meta.get("source", ""))
+    report.update(
+        grid={"width": grid.width, "height": grid.height, "slices": grid.depth,
+              "voxel_size": grid.voxel_size.tolist()},
+        **total.to_dict(),
+        objects=[o.to_dict() for o in objects],
+        seconds={k: round(v, 6) for k, v in timings.stages.items()}
+        | {"total": round(time.perf_counter() - start, 6)},
+    )
+    if as_json:
+        options.emit_json(report)
+    else:
+        click.echo(render_text(report))
+
+
+def _vec(values: Any) -> str:
+    return "(" + ", ".join(f"{v:.6g}" for v in values) + ")" if values is not None else "-"
+
+
+def render_text(report: dict[str, Any]) -> str:
+    g = report["grid"]
+    how = (f"scene, voxelized solid on {report['backend']}" if report["kind"] == "scene"
+           else "solid slicemap")
+    rel = report["relative_error_bound"]
+    lines = [
+        f"file:        {report['input']} ({how})",
+        f"grid:        {g['width']} x {g['height']} x {g['slices']} voxels of {g['voxel_size'][0]:.6g}",
+        f"volume:      {report['volume']:.6g} +- {report['error_bound']:.3g}"
+        + (f" ({100 * rel:.3g}%)" if rel is not None else ""),
+        f"centroid:    {_vec(report['centroid'])}",
+        f"voxels:      {report['voxels']} set, {report['boundary_voxels']} on the boundary",
+    ]
+    if report["objects"]:
+        width = max(len(o["name"]) for o in report["objects"])
+        lines.append(f"objects:     {len(report['objects'])}")
+        for o in report["objects"]:
+            flag = "" if o["watertight"] else "  (open: unreliable)"
+            lines.append(f"  {o['id']:>4}  {o['name']:<{width}}  {o['volume']:.6g} +- {o['error_bound']:.3g}"
+                         f"  centroid {_vec(o['centroid'])}{flag}")
+    return "\n".join(lines)
