@@ -1025,7 +1025,7 @@ def _assemble(path: Path, instances: list[_Instance], warnings: list[str], compu
 
     degenerate = _count_zero_area(vertices, faces)
     if degenerate:
-        warnings.append(f"{degenerate} zero-area triangles kept (voxelizers ignore them)")
+        warnings.append(f"{degenerate} zero-area triangles kept (surface and solid modes skip them; conservative mode sets the voxels they touch)")
 
     names = _unique_names([inst.name for inst, _, _ in kept])
     counts = [len(f) for _, _, f in kept]
