@@ -16,7 +16,7 @@ import numpy as np
 
 from . import gl
 from .errors import GridError, SlicemapError
-from .grid import WORD_BITS, Grid
+from .grid import WORD_BITS, Grid, round_up_depth
 from .scene import Scene
 from .slicemap import Slicemap
 
@@ -249,6 +249,88 @@ def voxelize(
         "backend": backend,
     }
     return Slicemap(words, grid, mode, meta)
+
+
+def axis_grids(grid: Grid) -> list[tuple[Grid, tuple[int, int, int]]]:
+    """The same voxels seen along u, v and w: [(grid, axes back to (D, H, W))].
+
+    Each grid's columns run along one of ``grid``'s axes (a cyclic permutation keeps the frame
+    right-handed); its depth is rounded up to a multiple of 32, past the far side. The tuple
+    transposes its dense (D', H', W') array back to ``grid``'s (D, H, W) order, after cropping
+    axis 0 to the original extent.
+    """
+    if not grid.is_affine:
+        raise GridError("--robust needs an orthographic grid")
+    m = grid.grid_to_world
+    out = [(grid, (0, 1, 2))]
+    # columns along u: (u', v', w') = (v, w, u); voxel (i, j, k) is (j, k, i) there
+    along_u = np.eye(4)
+    along_u[:, 0], along_u[:, 1], along_u[:, 2], along_u[:, 3] = m[:, 1], m[:, 2], m[:, 0], m[:, 3]
+    out.append((Grid(grid.height, grid.depth, round_up_depth(grid.width), along_u,
+                     dict(grid.view, kind="robust", along="u")), (1, 2, 0)))
+    # columns along v: (u', v', w') = (w, u, v); voxel (i, j, k) is (k, i, j) there
+    along_v = np.eye(4)
+    along_v[:, 0], along_v[:, 1], along_v[:, 2], along_v[:, 3] = m[:, 2], m[:, 0], m[:, 1], m[:, 3]
+    out.append((Grid(grid.depth, grid.width, round_up_depth(grid.height), along_v,
+                     dict(grid.view, kind="robust", along="v")), (2, 0, 1)))
+    return out
+
+
+@dataclass
+class RobustReport:
+    """What the three-axis vote saw: columns with an odd number of crossings, per axis."""
+
+    odd_columns: dict[str, int]
+    columns: dict[str, int]
+    changed_voxels: int  # voxels where the vote differs from the single-axis (w) result
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"odd_columns": self.odd_columns, "columns": self.columns, "changed_voxels": self.changed_voxels}
+
+
+def voxelize_robust(
+    scene: Scene,
+    grid: Grid,
+    backend: str = "gl",
+    ctx: Any = None,
+    timings: Timings | None = None,
+    progress: Progress | None = None,
+) -> tuple[Slicemap, RobustReport]:
+    """Solid voxels of a mesh that may not be watertight: parity along u, v and w, majority vote.
+
+    A hole or a doubled crossing flips the parity of the rest of one column along one axis; the
+    other two axes see that voxel through other columns, so the vote repairs isolated defects
+    (holes smaller than the distance between crossings). Needs three dense bool grids of the
+    grid's size in memory.
+    """
+    from .raster_cpu import count_fragments
+
+    timings = timings if timings is not None else Timings()
+    votes = np.zeros(grid.shape, dtype=np.uint8)
+    odd, columns, along_w = {}, {}, None
+    for (view, axes), name in zip(axis_grids(grid), ("w", "u", "v")):
+        solid = voxelize(scene, view, mode="solid", backend=backend, ctx=ctx, timings=timings, progress=progress)
+        extent = {"w": grid.depth, "u": grid.width, "v": grid.height}[name]
+        dense = solid.to_dense()[:extent].transpose(axes)
+        if name == "w":
+            along_w = dense
+        votes += dense
+        with timings.timed("parity"):
+            vertices, faces = grid_triangles(scene, view)
+            crossings = count_fragments(vertices.astype(np.float64)[faces], view.width, view.height)
+        odd[name] = int(np.count_nonzero(crossings & 1))
+        columns[name] = int(view.width * view.height)
+    voted = votes >= 2
+    result = Slicemap.from_dense(voted, grid, "solid")
+    result.meta.update({
+        "source": scene.source.rsplit("/", 1)[-1] if scene.source else "",
+        "source_sha256": scene.sha256,
+        "objects": scene.object_names(),
+        "backend": backend,
+        "robust": True,
+    })
+    report = RobustReport(odd, columns, int(np.count_nonzero(voted != along_w)))
+    return result, report
 
 
 @dataclass(frozen=True)

@@ -245,3 +245,18 @@ def test_view_option_mistakes(invoke, tmp_path, args, phrase):
     assert result.exit_code in (1, 2)
     assert phrase in result.stderr
     assert not (tmp_path / "o.exr").exists()
+
+
+@pytest.mark.gl
+def test_robust_flag_reports_odd_columns(invoke, tmp_path, gl_ctx):
+    mesh = trimesh.creation.icosphere(subdivisions=3)
+    mesh.update_faces(np.arange(len(mesh.faces)) >= 4)
+    path = tmp_path / "holey.obj"
+    mesh.export(path)
+    out = tmp_path / "h.exr"
+    result = invoke("voxelize", path, "--mode", "solid", "--robust", "-r", "48", "-o", out, "--json")
+    assert result.exit_code == 0, result.output
+    summary = json.loads(result.stdout)
+    assert sum(summary["robust"]["odd_columns"].values()) > 0
+    assert "odd number of crossings" in result.stderr
+    assert invoke("voxelize", path, "--robust", "-o", out).exit_code == 2

@@ -143,3 +143,87 @@ def test_deep_grid_of_4096_slices(gl_ctx):
     grid = Grid.for_bounds(scene.bounds(), size=(8, 8, 4096))
     differ, ties, total = _disagreement(scene, grid, "solid", gl_ctx)
     assert total > 0 and differ == 0
+
+
+# -- conservative mode against the exact triangle/box test (slicemap_cli.exact) ---------------
+
+
+def _recall_precision(scene: Scene, grid: Grid, gl_ctx) -> tuple[float, float]:
+    from slicemap_cli.exact import conservative_cpu
+
+    gl_words = vox.voxelize(scene, grid, mode="conservative", ctx=gl_ctx).words
+    vertices, faces = vox.grid_triangles(scene, grid)
+    exact = conservative_cpu(vertices.astype(np.float64)[faces], grid.width, grid.height, grid.depth)
+    hit = int(popcount(gl_words & exact).sum())
+    n_exact, n_gl = int(popcount(exact).sum()), int(popcount(gl_words).sum())
+    return (hit / n_exact if n_exact else 1.0), (hit / n_gl if n_gl else float(n_exact == 0))
+
+
+@pytest.mark.parametrize("name", ["tree.glb", "creature.obj", "room.gltf"])
+def test_conservative_gl_misses_nothing_on_sample_scenes(gl_ctx, sample_scenes, name):
+    from slicemap_cli.scene import load_scene
+
+    scene = load_scene(sample_scenes / name)
+    recall, precision = _recall_precision(scene, Grid.for_bounds(scene.bounds(), resolution=128), gl_ctx)
+    assert recall == 1.0 and precision >= 0.98, (recall, precision)
+
+
+@st.composite
+def hard_triangles(draw):
+    """Slivers, axis-parallel triangles (some on voxel faces), sub-voxel and grid-spanning ones."""
+    rng = np.random.default_rng(draw(st.integers(0, 2**31 - 1)))
+    kind = draw(st.sampled_from(["sliver", "parallel", "on_face", "tiny", "huge", "random"]))
+    n = draw(st.integers(1, 30))
+    if kind == "sliver":
+        a = rng.uniform(0, 16, (n, 3)); d = rng.normal(size=(n, 3)) * 10
+        tris = np.stack([a, a + d, a + d * 0.5 + rng.normal(size=(n, 3)) * 1e-3], axis=1)
+    elif kind in ("parallel", "on_face"):
+        tris = rng.uniform(0, 16, (n, 3, 3))
+        axis = rng.integers(0, 3, n)
+        level = rng.integers(0, 17, n).astype(float) if kind == "on_face" else rng.uniform(0, 16, n)
+        tris[np.arange(n), :, axis] = level[:, None]
+    elif kind == "tiny":
+        a = rng.uniform(0, 16, (n, 1, 3))
+        tris = a + rng.uniform(-0.2, 0.2, (n, 3, 3))
+    elif kind == "huge":
+        tris = rng.uniform(-8, 24, (n, 3, 3))
+    else:
+        tris = rng.uniform(0, 16, (n, 3, 3))
+    return Scene.from_arrays(tris.reshape(-1, 3), np.arange(3 * n).reshape(-1, 3))
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(scene=hard_triangles())
+def test_conservative_gl_recall_on_hard_triangles(gl_ctx, scene):
+    grid = Grid.for_bounds([[0, 0, 0], [16, 16, 32]], size=(16, 16, 32))
+    recall, precision = _recall_precision(scene, grid, gl_ctx)
+    assert recall == 1.0
+    assert precision >= 0.9
+
+
+# -- robust solid ---------------------------------------------------------------------------
+
+
+def test_robust_solid_repairs_a_small_hole(gl_ctx):
+    mesh = trimesh.creation.icosphere(subdivisions=4)
+    keep = np.ones(len(mesh.faces), bool)
+    keep[:8] = False  # punch a hole
+    scene = Scene.from_arrays(mesh.vertices, mesh.faces[keep])
+    grid = Grid.for_bounds([[-1, -1, -1], [1, 1, 1]], size=(64, 48, 96))
+    k, j, i = np.meshgrid(*(np.arange(n) + 0.5 for n in grid.shape), indexing="ij")
+    radius = np.linalg.norm(grid.to_world(np.stack([i.ravel(), j.ravel(), k.ravel()], 1)), axis=1).reshape(grid.shape)
+    plain = vox.voxelize(scene, grid, mode="solid", ctx=gl_ctx).to_dense()
+    robust, report = vox.voxelize_robust(scene, grid, ctx=gl_ctx)
+    wrong = lambda dense: int(np.count_nonzero(dense & (radius > 1)) + np.count_nonzero(~dense & (radius < 0.99)))
+    assert wrong(plain) > 50
+    assert wrong(robust.to_dense()) < wrong(plain) / 10
+    assert sum(report.odd_columns.values()) > 0 and report.changed_voxels > 0
+
+
+def test_robust_solid_equals_plain_solid_on_a_closed_mesh(gl_ctx):
+    mesh = trimesh.creation.icosphere(subdivisions=3)
+    scene = Scene.from_arrays(mesh.vertices, mesh.faces)
+    grid = Grid.for_bounds(scene.bounds(), size=(40, 50, 64))
+    robust, report = vox.voxelize_robust(scene, grid, ctx=gl_ctx)
+    assert report.odd_columns == {"w": 0, "u": 0, "v": 0}
+    assert robust.equals(vox.voxelize(scene, grid, mode="solid", ctx=gl_ctx))

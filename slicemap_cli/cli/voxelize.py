@@ -11,7 +11,7 @@ import click
 from .. import formats
 from ..errors import SlicemapError
 from ..scene import load_scene
-from ..voxelize import Timings, voxelize as run_voxelize
+from ..voxelize import Timings, voxelize as run_voxelize, voxelize_robust
 from . import options
 
 log = logging.getLogger("slicemap")
@@ -27,6 +27,9 @@ log = logging.getLogger("slicemap")
               help="surface: the paper's method, one voxel per covered pixel centre (steep or tiny "
                    "triangles leave holes). solid: voxels whose centre is inside a closed mesh (parity). "
                    "conservative: every voxel whose closed box touches a triangle (no holes).")
+@click.option("--robust", is_flag=True,
+              help="With --mode solid: vote parity along all three axes (for meshes that are not "
+                   "watertight); reports the columns with an odd number of crossings.")
 @options.grid_options
 @options.view_options
 @options.backend_option
@@ -43,6 +46,7 @@ def voxelize(
     bounds: Any,
     size: Any,
     voxel_size: float | None,
+    robust: bool,
     backend: str,
     fmt: str | None,
     as_json: bool,
@@ -65,6 +69,8 @@ def voxelize(
       slicemap voxelize a.glb b.obj c.gltf -o outdir/
       slicemap voxelize tree.glb -f exr -o - | slicemap info -
     """
+    if robust and mode != "solid":
+        raise click.UsageError("--robust applies to --mode solid")
     if output == "-" and as_json:
         raise click.UsageError("--json and -o - both write to stdout; pick one")
     if output == "-" and not fmt:
@@ -87,7 +93,7 @@ def voxelize(
         for scene_path in scenes:
             target = _output_for(scene_path, output, fmt, batch)
             try:
-                grid_opts = dict(view, axis=axis, resolution=resolution, size=size, voxel_size=voxel_size,
+                grid_opts = dict(view, robust=robust, axis=axis, resolution=resolution, size=size, voxel_size=voxel_size,
                                  bounds=bounds)
                 results.append(_one(scene_path, target, mode, grid_opts, backend, fmt, gl_ctx, quiet))
             except SlicemapError as exc:
@@ -133,15 +139,24 @@ def _one(scene_path: str, target: str, mode: str, grid_opts: dict[str, Any], bac
     if requested != grid.depth:
         log.info("depth rounded up from %d to %d slices (a multiple of 32); the grid extends "
                  "past the far bound", requested, grid.depth)
-    if mode == "solid":
+    robust = grid_opts.get("robust", False)
+    if mode == "solid" and not robust:
         open_objects = [o.name for o in scene.objects if not o.watertight]
         if open_objects:
             shown = ", ".join(open_objects[:5]) + (" ..." if len(open_objects) > 5 else "")
             log.warning("%s: not watertight (%s); solid voxels may be wrong in columns that "
                         "cross an open surface", scene_path, shown)
+    report = None
     with options.progress_bar(f"voxelizing {Path(scene_path).name}", enabled=not quiet) as progress:
-        slicemap = run_voxelize(scene, grid, mode=mode, backend=backend, ctx=gl_ctx,
-                                timings=timings, progress=progress)
+        if robust:
+            slicemap, report = voxelize_robust(scene, grid, backend=backend, ctx=gl_ctx, timings=timings,
+                                               progress=progress)
+            log.info("robust solid: columns with an odd number of crossings: %s; the vote changed %d voxels",
+                     ", ".join(f"{n} of {report.columns[a]} along {a}" for a, n in report.odd_columns.items()),
+                     report.changed_voxels)
+        else:
+            slicemap = run_voxelize(scene, grid, mode=mode, backend=backend, ctx=gl_ctx,
+                                    timings=timings, progress=progress)
     with timings.timed("write"):
         written = formats.write(slicemap, target, format=fmt)
     total = time.perf_counter() - start
@@ -165,5 +180,6 @@ def _one(scene_path: str, target: str, mode: str, grid_opts: dict[str, Any], bac
         "fraction": count / voxels,
         "triangles": scene.triangle_count,
         "objects": len(scene.objects),
+        "robust": report.to_dict() if report else None,
         "seconds": {k: round(v, 6) for k, v in timings.stages.items()} | {"total": round(total, 6)},
     }
