@@ -18,6 +18,8 @@ COMMANDS = {
     "convert": "slicemap_cli.cli.convert:convert",
     "volume": "slicemap_cli.cli.volume:volume",
     "refract": "slicemap_cli.cli.refract:refract",
+    "shadow": "slicemap_cli.cli.shadow:shadow",
+    "cull": "slicemap_cli.cli.cull:cull",
 }
 
 EXIT_CODES = """\b
