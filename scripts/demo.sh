@@ -43,6 +43,23 @@ voxelize "$SCENES/tree.glb" surface
 # only the creature is one.
 voxelize "$SCENES/creature.obj" solid
 
+# The paper's surface mode leaves holes; conservative mode does not, and check proves it.
+voxelize "$SCENES/tree.glb" conservative
+run "$SLICEMAP" check "$SCENES/creature.obj" --mode conservative -r 128
+
+# Volume of the closed creature from its solid slicemap (trimesh's exact volume: 0.215756).
+run "$SLICEMAP" volume "$OUT/creature.solid.exr"
+
+# Effects: transmittance shadows of the tree's semi-transparent leaves, and the creature as glass.
+run "$SLICEMAP" shadow "$SCENES/tree.glb" -o "$OUT/shadow_tree.png" \
+    --eye -4.5 4.2 6 --look-at -0.9 1.0 -0.6 --fov 45 --size 960 720
+run "$SLICEMAP" refract "$SCENES/creature.obj" -o "$OUT/refract_creature.png" \
+    --size 960 720 -r 512 --absorb 0.6 0.25 0.08
+
+# Formats other tools read.
+run "$SLICEMAP" convert "$OUT/creature.solid.exr" "$OUT/creature.binvox"
+run "$SLICEMAP" convert "$OUT/creature.solid.exr" "$OUT/creature.vox"
+
 # The machine-readable summary, as a script would consume it.
 run "$SLICEMAP" info "$OUT/creature.solid.exr" --json
 
