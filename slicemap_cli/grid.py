@@ -11,7 +11,7 @@ numpy only: no GL, no click.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Sequence
 
 import numpy as np
@@ -33,6 +33,10 @@ SLICE_MAPPINGS = ("linear", "eye_linear")
 
 #: Hard ceiling on any one grid dimension: beyond it a request is refused, not attempted.
 MAX_DIMENSION = 65536
+
+#: Grid kinds ``slicemap voxelize --grid`` knows: one depth range for all columns, or one per
+#: column (docs/FORMAT.md, "Fitted grids").
+GRID_KINDS = ("regular", "fitted")
 
 
 def round_up_depth(depth: int) -> int:
@@ -58,6 +62,13 @@ class Grid:
         Maps homogeneous grid coordinates (u, v, w, 1) to homogeneous world coordinates.
     view : dict
         How the grid was made, for people and for metadata (``{"kind": "axis", "axis": "z"}``).
+    slice_mapping : {'linear', 'eye_linear'}
+        How the third coordinate ``grid_to_world`` takes becomes the slice coordinate.
+    column_range : (2, H, W) float32 or None
+        None for a regular grid. For a *fitted* grid, (near, far) of every column in the base
+        slice coordinate w_b (the w of the same grid without ``column_range``, in [0, D]):
+        column (i, j)'s D slices span [near, far], ``w = D (w_b - near) / (far - near)``.
+        Empty columns (no voxels) have near = far = NaN. Read-only.
     """
 
     width: int
@@ -66,6 +77,7 @@ class Grid:
     grid_to_world: np.ndarray
     view: dict[str, Any] = field(default_factory=dict)
     slice_mapping: str = "linear"
+    column_range: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         if self.slice_mapping not in SLICE_MAPPINGS:
@@ -89,6 +101,8 @@ class Grid:
         matrix = matrix.copy()
         matrix.setflags(write=False)
         object.__setattr__(self, "grid_to_world", matrix)
+        if self.column_range is not None:
+            object.__setattr__(self, "column_range", check_column_range(self.column_range, self.width, self.height))
 
     # -- construction ----------------------------------------------------------------------
 
@@ -351,13 +365,61 @@ class Grid:
         """World volume of one voxel (affine grids)."""
         return float(abs(np.linalg.det(self.grid_to_world[:3, :3])))
 
+    # -- fitted grids -----------------------------------------------------------------------
+
+    @property
+    def is_fitted(self) -> bool:
+        """True when every column has its own depth range (``column_range``)."""
+        return self.column_range is not None
+
+    def base(self) -> "Grid":
+        """The regular grid under a fitted one (``self`` when already regular)."""
+        if self.column_range is None:
+            return self
+        return replace(self, column_range=None)
+
+    def fitted(self, column_range: np.ndarray) -> "Grid":
+        """This grid with per-column depth ranges (2, H, W) float32 (near, far) in base slices.
+
+        See ``voxelize.fit_grid`` for ranges fitted to a scene. Raises ``GridError`` on a bad
+        shape or dtype, infinite values, half-empty columns or near >= far.
+        """
+        return replace(self, column_range=column_range)
+
+    @property
+    def empty_columns(self) -> np.ndarray:
+        """(H, W) bool: columns of a fitted grid that hold no voxels (all False when regular)."""
+        if self.column_range is None:
+            return np.zeros((self.height, self.width), dtype=bool)
+        return np.isnan(self.column_range[0])
+
+    def depth_scale(self) -> np.ndarray:
+        """(H, W) float64: a column's slice depth over the base grid's, (far - near) / D.
+
+        1 everywhere for a regular grid, NaN in empty columns. On an affine grid a voxel of
+        column (i, j) has volume ``voxel_volume * depth_scale()[j, i]``.
+        """
+        if self.column_range is None:
+            return np.ones((self.height, self.width))
+        near, far = self.column_range.astype(np.float64)
+        return (far - near) / self.depth
+
+    def depth_gain(self) -> float:
+        """Mean depth resolution gain over the regular grid: the mean over non-empty columns of
+        D / (far - near). 1.0 for a regular grid; NaN when every column is empty."""
+        if self.column_range is None:
+            return 1.0
+        scale = self.depth_scale()
+        full = ~np.isnan(scale)
+        return float(np.mean(1.0 / scale[full])) if full.any() else math.nan
+
     def corners_world(self) -> np.ndarray:
-        """(8, 3) float64 world positions of the grid's corners."""
+        """(8, 3) float64 world positions of the grid's corners (a fitted grid's base box)."""
         uvw = np.array(
             [[u, v, w] for u in (0, self.width) for v in (0, self.height) for w in (0, self.depth)],
             dtype=np.float64,
         )
-        return self.to_world(uvw)
+        return self.base().to_world(uvw)
 
     def world_bounds(self) -> np.ndarray:
         """(2, 3) float64 axis-aligned world box around the grid."""
@@ -369,19 +431,44 @@ class Grid:
     def to_grid(self, points: np.ndarray) -> np.ndarray:
         """World points (N, 3) -> continuous grid coordinates (N, 3) float64 (u, v, w).
 
-        Points behind a perspective grid's eye come out non-finite or with w < 0.
+        Points behind a perspective grid's eye come out non-finite or with w < 0. On a fitted
+        grid w is that of the point's column (floor(u), floor(v), closed on the far faces):
+        NaN outside the grid's columns and in empty columns.
         """
         uvw = _apply(self.world_to_grid, points)
         if self.slice_mapping != "linear":
             uvw[:, 2] = self.slice_coordinate(uvw[:, 2])
+        if self.column_range is not None:
+            near, far, _ = self._column_of(uvw)
+            with np.errstate(invalid="ignore"):
+                uvw[:, 2] = self.depth * (uvw[:, 2] - near) / (far - near)
         return uvw
 
     def to_world(self, uvw: np.ndarray) -> np.ndarray:
-        """Grid coordinates (N, 3) -> world points (N, 3) float64."""
+        """Grid coordinates (N, 3) -> world points (N, 3) float64.
+
+        On a fitted grid w is taken in column (floor(u), floor(v)) (closed on the far faces);
+        NaN outside the grid's columns and in empty columns.
+        """
         uvw = np.array(uvw, dtype=np.float64).reshape(-1, 3)
+        if self.column_range is not None:
+            near, far, _ = self._column_of(uvw)
+            uvw[:, 2] = near + uvw[:, 2] * ((far - near) / self.depth)
         if self.slice_mapping != "linear":
             uvw[:, 2] = self.projective_depth(uvw[:, 2])
         return _apply(self.grid_to_world, uvw)
+
+    def _column_of(self, uvw: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(near, far, in_columns) float64, float64, bool per point, from (u, v); NaN outside."""
+        assert self.column_range is not None
+        u, v = uvw[:, 0], uvw[:, 1]
+        with np.errstate(invalid="ignore"):
+            ok = (u >= 0) & (u <= self.width) & (v >= 0) & (v <= self.height)
+        i = np.minimum(np.floor(np.where(ok, u, 0)).astype(np.int64), self.width - 1)
+        j = np.minimum(np.floor(np.where(ok, v, 0)).astype(np.int64), self.height - 1)
+        near = np.where(ok, self.column_range[0, j, i].astype(np.float64), np.nan)
+        far = np.where(ok, self.column_range[1, j, i].astype(np.float64), np.nan)
+        return near, far, ok
 
     def voxel_of(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """World points (N, 3) -> (ijk (N, 3) int64, inside (N,) bool).
@@ -398,8 +485,13 @@ class Grid:
     # -- metadata ------------------------------------------------------------------------
 
     def to_metadata(self) -> dict[str, Any]:
-        """JSON-ready description (the keys of docs/FORMAT.md)."""
-        return {
+        """JSON-ready description (the keys of docs/FORMAT.md).
+
+        A fitted grid adds ``"fitted": True``; its ``column_range`` array is not JSON (files
+        store it as binary float32, see docs/FORMAT.md) and goes back in through
+        ``from_metadata(meta, column_range)``.
+        """
+        meta: dict[str, Any] = {
             "width": self.width,
             "height": self.height,
             "slices": self.depth,
@@ -407,10 +499,14 @@ class Grid:
             "view": dict(self.view),
             "slice_mapping": self.slice_mapping,
         }
+        if self.column_range is not None:
+            meta["fitted"] = True
+        return meta
 
     @classmethod
-    def from_metadata(cls, meta: dict[str, Any]) -> "Grid":
-        """Inverse of ``to_metadata``; raises ``GridError`` on missing or bad fields."""
+    def from_metadata(cls, meta: dict[str, Any], column_range: np.ndarray | None = None) -> "Grid":
+        """Inverse of ``to_metadata``; raises ``GridError`` on missing or bad fields, and when
+        ``meta`` says fitted but no ``column_range`` (2, H, W) float32 is given."""
         try:
             width, height, depth = int(meta["width"]), int(meta["height"]), int(meta["slices"])
             matrix = np.array(meta["grid_to_world"], dtype=np.float64)
@@ -420,10 +516,18 @@ class Grid:
         if not isinstance(view, dict):
             raise GridError("grid metadata field 'view' must be an object")
         mapping = meta.get("slice_mapping") or "linear"
-        return cls(width, height, depth, matrix, view, mapping)
+        if meta.get("fitted") and column_range is None:
+            raise GridError("grid metadata says fitted but no column range was given")
+        return cls(width, height, depth, matrix, view, mapping, column_range)
 
     def same_as(self, other: "Grid") -> bool:
-        """Same dimensions and placement (view description ignored)."""
+        """Same dimensions, placement and column ranges (view description ignored)."""
+        if (self.column_range is None) != (other.column_range is None):
+            return False
+        if self.column_range is not None and not np.array_equal(
+            self.column_range, other.column_range, equal_nan=True
+        ):
+            return False
         return (
             self.shape == other.shape
             and self.slice_mapping == other.slice_mapping
@@ -434,17 +538,67 @@ class Grid:
     def describe(self) -> str:
         """One line for logs: '256x256x256 voxels of 0.01 along z'."""
         dims = f"{self.width}x{self.height}x{self.depth} voxels"
+        fitted = ", depth fitted per column" if self.column_range is not None else ""
         if not self.is_affine:
             v = self.view
             return (f"{dims} in a {v.get('fov', 0):.4g} degree perspective frustum, "
-                    f"depth {v.get('near', 0):.4g}..{v.get('far', 0):.4g} ({v.get('spacing', 'ndc')} slices)")
+                    f"depth {v.get('near', 0):.4g}..{v.get('far', 0):.4g} ({v.get('spacing', 'ndc')} slices){fitted}")
         size = self.voxel_size
         edge = f"{size[0]:.4g}" if np.allclose(size, size[0]) else "x".join(f"{s:.4g}" for s in size)
         if self.view.get("kind") == "axis":
             along = self.view["axis"]
         else:
             along = "(" + ", ".join(f"{x:.3g}" for x in self.grid_to_world[:3, 2] / size[2]) + ")"
-        return f"{dims} of {edge} along {along}"
+        return f"{dims} of {edge} along {along}{fitted}"
+
+
+def require_regular(grid: Grid, what: str) -> None:
+    """Refuse a fitted grid in code that maps points with ``grid_to_world`` alone (shaders).
+
+    Raises ``GridError``: '<what> needs a regular grid; this slicemap's depth is fitted per
+    column (voxelize it with --grid regular)'.
+    """
+    if grid.column_range is not None:
+        raise GridError(f"{what} needs a regular grid; this slicemap's depth is fitted per column "
+                        "(voxelize it with --grid regular)")
+
+
+def check_column_range(column_range: Any, width: int, height: int) -> np.ndarray:
+    """Validate (near, far) column ranges; return a read-only (2, H, W) float32 copy.
+
+    Each column is either empty (near and far both NaN) or has finite near < far (near == far
+    would map the whole column to one depth). NaNs are made canonical (0x7fc00000) so that
+    equal grids give equal bytes.
+
+    Raises
+    ------
+    GridError
+        Not a float32 array of shape (2, H, W), an infinite value, a column with one NaN, or a
+        column with near >= far (the message names the first such column).
+    """
+    array = np.asarray(column_range)
+    if array.dtype != np.float32:
+        raise GridError(f"column range must be float32, got {array.dtype}")
+    if array.shape != (2, height, width):
+        raise GridError(f"column range must have shape (2, {height}, {width}) (near/far, H, W), got {array.shape}")
+    near, far = array
+    empty = np.isnan(near)
+    if np.isinf(array).any():
+        raise GridError("column range holds an infinite value (empty columns are NaN, NaN)")
+    half = empty != np.isnan(far)
+    if half.any():
+        j, i = np.argwhere(half)[0]
+        raise GridError(f"column range of column ({i}, {j}) has one NaN (an empty column has both near and far NaN)")
+    with np.errstate(invalid="ignore"):
+        bad = ~empty & ~(near < far)
+    if bad.any():
+        j, i = np.argwhere(bad)[0]
+        raise GridError(f"column range of column ({i}, {j}) has near {near[j, i]:g} >= far {far[j, i]:g} "
+                        f"({int(bad.sum())} such columns)")
+    out = array.copy()
+    out[:, empty] = np.float32(np.nan)
+    out.setflags(write=False)
+    return out
 
 
 def _apply(matrix: np.ndarray, points: np.ndarray) -> np.ndarray:

@@ -42,6 +42,20 @@ solid
     is inside (crossing parity along the column). Implemented as one toggle bit at kstart per
     fragment and a prefix-XOR scan along each column at the end.
 
+Fitted grids
+------------
+A fitted grid gives column (i, j) its own depth range [near, far] in base slice coordinates
+w_b (the w above, eye-linear mapping included). :func:`depth_range_cpu` computes them in a
+pre-pass with the coverage and depth rules above: surface, the min and max w_b of the
+fragments with 0 <= w_b <= D; solid, the first and last crossing (any w_b) clipped to [0, D],
+with far = D when the column has an odd number of crossings. Then far = max(far, near +
+MIN_SPAN) (kept inside [0, D] by moving near down), near is rounded down and far up to
+float32; a column with no fragments (surface) or no inside interval (solid) is empty (NaN).
+Rasterizing into it, a fragment first passes the base tests (surface: 0 <= w_b <= D), then
+``w = D (w_b - near) / (far - near)`` clamped to [0, D] (only rounding or a range fitted to
+other geometry can take it outside), and the surface and solid rules apply to that w. Empty
+columns take no fragments.
+
 Ambiguity (ties)
 ----------------
 A GPU snaps vertex positions to fixed point (8 or more subpixel bits) and interpolates depth
@@ -65,6 +79,11 @@ whose value two correct implementations of the rules may legitimately disagree o
    surface: when [w - eps, w + eps] crosses a slice boundary or the near/far face (w near 0 or
    D: a fragment may be dropped), every slice it reaches; solid: when it crosses a slice centre
    k + 0.5, the slices between the possible kstart values.
+3. Fitted grids: the interval of 2. is mapped through the column's linear map (the depth bound
+   grows with the depth resolution gain D / (far - near)), widened by the remap's own float32
+   rounding ``DEPTH_EPS_ABS + DEPTH_EPS_REL * D`` and clamped to [0, D]; the near/far-face
+   tests of surface stay in w_b (that is where a fragment can be dropped). Empty columns are
+   never ambiguous: both backends leave them empty.
 
 numba-compiled (``cache=True``), single-threaded: one pass over the triangles, each visiting the
 pixel centres of its bounding box (row spans for larger triangles). No GL, no click.
@@ -77,7 +96,7 @@ import numpy as np
 from numba import njit
 
 from .errors import GridError
-from .grid import MAX_DIMENSION, WORD_BITS
+from .grid import MAX_DIMENSION, WORD_BITS, check_column_range
 
 #: Modes this backend rasterizes.
 MODES = ("surface", "solid")
@@ -91,6 +110,10 @@ SNAP_PIXELS = 1.0 / 256.0
 #: Default depth tie bound ``DEPTH_EPS_ABS + DEPTH_EPS_REL * (|dw/du| W + |dw/dv| H + |w|)``.
 DEPTH_EPS_ABS = 1e-3
 DEPTH_EPS_REL = 4e-7
+
+#: Smallest depth range of a fitted column, in base slices: a flat column gets D slices over
+#: one regular slice (so the gain over the regular grid is at most D).
+MIN_SPAN = 1.0
 
 #: Triangles whose projected height (twice the area over the longest edge) is under this many
 #: pixels count as slivers: every column they may touch is ambiguous (see "Ambiguity").
@@ -227,8 +250,18 @@ def _eye_linear(s, depth, ratio):
 
 
 @njit(cache=True)
-def _rasterize(tris, width, height, depth, solid, words, ratio):
-    """Write every fragment into ``words``: OR one bit (surface) or XOR a toggle bit (solid)."""
+def _fitted_depth(w, near, far, depth):
+    """Slice coordinate of base depth ``w`` in a fitted column [near, far], clamped to [0, D]."""
+    x = depth * (w - near) / (far - near)
+    return min(max(x, 0.0), float(depth))
+
+
+@njit(cache=True)
+def _rasterize(tris, width, height, depth, solid, words, ratio, fitted, ranges):
+    """Write every fragment into ``words``: OR one bit (surface) or XOR a toggle bit (solid).
+
+    ``fitted``: remap each fragment into its column's range ``ranges`` (2, H, W) float64.
+    """
     edges = np.zeros((3, 5))
     for t in range(tris.shape[0]):
         ok, u0, u1, v0, v1, au, av, aw, gu, gv, wmin, wmax = _setup(tris, t, edges)
@@ -249,6 +282,14 @@ def _rasterize(tris, width, height, depth, solid, words, ratio):
                 if not _covers(edges, x, y):
                     continue
                 w = _eye_linear(aw + gu * (x - au) + gv * (y - av), depth, ratio)
+                if fitted:
+                    near = ranges[0, j, i]
+                    far = ranges[1, j, i]
+                    if not (far > near) or w != w:
+                        continue  # an empty column takes no fragment
+                    if not solid and not (w >= 0.0 and w <= depth):
+                        continue  # outside the base grid: a surface fragment sets nothing
+                    w = _fitted_depth(w, near, far, depth)
                 if solid:
                     # kstart = floor(w - 0.5) + 1 clamped to [0, D], in float so huge w is safe.
                     ks = min(max(np.floor(w - 0.5) + 1.0, 0.0), float(depth))
@@ -301,6 +342,41 @@ def _count(tris, width, height, counts):
 
 
 @njit(cache=True)
+def _depth_extent(tris, width, height, depth, solid, ratio, lo, hi, counts):
+    """Per column: min and max base w of its fragments (surface: those with 0 <= w <= D) into
+    ``lo``/``hi`` (start at +inf/-inf), fragments counted into ``counts``."""
+    edges = np.zeros((3, 5))
+    for t in range(tris.shape[0]):
+        ok, u0, u1, v0, v1, au, av, aw, gu, gv, wmin, wmax = _setup(tris, t, edges)
+        if not ok:
+            continue
+        i0, i1 = _pixel_range(u0, u1, width)
+        j0, j1 = _pixel_range(v0, v1, height)
+        if i0 > i1 or j0 > j1:
+            continue
+        wide = u1 - u0 > _SPAN_MIN_WIDTH
+        for j in range(j0, j1 + 1):
+            y = j + 0.5
+            a, b = i0, i1
+            if wide:
+                a, b = _row_span(edges, y, i0, i1)
+            for i in range(a, b + 1):
+                x = i + 0.5
+                if not _covers(edges, x, y):
+                    continue
+                w = _eye_linear(aw + gu * (x - au) + gv * (y - av), depth, ratio)
+                if w != w:
+                    continue  # NaN toggles and sets nothing in either mode
+                if not solid and not (w >= 0.0 and w <= depth):
+                    continue
+                if w < lo[j, i]:
+                    lo[j, i] = w
+                if w > hi[j, i]:
+                    hi[j, i] = w
+                counts[j, i] += 1
+
+
+@njit(cache=True)
 def _flag_range(mask, j, i, k0, k1):
     """Set bits k0..k1 (inclusive) of column (i, j)."""
     k = k0
@@ -348,7 +424,31 @@ def _flag_depths(mask, j, i, lo, hi, near, depth, solid):
 
 
 @njit(cache=True)
-def _ambiguous(tris, width, height, depth, solid, coverage_eps, depth_eps, mask, ratio):
+def _flag_depths_fitted(mask, j, i, lo, hi, near_edge, depth, solid, near, far, margin):
+    """``_flag_depths`` for a fitted column [near, far]: [lo, hi] are base depths."""
+    if solid:
+        a = _kstart(_fitted_depth(lo, near, far, depth) - margin, depth)
+        if near_edge:
+            b = depth
+        else:
+            b = _kstart(_fitted_depth(hi, near, far, depth) + margin, depth)
+        if a < b:
+            _flag_range(mask, j, i, a, b - 1)
+        return
+    x0 = max(lo, 0.0)
+    x1 = min(hi, float(depth))
+    if not (x0 <= x1):
+        return  # entirely in front of or behind the base grid: dropped either way
+    y0 = min(max(_fitted_depth(x0, near, far, depth) - margin, 0.0), float(depth))
+    y1 = min(max(_fitted_depth(x1, near, far, depth) + margin, 0.0), float(depth))
+    k0 = _surface_slice(y0, depth)
+    k1 = _surface_slice(y1, depth)
+    if near_edge or k0 != k1 or lo < 0.0 or hi > depth:
+        _flag_range(mask, j, i, k0, k1)
+
+
+@njit(cache=True)
+def _ambiguous(tris, width, height, depth, solid, coverage_eps, depth_eps, mask, ratio, fitted, ranges, margin):
     edges = np.zeros((3, 5))
     inv_len = np.zeros(3)
     for t in range(tris.shape[0]):
@@ -395,6 +495,8 @@ def _ambiguous(tris, width, height, depth, solid, coverage_eps, depth_eps, mask,
                         ey = y - (pv + s * dv)
                         if ex * ex + ey * ey < coverage_eps * coverage_eps:
                             near = True
+                    if fitted and not (ranges[1, j, i] > ranges[0, j, i]):
+                        continue  # empty fitted column: both backends leave it empty
                     if near or (ok and _covers(edges, x, y)):
                         _flag_range(mask, j, i, 0, depth - 1)
             continue
@@ -433,7 +535,13 @@ def _ambiguous(tris, width, height, depth, solid, coverage_eps, depth_eps, mask,
                 wc = min(max(w, wmin), wmax)
                 lo = _eye_linear(max(wc - eps, wmin - eps0), depth, ratio)
                 hi = _eye_linear(min(wc + eps, wmax + eps0), depth, ratio)
-                _flag_depths(mask, j, i, lo, hi, near, depth, solid)
+                if fitted:
+                    cn = ranges[0, j, i]
+                    cf = ranges[1, j, i]
+                    if cf > cn:
+                        _flag_depths_fitted(mask, j, i, lo, hi, near, depth, solid, cn, cf, margin)
+                else:
+                    _flag_depths(mask, j, i, lo, hi, near, depth, solid)
 
 
 # -- public API --------------------------------------------------------------------------------
@@ -453,8 +561,21 @@ def _check(tri_grid: np.ndarray, width: int, height: int, depth: int, mode: str 
     return tris
 
 
+def _ranges(column_range: np.ndarray | None, width: int, height: int) -> tuple[bool, np.ndarray]:
+    """(fitted, (2, H, W) float64 ranges) for the kernels; a dummy array when not fitted."""
+    if column_range is None:
+        return False, np.zeros((2, 1, 1))
+    return True, np.ascontiguousarray(check_column_range(column_range, width, height), dtype=np.float64)
+
+
 def voxelize_cpu(
-    tri_grid: np.ndarray, width: int, height: int, depth: int, mode: str = "surface", eye_linear_ratio: float = 1.0
+    tri_grid: np.ndarray,
+    width: int,
+    height: int,
+    depth: int,
+    mode: str = "surface",
+    eye_linear_ratio: float = 1.0,
+    column_range: np.ndarray | None = None,
 ) -> np.ndarray:
     """Voxelize triangles given in grid coordinates (see the module docstring for the rules).
 
@@ -470,6 +591,9 @@ def voxelize_cpu(
     eye_linear_ratio : float
         1.0: w is the slice coordinate. Otherwise w is projective depth and slices are uniform
         in eye depth with near / far = this ratio (``Grid.slice_coordinate``).
+    column_range : (2, H, W) float32, optional
+        A fitted grid's (near, far) per column (``Grid.column_range``, e.g. from
+        :func:`depth_range_cpu`); see "Fitted grids" in the module docstring.
 
     Returns
     -------
@@ -477,11 +601,75 @@ def voxelize_cpu(
         Bit ``k % 32`` of ``words[k // 32, j, i]`` is voxel (i, j, k).
     """
     tris = _check(tri_grid, width, height, depth, mode)
+    fitted, ranges = _ranges(column_range, width, height)
     words = np.zeros((depth // WORD_BITS, height, width), np.uint32)
-    _rasterize(tris, int(width), int(height), int(depth), mode == "solid", words, float(eye_linear_ratio))
+    _rasterize(tris, int(width), int(height), int(depth), mode == "solid", words, float(eye_linear_ratio),
+               fitted, ranges)
     if mode == "solid":
         _prefix_xor(words)
     return words
+
+
+def depth_range_cpu(
+    tri_grid: np.ndarray,
+    width: int,
+    height: int,
+    depth: int,
+    mode: str = "surface",
+    eye_linear_ratio: float = 1.0,
+    min_span: float = MIN_SPAN,
+) -> np.ndarray:
+    """The fitted-grid pre-pass: each column's (near, far) in base slice coordinates.
+
+    See "Fitted grids" in the module docstring for the rules. Computed in float64, then near
+    rounded down and far rounded up to float32, so every fragment that counted lies in
+    [near, far] exactly.
+
+    Parameters
+    ----------
+    tri_grid, width, height, depth, mode, eye_linear_ratio
+        As for :func:`voxelize_cpu`.
+    min_span : float
+        Smallest far - near, in base slices (``MIN_SPAN``); at most D.
+
+    Returns
+    -------
+    column_range : (2, H, W) float32
+        ``[0]`` near, ``[1]`` far, both in [0, D]; NaN in empty columns.
+    """
+    tris = _check(tri_grid, width, height, depth, mode)
+    if not 0.0 < min_span <= depth:
+        raise ValueError(f"min_span must be in (0, {depth}], got {min_span}")
+    lo = np.full((height, width), np.inf)
+    hi = np.full((height, width), -np.inf)
+    counts = np.zeros((height, width), np.int64)
+    solid = mode == "solid"
+    _depth_extent(tris, int(width), int(height), int(depth), solid, float(eye_linear_ratio), lo, hi, counts)
+    d = float(depth)
+    if solid:
+        # The inside of a column lies between its first and last crossing; with an odd count
+        # (an open mesh) parity leaves everything past the last one inside.
+        near = np.maximum(lo, 0.0)
+        far = np.where(counts % 2 == 1, d, np.minimum(hi, d))
+        with np.errstate(invalid="ignore"):
+            full = (counts > 0) & (near < far)
+    else:
+        near, far = lo, hi
+        full = counts > 0
+    near = np.where(full, near, 0.0)
+    far = np.where(full, far, 0.0)
+    far = np.maximum(far, near + min_span)
+    over = far > d
+    far = np.where(over, d, far)
+    near = np.where(over, np.minimum(near, d - min_span), near)
+    # Directed rounding: near down, far up, so that [near, far] still holds every fragment.
+    near32 = near.astype(np.float32)
+    near32 = np.where(near32.astype(np.float64) > near, np.nextafter(near32, np.float32(-np.inf)), near32)
+    far32 = far.astype(np.float32)
+    far32 = np.where(far32.astype(np.float64) < far, np.nextafter(far32, np.float32(np.inf)), far32)
+    out = np.stack([near32, far32]).astype(np.float32)
+    out[:, ~full] = np.float32(np.nan)
+    return out
 
 
 def count_fragments(tri_grid: np.ndarray, width: int, height: int) -> np.ndarray:
@@ -507,6 +695,7 @@ def ambiguous_cpu(
     coverage_eps: float = COVERAGE_EPS,
     depth_eps: float | None = None,
     eye_linear_ratio: float = 1.0,
+    column_range: np.ndarray | None = None,
 ) -> np.ndarray:
     """Voxels whose value two correct implementations of the rules may disagree on.
 
@@ -521,7 +710,10 @@ def ambiguous_cpu(
         Distance in pixels from an edge within which coverage is a tie.
     depth_eps : float or None
         Depth tie bound in slices; None uses ``DEPTH_EPS_ABS + DEPTH_EPS_REL *
-        (|dw/du| W + |dw/dv| H + |w|)`` per fragment.
+        (|dw/du| W + |dw/dv| H + |w|)`` per fragment. On a fitted grid it is in base slices
+        and is mapped through each column's range (plus the remap's rounding when None).
+    eye_linear_ratio, column_range
+        As for :func:`voxelize_cpu`.
 
     Returns
     -------
@@ -533,9 +725,12 @@ def ambiguous_cpu(
         raise ValueError(f"coverage_eps must be >= 0, got {coverage_eps}")
     if depth_eps is not None and not depth_eps >= 0.0:
         raise ValueError(f"depth_eps must be >= 0 or None, got {depth_eps}")
+    fitted, ranges = _ranges(column_range, width, height)
+    margin = DEPTH_EPS_ABS + DEPTH_EPS_REL * depth if depth_eps is None else 0.0
     mask = np.zeros((depth // WORD_BITS, height, width), np.uint32)
     _ambiguous(
         tris, int(width), int(height), int(depth), mode == "solid", float(coverage_eps),
         -1.0 if depth_eps is None else float(depth_eps), mask, float(eye_linear_ratio),
+        fitted, ranges, float(margin),
     )
     return mask

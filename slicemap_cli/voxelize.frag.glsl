@@ -4,11 +4,16 @@
 //   SOLID == 1: the bits of every slice whose centre lies beyond w (k + 0.5 > w); XOR-combined,
 //               so a closed surface leaves exactly the slices whose centres are inside.
 // The pass covers slices [u_first_slice, u_first_slice + 128 * N_TARGETS): 4 uint words per target.
-// Injected: N_TARGETS, SOLID.
+// FITTED == 1: each column's slices span its own (near, far) in base slices, read from u_range
+// (this tile's columns; empty columns hold (0, -1)): w = D (w - near) / (far - near), clamped.
+// Injected: N_TARGETS, SOLID, FITTED.
 noperspective in float v_depth;
 uniform int u_first_slice;
 uniform int u_depth;
 uniform float u_eye_ratio;   // near / far when slices are uniform in eye depth, else 1
+#if FITTED
+uniform sampler2D u_range;   // RG32F (near, far), texel (x, y) = tile pixel (x, y)
+#endif
 layout(location = 0) out uvec4 slab[N_TARGETS];
 
 void main() {
@@ -22,6 +27,15 @@ void main() {
         float denominator = 1.0 - t * (1.0 - u_eye_ratio);
         w = denominator > 0.0 ? float(u_depth) * u_eye_ratio * t / denominator : float(u_depth) + 1.0;
     }
+#if FITTED
+    vec2 range = texelFetch(u_range, ivec2(gl_FragCoord.xy), 0).xy;
+    if (!(range.y > range.x)) discard;   // an empty column takes no fragment
+#if !SOLID
+    if (w < 0.0 || w > float(u_depth)) discard;   // the base grid's test, before the remap
+#endif
+    // Every fragment the range was fitted to lies in [near, far]; only rounding leaves it.
+    w = clamp(float(u_depth) * (w - range.x) / (range.y - range.x), 0.0, float(u_depth));
+#endif
     // Clamp before int conversion: geometry far outside the grid must not overflow.
     w = clamp(w, -1.0, float(u_depth) + 1.0);
 #if SOLID

@@ -2,8 +2,10 @@
 
 Both backends follow the same sampling rules (see ``raster_cpu``): pixel-centre coverage, the
 fragment's depth w in grid units, surface = bit floor(w) OR-combined, solid = bits of the slices
-whose centres lie beyond w XOR-combined. The triangles are moved into grid coordinates once, in
-float64, then rounded to float32; both backends see exactly those float32 positions.
+whose centres lie beyond w XOR-combined. On a fitted grid (``fit_grid``) w is first remapped
+into the fragment's column range, with the same float32 ranges on both backends. The triangles
+are moved into grid coordinates once, in float64, then rounded to float32; both backends see
+exactly those float32 positions.
 """
 from __future__ import annotations
 
@@ -174,6 +176,34 @@ def available_memory() -> int | None:
     return None
 
 
+def fit_grid(scene: Scene, grid: Grid, mode: str = "surface") -> Grid:
+    """``grid`` fitted to ``scene``: each column's D slices span just its geometry's depth.
+
+    The pre-pass (``raster_cpu.depth_range_cpu``, numba) runs the sampling rules of ``mode`` on
+    the regular grid: surface, from the nearest to the farthest covered fragment in the grid;
+    solid, from the first to the last crossing (so every inside voxel centre lies within). A
+    column spans at least ``raster_cpu.MIN_SPAN`` regular slice; columns with no geometry are
+    empty. Both backends then voxelize into exactly these float32 ranges.
+
+    Raises
+    ------
+    GridError
+        ``mode`` is 'conservative' (not supported on fitted grids yet).
+    """
+    from .raster_cpu import depth_range_cpu
+
+    if mode == "conservative":
+        raise GridError("--grid fitted does not support --mode conservative yet; use --grid regular")
+    if mode not in ("surface", "solid"):
+        raise SlicemapError(f"unknown mode {mode!r} (known: surface, solid)")
+    base = grid.base()
+    check_memory(base)
+    vertices, faces = grid_triangles(scene, base)
+    column_range = depth_range_cpu(vertices.astype(np.float64)[faces], base.width, base.height, base.depth,
+                                   mode, base.eye_linear_ratio)
+    return base.fitted(column_range)
+
+
 def check_memory(grid: Grid) -> None:
     """Refuse, with the numbers, a grid whose bits cannot fit in memory (before allocating)."""
     needed = grid.words * grid.height * grid.width * 4
@@ -202,10 +232,13 @@ def voxelize(
     scene : Scene
         World-space triangles.
     grid : Grid
-        Where the voxels are; see ``Grid.for_bounds``.
-    mode : {'surface', 'solid'}
+        Where the voxels are; see ``Grid.for_bounds``. A fitted grid (``fit_grid``) puts each
+        column's slices over its own depth range; fragments outside a column's range (geometry
+        the range was not fitted to) are clamped into its first or last slice.
+    mode : {'surface', 'solid', 'conservative'}
         'surface' is the paper's method: one voxel per covered pixel centre per triangle, so steep
         or small triangles leave holes. 'solid' fills closed meshes by parity at voxel centres.
+        'conservative': every voxel whose box touches a triangle (regular orthographic grids).
     backend : {'gl', 'cpu'}
         'gl' rasterizes on a headless EGL context (``ctx``, or one made and released here);
         'cpu' runs the exact same rules in numba.
@@ -220,6 +253,8 @@ def voxelize(
         raise SlicemapError(f"unknown backend {backend!r} (known: {', '.join(BACKENDS)})")
     if mode == "conservative" and not grid.is_affine:
         raise GridError("--mode conservative needs an orthographic grid (not --eye/--look-at)")
+    if mode == "conservative" and grid.is_fitted:
+        raise GridError("--grid fitted does not support --mode conservative yet; use --grid regular")
     check_memory(grid)
     timings = timings if timings is not None else Timings()
     with timings.timed("transform"):
@@ -234,7 +269,8 @@ def voxelize(
 
                 words = conservative_cpu(triangles, grid.width, grid.height, grid.depth)
             else:
-                words = voxelize_cpu(triangles, grid.width, grid.height, grid.depth, mode, grid.eye_linear_ratio)
+                words = voxelize_cpu(triangles, grid.width, grid.height, grid.depth, mode, grid.eye_linear_ratio,
+                                     grid.column_range)
         if progress:
             progress(1, 1)
     elif ctx is not None:
@@ -305,6 +341,8 @@ def voxelize_robust(
     """
     from .raster_cpu import count_fragments
 
+    if grid.is_fitted:
+        raise GridError("--robust needs a regular grid (not --grid fitted)")
     timings = timings if timings is not None else Timings()
     votes = np.zeros(grid.shape, dtype=np.uint8)
     odd, columns, along_w = {}, {}, None
@@ -346,10 +384,10 @@ class GLVoxelizer:
         self.ctx = ctx
         self.logic = gl.LogicOp()
         self.limits = gl.limits(ctx)
-        self._programs: dict[tuple[int, bool], Any] = {}
+        self._programs: dict[tuple[int, str, bool], Any] = {}
 
-    def program(self, targets: int, mode: str) -> Any:
-        key = (targets, mode)
+    def program(self, targets: int, mode: str, fitted: bool = False) -> Any:
+        key = (targets, mode, fitted)
         if key not in self._programs:
             if mode == "conservative":
                 self._programs[key] = self.ctx.program(
@@ -363,7 +401,8 @@ class GLVoxelizer:
                 self._programs[key] = self.ctx.program(
                     vertex_shader=gl.shader_source(__file__, "voxelize.vert.glsl"),
                     fragment_shader=gl.shader_source(
-                        __file__, "voxelize.frag.glsl", {"N_TARGETS": targets, "SOLID": int(mode == "solid")}
+                        __file__, "voxelize.frag.glsl",
+                        {"N_TARGETS": targets, "SOLID": int(mode == "solid"), "FITTED": int(fitted)},
                     ),
                 )
         return self._programs[key]
@@ -399,6 +438,9 @@ class GLVoxelizer:
 
         ctx = self.ctx
         solid = mode == "solid"
+        fitted = grid.column_range is not None
+        if fitted and mode not in ("surface", "solid"):
+            raise GridError(f"--grid fitted does not support --mode {mode}")
         words = np.zeros((grid.words, grid.height, grid.width), dtype=np.uint32)
         if len(faces) == 0:
             return words
@@ -409,9 +451,19 @@ class GLVoxelizer:
         tile_w = max(t[2] for t in tiles)
         tile_h = max(t[3] for t in tiles)
         total, done = len(passes) * len(tiles), 0
+        range_tex = None
         try:
+            if fitted:
+                # (near, far) per column as RG32F, one tile at a time. Empty columns (NaN) become
+                # (0, -1): 'far > near' fails for them without relying on the driver's NaN handling.
+                ranges = np.array(grid.column_range, dtype=np.float32)
+                empty = np.isnan(ranges[0])
+                ranges[0][empty], ranges[1][empty] = 0.0, -1.0
+                ranges = np.ascontiguousarray(np.moveaxis(ranges, 0, -1))  # (H, W, 2)
+                range_tex = ctx.texture((tile_w, tile_h), 2, dtype="f4")
+                range_tex.filter = (moderngl.NEAREST, moderngl.NEAREST)
             for slab in passes:
-                program = self.program(slab.targets, mode)
+                program = self.program(slab.targets, mode, fitted)
                 vao = ctx.vertex_array(program, [(vbo, "3f", "in_grid")], index_buffer=ibo, index_element_size=4)
                 targets = [ctx.texture((tile_w, tile_h), 4, dtype="u4") for _ in range(slab.targets)]
                 fbo = ctx.framebuffer(color_attachments=targets)
@@ -428,6 +480,13 @@ class GLVoxelizer:
                             fbo.clear(0, 0, 0, 0)
                             ctx.viewport = (0, 0, tw, th)
                             program["u_tile"].value = (float(u0), float(v0), float(tw), float(th))
+                            if range_tex is not None:
+                                # texel (x, y) of the tile is column (u0 + x, v0 + y): rows go up
+                                # like the render target's, so gl_FragCoord addresses it directly.
+                                block = np.ascontiguousarray(ranges[v0 : v0 + th, u0 : u0 + tw])
+                                range_tex.write(block.tobytes(), viewport=(0, 0, tw, th))
+                                range_tex.use(location=0)
+                                program["u_range"].value = 0
                             self.logic.set("xor" if solid else "or")
                             vao.render(moderngl.TRIANGLES)
                             self.logic.off()
@@ -453,4 +512,6 @@ class GLVoxelizer:
         finally:
             vbo.release()
             ibo.release()
+            if range_tex is not None:
+                range_tex.release()
         return words

@@ -18,13 +18,15 @@ SCENE_EXTENSIONS = (".glb", ".gltf", ".obj", ".ply")
 @click.command(short_help="Describe a slicemap or a scene.")
 @click.argument("path", metavar="FILE")
 @options.format_option
+@options.allow_external_uris_option
 @options.json_option
-def info(path: str, fmt: str | None, as_json: bool) -> None:
+def info(path: str, fmt: str | None, allow_external_uris: bool, as_json: bool) -> None:
     """Describe FILE: a slicemap (.exr, .npy, .u32, or '-' for stdin) or a scene (.glb, .gltf,
     .obj, .ply).
 
     For a slicemap: W x H x D, voxel size, world bounds, mode, occupied voxels and their
-    fraction, bytes. For a scene: triangles, objects with their triangle counts, bounds and
+    fraction, bytes; for a fitted grid (voxelize --grid fitted) also the empty columns and the
+    mean depth resolution gain over the regular grid. For a scene: triangles, objects with their triangle counts, bounds and
     whether each object is watertight.
 
     \b
@@ -34,7 +36,7 @@ def info(path: str, fmt: str | None, as_json: bool) -> None:
       slicemap voxelize tree.glb -f exr -o - | slicemap info -
     """
     if path != "-" and Path(path).suffix.lower() in SCENE_EXTENSIONS and fmt is None:
-        report = scene_report(load_scene(path))
+        report = scene_report(load_scene(path, allow_external_uris=allow_external_uris))
     else:
         slicemap = formats.read(path, format=fmt)
         report = slicemap_report(slicemap, path)
@@ -68,6 +70,7 @@ def slicemap_report(slicemap: Slicemap, path: str) -> dict[str, Any]:
         "file_bytes": os.path.getsize(path) if path != "-" and os.path.isfile(path) else None,
         "source": slicemap.meta.get("source", ""),
         "source_sha256": slicemap.meta.get("source_sha256", ""),
+        "fitted": options.fitted_summary(grid),
     }
 
 
@@ -105,12 +108,18 @@ def render_text(report: dict[str, Any]) -> str:
         lines = [
             f"file:        {report['file']}",
             f"grid:        {report['grid']} ({report['mode']})",
-            f"voxel size:  {edge}",
+            f"voxel size:  {edge}" + (" (regular grid; a fitted column's slices are (far - near) / D of a regular slice)"
+                                      if report.get("fitted") else ""),
             f"world box:   {_vec(report['world_bounds'][0])} .. {_vec(report['world_bounds'][1])}",
             f"occupied:    {report['voxels_set']} of {report['voxels']} ({100 * report['fraction']:.4g}%)",
             f"bits:        {report['bits_bytes']} bytes in memory"
             + (f", {report['file_bytes']} bytes on disk" if report["file_bytes"] is not None else ""),
         ]
+        fit = report.get("fitted")
+        if fit is not None:
+            gain = "n/a" if fit["mean_depth_gain"] is None else f"{fit['mean_depth_gain']:.4g}x"
+            lines.append(f"fitted:      depth fitted per column; {fit['empty_columns']} of {fit['columns']} "
+                         f"columns empty; mean depth resolution gain {gain} over the regular grid")
         if report["source"]:
             lines.append(f"source:      {report['source']} (sha256 {report['source_sha256'][:16]}...)")
         return "\n".join(lines)

@@ -87,6 +87,16 @@ def view_options(f: F) -> F:
     return f
 
 
+def grid_kind_option(f: F) -> F:
+    """--grid regular|fitted (the value arrives as ``grid_kind``)."""
+    return click.option(
+        "--grid", "grid_kind", type=click.Choice(["regular", "fitted"]), default="regular", show_default=True,
+        help="regular: every column's D slices span the grid's whole depth. fitted: a depth pre-pass "
+             "gives each column its own near and far, so its D slices cover just its geometry "
+             "(surface and solid modes; the file stores the ranges, see docs/FORMAT.md).",
+    )(f)
+
+
 def build_grid(points: Any, bounds: Any, options: dict[str, Any]) -> Any:
     """The grid the grid and view options describe, fitted to ``points`` (N, 3) or ``bounds``."""
     from ..grid import Grid
@@ -119,10 +129,34 @@ def build_grid(points: Any, bounds: Any, options: dict[str, Any]) -> Any:
                            voxel_size=options.get("voxel_size"))
 
 
+def fitted_summary(grid: Any) -> dict[str, Any] | None:
+    """What ``info`` and ``voxelize --json`` say about a fitted grid (None for a regular one):
+    columns, empty columns, and the mean depth resolution gain over the regular grid (mean over
+    non-empty columns of D / (far - near); null when every column is empty)."""
+    if not grid.is_fitted:
+        return None
+    import math
+
+    gain = grid.depth_gain()
+    return {
+        "columns": int(grid.width * grid.height),
+        "empty_columns": int(grid.empty_columns.sum()),
+        "mean_depth_gain": None if math.isnan(gain) else round(gain, 6),
+    }
+
+
 def backend_option(f: F) -> F:
     return click.option(
         "--backend", type=click.Choice(["gl", "cpu"]), default="gl", show_default=True,
         help="gl: headless EGL OpenGL (llvmpipe or a GPU driver). cpu: the same rules in numba.",
+    )(f)
+
+
+def allow_external_uris_option(f: F) -> F:
+    return click.option(
+        "--allow-external-uris", is_flag=True,
+        help="Let a glTF read buffers named by absolute paths or ../ outside its folder "
+             "(network and file: URIs stay refused).",
     )(f)
 
 

@@ -34,6 +34,10 @@ STDIO = "-"
 #: Sidecar field: how words map to voxels, for a person reading the JSON.
 LAYOUT = "words[q, j, i], bit b of word is voxel (i, j, 32q+b)"
 
+#: A fitted grid's column ranges: little-endian float32, (near, far) planes of H x W.
+RANGE_DTYPE = "<f4"
+RANGE_ORDER = "near, far"
+
 
 @dataclass(frozen=True)
 class Format:
@@ -116,7 +120,7 @@ def metadata_of(slicemap: Slicemap, where: str) -> dict[str, Any]:
     except (TypeError, ValueError) as exc:
         raise fail(where, f"slicemap meta cannot be stored as JSON ({exc})") from None
     grid = slicemap.grid.to_metadata()
-    return {
+    md: dict[str, Any] = {
         "format": "slicemap",
         "version": FORMAT_VERSION,
         "width": grid["width"],
@@ -126,6 +130,11 @@ def metadata_of(slicemap: Slicemap, where: str) -> dict[str, Any]:
         "grid_to_world": grid["grid_to_world"],
         "view": grid["view"],
         "slice_mapping": grid["slice_mapping"],
+    }
+    if slicemap.grid.is_fitted:
+        # Only for fitted grids, so regular files stay exactly as they were.
+        md["column_range"] = range_descriptor(slicemap.grid)
+    return md | {
         "source": provenance["source"],
         "source_sha256": provenance["source_sha256"],
         "tool_version": tool_version(),
@@ -133,8 +142,14 @@ def metadata_of(slicemap: Slicemap, where: str) -> dict[str, Any]:
     }
 
 
+def range_descriptor(grid: Grid) -> dict[str, Any]:
+    """What the metadata says about a fitted grid's column ranges (the sidecar adds "data")."""
+    return {"dtype": RANGE_DTYPE, "shape": [2, grid.height, grid.width], "order": RANGE_ORDER}
+
+
 def check_metadata(md: dict[str, Any], where: str) -> Grid:
-    """Validate a metadata dict read from a file; return its grid.
+    """Validate a metadata dict read from a file; return its grid (for a fitted grid, the
+    base grid: the format reads the column ranges and calls ``fitted_grid``).
 
     Raises ``FormatError`` naming ``where`` on an unknown version or slice mapping, a missing
     or malformed field, or an impossible grid. Allocates nothing in proportion to the grid.
@@ -168,10 +183,43 @@ def check_metadata(md: dict[str, Any], where: str) -> Grid:
         raise fail(where, "metadata field 'grid_to_world' must be 4 rows of 4 numbers") from None
     if matrix.shape != (4, 4):
         raise fail(where, f"metadata field 'grid_to_world' must be 4 rows of 4 numbers, got shape {matrix.shape}")
+    fitted = check_range_descriptor(md, where)
     try:
-        return Grid.from_metadata(md)
+        # A fitted grid's ranges are binary data the format reads next (``fitted_grid``):
+        # this is its base grid.
+        return Grid.from_metadata({k: v for k, v in md.items() if k != "fitted"} if fitted else md)
     except GridError as exc:
         raise fail(where, f"bad grid ({exc})") from None
+
+
+def check_range_descriptor(md: dict[str, Any], where: str) -> bool:
+    """True when the metadata describes a fitted grid; checks its ``column_range`` entry.
+
+    The entry is ``{"data": ..., "dtype": "<f4", "shape": [2, H, W], "order": "near, far"}``
+    (the sidecar's; the EXR reader makes one with ``"channels"`` instead of ``"data"``).
+    """
+    desc = md.get("column_range")
+    if desc is None:
+        return False
+    if not isinstance(desc, dict):
+        raise fail(where, "metadata field 'column_range' must be a JSON object")
+    want = [2, md["height"], md["width"]]
+    if desc.get("shape") != want:
+        raise fail(where, f"column_range shape {desc.get('shape')!r} does not match the grid: [2, height, width] = {want}")
+    if desc.get("dtype") != RANGE_DTYPE:
+        raise fail(where, f"column_range dtype {desc.get('dtype')!r} is not {RANGE_DTYPE!r} (little-endian float32)")
+    if desc.get("order") != RANGE_ORDER:
+        raise fail(where, f"column_range order {desc.get('order')!r} is not {RANGE_ORDER!r}")
+    return True
+
+
+def fitted_grid(grid: Grid, column_range: np.ndarray, where: str) -> Grid:
+    """``grid`` with the column ranges read from a file, refused in one line when inconsistent
+    (infinite values, one NaN of a pair, near >= far)."""
+    try:
+        return grid.fitted(np.ascontiguousarray(column_range, dtype=np.float32))
+    except GridError as exc:
+        raise fail(where, f"bad fitted grid ({exc})") from None
 
 
 def slicemap_of(md: dict[str, Any], grid: Grid, words: np.ndarray, where: str) -> Slicemap:

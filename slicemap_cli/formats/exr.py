@@ -3,7 +3,9 @@
 Word q of every column is channel ``s{q//4:03d}.{"RGBA"[q%4]}``: layers of four words, so layer
 ``s000`` holds slices 0..127 as R (0..31), G (32..63), B (64..95), A (96..127). Grid row j is
 image row H-1-j (EXR's y points down; this keeps v pointing up in a viewer). The grid, mode and
-provenance are header attributes named ``slicemap*``. See docs/FORMAT.md for every byte.
+provenance are header attributes named ``slicemap*``. A fitted grid adds two FLOAT channels,
+``near`` and ``far`` (its column ranges, rows flipped like the words), and the attribute
+``slicemapFitted`` (int 1). See docs/FORMAT.md for every byte.
 
 Writing goes through the OpenEXR python package (imported on first use). Reading parses the
 header here and decodes NONE/ZIPS/ZIP chunks with zlib and numpy, so that every check happens
@@ -27,7 +29,18 @@ import numpy as np
 from ..grid import WORD_BITS
 from ..slicemap import Slicemap
 from .atomic import write_atomically
-from .base import FORMAT_VERSION, Format, check_metadata, dumps, fail, metadata_of, slicemap_of
+from .base import (
+    FORMAT_VERSION,
+    RANGE_DTYPE,
+    RANGE_ORDER,
+    Format,
+    check_metadata,
+    dumps,
+    fail,
+    fitted_grid,
+    metadata_of,
+    slicemap_of,
+)
 
 MAGIC = b"\x76\x2f\x31\x01"  # 20000630 as a little-endian int32
 
@@ -66,8 +79,15 @@ ATTRIBUTES = {
     "slicemapSourceSha256": "string",
     "slicemapToolVersion": "string",
     "slicemapMeta": "string",
+    "slicemapFitted": "int",
 }
-_OPTIONAL = ("slicemapSliceMapping", "slicemapSource", "slicemapSourceSha256", "slicemapToolVersion", "slicemapMeta")
+_OPTIONAL = (
+    "slicemapSliceMapping", "slicemapSource", "slicemapSourceSha256", "slicemapToolVersion", "slicemapMeta",
+    "slicemapFitted",
+)
+
+#: A fitted grid's FLOAT channels: near and far of every column (base slice coordinates).
+RANGE_CHANNELS = ("near", "far")
 
 
 def channel_name(q: int) -> str:
@@ -111,6 +131,8 @@ def header_attributes(slicemap: Slicemap, where: str) -> dict[str, Any]:
         "slicemapToolVersion": md["tool_version"],
         "slicemapMeta": dumps(md["meta"]),
     }
+    if "column_range" in md:
+        attributes["slicemapFitted"] = 1
     if md["source"] is not None:
         attributes["slicemapSource"] = md["source"]
     if md["source_sha256"] is not None:
@@ -127,6 +149,10 @@ def encode(slicemap: Slicemap, fp: BinaryIO, where: str) -> None:
     # objects, so the dict is built fresh here and never reused.
     words = slicemap.words
     channels = {channel_name(q): np.ascontiguousarray(words[q, ::-1], dtype=np.uint32) for q in range(words.shape[0])}
+    column_range = slicemap.grid.column_range
+    if column_range is not None:
+        for plane, name in enumerate(RANGE_CHANNELS):
+            channels[name] = np.ascontiguousarray(column_range[plane, ::-1], dtype=np.float32)
     try:
         OpenEXR.File(header, channels).write(fp)
     except Exception as exc:  # noqa: BLE001 - OpenEXR raises RuntimeError/ValueError/TypeError
@@ -326,8 +352,12 @@ def metadata_from_header(header: ExrHeader, where: str) -> dict[str, Any]:
     version = header.value("slicemapVersion")
     if version != FORMAT_VERSION:
         raise fail(where, f"unsupported slicemap version {version} (this reader knows {FORMAT_VERSION})")
-    optional = {name: _text(header, name, where) if name in attrs else None for name in _OPTIONAL}
-    return {
+    optional = {name: _text(header, name, where) if name in attrs else None
+                for name in _OPTIONAL if ATTRIBUTES[name] == "string"}
+    fitted = "slicemapFitted" in attrs
+    if fitted and header.value("slicemapFitted") != 1:
+        raise fail(where, f"attribute slicemapFitted is {header.value('slicemapFitted')}, the only value is 1 (a fitted grid)")
+    md = {
         "format": "slicemap",
         "version": version,
         "width": header.value("slicemapWidth"),
@@ -342,6 +372,12 @@ def metadata_from_header(header: ExrHeader, where: str) -> dict[str, Any]:
         "tool_version": optional["slicemapToolVersion"],
         "meta": _json_object(header, "slicemapMeta", where) if "slicemapMeta" in attrs else {},
     }
+    if fitted:
+        md["column_range"] = {
+            "channels": list(RANGE_CHANNELS), "dtype": RANGE_DTYPE,
+            "shape": [2, md["height"], md["width"]], "order": RANGE_ORDER,
+        }
+    return md
 
 
 def _check_image(header: ExrHeader, md: dict[str, Any], where: str) -> list[str]:
@@ -351,17 +387,25 @@ def _check_image(header: ExrHeader, md: dict[str, Any], where: str) -> list[str]
     if (width, height) != (md["width"], md["height"]):
         raise fail(where, f"image is {width}x{height} pixels but slicemapWidth x slicemapHeight is {md['width']}x{md['height']}")
     words = md["slices"] // WORD_BITS
-    expected = channel_names(words)
+    fitted = "column_range" in md
+    expected = channel_names(words) + (list(RANGE_CHANNELS) if fitted else [])
     present = [name for name, _, _, _ in header.channels]
     missing = [name for name in expected if name not in present]
     extra = [name for name in present if name not in expected]
-    need = f"slicemapSlices {md['slices']} needs {words} UINT channels {expected[0]}..{expected[-1]}"
+    need = f"slicemapSlices {md['slices']} needs {words} UINT channels {expected[0]}..{channel_name(words - 1)}"
+    if fitted:
+        need += " and slicemapFitted the FLOAT channels near, far"
     if missing:
         raise fail(where, f"channel set does not match the slices: missing {', '.join(missing[:4])}{' ...' if len(missing) > 4 else ''} ({need})")
     if extra:
-        raise fail(where, f"channel set does not match the slices: unexpected {', '.join(extra[:4])}{' ...' if len(extra) > 4 else ''} ({need})")
+        hint = "; near/far need slicemapFitted 1" if not fitted and set(extra) & set(RANGE_CHANNELS) else ""
+        raise fail(where, f"channel set does not match the slices: unexpected {', '.join(extra[:4])}{' ...' if len(extra) > 4 else ''} ({need}{hint})")
     for name, pixel_type, xs, ys in header.channels:
-        if pixel_type != UINT:
+        if name in RANGE_CHANNELS:
+            if pixel_type != FLOAT:
+                kind = _PIXEL_TYPE_NAMES.get(pixel_type, f"type {pixel_type}")
+                raise fail(where, f"channel {name} is {kind}, a fitted grid's range channels are FLOAT (32-bit)")
+        elif pixel_type != UINT:
             kind = _PIXEL_TYPE_NAMES.get(pixel_type, f"type {pixel_type}")
             raise fail(where, f"channel {name} is {kind}, slicemap channels are UINT (32-bit unsigned)")
         if (xs, ys) != (1, 1):
@@ -423,12 +467,28 @@ def _chunk_table(buf: bytes, header: ExrHeader, names: list[str], md: dict[str, 
     return chunks
 
 
+def _planes(names: list[str]) -> list[int]:
+    """File-order channel -> plane of the (Q + 2 if fitted) uint32 planes: word q, then near, far."""
+    words = len([name for name in names if name not in RANGE_CHANNELS])
+    order = channel_names(words) + list(RANGE_CHANNELS)
+    return [order.index(name) for name in names]
+
+
+def _split(planes: np.ndarray, names: list[str]) -> tuple[np.ndarray, np.ndarray | None]:
+    """(words (Q, H, W) uint32, column range (2, H, W) float32 or None) from decoded planes."""
+    words = len(names) - sum(name in RANGE_CHANNELS for name in names)
+    if words == len(names):
+        return planes, None
+    return np.ascontiguousarray(planes[:words]), np.ascontiguousarray(planes[words:]).view(np.float32)
+
+
 def _decode_native(buf: bytes, header: ExrHeader, names: list[str], md: dict[str, Any], where: str) -> np.ndarray:
-    """The (D/32, H, W) uint32 words, from NONE/ZIPS/ZIP scanline chunks."""
+    """The (Q [+ 2], H, W) uint32 planes (words, then the bits of near and far when fitted),
+    from NONE/ZIPS/ZIP scanline chunks. FLOAT channels are 4 bytes too, decoded as their bits."""
     chunks = _chunk_table(buf, header, names, md, where)
     y_min = header.value("dataWindow")[1]
     height = md["height"]
-    word_of = [channel_names(len(names)).index(name) for name in names]  # file order -> q
+    word_of = _planes(names)  # file order -> plane
     words = np.zeros((len(names), height, md["width"]), dtype=np.uint32)
     for row, n, start, size, raw in chunks:
         data = buf[start:start + size]
@@ -460,11 +520,13 @@ def _decode_openexr(buf: bytes, names: list[str], md: dict[str, Any], where: str
         raise fail(where, f"OpenEXR could not decode the pixels ({exc})") from None
     shape = (md["height"], md["width"])
     for name, plane in zip(names, planes):
-        if plane.dtype != np.uint32 or plane.shape != shape:
-            raise fail(where, f"OpenEXR decoded channel {name} as {plane.dtype} {plane.shape}, expected uint32 {shape}")
-    by_name = dict(zip(names, planes))
+        want = np.float32 if name in RANGE_CHANNELS else np.uint32
+        if plane.dtype != want or plane.shape != shape:
+            raise fail(where, f"OpenEXR decoded channel {name} as {plane.dtype} {plane.shape}, expected {np.dtype(want)} {shape}")
+    by_name = {name: np.ascontiguousarray(plane).view(np.uint32) for name, plane in zip(names, planes)}
+    order = sorted(names, key=lambda name: _planes(names)[names.index(name)])
     # image row r is grid row H-1-r
-    return np.stack([by_name[name][::-1] for name in channel_names(len(names))])
+    return np.stack([by_name[name][::-1] for name in order])
 
 
 def decode(buf: bytes, where: str) -> Slicemap:
@@ -483,6 +545,9 @@ def decode(buf: bytes, where: str) -> Slicemap:
         if compression in _COMPRESSIONS:  # unknown codes: left to OpenEXR's own checks
             _chunk_table(buf, header, names, md, where)
         words = _decode_openexr(buf, names, md, where)
+    words, column_range = _split(words, names)
+    if column_range is not None:
+        grid = fitted_grid(grid, column_range, where)
     return slicemap_of(md, grid, words, where)
 
 

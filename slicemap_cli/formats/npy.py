@@ -6,6 +6,7 @@ The array is uint32 little-endian ('<u4'), C order, shape (D/32, H, W): ``numpy.
 from __future__ import annotations
 
 from pathlib import Path
+from tokenize import TokenError
 from typing import Any, BinaryIO
 
 import numpy as np
@@ -40,8 +41,9 @@ def _read_words(path: Path, md: dict[str, Any], grid: Grid) -> np.ndarray:
                     shape, fortran, dtype = npformat.read_array_header_2_0(fp)
                 else:
                     raise fail(path, f"unsupported .npy version {version[0]}.{version[1]} (known: 1.0, 2.0)")
-            except ValueError as exc:
-                raise fail(path, f"malformed .npy header ({exc})") from None
+            except (ValueError, SyntaxError, TokenError, RecursionError, MemoryError) as exc:
+                # numpy parses the header dict with tokenize and ast: a damaged one raises any of these
+                raise fail(path, f"malformed .npy header ({type(exc).__name__}: {exc})") from None
             offset = fp.tell()
             # Everything below is decided from the header and the file size alone, so a small
             # file that claims a huge array is refused before anything is allocated.

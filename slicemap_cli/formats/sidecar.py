@@ -1,7 +1,9 @@
 """The JSON sidecar that carries the grid of the array formats (.npy, .u32).
 
-``out.npy`` is described by ``out.npy.json`` (the data file's full name plus ``.json``). Both
-are written through temporary files and renamed, data first, then the JSON.
+``out.npy`` is described by ``out.npy.json`` (the data file's full name plus ``.json``). A
+fitted grid's column ranges go to ``out.npy.range``: bare little-endian float32, (2, H, W) C
+order, near plane then far plane, rows not flipped. All are written through temporary files
+and renamed, data first, then the ranges, then the JSON.
 """
 from __future__ import annotations
 
@@ -15,7 +17,17 @@ import numpy as np
 from ..grid import Grid
 from ..slicemap import Slicemap
 from .atomic import replace_atomically
-from .base import LAYOUT, check_metadata, dumps, expected_shape, fail, metadata_of, slicemap_of
+from .base import (
+    LAYOUT,
+    RANGE_DTYPE,
+    check_metadata,
+    dumps,
+    expected_shape,
+    fail,
+    fitted_grid,
+    metadata_of,
+    slicemap_of,
+)
 
 #: Reads the words of a data file once its metadata is known: (path, metadata, grid) -> words.
 WordReader = Callable[[Path, dict[str, Any], Grid], np.ndarray]
@@ -26,9 +38,16 @@ def sidecar_path(path: Path) -> Path:
     return path.with_name(path.name + ".json")
 
 
+def range_path(path: Path) -> Path:
+    """``out.npy`` -> ``out.npy.range`` (a fitted grid's column ranges)."""
+    return path.with_name(path.name + ".range")
+
+
 def sidecar_json(slicemap: Slicemap, data_path: Path) -> bytes:
     """The sidecar's bytes: indented, key order fixed, newline at the end (deterministic)."""
     md = metadata_of(slicemap, str(data_path))
+    if "column_range" in md:
+        md["column_range"] = {"data": range_path(data_path).name, **md["column_range"]}
     md["data"] = data_path.name
     md["layout"] = LAYOUT
     # One top-level field per line, each value compact, so the matrix reads as four rows.
@@ -67,9 +86,13 @@ def read_with_sidecar(path: Path, read_words: WordReader) -> Slicemap:
     file_size(path)  # a missing data file is the first thing to report, before its sidecar
     md = read_sidecar(path)
     grid = check_metadata(md, str(sidecar_path(path)))
+    if "column_range" in md:
+        check_range_file(path, md)  # cheap size check before the words are read
     words = read_words(path, md, grid)
     if words.shape != expected_shape(md):  # a reader bug, not a user error; keep the check cheap
         raise fail(path, f"decoded words have shape {words.shape}, metadata says {expected_shape(md)}")
+    if "column_range" in md:
+        grid = read_range(path, md, grid)
     return slicemap_of(md, grid, words, str(path))
 
 
@@ -78,13 +101,52 @@ def metadata_with_sidecar(path: Path) -> dict[str, Any]:
     file_size(path)
     md = read_sidecar(path)
     check_metadata(md, str(sidecar_path(path)))
+    if "column_range" in md:
+        check_range_file(path, md)
     return md
 
 
+def check_range_file(path: Path, md: dict[str, Any]) -> int:
+    """Bytes the range file of data file ``path`` must have; refuses a missing or wrong-size one."""
+    side = range_path(path)
+    need = 2 * md["height"] * md["width"] * 4
+    if os.path.isdir(side):
+        raise fail(side, "is a folder, not a column range file")
+    try:
+        size = os.stat(side).st_size
+    except FileNotFoundError:
+        raise fail(path, f"column range file {side.name} is missing (the sidecar says the grid is fitted; keep it beside the data)") from None
+    except OSError as exc:
+        raise fail(side, f"cannot read ({exc.strerror or exc})") from None
+    if size != need:
+        raise fail(side, f"{size} bytes, the sidecar's 2 x {md['height']} x {md['width']} float32 column ranges need {need}")
+    return need
+
+
+def read_range(path: Path, md: dict[str, Any], grid: Grid) -> Grid:
+    """``grid`` fitted with the column ranges of ``path.range`` (validated)."""
+    side = range_path(path)
+    need = check_range_file(path, md)
+    try:
+        values = np.fromfile(side, dtype=RANGE_DTYPE, count=need // 4)
+    except OSError as exc:
+        raise fail(side, f"cannot read ({exc.strerror or exc})") from None
+    if values.size != need // 4:
+        raise fail(side, f"truncated: read {values.size * 4} bytes, the column ranges need {need}")
+    return fitted_grid(grid, values.reshape(2, md["height"], md["width"]).astype(np.float32), str(side))
+
+
 def write_with_sidecar(slicemap: Slicemap, path: Path, fill_data: Callable[[BinaryIO], None]) -> Path:
-    """Write data file ``path`` (through ``fill_data``) and its sidecar, both atomically."""
+    """Write data file ``path`` (through ``fill_data``), a fitted grid's ``path.range`` and the
+    sidecar, all atomically (every temporary file complete before the first rename)."""
     payload = sidecar_json(slicemap, path)
-    replace_atomically([(path, fill_data), (sidecar_path(path), lambda fp: fp.write(payload))])
+    targets: list[tuple[Path, Callable[[BinaryIO], Any]]] = [(path, fill_data)]
+    column_range = slicemap.grid.column_range
+    if column_range is not None:
+        ranges = np.ascontiguousarray(column_range, dtype=RANGE_DTYPE)
+        targets.append((range_path(path), lambda fp: fp.write(memoryview(ranges).cast("B"))))
+    targets.append((sidecar_path(path), lambda fp: fp.write(payload)))
+    replace_atomically(targets)
     return path
 
 
