@@ -25,6 +25,10 @@ LOGIC_OPS = {"or": 0x1507, "xor": 0x1506, "copy": 0x1503}
 #: What to install when EGL is missing (Debian/Ubuntu names).
 EGL_PACKAGES = "libegl1 libgl1-mesa-dri libegl-mesa0"
 
+#: The EGL vendor library (driver) libEGL.so.1 dispatches to on Mesa (package libegl-mesa0).
+EGL_DRIVER = "libEGL_mesa.so.0"
+
+
 def _egl_library() -> ctypes.CDLL:
     name = ctypes.util.find_library("EGL") or "libEGL.so.1"
     try:
@@ -80,8 +84,8 @@ def create_context() -> Any:
     except Exception as exc:  # moderngl/glcontext raise plain Exceptions with driver text
         reason = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         raise GLUnavailable(
-            f"cannot create an EGL OpenGL 3.3 context ({reason}); install a driver "
-            f"(apt-get install {EGL_PACKAGES}) or use --backend cpu"
+            f"cannot create an EGL OpenGL 3.3 context ({reason}): no usable EGL driver (Mesa's is "
+            f"{EGL_DRIVER}); install one with apt-get install {EGL_PACKAGES}, or use --backend cpu"
         ) from None
     log.debug("GL: %s, %s", ctx.info.get("GL_RENDERER"), ctx.info.get("GL_VERSION"))
     return ctx

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import logging
+import resource
 import time
 from pathlib import Path
 from typing import Any
@@ -11,7 +12,8 @@ import click
 from .. import formats
 from ..errors import SlicemapError
 from ..scene import load_scene
-from ..voxelize import Timings, voxelize as run_voxelize, voxelize_robust
+from ..voxelize import Timings, fit_grid, voxelize as run_voxelize, voxelize_robust
+from .. import stream as streaming
 from . import options
 
 log = logging.getLogger("slicemap")
@@ -32,8 +34,15 @@ log = logging.getLogger("slicemap")
                    "watertight); reports the columns with an odd number of crossings.")
 @options.grid_options
 @options.view_options
+@options.grid_kind_option
 @options.backend_option
 @options.format_option
+@click.option("--stream", "stream", is_flag=True,
+              help="Voxelize in row bands and write each band to the file as it is done, so "
+                   "memory holds one band, not the grid (automatic above 512 MiB of bits).")
+@click.option("--band-memory", type=int, default=streaming.DEFAULT_BAND_BYTES // 2**20, show_default=True,
+              callback=options._positive_int, metavar="MIB", help="Memory for one band when streaming.")
+@options.allow_external_uris_option
 @options.json_option
 @click.pass_context
 def voxelize(
@@ -49,6 +58,9 @@ def voxelize(
     robust: bool,
     backend: str,
     fmt: str | None,
+    stream: bool,
+    band_memory: int,
+    allow_external_uris: bool,
     as_json: bool,
     **view: Any,
 ) -> None:
@@ -65,9 +77,11 @@ def voxelize(
       slicemap voxelize statue.obj --mode solid -r 512 -o statue.npy
       slicemap voxelize room.gltf --axis y --size 256 64 256 -o room.u32
       slicemap voxelize tree.glb --view-dir -0.4 -1 -0.3 -r 512 -o light.exr
+      slicemap voxelize creature.obj --grid fitted --mode solid -r 256 -o creature.exr
       slicemap voxelize room.gltf --eye 2 3 1 --look-at 0 0 0 --fov 70 -o spot.exr
       slicemap voxelize a.glb b.obj c.gltf -o outdir/
       slicemap voxelize tree.glb -f exr -o - | slicemap info -
+      slicemap voxelize dragon.ply --size 4096 4096 4096 -o dragon.npy   (streamed)
     """
     if robust and mode != "solid":
         raise click.UsageError("--robust applies to --mode solid")
@@ -75,6 +89,19 @@ def voxelize(
         raise click.UsageError("--json and -o - both write to stdout; pick one")
     if output == "-" and not fmt:
         raise click.UsageError("writing to stdout ('-o -') needs --format (exr or npy)")
+    if stream and output == "-":
+        raise click.UsageError("--stream writes a file band by band; it cannot write to stdout ('-o -')")
+    if stream and robust:
+        raise click.UsageError("--robust needs the whole grid in memory; it cannot be combined with --stream")
+    if view.get("grid_kind") == "fitted":
+        # A fitted grid's depth pre-pass covers the whole grid and its ranges go into the file
+        # header, which streamed bands do not carry; fitted grids are voxelized in memory.
+        if stream:
+            raise click.UsageError("--grid fitted cannot be combined with --stream (fitted grids are voxelized in memory)")
+        if robust:
+            raise click.UsageError("--robust needs --grid regular")
+        if mode == "conservative":
+            raise click.UsageError("--grid fitted supports --mode surface and solid, not conservative (yet)")
     batch = len(scenes) > 1
     if batch and output == "-":
         raise click.UsageError("several scenes cannot all go to stdout; give -o FOLDER")
@@ -94,7 +121,8 @@ def voxelize(
             target = _output_for(scene_path, output, fmt, batch)
             try:
                 grid_opts = dict(view, robust=robust, axis=axis, resolution=resolution, size=size, voxel_size=voxel_size,
-                                 bounds=bounds)
+                                 bounds=bounds, stream=stream, band_memory=band_memory,
+                                 allow_external_uris=allow_external_uris)
                 results.append(_one(scene_path, target, mode, grid_opts, backend, fmt, gl_ctx, quiet))
             except SlicemapError as exc:
                 if not batch:
@@ -105,6 +133,7 @@ def voxelize(
     finally:
         if gl_ctx is not None:
             gl_ctx.release()
+    log.debug("peak RSS %.0f MiB", peak_rss_mib())
 
     if as_json:
         options.emit_json(results[0] if not batch else {"results": results, "failed": failures})
@@ -113,6 +142,23 @@ def voxelize(
                  f", {failures} failed" if failures else "")
         if failures:
             ctx.exit(1)
+
+
+def peak_rss_mib() -> float:
+    """The process's peak resident set so far, in MiB.
+
+    /proc's VmHWM belongs to this program's memory map; ru_maxrss would also count the parent's
+    resident set at fork time (Linux keeps it across exec), so a run started from a big
+    process would report that process's size.
+    """
+    try:
+        with open("/proc/self/status") as status:
+            for line in status:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) / 1024.0
+    except OSError:
+        pass
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
 def _output_for(scene_path: str, output: str | None, fmt: str | None, batch: bool) -> str:
@@ -130,7 +176,7 @@ def _one(scene_path: str, target: str, mode: str, grid_opts: dict[str, Any], bac
     timings = Timings()
     start = time.perf_counter()
     with timings.timed("load"):
-        scene = load_scene(scene_path)
+        scene = load_scene(scene_path, allow_external_uris=grid_opts.get("allow_external_uris", False))
     for warning in scene.warnings:
         log.warning("%s: %s", scene_path, warning)
     bounds = grid_opts.get("bounds")
@@ -146,9 +192,26 @@ def _one(scene_path: str, target: str, mode: str, grid_opts: dict[str, Any], bac
             shown = ", ".join(open_objects[:5]) + (" ..." if len(open_objects) > 5 else "")
             log.warning("%s: not watertight (%s); solid voxels may be wrong in columns that "
                         "cross an open surface", scene_path, shown)
-    report = None
+    if grid_opts.get("grid_kind") == "fitted":
+        with timings.timed("fit"):
+            grid = fit_grid(scene, grid, mode)
+        fit = options.fitted_summary(grid)
+        log.info("fitted grid: %d of %d columns empty, mean depth resolution gain %.3gx over the regular grid",
+                 fit["empty_columns"], fit["columns"], grid.depth_gain())
+    report, streamed = None, None
+    use_stream = grid_opts.get("stream", False) or (
+        not robust and str(target) != "-" and streaming.should_stream(grid) and streaming.can_stream(grid))
+    if grid.is_fitted:
+        use_stream = False  # bands would drop the column ranges (refused with --stream above)
     with options.progress_bar(f"voxelizing {Path(scene_path).name}", enabled=not quiet) as progress:
-        if robust:
+        if use_stream:
+            band_bytes = grid_opts.get("band_memory", streaming.DEFAULT_BAND_BYTES // 2**20) * 2**20
+            streamed = streaming.voxelize_to_file(scene, grid, target, mode=mode, backend=backend, format=fmt,
+                                                  ctx=gl_ctx, timings=timings, progress=progress,
+                                                  band_bytes=band_bytes,
+                                                  assume_compression=grid_opts.get("stream", False))
+            log.info("streamed %d bands of %d rows", streamed.bands, streamed.band_rows)
+        elif robust:
             slicemap, report = voxelize_robust(scene, grid, backend=backend, ctx=gl_ctx, timings=timings,
                                                progress=progress)
             log.info("robust solid: columns with an odd number of crossings: %s; the vote changed %d voxels",
@@ -157,10 +220,13 @@ def _one(scene_path: str, target: str, mode: str, grid_opts: dict[str, Any], bac
         else:
             slicemap = run_voxelize(scene, grid, mode=mode, backend=backend, ctx=gl_ctx,
                                     timings=timings, progress=progress)
-    with timings.timed("write"):
-        written = formats.write(slicemap, target, format=fmt)
+    if streamed is not None:
+        written, count = streamed.path, streamed.voxels_set
+    else:
+        with timings.timed("write"):
+            written = formats.write(slicemap, target, format=fmt)
+        count = slicemap.count()
     total = time.perf_counter() - start
-    count = slicemap.count()
     voxels = grid.width * grid.height * grid.depth
     log.debug("%s: %s", scene_path, timings.summary())
     if str(target) != "-":
@@ -181,5 +247,9 @@ def _one(scene_path: str, target: str, mode: str, grid_opts: dict[str, Any], bac
         "triangles": scene.triangle_count,
         "objects": len(scene.objects),
         "robust": report.to_dict() if report else None,
+        "grid": "fitted" if grid.is_fitted else "regular",
+        "fitted": options.fitted_summary(grid),
+        "streamed": {"bands": streamed.bands, "band_rows": streamed.band_rows} if streamed else None,
+        "peak_rss_mib": round(peak_rss_mib(), 1),
         "seconds": {k: round(v, 6) for k, v in timings.stages.items()} | {"total": round(total, 6)},
     }
