@@ -3,7 +3,9 @@ from __future__ import annotations
 
 import importlib
 import logging
+import signal
 import sys
+import threading
 from typing import Any
 
 import click
@@ -24,13 +26,46 @@ COMMANDS = {
 
 EXIT_CODES = """\b
 Exit codes: 0 success, 1 runtime failure (bad input file, GL unavailable, ...),
-2 usage error (bad option or argument), 130 interrupted."""
+2 usage error (bad option or argument), 130 interrupted (SIGINT), 143 terminated (SIGTERM)."""
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised in the main thread like Ctrl-C so that every ``finally`` (temporary
+    files above all) runs before the process exits."""
+
+
+def _on_sigterm(signum: int, frame: Any) -> None:
+    # A second SIGTERM while the cleanup runs is ignored; SIGKILL still works.
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    raise Terminated()
+
+
+class _SigtermAsInterrupt:
+    """While a command runs (main thread only), SIGTERM raises ``Terminated``."""
+
+    def __enter__(self) -> None:
+        self.previous = None
+        if threading.current_thread() is threading.main_thread():
+            self.previous = signal.signal(signal.SIGTERM, _on_sigterm)
+
+    def __exit__(self, *exc: Any) -> None:
+        if self.previous is not None:
+            signal.signal(signal.SIGTERM, self.previous)
 
 
 class _StderrFormatter(logging.Formatter):
     def format(self, record: logging.LogRecord) -> str:
         prefix = {logging.WARNING: "warning: ", logging.ERROR: "error: "}.get(record.levelno, "")
         return f"slicemap: {prefix}{record.getMessage()}"
+
+
+class OneLineUsageError(click.UsageError):
+    """A usage error shown as one line, ``Error: ... (see 'slicemap voxelize --help')``,
+    instead of click's usage block; still exit status 2."""
+
+    def show(self, file: Any = None) -> None:
+        hint = f" (see '{self.ctx.command_path} --help')" if self.ctx is not None else ""
+        click.echo(f"Error: {self.format_message()}{hint}", file=file, err=file is None)
 
 
 class LazyGroup(click.Group):
@@ -48,15 +83,21 @@ class LazyGroup(click.Group):
 
     def invoke(self, ctx: click.Context) -> Any:
         try:
-            return super().invoke(ctx)
+            with _SigtermAsInterrupt():
+                return super().invoke(ctx)
         except SlicemapError as exc:
             logging.getLogger("slicemap").debug("details", exc_info=True)
             raise click.ClickException(str(exc)) from None
-        except KeyboardInterrupt:
-            click.echo("slicemap: interrupted", err=True)
-            ctx.exit(130)
+        except KeyboardInterrupt as exc:
+            terminated = isinstance(exc, Terminated)
+            click.echo("slicemap: terminated" if terminated else "slicemap: interrupted", err=True)
+            ctx.exit(143 if terminated else 130)
         except MemoryError:
             raise click.ClickException("out of memory; use a smaller --resolution") from None
+        except OneLineUsageError:
+            raise
+        except click.UsageError as exc:
+            raise OneLineUsageError(" ".join(exc.format_message().split()), exc.ctx) from None
         except (click.exceptions.Exit, click.ClickException, click.Abort):
             raise
         except Exception as exc:  # a bug: one line by default, the traceback with -v
