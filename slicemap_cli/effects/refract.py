@@ -46,6 +46,7 @@ import numpy as np
 
 from .. import gl
 from ..errors import GridError, SlicemapError
+from ..grid import require_regular
 from ..scene import Scene
 from ..slicemap import Slicemap
 from ..voxelize import Timings
@@ -302,6 +303,7 @@ def vertex_normals(scene: Scene) -> np.ndarray:
 
 def _check_grid(slicemap: Slicemap) -> None:
     require_solid(slicemap)
+    require_regular(slicemap.grid, "slicemap refract")
     if not slicemap.grid.is_affine:
         raise GridError("refraction marches orthographic (affine) grids only; this one is projective")
 

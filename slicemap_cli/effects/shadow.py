@@ -51,7 +51,7 @@ import numpy as np
 
 from .. import gl
 from ..errors import FormatError, GridError, SlicemapError
-from ..grid import WORD_BITS, Grid
+from ..grid import WORD_BITS, Grid, require_regular
 from ..scene import Scene, SceneObject
 from ..slicemap import Slicemap, popcount
 from ..voxelize import Timings, voxelize
@@ -528,6 +528,7 @@ def build_light_maps(
         Passed to ``slicemap_cli.voxelize.voxelize`` ('surface' mode).
     """
     grid = grid if grid is not None else light_grid(scene, light, resolution, slices)
+    require_regular(grid, "slicemap shadow")
     if grid.is_affine != (light.kind == "directional"):
         raise GridError("a directional light needs an orthographic grid, a spot light a perspective one")
     classes = opacity_classes(scene, opacity, scope)
@@ -984,6 +985,7 @@ def load_light_maps(
 
     _check_opacity(opacity, scope)
     first = formats.read(path, format=format)
+    require_regular(first.grid, "slicemap shadow")
     check_belongs(first, scene, path)
     light = Light.from_grid(first.grid)
     info = first.meta.get(META_KEY)

@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import GridError, SlicemapError
-from ..grid import WORD_BITS, Grid
+from ..grid import WORD_BITS, Grid, require_regular
 from ..scene import Scene, SceneObject
 from ..slicemap import Slicemap, popcount
 
@@ -115,6 +115,7 @@ def estimate_volume(slicemap: Slicemap) -> VolumeEstimate:
     """
     require_solid(slicemap)
     grid = slicemap.grid
+    require_regular(grid, "slicemap volume")
     if not grid.is_affine:
         raise GridError("volume needs an orthographic grid (all voxels the same size); this one is projective")
     voxel_volume = grid.voxel_volume

@@ -117,7 +117,8 @@ def resample(slicemap: Slicemap, voxel_size: float | None = None, axis: str = "z
     # One matrix from target grid coordinates to source grid coordinates, so each batch is a
     # single product (plus a divide for perspective sources); a source whose slices are not
     # linear in grid_to_world's third coordinate (eye_linear) goes through the world instead.
-    to_source = source.world_to_grid @ target.grid_to_world if source.slice_mapping == "linear" else None
+    linear = source.slice_mapping == "linear" and not source.is_fitted
+    to_source = source.world_to_grid @ target.grid_to_world if linear else None
     dims = np.array([source.width, source.height, source.depth])
     total = target.width * target.height * target.depth
     flat = np.zeros(total, dtype=bool)  # (D, H, W) order, C-contiguous
