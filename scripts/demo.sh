@@ -56,6 +56,12 @@ run "$SLICEMAP" shadow "$SCENES/tree.glb" -o "$OUT/shadow_tree.png" \
 run "$SLICEMAP" refract "$SCENES/creature.obj" -o "$OUT/refract_creature.png" \
     --size 960 720 -r 512 --absorb 0.6 0.25 0.08
 
+# Shadow-volume culling and clamping in the room: the fill saved, with identical shadows.
+run "$SLICEMAP" cull "$SCENES/room.gltf" --receivers 'floor,wall_*' \
+    --casters 'table,lamp,chair,crate_*,balloon,satellite' \
+    --eye 5.2 4.6 5.0 --look-at 0.4 0.5 -0.9 --fov 42 \
+    --render "$OUT/cull_room.png" --report "$OUT/cull.json"
+
 # Formats other tools read.
 run "$SLICEMAP" convert "$OUT/creature.solid.exr" "$OUT/creature.binvox"
 run "$SLICEMAP" convert "$OUT/creature.solid.exr" "$OUT/creature.vox"
