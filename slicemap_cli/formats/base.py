@@ -128,6 +128,9 @@ def metadata_of(slicemap: Slicemap, where: str) -> dict[str, Any]:
         "slices": grid["slices"],
         "mode": slicemap.mode,
         "grid_to_world": grid["grid_to_world"],
+        # Informational: readers that cannot invert a 4x4 matrix (or want no rounding of their
+        # own) map world points with this; ours recomputes it from grid_to_world.
+        "world_to_grid": [[float(x) for x in row] for row in slicemap.grid.world_to_grid],
         "view": grid["view"],
         "slice_mapping": grid["slice_mapping"],
     }

@@ -74,6 +74,7 @@ ATTRIBUTES = {
     "slicemapMode": "string",
     "slicemapView": "string",
     "slicemapGridToWorld": "m44d",
+    "slicemapWorldToGrid": "m44d",
     "slicemapSliceMapping": "string",
     "slicemapSource": "string",
     "slicemapSourceSha256": "string",
@@ -83,7 +84,7 @@ ATTRIBUTES = {
 }
 _OPTIONAL = (
     "slicemapSliceMapping", "slicemapSource", "slicemapSourceSha256", "slicemapToolVersion", "slicemapMeta",
-    "slicemapFitted",
+    "slicemapFitted", "slicemapWorldToGrid",
 )
 
 #: A fitted grid's FLOAT channels: near and far of every column (base slice coordinates).
@@ -127,6 +128,7 @@ def header_attributes(slicemap: Slicemap, where: str) -> dict[str, Any]:
         "slicemapMode": md["mode"],
         "slicemapView": dumps(md["view"]),
         "slicemapGridToWorld": np.array(md["grid_to_world"], dtype=np.float64),
+        "slicemapWorldToGrid": np.array(md["world_to_grid"], dtype=np.float64),
         "slicemapSliceMapping": md["slice_mapping"],
         "slicemapToolVersion": md["tool_version"],
         "slicemapMeta": dumps(md["meta"]),
@@ -365,6 +367,7 @@ def metadata_from_header(header: ExrHeader, where: str) -> dict[str, Any]:
         "slices": header.value("slicemapSlices"),
         "mode": _text(header, "slicemapMode", where),
         "grid_to_world": header.value("slicemapGridToWorld").tolist(),
+        **({"world_to_grid": header.value("slicemapWorldToGrid").tolist()} if "slicemapWorldToGrid" in attrs else {}),
         "view": _json_object(header, "slicemapView", where),
         "slice_mapping": optional["slicemapSliceMapping"] or "linear",
         "source": optional["slicemapSource"],
