@@ -260,3 +260,37 @@ def test_robust_flag_reports_odd_columns(invoke, tmp_path, gl_ctx):
     assert sum(summary["robust"]["odd_columns"].values()) > 0
     assert "odd number of crossings" in result.stderr
     assert invoke("voxelize", path, "--robust", "-o", out).exit_code == 2
+
+
+@pytest.mark.gl
+def test_jobs_run_a_batch_in_worker_processes(sample_scenes, tmp_path, gl_ctx):
+    out = tmp_path / "out"
+    out.mkdir()
+    proc = subprocess.run(SLICEMAP + ["voxelize", str(sample_scenes / "tree.glb"), str(sample_scenes / "creature.obj"),
+                                      str(tmp_path / "missing.obj"), "-r", "32", "-o", str(out), "--jobs", "2", "--json"],
+                          capture_output=True, text=True)
+    assert proc.returncode == 1
+    summary = json.loads(proc.stdout)
+    assert [r["input"].rsplit("/", 1)[-1] for r in summary["results"]] == ["tree.glb", "creature.obj", "missing.obj"]
+    assert summary["failed"] == 1 and "error" in summary["results"][2]
+    assert sorted(p.name for p in out.iterdir()) == ["creature.exr", "tree.exr"]
+    # The workers' files are the same bits as a serial run's.
+    serial = tmp_path / "serial.exr"
+    subprocess.run(SLICEMAP + ["-q", "voxelize", str(sample_scenes / "creature.obj"), "-r", "32", "-o", str(serial)], check=True)
+    assert (out / "creature.exr").read_bytes() == serial.read_bytes()
+
+
+@pytest.mark.gl
+@pytest.mark.parametrize("ext", ["exr", "npy", "u32"])
+def test_same_input_and_options_give_byte_identical_files(sample_scenes, tmp_path, ext, gl_ctx):
+    paths = []
+    for n in range(2):
+        target = tmp_path / f"run{n}" / f"tree.{ext}"
+        target.parent.mkdir()
+        subprocess.run(SLICEMAP + ["-q", "voxelize", str(sample_scenes / "tree.glb"), "--mode", "solid", "-r", "64",
+                                   "-o", str(target)], check=True)
+        paths.append(target)
+    assert paths[0].read_bytes() == paths[1].read_bytes()
+    if ext != "exr":
+        sidecars = [p.with_name(p.name + ".json").read_bytes() for p in paths]
+        assert sidecars[0] == sidecars[1]

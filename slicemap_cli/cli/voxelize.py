@@ -43,6 +43,8 @@ log = logging.getLogger("slicemap")
 @click.option("--band-memory", type=int, default=streaming.DEFAULT_BAND_BYTES // 2**20, show_default=True,
               callback=options._positive_int, metavar="MIB", help="Memory for one band when streaming.")
 @options.allow_external_uris_option
+@click.option("-j", "--jobs", type=click.IntRange(1, 64), default=1, show_default=True,
+              help="With several scenes: worker processes, each with its own GL context.")
 @options.json_option
 @click.pass_context
 def voxelize(
@@ -61,6 +63,7 @@ def voxelize(
     stream: bool,
     band_memory: int,
     allow_external_uris: bool,
+    jobs: int,
     as_json: bool,
     **view: Any,
 ) -> None:
@@ -80,6 +83,7 @@ def voxelize(
       slicemap voxelize creature.obj --grid fitted --mode solid -r 256 -o creature.exr
       slicemap voxelize room.gltf --eye 2 3 1 --look-at 0 0 0 --fov 70 -o spot.exr
       slicemap voxelize a.glb b.obj c.gltf -o outdir/
+      slicemap voxelize assets/*.glb -o outdir/ --jobs 2 --json
       slicemap voxelize tree.glb -f exr -o - | slicemap info -
       slicemap voxelize dragon.ply --size 4096 4096 4096 -o dragon.npy   (streamed)
     """
@@ -109,30 +113,15 @@ def voxelize(
         raise click.UsageError(f"with several scenes, -o must be an existing folder: {output}")
     quiet = ctx.find_root().obj.get("quiet", False)
 
-    results: list[dict[str, Any]] = []
-    failures = 0
-    gl_ctx = None
-    try:
-        if backend == "gl":
-            from .. import gl
-
-            gl_ctx = gl.create_context()
-        for scene_path in scenes:
-            target = _output_for(scene_path, output, fmt, batch)
-            try:
-                grid_opts = dict(view, robust=robust, axis=axis, resolution=resolution, size=size, voxel_size=voxel_size,
-                                 bounds=bounds, stream=stream, band_memory=band_memory,
-                                 allow_external_uris=allow_external_uris)
-                results.append(_one(scene_path, target, mode, grid_opts, backend, fmt, gl_ctx, quiet))
-            except SlicemapError as exc:
-                if not batch:
-                    raise
-                failures += 1
-                log.error("%s", exc)
-                results.append({"input": scene_path, "error": str(exc)})
-    finally:
-        if gl_ctx is not None:
-            gl_ctx.release()
+    grid_opts = dict(view, robust=robust, axis=axis, resolution=resolution, size=size, voxel_size=voxel_size,
+                     bounds=bounds, stream=stream, band_memory=band_memory,
+                     allow_external_uris=allow_external_uris)
+    work = [(scene_path, _output_for(scene_path, output, fmt, batch)) for scene_path in scenes]
+    if batch and jobs > 1:
+        results = _run_parallel(work, mode, grid_opts, backend, fmt, jobs)
+    else:
+        results = _run_serial(work, mode, grid_opts, backend, fmt, quiet, batch)
+    failures = sum(1 for r in results if "error" in r)
     log.debug("peak RSS %.0f MiB", peak_rss_mib())
 
     if as_json:
@@ -142,6 +131,98 @@ def voxelize(
                  f", {failures} failed" if failures else "")
         if failures:
             ctx.exit(1)
+
+
+def _run_serial(work: list[tuple[str, str]], mode: str, grid_opts: dict[str, Any], backend: str,
+                fmt: str | None, quiet: bool, batch: bool) -> list[dict[str, Any]]:
+    """One GL context for every scene; a failed scene of a batch is reported and the rest done."""
+    results: list[dict[str, Any]] = []
+    gl_ctx = None
+    try:
+        if backend == "gl":
+            from .. import gl
+
+            gl_ctx = gl.create_context()
+        for scene_path, target in work:
+            try:
+                results.append(_one(scene_path, target, mode, grid_opts, backend, fmt, gl_ctx, quiet))
+            except SlicemapError as exc:
+                if not batch:
+                    raise
+                log.error("%s", exc)
+                results.append({"input": scene_path, "error": str(exc)})
+    finally:
+        if gl_ctx is not None:
+            gl_ctx.release()
+    return results
+
+
+#: In a --jobs worker process: its own GL context, made on first use and kept for its scenes.
+_worker_state: dict[str, Any] = {}
+
+
+def _worker_init(level: int) -> None:
+    from .main import _StderrFormatter
+
+    for name in ("slicemap", "slicemap_cli"):
+        logger = logging.getLogger(name)
+        logger.handlers[:] = []
+        handler = logging.StreamHandler()
+        handler.setFormatter(_StderrFormatter())
+        logger.addHandler(handler)
+        logger.setLevel(level)
+        logger.propagate = False
+
+
+def _worker_one(scene_path: str, target: str, mode: str, grid_opts: dict[str, Any], backend: str,
+                fmt: str | None) -> dict[str, Any]:
+    try:
+        if backend == "gl" and "ctx" not in _worker_state:
+            from .. import gl
+
+            _worker_state["ctx"] = gl.create_context()
+        return _one(scene_path, target, mode, grid_opts, backend, fmt, _worker_state.get("ctx"), True)
+    except SlicemapError as exc:
+        logging.getLogger("slicemap").error("%s", exc)
+        return {"input": scene_path, "error": str(exc)}
+
+
+def _run_parallel(work: list[tuple[str, str]], mode: str, grid_opts: dict[str, Any], backend: str,
+                  fmt: str | None, jobs: int) -> list[dict[str, Any]]:
+    """Scenes spread over ``jobs`` processes (spawned: no GL state crosses a fork). Results keep
+    the input order; a worker that dies takes only its scene down, reported like a failure."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+    from concurrent.futures.process import BrokenProcessPool
+
+    level = logging.getLogger("slicemap").level
+    pool = ProcessPoolExecutor(max_workers=min(jobs, len(work)), mp_context=multiprocessing.get_context("spawn"),
+                               initializer=_worker_init, initargs=(level,))
+    results: list[dict[str, Any]] = []
+    try:
+        futures = [pool.submit(_worker_one, scene_path, target, mode, grid_opts, backend, fmt)
+                   for scene_path, target in work]
+        for (scene_path, target), future in zip(work, futures):
+            try:
+                results.append(future.result())
+            except BrokenProcessPool:
+                message = f"{scene_path}: the worker process died"
+                log.error("%s", message)
+                results.append({"input": scene_path, "error": message})
+                _remove_temporaries(target)
+    except BaseException:
+        pool.shutdown(wait=True, cancel_futures=True)
+        raise
+    pool.shutdown(wait=True)
+    return results
+
+
+def _remove_temporaries(target: str) -> None:
+    """A killed worker cannot clean up: remove the temporary files it left beside ``target``
+    (formats.atomic names them .<name>.<random>.tmp)."""
+    path = Path(target)
+    for temp in path.parent.glob(f".{path.name}.*.tmp"):
+        temp.unlink(missing_ok=True)
 
 
 def peak_rss_mib() -> float:
