@@ -476,6 +476,8 @@ class GLVoxelizer:
                         with timings.timed("raster"):
                             fbo.use()
                             ctx.disable(moderngl.DEPTH_TEST | moderngl.CULL_FACE | moderngl.BLEND)
+                            # z is 0 anyway; depth clamp too, so no driver ever clips a crossing.
+                            self.logic.depth_clamp(True)
                             self.logic.off()
                             fbo.clear(0, 0, 0, 0)
                             ctx.viewport = (0, 0, tw, th)
