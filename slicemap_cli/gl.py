@@ -132,5 +132,15 @@ def shader_source(next_to: str, name: str, defines: dict[str, Any] | None = None
     return "\n".join(lines[: version_at + 1] + block + lines[version_at + 1 :]) + "\n"
 
 
+#: Renderer names of software rasterizers (Mesa's llvmpipe, softpipe, swrast; SwiftShader).
+SOFTWARE_RENDERERS = ("llvmpipe", "softpipe", "swrast", "swiftshader")
+
+
+def is_software(ctx: Any) -> bool:
+    """True when the context renders on the CPU."""
+    name = str(ctx.info.get("GL_RENDERER", "")).lower()
+    return any(word in name for word in SOFTWARE_RENDERERS)
+
+
 def renderer(ctx: Any) -> str:
     return f"{ctx.info.get('GL_RENDERER', '?')} ({ctx.info.get('GL_VERSION', '?')})"

@@ -97,7 +97,9 @@ def grid_triangles(scene: Scene, grid: Grid) -> tuple[np.ndarray, np.ndarray]:
         offsets = np.array([q_min, 0, 0, 0, 0])
     else:
         offsets = np.zeros(4)
-    outside = (homogeneous @ planes.T) < offsets
+    # Plane by plane, elementwise: a BLAS product here spins up threads that fight for the
+    # cores (3-5x slower on a loaded 2-core machine) and gains nothing.
+    outside = np.stack([_dot4(homogeneous, plane) < offset for plane, offset in zip(planes, offsets)], axis=1)
     if grid.is_affine and not outside.any():
         return homogeneous[:, :3].astype(np.float32), np.ascontiguousarray(scene.faces, dtype=np.uint32)
     corners = homogeneous[scene.faces]
@@ -127,6 +129,11 @@ def _transform(matrix: np.ndarray, points: np.ndarray) -> np.ndarray:
     return out
 
 
+def _dot4(points: np.ndarray, plane: np.ndarray) -> np.ndarray:
+    """(..., 4) homogeneous points . plane, elementwise (see grid_triangles)."""
+    return points[..., 0] * plane[0] + points[..., 1] * plane[1] + points[..., 2] * plane[2] + points[..., 3] * plane[3]
+
+
 def clip_triangles(corners: np.ndarray, plane: np.ndarray, offset: float = 0.0) -> np.ndarray:
     """Clip homogeneous triangles (F, 3, 4) to ``corners @ plane >= offset``; returns (F', 3, 4).
 
@@ -135,7 +142,7 @@ def clip_triangles(corners: np.ndarray, plane: np.ndarray, offset: float = 0.0) 
     cut is computed from (inside corner, outside corner) in that order, so the two triangles
     sharing an edge get bit-identical new vertices and stay watertight.
     """
-    distance = corners @ plane - offset
+    distance = _dot4(corners, plane) - offset
     outside = distance < 0
     count = outside.sum(axis=1)
     if not count.any():
@@ -450,6 +457,7 @@ class GLVoxelizer:
         passes, tiles = self.passes(grid), list(self.tiles(grid))
         tile_w = max(t[2] for t in tiles)
         tile_h = max(t[3] for t in tiles)
+        readback = np.empty(tile_w * tile_h * 4, dtype=np.uint32)
         total, done = len(passes) * len(tiles), 0
         range_tex = None
         try:
@@ -494,9 +502,10 @@ class GLVoxelizer:
                             self.logic.off()
                             ctx.finish()
                         with timings.timed("readback"):
+                            block = readback[: th * tw * 4].reshape(th, tw, 4)
                             for t in range(slab.targets):
-                                raw = fbo.read(viewport=(0, 0, tw, th), components=4, attachment=t, dtype="u4")
-                                block = np.frombuffer(raw, dtype=np.uint32).reshape(th, tw, 4)
+                                # into one preallocated buffer: no new bytes object per target
+                                fbo.read_into(block, viewport=(0, 0, tw, th), components=4, attachment=t, dtype="u4")
                                 first = slab.first_word + 4 * t
                                 count = min(4, grid.words - first)
                                 words[first : first + count, v0 : v0 + th, u0 : u0 + tw] = np.moveaxis(block[:, :, :count], 2, 0)

@@ -294,3 +294,14 @@ def test_same_input_and_options_give_byte_identical_files(sample_scenes, tmp_pat
     if ext != "exr":
         sidecars = [p.with_name(p.name + ".json").read_bytes() for p in paths]
         assert sidecars[0] == sidecars[1]
+
+
+@pytest.mark.gl
+def test_backend_auto_picks_cpu_on_a_software_rasterizer(invoke, sample_scenes, tmp_path, gl_ctx):
+    from slicemap_cli import gl
+
+    out = tmp_path / "a.exr"
+    result = invoke("voxelize", sample_scenes / "creature.obj", "--backend", "auto", "-r", "32", "-o", out, "--json")
+    assert result.exit_code == 0
+    expected = "cpu" if gl.is_software(gl_ctx) else "gl"
+    assert json.loads(result.stdout)["backend"] == expected

@@ -35,7 +35,10 @@ log = logging.getLogger("slicemap")
 @options.grid_options
 @options.view_options
 @options.grid_kind_option
-@options.backend_option
+@click.option("--backend", type=click.Choice(["gl", "cpu", "auto"]), default="gl", show_default=True,
+              help="gl: headless EGL OpenGL (llvmpipe or a GPU driver). cpu: the same rules in numba. "
+                   "auto: gl on a hardware driver, cpu where GL is a software rasterizer (llvmpipe: "
+                   "the numba kernels are faster there) or missing.")
 @options.format_option
 @click.option("--stream", "stream", is_flag=True,
               help="Voxelize in row bands and write each band to the file as it is done, so "
@@ -139,7 +142,9 @@ def _run_serial(work: list[tuple[str, str]], mode: str, grid_opts: dict[str, Any
     results: list[dict[str, Any]] = []
     gl_ctx = None
     try:
-        if backend == "gl":
+        if backend == "auto":
+            backend, gl_ctx = _resolve_auto()
+        elif backend == "gl":
             from .. import gl
 
             gl_ctx = gl.create_context()
@@ -155,6 +160,24 @@ def _run_serial(work: list[tuple[str, str]], mode: str, grid_opts: dict[str, Any
         if gl_ctx is not None:
             gl_ctx.release()
     return results
+
+
+def _resolve_auto() -> tuple[str, Any]:
+    """--backend auto: ('gl', context) on a hardware driver, ('cpu', None) on a software one."""
+    from .. import gl
+    from ..errors import GLUnavailable
+
+    try:
+        gl_ctx = gl.create_context()
+    except GLUnavailable as exc:
+        log.info("no GL (%s); using --backend cpu", exc)
+        return "cpu", None
+    if gl.is_software(gl_ctx):
+        log.info("GL is %s, a software rasterizer: using --backend cpu (same rules, faster here)",
+                 gl.renderer(gl_ctx))
+        gl_ctx.release()
+        return "cpu", None
+    return "gl", gl_ctx
 
 
 #: In a --jobs worker process: its own GL context, made on first use and kept for its scenes.
@@ -177,6 +200,11 @@ def _worker_init(level: int) -> None:
 def _worker_one(scene_path: str, target: str, mode: str, grid_opts: dict[str, Any], backend: str,
                 fmt: str | None) -> dict[str, Any]:
     try:
+        if backend == "auto" and "backend" not in _worker_state:
+            _worker_state["backend"], ctx = _resolve_auto()
+            if ctx is not None:
+                _worker_state["ctx"] = ctx
+        backend = _worker_state.get("backend", backend)
         if backend == "gl" and "ctx" not in _worker_state:
             from .. import gl
 
@@ -257,7 +285,9 @@ def _one(scene_path: str, target: str, mode: str, grid_opts: dict[str, Any], bac
     timings = Timings()
     start = time.perf_counter()
     with timings.timed("load"):
-        scene = load_scene(scene_path, allow_external_uris=grid_opts.get("allow_external_uris", False))
+        # Watertightness only matters for the solid warning (0.25 s of a 1M-triangle load).
+        scene = load_scene(scene_path, allow_external_uris=grid_opts.get("allow_external_uris", False),
+                           compute_watertight=mode == "solid" and not grid_opts.get("robust", False))
     for warning in scene.warnings:
         log.warning("%s: %s", scene_path, warning)
     bounds = grid_opts.get("bounds")
