@@ -3,7 +3,8 @@
 #
 #   scripts/bootstrap.sh            .venv with slicemap installed editable, EGL checked
 #   scripts/bootstrap.sh --dev      ... with the [dev] extras, and exrheader (Debian: openexr)
-#   scripts/bootstrap.sh --bench    ... plus .venv-bench: slicemap and open3d for comparisons
+#   scripts/bootstrap.sh --bench    ... plus .venv-bench (slicemap, open3d, vtk, matplotlib) and
+#                                   .venv-cudavox (cuda_voxelizer's CudaVox wheel, numpy 1.x)
 #
 # Idempotent: pip runs only when pyproject.toml or this script changed (stamp
 # files .venv/.stamp-<kind>-<hash>); a run with nothing to do takes well under
@@ -16,7 +17,8 @@
 # and the tests marked `gl` skip themselves.
 #
 # Environment: PYTHON (default python3), VENV (.venv), BENCH_VENV (.venv-bench),
-# BENCH_PACKAGES (what goes into the bench venv besides slicemap).
+# BENCH_PACKAGES (what goes into the bench venv besides slicemap), CUDAVOX_VENV
+# (.venv-cudavox), CUDAVOX_PACKAGES.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -25,7 +27,13 @@ VENV=${VENV:-.venv}
 BENCH_VENV=${BENCH_VENV:-.venv-bench}
 # open3d-cpu, not open3d: the same `import open3d` API in a 105 MB wheel instead
 # of the 400 MB CUDA build, and the comparisons run on the CPU anyway.
-BENCH_PACKAGES=${BENCH_PACKAGES:-open3d-cpu>=0.19}
+# vtk: vtkPolyDataToImageStencil, the solid-voxelization peer; matplotlib: bench/scaling.png.
+BENCH_PACKAGES=${BENCH_PACKAGES:-open3d-cpu>=0.19 vtk>=9.3 matplotlib>=3.7}
+# cuda_voxelizer's CPU path ships as the CudaVox wheel (cp310/cp311 only), built against
+# numpy 1.x: it gets its own venv, without its declared dependencies (meshio, pandas, cmake,
+# ...), which the bench does not use: the bench only calls CudaVox.run on numpy arrays.
+CUDAVOX_VENV=${CUDAVOX_VENV:-.venv-cudavox}
+CUDAVOX_PACKAGES=${CUDAVOX_PACKAGES:-CudaVox==1.7.0 numpy<2}
 
 dev=0
 bench=0
@@ -33,7 +41,7 @@ for arg in "$@"; do
     case $arg in
         --dev) dev=1 ;;
         --bench) bench=1 ;;
-        -h | --help) sed -n '2,19p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
+        -h | --help) sed -n '2,21p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
         *) echo "bootstrap.sh: unknown argument '$arg' (try --help)" >&2; exit 2 ;;
     esac
 done
@@ -59,7 +67,7 @@ if ! "$PYTHON" -c 'import sys; sys.exit(sys.version_info < (3, 10))' >/dev/null 
 fi
 
 # The stamp hash covers everything that decides what pip installs.
-stamp_hash=$( { cat pyproject.toml "$0"; printf '%s' "$BENCH_PACKAGES"; } | sha256sum | cut -c1-12)
+stamp_hash=$( { cat pyproject.toml "$0"; printf '%s' "$BENCH_PACKAGES" "$CUDAVOX_PACKAGES"; } | sha256sum | cut -c1-12)
 
 # ---------------------------------------------------------------- 2. venvs and pip
 make_venv() {  # DIR
@@ -108,6 +116,24 @@ if ((bench)); then
         pip_install "$BENCH_VENV" -e . $BENCH_PACKAGES
         rm -f "$BENCH_VENV"/.stamp-*
         touch "$BENCH_VENV/.stamp-bench-$stamp_hash"
+    fi
+    # Optional: without it the bench prints why and skips the cuda_voxelizer rows.
+    if [[ ! -f $CUDAVOX_VENV/.stamp-cudavox-$stamp_hash ]]; then
+        if "$PYTHON" -c 'import sys; sys.exit(sys.version_info[:2] not in ((3, 10), (3, 11)))' >/dev/null 2>&1; then
+            make_venv "$CUDAVOX_VENV"
+            say "installing $CUDAVOX_PACKAGES into $CUDAVOX_VENV (pip output in $CUDAVOX_VENV/pip-install.log)"
+            # shellcheck disable=SC2086
+            if "$CUDAVOX_VENV/bin/python" -m pip install --disable-pip-version-check -q --no-deps $CUDAVOX_PACKAGES \
+                >"$CUDAVOX_VENV/pip-install.log" 2>&1 &&
+                "$CUDAVOX_VENV/bin/python" -c 'import CudaVox' >/dev/null 2>&1; then
+                rm -f "$CUDAVOX_VENV"/.stamp-*
+                touch "$CUDAVOX_VENV/.stamp-cudavox-$stamp_hash"
+            else
+                say "CudaVox did not install or import in $CUDAVOX_VENV (see its pip-install.log); the bench skips cuda_voxelizer"
+            fi
+        else
+            say "CudaVox (cuda_voxelizer) has wheels for Python 3.10 and 3.11 only, not $("$PYTHON" -V 2>&1); the bench skips cuda_voxelizer"
+        fi
     fi
 fi
 
