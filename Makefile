@@ -3,12 +3,14 @@
 #
 #   make demo            voxelize sample_scenes/ into out/ and describe the results
 #   make test            run the test suite (PYTEST_ARGS='-k grid -x' passes options)
-#   make bench           benchmarks, in their own venv with open3d (bench/run.py)
+#   make bench           slicemap beside Open3D, VTK, cuda_voxelizer, trimesh (bench/run.py; ~10 min; BENCH_QUICK=1: ~3)
+#   make docs            regenerate the README pictures in docs/ with the tool
 #   make clean           remove venvs, out/, build artefacts and caches
 
 PYTHON ?= python3
 VENV = .venv
 BENCH_VENV = .venv-bench
+CUDAVOX_VENV = .venv-cudavox
 SLICEMAP = $(VENV)/bin/slicemap
 PYTEST_ARGS ?=
 
@@ -17,12 +19,12 @@ PYTEST_ARGS ?=
 # drops it and CI reuses it within a run.
 export NUMBA_CACHE_DIR := $(CURDIR)/$(VENV)/numba-cache
 
-BOOTSTRAP = PYTHON='$(PYTHON)' VENV='$(VENV)' BENCH_VENV='$(BENCH_VENV)' bash scripts/bootstrap.sh
+BOOTSTRAP = PYTHON='$(PYTHON)' VENV='$(VENV)' BENCH_VENV='$(BENCH_VENV)' CUDAVOX_VENV='$(CUDAVOX_VENV)' bash scripts/bootstrap.sh
 
-.PHONY: help bootstrap bootstrap-dev bootstrap-bench demo test bench clean
+.PHONY: help bootstrap bootstrap-dev bootstrap-bench demo docs test bench clean
 
 help:
-	@sed -n '4,7p' Makefile | sed 's/^#//'
+	@sed -n '4,8p' Makefile | sed 's/^#//'
 
 bootstrap:
 	@$(BOOTSTRAP)
@@ -36,15 +38,22 @@ bootstrap-bench:
 demo: bootstrap
 	SLICEMAP='$(SLICEMAP)' OUT=out bash scripts/demo.sh
 
+# The README pictures in docs/, made again by the tool itself (-B: even where they look up to
+# date); the rules are in sample_scenes/Makefile (`make -C sample_scenes docs` is incremental).
+docs: bootstrap
+	$(MAKE) -B -C sample_scenes docs SLICEMAP='$(CURDIR)/$(SLICEMAP)'
+
 test: bootstrap-dev
 	$(VENV)/bin/python -m pytest -q $(PYTEST_ARGS)
 
-# open3d (with dash, flask, ipywidgets behind it) lives in its own venv so that
-# the test environment stays the one users get from `pip install slicemap[dev]`.
+# The peers (open3d, vtk, matplotlib) live in their own venv so that the test
+# environment stays the one users get from `pip install slicemap[dev]`; CudaVox
+# needs numpy 1.x and gets a third one. ~10 min on 2 cores; BENCH_QUICK=1 for
+# the dragon only, no trimesh, fewer scaling points (see bench/README.md).
 bench: bootstrap-bench
-	$(BENCH_VENV)/bin/python bench/run.py
+	CUDAVOX_VENV='$(CUDAVOX_VENV)' $(BENCH_VENV)/bin/python bench/run.py
 
 clean:
-	rm -rf $(VENV) $(BENCH_VENV) out build dist *.egg-info .pytest_cache .hypothesis
+	rm -rf $(VENV) $(BENCH_VENV) $(CUDAVOX_VENV) out build dist *.egg-info .pytest_cache .hypothesis
 	rm -f bench/results.json bench/*.png
 	find . -path ./.git -prune -o -type d -name __pycache__ -prune -exec rm -rf {} +

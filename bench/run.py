@@ -729,9 +729,10 @@ def extras(quick: bool, tmp: Path) -> dict:
         out["volume_refract_text"] = proc.stdout
     else:
         out["volume_refract"] = {"skipped": "bench/volume_refract.py is not here"}
-    for name, call in (("scale", _extra_scale), ("cull", _extra_cull)):
+    for name, call in (("scale", _extra_scale), ("cull", _extra_cull), ("shadow", _extra_shadow),
+                       ("robust", _extra_robust)):
         path = HERE / f"{name}.py"
-        if not path.exists():
+        if name != "robust" and not path.exists():
             out[name] = {"skipped": f"bench/{name}.py is not here"}
             continue
         say(f"bench: {name}.py ...")
@@ -748,6 +749,59 @@ def _extra_scale(quick: bool) -> dict:
 
     rows = scale.rows(sizes=(1024,) if quick else (1024, 2048), modes=("surface", "solid"), backend="gl")
     return {"rows": rows, "text": scale.render(rows)}
+
+
+def _extra_shadow(quick: bool) -> dict:
+    proc = subprocess.run([sys.executable, str(HERE / "shadow.py"), "--json", "--repeats", "1" if quick else "3",
+                           "--sample", "5000" if quick else "20000"], capture_output=True, text=True, timeout=900)
+    if proc.returncode != 0:
+        return {"skipped": f"failed ({proc.returncode}): {(proc.stderr.strip().splitlines() or ['?'])[-1]}"}
+    result = json.loads(proc.stdout.strip().splitlines()[-1])
+    sys.path.insert(0, str(HERE))
+    import shadow as shadow_bench  # bench/shadow.py
+
+    result["text"] = shadow_bench.render_text(result)
+    return result
+
+
+def _extra_robust(quick: bool) -> dict:
+    """--mode solid --robust (three-axis parity vote) next to plain solid, at 512^3, in a fresh
+    process per row."""
+    code = r"""
+import json, sys, time, statistics
+from slicemap_cli import gl
+from slicemap_cli.grid import Grid
+from slicemap_cli.scene import load_scene
+from slicemap_cli.voxelize import voxelize, voxelize_robust
+path, backend, repeats = sys.argv[1], sys.argv[2], int(sys.argv[3])
+scene = load_scene(path, compute_watertight=False)
+grid = Grid.for_bounds(scene.bounds(), resolution=512)
+ctx = gl.create_context() if backend == "gl" else None
+voxelize_robust(scene, grid, backend=backend, ctx=ctx)
+plain, robust = [], []
+for _ in range(repeats):
+    t = time.perf_counter(); s = voxelize(scene, grid, mode="solid", backend=backend, ctx=ctx); plain.append(time.perf_counter() - t)
+    t = time.perf_counter(); r, rep = voxelize_robust(scene, grid, backend=backend, ctx=ctx); robust.append(time.perf_counter() - t)
+print(json.dumps({"mesh": path.rsplit("/", 1)[-1], "backend": backend, "solid_s": statistics.median(plain),
+                  "robust_s": statistics.median(robust), "odd_columns": rep.odd_columns,
+                  "changed_voxels": rep.changed_voxels, "solid_voxels": s.count(), "robust_voxels": r.count()}))
+"""
+    rows = []
+    for name in ("stanford-bunny.obj", "dragon_vrip.ply"):
+        mesh = REPO.parent / "shared" / "scenes" / "classic" / name
+        if not mesh.exists():
+            continue
+        for backend in ("cpu", "gl"):
+            proc = subprocess.run([sys.executable, "-c", code, str(mesh), backend, "1" if quick else "3"],
+                                  capture_output=True, text=True, timeout=900)
+            rows.append(json.loads(proc.stdout.strip().splitlines()[-1]) if proc.returncode == 0 else
+                        {"mesh": name, "backend": backend, "skipped": (proc.stderr.strip().splitlines() or ["?"])[-1]})
+    text = "\n".join(
+        f"robust solid 512^3 {r['mesh']} {r['backend']}: " + (
+            f"robust {r['robust_s']:.3f} s vs solid {r['solid_s']:.3f} s; odd columns {r['odd_columns']}; "
+            f"vote changed {r['changed_voxels']} voxels ({r['solid_voxels']} -> {r['robust_voxels']})"
+            if "skipped" not in r else f"skipped: {r['skipped']}") for r in rows)
+    return {"rows": rows, "text": text or "robust: no shared meshes here"}
 
 
 def _extra_cull(quick: bool) -> dict:
@@ -977,10 +1031,12 @@ def main() -> None:
             print("\nbench/volume_refract.py:\n" + ex["volume_refract_text"].rstrip())
         elif "skipped" in ex.get("volume_refract", {}):
             print(f"\nbench/volume_refract.py: skipped ({ex['volume_refract']['skipped']})")
-        for name in ("scale", "cull"):
+        for name in ("scale", "cull", "shadow", "robust"):
             item = ex.get(name, {})
             if "skipped" in item:
-                print(f"\nbench/{name}.py: skipped ({item['skipped']})")
+                print(f"\nbench/{name}: skipped ({item['skipped']})")
+            elif name in ("shadow", "robust"):
+                print("\n" + item.get("text", ""))
             elif name == "scale":
                 print("\nbench/scale.py (slicemap voxelize --size N N N, process wall, file written):\n" + item["text"])
             else:

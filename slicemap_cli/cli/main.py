@@ -22,6 +22,7 @@ COMMANDS = {
     "refract": "slicemap_cli.cli.refract:refract",
     "shadow": "slicemap_cli.cli.shadow:shadow",
     "cull": "slicemap_cli.cli.cull:cull",
+    "view": "slicemap_cli.cli.view:view",
 }
 
 EXIT_CODES = """\b

@@ -1,0 +1,200 @@
+"""``slicemap view``: a picture of a slicemap (shaded voxels or a montage of slices) or a scene."""
+from __future__ import annotations
+
+import logging
+import time
+from pathlib import Path
+from typing import Any
+
+import click
+
+from .. import formats
+from ..errors import SlicemapError
+from ..formats.atomic import check_target
+from . import options
+
+log = logging.getLogger("slicemap")
+
+
+def _fov(ctx: click.Context, param: click.Parameter, value: Any) -> Any:
+    if not 0.0 < value < 180.0:
+        raise click.BadParameter(f"must be between 0 and 180 degrees, got {value}")
+    return value
+
+
+def _image_size(ctx: click.Context, param: click.Parameter, value: Any) -> Any:
+    if min(value) < 1 or max(value) > 16384:
+        raise click.BadParameter(f"W H must be integers in 1..16384, got {' '.join(map(str, value))}")
+    return value
+
+
+def _png_path(ctx: click.Context, param: click.Parameter, value: Any) -> Any:
+    if Path(value).suffix.lower() != ".png":
+        raise click.BadParameter(f"writes PNG; give a .png file name, not {value!r}")
+    return value
+
+
+def _color(ctx: click.Context, param: click.Parameter, value: Any) -> Any:
+    if value is not None and not all(0.0 <= c <= 1.0 for c in value):
+        raise click.BadParameter(f"needs three numbers in 0..1 (R G B), got {' '.join(map(str, value))}")
+    return value
+
+
+def _slices(ctx: click.Context, param: click.Parameter, value: Any) -> Any:
+    if value is None:
+        return None
+    from ..effects.view import parse_slices
+
+    try:
+        parse_slices(value)  # syntax only; the range is checked against the file
+    except SlicemapError as exc:
+        raise click.BadParameter(str(exc)) from None
+    return value
+
+
+@click.command(short_help="Picture of a slicemap (shaded voxels or a montage of slices) or of a scene.")
+@click.argument("path", metavar="IN")
+@click.option("-o", "--output", required=True, callback=_png_path, metavar="PNG", help="The picture (8-bit RGB PNG).")
+@click.option("--eye", type=float, nargs=3, default=None, metavar="X Y Z",
+              help="Camera position (default: in front, above right, the whole grid's box in view).")
+@click.option("--look-at", type=float, nargs=3, default=None, metavar="X Y Z",
+              help="Point the camera looks at (default: the centre of the grid's box or the scene's bounds).")
+@click.option("--up", type=float, nargs=3, default=(0.0, 1.0, 0.0), show_default=True, metavar="X Y Z",
+              help="Camera up direction.")
+@click.option("--fov", type=float, default=40.0, show_default=True, callback=_fov, metavar="DEG",
+              help="Camera vertical field of view.")
+@click.option("--size", type=int, nargs=2, default=(800, 600), show_default=True, callback=_image_size,
+              metavar="W H", help="Image size in pixels (renders; a montage sizes itself).")
+@click.option("--color-by", type=click.Choice(["depth", "fixed"]), default=None,
+              help="Voxel colour: a ramp by distance from the camera (default), or one colour (--color).")
+@click.option("--color", type=float, nargs=3, default=None, callback=_color, metavar="R G B",
+              help="The colour of --color-by fixed, linear RGB in 0..1 [default: 0.8 0.8 0.8]; "
+                   "implies --color-by fixed.")
+@click.option("--montage", is_flag=True, help="A grid of slice images instead of a 3D render (no GL needed).")
+@click.option("--slices", default=None, callback=_slices, metavar="SPEC",
+              help="With --montage: slices to show, e.g. 0,5,9 or 0..63 or 0..255:8 (inclusive; "
+                   "'A..' to the last) [default: the slices holding voxels, at most 64 evenly spaced].")
+@click.option("--tile", type=int, default=128, show_default=True, callback=options._positive_int, metavar="PX",
+              help="With --montage: longest side of a tile; slices are enlarged or reduced by whole factors.")
+@click.option("--columns", type=int, default=None, callback=options._positive_int, metavar="N",
+              help="With --montage: tiles per row [default: a near 4:3 picture].")
+@options.format_option
+@options.allow_external_uris_option
+@options.json_option
+@click.pass_context
+def view(
+    ctx: click.Context,
+    path: str,
+    output: str,
+    eye: tuple[float, float, float] | None,
+    look_at: tuple[float, float, float] | None,
+    up: tuple[float, float, float],
+    fov: float,
+    size: tuple[int, int],
+    color_by: str | None,
+    color: tuple[float, float, float] | None,
+    montage: bool,
+    slices: str | None,
+    tile: int,
+    columns: int | None,
+    fmt: str | None,
+    allow_external_uris: bool,
+    as_json: bool,
+) -> None:
+    """Draw IN, a slicemap (.exr, .npy, .u32, or '-' for stdin) or a scene (.glb, .gltf, .obj,
+    .ply), into a PNG.
+
+    A slicemap is drawn as its set voxels, shaded: every camera ray walks the grid's columns on
+    GL and finds the first set bit of the slices it crosses in each (orthographic, perspective
+    and fitted grids alike). Faces are lit by a light above left of the camera; colour by
+    distance from the camera, or one colour. The default camera frames the grid's whole box.
+
+    --montage draws slices side by side instead: one tile per slice with its index, set voxels
+    black, u to the right and v up. For a scene, view rasterizes its triangles, flat-shaded by
+    face normal in each object's base colour.
+
+    \b
+    Examples:
+      slicemap view creature.exr -o creature.png
+      slicemap view creature.exr -o side.png --eye 3 1 0 --size 640 480 --color-by fixed
+      slicemap view creature.exr --montage --slices 0..255:8 -o slices.png
+      slicemap voxelize tree.glb -f exr -o - | slicemap view - -o tree.png
+      slicemap view room.gltf -o room.png --json
+    """
+    is_scene = path != "-" and fmt is None and Path(path).suffix.lower() in options.scene_extensions()
+    if slices is not None and not montage:
+        raise click.UsageError("--slices goes with --montage")
+    if montage and is_scene:
+        raise click.UsageError("--montage draws the slices of a slicemap; IN is a scene")
+    if color is not None and color_by == "depth":
+        raise click.UsageError("--color is the colour of --color-by fixed, not of depth")
+    if montage:
+        for name in ("eye", "look_at", "up", "fov", "size", "color_by", "color"):
+            if ctx.get_parameter_source(name) == click.core.ParameterSource.COMMANDLINE:
+                raise click.UsageError(f"--{name.replace('_', '-')} applies to renders, not to --montage")
+    else:
+        for name in ("tile", "columns"):
+            if ctx.get_parameter_source(name) == click.core.ParameterSource.COMMANDLINE:
+                raise click.UsageError(f"--{name} goes with --montage")
+    check_target(Path(output))
+
+    from ..effects import view as effect
+    from ..voxelize import Timings
+
+    start = time.perf_counter()
+    seconds: dict[str, float] = {}
+    report: dict[str, Any] = {"input": path, "output": output}
+    if is_scene:
+        from ..scene import load_scene
+
+        begin = time.perf_counter()
+        scene = load_scene(path, allow_external_uris=allow_external_uris)
+        seconds["load"] = time.perf_counter() - begin
+        for warning in scene.warnings:
+            log.warning("%s: %s", path, warning)
+        camera = effect.Camera.framing(scene.used_vertices(), width=size[0], height=size[1], fov=fov, up=up,
+                                       eye=eye, look_at=look_at)
+        timings = Timings()
+        result = effect.render_scene(scene, camera, timings=timings)
+        image = result.image
+        report.update(kind="scene", camera=camera.to_metadata(), triangles=scene.triangle_count,
+                      pixels={"covered": result.coverage()})
+        summary = f"{scene.triangle_count} triangles, {100 * result.coverage():.1f}% of the pixels covered"
+    else:
+        begin = time.perf_counter()
+        slicemap = formats.read(path, format=fmt)
+        seconds["read"] = time.perf_counter() - begin
+        grid = slicemap.grid
+        report.update(grid=grid.describe(), voxels_set=slicemap.count())
+        timings = Timings()
+        if montage:
+            chosen = None if slices is None else effect.parse_slices(slices, grid.depth)
+            begin = time.perf_counter()
+            tiles = effect.montage(slicemap, chosen, tile_size=tile, columns=columns)
+            seconds["montage"] = time.perf_counter() - begin
+            image = tiles.image
+            report.update(kind="montage", slices=tiles.slices, columns=tiles.columns,
+                          tile={"width": tiles.tile[0], "height": tiles.tile[1], "scale": tiles.scale,
+                                "reduce": tiles.reduce})
+            summary = f"{len(tiles.slices)} slices of {grid.describe()}"
+        else:
+            camera = effect.default_camera(grid, size[0], size[1], fov=fov, eye=eye, look_at=look_at, up=up)
+            mode = color_by or ("fixed" if color is not None else "depth")
+            result = effect.render_slicemap(slicemap, camera, color_by=mode, color=color, timings=timings)
+            image = result.image
+            report.update(kind="render", camera=camera.to_metadata(), color_by=mode,
+                          pixels={"covered": result.coverage()})
+            summary = f"{grid.describe()}, {100 * result.coverage():.1f}% of the pixels covered"
+    begin = time.perf_counter()
+    effect.write_png(image, output)
+    seconds["write"] = time.perf_counter() - begin
+    seconds["total"] = time.perf_counter() - start
+    report["size"] = [int(image.shape[1]), int(image.shape[0])]
+    log.info("%s -> %s: %dx%d, %s in %.2f s", path, output, image.shape[1], image.shape[0], summary,
+             seconds["total"])
+    if timings.stages:
+        log.debug("view: %s", timings.summary())
+    if as_json:
+        report["seconds"] = {k: round(v, 6) for k, v in seconds.items()}
+        report["stages"] = {k: round(v, 6) for k, v in timings.stages.items()}
+        options.emit_json(report)
