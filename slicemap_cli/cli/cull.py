@@ -26,18 +26,6 @@ def _direction(ctx: click.Context, param: click.Parameter, value: Any) -> Any:
     return value
 
 
-def _fov(ctx: click.Context, param: click.Parameter, value: Any) -> Any:
-    if not 0.0 < value < 180.0:
-        raise click.BadParameter(f"must be between 0 and 180 degrees, got {value}")
-    return value
-
-
-def _image_size(ctx: click.Context, param: click.Parameter, value: Any) -> Any:
-    if min(value) < 1 or max(value) > 16384:
-        raise click.BadParameter(f"W H must be integers in 1..16384, got {' '.join(map(str, value))}")
-    return value
-
-
 def _unit_interval(ctx: click.Context, param: click.Parameter, value: Any) -> Any:
     if not 0.0 <= value <= 1.0:
         raise click.BadParameter(f"must be between 0 and 1, got {value}")
@@ -47,12 +35,6 @@ def _unit_interval(ctx: click.Context, param: click.Parameter, value: Any) -> An
 def _volume_path(ctx: click.Context, param: click.Parameter, value: Any) -> Any:
     if value is not None and Path(value).suffix.lower() not in effect.VOLUME_FORMATS:
         raise click.BadParameter(f"give a .ply or .obj file name, not {value!r}")
-    return value
-
-
-def _png_path(ctx: click.Context, param: click.Parameter, value: Any) -> Any:
-    if value is not None and Path(value).suffix.lower() != ".png":
-        raise click.BadParameter(f"writes PNG; give a .png file name, not {value!r}")
     return value
 
 
@@ -83,22 +65,14 @@ def _png_path(ctx: click.Context, param: click.Parameter, value: Any) -> Any:
 @click.option("--report", "report_path", default=None, metavar="JSON", help="Write the report as JSON.")
 @click.option("--volumes", "volumes_path", default=None, callback=_volume_path, metavar="MESH",
               help="Write the clamped volumes (.ply or .obj, one object per caster).")
-@click.option("--render", "render_path", default=None, callback=_png_path, metavar="PNG",
+@click.option("--render", "render_path", default=None, callback=options.png_path_callback, metavar="PNG",
               help="Write the camera image with stencil shadows through the culled, clamped volumes.")
-@click.option("--render-full", "render_full_path", default=None, callback=_png_path, metavar="PNG",
+@click.option("--render-full", "render_full_path", default=None, callback=options.png_path_callback, metavar="PNG",
               help="Write the same image through the unculled, unclamped volumes.")
 @click.option("--ambient", type=float, default=0.3, show_default=True, callback=_unit_interval, metavar="A",
               help="Ambient share of the shading in renders.")
-@click.option("--eye", type=float, nargs=3, default=None, metavar="X Y Z",
-              help="Camera position (default: framing the receivers from above the front right).")
-@click.option("--look-at", type=float, nargs=3, default=None, metavar="X Y Z",
-              help="Point the camera looks at (default: the receivers' centre).")
-@click.option("--up", type=float, nargs=3, default=(0.0, 1.0, 0.0), show_default=True, metavar="X Y Z",
-              help="Camera up direction.")
-@click.option("--fov", type=float, default=40.0, show_default=True, callback=_fov, metavar="DEG",
-              help="Camera vertical field of view.")
-@click.option("--size", type=int, nargs=2, default=(800, 600), show_default=True, callback=_image_size,
-              metavar="W H", help="Camera image size: the resolution fill is measured at.")
+@options.camera_options('framing the receivers from above the front right',
+                        "the receivers' centre", fov=40.0, size_help='Camera image size: the resolution fill is measured at.')
 @options.json_option
 @click.pass_context
 def cull(

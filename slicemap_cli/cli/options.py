@@ -145,6 +145,51 @@ def fitted_summary(grid: Any) -> dict[str, Any] | None:
     }
 
 
+def fov_callback(ctx: click.Context, param: click.Parameter, value: Any) -> Any:
+    if not 0.0 < value < 180.0:
+        raise click.BadParameter(f"must be between 0 and 180 degrees, got {value}")
+    return value
+
+
+def image_size_callback(ctx: click.Context, param: click.Parameter, value: Any) -> Any:
+    if min(value) < 1 or max(value) > 16384:
+        raise click.BadParameter(f"W H must be integers in 1..16384, got {' '.join(map(str, value))}")
+    return value
+
+
+def png_path_callback(ctx: click.Context, param: click.Parameter, value: Any) -> Any:
+    from pathlib import Path
+
+    if value is not None and Path(value).suffix.lower() != ".png":
+        raise click.BadParameter(f"writes PNG; give a .png file name, not {value!r}")
+    return value
+
+
+def camera_options(eye_default: str, look_at_default: str, fov: float = 40.0,
+                   size_help: str = "Image size in pixels.") -> Callable[[F], F]:
+    """--eye, --look-at, --up, --fov, --size of the commands that render from a camera; each
+    command says what its default framing is."""
+
+    def decorate(f: F) -> F:
+        decorators = [
+            click.option("--eye", type=float, nargs=3, default=None, metavar="X Y Z",
+                         help=f"Camera position (default: {eye_default})."),
+            click.option("--look-at", type=float, nargs=3, default=None, metavar="X Y Z",
+                         help=f"Point the camera looks at (default: {look_at_default})."),
+            click.option("--up", type=float, nargs=3, default=(0.0, 1.0, 0.0), show_default=True, metavar="X Y Z",
+                         help="Camera up direction."),
+            click.option("--fov", type=float, default=fov, show_default=True, callback=fov_callback, metavar="DEG",
+                         help="Camera vertical field of view."),
+            click.option("--size", type=int, nargs=2, default=(800, 600), show_default=True,
+                         callback=image_size_callback, metavar="W H", help=size_help),
+        ]
+        for decorator in reversed(decorators):
+            f = decorator(f)
+        return f
+
+    return decorate
+
+
 def backend_option(f: F) -> F:
     return click.option(
         "--backend", type=click.Choice(["gl", "cpu"]), default="gl", show_default=True,

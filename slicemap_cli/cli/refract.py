@@ -32,18 +32,6 @@ def _ior(ctx: click.Context, param: click.Parameter, value: float) -> float:
     return value
 
 
-def _fov(ctx: click.Context, param: click.Parameter, value: float) -> float:
-    if not 0 < value < 180:
-        raise click.BadParameter(f"must be between 0 and 180 degrees, got {value}")
-    return value
-
-
-def _image_size(ctx: click.Context, param: click.Parameter, value: Any) -> Any:
-    if value is not None and (min(value) < 1 or max(value) > 16384):
-        raise click.BadParameter(f"W H must be 1..16384 pixels, got {' '.join(map(str, value))}")
-    return value
-
-
 @click.command(short_help="Render a closed object as refracting glass.")
 @click.argument("scene_path", metavar="OBJECT")
 @click.option("-o", "--output", required=True, metavar="PNG", help="The render (8-bit RGB PNG).")
@@ -60,16 +48,8 @@ def _image_size(ctx: click.Context, param: click.Parameter, value: Any) -> Any:
 @click.option("--absorb", type=float, nargs=3, default=(0.0, 0.0, 0.0), show_default=True,
               callback=_non_negative, metavar="R G B",
               help="Beer-Lambert coefficients per world unit: colour *= exp(-sigma * path length).")
-@click.option("--eye", type=float, nargs=3, default=None, metavar="X Y Z",
-              help="Camera position. Default: in front of the object (+Z side, a little right and above).")
-@click.option("--look-at", type=float, nargs=3, default=None, metavar="X Y Z",
-              help="Point the camera looks at. Default: the centre of the object's bounds.")
-@click.option("--up", type=float, nargs=3, default=(0.0, 1.0, 0.0), show_default=True, metavar="X Y Z",
-              help="Camera up direction.")
-@click.option("--fov", type=float, default=35.0, show_default=True, callback=_fov,
-              help="Vertical field of view, degrees.")
-@click.option("--size", type=int, nargs=2, default=(800, 600), show_default=True, callback=_image_size,
-              metavar="W H", help="Image size in pixels.")
+@options.camera_options('in front of the object, +Z side, a little right and above',
+                        "the centre of the object's bounds", fov=35.0, size_help='Image size in pixels.')
 @click.option("--background", default="checker", show_default=True, metavar="checker|IMAGE",
               help="Behind the object: a generated checkerboard, or an image file stretched over "
                    "the view of a plane behind the object.")

@@ -41,18 +41,6 @@ def _slices(ctx: click.Context, param: click.Parameter, value: Any) -> Any:
     return value
 
 
-def _fov(ctx: click.Context, param: click.Parameter, value: Any) -> Any:
-    if not 0.0 < value < 180.0:
-        raise click.BadParameter(f"must be between 0 and 180 degrees, got {value}")
-    return value
-
-
-def _image_size(ctx: click.Context, param: click.Parameter, value: Any) -> Any:
-    if min(value) < 1 or max(value) > 16384:
-        raise click.BadParameter(f"W H must be integers in 1..16384, got {' '.join(map(str, value))}")
-    return value
-
-
 def _light_fov(ctx: click.Context, param: click.Parameter, value: Any) -> Any:
     if value is not None and not 0.0 < value <= effect.MAX_SPOT_FOV:
         raise click.BadParameter(f"must be between 0 and {effect.MAX_SPOT_FOV:g} degrees, got {value}")
@@ -93,16 +81,8 @@ def _direction(ctx: click.Context, param: click.Parameter, value: Any) -> Any:
                    "(no self-shadowing on surfaces steep to the light), or from its own depth.")
 @click.option("--ambient", type=float, default=0.25, show_default=True, callback=_unit_interval, metavar="A",
               help="Light reaching every surface, shadowed or not.")
-@click.option("--eye", type=float, nargs=3, default=None, metavar="X Y Z",
-              help="Camera position (default: above-front, the whole scene in view).")
-@click.option("--look-at", type=float, nargs=3, default=None, metavar="X Y Z",
-              help="Point the camera looks at (default: the centre of the scene's bounds).")
-@click.option("--up", type=float, nargs=3, default=(0.0, 1.0, 0.0), show_default=True, metavar="X Y Z",
-              help="Camera up direction.")
-@click.option("--fov", type=float, default=40.0, show_default=True, callback=_fov, metavar="DEG",
-              help="Camera vertical field of view.")
-@click.option("--size", type=int, nargs=2, default=(800, 600), show_default=True, callback=_image_size,
-              metavar="W H", help="Image size in pixels.")
+@options.camera_options('above-front, the whole scene in view',
+                        "the centre of the scene's bounds", fov=40.0, size_help='Image size in pixels.')
 @click.option("--maps", "maps_path", default=None, metavar="EXR",
               help="Also write T, the blocker count n and the view depth per pixel (FLOAT channels).")
 @click.option("--slicemap", "slicemap_path", default=None, metavar="FILE",

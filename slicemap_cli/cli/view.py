@@ -16,24 +16,6 @@ from . import options
 log = logging.getLogger("slicemap")
 
 
-def _fov(ctx: click.Context, param: click.Parameter, value: Any) -> Any:
-    if not 0.0 < value < 180.0:
-        raise click.BadParameter(f"must be between 0 and 180 degrees, got {value}")
-    return value
-
-
-def _image_size(ctx: click.Context, param: click.Parameter, value: Any) -> Any:
-    if min(value) < 1 or max(value) > 16384:
-        raise click.BadParameter(f"W H must be integers in 1..16384, got {' '.join(map(str, value))}")
-    return value
-
-
-def _png_path(ctx: click.Context, param: click.Parameter, value: Any) -> Any:
-    if Path(value).suffix.lower() != ".png":
-        raise click.BadParameter(f"writes PNG; give a .png file name, not {value!r}")
-    return value
-
-
 def _color(ctx: click.Context, param: click.Parameter, value: Any) -> Any:
     if value is not None and not all(0.0 <= c <= 1.0 for c in value):
         raise click.BadParameter(f"needs three numbers in 0..1 (R G B), got {' '.join(map(str, value))}")
@@ -54,17 +36,9 @@ def _slices(ctx: click.Context, param: click.Parameter, value: Any) -> Any:
 
 @click.command(short_help="Picture of a slicemap (shaded voxels or a montage of slices) or of a scene.")
 @click.argument("path", metavar="IN")
-@click.option("-o", "--output", required=True, callback=_png_path, metavar="PNG", help="The picture (8-bit RGB PNG).")
-@click.option("--eye", type=float, nargs=3, default=None, metavar="X Y Z",
-              help="Camera position (default: in front, above right, the whole grid's box in view).")
-@click.option("--look-at", type=float, nargs=3, default=None, metavar="X Y Z",
-              help="Point the camera looks at (default: the centre of the grid's box or the scene's bounds).")
-@click.option("--up", type=float, nargs=3, default=(0.0, 1.0, 0.0), show_default=True, metavar="X Y Z",
-              help="Camera up direction.")
-@click.option("--fov", type=float, default=40.0, show_default=True, callback=_fov, metavar="DEG",
-              help="Camera vertical field of view.")
-@click.option("--size", type=int, nargs=2, default=(800, 600), show_default=True, callback=_image_size,
-              metavar="W H", help="Image size in pixels (renders; a montage sizes itself).")
+@click.option("-o", "--output", required=True, callback=options.png_path_callback, metavar="PNG", help="The picture (8-bit RGB PNG).")
+@options.camera_options("in front, above right, the whole grid's box in view",
+                        "the centre of the grid's box or the scene's bounds", fov=40.0, size_help='Image size in pixels (renders; a montage sizes itself).')
 @click.option("--color-by", type=click.Choice(["depth", "fixed"]), default=None,
               help="Voxel colour: a ramp by distance from the camera (default), or one colour (--color).")
 @click.option("--color", type=float, nargs=3, default=None, callback=_color, metavar="R G B",
