@@ -81,8 +81,8 @@ class ShadowCounter:
         self.near, self.far = camera.depth_range(used_vertices(scene))
         rotation = np.eye(4)
         rotation[:3, :3] = camera.rotation()
-        self.view_proj = camera.projection(self.near, self.far) @ rotation
-        self.view_proj_inf = camera.projection(self.near, None) @ rotation
+        self.view_proj = camera.projection_matrix(self.near, self.far) @ rotation
+        self.view_proj_inf = camera.projection_matrix(self.near, None) @ rotation
         self.rays = camera.ray_basis()
         self._released = False
         self._objects: list[Any] = []

@@ -55,6 +55,7 @@ from ..grid import WORD_BITS, Grid, require_regular
 from ..scene import Scene, SceneObject
 from ..slicemap import Slicemap, popcount
 from ..voxelize import Timings, voxelize
+from .camera import Camera, vector3 as _vector
 
 #: Which objects ``--opacity`` overrides: only the non-opaque ones, or every object.
 OPACITY_SCOPES = ("transparent", "all")
@@ -63,7 +64,6 @@ OPACITY_SCOPES = ("transparent", "all")
 DEFAULT_LIGHT_DIRECTION = (-0.4, -1.0, -0.3)
 
 #: Default camera: from above-front (+Y up, +Z front), a little from the right.
-DEFAULT_VIEW_DIRECTION = (0.45, 0.55, 1.0)
 
 #: Shadow classes of ``ShadowRender.fractions``: T at most this is "full" shadow (black in 8 bits).
 FULL_SHADOW_T = 1.0 / 255.0
@@ -225,144 +225,6 @@ class Light:
             return cls.spot(view["eye"], view["target"], float(view["fov"]))
         except (KeyError, TypeError, ValueError):
             raise SlicemapError("a perspective slicemap without its eye, target and fov cannot light a scene") from None
-
-
-@dataclass(frozen=True, eq=False)
-class Camera:
-    """A pinhole camera.
-
-    Attributes
-    ----------
-    eye, look_at, up : (3,) float64
-        World position, the point it looks at, and the up hint.
-    fov : float
-        Vertical field of view, degrees.
-    width, height : int
-        Image size in pixels.
-    """
-
-    eye: np.ndarray
-    look_at: np.ndarray
-    up: np.ndarray = field(default_factory=lambda: np.array([0.0, 1.0, 0.0]))
-    fov: float = 40.0
-    width: int = 800
-    height: int = 600
-
-    def __post_init__(self) -> None:
-        for name in ("eye", "look_at", "up"):
-            object.__setattr__(self, name, _vector(getattr(self, name), f"camera {name}"))
-        if not 0.0 < float(self.fov) < 180.0:
-            raise SlicemapError(f"camera field of view must be between 0 and 180 degrees, got {self.fov}")
-        for name in ("width", "height"):
-            value = getattr(self, name)
-            if int(value) != value or not 1 <= value <= 16384:
-                raise SlicemapError(f"image {name} must be an integer in 1..16384, got {value}")
-            object.__setattr__(self, name, int(value))
-        forward = self.look_at - self.eye
-        if not np.linalg.norm(forward) > 0:
-            raise SlicemapError("camera eye and look-at point are the same")
-        side = np.cross(forward, self.up)
-        if np.linalg.norm(side) <= 1e-9 * np.linalg.norm(forward) * max(np.linalg.norm(self.up), 1e-300):
-            raise SlicemapError(f"camera up {self.up.tolist()} is parallel to the viewing direction")
-
-    @classmethod
-    def framing(
-        cls,
-        points: np.ndarray,
-        width: int = 800,
-        height: int = 600,
-        fov: float = 40.0,
-        direction: Sequence[float] = DEFAULT_VIEW_DIRECTION,
-        up: Sequence[float] = (0.0, 1.0, 0.0),
-        eye: Sequence[float] | None = None,
-        look_at: Sequence[float] | None = None,
-    ) -> "Camera":
-        """A camera that sees the bounding sphere of ``points`` (N, 3) whole.
-
-        ``look_at`` defaults to the centre of the points' bounding box; ``eye`` to a point along
-        ``direction`` (from the target towards the camera) far enough for the sphere around the
-        box to fit the narrower of the two fields of view.
-        """
-        pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-        if len(pts) == 0:
-            raise SlicemapError("cannot frame a camera on no points")
-        lo, hi = pts.min(axis=0), pts.max(axis=0)
-        centre = (lo + hi) / 2
-        radius = max(float(np.linalg.norm(hi - lo)) / 2, 1e-9)
-        target = centre if look_at is None else _vector(look_at, "camera look-at")
-        if eye is None:
-            half_v = math.radians(float(fov)) / 2
-            half_h = math.atan(math.tan(half_v) * width / height)
-            distance = (float(np.linalg.norm(centre - target)) + radius) / math.sin(min(half_v, half_h))
-            unit = _vector(direction, "view direction")
-            unit = unit / np.linalg.norm(unit)
-            eye_point = target + unit * distance
-        else:
-            eye_point = _vector(eye, "camera eye")
-        return cls(eye_point, target, np.asarray(up, dtype=np.float64), float(fov), width, height)
-
-    @property
-    def forward(self) -> np.ndarray:
-        """(3,) unit viewing direction."""
-        f = self.look_at - self.eye
-        return f / np.linalg.norm(f)
-
-    def view_matrix(self, origin: np.ndarray | None = None) -> np.ndarray:
-        """(4, 4) float64 world -> camera (OpenGL convention: looking down -z, y up).
-
-        With ``origin`` the matrix takes coordinates relative to it (world minus origin).
-        """
-        f = self.forward
-        s = np.cross(f, self.up)
-        s /= np.linalg.norm(s)
-        u = np.cross(s, f)
-        eye = self.eye - (np.zeros(3) if origin is None else np.asarray(origin, dtype=np.float64))
-        m = np.eye(4)
-        m[0, :3], m[1, :3], m[2, :3] = s, u, -f
-        m[:3, 3] = -m[:3, :3] @ eye
-        return m
-
-    def projection_matrix(self, near: float, far: float) -> np.ndarray:
-        """(4, 4) float64 OpenGL perspective projection."""
-        t = 1.0 / math.tan(math.radians(self.fov) / 2)
-        aspect = self.width / self.height
-        m = np.zeros((4, 4))
-        m[0, 0], m[1, 1] = t / aspect, t
-        m[2, 2] = (far + near) / (near - far)
-        m[2, 3] = 2 * far * near / (near - far)
-        m[3, 2] = -1.0
-        return m
-
-    def depth_range(self, points: np.ndarray) -> tuple[float, float]:
-        """(near, far) planes that hold every point in front of the camera, with a margin."""
-        depth = (np.asarray(points, dtype=np.float64).reshape(-1, 3) - self.eye) @ self.forward
-        front = depth[depth > 0]
-        if len(front) == 0:
-            return 0.01, 1.0
-        far = float(front.max()) * 1.01
-        # A 24-bit depth buffer resolves far/near up to ~1e5 well; closer than that is clipped.
-        near = max(float(front.min()) * 0.99, far * 1e-5)
-        return near, far
-
-    def to_metadata(self) -> dict[str, Any]:
-        return {
-            "eye": [float(x) for x in self.eye],
-            "look_at": [float(x) for x in self.look_at],
-            "up": [float(x) for x in self.up],
-            "fov": float(self.fov),
-            "width": self.width,
-            "height": self.height,
-        }
-
-
-def _vector(value: Any, what: str) -> np.ndarray:
-    try:
-        vector = np.array(value, dtype=np.float64).reshape(-1)
-    except (TypeError, ValueError):
-        raise SlicemapError(f"{what} must be three numbers, got {value!r}") from None
-    if vector.shape != (3,) or not np.all(np.isfinite(vector)):
-        raise SlicemapError(f"{what} must be three finite numbers, got {np.asarray(value).tolist()}")
-    return vector
 
 
 # -- opacity layers --------------------------------------------------------------------------

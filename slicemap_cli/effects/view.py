@@ -45,7 +45,8 @@ from ..grid import WORD_BITS, Grid
 from ..scene import Scene
 from ..slicemap import Slicemap
 from ..voxelize import Timings
-from .shadow import DEFAULT_VIEW_DIRECTION, Camera, face_normals, write_png
+from .camera import DEFAULT_VIEW_DIRECTION, Camera
+from .shadow import face_normals, write_png
 
 __all__ = [
     "BACKGROUND", "COLOR_MODES", "Camera", "Montage", "ViewRender", "camera_frame", "default_camera",
