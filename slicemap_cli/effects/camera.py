@@ -15,6 +15,7 @@ DEFAULT_VIEW_DIRECTION = (0.45, 0.55, 1.0)
 
 
 def vector3(value: Any, what: str) -> np.ndarray:
+    """(3,) float64 from three finite numbers; a SlicemapError naming ``what`` otherwise."""
     try:
         vector = np.array(value, dtype=np.float64).reshape(-1)
     except (TypeError, ValueError):
