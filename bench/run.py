@@ -747,7 +747,8 @@ def _extra_scale(quick: bool) -> dict:
     sys.path.insert(0, str(HERE))
     import scale  # bench/scale.py
 
-    rows = scale.rows(sizes=(1024,) if quick else (1024, 2048), modes=("surface", "solid"), backend="gl")
+    # 4096^3 (8 GiB of bits) skips itself when the disk is short
+    rows = scale.rows(sizes=(1024,) if quick else scale.SIZES, modes=("surface", "solid"), backend="gl")
     return {"rows": rows, "text": scale.render(rows)}
 
 

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -305,3 +306,54 @@ def test_backend_auto_picks_cpu_on_a_software_rasterizer(invoke, sample_scenes, 
     assert result.exit_code == 0
     expected = "cpu" if gl.is_software(gl_ctx) else "gl"
     assert json.loads(result.stdout)["backend"] == expected
+
+
+def _children(pid: int) -> list[int]:
+    out = []
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                fields = (entry / "stat").read_text().rsplit(")", 1)[1].split()
+            except OSError:
+                continue
+            if int(fields[1]) == pid:
+                out.append(int(entry.name))
+    return out
+
+
+@pytest.mark.skipif(not Path("/proc").is_dir(), reason="needs /proc to find the worker processes")
+def test_a_killed_worker_fails_its_scene_and_leaves_no_partial_file(tmp_path):
+    import signal
+    import time
+
+    box = write_box_obj(tmp_path / "box.obj")
+    scenes = []
+    for n in range(2):
+        scene = tmp_path / f"s{n}.obj"
+        scene.write_bytes(box.read_bytes())
+        scenes.append(str(scene))
+    out = tmp_path / "out"
+    out.mkdir()
+    # Big enough grids that the workers are still busy when one is killed.
+    proc = subprocess.Popen(SLICEMAP + ["-q", "voxelize", *scenes, "--backend", "cpu", "--size", "1024", "1024", "1024",
+                                        "-f", "npy", "-o", str(out), "--jobs", "2", "--json"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 60
+    workers: list[int] = []
+    while time.time() < deadline and len(workers) < 2:
+        workers = [c for c in _children(proc.pid) if "spawn" in Path(f"/proc/{c}/cmdline").read_text()]
+        time.sleep(0.05)
+    assert workers, "no worker process appeared"
+    time.sleep(0.5)
+    os.kill(workers[0], signal.SIGKILL)
+    stdout, stderr = proc.communicate(timeout=300)
+    assert proc.returncode == 1, stderr
+    summary = json.loads(stdout)
+    assert summary["failed"] >= 1 and any("worker process died" in r.get("error", "") for r in summary["results"])
+    for result in summary["results"]:
+        target = out / (Path(result["input"]).stem + ".npy")
+        if "error" in result:
+            assert not target.exists()
+        else:  # a finished scene is whole
+            assert target.stat().st_size == 1024 * 1024 * 1024 // 8 + 128
+    assert list(out.glob(".*.tmp")) == []
