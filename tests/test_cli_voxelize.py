@@ -357,3 +357,35 @@ def test_a_killed_worker_fails_its_scene_and_leaves_no_partial_file(tmp_path):
         else:  # a finished scene is whole
             assert target.stat().st_size == 1024 * 1024 * 1024 // 8 + 128
     assert list(out.glob(".*.tmp")) == []
+
+
+@pytest.mark.skipif(not hasattr(os, "openpty"), reason="needs a pseudo-terminal")
+def test_progress_bars_only_on_a_terminal(sample_scenes, tmp_path):
+    import pty  # noqa: F401  (POSIX only; os.openpty is what is used)
+
+    out = tmp_path / "out"
+    out.mkdir()
+    args = SLICEMAP + ["voxelize", str(sample_scenes / "creature.obj"), str(sample_scenes / "tree.glb"),
+                       "--backend", "cpu", "-r", "16", "-o", str(out)]
+    master, slave = os.openpty()
+    try:
+        proc = subprocess.run(args, stderr=slave, stdout=subprocess.DEVNULL, timeout=120)
+        os.close(slave)
+        chunks = []
+        while True:
+            try:
+                data = os.read(master, 65536)
+            except OSError:
+                break
+            if not data:
+                break
+            chunks.append(data)
+    finally:
+        os.close(master)
+    assert proc.returncode == 0
+    on_terminal = b"".join(chunks).decode(errors="replace")
+    assert "voxelizing 2 scenes" in on_terminal and "100%" in on_terminal
+    piped = subprocess.run(args, capture_output=True, text=True, timeout=120)
+    assert piped.returncode == 0 and "voxelizing 2 scenes" not in piped.stderr
+    quiet = subprocess.run(SLICEMAP[:3] + ["-q"] + args[3:], capture_output=True, text=True, timeout=120)
+    assert quiet.returncode == 0 and quiet.stderr == ""

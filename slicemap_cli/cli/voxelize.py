@@ -148,14 +148,17 @@ def _run_serial(work: list[tuple[str, str]], mode: str, grid_opts: dict[str, Any
             from .. import gl
 
             gl_ctx = gl.create_context()
-        for scene_path, target in work:
-            try:
-                results.append(_one(scene_path, target, mode, grid_opts, backend, fmt, gl_ctx, quiet))
-            except SlicemapError as exc:
-                if not batch:
-                    raise
-                log.error("%s", exc)
-                results.append({"input": scene_path, "error": str(exc)})
+        # A batch gets one bar over its scenes (on a terminal) instead of one per scene.
+        with options.progress_bar(f"voxelizing {len(work)} scenes", enabled=batch and not quiet) as overall:
+            for done, (scene_path, target) in enumerate(work, start=1):
+                try:
+                    results.append(_one(scene_path, target, mode, grid_opts, backend, fmt, gl_ctx, quiet or batch))
+                except SlicemapError as exc:
+                    if not batch:
+                        raise
+                    log.error("%s", exc)
+                    results.append({"input": scene_path, "error": str(exc)})
+                overall(done, len(work))
     finally:
         if gl_ctx is not None:
             gl_ctx.release()
