@@ -359,17 +359,11 @@ def test_a_killed_worker_fails_its_scene_and_leaves_no_partial_file(tmp_path):
     assert list(out.glob(".*.tmp")) == []
 
 
-@pytest.mark.skipif(not hasattr(os, "openpty"), reason="needs a pseudo-terminal")
-def test_progress_bars_only_on_a_terminal(sample_scenes, tmp_path):
-    import pty  # noqa: F401  (POSIX only; os.openpty is what is used)
-
-    out = tmp_path / "out"
-    out.mkdir()
-    args = SLICEMAP + ["voxelize", str(sample_scenes / "creature.obj"), str(sample_scenes / "tree.glb"),
-                       "--backend", "cpu", "-r", "16", "-o", str(out)]
+def _stderr_on_a_terminal(args: list[str]) -> tuple[int, str]:
+    """Run ``args`` with stderr on a pseudo-terminal; (exit code, what the terminal got)."""
     master, slave = os.openpty()
     try:
-        proc = subprocess.run(args, stderr=slave, stdout=subprocess.DEVNULL, timeout=120)
+        proc = subprocess.run(args, stderr=slave, stdout=subprocess.DEVNULL, timeout=300)
         os.close(slave)
         chunks = []
         while True:
@@ -382,10 +376,38 @@ def test_progress_bars_only_on_a_terminal(sample_scenes, tmp_path):
             chunks.append(data)
     finally:
         os.close(master)
-    assert proc.returncode == 0
-    on_terminal = b"".join(chunks).decode(errors="replace")
+    return proc.returncode, b"".join(chunks).decode(errors="replace")
+
+
+@pytest.mark.skipif(not hasattr(os, "openpty"), reason="needs a pseudo-terminal")
+def test_progress_bars_only_on_a_terminal(sample_scenes, tmp_path):
+    out = tmp_path / "out"
+    out.mkdir()
+    args = SLICEMAP + ["voxelize", str(sample_scenes / "creature.obj"), str(sample_scenes / "tree.glb"),
+                       "--backend", "cpu", "-r", "16", "-o", str(out)]
+    code, on_terminal = _stderr_on_a_terminal(args)
+    assert code == 0
     assert "voxelizing 2 scenes" in on_terminal and "100%" in on_terminal
     piped = subprocess.run(args, capture_output=True, text=True, timeout=120)
     assert piped.returncode == 0 and "voxelizing 2 scenes" not in piped.stderr
     quiet = subprocess.run(SLICEMAP[:3] + ["-q"] + args[3:], capture_output=True, text=True, timeout=120)
     assert quiet.returncode == 0 and quiet.stderr == ""
+
+
+@pytest.mark.gl
+@pytest.mark.skipif(not hasattr(os, "openpty"), reason="needs a pseudo-terminal")
+@pytest.mark.parametrize("command", ["shadow", "refract", "view", "cull"])
+def test_renders_show_their_stages_on_a_terminal(sample_scenes, tmp_path, command, gl_ctx):
+    png = str(tmp_path / "r.png")
+    args = {
+        "shadow": ["shadow", str(sample_scenes / "tree.glb"), "-o", png, "--size", "64", "48", "--light-resolution", "64"],
+        "refract": ["refract", str(sample_scenes / "creature.obj"), "-o", png, "--size", "64", "48", "-r", "48"],
+        "view": ["view", str(sample_scenes / "creature.obj"), "-o", png, "--size", "64", "48"],
+        "cull": ["cull", str(sample_scenes / "room.gltf"), "--receivers", "floor,wall_*", "--size", "64", "48",
+                 "--light-resolution", "64", "--render", png],
+    }[command]
+    code, on_terminal = _stderr_on_a_terminal(SLICEMAP + args)
+    assert code == 0, on_terminal
+    assert f"{command}  [" in on_terminal and "100%" in on_terminal
+    piped = subprocess.run(SLICEMAP + args, capture_output=True, text=True, timeout=300)
+    assert piped.returncode == 0 and "100%" not in piped.stderr

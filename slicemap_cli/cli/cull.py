@@ -5,7 +5,7 @@ import json
 import logging
 import time
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import click
 
@@ -138,8 +138,9 @@ def cull(
             check_target(Path(target))
 
     start = time.perf_counter()
-    seconds: dict[str, float] = {}
-    scene = _timed(seconds, "load", lambda: load_scene(scene_path))
+    timed = options.StageTimer("cull", 5)
+    seconds = timed.seconds
+    scene = timed("load", lambda: load_scene(scene_path))
     for warning in scene.warnings:
         log.warning("%s: %s", scene_path, warning)
     caster_patterns = effect.split_patterns(caster_globs)
@@ -164,37 +165,38 @@ def cull(
     try:
         log.debug("GL renderer: %s", gl.renderer(gl_ctx))
         if slicemap_path is not None:
-            receiver_map = _timed(seconds, "receiver_slicemap",
+            receiver_map = timed("receiver_slicemap",
                                   lambda: _read_receiver_map(slicemap_path, scene, receivers, light))
         else:
             grid = light.grid(effect.used_vertices(receivers), light_resolution)
             timings = Timings()
-            receiver_map = _timed(seconds, "receiver_slicemap", lambda: effect.build_receiver_map(
+            receiver_map = timed("receiver_slicemap", lambda: effect.build_receiver_map(
                 receivers, grid, ctx=gl_ctx, timings=timings, kind=receiver_grid))
             receiver_map.slicemap.meta["cull"] = {"light": light.to_metadata(),
                                                   "receivers": [o.name for o in receiver_objects]}
         log.info("%s: %s, receivers %s: %s slicemap %s", scene_path, light.describe(),
                  _names(receiver_objects), receiver_map.slicemap.mode, receiver_map.grid.describe())
-        result = _timed(seconds, "cull", lambda: effect.cull_casters(
+        result = timed("cull", lambda: effect.cull_casters(
             scene, light, receiver_map, casters, camera, tiles=tiles, max_intervals=max_intervals,
             receivers=[o.name for o in receiver_objects]))
         seconds.update({f"cull.{k}": v for k, v in result.seconds.items()})
-        passes = _timed(seconds, "fill", lambda: cull_gl.measure(gl_ctx, scene, result, camera))
+        passes = timed("fill", lambda: cull_gl.measure(gl_ctx, scene, result, camera))
         receiver_ids = [o.id for o in receiver_objects]
         if render_path is not None or render_full_path is not None:
             for path, name in ((render_path, "culled"), (render_full_path, "full")):
                 if path is not None:
                     image = cull_gl.shade(passes, scene, name, receiver_ids, ambient)
-                    _timed(seconds, "write", lambda: effect.write_png(image, path))
+                    timed("write", lambda: effect.write_png(image, path))
     finally:
         gl_ctx.release()
 
     report = effect.report(result, passes, receiver_ids)
     report["scene"] = scene_path
     if volumes_path is not None:
-        _timed(seconds, "write", lambda: effect.write_volumes(result, volumes_path))
+        timed("write", lambda: effect.write_volumes(result, volumes_path))
     if save_path is not None:
-        _timed(seconds, "write", lambda: formats.write(receiver_map.slicemap, save_path))
+        timed("write", lambda: formats.write(receiver_map.slicemap, save_path))
+    timed.close()
     seconds["total"] = time.perf_counter() - start
     report["seconds"] = {k: round(v, 6) for k, v in seconds.items()}
     outputs = {"report": report_path, "volumes": volumes_path, "render": render_path,
@@ -215,14 +217,6 @@ def cull(
             totals["receiver_pixels"], totals["differing_pixels"])
     if as_json:
         options.emit_json(report)
-
-
-def _timed(seconds: dict[str, float], stage: str, work: Callable[[], Any]) -> Any:
-    begin = time.perf_counter()
-    try:
-        return work()
-    finally:
-        seconds[stage] = seconds.get(stage, 0.0) + time.perf_counter() - begin
 
 
 def _names(objects: list[Any]) -> str:

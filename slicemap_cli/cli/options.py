@@ -4,6 +4,7 @@ from __future__ import annotations
 import json
 import logging
 import sys
+import time
 from contextlib import contextmanager
 from typing import Any, Callable, Iterator, Sequence
 
@@ -254,6 +255,46 @@ def progress_bar(label: str, enabled: bool = True) -> Iterator[Callable[[int, in
     finally:
         if "bar" in state:
             state["bar"].__exit__(None, None, None)
+
+
+class StageTimer:
+    """Seconds per stage of a command, and a bar on stderr (on a terminal, not with -q) that
+    advances as each stage ends and names it.
+
+    ``timer(stage, work)`` runs ``work()`` and records its time; ``timer.step(stage)`` only
+    advances the bar; ``timer.close()`` ends the bar (an error closes it too, so the error line
+    starts on a line of its own).
+    """
+
+    def __init__(self, label: str, stages: int) -> None:
+        self.seconds: dict[str, float] = {}
+        self._bar: Any = None
+        ctx = click.get_current_context(silent=True)
+        quiet = bool(ctx and ctx.find_root().obj and ctx.find_root().obj.get("quiet"))
+        if not quiet and sys.stderr.isatty():
+            self._bar = click.progressbar(length=stages, label=label, file=sys.stderr,
+                                          item_show_func=lambda stage: stage)
+            self._bar.__enter__()
+
+    def __call__(self, stage: str, work: Callable[[], Any]) -> Any:
+        begin = time.perf_counter()
+        try:
+            return work()
+        except BaseException:
+            self.close()
+            raise
+        finally:
+            self.seconds[stage] = self.seconds.get(stage, 0.0) + time.perf_counter() - begin
+            self.step(stage)
+
+    def step(self, stage: str) -> None:
+        if self._bar is not None:
+            self._bar.update(1, stage)
+
+    def close(self) -> None:
+        if self._bar is not None:
+            bar, self._bar = self._bar, None
+            bar.__exit__(None, None, None)
 
 
 def scene_extensions() -> Sequence[str]:

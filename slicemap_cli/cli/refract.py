@@ -110,8 +110,10 @@ def refract(
     """
     start = time.perf_counter()
     timings = Timings()
+    bar = options.StageTimer("refract", 4)
     with timings.timed("load"):
         scene = load_scene(scene_path).select(list(patterns) or None)
+    bar.step("load")
     for warning in scene.warnings:
         log.warning("%s: %s", scene_path, warning)
     open_objects = [o.name for o in scene.objects if not o.watertight]
@@ -138,6 +140,7 @@ def refract(
             grid = Grid.for_bounds(bounds, axis="z", resolution=resolution)
             with timings.timed("voxelize"):
                 solid = run_voxelize(scene, grid, mode="solid", backend=backend, ctx=gl_ctx)
+        bar.step("voxels")
         defaults = rf.Camera.framing(bounds, size[0], size[1], fov=fov, up=up)
         target_point = tuple(look_at) if look_at is not None else defaults.look_at
         if eye is not None:
@@ -146,11 +149,14 @@ def refract(
             camera_eye = tuple(np.asarray(defaults.eye) - np.asarray(defaults.look_at) + np.asarray(target_point))
         camera = rf.Camera(camera_eye, target_point, tuple(up), fov, size[0], size[1])
         backdrop = rf.Backdrop.behind(camera, bounds, checks=checks, image=backdrop_image)
-        result = rf.render_refraction(
+        result = bar("render", lambda: rf.render_refraction(
             scene, solid, camera, ior=ior, absorb=absorb, backdrop=backdrop,
             thickness=thickness_path is not None, fresnel=fresnel, kernel_radius=smoothing,
             layers=layers, ctx=gl_ctx, timings=timings,
-        )
+        ))
+    except BaseException:
+        bar.close()
+        raise
     finally:
         gl_ctx.release()
     with timings.timed("write"):
@@ -159,6 +165,8 @@ def refract(
             assert result.thickness is not None
             rf.write_thickness_exr(thickness_path, result.thickness, {
                 "slicemap_camera": camera.to_dict(), "slicemap_units": "world units along the view ray"})
+    bar.step("write")
+    bar.close()
     total = time.perf_counter() - start
     object_pixels = int(result.mask.sum())
     log.debug("%s: %s", scene_path, timings.summary())

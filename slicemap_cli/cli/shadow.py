@@ -7,7 +7,6 @@ from pathlib import Path
 from typing import Any
 
 import click
-import numpy as np
 
 from ..effects import shadow as effect
 from ..formats.atomic import check_target
@@ -155,8 +154,9 @@ def shadow(
 
     start = time.perf_counter()
     light_timings, render_timings = Timings(), Timings()
-    seconds: dict[str, float] = {}
-    scene = _timed(seconds, "load", lambda: load_scene(scene_path))
+    timed = options.StageTimer("shadow", 4 if save_path is None else 5)
+    seconds = timed.seconds
+    scene = timed("load", lambda: load_scene(scene_path))
     for warning in scene.warnings:
         log.warning("%s: %s", scene_path, warning)
 
@@ -166,15 +166,15 @@ def shadow(
     try:
         log.debug("GL renderer: %s", gl.renderer(gl_ctx))
         if slicemap_path is not None:
-            maps = _timed(seconds, "light_maps", lambda: effect.load_light_maps(
+            maps = timed("light_maps", lambda: effect.load_light_maps(
                 slicemap_path, scene, opacity=opacity, scope=opacity_for))
         else:
             if light_pos is not None:
                 light = effect.Light.spot(light_pos, light_target, light_fov,
-                                          points=scene.vertices[np.unique(scene.faces)])
+                                          points=scene.used_vertices())
             else:
                 light = effect.Light(light_dir if light_dir is not None else effect.DEFAULT_LIGHT_DIRECTION)
-            maps = _timed(seconds, "light_maps", lambda: effect.build_light_maps(
+            maps = timed("light_maps", lambda: effect.build_light_maps(
                 scene, light, resolution=light_resolution, slices=slices, opacity=opacity,
                 scope=opacity_for, ctx=gl_ctx, timings=light_timings))
         if slicemap_path is not None and maps.layers and effect.META_KEY not in maps.layers[0].slicemap.meta:
@@ -187,10 +187,10 @@ def shadow(
                  _describe_layers(maps))
         saved = []
         if save_path is not None:
-            saved = _timed(seconds, "save_slicemap", lambda: effect.save_light_maps(maps, save_path))
-        camera = effect.Camera.framing(scene.vertices[np.unique(scene.faces)], width=size[0], height=size[1],
+            saved = timed("save_slicemap", lambda: effect.save_light_maps(maps, save_path))
+        camera = effect.Camera.framing(scene.used_vertices(), width=size[0], height=size[1],
                                        fov=fov, up=up, eye=eye, look_at=look_at)
-        result = _timed(seconds, "render", lambda: effect.render_shadows(
+        result = timed("render", lambda: effect.render_shadows(
             scene, maps, camera, bias=bias, ambient=ambient, receiver_plane=receiver_plane, ctx=gl_ctx,
             timings=render_timings))
     finally:
@@ -200,11 +200,13 @@ def shadow(
     description = {"light": maps.light.to_metadata(), "camera": camera.to_metadata(), "bias": bias,
                    "receiver_plane": receiver_plane,
                    "source": Path(scene_path).name, "source_sha256": scene.sha256}
-    write_start = time.perf_counter()
-    effect.write_png(result.image, output)
-    if maps_path is not None:
-        effect.write_maps_exr(result, maps_path, description)
-    seconds["write"] = time.perf_counter() - write_start
+    def write() -> None:
+        effect.write_png(result.image, output)
+        if maps_path is not None:
+            effect.write_maps_exr(result, maps_path, description)
+
+    timed("write", write)
+    timed.close()
     seconds["total"] = time.perf_counter() - start
     log.info("%s -> %s: %dx%d, %.1f%% full / %.1f%% partial / %.1f%% no shadow in %.2f s", scene_path, output,
              camera.width, camera.height, 100 * fractions["full_shadow"], 100 * fractions["partial_shadow"],
@@ -230,14 +232,6 @@ def shadow(
             "seconds": {k: round(v, 6) for k, v in seconds.items()},
             "stages": {k: round(v, 6) for k, v in stages.items()},
         })
-
-
-def _timed(seconds: dict[str, float], stage: str, work: Any) -> Any:
-    begin = time.perf_counter()
-    try:
-        return work()
-    finally:
-        seconds[stage] = seconds.get(stage, 0.0) + time.perf_counter() - begin
 
 
 def _describe_layers(maps: effect.LightMaps) -> str:

@@ -118,12 +118,14 @@ def view(
     start = time.perf_counter()
     seconds: dict[str, float] = {}
     report: dict[str, Any] = {"input": path, "output": output}
+    bar = options.StageTimer("view", 3)
     if is_scene:
         from ..scene import load_scene
 
         begin = time.perf_counter()
         scene = load_scene(path, allow_external_uris=allow_external_uris)
         seconds["load"] = time.perf_counter() - begin
+        bar.step("load")
         for warning in scene.warnings:
             log.warning("%s: %s", path, warning)
         camera = effect.Camera.framing(scene.used_vertices(), width=size[0], height=size[1], fov=fov, up=up,
@@ -138,6 +140,7 @@ def view(
         begin = time.perf_counter()
         slicemap = formats.read(path, format=fmt)
         seconds["read"] = time.perf_counter() - begin
+        bar.step("read")
         grid = slicemap.grid
         report.update(grid=grid.describe(), voxels_set=slicemap.count())
         timings = Timings()
@@ -159,8 +162,10 @@ def view(
             report.update(kind="render", camera=camera.to_metadata(), color_by=mode,
                           pixels={"covered": result.coverage()})
             summary = f"{grid.describe()}, {100 * result.coverage():.1f}% of the pixels covered"
+    bar.step("draw")
     begin = time.perf_counter()
-    effect.write_png(image, output)
+    bar("write", lambda: effect.write_png(image, output))
+    bar.close()
     seconds["write"] = time.perf_counter() - begin
     seconds["total"] = time.perf_counter() - start
     report["size"] = [int(image.shape[1]), int(image.shape[0])]
