@@ -12,7 +12,7 @@ import ctypes.util
 import logging
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any, Iterable, Iterator
 
 from .errors import GLUnavailable
 
@@ -140,6 +140,20 @@ def is_software(ctx: Any) -> bool:
     """True when the context renders on the CPU."""
     name = str(ctx.info.get("GL_RENDERER", "")).lower()
     return any(word in name for word in SOFTWARE_RENDERERS)
+
+
+def bind_default_framebuffer(ctx: Any) -> None:
+    """Bind framebuffer 0. moderngl re-binds the last used framebuffer when it creates the next
+    one; if that one was released meanwhile, the re-bind is GL_INVALID_OPERATION. Call this
+    before releasing a framebuffer that may still be bound."""
+    ctx.detect_framebuffer(0).use()
+
+
+def release(ctx: Any, resources: Iterable[Any]) -> None:
+    """Release GL objects, newest first, after binding framebuffer 0 (see above)."""
+    bind_default_framebuffer(ctx)
+    for resource in reversed(list(resources)):
+        resource.release()
 
 
 def renderer(ctx: Any) -> str:

@@ -513,13 +513,7 @@ class GLVoxelizer:
                         if progress:
                             progress(done, total)
                 finally:
-                    # Rebind the default framebuffer first: moderngl re-binds the last used one
-                    # when it creates the next, and a released one is GL_INVALID_OPERATION.
-                    ctx.detect_framebuffer(0).use()
-                    fbo.release()
-                    for tex in targets:
-                        tex.release()
-                    vao.release()
+                    gl.release(ctx, [vao, *targets, fbo])
         finally:
             vbo.release()
             ibo.release()

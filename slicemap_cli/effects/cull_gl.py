@@ -141,7 +141,7 @@ class ShadowCounter:
             raw = self.scene_fbo.read(components=4, dtype="f4")
         finally:
             ctx.disable(mgl.DEPTH_TEST)
-            ctx.detect_framebuffer(0).use()
+            gl.bind_default_framebuffer(ctx)
             vao.release()
             for b in buffers:
                 b.release()
@@ -158,7 +158,7 @@ class ShadowCounter:
         self.count_fbo.clear(0.0, 0.0, 0.0, 0.0)
         if sum(sizes) == 0:
             raw = self.count_fbo.read(components=1, dtype="f4")
-            ctx.detect_framebuffer(0).use()
+            gl.bind_default_framebuffer(ctx)
             return np.frombuffer(raw, dtype="f4").reshape(self.size[1], self.size[0]).copy(), fills
         corners = np.concatenate([v.corners for v in volumes if v.triangle_count]).reshape(-1, 4).copy()
         finite = corners[:, 3] != 0
@@ -194,7 +194,7 @@ class ShadowCounter:
             raw = self.count_fbo.read(components=1, dtype="f4")
         finally:
             ctx.disable(mgl.BLEND)
-            ctx.detect_framebuffer(0).use()
+            gl.bind_default_framebuffer(ctx)
             if hasattr(query, "release"):
                 query.release()
             vao.release()
@@ -205,7 +205,7 @@ class ShadowCounter:
     def release(self) -> None:
         if self._released:
             return
-        self.ctx.detect_framebuffer(0).use()
+        gl.bind_default_framebuffer(self.ctx)
         for obj in reversed(self._objects):
             obj.release()
         self._released = True

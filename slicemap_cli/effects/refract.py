@@ -388,7 +388,7 @@ class RefractRenderer:
             raise SlicemapError(f"image or grid larger than the GL texture limit of {max_tex} pixels")
         peeled = max(1, layers)  # layer 0 is the entry itself
         resources: list[Any] = []
-        _bind_default_framebuffer(ctx)
+        gl.bind_default_framebuffer(ctx)
         try:
             with timings.timed("upload"):
                 data, n_layers = voxel_texture_data(slicemap.words)
@@ -449,7 +449,7 @@ class RefractRenderer:
                             surfaces[n - 1].use(0)
                         vao.render(moderngl.TRIANGLES)
                     ctx.disable(moderngl.DEPTH_TEST)
-                    _bind_default_framebuffer(ctx)
+                    gl.bind_default_framebuffer(ctx)
                 ctx.finish()
 
             with timings.timed("march"):
@@ -486,7 +486,7 @@ class RefractRenderer:
                     raw = fbo2.read(viewport=(0, 0, w, h), components=4, attachment=t, dtype="f4")
                     planes.append(np.frombuffer(raw, dtype=np.float32).reshape(h, w, 4)[::-1])
         finally:
-            _bind_default_framebuffer(ctx)
+            gl.bind_default_framebuffer(ctx)
             for resource in reversed(resources):
                 resource.release()
         colour, exit_info, extra = planes
@@ -540,12 +540,6 @@ class RefractRenderer:
         for name, matrix in matrices.items():
             if name in program:
                 program[name].write(np.ascontiguousarray(matrix).tobytes())
-
-
-def _bind_default_framebuffer(ctx: Any) -> None:
-    # Releasing a framebuffer that is still bound leaves moderngl re-binding a deleted name on
-    # the next framebuffer creation (GL_INVALID_OPERATION); bind framebuffer 0 first.
-    ctx.detect_framebuffer(0).use()
 
 
 def _near_far(camera: Camera, bounds: np.ndarray) -> tuple[float, float]:

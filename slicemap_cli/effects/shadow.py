@@ -703,11 +703,7 @@ def _render(ctx: Any, scene: Scene, maps: LightMaps, camera: Camera, bias: float
             pos_px = np.frombuffer(fbo.read(components=4, attachment=2, dtype="f4"), np.float32).reshape(h, w, 4)
             normal_px = np.frombuffer(fbo.read(components=4, attachment=3, dtype="f4"), np.float32).reshape(h, w, 4)
     finally:
-        # Rebind the default framebuffer first: moderngl re-binds the last used one when the next
-        # framebuffer is made, and a released one is a GL error (as in voxelize.py).
-        ctx.detect_framebuffer(0).use()
-        for resource in reversed(resources):
-            resource.release()
+        gl.release(ctx, resources)
     with timings.timed("assemble"):
         return _assemble(rgba, maps_px, pos_px, normal_px, origin)
 

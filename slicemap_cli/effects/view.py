@@ -414,11 +414,7 @@ def _render_slicemap(ctx: Any, slicemap: Slicemap, camera: Camera, box: tuple[np
             hits = np.frombuffer(fbo.read(components=4, attachment=1, dtype="f4"), np.float32).reshape(h, w, 4)
             cells = np.frombuffer(fbo.read(components=4, attachment=2, dtype="i4"), np.int32).reshape(h, w, 4)
     finally:
-        # Rebind the default framebuffer first: a released framebuffer that is still bound
-        # makes moderngl's next framebuffer a GL error (as in voxelize.py).
-        ctx.detect_framebuffer(0).use()
-        for resource in reversed(resources):
-            resource.release()
+        gl.release(ctx, resources)
     with timings.timed("assemble"):
         # GL rows run bottom-up; images run top-down.
         hits, cells = hits[::-1], cells[::-1]
@@ -511,9 +507,7 @@ def _render_scene(ctx: Any, scene: Scene, camera: Camera, ambient: float, timing
             rgba = np.frombuffer(fbo.read(components=4, attachment=0, dtype="f1"), np.uint8).reshape(h, w, 4)
             hits = np.frombuffer(fbo.read(components=4, attachment=1, dtype="f4"), np.float32).reshape(h, w, 4)
     finally:
-        ctx.detect_framebuffer(0).use()
-        for resource in reversed(resources):
-            resource.release()
+        gl.release(ctx, resources)
     with timings.timed("assemble"):
         hits = hits[::-1]
         covered = np.ascontiguousarray(rgba[::-1, :, 3] > 127)
