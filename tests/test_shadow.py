@@ -21,6 +21,7 @@ from slicemap_cli.effects import shadow as sh
 from slicemap_cli.errors import FormatError, SlicemapError
 from slicemap_cli.grid import Grid
 from slicemap_cli.scene import Scene, SceneObject, load_scene
+from slicemap_cli.slicemap import Slicemap
 
 LIGHT = (-0.4, -1.0, -0.3)
 #: A view of the tree that holds canopy, trunk and the layered shadow on the ground.
@@ -322,9 +323,10 @@ def _blocker_agreement(scene: Scene, maps: sh.LightMaps, render: sh.ShadowRender
     # the issue's rule: p and its crossings at least two slices apart, consecutively
     separated = np.array([np.all(np.diff(np.r_[w, wp])[: len(w)] >= 2.0) if len(w) else True
                           for w, wp in zip([np.sort(w) for w in w_exact], w_p)])
-    # resolved: the grid samples blockers on its column's centre line, not through p; where the
-    # count along that line (from p's depth, the first slice ignored) differs from p's, the grid
-    # cannot resolve the blockers' edges at p, whatever the shader does
+    # where the columns can resolve it: the grid samples blockers on its column's centre line,
+    # not through p; where the count along that line (from p's depth, the first slice ignored)
+    # differs from p's, no rule on these bits gives p's count (a blocker's edge, or a surface
+    # steep to the light, passes between p and the centre line)
     uvw = grid.to_grid(points)
     uvw[:, :2] = np.floor(uvw[:, :2]) + 0.5
     centres = grid.to_world(uvw)
@@ -335,9 +337,9 @@ def _blocker_agreement(scene: Scene, maps: sh.LightMaps, render: sh.ShadowRender
     return {
         "points": len(points),
         "separated": float(separated.mean()),
-        "raw": float(np.mean(n_gl[separated] == n_ray[separated])),
+        "agreement": float(np.mean(n_gl[separated] == n_ray[separated])),
         "resolved": float(keep.mean()),
-        "agreement": float(np.mean(n_gl[keep] == n_ray[keep])),
+        "rule": float(np.mean(n_gl[keep] == n_ray[keep])),
     }
 
 
@@ -345,8 +347,14 @@ SPOT = (4.0, 14.0, 3.0)
 
 
 #: The spot's square frustum holds the whole ground, so it needs more columns than the fitted
-#: orthographic grid for the same detail under the tree (mean |dT| 0.021 at 512, 0.012 at 1024).
+#: orthographic grid for the same detail under the tree.
 RESOLUTION = {"directional": 512, "spot": 768}
+
+#: Light grid of the count oracle: columns on the longer side of the shadows' box, and slices.
+#: At the default 512 columns the counts agree on 97.9% (tree), 96.9% (tree, spot) and 98.9-99.3%
+#: (creature, Duck, bunny, engine) of the points: the misses lie within half a column of a leaf's
+#: edge or of a surface steep to the light, which only finer columns resolve. The test prints both.
+ORACLE_COLUMNS, ORACLE_SLICES = 2048, 256
 
 
 def make_light(kind: str, scene: Scene) -> sh.Light:
@@ -359,25 +367,74 @@ def make_light(kind: str, scene: Scene) -> sh.Light:
 @pytest.mark.parametrize("case, light_kind", [
     pytest.param("sample:tree.glb", "directional", id="tree"),
     pytest.param("sample:tree.glb", "spot", id="tree-spot"),
+    pytest.param("sample:creature.obj", "directional", id="creature"),
     pytest.param("shared:gltf/Duck.glb", "directional", id="duck"),
     pytest.param("shared:classic/stanford-bunny.obj", "directional", id="bunny"),
+    pytest.param("shared:gltf/2CylinderEngine.glb", "directional", id="engine"),
 ])
 def test_blocker_counts_match_ray_casting(case, light_kind, request, gl_ctx, capsys):
+    """The issue's check: where p's crossings are at least two slices apart, n equals the number
+    of surfaces the segment from p to the light crosses, for >= 99% of visible points."""
     kind, name = case.split(":")
     folder = request.getfixturevalue("sample_scenes" if kind == "sample" else "shared_scenes")
     scene = load_scene(folder / name)
-    maps = sh.build_light_maps(scene, make_light(light_kind, scene), resolution=RESOLUTION[light_kind], ctx=gl_ctx)
+    light = make_light(light_kind, scene)
     camera = tree_camera(320, 240) if name == "tree.glb" else sh.Camera.framing(scene.vertices, 320, 240, fov=25)
-    render = sh.render_shadows(scene, maps, camera, ctx=gl_ctx)
-    stats = _blocker_agreement(scene, maps, render, 2000 if kind == "sample" else 1500, seed=4)
-    with capsys.disabled():
-        print(f"\n[shadow oracle] {name} ({light_kind}): {stats['points']} points, {100 * stats['separated']:.1f}% "
-              f"separated, n = ray count for {100 * stats['raw']:.2f}% of them; {100 * stats['resolved']:.1f}% "
-              f"also resolved by the grid, agreement {100 * stats['agreement']:.2f}%")
-    assert stats["separated"] >= 0.9
-    assert stats["resolved"] >= 0.85
-    assert stats["agreement"] >= 0.99
-    assert stats["raw"] >= 0.92  # the column sampling's own error (see _blocker_agreement)
+    for resolution, slices in ((512, None), (ORACLE_COLUMNS, ORACLE_SLICES)):
+        maps = sh.build_light_maps(scene, light, resolution=resolution, slices=slices, ctx=gl_ctx)
+        render = sh.render_shadows(scene, maps, camera, ctx=gl_ctx)
+        stats = _blocker_agreement(scene, maps, render, 3000, seed=4)
+        shape = f"{maps.grid.width}x{maps.grid.height}x{maps.grid.depth}"
+        del maps
+        with capsys.disabled():
+            print(f"\n[shadow oracle] {name} ({light_kind}), light grid {shape}: {stats['points']} points, "
+                  f"{100 * stats['separated']:.1f}% separated, n = ray count for {100 * stats['agreement']:.2f}% "
+                  f"of them; {100 * stats['rule']:.2f}% on the {100 * stats['resolved']:.1f}% the columns resolve")
+        assert stats["separated"] >= 0.9
+        assert stats["rule"] >= 0.995  # the counting rule itself, where the bits hold the answer
+        assert stats["agreement"] >= (0.99 if slices else 0.96)
+
+
+@pytest.mark.gl
+@pytest.mark.parametrize("light_kind", ["directional", "spot"])
+def test_light_grid_fitted_to_shadows_keeps_every_shadow(tree, light_kind, gl_ctx):
+    """--light-fit shadows spends the columns on the shadows' box only: every pixel the scene-wide
+    grid shadows lies inside it, the columns are finer, and a spot lights the same pixels."""
+    light = make_light(light_kind, tree)
+    wide = sh.build_light_maps(tree, light, resolution=256, fit="scene", ctx=gl_ctx)
+    fitted = sh.build_light_maps(tree, light, resolution=256, ctx=gl_ctx)
+    assert fitted.grid.depth == wide.grid.depth
+    if light_kind == "directional":
+        gain = wide.grid.voxel_size[:2].max() / fitted.grid.voxel_size[:2].max()
+        assert gain > 2.5, gain  # the crown's shadows cover about a third of the ground's footprint
+        assert np.isclose(fitted.grid.voxel_size[2], wide.grid.voxel_size[2])
+    else:
+        assert fitted.grid.view["fov"] < 0.7 * wide.grid.view["fov"]
+    camera = tree_camera(200, 150)
+    a = sh.render_shadows(tree, wide, camera, ctx=gl_ctx)
+    b = sh.render_shadows(tree, fitted, camera, ctx=gl_ctx)
+    uvw = fitted.grid.to_grid(a.position[a.covered])
+    inside = (uvw[:, 0] >= 0) & (uvw[:, 0] < fitted.grid.width) & (uvw[:, 1] >= 0) & (uvw[:, 1] < fitted.grid.height)
+    shadowed = a.blockers[a.covered] > 0
+    assert shadowed.mean() > 0.1 and inside.mean() < 0.9
+    assert np.all(inside[shadowed])
+    # the same lighting where neither has a blocker: a spot lights its own frustum, not the grid's
+    open_sky = (a.blockers == 0) & (b.blockers == 0) & a.covered
+    assert open_sky.sum() > 1000
+    assert np.abs(a.image[open_sky].astype(int) - b.image[open_sky].astype(int)).max() <= 1
+
+
+def test_shadow_columns_box_and_pad():
+    grid = quads_grid()
+    dense = np.zeros(grid.shape, bool)  # (D, H, W)
+    dense[40] = True                     # a ground in every column: no shadow anywhere
+    assert sh.shadow_columns(Slicemap.from_dense(dense, grid)) is None
+    dense[10, 20:30, 5:9] = True         # a blocker over columns u 5..8, v 20..29
+    lo, hi = sh.shadow_columns(Slicemap.from_dense(dense, grid), pad=2)
+    assert lo.tolist() == [3, 18] and hi.tolist() == [11, 32]
+    dense[10, 0, 0] = True
+    lo, hi = sh.shadow_columns(Slicemap.from_dense(dense, grid), pad=2)
+    assert lo.tolist() == [0, 0] and hi.tolist() == [11, 32]
 
 
 @pytest.mark.gl
@@ -446,7 +503,11 @@ def test_opaque_case_matches_a_depth_shadow_map(tree, gl_ctx, capsys):
     uvw = maps.grid.to_grid(render.position[render.covered])
     i = np.clip(np.floor(uvw[:, 0]).astype(int), 0, maps.grid.width - 1)
     j = np.clip(np.floor(uvw[:, 1]).astype(int), 0, maps.grid.height - 1)
-    shadowed = nearest[j, i] < uvw[:, 2] - 1.0  # classic test, the same one-slice bias
+    # classic test, the same one-slice bias; beyond the map's columns (the grid is fitted to where
+    # shadows can fall) a shadow map lights everything
+    inside = (uvw[:, 0] >= 0) & (uvw[:, 0] < maps.grid.width) & (uvw[:, 1] >= 0) & (uvw[:, 1] < maps.grid.height)
+    assert inside.mean() < 0.9  # the ground reaches beyond the shadows' box
+    shadowed = inside & (nearest[j, i] < uvw[:, 2] - 1.0)
     dark = render.transmittance[render.covered] == 0.0
     agreement = np.mean(shadowed == dark)
     with capsys.disabled():

@@ -19,7 +19,7 @@ log = logging.getLogger("slicemap")
 #: Options that make a light; with --slicemap the light comes from the file instead.
 _LIGHT_FLAGS = {"light_dir": "--light-dir", "light_pos": "--light-pos", "light_target": "--light-target",
                 "light_fov": "--light-fov", "light_resolution": "--light-resolution", "slices": "--slices",
-                "save_path": "--save-slicemap"}
+                "light_fit": "--light-fit", "save_path": "--save-slicemap"}
 
 
 def _bias(ctx: click.Context, param: click.Parameter, value: Any) -> Any:
@@ -65,10 +65,15 @@ def _direction(ctx: click.Context, param: click.Parameter, value: Any) -> Any:
 @click.option("--light-fov", type=float, default=None, callback=_light_fov, metavar="DEG",
               help="With --light-pos: the spot's full angle [default: just enough for the scene].")
 @click.option("--light-resolution", type=int, default=512, show_default=True, callback=options._positive_int,
-              metavar="N", help="Light grid: voxels on its longest side (cubic voxels); a spot's "
-                                 "grid is N x N columns of N slices.")
+              metavar="N", help="Light grid: N columns on its longer side; slices as N cubic voxels "
+                                 "over the scene's longest side would have (a spot: N x N columns of N slices).")
 @click.option("--slices", type=int, default=None, callback=_slices, metavar="D",
-              help="Light grid depth in slices, a multiple of 32 (default: cubic voxels; spot: N).")
+              help="Light grid depth in slices, a multiple of 32 (default: see --light-resolution).")
+@click.option("--light-fit", type=click.Choice(effect.LIGHT_FITS), default="shadows", show_default=True,
+              help="Where the light grid's columns go: 'shadows' puts them over just the part of the "
+                   "light's view where a shadow can fall (two surfaces in one light column, found by a "
+                   "first voxelization of the scene), which is finer under the casters of a scene on a "
+                   "large ground; 'scene' spreads them over the whole scene.")
 @click.option("--opacity", type=float, default=None, callback=_unit_interval, metavar="A",
               help="Override the scene's opacity (glTF alpha, OBJ d) of the non-opaque objects.")
 @click.option("--opacity-for", type=click.Choice(effect.OPACITY_SCOPES), default="transparent", show_default=True,
@@ -101,6 +106,7 @@ def shadow(
     light_fov: float | None,
     light_resolution: int,
     slices: int | None,
+    light_fit: str,
     opacity: float | None,
     opacity_for: str,
     bias: float,
@@ -176,7 +182,7 @@ def shadow(
                 light = effect.Light(light_dir if light_dir is not None else effect.DEFAULT_LIGHT_DIRECTION)
             maps = timed("light_maps", lambda: effect.build_light_maps(
                 scene, light, resolution=light_resolution, slices=slices, opacity=opacity,
-                scope=opacity_for, ctx=gl_ctx, timings=light_timings))
+                scope=opacity_for, ctx=gl_ctx, timings=light_timings, fit=light_fit))
         if slicemap_path is not None and maps.layers and effect.META_KEY not in maps.layers[0].slicemap.meta:
             classes = effect.opacity_classes(scene, opacity, opacity_for)
             if len(classes) > 1:
@@ -222,7 +228,9 @@ def shadow(
             "slicemaps": [str(p) for p in saved],
             "light": maps.light.to_metadata(),
             "light_grid": {"width": maps.grid.width, "height": maps.grid.height, "slices": maps.grid.depth,
-                           "voxel_size": maps.grid.voxel_size.tolist()},
+                           "voxel_size": maps.grid.voxel_size.tolist() if maps.grid.is_affine else None,
+                           "fit": None if slicemap_path is not None else light_fit,
+                           "view": maps.grid.view},
             "layers": [{"alpha": layer.alpha, "objects": layer.objects, "voxels_set": layer.slicemap.count()}
                        for layer in maps.layers],
             "camera": camera.to_metadata(),

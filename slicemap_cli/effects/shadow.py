@@ -4,8 +4,10 @@ The scene is voxelized once from the light: into an orthographic grid along a di
 light's direction (``Grid.for_view``), or into a spot light's perspective frustum
 (``Grid.for_perspective``, slices uniform in distance along its axis). Slice 0 is nearest the
 light, so the set bits of a column before a point are the surfaces a light ray crosses on its
-way to that point. Objects are grouped by opacity: each opacity class (alpha) gets its own
-slicemap on the same grid, a *layer*.
+way to that point. By default the grid's columns cover only the part of the light's view where
+a shadow can fall (``fit_light_grid``: columns with two or more surfaces in a first, scene-wide
+voxelization), several times finer under the casters of a scene on a large ground. Objects are
+grouped by opacity: each opacity class (alpha) gets its own slicemap on the same grid, a *layer*.
 
 Counting rule, for a receiver p with light-grid coordinates (u, v, w) (slice coordinates: slice
 k is w in [k, k+1]):
@@ -56,6 +58,16 @@ from ..scene import Scene, SceneObject
 from ..slicemap import Slicemap, popcount
 from ..voxelize import Timings, voxelize
 from .camera import Camera, vector3 as _vector
+
+#: Where the light grid's columns go (``fit_light_grid``): over the part of the light's view
+#: where a shadow can fall, or over the whole scene.
+LIGHT_FITS = ("shadows", "scene")
+
+#: Columns added round the shadow box on each side (a blocker's edge between two columns).
+FOCUS_PAD_COLUMNS = 2
+
+#: The shadow box is used only when its longer side is at most the scene grid's over this.
+FOCUS_MIN_GAIN = 1.25
 
 #: Which objects ``--opacity`` overrides: only the non-opaque ones, or every object.
 OPACITY_SCOPES = ("transparent", "all")
@@ -366,6 +378,99 @@ def light_grid(
     return Grid.for_view(used, light.direction, size=(grid.width, grid.height, int(slices)))
 
 
+def shadow_columns(slicemap: Slicemap, pad: int = FOCUS_PAD_COLUMNS) -> tuple[np.ndarray, np.ndarray] | None:
+    """The box of columns of a light slicemap where a shadow can fall, or None where none can.
+
+    A receiver's blockers are set slices before its own, so only a column holding two or more
+    set slices can shadow anything. Returns (lo, hi): int64 (u, v) corners of the smallest box
+    of columns holding every such column, grown by ``pad`` columns on each side (a blocker's
+    edge between two columns) and clipped to the grid.
+    """
+    grid = slicemap.grid
+    two_or_more = popcount(slicemap.words).sum(axis=0, dtype=np.int64) >= 2  # (H, W)
+    if not two_or_more.any():
+        return None
+    rows = np.flatnonzero(two_or_more.any(axis=1))
+    columns = np.flatnonzero(two_or_more.any(axis=0))
+    lo = np.maximum(np.array([columns[0], rows[0]]) - pad, 0)
+    hi = np.minimum(np.array([columns[-1], rows[-1]]) + 1 + pad, [grid.width, grid.height])
+    return lo.astype(np.int64), hi.astype(np.int64)
+
+
+def focused_grid(base: Grid, light: Light, lo: np.ndarray, hi: np.ndarray, resolution: int,
+                 points: np.ndarray) -> Grid:
+    """A light grid over the columns [lo, hi) of ``base`` only, ``resolution`` columns on its
+    longer side, with ``base``'s slices.
+
+    Directional: the orthographic box of those columns over the whole depth of ``base``, so the
+    columns get finer and the slices stay. Spot: the square frustum from the light round the rays
+    through the box's corners, its near and far fitted to ``points`` (the scene's vertices).
+    """
+    extent = (hi - lo).astype(np.float64)
+    if light.kind == "directional":
+        corners = np.array([[u, v, w] for u in (lo[0], hi[0]) for v in (lo[1], hi[1]) for w in (0.0, base.depth)],
+                           dtype=np.float64)
+        width, height = (int(max(1, math.ceil(resolution * e / extent.max() - 1e-9))) for e in extent)
+        return Grid.for_view(base.to_world(corners), light.direction, up=base.view.get("up"),
+                             size=(width, height, base.depth))
+    assert light.position is not None
+    eye = light.position
+    # Rays through the box's corners and centre: any two depths along them give the directions.
+    uv = np.array([[u, v] for u in (lo[0], hi[0]) for v in (lo[1], hi[1])] + [(lo + hi) / 2], dtype=np.float64)
+    ends = base.to_world(np.c_[uv, np.full(len(uv), base.depth / 2)])
+    rays = ends - eye
+    rays /= np.linalg.norm(rays, axis=1, keepdims=True)
+    axis = rays[-1]
+    # The square frustum about that axis holding the corner rays, in the frame for_perspective
+    # gives it (any depth along a ray projects to the same column).
+    frame = Grid.for_view(np.zeros((1, 3)), axis, resolution=1).grid_to_world[:3, :3]
+    local = rays[:-1] @ (frame / np.linalg.norm(frame, axis=0))
+    fov = 2 * math.degrees(math.atan(float(np.max(np.abs(local[:, :2]) / local[:, 2:3]))))
+    return Grid.for_perspective(eye, eye + axis, fov, points=points,
+                                size=(int(resolution), int(resolution), base.depth), spacing="linear")
+
+
+def fit_light_grid(
+    scene: Scene,
+    light: Light,
+    resolution: int = 512,
+    slices: int | None = None,
+    fit: str = "shadows",
+    opacity: float | None = None,
+    scope: str = "transparent",
+    backend: str = "gl",
+    ctx: Any = None,
+    timings: Timings | None = None,
+) -> Grid:
+    """The light grid for ``build_light_maps``: ``light_grid``, focused where shadows can fall.
+
+    ``fit='scene'`` is ``light_grid(scene, light, resolution, slices)``, its columns over the
+    whole scene. ``fit='shadows'`` (the default) first voxelizes every surface that blocks light
+    onto that grid, finds the columns where a shadow can fall (``shadow_columns``: two or more
+    set slices) and, when they cover less than ``1 / FOCUS_MIN_GAIN`` of its longer side, spends
+    the same ``resolution`` columns on just those (``focused_grid``). A scene on a large ground
+    gets columns several times finer under its casters at the same cost, and every shadow the
+    scene grid holds is still inside.
+    """
+    if fit not in LIGHT_FITS:
+        raise SlicemapError(f"unknown light grid fit {fit!r} (known: {', '.join(LIGHT_FITS)})")
+    base = light_grid(scene, light, resolution, slices)
+    if fit == "scene":
+        return base
+    blocking = [o for alpha, objects in opacity_classes(scene, opacity, scope) for o in objects]
+    if not blocking:
+        return base
+    probe = voxelize(sub_scene(scene, blocking), base, mode="surface", backend=backend, ctx=ctx, timings=timings)
+    box = shadow_columns(probe)
+    if box is None:
+        return base
+    lo, hi = box
+    if float(np.max(hi - lo)) * FOCUS_MIN_GAIN > max(base.width, base.height):
+        return base
+    used = scene.vertices[np.unique(scene.faces)]
+    return focused_grid(base, light, lo, hi, resolution, used)
+
+
 def build_light_maps(
     scene: Scene,
     light: Light,
@@ -377,19 +482,23 @@ def build_light_maps(
     backend: str = "gl",
     ctx: Any = None,
     timings: Timings | None = None,
+    fit: str = "shadows",
 ) -> LightMaps:
     """Voxelize each opacity class of ``scene`` from ``light`` into its own layer.
 
     Parameters
     ----------
     grid : Grid, optional
-        Default ``light_grid(scene, light, resolution, slices)``.
+        Default ``fit_light_grid(scene, light, resolution, slices, fit, ...)``.
     opacity, scope
         See ``opacity_classes``.
     backend, ctx, timings
         Passed to ``slicemap_cli.voxelize.voxelize`` ('surface' mode).
+    fit : {'shadows', 'scene'}
+        See ``fit_light_grid``.
     """
-    grid = grid if grid is not None else light_grid(scene, light, resolution, slices)
+    if grid is None:
+        grid = fit_light_grid(scene, light, resolution, slices, fit, opacity, scope, backend, ctx, timings)
     require_regular(grid, "slicemap shadow")
     if grid.is_affine != (light.kind == "directional"):
         raise GridError("a directional light needs an orthographic grid, a spot light a perspective one")
@@ -548,6 +657,14 @@ class ShadowRender:
         }
 
 
+def spot_frustum(light: Light) -> np.ndarray:
+    """(4, 4) world -> homogeneous (u, v, ., q) of a spot light's own square frustum: a point is
+    lit when q > 0 and 0 <= u, v <= q (the frame of ``light_grid``'s spot grid, one column)."""
+    assert light.position is not None and light.target is not None and light.fov is not None
+    frustum = Grid.for_perspective(light.position, light.target, light.fov, near=1.0, far=2.0, size=(1, 1, WORD_BITS))
+    return frustum.world_to_grid
+
+
 def face_normals(triangles: np.ndarray) -> np.ndarray:
     """(F, 3, 3) corners -> (F, 3) float64 unit normals (zero for degenerate faces)."""
     n = np.cross(triangles[:, 1] - triangles[:, 0], triangles[:, 2] - triangles[:, 0])
@@ -678,6 +795,7 @@ def _render(ctx: Any, scene: Scene, maps: LightMaps, camera: Camera, bias: float
         _set(program, "u_spot", int(spot))
         position = maps.light.position - origin if spot and maps.light.position is not None else np.zeros(3)
         _set(program, "u_light_position", tuple(float(x) for x in position))
+        _set(program, "u_local_to_spot", spot_frustum(maps.light) @ shift if spot else np.eye(4))
         _set(program, "u_eye_ratio", float(grid.eye_linear_ratio))
         _set(program, "u_grid_to_local", np.linalg.inv(local_to_grid))
         _set(program, "u_plane_shift", RECEIVER_PLANE_MAX_SLICES if receiver_plane else 0.0)

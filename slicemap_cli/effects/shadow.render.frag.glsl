@@ -21,6 +21,7 @@ uniform mat4 u_grid_to_local;     // inverse of u_local_to_grid
 uniform float u_plane_shift;      // most slices the receiver-plane correction may skip; 0: off
 uniform vec3 u_to_light;          // directional light: unit vector towards it
 uniform int u_spot;               // 1: a spot light at u_light_position, lighting its frustum only
+uniform mat4 u_local_to_spot;     // spot: local -> its own frustum, (u, v) in [0, 1]^2 inside (homogeneous)
 uniform vec3 u_light_position;    // local coordinates
 uniform float u_eye_ratio;        // near / far for eye-linear slices, else 1
 uniform vec3 u_eye;               // camera position (local coordinates)
@@ -104,8 +105,14 @@ void main() {
     vec3 normal = normalize(v_normal);
     if (dot(normal, u_eye - v_local) < 0.0) normal = -normal;
     vec3 to_light = u_spot == 1 ? normalize(u_light_position - v_local) : u_to_light;
-    // A spot lights its frustum only; no fall-off with distance or angle.
-    float lambert = (u_spot == 1 && !inside) ? 0.0 : max(dot(normal, to_light), 0.0);
+    // A spot lights its own frustum only, which the light grid (fitted to where shadows can
+    // fall) need not fill; no fall-off with distance or angle.
+    bool lit = true;
+    if (u_spot == 1) {
+        vec4 f = u_local_to_spot * vec4(v_local, 1.0);
+        lit = f.w > 0.0 && all(greaterThanEqual(f.xy, vec2(0.0))) && all(lessThanEqual(f.xy, vec2(f.w)));
+    }
+    float lambert = lit ? max(dot(normal, to_light), 0.0) : 0.0;
     vec3 linear = v_color * (u_ambient + (1.0 - u_ambient) * transmittance * lambert);
     f_color = vec4(pow(clamp(linear, 0.0, 1.0), vec3(1.0 / 2.2)), 1.0);
     f_maps = vec4(transmittance, blockers, dot(v_local - u_eye, u_forward), 1.0);
