@@ -1,12 +1,12 @@
-"""Shadow bench (issue 4): the sample tree's light slicemaps at 512^3 and a 1920x1080 shaded render,
-per stage, against the same transmittance computed by ray casting on the CPU.
+"""Shadow bench (issue 4): the sample tree's light slicemaps at 512 columns and a 1920x1080 shaded
+render, per stage, against the same transmittance computed by ray casting on the CPU.
 
-The CPU reference is a brute-force Moller-Trumbore caster in numba (every shadow ray against
-every triangle: the tree has ~7k), run on a random sample of the image's visible pixels and
-scaled to the full image; trimesh's ray module needs rtree and is slower per ray still. The
-ratio is therefore against a simple CPU ray caster, not an optimised one (Embree).
+Two CPU references: trimesh's Embree ray module (``embreex``, in the bench venv) casting every
+visible pixel's shadow ray with all hits, on the whole image; and a brute-force Moller-Trumbore
+caster in numba (every shadow ray against every triangle: the tree has ~7k), on a random sample
+of the pixels, scaled to the image. The ratio printed is against Embree when it is installed.
 
-    .venv/bin/python bench/shadow.py [--json] [--sample N]
+    .venv-bench/bin/python bench/shadow.py [--json] [--sample N]
 """
 from __future__ import annotations
 
@@ -64,6 +64,29 @@ def _caster():
     return transmittance
 
 
+def _embree_transmittance(scene, render, light, alpha):
+    """(seconds, T per visible pixel) by trimesh + Embree, every hit of every shadow ray; None
+    without embreex."""
+    try:
+        import trimesh
+        from trimesh.ray import ray_pyembree
+        ray_pyembree.RayMeshIntersector  # noqa: B018 - raises without embreex
+        import embreex  # noqa: F401
+    except (ImportError, AttributeError):
+        return None
+    points = render.position[render.covered]
+    normals = render.normal[render.covered].astype(np.float64)
+    origins = points + normals * 1e-4
+    directions = np.tile(-light.direction, (len(origins), 1))
+    start = time.perf_counter()
+    mesh = trimesh.Trimesh(scene.vertices, scene.faces, process=False)
+    caster = ray_pyembree.RayMeshIntersector(mesh)
+    faces, rays = caster.intersects_id(origins, directions, multiple_hits=True)
+    t = np.ones(len(origins))
+    np.multiply.at(t, rays, 1.0 - alpha[faces])
+    return time.perf_counter() - start, t
+
+
 def run(sample: int = 20000, repeats: int = 3) -> dict:
     scene = load_scene(TREE)
     light = shadow.Light(np.array([-0.4, -1.0, -0.3]))
@@ -107,7 +130,15 @@ def run(sample: int = 20000, repeats: int = 3) -> dict:
         out["ray_cast_s_sample"] = seconds
         out["ray_cast_s_full_image_estimate"] = seconds * len(covered) / len(origins)
         out["gl_vs_ray_mean_abs_dT"] = float(np.mean(np.abs(render.transmittance[pick[:, 0], pick[:, 1]] - t_ray)))
-        out["ratio"] = out["ray_cast_s_full_image_estimate"] / (out["light_maps_s"] + out["render_s"])
+        out["ratio_numba"] = out["ray_cast_s_full_image_estimate"] / (out["light_maps_s"] + out["render_s"])
+        out["ratio"] = out["ratio_numba"]
+        embree = _embree_transmittance(scene, render, light, alpha)
+        if embree is not None:
+            seconds, t_embree = embree
+            out["embree_rays"] = int(render.covered.sum())
+            out["embree_s"] = seconds
+            out["gl_vs_embree_mean_abs_dT"] = float(np.mean(np.abs(render.transmittance[render.covered] - t_embree)))
+            out["ratio"] = seconds / (out["light_maps_s"] + out["render_s"])
     finally:
         ctx.release()
     return out
@@ -119,7 +150,10 @@ def render_text(r: dict) -> str:
         f"  light slicemaps {r['light_maps_s'] * 1000:.0f} ms, render {r['render_s'] * 1000:.0f} ms; stages: "
         + ", ".join(f"{k} {v} ms" for k, v in r["stages_ms"].items()),
         f"  CPU ray casting (brute-force numba, {r['ray_cast_sample']} rays timed, scaled to the image): "
-        f"{r['ray_cast_s_full_image_estimate']:.1f} s -> slicemap {r['ratio']:.0f}x faster; mean |dT| {r['gl_vs_ray_mean_abs_dT']:.4f}",
+        f"{r['ray_cast_s_full_image_estimate']:.1f} s -> slicemap {r['ratio_numba']:.0f}x faster; mean |dT| {r['gl_vs_ray_mean_abs_dT']:.4f}",
+        (f"  CPU ray casting (trimesh + Embree, all {r['embree_rays']} visible pixels, every hit): {r['embree_s']:.2f} s "
+         f"-> slicemap {r['ratio']:.1f}x faster; mean |dT| {r['gl_vs_embree_mean_abs_dT']:.4f}")
+        if "embree_s" in r else "  trimesh + Embree: not installed (embreex), skipped",
     ])
 
 

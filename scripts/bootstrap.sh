@@ -27,8 +27,9 @@ VENV=${VENV:-.venv}
 BENCH_VENV=${BENCH_VENV:-.venv-bench}
 # open3d-cpu, not open3d: the same `import open3d` API in a 105 MB wheel instead
 # of the 400 MB CUDA build, and the comparisons run on the CPU anyway.
-# vtk: vtkPolyDataToImageStencil, the solid-voxelization peer; matplotlib: bench/scaling.png.
-BENCH_PACKAGES=${BENCH_PACKAGES:-open3d-cpu>=0.19 vtk>=9.3 matplotlib>=3.7}
+# vtk: vtkPolyDataToImageStencil, the solid-voxelization peer; matplotlib: bench/scaling.png;
+# embreex: Embree for trimesh's ray module, the shadow bench's CPU ray-casting peer.
+BENCH_PACKAGES=${BENCH_PACKAGES:-open3d-cpu>=0.19 vtk>=9.3 matplotlib>=3.7 embreex>=4.3}
 # cuda_voxelizer's CPU path ships as the CudaVox wheel (cp310/cp311 only), built against
 # numpy 1.x: it gets its own venv, without its declared dependencies (meshio, pandas, cmake,
 # ...), which the bench does not use: the bench only calls CudaVox.run on numpy arrays.
