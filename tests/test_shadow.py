@@ -327,9 +327,10 @@ def _blocker_agreement(scene: Scene, maps: sh.LightMaps, render: sh.ShadowRender
     # not through p; where the count along that line (from p's depth, the first slice ignored)
     # differs from p's, no rule on these bits gives p's count (a blocker's edge, or a surface
     # steep to the light, passes between p and the centre line)
-    uvw = grid.to_grid(points)
+    base = grid.base()  # a fitted grid's columns are those of its base grid
+    uvw = base.to_grid(points)
     uvw[:, :2] = np.floor(uvw[:, :2]) + 0.5
-    centres = grid.to_world(uvw)
+    centres = base.to_world(uvw)
     centre = crossings(scene, light, centres, tmin=1e-6 * scale)
     w_centre = slice_depths(centres, centre)
     resolved = np.array([np.sum(a < wp - 1.0) == np.sum(b < wp - 1.0) for a, b, wp in zip(w_exact, w_centre, w_p)])
@@ -622,6 +623,54 @@ def test_cli_accepts_a_plain_voxelize_slicemap(invoke, sample_scenes, tmp_path):
     report = json.loads(result.stdout)
     assert report["light"]["direction"] == [0.0, 1.0, 0.0]  # along the grid's w axis
     assert [layer["alpha"] for layer in report["layers"]] == [1.0]
+
+
+@pytest.mark.gl
+@pytest.mark.parametrize("light_kind", ["directional", "spot"])
+def test_fitted_light_grid_follows_the_cpu_rule_and_the_regular_grid(tree, gl_ctx, light_kind):
+    """A fitted light grid (each column its own slices, ``voxelize.fit_grid``): the shader's count
+    equals ``transmittance_at`` there, and the shadows are those of the regular grid under it
+    (blockers are counted per column in either; only slice rounding differs)."""
+    from slicemap_cli.voxelize import fit_grid
+
+    light = make_light(light_kind, tree)
+    regular = sh.fit_light_grid(tree, light, resolution=192, ctx=gl_ctx)
+    fitted = fit_grid(tree, regular, mode="surface")
+    assert fitted.is_fitted and fitted.depth_gain() > 1.5
+    camera = tree_camera(200, 150)
+    renders, agreement = [], []
+    for grid in (regular, fitted):
+        maps = sh.build_light_maps(tree, light, grid=grid, ctx=gl_ctx)
+        render = sh.render_shadows(tree, maps, camera, ctx=gl_ctx)
+        covered = render.covered
+        t, counts = sh.transmittance_at(maps, render.position[covered], normals=render.normal[covered])
+        same = counts.sum(axis=0) == render.blockers[covered]
+        assert same.mean() >= 0.999, same.mean()
+        assert np.abs(t - render.transmittance[covered])[same].max() < 1e-5
+        renders.append(render)
+        agreement.append(_blocker_agreement(tree, maps, render, 1500, seed=5)["agreement"])
+    a, b = renders
+    assert b.blockers[b.covered].sum() > 0
+    assert np.abs(a.transmittance - b.transmittance)[a.covered].mean() < 0.01  # 0.0034, 0.0017
+    # the ray-casting oracle on both (192 columns; the fitted grid's slices are finer, so its
+    # two-slice filter keeps closer crossings): 96.6% / 95.6% directional, 95.3% / 94.5% spot
+    assert min(agreement) >= 0.94, agreement
+    assert gl_ctx.error == "GL_NO_ERROR"
+
+
+@pytest.mark.gl
+def test_cli_shadow_from_a_fitted_voxelize_slicemap(invoke, sample_scenes, tmp_path):
+    outputs = {}
+    for kind in ("regular", "fitted"):
+        light = tmp_path / f"{kind}.exr"
+        assert invoke("voxelize", sample_scenes / "tree.glb", "--view-dir", *LIGHT, "-r", 128, "--grid", kind,
+                      "-o", light).exit_code == 0
+        result = invoke("shadow", sample_scenes / "tree.glb", "--slicemap", light, "-o", tmp_path / f"{kind}.png",
+                        "--maps", tmp_path / f"{kind}_maps.exr", "--size", 96, 72, "--json")
+        assert result.exit_code == 0, result.output
+        outputs[kind] = json.loads(result.stdout)["pixels"]
+    assert outputs["fitted"]["partial_shadow"] + outputs["fitted"]["full_shadow"] > 0.05
+    assert abs(outputs["fitted"]["no_shadow"] - outputs["regular"]["no_shadow"]) < 0.02
 
 
 @pytest.mark.gl

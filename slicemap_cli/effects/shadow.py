@@ -53,7 +53,7 @@ import numpy as np
 
 from .. import gl
 from ..errors import FormatError, GridError, SlicemapError
-from ..grid import WORD_BITS, Grid, require_regular
+from ..grid import WORD_BITS, Grid
 from ..scene import Scene, SceneObject
 from ..slicemap import Slicemap, popcount
 from ..voxelize import Timings, voxelize
@@ -499,7 +499,6 @@ def build_light_maps(
     """
     if grid is None:
         grid = fit_light_grid(scene, light, resolution, slices, fit, opacity, scope, backend, ctx, timings)
-    require_regular(grid, "slicemap shadow")
     if grid.is_affine != (light.kind == "directional"):
         raise GridError("a directional light needs an orthographic grid, a spot light a perspective one")
     classes = opacity_classes(scene, opacity, scope)
@@ -520,20 +519,30 @@ def receiver_depth(grid: Grid, points: np.ndarray, normals: np.ndarray | None,
 
     Without ``normals`` this is the point's own w. With them (N, 3, any orientation) it is w
     moved towards the light to where the point's own plane crosses its column's centre line,
-    by at most ``max_shift`` slices; see the module docstring.
+    by at most ``max_shift`` slices (of the base grid, on a fitted one); see the module docstring.
     """
     pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     w = grid.to_grid(pts)[:, 2]
     if normals is None or max_shift <= 0:
         return w
     n = np.asarray(normals, dtype=np.float64).reshape(-1, 3)
+    base = grid.base()
     # The plane n.x = n.p in homogeneous grid coordinates: pi_grid = grid_to_world^T pi_world.
-    planes = np.c_[n, -np.sum(n * pts, axis=1)] @ grid.grid_to_world
+    planes = np.c_[n, -np.sum(n * pts, axis=1)] @ base.grid_to_world
     with np.errstate(invalid="ignore", divide="ignore"):
-        uv = np.floor(grid.to_grid(pts)[:, :2]) + 0.5
+        uvw = base.to_grid(pts)
+        uv = np.floor(uvw[:, :2]) + 0.5
         s = -(planes[:, 0] * uv[:, 0] + planes[:, 1] * uv[:, 1] + planes[:, 3]) / planes[:, 2]
-        centre = grid.slice_coordinate(np.where(np.isfinite(s), s, -1e30))
-        shift = np.clip(np.nan_to_num(w - centre, nan=0.0, posinf=max_shift), 0.0, max_shift)
+        centre = base.slice_coordinate(np.where(np.isfinite(s), s, -1e30))
+        most = np.full(len(pts), float(max_shift))
+        if grid.is_fitted:
+            # Both depths into the column's own slices; the cap stays max_shift base slices
+            # (how far a steep surface's centre-line crossing lies is geometric).
+            near, far, _ = grid._column_of(uvw)
+            scale = grid.depth / (far - near)
+            centre = (centre - near) * scale
+            most = np.nan_to_num(most * scale, nan=0.0)
+        shift = np.clip(np.nan_to_num(w - centre, nan=0.0, posinf=np.inf), 0.0, most)
     return w - shift
 
 
@@ -761,7 +770,7 @@ def _render(ctx: Any, scene: Scene, maps: LightMaps, camera: Camera, bias: float
             vertex_shader=gl.shader_source(__file__, "shadow.render.vert.glsl"),
             fragment_shader=gl.shader_source(
                 __file__, "shadow.render.frag.glsl",
-                {"N_LAYERS": len(maps.layers), "WORDS": grid.words, "TEXELS": texels},
+                {"N_LAYERS": len(maps.layers), "WORDS": grid.words, "TEXELS": texels, "FITTED": int(grid.is_fitted)},
             ),
         )
     resources: list[Any] = [program]
@@ -776,6 +785,13 @@ def _render(ctx: Any, scene: Scene, maps: LightMaps, camera: Camera, bias: float
             # Integer textures are incomplete (read as 0) with a linear filter.
             bits.filter = (ctx.NEAREST, ctx.NEAREST)
             resources.append(bits)
+            if grid.column_range is not None:
+                ranges = np.ascontiguousarray(np.moveaxis(grid.column_range, 0, -1), dtype=np.float32)
+                range_tex = ctx.texture((grid.width, grid.height), 2, ranges, dtype="f4")
+            else:
+                range_tex = ctx.texture((1, 1), 2, np.zeros(2, np.float32), dtype="f4")
+            range_tex.filter = (ctx.NEAREST, ctx.NEAREST)
+            resources.append(range_tex)
             w, h = camera.width, camera.height
             color = ctx.texture((w, h), 4, dtype="f1")
             values = ctx.texture((w, h), 4, dtype="f4")
@@ -788,6 +804,7 @@ def _render(ctx: Any, scene: Scene, maps: LightMaps, camera: Camera, bias: float
         _set(program, "u_clip", clip)
         _set(program, "u_local_to_grid", local_to_grid)
         _set(program, "u_bits", 0)
+        _set(program, "u_range", 1)
         _set(program, "u_grid", (grid.width, grid.height, grid.depth))
         _set(program, "u_bias", float(bias))
         _set(program, "u_to_light", tuple(float(x) for x in maps.light.to_light))
@@ -812,6 +829,7 @@ def _render(ctx: Any, scene: Scene, maps: LightMaps, camera: Camera, bias: float
             # One clear value for every target: alpha 0 marks the background in all of them.
             fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
             bits.use(location=0)
+            range_tex.use(location=1)
             vao.render(ctx.TRIANGLES)
             ctx.finish()
             ctx.disable(ctx.DEPTH_TEST)
@@ -961,7 +979,6 @@ def load_light_maps(
 
     _check_opacity(opacity, scope)
     first = formats.read(path, format=format)
-    require_regular(first.grid, "slicemap shadow")
     check_belongs(first, scene, path)
     light = Light.from_grid(first.grid)
     info = first.meta.get(META_KEY)

@@ -7,13 +7,17 @@
 // p's own plane crosses the column's centre line if that is nearer the light (by at most
 // u_plane_shift slices). The blockers are the set slices k < floor(w' - u_bias); each opacity
 // layer l has its own bits, and T = prod_l (1 - alpha_l)^n_l.
+// On a fitted grid (FITTED 1) column (i, j) has its own slices: base depth w_b maps to
+// D (w_b - near) / (far - near) with (near, far) from u_range (NaN: an empty column, no blockers);
+// p's depth and its plane's depth are both taken into the column's slices before the rule.
 // Injected: N_LAYERS (opacity layers, >= 0), WORDS (uint32 words per column), TEXELS (array
-// layers of 4 words per opacity layer: ceil(WORDS / 4)).
+// layers of 4 words per opacity layer: ceil(WORDS / 4)), FITTED (0/1).
 in vec3 v_local;
 flat in vec3 v_normal;
 flat in vec3 v_color;
 
 uniform usampler2DArray u_bits;   // layer TEXELS * l + q / 4, component q % 4 = word q of layer l
+uniform sampler2D u_range;        // FITTED: (near, far) of each column in base slices; NaN: empty
 uniform mat4 u_local_to_grid;     // light grid's world_to_grid, composed with the recentring
 uniform ivec3 u_grid;             // W, H, D of the light grid
 uniform float u_bias;             // slices
@@ -68,6 +72,7 @@ void main() {
     if (inside) {
         ivec2 column = ivec2(floor(uvw.xy));
         float w = uvw.z;
+        float wc = w;
         if (u_plane_shift > 0.0) {
             // The voxelizer stored p's own surface where it crosses the column's centre line,
             // not at p: find that depth on p's plane (plane equation taken to grid coordinates,
@@ -76,11 +81,21 @@ void main() {
             vec4 plane = transpose(u_grid_to_local) * vec4(n, -dot(n, v_local));
             vec2 centre = vec2(column) + 0.5;
             float s = abs(plane.z) > 1e-30 ? -(plane.x * centre.x + plane.y * centre.y + plane.w) / plane.z : -1e30;
-            float wc = slice_coordinate(s);
-            w -= clamp(w - wc, 0.0, u_plane_shift);
+            wc = slice_coordinate(s);
         }
+        bool empty_column = false;
+        float most_shift = u_plane_shift;
+#if FITTED
+        vec2 range = texelFetch(u_range, column, 0).xy;
+        empty_column = isnan(range.x);
+        float scale = empty_column ? 0.0 : float(u_grid.z) / (range.y - range.x);
+        w = (w - range.x) * scale;
+        wc = (wc - range.x) * scale;
+        most_shift *= scale;  // the cap is in base slices: a steep surface's offset is geometric
+#endif
+        w -= clamp(w - wc, 0.0, most_shift);
         // Clamp in float before the int conversion: p may lie beyond either end of the columns.
-        int limit = int(clamp(floor(w - u_bias), 0.0, float(u_grid.z)));
+        int limit = empty_column ? 0 : int(clamp(floor(w - u_bias), 0.0, float(u_grid.z)));
         int full = limit >> 5;
         int rest = limit & 31;
         for (int l = 0; l < N_LAYERS; ++l) {
