@@ -18,6 +18,12 @@ grid's size:
   itself (the rows of a few chunks at a time written as a small image, its chunks lifted out),
   so the file is byte-identical to what ``formats.write`` makes of the same words.
 
+Fitted grids (``voxelize.fit_grid``: a (near, far) range per column, computed up front for the
+whole grid; a small (2, H, W) float32 array) stream the same way: each band is voxelized on
+its rows' ranges, an .exr carries the ranges' rows in the FLOAT channels ``near`` and ``far``
+of the band's own chunks, and .npy / .u32 get the ``.range`` file (written whole when the data
+is complete, before the sidecar). The files are byte-identical to ``formats.write``'s.
+
 Nothing is left behind on failure or interrupt: the temporary files live in the target folder
 (``.<name>.<random>.tmp``) and are removed in a ``finally`` block, KeyboardInterrupt included.
 
@@ -45,7 +51,8 @@ from .errors import FormatError, GridError, SlicemapError
 from .formats import exr, format_for
 from .formats.atomic import check_target
 from .formats.base import STDIO, fail
-from .formats.sidecar import sidecar_json, sidecar_path
+from .formats.base import RANGE_DTYPE
+from .formats.sidecar import range_path, sidecar_json, sidecar_path
 from .grid import Grid
 from .scene import Scene
 from .slicemap import Slicemap, popcount
@@ -128,16 +135,20 @@ def band_grid(grid: Grid, v0: int, v1: int) -> Grid:
     """
     if not 0 <= v0 < v1 <= grid.height:
         raise GridError(f"band rows {v0}..{v1} are outside the grid's 0..{grid.height}")
-    # grid_to_world @ translate(0, v0, 0), written out: the same bits on every machine
+    # grid_to_world @ translate(0, v0, 0), written out: the same bits on every machine. A
+    # fitted grid's ranges are in base slice coordinates, which the translation leaves alone.
     matrix = np.array(grid.grid_to_world, dtype=np.float64)
     matrix[:, 3] = matrix[:, 3] + float(v0) * matrix[:, 1]
-    return Grid(grid.width, v1 - v0, grid.depth, matrix, dict(grid.view), grid.slice_mapping)
+    ranges = None if grid.column_range is None else np.array(grid.column_range[:, v0:v1])
+    return Grid(grid.width, v1 - v0, grid.depth, matrix, dict(grid.view), grid.slice_mapping, ranges)
 
 
 def output_bytes(grid: Grid, fmt: str) -> int:
     """File size of the words: exact for .npy (header included) and .u32, an upper bound for
     .exr (ZIP chunks are stored raw when they do not shrink)."""
     data = grid_bytes(grid)
+    if grid.column_range is not None:  # the .range file, or the EXR's near/far channels
+        data += 8 * grid.width * grid.height
     if fmt == "npy":
         return data + _npy_header_length(grid)
     if fmt == "exr":
@@ -146,14 +157,8 @@ def output_bytes(grid: Grid, fmt: str) -> int:
 
 
 def can_stream(grid: Grid) -> bool:
-    """False for fitted grids (a near/far range per column): their ranges are not streamed yet."""
-    return getattr(grid, "column_range", None) is None
-
-
-def _refuse_fitted(grid: Grid) -> None:
-    if not can_stream(grid):
-        raise GridError("a fitted grid (a near/far range per column) cannot be streamed yet; "
-                        "leave out --stream or use a smaller grid")
+    """True: every grid streams, fitted ones included (kept for callers that ask)."""
+    return True
 
 
 def _stream_format(path: str | os.PathLike[str], format: str | None) -> str:
@@ -187,7 +192,6 @@ def check_stream(
     FormatError
         The target cannot be written (missing folder) or the disk is too small.
     """
-    _refuse_fitted(grid)
     fmt = _stream_format(path, format)
     target = Path(path)
     check_target(target)
@@ -409,6 +413,10 @@ class ArrayWriter(BandWriter):
 
     def _finish(self) -> None:
         self.temps[0].finish()
+        if self.grid.column_range is not None:  # data, ranges, sidecar: write_with_sidecar's order
+            ranges = _new_temp(range_path(self.path), self.temps)
+            ranges.fp.write(memoryview(np.ascontiguousarray(self.grid.column_range, dtype=RANGE_DTYPE)).cast("B"))
+            ranges.finish()
         side = _new_temp(sidecar_path(self.path), self.temps)
         side.fp.write(self.sidecar)
         side.finish()
@@ -456,17 +464,24 @@ class ExrWriter(BandWriter):
             n = min(group, rows - start)
             # image rows first+start .. first+start+n-1 are band rows rows-1-start down to rows-start-n
             lo, hi = rows - start - n, rows - start
-            for y, payload in self._chunks(words[:, lo:hi]):
+            ranges = None
+            if grid.column_range is not None:
+                ranges = grid.column_range[:, v0 + lo:v0 + hi]
+            for y, payload in self._chunks(words[:, lo:hi], ranges):
                 self.offsets.append(fp.tell())
                 fp.write(struct.pack("<ii", first + start + y, len(payload)))
                 fp.write(payload)
         self.next_row = first + rows
 
-    def _chunks(self, block: np.ndarray) -> list[tuple[int, bytes]]:
+    def _chunks(self, block: np.ndarray, ranges: np.ndarray | None = None) -> list[tuple[int, bytes]]:
         """(first scanline within ``block``, chunk bytes) of the rows of ``block`` flipped, as
-        OpenEXR writes them: a small image of those rows, its chunks lifted out."""
+        OpenEXR writes them: a small image of those rows (and of a fitted grid's ``ranges``
+        (2, rows, W), the FLOAT channels near and far), its chunks lifted out."""
         OpenEXR = self.OpenEXR
         channels = {exr.channel_name(q): np.ascontiguousarray(block[q, ::-1]) for q in range(block.shape[0])}
+        if ranges is not None:
+            for plane, name in enumerate(exr.RANGE_CHANNELS):
+                channels[name] = np.ascontiguousarray(ranges[plane, ::-1], dtype=np.float32)
         header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
         buffer = io.BytesIO()
         try:
@@ -501,8 +516,10 @@ def exr_header(slicemap: Slicemap, where: str) -> bytes:
     """The header bytes ``formats.exr`` writes for ``slicemap`` (through OpenEXR): magic,
     version 2, every attribute sorted by name, the terminating 0. The offset table follows."""
     grid = slicemap.grid
-    names = sorted(exr.channel_names(grid.words))
-    chlist = b"".join(n.encode("ascii") + b"\0" + struct.pack("<iB3xii", exr.UINT, 0, 1, 1) for n in names) + b"\0"
+    types = {name: exr.UINT for name in exr.channel_names(grid.words)}
+    if grid.column_range is not None:
+        types.update({name: exr.FLOAT for name in exr.RANGE_CHANNELS})
+    chlist = b"".join(n.encode("ascii") + b"\0" + struct.pack("<iB3xii", types[n], 0, 1, 1) for n in sorted(types)) + b"\0"
     window = struct.pack("<4i", 0, 0, grid.width - 1, grid.height - 1)
     attributes = {
         "channels": ("chlist", chlist),
@@ -532,7 +549,6 @@ def open_writer(
     path: str | os.PathLike[str], grid: Grid, mode: str, meta: dict[str, Any] | None = None, format: str | None = None
 ) -> BandWriter:
     """A ``BandWriter`` for ``path`` (.exr, .npy or .u32, from ``format`` or the extension)."""
-    _refuse_fitted(grid)
     fmt = _stream_format(path, format)
     target = Path(path)
     check_target(target)

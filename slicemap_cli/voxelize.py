@@ -204,7 +204,13 @@ def fit_grid(scene: Scene, grid: Grid, mode: str = "surface") -> Grid:
     if mode not in ("surface", "solid"):
         raise SlicemapError(f"unknown mode {mode!r} (known: surface, solid)")
     base = grid.base()
-    check_memory(base)
+    # Only the ranges are held here, not the grid's bits (a streamed grid may exceed memory):
+    # (2, H, W) float32 out, and three (H, W) 8-byte planes while fitting.
+    needed = 32 * base.width * base.height
+    available = available_memory()
+    if available is not None and needed * 1.25 > available:
+        raise GridError(f"fitting a {base.width}x{base.height} grid's column ranges needs {needed / 2**30:.1f} GiB, "
+                        f"{available / 2**30:.1f} GiB available; use a smaller --resolution")
     vertices, faces = grid_triangles(scene, base)
     column_range = depth_range_cpu(vertices.astype(np.float64)[faces], base.width, base.height, base.depth,
                                    mode, base.eye_linear_ratio)

@@ -543,3 +543,163 @@ def test_vox_garbage_is_a_format_error(tmp_path):
     (tmp_path / "bad.vox").write_bytes(b"VOX " + struct.pack("<i", 150) + b"MAIN" + struct.pack("<ii", 0, 99))
     with pytest.raises(FormatError, match="truncated"):
         exchange.read(tmp_path / "bad.vox")
+
+
+# -- fitted grids ------------------------------------------------------------------------------
+
+
+def fitted_slicemap(seed: int, width: int = 6, height: int = 5, fill: float = 0.6) -> Slicemap:
+    """A fitted grid over dyadic voxels of 0.25, ranges on half slices (so that run ends of
+    neighbouring columns often coincide: the pinched cases), some columns empty."""
+    rng = np.random.default_rng(seed)
+    base = Grid.for_bounds([[-1.0, 0.5, 2.0], [-1.0 + 0.25 * width, 0.5 + 0.25 * height, 10.0]],
+                           size=(width, height, 32))
+    near = np.round(rng.uniform(0, 12, (height, width)) * 2) / 2
+    far = np.minimum(32.0, near + np.maximum(1.0, np.round(rng.uniform(1, 20, (height, width)) * 2) / 2))
+    near[rng.random((height, width)) < 0.2] = np.nan
+    far[np.isnan(near)] = np.nan
+    grid = base.fitted(np.stack([near, far]).astype(np.float32))
+    dense = rng.random(grid.shape) < fill
+    dense[:, grid.empty_columns] = False
+    return Slicemap.from_dense(dense, grid, "solid")
+
+
+def fitted_centres(sm: Slicemap) -> np.ndarray:
+    """World centres of the set voxels by docs/FORMAT.md: w_b = near + (k + 0.5)(far - near)/D,
+    then grid_to_world (i + 0.5, j + 0.5, w_b, 1)."""
+    k, j, i = np.nonzero(sm.to_dense())
+    near, far = sm.grid.column_range.astype(np.float64)
+    wb = near[j, i] + (k + 0.5) * (far[j, i] - near[j, i]) / sm.grid.depth
+    m = sm.grid.grid_to_world
+    return np.c_[i + 0.5, j + 0.5, wb] @ m[:3, :3].T + m[:3, 3]
+
+
+def fitted_occupied(sm: Slicemap, points: np.ndarray) -> np.ndarray:
+    """docs/FORMAT.md's occupied_fitted, re-implemented from the formula."""
+    g = sm.grid
+    inv = np.linalg.inv(g.grid_to_world)
+    u, v, wb = (points @ inv[:3, :3].T + inv[:3, 3]).T
+    out = np.zeros(len(points), dtype=bool)
+    ok = (u >= 0) & (u <= g.width) & (v >= 0) & (v <= g.height)
+    i = np.minimum(np.floor(np.where(ok, u, 0)).astype(int), g.width - 1)
+    j = np.minimum(np.floor(np.where(ok, v, 0)).astype(int), g.height - 1)
+    n, f = g.column_range[0, j, i].astype(np.float64), g.column_range[1, j, i].astype(np.float64)
+    with np.errstate(invalid="ignore"):
+        w = g.depth * (wb - n) / (f - n)
+        ok &= ~np.isnan(n) & (w >= 0) & (w <= g.depth)
+    k = np.minimum(np.floor(np.where(ok, w, 0)).astype(int), g.depth - 1)
+    dense = sm.to_dense()
+    out[ok] = dense[k[ok], j[ok], i[ok]]
+    return out
+
+
+def fitted_volume(sm: Slicemap) -> float:
+    near, far = sm.grid.column_range.astype(np.float64)
+    scale = np.where(np.isnan(near), 0.0, (far - near) / sm.grid.depth)
+    return float((sm.column_counts() * scale).sum() * sm.grid.voxel_volume)
+
+
+def winding_numbers(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Generalized winding number of a closed triangle mesh at points (van Oosterom & Strackee):
+    1 inside, 0 outside; independent of any mesh library."""
+    out = np.zeros(len(points))
+    for chunk in np.array_split(np.arange(len(points)), max(1, len(points) // 256)):
+        a, b, c = (vertices[faces[:, q]][None, :, :] - points[chunk, None, :] for q in range(3))
+        la, lb, lc = (np.linalg.norm(x, axis=2) for x in (a, b, c))
+        det = np.einsum("pfi,pfi->pf", a, np.cross(b, c))
+        den = (la * lb * lc + np.einsum("pfi,pfi->pf", a, b) * lc + np.einsum("pfi,pfi->pf", b, c) * la
+               + np.einsum("pfi,pfi->pf", c, a) * lb)
+        out[chunk] = 2 * np.arctan2(det, den).sum(axis=1) / (4 * np.pi)
+    return out
+
+
+def test_fitted_ply_points_are_the_fitted_voxel_centres(tmp_path):
+    sm = fitted_slicemap(30)
+    result = run("convert", save(sm, tmp_path / "a.exr"), tmp_path / "a.ply")
+    assert result.exit_code == 0, result.output
+    cloud = trimesh.load(tmp_path / "a.ply")
+    points = np.asarray(cloud.vertices)
+    expected = fitted_centres(sm)
+    assert len(points) == sm.count() == len(expected)
+    np.testing.assert_allclose(np.sort(points, axis=0), np.sort(expected, axis=0), atol=1e-12)
+    np.testing.assert_allclose(points[np.lexsort(points.T)], expected[np.lexsort(expected.T)], atol=1e-12)
+
+
+@pytest.mark.parametrize("ext", [".obj", ".glb", ".ply"])
+def test_fitted_boxes_mesh_is_the_union_of_the_fitted_boxes(tmp_path, ext):
+    sm = fitted_slicemap(31)
+    args = ["convert", save(sm, tmp_path / "a.npy"), tmp_path / f"a{ext}"]
+    if ext == ".ply":
+        args += ["--mesh", "boxes"]
+    result = run(*args)
+    assert result.exit_code == 0, result.output
+    loaded = trimesh.load(tmp_path / f"a{ext}", force="mesh", process=False)
+    assert loaded.is_watertight and loaded.is_winding_consistent and loaded.is_volume
+    rel = 1e-6 if ext == ".glb" else 1e-12  # glb positions are float32
+    assert loaded.volume == pytest.approx(fitted_volume(sm), rel=rel)
+    assert np.all(loaded.bounds[0] >= sm.grid.world_bounds()[0] - 1e-6)
+    # inside/outside at every voxel centre of every non-empty column, set or clear, from the
+    # winding number of the file's own triangles
+    g = sm.grid
+    k, j, i = (a.ravel() for a in np.mgrid[0 : g.depth, 0 : g.height, 0 : g.width])
+    full = ~g.empty_columns[j, i]
+    near, far = g.column_range.astype(np.float64)
+    wb = near[j[full], i[full]] + (k[full] + 0.5) * (far - near)[j[full], i[full]] / g.depth
+    m = g.grid_to_world
+    centres = np.c_[i[full] + 0.5, j[full] + 0.5, wb] @ m[:3, :3].T + m[:3, 3]
+    winding = winding_numbers(np.asarray(loaded.vertices), np.asarray(loaded.faces), centres)
+    assert np.allclose(winding, sm.to_dense()[k[full], j[full], i[full]], atol=1e-6)
+
+
+@pytest.mark.parametrize("seed", range(40, 60))
+def test_fitted_boxes_every_edge_has_two_faces(seed):
+    from slicemap_cli.exchange.fitted_mesh import fitted_boxes
+
+    sm = fitted_slicemap(seed, width=5, height=4, fill=0.5 if seed % 2 else 0.85)
+    vertices, faces = fitted_boxes(sm)
+    mesh = trimesh.Trimesh(vertices, faces, process=False)
+    _, counts = np.unique(np.sort(mesh.edges, axis=1), axis=0, return_counts=True)
+    assert set(counts.tolist()) <= {2}
+    assert mesh.is_winding_consistent
+    # base grid coordinates: each voxel of column (i, j) has volume (far - near) / D
+    assert mesh.volume == pytest.approx(fitted_volume(sm) / sm.grid.voxel_volume, rel=1e-12)
+
+
+@pytest.mark.parametrize("ext, fmt", [(".binvox", None), (".vox", None), (".npz", None), (".npy", "dense")])
+def test_fitted_lattice_formats_need_resample(tmp_path, ext, fmt):
+    sm = fitted_slicemap(32)
+    extra = ["-f", fmt] if fmt else []
+    result = run("convert", save(sm, tmp_path / "a.exr"), tmp_path / f"b{ext}", *extra)
+    assert result.exit_code == 1
+    assert len(result.stderr.strip().splitlines()) == 1
+    assert "fitted" in result.stderr and "--resample" in result.stderr and ".ply points" in result.stderr
+    assert not (tmp_path / f"b{ext}").exists()
+    again = run("convert", tmp_path / "a.exr", tmp_path / f"b{ext}", *extra, "--resample")
+    assert again.exit_code == 0, again.output
+    assert "resampled the fitted grid" in again.stderr
+
+
+def test_fitted_resampled_into_binvox_is_nearest_fitted_voxel_centre(tmp_path):
+    sm = fitted_slicemap(33)
+    result = run("convert", save(sm, tmp_path / "a.exr"), tmp_path / "a.binvox", "--resample")
+    assert result.exit_code == 0, result.output
+    with open(tmp_path / "a.binvox", "rb") as fp:
+        header = parse_binvox(fp)
+    with open(tmp_path / "a.binvox", "rb") as fp:
+        matrix = load_binvox(fp).matrix
+    n = matrix.shape[0]
+    idx = np.argwhere(np.ones_like(matrix))
+    centres = header.translate + header.scale * (idx + 0.5) / n
+    assert np.array_equal(matrix[tuple(idx.T)], fitted_occupied(sm, centres))
+    assert matrix.any()
+
+
+def test_fitted_marching_cubes_resamples_with_a_notice(tmp_path):
+    pytest.importorskip("skimage")
+    sm = fitted_slicemap(34)
+    result = run("convert", save(sm, tmp_path / "a.exr"), tmp_path / "a.obj", "--mesh", "marching-cubes")
+    assert result.exit_code == 0, result.output
+    notices = [line for line in result.stderr.splitlines() if "marching cubes needs one regular lattice" in line]
+    assert len(notices) == 1
+    loaded = trimesh.load(tmp_path / "a.obj", force="mesh", process=False)
+    assert loaded.is_watertight and loaded.volume > 0

@@ -322,9 +322,9 @@ def test_same_as_metadata_and_require_regular():
     assert Grid.from_metadata(meta, grid.column_range).same_as(grid)
     with pytest.raises(GridError, match="fitted"):
         Grid.from_metadata(meta)
-    require_regular(grid.base(), "slicemap volume")
-    with pytest.raises(GridError, match="slicemap volume needs a regular grid"):
-        require_regular(grid, "slicemap volume")
+    require_regular(grid.base(), "slicemap shadow")
+    with pytest.raises(GridError, match="slicemap shadow needs a regular grid"):
+        require_regular(grid, "slicemap shadow")
     assert not grid.column_range.flags.writeable
 
 
@@ -603,7 +603,6 @@ def test_voxelize_fitted_and_info_report_the_gain(invoke, tmp_path: Path, sample
 
 
 @pytest.mark.parametrize("extra, phrase", [
-    (["--stream"], "--stream"),
     (["--mode", "conservative"], "conservative"),
     (["--mode", "solid", "--robust"], "--robust needs --grid regular"),
 ])

@@ -380,3 +380,169 @@ def test_cli_refract_image_background_and_bad_file(gl_ctx, invoke, sample_scenes
 def test_cli_refract_help(invoke):
     result = invoke("refract", "--help")
     assert result.exit_code == 0 and "--ior" in result.stdout and "--thickness" in result.stdout
+
+
+# -- fitted grids ----------------------------------------------------------------------------------
+
+
+def _fitted(scene: Scene, grid: Grid) -> Grid:
+    from slicemap_cli.voxelize import fit_grid
+
+    return fit_grid(scene, grid, "solid")
+
+
+def box_thickness(solid, eye, directions: np.ndarray) -> np.ndarray:
+    """Inside length of each ray from ``eye`` through the set voxel boxes, box by box (slab test).
+
+    Independent of the shader's traversal: a fitted grid's voxel (i, j, k) is the box
+    [i, i+1] x [j, j+1] x [near + k h, near + (k+1) h] of the base grid (docs/FORMAT.md)."""
+    grid = solid.grid
+    k, j, i = np.nonzero(solid.to_dense())
+    if grid.column_range is not None:
+        near, far = grid.column_range.astype(np.float64)
+        h = (far - near) / grid.depth
+        lo = np.c_[i, j, near[j, i] + k * h[j, i]]
+        hi = np.c_[i + 1, j + 1, near[j, i] + (k + 1) * h[j, i]]
+    else:
+        lo = np.c_[i, j, k].astype(np.float64)
+        hi = lo + 1
+    m = grid.world_to_grid
+    origin = m[:3, :3] @ np.asarray(eye) + m[:3, 3]
+    d = directions @ m[:3, :3].T
+    d = np.where(np.abs(d) < 1e-20, 1e-20, d)
+    return _slab_sums(origin, np.ascontiguousarray(d), np.ascontiguousarray(lo, dtype=np.float64),
+                      np.ascontiguousarray(hi, dtype=np.float64))
+
+
+@numba.njit(cache=True)
+def _slab_sums(origin, dirs, lo, hi):  # pragma: no cover - numba
+    out = np.zeros(len(dirs))
+    for n in range(len(dirs)):
+        total = 0.0
+        for b in range(len(lo)):
+            enter, leave = 0.0, np.inf
+            for a in range(3):
+                t0 = (lo[b, a] - origin[a]) / dirs[n, a]
+                t1 = (hi[b, a] - origin[a]) / dirs[n, a]
+                enter = max(enter, min(t0, t1))
+                leave = min(leave, max(t0, t1))
+            if leave > enter:
+                total += leave - enter
+        out[n] = total
+    return out
+
+
+def test_fitted_thickness_is_exact_over_the_fitted_boxes(gl_ctx):
+    radius = 0.7
+    mesh = trimesh.creation.icosphere(subdivisions=5, radius=radius)
+    mesh.apply_translation([0.3, -0.2, 0.1])
+    scene = Scene.from_arrays(mesh.vertices, mesh.faces, name="sphere")
+    base = Grid.for_bounds(scene.bounds(), axis="y", resolution=100)
+    grid = _fitted(scene, base)
+    solid = voxelize(scene, grid, mode="solid", ctx=gl_ctx)
+    centre = np.array([0.3, -0.2, 0.1])
+    camera = rf.Camera(eye=tuple(centre + [1.0, 1.5, 3.0]), look_at=tuple(centre), fov=40, width=33, height=33)
+    thick = rf.thickness_map(solid, camera, ctx=gl_ctx)
+    d = camera_rays(camera)
+    exact_boxes = box_thickness(solid, camera.eye, d).reshape(33, 33)
+    voxel = float(base.voxel_size.max())
+    print(f"fitted thickness vs the boxes: max {np.abs(thick - exact_boxes).max() / voxel:.2e} voxels")
+    assert np.abs(thick - exact_boxes).max() <= 1e-2 * voxel
+    # and against the sphere, with the regular test's tolerances (fitted boxes are no larger)
+    to_centre = centre - np.array(camera.eye)
+    b2 = (to_centre @ to_centre) - (d @ to_centre) ** 2
+    chord = 2 * np.sqrt(np.maximum(radius**2 - b2, 0)).reshape(33, 33)
+    cos_theta = chord / (2 * radius)
+    away_from_rim = cos_theta > 0.2
+    error = np.abs(thick - chord) / voxel
+    assert np.all((error * cos_theta)[away_from_rim] <= math.sqrt(3))
+    assert np.median(error[away_from_rim]) < 0.5
+    assert np.all(thick[chord == 0] == 0)
+    assert abs(thick[16, 16] - 2 * radius) <= voxel
+
+
+def test_full_ranges_render_like_the_regular_grid(gl_ctx, creature):
+    # a fitted grid whose columns all span [0, D] is the regular grid: the FITTED shader path
+    # (traversal, density groups, clear samples) gives the regular render
+    scene = Scene.from_arrays(creature.vertices, creature.faces)
+    grid = Grid.for_bounds(scene.bounds(), resolution=64)
+    solid = voxelize(scene, grid, mode="solid", ctx=gl_ctx)
+    full = np.stack([np.zeros((grid.height, grid.width)), np.full((grid.height, grid.width), grid.depth)])
+    same = type(solid)(solid.words, grid.fitted(full.astype(np.float32)), "solid", dict(solid.meta))
+    camera = rf.Camera.framing(scene.bounds(), 48, 36)
+    for layers in (0, rf.DEFAULT_LAYERS):
+        a = rf.render_refraction(scene, solid, camera, thickness=True, layers=layers, ctx=gl_ctx)
+        b = rf.render_refraction(scene, same, camera, thickness=True, layers=layers, ctx=gl_ctx)
+        assert np.array_equal(a.mask, b.mask)
+        assert np.allclose(a.thickness, b.thickness, atol=1e-5)
+        # the density sums run in another order (float rounding): a refined exit may move a
+        # little, and a ray that grazes a checker edge may change colour
+        voxel = float(grid.voxel_size.max())
+        assert np.abs(a.exit_points[a.mask] - b.exit_points[a.mask]).max() <= 0.05 * voxel
+        apart = np.abs(a.image - b.image).max(axis=-1)
+        assert (apart > 2e-3).sum() <= 0.01 * a.mask.sum()
+        assert (a.exits != b.exits).sum() <= 0.01 * a.mask.sum()
+
+
+def test_fitted_refraction_matches_exact_tracing_and_the_regular_render(gl_ctx, creature, tmp_path):
+    """The stated tolerances of test_exit_points_and_colours_match_exact_tracing, on a fitted grid
+    over the same base grid; and the fitted render against the regular one."""
+    scene = Scene.from_arrays(creature.vertices, creature.faces, name="creature")
+    base = Grid.for_bounds(scene.bounds(), axis="z", resolution=96)
+    camera = rf.Camera.framing(scene.bounds(), 96, 72)
+    backdrop = rf.Backdrop.behind(camera, scene.bounds(), image=smooth_background())
+    sigma = (0.8, 0.3, 0.1)
+    want, mask, exits, path, n_exits = trace_exact(creature, camera, backdrop, 1.5, sigma)
+    voxel = float(base.voxel_size.max())
+    renders, exit_errors = {}, {}
+    for kind, grid in (("regular", base), ("fitted", _fitted(scene, base))):
+        solid = voxelize(scene, grid, mode="solid", backend="gl", ctx=gl_ctx)
+        got = rf.render_refraction(scene, solid, camera, ior=1.5, absorb=sigma, backdrop=backdrop, ctx=gl_ctx)
+        both = mask & got.mask
+        assert (mask != got.mask).sum() <= 0.01 * mask.sum()
+        err = np.linalg.norm(got.exit_points - exits, axis=-1)[both] / voxel
+        colour_err = np.abs(got.image - want).max(axis=-1)
+        single = both & (got.exits == 1) & (n_exits == 1)
+        within, single_ok = float((err <= 2.0).mean()), float((colour_err[single] <= 0.06).mean())
+        all_ok, median = float((colour_err[both] <= 0.06).mean()), float(np.median(colour_err[both]))
+        print(f"{kind}: exits within 2 voxels {within:.1%} (median {np.median(err):.3f} voxels), "
+              f"single-exit colours {single_ok:.1%}, all {all_ok:.1%}, median {median:.4f}")
+        if kind == "fitted" and (within < 0.95 or single_ok < 0.95 or all_ok < 0.80 or median > 0.01):
+            _write_difference(tmp_path / "fitted_difference.png", got.image, want)
+        assert within >= 0.95 and single_ok >= 0.95, f"{kind}; see {tmp_path}"
+        assert all_ok >= 0.80 and median <= 0.01, f"{kind}; see {tmp_path}"
+        assert np.median(np.abs(got.path_length[single] - path[single])) < voxel
+        rough = rf.render_refraction(scene, solid, camera, ior=1.5, absorb=sigma, backdrop=backdrop,
+                                     layers=0, ctx=gl_ctx)
+        assert np.allclose(rough.exit_points[both], got.exit_points[both], atol=1e-5)
+        rough_err = np.abs(rough.image - want).max(axis=-1)
+        print(f"{kind}: voxel normals only, single-exit median {np.median(rough_err[single & (rough.exits == 1)]):.4f}")
+        assert np.median(rough_err[single & (rough.exits == 1)]) < 0.05
+        renders[kind], exit_errors[kind] = got, float(np.median(err))
+    # finer depth: the fitted exits are no worse than the regular ones
+    assert exit_errors["fitted"] <= exit_errors["regular"]
+    a, b = renders["regular"], renders["fitted"]
+    both = a.mask & b.mask
+    apart = np.abs(a.image - b.image).max(axis=-1)[both]
+    print(f"fitted vs regular render: median {np.median(apart):.5f}, {float((apart <= 0.06).mean()):.1%} within 0.06")
+    assert np.median(apart) <= 0.01 and (apart <= 0.06).mean() >= 0.80
+
+
+def test_cli_refract_a_fitted_slicemap(gl_ctx, invoke, sample_scenes, tmp_path):
+    import json
+
+    from slicemap_cli import formats
+
+    solid_path = tmp_path / "fitted.exr"
+    made = invoke("-q", "voxelize", sample_scenes / "creature.obj", "--grid", "fitted", "--mode", "solid",
+                  "-r", 64, "-o", solid_path)
+    assert made.exit_code == 0, made.output
+    assert formats.read(solid_path).grid.is_fitted
+    for args in (["--slicemap", solid_path], ["--grid", "fitted", "-r", 64]):
+        out, thick = tmp_path / "r.png", tmp_path / "t.exr"
+        result = invoke("refract", sample_scenes / "creature.obj", *args, "-o", out, "--size", 32, 24,
+                        "--thickness", thick, "--json")
+        assert result.exit_code == 0, result.output
+        report = json.loads(result.stdout)
+        assert report["grid"]["fitted"]["mean_depth_gain"] > 1 and report["object_pixels"] > 50
+        assert Image.open(out).size == (32, 24) and rf.read_thickness_exr(thick).max() > 0

@@ -355,3 +355,101 @@ def test_sigterm_during_gl_raster_leaves_nothing(tmp_path, gl_ctx):
     result = _interrupt(tmp_path, signal.SIGTERM, "gl")
     assert result.returncode == 143, result.stderr
     assert sorted(p.name for p in tmp_path.iterdir()) == ["box.obj"]
+
+
+# -- fitted grids ----------------------------------------------------------------------------------
+
+
+def random_fitted(width: int, height: int, depth: int, seed: int = 0) -> Slicemap:
+    """``random_slicemap`` on a fitted grid: random ranges, some columns empty (and clear)."""
+    plain = random_slicemap(width, height, depth, seed)
+    rng = np.random.default_rng(seed + 1)
+    near = rng.uniform(0, depth / 2, (height, width)).astype(np.float32)
+    far = (near + rng.uniform(1, depth / 2, (height, width))).astype(np.float32)
+    empty = rng.random((height, width)) < 0.2
+    near[empty] = far[empty] = np.nan
+    words = plain.words.copy()
+    words[:, empty] = 0
+    return Slicemap(words, plain.grid.fitted(np.stack([near, far])), plain.mode, plain.meta)
+
+
+@pytest.mark.parametrize("ext", ["exr", "npy", "u32"])
+@pytest.mark.parametrize("shape, rows", [((40, 40, 64), 16), ((7, 53, 160), 32), ((5, 1, 32), 16)])
+def test_fitted_band_writer_bytes_equal_formats_write(tmp_path, ext, shape, rows):
+    slicemap = random_fitted(*shape, seed=sum(shape))
+    reference, streamed = tmp_path / f"ref.{ext}", tmp_path / f"str.{ext}"
+    formats.write(slicemap, reference)
+    write_streamed(slicemap, streamed, rows)
+    assert streamed.read_bytes() == reference.read_bytes()
+    if ext != "exr":
+        assert Path(f"{streamed}.range").read_bytes() == Path(f"{reference}.range").read_bytes()
+        ref_side = json.loads(Path(f"{reference}.json").read_text())
+        str_side = json.loads(Path(f"{streamed}.json").read_text())
+        assert str_side.pop("data") == streamed.name and ref_side.pop("data") == reference.name
+        assert str_side["column_range"].pop("data") == streamed.name + ".range"
+        assert ref_side["column_range"].pop("data") == reference.name + ".range"
+        assert str_side == ref_side
+    again = formats.read(streamed)
+    assert again.equals(slicemap) and again.grid.same_as(slicemap.grid)
+    assert sorted(p.name for p in tmp_path.iterdir() if p.name.startswith(".")) == []
+
+
+def test_fitted_exr_stream_is_read_by_openexr(tmp_path):
+    import OpenEXR
+
+    slicemap = random_fitted(9, 37, 96, seed=5)
+    write_streamed(slicemap, tmp_path / "f.exr", 16)
+    channels = OpenEXR.File(str(tmp_path / "f.exr"), separate_channels=True).channels()
+    near, far = (np.asarray(channels[n].pixels)[::-1] for n in ("near", "far"))
+    assert channels["near"].pixels.dtype == np.float32
+    assert np.array_equal(np.stack([near, far]), slicemap.grid.column_range, equal_nan=True)
+
+
+@pytest.mark.parametrize("mode", ["surface", "solid"])
+@pytest.mark.parametrize("ext", ["exr", "npy", "u32"])
+def test_streamed_fitted_voxelize_gives_the_in_memory_file(tmp_path, mode, ext):
+    from slicemap_cli.voxelize import fit_grid
+
+    scene = dyadic_sphere()
+    grid = fit_grid(scene, Grid.for_bounds([[0, 0, 0], [1, 1, 1]], resolution=64), mode)
+    whole = voxelize(scene, grid, mode=mode, backend="cpu")
+    reference = tmp_path / f"ref.{ext}"
+    formats.write(whole, reference)
+    out = tmp_path / f"streamed.{ext}"
+    result = stream.voxelize_to_file(scene, grid, out, mode=mode, backend="cpu", band_bytes=16 * grid.words * 64 * 4)
+    assert result.bands == 4 and result.voxels_set == whole.count() > 0
+    assert out.read_bytes() == reference.read_bytes()
+    if ext != "exr":
+        assert Path(f"{out}.range").read_bytes() == Path(f"{reference}.range").read_bytes()
+    assert formats.read(out).grid.same_as(grid)
+
+
+@pytest.mark.gl
+def test_streamed_fitted_gl_voxelize_matches_in_memory(tmp_path, gl_ctx):
+    from slicemap_cli.voxelize import fit_grid
+
+    scene = dyadic_sphere()
+    for mode in ("surface", "solid"):
+        grid = fit_grid(scene, Grid.for_bounds([[0, 0, 0], [1, 1, 1]], resolution=64), mode)
+        whole = voxelize(scene, grid, mode=mode, backend="gl", ctx=gl_ctx)
+        out = tmp_path / f"{mode}.exr"
+        result = stream.voxelize_to_file(scene, grid, out, mode=mode, ctx=gl_ctx, band_bytes=16 * 2 * 64 * 4)
+        assert result.bands == 4
+        again = formats.read(out)
+        assert again.equals(whole) and again.grid.same_as(grid), mode
+
+
+@pytest.mark.parametrize("ext", ["exr", "npy"])
+def test_cli_stream_fitted_gives_the_same_files(invoke, tmp_path, ext):
+    box = write_box_obj(tmp_path / "box.obj")
+    args = ["voxelize", box, "--backend", "cpu", "--mode", "solid", "--grid", "fitted",
+            "--bounds", "0", "0", "0", "1", "1", "1", "-r", "48"]
+    plain = invoke(*args, "-o", tmp_path / f"plain.{ext}", "--json")
+    streamed = invoke(*args, "-o", tmp_path / f"streamed.{ext}", "--json", "--stream", "--band-memory", "1")
+    assert plain.exit_code == 0 and streamed.exit_code == 0, streamed.output
+    assert (tmp_path / f"plain.{ext}").read_bytes() == (tmp_path / f"streamed.{ext}").read_bytes()
+    if ext == "npy":
+        assert (tmp_path / "plain.npy.range").read_bytes() == (tmp_path / "streamed.npy.range").read_bytes()
+    summary = json.loads(streamed.stdout)
+    assert summary["streamed"] is not None and summary["grid"] == "fitted"
+    assert summary["fitted"] == json.loads(plain.stdout)["fitted"]

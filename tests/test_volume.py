@@ -172,3 +172,143 @@ def test_cli_volume_refuses_a_surface_slicemap(invoke, sample_scenes, tmp_path):
 def test_cli_volume_help(invoke):
     result = invoke("volume", "--help")
     assert result.exit_code == 0 and "error bound" in result.stdout
+
+
+# -- fitted grids --------------------------------------------------------------------------------
+
+
+def _fitted_volume_module():
+    from slicemap_cli.effects import volume_fitted
+
+    return volume_fitted
+
+
+@pytest.mark.parametrize("shape", [(32, 5, 3), (64, 70, 33)])
+@pytest.mark.parametrize("fraction", [0.03, 0.5, 0.97])
+def test_fitted_terms_reduce_to_the_regular_ones_for_full_ranges(shape, fraction):
+    # a fitted grid whose every column spans [0, D] is the regular grid: same count, centroid and
+    # boundary (the 26-neighbourhood, scipy above), and no uncovered depths
+    rng = np.random.default_rng(sum(shape) + int(fraction * 100))
+    dense = rng.random(shape) < fraction
+    grid = Grid(shape[2], shape[1], shape[0], np.eye(4))
+    words = Slicemap.from_dense(dense, grid, "solid").words
+    ranges = np.stack([np.zeros(shape[1:]), np.full(shape[1:], shape[0])]).astype(np.float32)
+    terms = _fitted_volume_module().fitted_volume(words, ranges, shape[0])
+    box = np.ones((3, 3, 3), bool)
+    expected = ndimage.binary_dilation(dense, box) & ~ndimage.binary_erosion(dense, box, border_value=0)
+    assert terms["boundary_voxels"] == int(expected.sum()) and terms["virtual_boundary_voxels"] == 0
+    assert terms["boundary_volume"] == pytest.approx(float(expected.sum()))
+    k, j, i = np.nonzero(dense)
+    assert terms["voxels"] == dense.sum() and terms["volume"] == pytest.approx(float(dense.sum()))
+    assert np.allclose(terms["centroid"], [i.mean() + 0.5, j.mean() + 0.5, k.mean() + 0.5])
+
+
+def test_fitted_volume_weights_each_column_by_its_depth_scale():
+    # one set voxel per column, in two columns of different heights, one empty column
+    grid = Grid(3, 1, 32, np.diag([2.0, 3.0, 5.0, 1.0])).fitted(
+        np.array([[[0.0, 4.0, np.nan]], [[32.0, 12.0, np.nan]]], dtype=np.float32))
+    dense = np.zeros((32, 1, 3), bool)
+    dense[0, 0, 0] = dense[31, 0, 1] = True
+    estimate = estimate_volume(Slicemap.from_dense(dense, grid, "solid"))
+    # column 0: scale 1 (voxel 30.0); column 1: scale 8 / 32 (voxel 7.5)
+    assert estimate.volume == pytest.approx(30.0 + 7.5) and estimate.voxels == 2
+    # volume-weighted mean of the world centres: (0.5, 0.5, 0.5) and (1.5, 0.5, 4 + 31.5 / 4)
+    expected = (30.0 * np.array([1.0, 1.5, 2.5]) + 7.5 * np.array([3.0, 1.5, 5 * (4 + 31.5 / 4)])) / 37.5
+    assert np.allclose(estimate.centroid, expected)
+
+
+def _sphere_scene(subdivisions: int, radius: float) -> tuple[Scene, trimesh.Trimesh]:
+    mesh = trimesh.creation.icosphere(subdivisions=subdivisions, radius=radius)
+    return Scene.from_arrays(mesh.vertices, mesh.faces), mesh
+
+
+@pytest.mark.parametrize("name, resolution", [("creature", 128), ("sphere", 64), ("sphere", 128)])
+def test_fitted_volume_against_trimesh_is_as_good_as_regular(sample_scenes, name, resolution):
+    from slicemap_cli.voxelize import fit_grid
+
+    if name == "creature":
+        exact, centre = exact_volume(sample_scenes / "creature.obj")
+        scene = load_scene(sample_scenes / "creature.obj")
+    else:
+        scene, mesh = _sphere_scene(5, 0.8)
+        exact, centre = float(mesh.volume), np.asarray(mesh.center_mass)
+    base = Grid.for_bounds(scene.bounds(), resolution=resolution)
+    regular = _check(scene, exact, centre, resolution)
+    grid = fit_grid(scene, base, "solid")
+    fitted = estimate_volume(voxelize(scene, grid, mode="solid", backend="cpu"))
+    error, regular_error = abs(fitted.volume - exact), abs(regular.volume - exact)
+    print(f"{name} {resolution}: fitted error {error / exact:.4%} bound {fitted.relative_error_bound:.2%}, "
+          f"regular error {regular_error / exact:.4%} bound {regular.relative_error_bound:.2%}")
+    assert error / exact <= 0.005 and error <= fitted.error_bound
+    assert error <= max(regular_error, 2e-4 * exact)  # tighter than regular, or both tiny
+    assert fitted.error_bound <= 1.05 * regular.error_bound
+    assert np.linalg.norm(fitted.centroid - centre) <= 2 * float(base.voxel_size.max())
+
+
+@pytest.mark.parametrize("size", [(64, 64, 32), (40, 40, 32)])
+def test_fitted_bound_covers_every_misclassified_point(size):
+    # independent oracle: a million random points in the base box, inside/outside from the
+    # convex polyhedron's half-spaces, against the voxel each maps to (none where a column's
+    # range leaves the depth out): the volume of the misclassified points is at least the
+    # volume error and must stay under the bound
+    from slicemap_cli.voxelize import fit_grid
+
+    scene, mesh = _sphere_scene(3, 1.0)
+    base = Grid.for_bounds([[-1, -1, -1], [1, 1, 1]], size=size)
+    grid = fit_grid(scene, base, "solid")
+    solid = voxelize(scene, grid, mode="solid", backend="cpu")
+    estimate = estimate_volume(solid)
+    normals = mesh.face_normals
+    offsets = np.einsum("ij,ij->i", normals, mesh.vertices[mesh.faces[:, 0]])
+    rng = np.random.default_rng(7)
+    n = 1_000_000
+    points = base.to_world(rng.uniform(0, 1, (n, 3)) * [base.width, base.height, base.depth])
+    inside = np.concatenate([(p @ normals.T - offsets).max(axis=1) < 0 for p in np.array_split(points, 200)])
+    ijk, in_grid = grid.voxel_of(points)
+    occupied = np.zeros(n, bool)
+    occupied[in_grid] = solid.occupied(ijk[in_grid])
+    box_volume = base.voxel_volume * base.width * base.height * base.depth
+    wrong = float((inside != occupied).mean()) * box_volume
+    assert abs(estimate.volume - mesh.volume) <= wrong + 4 * box_volume / np.sqrt(n)
+    print(f"{size}: misclassified volume {wrong:.4f}, bound {estimate.error_bound:.4f}")
+    assert wrong < estimate.error_bound
+    # the uncovered depths matter: without them the bound would be the real voxels' alone
+    terms = _fitted_volume_module().fitted_volume(solid.words, grid.column_range, grid.depth)
+    assert terms["virtual_boundary_voxels"] > 0
+
+
+@pytest.mark.parametrize("source", ["file", "scene"])
+def test_cli_volume_of_a_fitted_slicemap(invoke, sample_scenes, tmp_path, source):
+    path = sample_scenes / "creature.obj"
+    exact, _ = exact_volume(path)
+    if source == "file":
+        target = tmp_path / "fitted.exr"
+        made = invoke("-q", "voxelize", path, "--grid", "fitted", "--mode", "solid", "-r", 128,
+                      "--backend", "cpu", "-o", target)
+        assert made.exit_code == 0, made.output
+        args = [target]
+    else:
+        args = [path, "--grid", "fitted", "-r", 128, "--backend", "cpu"]
+    result = invoke("volume", *args, "--json")
+    assert result.exit_code == 0, result.output
+    report = json.loads(result.stdout)
+    assert report["grid"]["fitted"]["mean_depth_gain"] > 1
+    assert abs(report["volume"] - exact) / exact <= 0.005
+    assert report["error_bound"] >= abs(report["volume"] - exact)
+    # independent of estimate_volume: per-column counts from the file's bits times the column's
+    # voxel volume, (far - near) / D of the base one
+    if source == "file":
+        sm = formats.read(target)
+        near, far = sm.grid.column_range.astype(np.float64)
+        per_column = sm.grid.voxel_volume * (far - near) / sm.grid.depth
+        assert report["volume"] == pytest.approx(float(np.nansum(sm.column_counts() * per_column)), rel=1e-12)
+    assert "depth fitted per column" in invoke("volume", *args).stdout
+
+
+def test_cli_volume_refuses_a_fitted_perspective_slicemap(invoke, tmp_path):
+    base = Grid.for_perspective((0, 0, -4.0), (0, 0, 0), fov=40, near=1.0, far=9.0, resolution=32)
+    ranges = np.stack([np.full((32, 32), 2.0), np.full((32, 32), 9.0)]).astype(np.float32)
+    target = formats.write(Slicemap.empty(base.fitted(ranges), "solid"), tmp_path / "p.npy")
+    result = invoke("volume", target)
+    assert result.exit_code != 0 and "orthographic" in result.stderr
+    assert len(result.stderr.strip().splitlines()) == 1

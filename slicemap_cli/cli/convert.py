@@ -45,7 +45,8 @@ def _positive_float(ctx: click.Context, param: click.Parameter, value: Any) -> A
                    "(needs scikit-image).")
 @click.option("--resample", is_flag=True,
               help="Resample a grid OUT cannot carry (rotated, perspective, stretched voxels: "
-                   ".binvox and .vox hold only axis-aligned cubes) into an axis-aligned world grid, "
+                   ".binvox and .vox hold only axis-aligned cubes; fitted grids: .binvox, .vox, "
+                   ".npz and dense hold one regular lattice) into an axis-aligned world grid, "
                    "nearest voxel centre. Without it such a grid is refused.")
 @click.option("--voxel-size", type=float, default=None, callback=_positive_float, metavar="S",
               help="Voxel edge of the --resample grid (default: the smallest voxel edge of IN).")
@@ -77,7 +78,9 @@ def convert(
              .ply voxel centres in world coordinates, .obj / .glb meshes (write)
 
     .binvox and .vox hold axis-aligned grids of cubic voxels only: other grids are refused
-    unless --resample is given. A .binvox is padded to a cube; a .vox keeps the box of the set
+    unless --resample is given. Fitted slicemaps (--grid fitted) go to .ply points and .obj /
+    .glb / .ply box meshes as they are; .binvox, .vox, .npz and dense need --resample, and
+    marching cubes resamples them (with a notice). A .binvox is padded to a cube; a .vox keeps the box of the set
     voxels, split into models of at most 256 per axis. docs/CONVERT.md has each format's axis
     order.
 

@@ -14,7 +14,7 @@ from ..effects import refract as rf
 from ..effects.volume import require_solid
 from ..grid import Grid
 from ..scene import load_scene
-from ..voxelize import Timings, voxelize as run_voxelize
+from ..voxelize import Timings, fit_grid, voxelize as run_voxelize
 from . import options
 
 log = logging.getLogger("slicemap")
@@ -37,9 +37,11 @@ def _ior(ctx: click.Context, param: click.Parameter, value: float) -> float:
 @click.option("-o", "--output", required=True, metavar="PNG", help="The render (8-bit RGB PNG).")
 @click.option("--slicemap", "slicemap_path", default=None, metavar="PATH",
               help="A solid slicemap of OBJECT (slicemap voxelize --mode solid). Default: "
-                   "voxelize it here at --resolution.")
+                   "voxelize it here at --resolution. Regular and fitted (--grid fitted) "
+                   "slicemaps both work.")
 @click.option("-r", "--resolution", type=int, default=256, show_default=True, callback=options._positive_int,
               help="Voxels on the longest side when voxelizing here.")
+@options.grid_kind_option
 @options.backend_option
 @click.option("--object", "patterns", multiple=True, metavar="NAME",
               help="Only the objects whose names match this glob (repeatable). Default: all.")
@@ -74,6 +76,7 @@ def refract(
     output: str,
     slicemap_path: str | None,
     resolution: int,
+    grid_kind: str,
     backend: str,
     patterns: tuple[str, ...],
     ior: float,
@@ -139,6 +142,8 @@ def refract(
         else:
             grid = Grid.for_bounds(bounds, axis="z", resolution=resolution)
             with timings.timed("voxelize"):
+                if grid_kind == "fitted":
+                    grid = fit_grid(scene, grid, "solid")
                 solid = run_voxelize(scene, grid, mode="solid", backend=backend, ctx=gl_ctx)
         bar.step("voxels")
         defaults = rf.Camera.framing(bounds, size[0], size[1], fov=fov, up=up)
@@ -179,7 +184,8 @@ def refract(
             "thickness": thickness_path,
             "slicemap": slicemap_path,
             "grid": {"width": solid.grid.width, "height": solid.grid.height, "slices": solid.grid.depth,
-                     "voxel_size": solid.grid.voxel_size.tolist()},
+                     "voxel_size": solid.grid.voxel_size.tolist(),
+                     "fitted": options.fitted_summary(solid.grid)},
             "camera": camera.to_dict(),
             "ior": ior,
             "absorb": list(absorb),

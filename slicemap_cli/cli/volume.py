@@ -12,7 +12,7 @@ from .. import formats
 from ..effects.volume import estimate_volume, object_volumes, require_solid
 from ..grid import Grid
 from ..scene import load_scene
-from ..voxelize import Timings, voxelize as run_voxelize
+from ..voxelize import Timings, fit_grid, voxelize as run_voxelize
 from . import options
 
 log = logging.getLogger("slicemap")
@@ -23,6 +23,7 @@ SCENE_EXTENSIONS = (".glb", ".gltf", ".obj", ".ply")
 @click.command(short_help="Volume and centroid of closed objects, with an error bound.")
 @click.argument("path", metavar="SCENE_OR_SLICEMAP")
 @options.grid_options
+@options.grid_kind_option
 @options.backend_option
 @options.format_option
 @click.option("--per-object/--no-per-object", default=True, show_default=True,
@@ -37,6 +38,7 @@ def volume(
     bounds: Any,
     size: Any,
     voxel_size: float | None,
+    grid_kind: str,
     backend: str,
     fmt: str | None,
     per_object: bool,
@@ -54,10 +56,16 @@ def volume(
     For a scene each object is also voxelized alone on the same grid (--no-per-object skips it).
     A slicemap file carries no per-object split.
 
+    Fitted slicemaps (--grid fitted, or a fitted file) work the same way: a voxel of column
+    (i, j) has the base voxel's volume times (far - near) / D, and the error bound also counts
+    the depths a column's range leaves out where a neighbouring column's voxels reach them
+    (docs/FORMAT.md, "Fitted grids"). With --grid fitted each object is fitted on its own.
+
     \b
     Examples:
       slicemap volume statue.obj
       slicemap volume statue.obj -r 1024 --json
+      slicemap volume statue.obj --grid fitted
       slicemap voxelize statue.obj --mode solid -o statue.exr && slicemap volume statue.exr
     """
     start = time.perf_counter()
@@ -75,6 +83,9 @@ def volume(
             log.warning("%s: not watertight (%s); their volumes are unreliable", path, shown)
         box = scene.bounds() if bounds is None else bounds
         grid = Grid.for_bounds(box, axis=axis, resolution=resolution, size=size, voxel_size=voxel_size)
+        if grid_kind == "fitted":
+            with timings.timed("fit"):
+                grid = fit_grid(scene, grid, "solid")
         gl_ctx = None
         try:
             if backend == "gl":
@@ -88,7 +99,8 @@ def volume(
             objects = []
             if per_object:
                 with timings.timed("objects"):
-                    objects = object_volumes(scene, grid, backend=backend, ctx=gl_ctx, whole=solid)
+                    objects = object_volumes(scene, grid, backend=backend, ctx=gl_ctx, whole=solid,
+                                             fitted=grid.is_fitted)
         finally:
             if gl_ctx is not None:
                 gl_ctx.release()
@@ -104,7 +116,8 @@ def volume(
         report.update(source=solid.meta.get("source", ""))
     report.update(
         grid={"width": grid.width, "height": grid.height, "slices": grid.depth,
-              "voxel_size": grid.voxel_size.tolist()},
+              "voxel_size": grid.voxel_size.tolist(),
+              "fitted": options.fitted_summary(grid) if grid.is_fitted else None},
         **total.to_dict(),
         objects=[o.to_dict() for o in objects],
         seconds={k: round(v, 6) for k, v in timings.stages.items()}
@@ -127,7 +140,8 @@ def render_text(report: dict[str, Any]) -> str:
     rel = report["relative_error_bound"]
     lines = [
         f"file:        {report['input']} ({how})",
-        f"grid:        {g['width']} x {g['height']} x {g['slices']} voxels of {g['voxel_size'][0]:.6g}",
+        f"grid:        {g['width']} x {g['height']} x {g['slices']} voxels of {g['voxel_size'][0]:.6g}"
+        + (", depth fitted per column" if g.get("fitted") else ""),
         f"volume:      {report['volume']:.6g} +- {report['error_bound']:.3g}"
         + (f" ({100 * rel:.3g}%)" if rel is not None else ""),
         f"centroid:    {_vec(report['centroid'])}",

@@ -101,10 +101,7 @@ def voxelize(
     if stream and robust:
         raise click.UsageError("--robust needs the whole grid in memory; it cannot be combined with --stream")
     if view.get("grid_kind") == "fitted":
-        # A fitted grid's depth pre-pass covers the whole grid and its ranges go into the file
-        # header, which streamed bands do not carry; fitted grids are voxelized in memory.
-        if stream:
-            raise click.UsageError("--grid fitted cannot be combined with --stream (fitted grids are voxelized in memory)")
+        # The fitted ranges are one (2, H, W) array computed up front; bands stream with them.
         if robust:
             raise click.UsageError("--robust needs --grid regular")
         if mode == "conservative":
@@ -315,8 +312,6 @@ def _one(scene_path: str, target: str, mode: str, grid_opts: dict[str, Any], bac
     report, streamed = None, None
     use_stream = grid_opts.get("stream", False) or (
         not robust and str(target) != "-" and streaming.should_stream(grid) and streaming.can_stream(grid))
-    if grid.is_fitted:
-        use_stream = False  # bands would drop the column ranges (refused with --stream above)
     with options.progress_bar(f"voxelizing {Path(scene_path).name}", enabled=not quiet) as progress:
         if use_stream:
             band_bytes = grid_opts.get("band_memory", streaming.DEFAULT_BAND_BYTES // 2**20) * 2**20

@@ -7,14 +7,21 @@
 //           the kernel of the density that refines exits), REFINE_STEPS (bisection steps, 0 = none),
 //           SKIP_CELLS (clear cells allowed before the march must find the solid),
 //           N_LAYERS (1..8 depth-peeled layers of the exact surface; layer 0 is the entry),
-//           MATCH_EXITS (0/1: take exit points and normals from the layers where they match).
+//           MATCH_EXITS (0/1: take exit points and normals from the layers where they match),
+//           FITTED (0/1: each column has its own depth range, from u_range).
 //
 // Grid coordinates: voxel (i, j, k) is the box [i, i+1] x [j, j+1] x [k, k+1]; bit k % 32 of
 // word k / 32 of column (i, j); the words sit 4 to a texel, texel layer = k / 128.
 // Ray parameters t are world distances: o_grid + d_grid * t with d_grid = M d_world, |d_world| = 1.
+//
+// FITTED: grid coordinates are those of the base grid (u, v, w_b); voxel (i, j, k) is the box
+// [i, i+1] x [j, j+1] x [near + k h, near + (k+1) h], h = (far - near) / D, of column (i, j)'s
+// range. The traversal steps through those boxes; a column's depths outside [near, far] are
+// one clear cell each (k = -1 below near, k = D above far), an empty column one clear cell.
 
 uniform usampler2DArray u_bits;
 uniform ivec3 u_dims;                // W, H, D
+uniform sampler2D u_range;           // FITTED: (near, far) per column in base slices; empty (0, -1)
 uniform mat4 u_world_to_grid;        // affine
 uniform mat3 u_normal_to_world;      // transpose(mat3(world_to_grid)): grid gradient -> world
 
@@ -75,6 +82,43 @@ bool occupied(ivec3 c) {
 
 vec3 to_grid(vec3 p) { return (u_world_to_grid * vec4(p, 1.0)).xyz; }
 
+const float BIG = 1e30;
+
+#if FITTED
+// (near, far) of column c; (0, -1) for an empty column and outside the grid.
+vec2 column_range(ivec2 c) {
+    if (any(lessThan(c, ivec2(0))) || any(greaterThanEqual(c, u_dims.xy))) return vec2(0.0, -1.0);
+    return texelFetch(u_range, c, 0).xy;
+}
+
+uint column_word(ivec2 c, int q) {
+    ivec3 texel = ivec3(c, q >> 2);
+    if (texel != cached_texel) {
+        cached_texel = texel;
+        cached_value = texelFetch(u_bits, texel, 0);
+    }
+    return cached_value[q & 3];
+}
+
+int popcount32(uint v) {
+    v = v - ((v >> 1) & 0x55555555u);
+    v = (v & 0x33333333u) + ((v >> 2) & 0x33333333u);
+    return int((((v + (v >> 4)) & 0x0F0F0F0Fu) * 0x01010101u) >> 24);
+}
+
+// Set voxels among slices k0..k1 (0 <= k0 <= k1 < D) of column c (inside the grid).
+int count_set(ivec2 c, int k0, int k1) {
+    int n = 0;
+    for (int q = k0 >> 5; q <= (k1 >> 5); ++q) {
+        uint word = column_word(c, q);
+        if (q == (k0 >> 5)) word &= 0xFFFFFFFFu << uint(k0 & 31);
+        if (q == (k1 >> 5)) word &= 0xFFFFFFFFu >> uint(31 - (k1 & 31));
+        n += popcount32(word);
+    }
+    return n;
+}
+#endif
+
 vec3 grid_direction(vec3 d) {
     vec3 g = mat3(u_world_to_grid) * d;
     // No zero components: the slab and DDA divisions stay finite.
@@ -97,7 +141,41 @@ struct Dda {
     vec3 t_next;
     vec3 t_delta;
     float t;
+    vec3 o;          // FITTED: the ray (grid), for the next depth plane
+    vec3 d;
+    vec2 range;      // FITTED: the current column's (near, far); empty: (0, -1)
 };
+
+#if FITTED
+// t where the ray leaves the current cell through a depth plane (BIG: never).
+void fitted_next_z(inout Dda s) {
+    int k = s.cell.z;
+    float h = (s.range.y - s.range.x) / float(u_dims.z);
+    float lo = -BIG, hi = BIG;
+    if (s.range.y > s.range.x) {
+        if (k < 0) hi = s.range.x;
+        else if (k >= u_dims.z) lo = s.range.y;
+        else {
+            lo = s.range.x + float(k) * h;
+            hi = k == u_dims.z - 1 ? s.range.y : s.range.x + float(k + 1) * h;
+        }
+    }
+    float plane = s.stp.z > 0 ? hi : lo;
+    s.t_next.z = abs(plane) >= BIG ? BIG : (plane - s.o.z) / s.d.z;
+}
+
+// Enter column s.cell.xy at base depth wb: its cell there, and the next depth plane.
+void fitted_column(inout Dda s, float wb) {
+    s.range = column_range(s.cell.xy);
+    if (s.range.y > s.range.x) {
+        float x = (wb - s.range.x) * (float(u_dims.z) / (s.range.y - s.range.x));
+        s.cell.z = x < 0.0 ? -1 : (x >= float(u_dims.z) ? u_dims.z : min(int(floor(x)), u_dims.z - 1));
+    } else {
+        s.cell.z = -1;
+    }
+    fitted_next_z(s);
+}
+#endif
 
 Dda dda_start(vec3 o, vec3 d, float t) {
     Dda s;
@@ -108,6 +186,12 @@ Dda dda_start(vec3 o, vec3 d, float t) {
     s.t_next = (vec3(s.cell) + max(vec3(s.stp), vec3(0.0)) - o) * inv;
     s.t_delta = abs(inv);
     s.t = t;
+    s.o = o;
+    s.d = d;
+    s.range = vec2(0.0, float(u_dims.z));
+#if FITTED
+    fitted_column(s, p.z);
+#endif
     return s;
 }
 
@@ -115,15 +199,29 @@ Dda dda_start(vec3 o, vec3 d, float t) {
 float dda_step(inout Dda s) {
     if (s.t_next.x <= s.t_next.y && s.t_next.x <= s.t_next.z) {
         s.t = s.t_next.x; s.t_next.x += s.t_delta.x; s.cell.x += s.stp.x;
+#if FITTED
+        fitted_column(s, s.o.z + s.d.z * s.t);
+#endif
     } else if (s.t_next.y <= s.t_next.z) {
         s.t = s.t_next.y; s.t_next.y += s.t_delta.y; s.cell.y += s.stp.y;
+#if FITTED
+        fitted_column(s, s.o.z + s.d.z * s.t);
+#endif
     } else {
         s.t = s.t_next.z; s.t_next.z += s.t_delta.z; s.cell.z += s.stp.z;
+#if FITTED
+        fitted_next_z(s);
+#endif
     }
     return s.t;
 }
 
+#if FITTED
+// Every column the ray crosses may hold D + 2 cells.
+int max_steps() { return (u_dims.x + u_dims.y + 2) * (u_dims.z + 2) + 4; }
+#else
 int max_steps() { return u_dims.x + u_dims.y + u_dims.z + 4; }
+#endif
 
 // Inside length of the whole view ray: sum of its segments in set voxels.
 float thickness_along(vec3 o_world, vec3 d_world) {
@@ -149,6 +247,65 @@ float thickness_along(vec3 o_world, vec3 d_world) {
 // rho(p) = sum_c occ(c) K(|p - c|) / sum_c K, K(r) = (1 - r^2/R^2)^2 for r < R, over voxel
 // centres c; its gradient (numerator only: the denominator is nearly constant) gives normals.
 
+#if FITTED
+// The same kernel over a fitted grid's boxes, as a quadrature in base grid units: each column's
+// voxels in groups about one base slice tall (group centre, weight h x voxels, set fraction from
+// the group's bits), and the depths outside [near, far] (all of an empty column) as clear
+// samples one base slice apart. For full ranges [0, D] this is the regular sum.
+vec4 density_and_gradient(vec3 p, float radius) {
+    float r2max = radius * radius;
+    int cells = int(ceil(radius));
+    ivec2 base = ivec2(floor(p.xy - 0.5));
+    float sum = 0.0, weight = 0.0;
+    vec3 gradient = vec3(0.0);
+    int depth = u_dims.z;
+    for (int dx = 1 - cells; dx <= cells; ++dx)
+    for (int dy = 1 - cells; dy <= cells; ++dy) {
+        ivec2 c = base + ivec2(dx, dy);
+        vec2 rxy = p.xy - (vec2(c) + 0.5);
+        float qxy = 1.0 - dot(rxy, rxy) / r2max;
+        if (qxy <= 0.0) continue;
+        float reach = sqrt(qxy) * radius;     // |p.z - centre| < reach
+        vec2 range = column_range(c);
+        bool full = range.y > range.x;
+        float near = full ? range.x : 0.0, far = full ? range.y : 0.0;
+        if (full) {
+            float h = (far - near) / float(depth);
+            int m = max(1, int(1.0 / h));     // voxels per group
+            int g0 = max(0, int(floor(((p.z - reach - near) / h) / float(m))) - 1);
+            int g1 = min((depth - 1) / m, int(floor(((p.z + reach - near) / h) / float(m))) + 1);
+            for (int g = g0; g <= g1; ++g) {
+                int k0 = g * m, k1 = min(depth, k0 + m) - 1;
+                vec3 r = p - vec3(vec2(c) + 0.5, near + 0.5 * float(k0 + k1 + 1) * h);
+                float q = 1.0 - dot(r, r) / r2max;
+                if (q <= 0.0) continue;
+                float size = h * float(k1 - k0 + 1);
+                weight += q * q * size;
+                int n = count_set(c, k0, k1);
+                if (n > 0) {
+                    float part = h * float(n);
+                    sum += q * q * part;
+                    gradient += (-4.0 / r2max) * q * r * part;
+                }
+            }
+        }
+        // clear samples below near (centres near - 0.5 - n) and above far (far + 0.5 + n)
+        for (int side = 0; side < 2; ++side) {
+            float edge = side == 0 ? near : far;
+            float away = side == 0 ? edge - p.z : p.z - edge;   // p's distance beyond the edge, signed
+            int n0 = max(0, int(floor(away - reach - 0.5)));
+            int n1 = int(ceil(away + reach - 0.5));
+            for (int n = n0; n <= n1; ++n) {
+                float cz = side == 0 ? edge - 0.5 - float(n) : edge + 0.5 + float(n);
+                vec3 r = p - vec3(vec2(c) + 0.5, cz);
+                float q = 1.0 - dot(r, r) / r2max;
+                if (q > 0.0) weight += q * q;
+            }
+        }
+    }
+    return vec4(gradient, weight > 0.0 ? sum / weight : 0.0);
+}
+#else
 vec4 density_and_gradient(vec3 p, float radius) {
     float r2max = radius * radius;
     int cells = int(ceil(radius));
@@ -175,6 +332,7 @@ vec4 density_and_gradient(vec3 p, float radius) {
     }
     return vec4(gradient, weight > 0.0 ? sum / weight : 0.0);
 }
+#endif
 
 // Where the refracted ray leaves the solid: the first clear voxel after at least one set voxel.
 // Returns the world distance t, or -1 when no set voxel comes within SKIP_CELLS cells (a part
@@ -196,7 +354,12 @@ float march_exit(vec3 o_world, vec3 d_world) {
             t_exit = s.t;
             break;
         } else if (++skipped > SKIP_CELLS) {
+#if FITTED
+            // cells are thinner than the base grid's: allow SKIP_CELLS base voxel lengths
+            if (length(d) * (s.t - t) > float(SKIP_CELLS)) return -1.0;
+#else
             return -1.0;
+#endif
         }
         float t_out = min(min(s.t_next.x, s.t_next.y), s.t_next.z);
         if (t_out >= span.y) {

@@ -46,7 +46,7 @@ import numpy as np
 
 from .. import gl
 from ..errors import GridError, SlicemapError
-from ..grid import require_regular
+from ..grid import Grid
 from ..scene import Scene
 from ..slicemap import Slicemap
 from ..voxelize import Timings
@@ -303,7 +303,6 @@ def vertex_normals(scene: Scene) -> np.ndarray:
 
 def _check_grid(slicemap: Slicemap) -> None:
     require_solid(slicemap)
-    require_regular(slicemap.grid, "slicemap refract")
     if not slicemap.grid.is_affine:
         raise GridError("refraction marches orthographic (affine) grids only; this one is projective")
 
@@ -319,6 +318,22 @@ def voxel_texture_data(words: np.ndarray) -> tuple[np.ndarray, int]:
     padded = np.zeros((layers * 4, h, w), dtype=np.uint32)
     padded[:q] = words
     return np.ascontiguousarray(padded.reshape(layers, 4, h, w).transpose(0, 2, 3, 1)), layers
+
+
+def range_texture_data(grid: Grid) -> np.ndarray:
+    """(H, W, 2) float32 (near, far) per column for the RG32F range texture of a fitted grid;
+    empty columns are (0, -1), so that 'far > near' fails for them without relying on the
+    driver's NaN handling. A regular grid gives one dummy texel (the shader does not read it)."""
+    if grid.column_range is None:
+        return np.zeros((1, 1, 2), dtype=np.float32)
+    ranges = np.array(grid.column_range, dtype=np.float32)
+    empty = np.isnan(ranges[0])
+    ranges[0][empty], ranges[1][empty] = 0.0, -1.0
+    return np.ascontiguousarray(np.moveaxis(ranges, 0, -1))
+
+
+#: Texture unit of the range texture: after the voxels (0), the background (1) and the layers.
+RANGE_UNIT = 2 + MAX_LAYERS
 
 
 # -- the renderer ---------------------------------------------------------------------------------
@@ -396,6 +411,10 @@ class RefractRenderer:
                 resources.append(bits)
                 bits.filter = (moderngl.NEAREST, moderngl.NEAREST)
                 bits.repeat_x = bits.repeat_y = False
+                ranges = range_texture_data(grid)
+                range_tex = ctx.texture((ranges.shape[1], ranges.shape[0]), 2, ranges.tobytes(), dtype="f4")
+                resources.append(range_tex)
+                range_tex.filter = (moderngl.NEAREST, moderngl.NEAREST)
                 image = backdrop.image
                 bg_size = (1, 1) if image is None else (image.shape[1], image.shape[0])
                 bg_data = (np.zeros((1, 1, 3), np.float32) if image is None
@@ -459,6 +478,7 @@ class RefractRenderer:
                     "KERNEL_RADIUS": f"{float(kernel_radius):.6f}", "REFINE_STEPS": int(refine_steps),
                     "DENSITY_RADIUS": f"{DENSITY_RADIUS:.6f}", "SKIP_CELLS": SKIP_CELLS,
                     "N_LAYERS": peeled, "MATCH_EXITS": int(layers > 0),
+                    "FITTED": int(grid.is_fitted),
                 }
                 program = self._program("refract_fullscreen.vert.glsl", "refract.frag.glsl", defines)
                 self._set_uniforms(program, slicemap, camera, backdrop, ior, sigma, fresnel)
@@ -468,6 +488,9 @@ class RefractRenderer:
                 resources.append(fbo2)
                 bits.use(0)
                 bg_tex.use(1)
+                range_tex.use(RANGE_UNIT)
+                if "u_range" in program:
+                    program["u_range"].value = RANGE_UNIT
                 for n, tex in enumerate(surfaces):
                     tex.use(2 + n)
                     if f"u_layer{n}" in program:

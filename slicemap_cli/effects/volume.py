@@ -17,6 +17,10 @@ a voxel with centre c, the neighbour c + sign(n) lies on the other side of the p
 for surfaces that are flat at the scale of 3 voxels. Finer detail (thin sheets, sharp needles
 thinner than a voxel) can straddle voxels that no neighbour test sees.
 
+On a fitted grid (each column its own depth range) a voxel of column (i, j) has volume
+``voxel_volume * depth_scale()[j, i]`` and the neighbour test runs on boxes of different
+heights, counting also the depths a column's range leaves out; see ``volume_fitted``.
+
 numpy only: no GL, no click. ``object_volumes`` voxelizes, on GL or the CPU, through
 ``slicemap_cli.voxelize``.
 """
@@ -28,7 +32,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import GridError, SlicemapError
-from ..grid import WORD_BITS, Grid, require_regular
+from ..grid import WORD_BITS, Grid
 from ..scene import Scene, SceneObject
 from ..slicemap import Slicemap, popcount
 
@@ -104,7 +108,7 @@ def estimate_volume(slicemap: Slicemap) -> VolumeEstimate:
     Parameters
     ----------
     slicemap : Slicemap
-        ``mode == 'solid'`` on an affine (orthographic) grid.
+        ``mode == 'solid'`` on an affine (orthographic) grid, regular or fitted.
 
     Raises
     ------
@@ -115,10 +119,24 @@ def estimate_volume(slicemap: Slicemap) -> VolumeEstimate:
     """
     require_solid(slicemap)
     grid = slicemap.grid
-    require_regular(grid, "slicemap volume")
     if not grid.is_affine:
         raise GridError("volume needs an orthographic grid (all voxels the same size); this one is projective")
     voxel_volume = grid.voxel_volume
+    if grid.is_fitted:
+        from .volume_fitted import fitted_volume
+
+        terms = fitted_volume(slicemap.words, grid.column_range, grid.depth)
+        centroid = None
+        if terms["voxels"]:
+            centroid = grid.base().to_world(terms["centroid"][None, :])[0]
+        return VolumeEstimate(
+            volume=terms["volume"] * voxel_volume,
+            error_bound=terms["boundary_volume"] * voxel_volume,
+            voxels=terms["voxels"],
+            boundary_voxels=terms["boundary_voxels"],
+            voxel_volume=voxel_volume,
+            centroid=centroid,
+        )
     voxels = slicemap.count()
     boundary = boundary_voxels(slicemap.words)
     centroid = None
@@ -242,14 +260,17 @@ def object_volumes(
     ctx: Any = None,
     whole: Slicemap | None = None,
     timings: Any = None,
+    fitted: bool = False,
 ) -> list[ObjectVolume]:
     """Per-object estimates: each object voxelized alone (solid) on ``grid``.
+
+    ``fitted``: each object on ``grid.base()`` fitted to that object alone (``voxelize.fit_grid``).
 
     Objects are measured apart because parity runs per column over every crossing: two objects
     that overlap would cancel each other's voxels in one solid slicemap. ``whole`` (the solid
     slicemap of the entire scene on ``grid``) is reused for a one-object scene.
     """
-    from ..voxelize import voxelize
+    from ..voxelize import fit_grid, voxelize
 
     if whole is not None and len(scene.objects) == 1:
         return [ObjectVolume(scene.objects[0], estimate_volume(whole))]
@@ -258,7 +279,8 @@ def object_volumes(
         if obj.face_count == 0:
             continue
         sub = _only(scene, obj)
-        slicemap = voxelize(sub, grid, mode="solid", backend=backend, ctx=ctx, timings=timings)
+        own = fit_grid(sub, grid.base(), "solid") if fitted else grid
+        slicemap = voxelize(sub, own, mode="solid", backend=backend, ctx=ctx, timings=timings)
         out.append(ObjectVolume(obj, estimate_volume(slicemap)))
     return out
 

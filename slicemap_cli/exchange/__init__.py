@@ -18,9 +18,7 @@ import os
 import sys
 from pathlib import Path
 
-from ..errors import GridError
 from ..formats.atomic import write_atomically
-from ..grid import require_regular
 from ..slicemap import Slicemap
 from . import binvox, dense, mesh, points, vox
 from .base import MESH_KINDS, Decoder, Encoder, Options, fail
@@ -145,12 +143,8 @@ def write(slicemap: Slicemap, path: str | os.PathLike[str], format: str | None =
         .vox over MagicaVoxel's limits, an unwritable target.
     """
     options = options or Options()
-    if not options.resample:
-        # Foreign formats map voxels with one matrix: a per-column fitted depth needs --resample.
-        try:
-            require_regular(slicemap.grid, "this format")
-        except GridError as exc:
-            raise fail(_display(path, True), f"{exc}, or pass --resample") from None
+    # Fitted grids (a depth range per column): .ply points and box meshes are made through
+    # the grid's own mapping; formats of one regular lattice refuse them without --resample.
     name, encode = writer_for(path, format, mesh=options.mesh)
     if options.mesh is not None and name not in ("obj", "glb", "ply-mesh"):
         raise fail(_display(path, True), f"a mesh kind applies to .obj, .glb and .ply outputs, not {name}")

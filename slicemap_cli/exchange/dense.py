@@ -36,7 +36,7 @@ from ..errors import FormatError, GridError
 from ..grid import Grid, round_up_depth
 from ..slicemap import Slicemap
 from .base import Options, fail
-from .grids import from_world_dense, prepare
+from .grids import from_world_dense, one_lattice
 
 #: Zip members get this time stamp (zip's earliest), so the bytes depend on the data alone.
 _ZIP_TIME = (1980, 1, 1, 0, 0, 0)
@@ -59,12 +59,12 @@ def _npy_bytes(array: np.ndarray) -> bytes:
 
 def encode_dense(slicemap: Slicemap, where: str, options: Options) -> bytes:
     """A bool .npy of shape (W, H, D)."""
-    return _npy_bytes(occupancy(prepare(slicemap, options, where)))
+    return _npy_bytes(occupancy(one_lattice(slicemap, options, where, "a dense .npy")))
 
 
 def encode_npz(slicemap: Slicemap, where: str, options: Options) -> bytes:
     """A .npz with occupancy, grid_to_world and metadata (see the module docstring)."""
-    slicemap = prepare(slicemap, options, where)
+    slicemap = one_lattice(slicemap, options, where, ".npz")
     try:
         metadata = json.dumps(
             {"grid": slicemap.grid.to_metadata(), "mode": slicemap.mode, "meta": slicemap.meta},

@@ -66,8 +66,14 @@ def alignment(grid: Grid) -> Alignment | None:
     return Alignment(world_axis, np.sign(entries).astype(np.int64), np.abs(entries))
 
 
+#: What ``describe_misfit`` says of a fitted grid.
+FITTED_MISFIT = "fitted (each column has its own depth range)"
+
+
 def describe_misfit(grid: Grid) -> str | None:
     """Why a grid cannot go into a cubic-voxel world format ('rotated ...'), or None if it can."""
+    if grid.is_fitted:
+        return FITTED_MISFIT
     if not grid.is_affine or grid.eye_linear_ratio != 1.0:
         return "a perspective grid"
     found = alignment(grid)
@@ -128,8 +134,10 @@ def resample(slicemap: Slicemap, voxel_size: float | None = None, axis: str = "z
         j, i = np.divmod(rest, target.width)
         centres = np.stack([i, j, k], axis=1).astype(np.float64) + 0.5
         uvw = _apply(to_source, centres) if to_source is not None else source.to_grid(target.to_world(centres))
-        inside = np.all((uvw >= 0) & (uvw < dims), axis=1)
-        ijk = np.floor(np.where(inside[:, None], uvw, 0)).astype(np.int64)
+        # closed-box rule (docs/FORMAT.md): a centre on the far face of a grid (or of a fitted
+        # column's range) belongs to the last voxel
+        inside = np.all((uvw >= 0) & (uvw <= dims), axis=1)
+        ijk = np.minimum(np.floor(np.where(inside[:, None], uvw, 0)).astype(np.int64), dims - 1)
         flat[start:start + len(index)] = slicemap.occupied(ijk) & inside
     dense = flat.reshape(target.shape)
     meta = dict(slicemap.meta, resampled_from=source.to_metadata())
@@ -137,7 +145,8 @@ def resample(slicemap: Slicemap, voxel_size: float | None = None, axis: str = "z
     log.info(
         "resampled the %s grid (%s) into an axis-aligned world grid: %s, nearest voxel centre; "
         "%d voxels set, %d before",
-        "perspective" if not source.is_affine else "rotated" if alignment(source) is None else "stretched",
+        "fitted" if source.is_fitted else "perspective" if not source.is_affine
+        else "rotated" if alignment(source) is None else "stretched",
         source.describe(), target.describe(), out.count(), slicemap.count(),
     )
     return out
@@ -170,10 +179,33 @@ def prepare(slicemap: Slicemap, options: Options, where: str, target: str | None
             where,
             f"{target} holds only axis-aligned grids of cubic voxels and this grid is {misfit}; "
             f"pass --resample to resample it into an axis-aligned world grid of voxel size "
-            f"{edge:.6g} (nearest voxel centre), or write a format that keeps any grid "
-            f"(.exr, .npy, .u32, .npz)",
+            f"{edge:.6g} (nearest voxel centre), or write a format that keeps "
+            + ("fitted grids (.exr, .npy, .u32; .ply points; .obj, .glb, .ply boxes)"
+               if slicemap.grid.is_fitted else "any grid (.exr, .npy, .u32, .npz)"),
         )
     return slicemap
+
+
+def one_lattice(slicemap: Slicemap, options: Options, where: str, target: str) -> Slicemap:
+    """For formats that store one regular lattice but any ``grid_to_world`` (dense .npy, .npz):
+    a fitted slicemap is resampled with ``options.resample`` and refused without it; any other
+    grid goes through ``prepare`` (resampled only when asked).
+
+    Raises
+    ------
+    FormatError
+        A fitted grid without ``options.resample``; the message says what would work.
+    """
+    if slicemap.grid.is_fitted and not options.resample:
+        edge = options.voxel_size or natural_edge(slicemap.grid)
+        raise fail(
+            where,
+            f"{target} holds one regular lattice and this slicemap's depth is fitted per column; "
+            f"pass --resample to resample it into an axis-aligned world grid of voxel size {edge:.6g} "
+            f"(nearest voxel centre), or write a format that keeps fitted grids (.exr, .npy, .u32; "
+            f".ply points; .obj, .glb, .ply boxes)",
+        )
+    return prepare(slicemap, options, where)
 
 
 def world_dense(slicemap: Slicemap) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

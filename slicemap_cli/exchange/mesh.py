@@ -24,6 +24,7 @@ readers assume y is up, and the coordinates are the slicemap's world coordinates
 from __future__ import annotations
 
 import importlib.util
+import logging
 from typing import Any
 
 import numpy as np
@@ -32,7 +33,9 @@ from ..errors import SlicemapError
 from ..slicemap import Slicemap
 from .base import Decoder, Options
 from .dense import occupancy
-from .grids import prepare
+from .grids import natural_edge, prepare, resample
+
+log = logging.getLogger(__name__)
 
 
 def boxes(occupied: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -191,7 +194,21 @@ def marching_cubes(occupied: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def mesh_of(slicemap: Slicemap, kind: str = "boxes") -> tuple[np.ndarray, np.ndarray]:
-    """World-space mesh of a slicemap: vertices (V, 3) float64, faces (F, 3) int64, outward."""
+    """World-space mesh of a slicemap: vertices (V, 3) float64, faces (F, 3) int64, outward.
+
+    On a fitted grid ``boxes`` is the union of the fitted voxel boxes (``fitted_mesh``);
+    ``marching-cubes`` needs one regular lattice (see ``meshable``).
+    """
+    if slicemap.grid.is_fitted:
+        if kind != "boxes":
+            raise ValueError("marching cubes needs a regular lattice: resample a fitted slicemap first")
+        from .fitted_mesh import fitted_boxes
+
+        vertices, faces = fitted_boxes(slicemap)
+        world = slicemap.grid.base().to_world(vertices)
+        if len(faces) and _signed_volume(world, faces) < 0:
+            faces = faces[:, ::-1]
+        return world, np.ascontiguousarray(faces)
     occupied = occupancy(slicemap)
     if kind == "boxes":
         vertices, faces = boxes(occupied)
@@ -210,10 +227,21 @@ def _signed_volume(vertices: np.ndarray, faces: np.ndarray) -> float:
     return float(np.einsum("ij,ij->", a, np.cross(b, c)) / 6.0)
 
 
+def meshable(slicemap: Slicemap, options: Options, where: str) -> Slicemap:
+    """``prepare``, and for marching cubes of a fitted slicemap (which needs one regular lattice
+    of voxel centres) a resampling into an axis-aligned world grid, announced on stderr."""
+    if slicemap.grid.is_fitted and (options.mesh or "boxes") != "boxes" and not options.resample:
+        log.warning("%s: marching cubes needs one regular lattice; resampling the fitted grid into an "
+                    "axis-aligned world grid (voxel size %.6g, nearest voxel centre; --mesh boxes keeps "
+                    "the fitted voxels)", where, options.voxel_size or natural_edge(slicemap.grid))
+        return resample(slicemap, options.voxel_size, options.axis)
+    return prepare(slicemap, options, where)
+
+
 def _trimesh(slicemap: Slicemap, where: str, options: Options) -> Any:
     import trimesh
 
-    vertices, faces = mesh_of(prepare(slicemap, options, where), options.mesh or "boxes")
+    vertices, faces = mesh_of(meshable(slicemap, options, where), options.mesh or "boxes")
     return trimesh.Trimesh(vertices, faces, process=False)
 
 
@@ -221,7 +249,7 @@ def encode_obj(slicemap: Slicemap, where: str, options: Options) -> bytes:
     """Wavefront OBJ text: ``v x y z`` lines (17 significant digits: the doubles exactly), then
     ``f a b c`` triangles (1-based), no normals or materials."""
     kind = options.mesh or "boxes"
-    vertices, faces = mesh_of(prepare(slicemap, options, where), kind)
+    vertices, faces = mesh_of(meshable(slicemap, options, where), kind)
     # %-formatting one joined template per block: several times faster than trimesh's writer
     lines = [f"# slicemap {kind} mesh, world coordinates\n"]
     if len(vertices):
@@ -240,7 +268,7 @@ def encode_glb(slicemap: Slicemap, where: str, options: Options) -> bytes:
 
 def encode_ply(slicemap: Slicemap, where: str, options: Options) -> bytes:
     """Binary little-endian PLY mesh with float64 vertices."""
-    vertices, faces = mesh_of(prepare(slicemap, options, where), options.mesh or "boxes")
+    vertices, faces = mesh_of(meshable(slicemap, options, where), options.mesh or "boxes")
     header = (
         "ply\nformat binary_little_endian 1.0\n"
         f"comment slicemap {options.mesh or 'boxes'} mesh, world coordinates\n"
