@@ -552,17 +552,6 @@ class Grid:
         return f"{dims} of {edge} along {along}{fitted}"
 
 
-def require_regular(grid: Grid, what: str) -> None:
-    """Refuse a fitted grid in code that maps points with ``grid_to_world`` alone (shaders).
-
-    Raises ``GridError``: '<what> needs a regular grid; this slicemap's depth is fitted per
-    column (voxelize it with --grid regular)'.
-    """
-    if grid.column_range is not None:
-        raise GridError(f"{what} needs a regular grid; this slicemap's depth is fitted per column "
-                        "(voxelize it with --grid regular)")
-
-
 def check_column_range(column_range: Any, width: int, height: int) -> np.ndarray:
     """Validate (near, far) column ranges; return a read-only (2, H, W) float32 copy.
 

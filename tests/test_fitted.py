@@ -22,7 +22,7 @@ from hypothesis import strategies as st
 
 from slicemap_cli import formats
 from slicemap_cli.errors import FormatError, GridError
-from slicemap_cli.grid import Grid, require_regular
+from slicemap_cli.grid import Grid
 from slicemap_cli.raster_cpu import MIN_SPAN, ambiguous_cpu, depth_range_cpu, voxelize_cpu
 from slicemap_cli.scene import Scene, load_scene
 from slicemap_cli.slicemap import Slicemap, popcount
@@ -309,7 +309,7 @@ def test_grid_refuses_inconsistent_column_ranges(change, phrase):
         base.fitted(change(ranges))
 
 
-def test_same_as_metadata_and_require_regular():
+def test_same_as_and_metadata():
     grid = _small_fitted()
     again = grid.base().fitted(grid.column_range.copy())
     assert grid.same_as(again) and not grid.same_as(grid.base())
@@ -322,9 +322,6 @@ def test_same_as_metadata_and_require_regular():
     assert Grid.from_metadata(meta, grid.column_range).same_as(grid)
     with pytest.raises(GridError, match="fitted"):
         Grid.from_metadata(meta)
-    require_regular(grid.base(), "slicemap shadow")
-    with pytest.raises(GridError, match="slicemap shadow needs a regular grid"):
-        require_regular(grid, "slicemap shadow")
     assert not grid.column_range.flags.writeable
 
 
