@@ -339,3 +339,170 @@ def conservative_cpu(tri_grid: np.ndarray, width: int, height: int, depth: int) 
     workers = max(1, min(numba.get_num_threads(), len(offsets) - 1))
     _run(tris, order, offsets, BAND_ROWS, workers, width, height, depth, words)
     return words
+
+
+# -- fitted grids ------------------------------------------------------------------------------
+#
+# On a fitted grid column (i, j) has its own slices: voxel k spans w in [near + k s, near + (k+1) s]
+# with s = (far - near) / D (w in base slices). Its box still meets a triangle exactly when the
+# triangle's part inside the closed column [i, i+1] x [j, j+1] (a convex polygon) has a point in
+# that w slab; since w is linear, those points' w form one interval [w_lo, w_hi], the min and max
+# of w over the clipped polygon's corners. So per (triangle, column): clip the triangle to the
+# column's four planes (Sutherland-Hodgman, in float64, each plane closed and widened by the
+# module's contact tolerance), take the w range of what is left, and set every slice whose slab
+# meets it. This is a second exact method, by clipping rather than separating axes: with every
+# column's range [0, D] it gives ``conservative_cpu``'s voxels (tested), and it also gives the
+# columns' ranges for fitting a grid to the conservative rule (``conservative_range_cpu``).
+
+
+@njit(cache=True)
+def _clip_polygon(px, py, pw, n, axis, bound, sign, tol, qx, qy, qw):
+    """Clip polygon (px, py, pw)[:n] to sign * (coord - bound) >= -tol; result in q*, count."""
+    m = 0
+    for a in range(n):
+        b = (a + 1) % n
+        ca = px[a] if axis == 0 else py[a]
+        cb = px[b] if axis == 0 else py[b]
+        da = sign * (ca - bound) + tol
+        db = sign * (cb - bound) + tol
+        if da >= 0.0:
+            qx[m], qy[m], qw[m] = px[a], py[a], pw[a]
+            m += 1
+        if (da >= 0.0) != (db >= 0.0):
+            t = da / (da - db)
+            qx[m] = px[a] + t * (px[b] - px[a])
+            qy[m] = py[a] + t * (py[b] - py[a])
+            qw[m] = pw[a] + t * (pw[b] - pw[a])
+            m += 1
+    return m
+
+
+@njit(cache=True)
+def _column_w_span(tri, i, j, tol, bufs):
+    """(ok, w_lo, w_hi): the w range of triangle ``tri`` (3, 3) inside closed column (i, j)."""
+    px, py, pw, qx, qy, qw = bufs[0], bufs[1], bufs[2], bufs[3], bufs[4], bufs[5]
+    for c in range(3):
+        px[c], py[c], pw[c] = tri[c, 0], tri[c, 1], tri[c, 2]
+    n = 3
+    n = _clip_polygon(px, py, pw, n, 0, float(i), 1.0, tol, qx, qy, qw)
+    if n == 0:
+        return False, 0.0, 0.0
+    n = _clip_polygon(qx, qy, qw, n, 0, float(i + 1), -1.0, tol, px, py, pw)
+    if n == 0:
+        return False, 0.0, 0.0
+    n = _clip_polygon(px, py, pw, n, 1, float(j), 1.0, tol, qx, qy, qw)
+    if n == 0:
+        return False, 0.0, 0.0
+    n = _clip_polygon(qx, qy, qw, n, 1, float(j + 1), -1.0, tol, px, py, pw)
+    if n == 0:
+        return False, 0.0, 0.0
+    lo, hi = pw[0], pw[0]
+    for c in range(1, n):
+        lo = min(lo, pw[c])
+        hi = max(hi, pw[c])
+    return True, lo, hi
+
+
+@njit(cache=True)
+def _fitted_kernel(tris, width, height, depth, scale, ranges, words, lo_out, hi_out, fill):
+    """fill: set the slices each (triangle, column) w range meets in ``ranges``' slices (words);
+    else widen lo_out / hi_out to the ranges (clipped to the base grid's [0, D])."""
+    bufs = np.empty((6, 8))
+    for t in range(tris.shape[0]):
+        tri = tris[t]
+        finite = True
+        for c in range(3):
+            for a in range(3):
+                if not np.isfinite(tri[c, a]):
+                    finite = False
+        if not finite:
+            continue
+        tol = 1e-9 * scale
+        umin = min(tri[0, 0], tri[1, 0], tri[2, 0])
+        umax = max(tri[0, 0], tri[1, 0], tri[2, 0])
+        vmin = min(tri[0, 1], tri[1, 1], tri[2, 1])
+        vmax = max(tri[0, 1], tri[1, 1], tri[2, 1])
+        i0 = max(int(np.ceil(umin - tol)) - 1, 0)
+        i1 = min(int(np.floor(umax + tol)), width - 1)
+        j0 = max(int(np.ceil(vmin - tol)) - 1, 0)
+        j1 = min(int(np.floor(vmax + tol)), height - 1)
+        for j in range(j0, j1 + 1):
+            for i in range(i0, i1 + 1):
+                ok, w_lo, w_hi = _column_w_span(tri, i, j, tol, bufs)
+                if not ok:
+                    continue
+                if w_hi < -tol or w_lo > depth + tol:
+                    continue  # beyond the base grid's slices
+                if not fill:
+                    lo_out[j, i] = min(lo_out[j, i], max(w_lo, 0.0))
+                    hi_out[j, i] = max(hi_out[j, i], min(w_hi, float(depth)))
+                    continue
+                near = ranges[0, j, i]
+                far = ranges[1, j, i]
+                if not (far > near):
+                    continue  # empty column
+                step = (far - near) / depth
+                # slab k = [near + k step, near + (k+1) step] meets [w_lo, w_hi] (closed)
+                k0 = int(np.floor((w_lo - tol - near) / step))
+                k1 = int(np.floor((w_hi + tol - near) / step))
+                k0 = max(k0 - 1, 0)
+                k1 = min(k1 + 1, depth - 1)
+                for k in range(k0, k1 + 1):
+                    if near + (k + 1) * step >= w_lo - tol and near + k * step <= w_hi + tol:
+                        words[k >> 5, j, i] |= np.uint32(1 << (k & 31))
+
+
+def _scale(tris: np.ndarray, width: int, height: int, depth: int) -> float:
+    finite = tris[np.all(np.isfinite(tris), axis=(1, 2))]
+    biggest = float(np.abs(finite).max()) if finite.size else 0.0
+    return max(biggest, float(width), float(height), float(depth), 1.0)
+
+
+def conservative_fitted_cpu(tri_grid: np.ndarray, width: int, height: int, depth: int,
+                            column_range: np.ndarray) -> np.ndarray:
+    """Every voxel of a fitted grid whose closed box meets a triangle (see "fitted grids" above).
+
+    ``column_range`` (2, H, W) float32: each column's (near, far) in base slices, NaN when empty
+    (``Grid.column_range``). Returns words (D/32, H, W) uint32.
+    """
+    from .grid import check_column_range
+
+    tris = _check(tri_grid, width, height, depth, None)
+    ranges = np.ascontiguousarray(check_column_range(column_range, width, height), dtype=np.float64)
+    words = np.zeros((depth // WORD_BITS, height, width), np.uint32)
+    dummy = np.zeros((1, 1))
+    _fitted_kernel(tris, int(width), int(height), int(depth), _scale(tris, width, height, depth), ranges, words,
+                   dummy, dummy, True)
+    return words
+
+
+def conservative_range_cpu(tri_grid: np.ndarray, width: int, height: int, depth: int,
+                           min_span: float = 1.0) -> np.ndarray:
+    """A fitted grid's column ranges for the conservative rule: (2, H, W) float32 (near, far).
+
+    near and far are the least and greatest w (within the base grid's [0, D]) of any triangle
+    inside the closed column, so every voxel of the regular grid's conservative result lies in
+    its column's range; far is at least near + ``min_span`` (kept inside [0, D]), near is
+    rounded down and far up to float32, and columns no triangle meets are empty (NaN).
+    """
+    tris = _check(tri_grid, width, height, depth, None)
+    lo = np.full((height, width), np.inf)
+    hi = np.full((height, width), -np.inf)
+    dummy_words = np.zeros((1, 1, 1), np.uint32)
+    _fitted_kernel(tris, int(width), int(height), int(depth), _scale(tris, width, height, depth),
+                   np.zeros((2, 1, 1)), dummy_words, lo, hi, False)
+    full = np.isfinite(lo)
+    d = float(depth)
+    near = np.where(full, lo, 0.0)
+    far = np.where(full, np.maximum(hi, near), 0.0)
+    far = np.maximum(far, near + min_span)
+    over = far > d
+    far = np.where(over, d, far)
+    near = np.where(over, np.minimum(near, d - min_span), near)
+    near32 = near.astype(np.float32)
+    near32 = np.where(near32.astype(np.float64) > near, np.nextafter(near32, np.float32(-np.inf)), near32)
+    far32 = far.astype(np.float32)
+    far32 = np.where(far32.astype(np.float64) < far, np.nextafter(far32, np.float32(np.inf)), far32)
+    out = np.stack([near32, far32]).astype(np.float32)
+    out[:, ~full] = np.float32(np.nan)
+    return out

@@ -16,6 +16,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from slicemap_cli.errors import GridError
+from slicemap_cli import exact
 from slicemap_cli.exact import conservative_cpu
 from slicemap_cli.raster_cpu import voxelize_cpu
 from slicemap_cli.slicemap import popcount
@@ -320,3 +321,77 @@ def test_voxelize_cpu_backend_conservative_is_the_exact_set(sample_scenes):
     expected = conservative_cpu(vertices.astype(np.float64)[faces], grid.width, grid.height, grid.depth)
     assert slicemap.mode == "conservative" and slicemap.meta["backend"] == "cpu"
     assert np.array_equal(slicemap.words, expected) and slicemap.count() > 0
+
+
+# -- fitted grids: the clipping method ----------------------------------------------------------
+
+
+@settings(max_examples=200, deadline=None)
+@given(scene=scenes())
+def test_fitted_method_with_full_ranges_is_the_separating_axis_result(scene):
+    """``conservative_fitted_cpu`` (clip each triangle to the column, w range) with every column
+    spanning [0, D] is a regular grid: the same voxels as the separating axis test."""
+    tris, width, height = scene
+    full = np.zeros((2, height, width), np.float32)
+    full[1] = 32
+    got = dense(exact.conservative_fitted_cpu(tris, width, height, 32, full))
+    expected = run(tris, width, height)
+    assert np.array_equal(got, expected), show_diff(got, expected)
+
+
+@st.composite
+def fitted_ranges(draw, width: int, height: int):
+    near = np.array([[draw(lattice(0, 24)) for _ in range(width)] for _ in range(height)], np.float32)
+    span = np.array([[draw(lattice(1, 32)) for _ in range(width)] for _ in range(height)], np.float32)
+    ranges = np.stack([near, np.minimum(near + span, 32)]).astype(np.float32)
+    empty = np.array([[draw(st.booleans()) and draw(st.booleans()) for _ in range(width)] for _ in range(height)])
+    ranges[:, empty] = np.nan
+    return ranges
+
+
+@settings(max_examples=80, deadline=None)
+@given(tri=lattice_triangles(), data=st.data())
+def test_fitted_voxels_hold_every_sampled_point(tri, data):
+    """Recall without either method: every point sampled on the triangle lies in a set fitted
+    voxel of its column (both neighbours when it is on a slab boundary)."""
+    ranges = data.draw(fitted_ranges(12, 12))
+    got = dense(exact.conservative_fitted_cpu(tri[None], 12, 12, 32, ranges))
+    n = 48
+    a, b = np.meshgrid(np.arange(n + 1), np.arange(n + 1), indexing="ij")
+    keep = a + b <= n
+    points = (a[keep][:, None] * tri[0] + b[keep][:, None] * tri[1] + (n - a[keep] - b[keep])[:, None] * tri[2]) / n
+    for p in points:
+        for i in {int(np.floor(p[0])), int(np.ceil(p[0])) - 1}:
+            for j in {int(np.floor(p[1])), int(np.ceil(p[1])) - 1}:
+                if not (0 <= i < 12 and 0 <= j < 12) or np.isnan(ranges[0, j, i]):
+                    continue
+                near, far = float(ranges[0, j, i]), float(ranges[1, j, i])
+                x = 32 * (p[2] - near) / (far - near)
+                if not 0 <= x <= 32:
+                    continue
+                ks = {min(int(np.floor(x)), 31)} | ({int(x) - 1} if x == np.floor(x) and x > 0 else set())
+                for k in ks:
+                    assert got[k, j, i], (p.tolist(), i, j, k)
+
+
+def test_conservative_range_holds_every_regular_voxel(sample_scenes):
+    """Fitted to the conservative rule, each column's range holds all of the regular grid's
+    conservative voxels of that column, and no column is fitted where nothing is touched."""
+    from slicemap_cli.grid import Grid
+    from slicemap_cli.scene import load_scene
+    from slicemap_cli.voxelize import grid_triangles
+
+    scene = load_scene(sample_scenes / "creature.obj")
+    grid = Grid.for_bounds(scene.bounds(), resolution=64)
+    vertices, faces = grid_triangles(scene, grid)
+    tris = vertices.astype(np.float64)[faces]
+    regular = exact.conservative_cpu(tris, grid.width, grid.height, grid.depth)
+    voxels = dense(regular)
+    ranges = exact.conservative_range_cpu(tris, grid.width, grid.height, grid.depth)
+    touched = voxels.any(axis=0)
+    assert np.array_equal(~np.isnan(ranges[0]), touched)
+    k = np.arange(grid.depth)[:, None, None]
+    with np.errstate(invalid="ignore"):
+        inside = (k + 1 >= ranges[0][None]) & (k <= ranges[1][None])
+    assert not (voxels & ~inside).any()
+    assert grid.fitted(ranges).depth_gain() > 2
