@@ -72,6 +72,28 @@ class LogicOp:
         (self._enable if on else self._disable)(GL_DEPTH_CLAMP)
 
 
+GL_RED_INTEGER = 0x8D94
+GL_UNSIGNED_INT = 0x1405
+
+
+def clear_texture(texture: Any) -> None:
+    """Zero a 32-bit unsigned integer texture (``glClearTexImage``, GL 4.4), without uploading."""
+    global _clear_tex_image
+    if _clear_tex_image is None:
+        egl = _egl_library()
+        egl.eglGetProcAddress.restype = ctypes.c_void_p
+        egl.eglGetProcAddress.argtypes = [ctypes.c_char_p]
+        address = egl.eglGetProcAddress(b"glClearTexImage")
+        if not address:
+            raise GLUnavailable("EGL does not provide glClearTexImage")
+        _clear_tex_image = ctypes.CFUNCTYPE(None, ctypes.c_uint, ctypes.c_int, ctypes.c_uint, ctypes.c_uint,
+                                            ctypes.c_void_p)(address)
+    _clear_tex_image(texture.glo, 0, GL_RED_INTEGER, GL_UNSIGNED_INT, None)
+
+
+_clear_tex_image: Any = None
+
+
 def create_context() -> Any:
     """A headless OpenGL 3.3+ core context on EGL (llvmpipe or a vendor driver)."""
     try:
@@ -122,8 +144,15 @@ def limits(ctx: Any) -> dict[str, int]:
 
 def shader_source(next_to: str, name: str, defines: dict[str, Any] | None = None) -> str:
     """Text of the ``.glsl`` file ``name`` beside the module file ``next_to`` (pass ``__file__``),
-    with ``#define``s inserted after its ``#version`` line."""
-    text = (Path(next_to).parent / name).read_text()
+    with ``#define``s inserted after its ``#version`` line and each ``#include "file"`` line
+    replaced by that file's text (from the same folder; one level)."""
+    folder = Path(next_to).parent
+    text = (folder / name).read_text()
+    if "#include" in text:
+        text = "\n".join(
+            (folder / line.split('"')[1]).read_text().rstrip("\n") if line.startswith('#include "') else line
+            for line in text.splitlines()
+        ) + "\n"
     if not defines:
         return text
     lines = text.splitlines()

@@ -287,7 +287,7 @@ def voxelize(
         if progress:
             progress(1, 1)
     elif ctx is not None:
-        words = GLVoxelizer(ctx).run(vertices, faces, grid, mode, timings, progress)
+        words = GLVoxelizer.of(ctx).run(vertices, faces, grid, mode, timings, progress)
     else:
         with gl.context() as own_ctx:
             words = GLVoxelizer(own_ctx).run(vertices, faces, grid, mode, timings, progress)
@@ -388,48 +388,202 @@ def voxelize_robust(
 class _Pass:
     first_word: int  # first uint32 word (of D/32) this pass writes
     targets: int  # RGBA32UI render targets, 4 words each
+    overflow: bool = False  # also writes the overflow flag (see word_span)
+
+
+#: Render targets up to this many bytes stay with their context between calls (creating them
+#: costs 5-10 ms per 1024^2 target on llvmpipe); bigger sets are made and released per call.
+CACHED_TARGET_BYTES = 160 * 2**20
+
+#: Conservative triangles whose pixel rectangle fits a point sprite this wide are drawn as
+#: points (no geometry shader); capped by GL_POINT_SIZE_RANGE.
+MAX_POINT_SIDE = 256
+
+#: Vertices per row of the RGB32F texture the conservative point pass reads corners from.
+VERTEX_ROW = 4096
+
+#: A u_span bound that the shaders never reach (the grid's own edge: nothing lies beyond it).
+_NO_BOUND = 2**30
+
+
+class _Targets:
+    """RGBA32UI render targets (and the R8UI overflow flag) of at least one size, with their
+    framebuffers; the voxelizer draws into their lower-left tile-sized corner."""
+
+    def __init__(self, ctx: Any, size: tuple[int, int]) -> None:
+        self.ctx, self.size = ctx, size
+        self.textures: list[Any] = []
+        self.flag: Any = None
+        self.fbos: dict[tuple[int, bool], Any] = {}
+
+    def fbo(self, count: int, overflow: bool) -> Any:
+        key = (count, overflow)
+        if key not in self.fbos:
+            while len(self.textures) < count:
+                self.textures.append(self.ctx.texture(self.size, 4, dtype="u4"))
+            if overflow and self.flag is None:
+                self.flag = self.ctx.texture(self.size, 1, dtype="u1")
+            attachments = self.textures[:count] + ([self.flag] if overflow else [])
+            gl.bind_default_framebuffer(self.ctx)  # moderngl re-binds the last one used (gl.py)
+            self.fbos[key] = self.ctx.framebuffer(color_attachments=attachments)
+        return self.fbos[key]
+
+    def nbytes(self, count: int) -> int:
+        return self.size[0] * self.size[1] * (16 * count + 1)
+
+    def release(self) -> None:
+        gl.release(self.ctx, [*self.textures, *([self.flag] if self.flag is not None else []), *self.fbos.values()])
+        self.textures, self.flag, self.fbos = [], None, {}
 
 
 class GLVoxelizer:
-    """Logic-op voxelization on one GL context; programs are built once per layout and reused."""
+    """Logic-op voxelization on one GL context; programs are built once per layout and reused.
+
+    ``GLVoxelizer.of(ctx)`` is the context's own (made on first use), so programs and render
+    targets carry over between calls; every voxelizer of a context shares one set of cached
+    render targets (``ctx._slicemap_targets``).
+    """
 
     def __init__(self, ctx: Any) -> None:
         self.ctx = ctx
         self.logic = gl.LogicOp()
         self.limits = gl.limits(ctx)
-        self._programs: dict[tuple[int, str, bool], Any] = {}
+        self._programs: dict[tuple, Any] = {}
+        point_range = ctx.info.get("GL_POINT_SIZE_RANGE") or (1.0, 1.0)
+        #: widest pixel rectangle drawn as a point sprite (0: conservative mode always uses the
+        #: geometry shader)
+        self.max_point = int(min(MAX_POINT_SIDE, float(point_range[1])))
+        if self.max_point < 8:
+            self.max_point = 0
+        #: conservative mode through a compute shader (GL 4.3+: image atomics, storage buffers)
+        self.compute = ctx.version_code >= 430
 
-    def program(self, targets: int, mode: str, fitted: bool = False) -> Any:
-        key = (targets, mode, fitted)
+    @classmethod
+    def of(cls, ctx: Any) -> "GLVoxelizer":
+        """The voxelizer kept with ``ctx`` (made on first use)."""
+        voxelizer = getattr(ctx, "_slicemap_voxelizer", None)
+        if voxelizer is None:
+            voxelizer = cls(ctx)
+            ctx._slicemap_voxelizer = voxelizer
+        return voxelizer
+
+    def program(self, targets: int, mode: str, fitted: bool = False, overflow: bool = False,
+                flag: bool | None = None, stage: str = "triangles") -> Any:
+        """The program for one pass. ``overflow``: with the overflow flag (``word_span``).
+        Conservative mode only: ``flag`` attaches the flag target (default: ``overflow``);
+        ``stage`` is 'triangles' (every triangle through the geometry shader), 'points' (point
+        sprites) or 'large' (the geometry shader, only the triangles 'points' leaves)."""
+        flag = overflow if flag is None else flag
+        key = (targets, mode, fitted, overflow, flag, stage)
         if key not in self._programs:
             if mode == "conservative":
+                defines = {"N_TARGETS": targets, "POINTS": int(stage == "points"), "FLAG": int(flag),
+                           "OVERFLOW": int(overflow)}
+                if stage == "points":
+                    stages = {"vertex_shader": gl.shader_source(__file__, "voxelize_conservative_points.vert.glsl",
+                                                                {"VERTEX_ROW": VERTEX_ROW})}
+                else:
+                    stages = {"vertex_shader": gl.shader_source(__file__, "voxelize_conservative.vert.glsl"),
+                              "geometry_shader": gl.shader_source(__file__, "voxelize_conservative.geom.glsl",
+                                                                  {"CULL_SMALL": int(stage == "large")})}
                 self._programs[key] = self.ctx.program(
-                    vertex_shader=gl.shader_source(__file__, "voxelize_conservative.vert.glsl"),
-                    geometry_shader=gl.shader_source(__file__, "voxelize_conservative.geom.glsl"),
-                    fragment_shader=gl.shader_source(
-                        __file__, "voxelize_conservative.frag.glsl", {"N_TARGETS": targets}
-                    ),
+                    **stages,
+                    fragment_shader=gl.shader_source(__file__, "voxelize_conservative.frag.glsl", defines),
                 )
             else:
                 self._programs[key] = self.ctx.program(
                     vertex_shader=gl.shader_source(__file__, "voxelize.vert.glsl"),
                     fragment_shader=gl.shader_source(
                         __file__, "voxelize.frag.glsl",
-                        {"N_TARGETS": targets, "SOLID": int(mode == "solid"), "FITTED": int(fitted)},
+                        {"N_TARGETS": targets, "SOLID": int(mode == "solid"), "FITTED": int(fitted),
+                         "OVERFLOW": int(overflow)},
                     ),
                 )
         return self._programs[key]
 
-    def passes(self, grid: Grid) -> list[_Pass]:
-        """Split D/32 words into passes of at most GL_MAX_DRAW_BUFFERS targets (<= 8)."""
+    def passes(self, grid: Grid, first: int = 0, end: int | None = None) -> list[_Pass]:
+        """Split words [first, end) (default: all D/32) into passes of at most
+        GL_MAX_DRAW_BUFFERS targets (<= 8)."""
         per_pass = max(1, min(8, self.limits["max_draw_buffers"]))
-        out, word = [], 0
-        while word < grid.words:
-            remaining = grid.words - word
+        end = grid.words if end is None else end
+        out, word = [], first
+        while word < end:
+            remaining = end - word
             targets = min(per_pass, -(-remaining // 4))
             out.append(_Pass(word, targets))
             word += targets * 4
         return out
+
+    def word_span(self, vertices: np.ndarray, grid: Grid, mode: str) -> list[_Pass] | None:
+        """Passes over just the words the geometry's depth range reaches, or None (all words).
+
+        Fragment depths lie between the vertices' (conservative mode: up to its margins), so the
+        words a few slices beyond them stay 0 (solid: below; above they are all 1 or all 0 per
+        column, like the slice below them). Interpolation can still overshoot on slivers: the
+        pass that has a free target also writes a flag wherever a fragment reaches beyond the
+        rendered words, and ``run`` renders every word when any is set. Regular orthographic
+        grids only (fitted and perspective grids remap depths per fragment).
+        """
+        words = self.depth_words(vertices, grid)
+        if words is None:
+            return None
+        full = self.passes(grid)
+        passes = self.passes(grid, *words)
+        if sum(p.targets for p in passes) >= sum(p.targets for p in full):
+            return None
+        spare = min(range(len(passes)), key=lambda n: passes[n].targets)
+        if passes[spare].targets + 1 > self.limits["max_draw_buffers"]:
+            return None
+        passes[spare] = _Pass(passes[spare].first_word, passes[spare].targets, overflow=True)
+        return passes
+
+    @staticmethod
+    def depth_words(vertices: np.ndarray, grid: Grid) -> tuple[int, int] | None:
+        """Words [first, end) (at least one) that the vertices' depths reach, with a few slices
+        to spare; None on fitted and perspective grids (see ``word_span``)."""
+        if not grid.is_affine or grid.column_range is not None or grid.eye_linear_ratio != 1.0 or not len(vertices):
+            return None
+        depth = vertices[:, 2]
+        low, high = float(depth.min()), float(depth.max())
+        if not (np.isfinite(low) and np.isfinite(high)):
+            return None
+        slack = 2.0 + 1e-3 * max(abs(low), abs(high), 1.0)
+        first = min(max(int(np.floor(low - slack)) // WORD_BITS, 0), grid.words)
+        end = min(max(int(np.floor(high + slack)) // WORD_BITS + 1, first), grid.words)
+        if end <= first:
+            end = min(first + 1, grid.words)
+            first = end - 1
+        return first, end
+
+    @staticmethod
+    def footprint(vertices: np.ndarray, grid: Grid) -> tuple[int, int, int, int]:
+        """(u0, v0, u1, v1): the columns [u0, u1) x [v0, v1) any fragment can reach (a pixel's
+        centre or, conservative, its square must meet a triangle's bounding box)."""
+        if not len(vertices):
+            return 0, 0, 0, 0
+        low, high = vertices[:, :2].min(axis=0), vertices[:, :2].max(axis=0)
+        if not (np.isfinite(low).all() and np.isfinite(high).all()):
+            return 0, 0, grid.width, grid.height
+        u0, v0 = (int(max(min(np.floor(x) - 1, n), 0)) for x, n in zip(low, (grid.width, grid.height)))
+        u1, v1 = (int(max(min(np.ceil(x) + 2, n), 0)) for x, n in zip(high, (grid.width, grid.height)))
+        return u0, v0, max(u1, u0), max(v1, v0)
+
+    def targets(self, size: tuple[int, int], count: int) -> tuple[_Targets, bool]:
+        """Render targets of at least ``size`` for ``count`` words-targets: (targets, cached).
+        Cached ones belong to the context; the others are the caller's to release."""
+        ctx = self.ctx
+        cached: _Targets | None = getattr(ctx, "_slicemap_targets", None)
+        if cached is not None and cached.size[0] >= size[0] and cached.size[1] >= size[1] \
+                and cached.nbytes(max(count, len(cached.textures))) <= CACHED_TARGET_BYTES:
+            return cached, True
+        grown = (max(size[0], cached.size[0]), max(size[1], cached.size[1])) if cached is not None else size
+        fresh = _Targets(ctx, grown)
+        if fresh.nbytes(count) > CACHED_TARGET_BYTES:
+            return _Targets(ctx, size), False
+        if cached is not None:
+            cached.release()
+        ctx._slicemap_targets = fresh
+        return fresh, True
 
     def tiles(self, grid: Grid) -> Iterator[tuple[int, int, int, int]]:
         edge = min(MAX_TILE, self.limits["max_viewport"], self.limits["max_texture_size"])
@@ -450,22 +604,153 @@ class GLVoxelizer:
         import moderngl
 
         ctx = self.ctx
-        solid = mode == "solid"
         fitted = grid.column_range is not None
         if fitted and mode not in ("surface", "solid"):
             raise GridError(f"--grid fitted does not support --mode {mode}")
         words = np.zeros((grid.words, grid.height, grid.width), dtype=np.uint32)
         if len(faces) == 0:
             return words
-        with timings.timed("upload"):
-            vbo = ctx.buffer(np.ascontiguousarray(vertices, dtype=np.float32))
-            ibo = ctx.buffer(faces)
-        passes, tiles = self.passes(grid), list(self.tiles(grid))
+        footprint = self.footprint(vertices, grid)
+        if mode == "conservative" and self.compute and self._conservative_compute(
+                words, vertices, faces, grid, footprint, timings):
+            if progress:
+                progress(1, 1)
+            return words
+        passes = self.word_span(vertices, grid, mode)
+        vbo = ibo = points = None
+        try:
+            with timings.timed("upload"):
+                vbo = ctx.buffer(np.ascontiguousarray(vertices, dtype=np.float32))
+                ibo = ctx.buffer(faces)
+                rows = -(-len(vertices) // VERTEX_ROW)
+                if mode == "conservative" and self.max_point and rows <= self.limits["max_texture_size"]:
+                    # The point pass reads each triangle's corners from here by index.
+                    table = np.zeros((rows * VERTEX_ROW, 3), dtype=np.float32)
+                    table[: len(vertices)] = vertices
+                    points = ctx.texture((VERTEX_ROW, rows), 3, data=table, dtype="f4")
+                    points.filter = (moderngl.NEAREST, moderngl.NEAREST)
+                    del table
+            buffers = (vbo, ibo, points)
+            if passes is not None and not self._render(words, buffers, grid, mode, passes, footprint, timings, progress):
+                log.debug("a fragment reached past the geometry's depth range: rendering every word")
+                words[:] = 0
+                passes = None
+            if passes is None:
+                self._render(words, buffers, grid, mode, self.passes(grid), footprint, timings, progress)
+        finally:
+            for buffer in (vbo, ibo, points):
+                if buffer is not None:
+                    buffer.release()
+        return words
+
+    def _conservative_compute(
+        self,
+        words: np.ndarray,
+        vertices: np.ndarray,
+        faces: np.ndarray,
+        grid: Grid,
+        footprint: tuple[int, int, int, int],
+        timings: Timings,
+    ) -> bool:
+        """Conservative voxels through voxelize_conservative.comp.glsl into ``words``; False
+        (``words`` untouched) where the grid or mesh exceeds the context's limits or a run
+        reached outside the image, and the rasterizer path is to be used."""
+        ctx = self.ctx
+        span = self.depth_words(vertices, grid) or (0, grid.words)
+        layers = span[1] - span[0]
+        size = (footprint[2] - footprint[0], footprint[3] - footprint[1])
+        if min(size) <= 0:
+            return True
+        info = ctx.info
+        storage = int(info.get("GL_MAX_SHADER_STORAGE_BLOCK_SIZE", 0))
+        if (max(size) > self.limits["max_texture_size"] or layers > int(info.get("GL_MAX_ARRAY_TEXTURE_LAYERS", 0))
+                or max(faces.nbytes, vertices.nbytes, 4 * len(faces) + 8) > storage
+                or size[0] * size[1] * layers * 4 > CACHED_TARGET_BYTES * 4):
+            return False
+        programs = []
+        for large in (0, 1):
+            key = ("compute", large)
+            if key not in self._programs:
+                self._programs[key] = ctx.compute_shader(
+                    gl.shader_source(__file__, "voxelize_conservative.comp.glsl", {"LARGE": large}))
+            programs.append(self._programs[key])
+        resources = []
+        try:
+            with timings.timed("upload"):
+                vbo = ctx.buffer(np.ascontiguousarray(vertices, dtype=np.float32))
+                ibo = ctx.buffer(faces)
+                queue = ctx.buffer(np.zeros(2 + len(faces), dtype=np.uint32))
+                image = ctx.texture_array((size[0], size[1], layers), 1, dtype="u4")
+                resources += [vbo, ibo, queue, image]
+                gl.clear_texture(image)
+            with timings.timed("raster"):
+                vbo.bind_to_storage_buffer(0)
+                ibo.bind_to_storage_buffer(1)
+                queue.bind_to_storage_buffer(2)
+                image.bind_to_image(0, read=True, write=True)
+                for program in programs:
+                    program["u_origin"].value = footprint[:2]
+                    program["u_size"].value = size
+                    program["u_layers"].value = layers
+                    program["u_first_word"].value = span[0]
+                    program["u_grid"].value = (float(grid.width), float(grid.height))
+                    program["u_depth"].value = grid.depth
+                programs[0]["u_count"].value = len(faces)
+                groups = -(-len(faces) // 64)
+                programs[0].run(min(groups, 65535), -(-groups // 65535))
+                ctx.memory_barrier()
+                overflow, large = np.frombuffer(queue.read(size=8), dtype=np.uint32)
+                if large:
+                    programs[1].run(min(int(large), 65535), -(-int(large) // 65535))
+                    ctx.memory_barrier()
+                    overflow = np.frombuffer(queue.read(size=4), dtype=np.uint32)[0]
+                ctx.finish()
+            if overflow:
+                log.debug("a conservative run reached outside the image: using the rasterizer path")
+                return False
+            with timings.timed("readback"):
+                if size == (grid.width, grid.height):
+                    image.read_into(words[span[0] : span[1]])
+                else:
+                    block = np.empty((layers, size[1], size[0]), dtype=np.uint32)
+                    image.read_into(block)
+                    words[span[0] : span[1], footprint[1] : footprint[3], footprint[0] : footprint[2]] = block
+        finally:
+            for resource in reversed(resources):
+                resource.release()
+        return True
+
+    def _render(
+        self,
+        words: np.ndarray,
+        buffers: tuple[Any, Any, Any],
+        grid: Grid,
+        mode: str,
+        passes: list[_Pass],
+        footprint: tuple[int, int, int, int],
+        timings: Timings,
+        progress: Progress | None,
+    ) -> bool:
+        """Draw ``passes`` tile by tile into ``words``; False when the overflow flag is set."""
+        import moderngl
+
+        ctx = self.ctx
+        vbo, ibo, points = buffers
+        solid, conservative = mode == "solid", mode == "conservative"
+        fitted = grid.column_range is not None
+        tiles = list(self.tiles(grid))
         tile_w = max(t[2] for t in tiles)
         tile_h = max(t[3] for t in tiles)
+        targets, cached = self.targets((tile_w, tile_h), max(p.targets for p in passes))
         readback = np.empty(tile_w * tile_h * 4, dtype=np.uint32)
+        flags = np.empty(tile_w * tile_h, dtype=np.uint8)
+        last = passes[-1]
+        rendered = (passes[0].first_word, min(last.first_word + 4 * last.targets, grid.words))
+        span = (rendered[0] * WORD_BITS if rendered[0] > 0 else -_NO_BOUND,
+                rendered[1] * WORD_BITS if rendered[1] < grid.words else _NO_BOUND)
         total, done = len(passes) * len(tiles), 0
         range_tex = None
+        vaos: list[Any] = []
         try:
             if fitted:
                 # (near, far) per column as RG32F, one tile at a time. Empty columns (NaN) become
@@ -477,52 +762,100 @@ class GLVoxelizer:
                 range_tex = ctx.texture((tile_w, tile_h), 2, dtype="f4")
                 range_tex.filter = (moderngl.NEAREST, moderngl.NEAREST)
             for slab in passes:
-                program = self.program(slab.targets, mode, fitted)
-                vao = ctx.vertex_array(program, [(vbo, "3f", "in_grid")], index_buffer=ibo, index_element_size=4)
-                targets = [ctx.texture((tile_w, tile_h), 4, dtype="u4") for _ in range(slab.targets)]
-                fbo = ctx.framebuffer(color_attachments=targets)
-                try:
+                # flagged: the pass has the flag target (overflow bit; in the point pass, also
+                # the bit that says some triangle is left to the geometry shader).
+                flagged = slab.overflow or (points is not None and slab.targets < self.limits["max_draw_buffers"])
+                if points is not None:
+                    stages = [self.program(slab.targets, mode, False, slab.overflow, flagged, stage)
+                              for stage in ("points", "large")]
+                    vaos.append(ctx.vertex_array(stages[0], [(ibo, "3u", "in_face")]))
+                    vaos.append(ctx.vertex_array(stages[1], [(vbo, "3f", "in_grid")], index_buffer=ibo,
+                                                 index_element_size=4))
+                    for program in stages:
+                        program["u_max_point"].value = float(self.max_point)
+                    stages[0]["u_vertices"].value = 1
+                else:
+                    stages = [self.program(slab.targets, mode, fitted, slab.overflow)]
+                    vaos.append(ctx.vertex_array(stages[0], [(vbo, "3f", "in_grid")], index_buffer=ibo,
+                                                 index_element_size=4))
+                draws = list(zip(stages, vaos[-len(stages):]))
+                for program in stages:
                     program["u_first_slice"].value = slab.first_word * WORD_BITS
                     program["u_depth"].value = grid.depth
-                    if mode != "conservative":
+                    if not conservative:
                         program["u_eye_ratio"].value = grid.eye_linear_ratio
-                    for u0, v0, tw, th in tiles:
+                    if slab.overflow:
+                        program["u_span"].value = span
+                fbo = targets.fbo(slab.targets, flagged)
+                for u0, v0, tw, th in tiles:
+                    # Only the columns geometry can reach are cleared and read back; the tile's
+                    # transform (viewport, u_tile) stays the whole tile's.
+                    x0, y0 = max(footprint[0] - u0, 0), max(footprint[1] - v0, 0)
+                    x1, y1 = min(footprint[2] - u0, tw), min(footprint[3] - v0, th)
+                    if x1 > x0 and y1 > y0:
+                        region = (x0, y0, x1 - x0, y1 - y0)
+                        flag = flags[: region[2] * region[3]].reshape(region[3], region[2])
                         with timings.timed("raster"):
                             fbo.use()
                             ctx.disable(moderngl.DEPTH_TEST | moderngl.CULL_FACE | moderngl.BLEND)
                             # z is 0 anyway; depth clamp too, so no driver ever clips a crossing.
                             self.logic.depth_clamp(True)
                             self.logic.off()
-                            fbo.clear(0, 0, 0, 0)
+                            fbo.clear(0, 0, 0, 0, viewport=region)
                             ctx.viewport = (0, 0, tw, th)
-                            program["u_tile"].value = (float(u0), float(v0), float(tw), float(th))
                             if range_tex is not None:
                                 # texel (x, y) of the tile is column (u0 + x, v0 + y): rows go up
                                 # like the render target's, so gl_FragCoord addresses it directly.
                                 block = np.ascontiguousarray(ranges[v0 : v0 + th, u0 : u0 + tw])
                                 range_tex.write(block.tobytes(), viewport=(0, 0, tw, th))
                                 range_tex.use(location=0)
-                                program["u_range"].value = 0
+                                stages[0]["u_range"].value = 0
+                            for program in stages:
+                                program["u_tile"].value = (float(u0), float(v0), float(tw), float(th))
                             self.logic.set("xor" if solid else "or")
-                            vao.render(moderngl.TRIANGLES)
+                            if points is not None:
+                                points.use(location=1)
+                                stages[0]["u_marker"].value = (float(x0), float(y0))
+                                ctx.enable(moderngl.PROGRAM_POINT_SIZE)
+                                draws[0][1].render(moderngl.POINTS)
+                                ctx.disable(moderngl.PROGRAM_POINT_SIZE)
+                                large = True
+                                if flagged:
+                                    ctx.finish()
+                                    fbo.read_into(flag, viewport=region, components=1, attachment=slab.targets,
+                                                  dtype="u1")
+                                    large = bool(np.bitwise_and(flag, 2).any())
+                                if large:
+                                    draws[1][1].render(moderngl.TRIANGLES)
+                            else:
+                                draws[0][1].render(moderngl.TRIANGLES)
                             self.logic.off()
                             ctx.finish()
                         with timings.timed("readback"):
-                            block = readback[: th * tw * 4].reshape(th, tw, 4)
+                            rx, ry, rw, rh = region
+                            if slab.overflow:
+                                fbo.read_into(flag, viewport=region, components=1, attachment=slab.targets, dtype="u1")
+                                if np.bitwise_and(flag, 1).any():
+                                    return False
+                            block = readback[: rh * rw * 4].reshape(rh, rw, 4)
+                            rows, cols = slice(v0 + ry, v0 + ry + rh), slice(u0 + rx, u0 + rx + rw)
                             for t in range(slab.targets):
                                 # into one preallocated buffer: no new bytes object per target
-                                fbo.read_into(block, viewport=(0, 0, tw, th), components=4, attachment=t, dtype="u4")
+                                fbo.read_into(block, viewport=region, components=4, attachment=t, dtype="u4")
                                 first = slab.first_word + 4 * t
                                 count = min(4, grid.words - first)
-                                words[first : first + count, v0 : v0 + th, u0 : u0 + tw] = np.moveaxis(block[:, :, :count], 2, 0)
-                        done += 1
-                        if progress:
-                            progress(done, total)
-                finally:
-                    gl.release(ctx, [vao, *targets, fbo])
+                                words[first : first + count, rows, cols] = np.moveaxis(block[:, :, :count], 2, 0)
+                    done += 1
+                    if progress:
+                        progress(done, total)
+            if solid and rendered[1] < grid.words:
+                # Above the rendered words every fragment set every bit: each column repeats
+                # the parity of its last rendered slice.
+                rows, cols = slice(footprint[1], footprint[3]), slice(footprint[0], footprint[2])
+                top = words[rendered[1] - 1, rows, cols] >> np.uint32(WORD_BITS - 1)
+                words[rendered[1] :, rows, cols] = top * np.uint32(0xFFFFFFFF)
         finally:
-            vbo.release()
-            ibo.release()
-            if range_tex is not None:
-                range_tex.release()
-        return words
+            gl.release(ctx, vaos + ([range_tex] if range_tex is not None else []))
+            if not cached:
+                targets.release()
+        return True

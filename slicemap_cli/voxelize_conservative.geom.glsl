@@ -4,6 +4,9 @@
 // with a hair of margin so that exact contacts on a pixel edge are kept). The fragment shader
 // decides exactly which of those columns the triangle reaches, and over which depths, from the
 // three corners handed over as flat varyings.
+// CULL_SMALL == 1: only rectangles wider than u_max_point pixels (the rest were drawn as points,
+// voxelize_conservative_points.vert.glsl, which decides with the same arithmetic).
+// Injected: CULL_SMALL.
 layout(triangles) in;
 layout(triangle_strip, max_vertices = 4) out;
 
@@ -14,6 +17,9 @@ flat out vec3 g_b;
 flat out vec3 g_c;
 
 const float MARGIN = 1e-4;
+#if CULL_SMALL
+uniform float u_max_point;
+#endif
 
 void emit(vec2 corner, vec3 a, vec3 b, vec3 c) {
     g_a = a;
@@ -30,6 +36,9 @@ void main() {
     lo = max(lo, u_tile.xy);
     hi = min(hi, u_tile.xy + u_tile.zw);
     if (any(greaterThanEqual(lo, hi))) return;
+#if CULL_SMALL
+    if (!(max(hi.x - lo.x, hi.y - lo.y) > u_max_point)) return;
+#endif
     emit(vec2(lo.x, lo.y), a, b, c);
     emit(vec2(hi.x, lo.y), a, b, c);
     emit(vec2(lo.x, hi.y), a, b, c);

@@ -227,3 +227,59 @@ def test_robust_solid_equals_plain_solid_on_a_closed_mesh(gl_ctx):
     robust, report = vox.voxelize_robust(scene, grid, ctx=gl_ctx)
     assert report.odd_columns == {"w": 0, "u": 0, "v": 0}
     assert robust.equals(vox.voxelize(scene, grid, mode="solid", ctx=gl_ctx))
+
+
+# -- the GL paths agree bit for bit ------------------------------------------------------------
+
+
+def _gl_paths(gl_ctx, scene: Scene, grid: Grid, mode: str) -> list[np.ndarray]:
+    """words from: the context's voxelizer as configured (compute shader for conservative on GL
+    4.3+, restricted depth passes); rasterizer with point sprites; geometry shader only; every
+    word rendered (no depth restriction)."""
+    vertices, faces = vox.grid_triangles(scene, grid)
+    out = [vox.GLVoxelizer.of(gl_ctx).run(vertices, faces, grid, mode, vox.Timings())]
+    points = vox.GLVoxelizer(gl_ctx)
+    points.compute = False
+    out.append(points.run(vertices, faces, grid, mode, vox.Timings()))
+    triangles = vox.GLVoxelizer(gl_ctx)
+    triangles.compute, triangles.max_point = False, 0
+    out.append(triangles.run(vertices, faces, grid, mode, vox.Timings()))
+    every = vox.GLVoxelizer(gl_ctx)
+    every.compute, every.word_span = False, lambda *args: None
+    out.append(every.run(vertices, faces, grid, mode, vox.Timings()))
+    return out
+
+
+@pytest.mark.parametrize("mode", ["surface", "solid", "conservative"])
+def test_gl_paths_agree_on_a_mesh_in_part_of_the_depth(gl_ctx, mode):
+    mesh = trimesh.creation.icosphere(subdivisions=3)
+    # big triangles too: some rectangles wider than a point sprite (and than LARGE_PIXELS)
+    scene = Scene.from_arrays(np.vstack([mesh.vertices * 30 + [40, 40, 300], [[0, 0, 250], [300, 5, 260], [5, 290, 270]]]),
+                              np.vstack([mesh.faces, [[len(mesh.vertices), len(mesh.vertices) + 1, len(mesh.vertices) + 2]]]))
+    grid = Grid.for_bounds([[0, 0, 0], [300, 300, 1024]], size=(300, 300, 1024))
+    first, *others = _gl_paths(gl_ctx, scene, grid, mode)
+    assert first.any()
+    for other in others:
+        assert np.array_equal(first, other)
+
+
+@settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(scene=hard_triangles())
+def test_gl_conservative_paths_agree_on_hard_triangles(gl_ctx, scene):
+    grid = Grid.for_bounds([[0, 0, 0], [16, 16, 32]], size=(16, 16, 32))
+    first, *others = _gl_paths(gl_ctx, scene, grid, "conservative")
+    for other in others:
+        assert np.array_equal(first, other)
+
+
+def test_gl_depth_restriction_falls_back_when_a_fragment_overshoots(gl_ctx):
+    mesh = trimesh.creation.icosphere(subdivisions=2)
+    scene = Scene.from_arrays(mesh.vertices * 20 + [32, 32, 100], mesh.faces)
+    grid = Grid.for_bounds([[0, 0, 0], [64, 64, 256]], size=(64, 64, 256))
+    vertices, faces = vox.grid_triangles(scene, grid)
+    for mode in ("surface", "solid", "conservative"):
+        expected = vox.GLVoxelizer(gl_ctx).run(vertices, faces, grid, mode, vox.Timings())
+        narrow = vox.GLVoxelizer(gl_ctx)
+        narrow.compute = False
+        narrow.word_span = lambda *args: [vox._Pass(3, 1, overflow=True)]  # words 3..6: too few
+        assert np.array_equal(narrow.run(vertices, faces, grid, mode, vox.Timings()), expected), mode
