@@ -140,7 +140,7 @@ def run(sample: int = 20000, repeats: int = 3) -> dict:
             out["gl_vs_embree_mean_abs_dT"] = float(np.mean(np.abs(render.transmittance[render.covered] - t_embree)))
             out["ratio"] = seconds / (out["light_maps_s"] + out["render_s"])
     finally:
-        ctx.release()
+        gl.release_context(ctx)
     return out
 
 

@@ -128,7 +128,7 @@ def main() -> None:
         volumes = volume_table(args.resolutions, ctx)
         renders = render_timings(args.render_size, args.render_resolutions, ctx, args.png)
     finally:
-        ctx.release()
+        gl.release_context(ctx)
     if args.json:
         args.json.write_text(json.dumps({"volumes": volumes, "renders": renders}, indent=1))
 

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import ctypes
 import ctypes.util
+import functools
 import logging
 from contextlib import contextmanager
 from pathlib import Path
@@ -29,7 +30,9 @@ EGL_PACKAGES = "libegl1 libgl1-mesa-dri libegl-mesa0"
 EGL_DRIVER = "libEGL_mesa.so.0"
 
 
+@functools.lru_cache(maxsize=1)
 def _egl_library() -> ctypes.CDLL:
+    # Cached: find_library runs a subprocess (ldconfig) each time.
     name = ctypes.util.find_library("EGL") or "libEGL.so.1"
     try:
         return ctypes.CDLL(name)
@@ -101,6 +104,7 @@ def create_context() -> Any:
     except ImportError as exc:  # pragma: no cover - moderngl is a hard dependency
         raise GLUnavailable(f"moderngl is not installed ({exc}); use --backend cpu") from None
     _egl_library()
+    previous = _current_egl()
     try:
         ctx = moderngl.create_standalone_context(backend="egl", require=330)
     except Exception as exc:  # moderngl/glcontext raise plain Exceptions with driver text
@@ -109,18 +113,45 @@ def create_context() -> Any:
             f"cannot create an EGL OpenGL 3.3 context ({reason}): no usable EGL driver (Mesa's is "
             f"{EGL_DRIVER}); install one with apt-get install {EGL_PACKAGES}, or use --backend cpu"
         ) from None
+    ctx._slicemap_previous = previous  # for release_context
     log.debug("GL: %s, %s", ctx.info.get("GL_RENDERER"), ctx.info.get("GL_VERSION"))
     return ctx
 
 
+EGL_DRAW, EGL_READ = 0x3059, 0x305A
+
+
+def _current_egl() -> tuple[int, int, int, int]:
+    """(display, draw surface, read surface, context) current on this thread (0s: none)."""
+    egl = _egl_library()
+    for name in ("eglGetCurrentDisplay", "eglGetCurrentSurface", "eglGetCurrentContext"):
+        getattr(egl, name).restype = ctypes.c_void_p
+    egl.eglGetCurrentSurface.argtypes = [ctypes.c_int]
+    return (egl.eglGetCurrentDisplay() or 0, egl.eglGetCurrentSurface(EGL_DRAW) or 0,
+            egl.eglGetCurrentSurface(EGL_READ) or 0, egl.eglGetCurrentContext() or 0)
+
+
+def release_context(ctx: Any) -> None:
+    """Release a context from ``create_context`` and make current again the one that was current
+    before it was made. Creating a context makes it current, and Mesa leaves a destroyed one
+    current: without this, the older context's later calls reach the dead one, where the
+    objects it made earlier do not exist (GL_INVALID_OPERATION, wrong results)."""
+    previous = getattr(ctx, "_slicemap_previous", None)
+    ctx.release()
+    if previous and previous[3]:
+        egl = _egl_library()
+        egl.eglMakeCurrent.argtypes = [ctypes.c_void_p] * 4
+        egl.eglMakeCurrent(*previous)
+
+
 @contextmanager
 def context() -> Iterator[Any]:
-    """``with gl.context() as ctx:`` — created here, released on exit."""
+    """``with gl.context() as ctx:`` — created here, released on exit (``release_context``)."""
     ctx = create_context()
     try:
         yield ctx
     finally:
-        ctx.release()
+        release_context(ctx)
 
 
 def available() -> bool:

@@ -690,7 +690,7 @@ def voxelize_to_file(
                 writer.commit()
     finally:
         if own_ctx is not None:
-            own_ctx.release()
+            gl.release_context(own_ctx)
     return StreamResult(Path(path), writer.voxels_set, len(bands), rows)
 
 

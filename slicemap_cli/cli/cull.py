@@ -188,7 +188,7 @@ def cull(
                     image = cull_gl.shade(passes, scene, name, receiver_ids, ambient)
                     timed("write", lambda: effect.write_png(image, path))
     finally:
-        gl_ctx.release()
+        gl.release_context(gl_ctx)
 
     report = effect.report(result, passes, receiver_ids)
     report["scene"] = scene_path

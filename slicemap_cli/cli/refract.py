@@ -163,7 +163,7 @@ def refract(
         bar.close()
         raise
     finally:
-        gl_ctx.release()
+        gl.release_context(gl_ctx)
     with timings.timed("write"):
         rf.write_png(output, result.image)
         if thickness_path is not None:

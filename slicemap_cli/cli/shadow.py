@@ -200,7 +200,7 @@ def shadow(
             scene, maps, camera, bias=bias, ambient=ambient, receiver_plane=receiver_plane, ctx=gl_ctx,
             timings=render_timings))
     finally:
-        gl_ctx.release()
+        gl.release_context(gl_ctx)
 
     fractions = result.fractions()
     description = {"light": maps.light.to_metadata(), "camera": camera.to_metadata(), "bias": bias,

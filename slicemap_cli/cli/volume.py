@@ -103,7 +103,7 @@ def volume(
                                              fitted=grid.is_fitted)
         finally:
             if gl_ctx is not None:
-                gl_ctx.release()
+                gl.release_context(gl_ctx)
         report.update(backend=backend, watertight=not open_objects, triangles=scene.triangle_count)
     else:
         with timings.timed("read"):

@@ -158,7 +158,7 @@ def _run_serial(work: list[tuple[str, str]], mode: str, grid_opts: dict[str, Any
                 overall(done, len(work))
     finally:
         if gl_ctx is not None:
-            gl_ctx.release()
+            gl.release_context(gl_ctx)
     return results
 
 
@@ -175,7 +175,7 @@ def _resolve_auto() -> tuple[str, Any]:
     if gl.is_software(gl_ctx):
         log.info("GL is %s, a software rasterizer: using --backend cpu (same rules, faster here)",
                  gl.renderer(gl_ctx))
-        gl_ctx.release()
+        gl.release_context(gl_ctx)
         return "cpu", None
     return "gl", gl_ctx
 
