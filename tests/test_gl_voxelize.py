@@ -283,3 +283,25 @@ def test_gl_depth_restriction_falls_back_when_a_fragment_overshoots(gl_ctx):
         narrow.compute = False
         narrow.word_span = lambda *args: [vox._Pass(3, 1, overflow=True)]  # words 3..6: too few
         assert np.array_equal(narrow.run(vertices, faces, grid, mode, vox.Timings()), expected), mode
+
+
+@pytest.mark.gl
+def test_a_second_context_leaves_the_first_one_working(gl_ctx, sample_scenes, invoke, tmp_path):
+    """A context made and released (gl.context(), a command run in this process) hands the
+    thread back to the one that was current: the voxelizer's objects kept with the first
+    context still work, and give the same words."""
+    from slicemap_cli import gl
+    from slicemap_cli.scene import load_scene
+    from slicemap_cli.voxelize import voxelize
+
+    scene = load_scene(sample_scenes / "creature.obj")
+    small = Grid.for_bounds(scene.bounds(), resolution=48)
+    big = Grid.for_bounds(scene.bounds(), resolution=96)
+    before = voxelize(scene, small, mode="surface", ctx=gl_ctx)
+    voxelize(scene, big, mode="conservative", ctx=gl_ctx)  # targets and programs kept with gl_ctx
+    with gl.context() as other:
+        voxelize(scene, big, mode="solid", ctx=other)
+    assert invoke("voxelize", sample_scenes / "creature.obj", "-r", 32, "-o", tmp_path / "c.exr").exit_code == 0
+    after = voxelize(scene, small, mode="surface", ctx=gl_ctx)
+    assert gl_ctx.error == "GL_NO_ERROR"
+    assert np.array_equal(before.words, after.words)
