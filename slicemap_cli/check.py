@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 
 from .errors import SlicemapError
-from .exact import conservative_cpu
+from .exact import conservative_cpu, conservative_fitted_cpu
 from .grid import WORD_BITS, Grid
 from .raster_cpu import ambiguous_cpu, voxelize_cpu
 from .slicemap import popcount
@@ -120,9 +120,10 @@ def check_rules(
         raise SlicemapError(f"check_rules compares surface or solid, not {mode!r}")
     words = _shape_ok(grid, words)
     start = time.perf_counter()
-    cpu = voxelize_cpu(tri_grid, grid.width, grid.height, grid.depth, mode, grid.eye_linear_ratio)
+    cpu = voxelize_cpu(tri_grid, grid.width, grid.height, grid.depth, mode, grid.eye_linear_ratio,
+                       grid.column_range)
     ties = ambiguous_cpu(tri_grid, grid.width, grid.height, grid.depth, mode,
-                         eye_linear_ratio=grid.eye_linear_ratio)
+                         eye_linear_ratio=grid.eye_linear_ratio, column_range=grid.column_range)
     seconds = time.perf_counter() - start
     differ = words ^ cpu
     outside = differ & ~ties
@@ -164,7 +165,9 @@ def check_conservative(
     """
     words = _shape_ok(grid, words)
     start = time.perf_counter()
-    if exact is None:
+    if exact is None and grid.is_fitted:
+        exact = conservative_fitted_cpu(tri_grid, grid.width, grid.height, grid.depth, grid.column_range)
+    elif exact is None:
         exact = conservative_cpu(tri_grid, grid.width, grid.height, grid.depth)
     seconds = time.perf_counter() - start
     both = count(words & exact)
@@ -222,6 +225,6 @@ def check(tri_grid: np.ndarray, grid: Grid, words: np.ndarray, mode: str, show: 
     if mode == "surface":
         # Boxes in grid coordinates are voxels only where slices are linear in w (not on
         # eye-linear perspective grids): elsewhere the exact set is not defined this way.
-        linear = grid.eye_linear_ratio == 1.0
+        linear = grid.eye_linear_ratio == 1.0 and not grid.is_fitted
         report["holes"] = surface_holes(tris, grid, words) if linear else None
     return report

@@ -188,21 +188,19 @@ def fit_grid(scene: Scene, grid: Grid, mode: str = "surface") -> Grid:
 
     The pre-pass (``raster_cpu.depth_range_cpu``, numba) runs the sampling rules of ``mode`` on
     the regular grid: surface, from the nearest to the farthest covered fragment in the grid;
-    solid, from the first to the last crossing (so every inside voxel centre lies within). A
-    column spans at least ``raster_cpu.MIN_SPAN`` regular slice; columns with no geometry are
-    empty. Both backends then voxelize into exactly these float32 ranges.
-
-    Raises
-    ------
-    GridError
-        ``mode`` is 'conservative' (not supported on fitted grids yet).
+    solid, from the first to the last crossing (so every inside voxel centre lies within);
+    conservative, the least and greatest depth of any triangle within the closed column
+    (``exact.conservative_range_cpu``, so every voxel the regular grid's conservative set has
+    lies within). A column spans at least ``raster_cpu.MIN_SPAN`` regular slice; columns with
+    no geometry are empty. Both backends then voxelize into exactly these float32 ranges.
+    Conservative mode needs an orthographic grid.
     """
     from .raster_cpu import depth_range_cpu
 
-    if mode == "conservative":
-        raise GridError("--grid fitted does not support --mode conservative yet; use --grid regular")
-    if mode not in ("surface", "solid"):
-        raise SlicemapError(f"unknown mode {mode!r} (known: surface, solid)")
+    if mode not in VOXEL_MODES:
+        raise SlicemapError(f"unknown mode {mode!r} (known: {', '.join(VOXEL_MODES)})")
+    if mode == "conservative" and not grid.is_affine:
+        raise GridError("--mode conservative needs an orthographic grid (not --eye/--look-at)")
     base = grid.base()
     # Only the ranges are held here, not the grid's bits (a streamed grid may exceed memory):
     # (2, H, W) float32 out, and three (H, W) 8-byte planes while fitting.
@@ -212,8 +210,14 @@ def fit_grid(scene: Scene, grid: Grid, mode: str = "surface") -> Grid:
         raise GridError(f"fitting a {base.width}x{base.height} grid's column ranges needs {needed / 2**30:.1f} GiB, "
                         f"{available / 2**30:.1f} GiB available; use a smaller --resolution")
     vertices, faces = grid_triangles(scene, base)
-    column_range = depth_range_cpu(vertices.astype(np.float64)[faces], base.width, base.height, base.depth,
-                                   mode, base.eye_linear_ratio)
+    if mode == "conservative":
+        from .exact import conservative_range_cpu
+
+        column_range = conservative_range_cpu(vertices.astype(np.float64)[faces], base.width, base.height,
+                                              base.depth)
+    else:
+        column_range = depth_range_cpu(vertices.astype(np.float64)[faces], base.width, base.height, base.depth,
+                                       mode, base.eye_linear_ratio)
     return base.fitted(column_range)
 
 
@@ -266,8 +270,6 @@ def voxelize(
         raise SlicemapError(f"unknown backend {backend!r} (known: {', '.join(BACKENDS)})")
     if mode == "conservative" and not grid.is_affine:
         raise GridError("--mode conservative needs an orthographic grid (not --eye/--look-at)")
-    if mode == "conservative" and grid.is_fitted:
-        raise GridError("--grid fitted does not support --mode conservative yet; use --grid regular")
     check_memory(grid)
     timings = timings if timings is not None else Timings()
     with timings.timed("transform"):
@@ -277,7 +279,11 @@ def voxelize(
 
         with timings.timed("raster"):
             triangles = vertices.astype(np.float64)[faces]
-            if mode == "conservative":
+            if mode == "conservative" and grid.is_fitted:
+                from .exact import conservative_fitted_cpu
+
+                words = conservative_fitted_cpu(triangles, grid.width, grid.height, grid.depth, grid.column_range)
+            elif mode == "conservative":
                 from .exact import conservative_cpu
 
                 words = conservative_cpu(triangles, grid.width, grid.height, grid.depth)
@@ -399,6 +405,10 @@ CACHED_TARGET_BYTES = 160 * 2**20
 #: points (no geometry shader); capped by GL_POINT_SIZE_RANGE.
 MAX_POINT_SIDE = 256
 
+#: Texture unit of a fitted grid's column ranges in conservative mode (the point pass reads
+#: corners from unit 1).
+RANGE_UNIT = 3
+
 #: Vertices per row of the RGB32F texture the conservative point pass reads corners from.
 VERTEX_ROW = 4096
 
@@ -478,7 +488,7 @@ class GLVoxelizer:
         if key not in self._programs:
             if mode == "conservative":
                 defines = {"N_TARGETS": targets, "POINTS": int(stage == "points"), "FLAG": int(flag),
-                           "OVERFLOW": int(overflow)}
+                           "OVERFLOW": int(overflow), "FITTED": int(fitted)}
                 if stage == "points":
                     stages = {"vertex_shader": gl.shader_source(__file__, "voxelize_conservative_points.vert.glsl",
                                                                 {"VERTEX_ROW": VERTEX_ROW})}
@@ -605,8 +615,9 @@ class GLVoxelizer:
 
         ctx = self.ctx
         fitted = grid.column_range is not None
-        if fitted and mode not in ("surface", "solid"):
-            raise GridError(f"--grid fitted does not support --mode {mode}")
+        if fitted and mode == "conservative" and max(grid.width, grid.height) > self.limits["max_texture_size"]:
+            raise GridError(f"--grid fitted with --mode conservative needs at most {self.limits['max_texture_size']} "
+                            f"columns a side on this GL (its ranges are one texture); got {grid.width}x{grid.height}")
         words = np.zeros((grid.words, grid.height, grid.width), dtype=np.uint32)
         if len(faces) == 0:
             return words
@@ -643,6 +654,20 @@ class GLVoxelizer:
                     buffer.release()
         return words
 
+    def _range_texture(self, grid: Grid, unit: int) -> Any:
+        """The whole grid's column ranges as an RG32F texture bound at ``unit``; empty columns
+        (NaN) become (0, -1), so 'far > near' fails without relying on NaN handling."""
+        import moderngl
+
+        ranges = np.array(grid.column_range, dtype=np.float32)
+        empty = np.isnan(ranges[0])
+        ranges[0][empty], ranges[1][empty] = 0.0, -1.0
+        texture = self.ctx.texture((grid.width, grid.height), 2, np.ascontiguousarray(np.moveaxis(ranges, 0, -1)),
+                                   dtype="f4")
+        texture.filter = (moderngl.NEAREST, moderngl.NEAREST)
+        texture.use(location=unit)
+        return texture
+
     def _conservative_compute(
         self,
         words: np.ndarray,
@@ -667,15 +692,20 @@ class GLVoxelizer:
                 or max(faces.nbytes, vertices.nbytes, 4 * len(faces) + 8) > storage
                 or size[0] * size[1] * layers * 4 > CACHED_TARGET_BYTES * 4):
             return False
+        fitted = grid.column_range is not None
         programs = []
         for large in (0, 1):
-            key = ("compute", large)
+            key = ("compute", large, fitted)
             if key not in self._programs:
                 self._programs[key] = ctx.compute_shader(
-                    gl.shader_source(__file__, "voxelize_conservative.comp.glsl", {"LARGE": large}))
+                    gl.shader_source(__file__, "voxelize_conservative.comp.glsl", {"LARGE": large, "FITTED": int(fitted)}))
             programs.append(self._programs[key])
         resources = []
         try:
+            if fitted:
+                resources.append(self._range_texture(grid, RANGE_UNIT))
+                for program in programs:
+                    program["u_range"].value = RANGE_UNIT
             with timings.timed("upload"):
                 vbo = ctx.buffer(np.ascontiguousarray(vertices, dtype=np.float32))
                 ibo = ctx.buffer(faces)
@@ -752,7 +782,10 @@ class GLVoxelizer:
         range_tex = None
         vaos: list[Any] = []
         try:
-            if fitted:
+            if fitted and conservative:
+                # conservative columns read their range by global column (the common GLSL)
+                range_tex = self._range_texture(grid, RANGE_UNIT)
+            elif fitted:
                 # (near, far) per column as RG32F, one tile at a time. Empty columns (NaN) become
                 # (0, -1): 'far > near' fails for them without relying on the driver's NaN handling.
                 ranges = np.array(grid.column_range, dtype=np.float32)
@@ -766,7 +799,7 @@ class GLVoxelizer:
                 # the bit that says some triangle is left to the geometry shader).
                 flagged = slab.overflow or (points is not None and slab.targets < self.limits["max_draw_buffers"])
                 if points is not None:
-                    stages = [self.program(slab.targets, mode, False, slab.overflow, flagged, stage)
+                    stages = [self.program(slab.targets, mode, fitted, slab.overflow, flagged, stage)
                               for stage in ("points", "large")]
                     vaos.append(ctx.vertex_array(stages[0], [(ibo, "3u", "in_face")]))
                     vaos.append(ctx.vertex_array(stages[1], [(vbo, "3f", "in_grid")], index_buffer=ibo,
@@ -803,7 +836,11 @@ class GLVoxelizer:
                             self.logic.off()
                             fbo.clear(0, 0, 0, 0, viewport=region)
                             ctx.viewport = (0, 0, tw, th)
-                            if range_tex is not None:
+                            if range_tex is not None and conservative:
+                                range_tex.use(location=RANGE_UNIT)
+                                for program in stages:
+                                    program["u_range"].value = RANGE_UNIT
+                            elif range_tex is not None:
                                 # texel (x, y) of the tile is column (u0 + x, v0 + y): rows go up
                                 # like the render target's, so gl_FragCoord addresses it directly.
                                 block = np.ascontiguousarray(ranges[v0 : v0 + th, u0 : u0 + tw])

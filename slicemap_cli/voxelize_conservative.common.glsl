@@ -9,7 +9,15 @@
 // spills dynamically indexed arrays). A relative MARGIN widens the square and the range so
 // float32 rounding never drops an exact contact: the result is a superset of the exact set by
 // at most such ties. Needs: uniform int u_depth.
+// FITTED == 1: column (i, j) has its own slices, voxel k spanning base depths
+// [near + k s, near + (k+1) s] with s = (far - near) / D, (near, far) from u_range at the column
+// (empty columns: far < near). The same range [w_lo, w_hi] then meets the slabs
+// k = ceil((w_lo - near) / s) - 1 .. floor((w_hi - near) / s): the range is taken into the
+// column's slices before the rule above.
 const float MARGIN = 1e-5;
+#if FITTED
+uniform sampler2D u_range;   // (near, far) per column of the whole grid, base slices
+#endif
 
 vec2 square_lo;
 vec2 square_hi;
@@ -74,6 +82,14 @@ bool voxel_run(vec2 pixel, vec3 a, vec3 b, vec3 c, out int k_first, out int k_la
     }
     if (w_lo > w_hi) return false;
     float mw = MARGIN * max(max(abs(w_lo), abs(w_hi)), 1.0);
+#if FITTED
+    vec2 range = texelFetch(u_range, ivec2(pixel), 0).xy;
+    if (!(range.y > range.x)) return false;
+    float scale = float(u_depth) / (range.y - range.x);
+    w_lo = (w_lo - range.x) * scale;
+    w_hi = (w_hi - range.x) * scale;
+    mw *= scale;
+#endif
     // Clamp before int conversion; the closed-box rule keeps contacts with the faces w = 0, D.
     float depth = float(u_depth);
     k_first = max(int(ceil(clamp(w_lo - mw, -1.0, depth + 1.0))) - 1, 0);

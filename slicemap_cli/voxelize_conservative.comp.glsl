@@ -8,7 +8,7 @@
 // variant walks each queued one with a whole work group.
 // u_words layer l holds word u_first_word + l of column u_origin + (x, y). A run reaching past
 // the layers, or a column past the image, counts in overflow (the caller then falls back).
-// Injected: LARGE.
+// Injected: LARGE, FITTED (see the common file).
 layout(local_size_x = 64) in;
 layout(std430, binding = 0) readonly buffer Vertices { float vertex_data[]; };   // x, y, z per vertex
 layout(std430, binding = 1) readonly buffer Faces { uint face_data[]; };   // 3 indices per triangle

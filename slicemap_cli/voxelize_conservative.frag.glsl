@@ -9,7 +9,7 @@
 // FLAG == 1: the extra target flag (R8UI) follows the slab. OVERFLOW == 1: bit 0 of the flag is
 // set by a fragment whose run of voxels reaches outside the rendered slices [u_span.x, u_span.y)
 // (see voxelize.frag.glsl).
-// Injected: N_TARGETS, POINTS, FLAG, OVERFLOW.
+// Injected: N_TARGETS, POINTS, FLAG, OVERFLOW, FITTED (see the common file).
 flat in vec3 g_a;
 flat in vec3 g_b;
 flat in vec3 g_c;

@@ -212,3 +212,18 @@ def test_check_conservative_refuses_perspective_grids(invoke, sample_scenes, gl_
     result = invoke("check", sample_scenes / "creature.obj", "--mode", "conservative",
                     "--eye", "3", "3", "3", "--look-at", "0", "0", "0", "-r", "32")
     assert result.exit_code == 1 and "orthographic" in result.output
+
+
+@pytest.mark.gl
+@pytest.mark.parametrize("mode", ["surface", "solid", "conservative"])
+def test_cli_checks_a_fitted_grid(invoke, sample_scenes, mode):
+    """--grid fitted: the same claims on a grid fitted to the mode (conservative against the
+    exact clipping method on the fitted voxels)."""
+    result = invoke("check", sample_scenes / "creature.obj", "-r", "48", "--mode", mode, "--grid", "fitted", "--json")
+    assert result.exit_code == 0, result.output
+    report = json.loads(result.stdout)
+    assert report["ok"] and report["fitted"]["mean_depth_gain"] > 2
+    if mode == "conservative":
+        assert report["recall"] == 1.0 and report["precision"] >= 0.98
+    else:
+        assert report["disagreements"] == 0

@@ -36,3 +36,23 @@ def test_conservative_recall_and_precision_on_shared_meshes(gl_ctx, shared_scene
         print(f"{name} {resolution}^3: recall {recall:.6f} precision {precision:.6f}")
         assert recall == 1.0, f"{name} at {resolution}: recall {recall}"
         assert precision >= 0.98, f"{name} at {resolution}: precision {precision}"
+
+
+@pytest.mark.gl
+@pytest.mark.parametrize("name", MESHES)
+def test_fitted_conservative_recall_and_precision_on_shared_meshes(gl_ctx, shared_scenes, name):
+    """The same on a grid fitted to the conservative rule, against the exact clipping method."""
+    from slicemap_cli.exact import conservative_fitted_cpu
+
+    scene = load_scene(shared_scenes / name)
+    grid = vox.fit_grid(scene, Grid.for_bounds(scene.bounds(), resolution=128), mode="conservative")
+    gl_words = vox.voxelize(scene, grid, mode="conservative", ctx=gl_ctx).words
+    vertices, faces = vox.grid_triangles(scene, grid)
+    exact = conservative_fitted_cpu(vertices.astype(np.float64)[faces], grid.width, grid.height, grid.depth,
+                                    grid.column_range)
+    hit = int(popcount(gl_words & exact).sum())
+    recall = hit / int(popcount(exact).sum())
+    precision = hit / int(popcount(gl_words).sum())
+    print(f"{name} fitted 128: gain {grid.depth_gain():.1f} recall {recall:.6f} precision {precision:.6f}")
+    assert recall == 1.0, f"{name}: recall {recall}"
+    assert precision >= 0.98, f"{name}: precision {precision}"

@@ -127,14 +127,16 @@ def test_solid_open_column_runs_to_the_far_face():
     assert np.isnan(ranges[1][~full]).all()
 
 
-def test_fit_grid_refuses_conservative():
+def test_fit_grid_for_conservative_and_the_robust_refusal():
     scene, _ = _icosphere(1)
     base = Grid.for_bounds(scene.bounds(), resolution=16)
-    with pytest.raises(GridError, match="conservative"):
-        vox.fit_grid(scene, base, "conservative")
+    fitted = vox.fit_grid(scene, base, "conservative")
+    words = vox.voxelize(scene, fitted, mode="conservative", backend="cpu").words
+    assert fitted.is_fitted and popcount(words).sum() > 0
+    perspective = Grid.for_perspective((0, 0, 5), (0, 0, 0), 40, points=scene.vertices, resolution=16)
+    with pytest.raises(GridError, match="orthographic"):
+        vox.fit_grid(scene, perspective, "conservative")
     grid = vox.fit_grid(scene, base, "surface")
-    with pytest.raises(GridError, match="conservative"):
-        vox.voxelize(scene, grid, mode="conservative", backend="cpu")
     with pytest.raises(GridError, match="regular"):
         vox.voxelize_robust(scene, grid, backend="cpu")
 
@@ -600,7 +602,6 @@ def test_voxelize_fitted_and_info_report_the_gain(invoke, tmp_path: Path, sample
 
 
 @pytest.mark.parametrize("extra, phrase", [
-    (["--mode", "conservative"], "conservative"),
     (["--mode", "solid", "--robust"], "--robust needs --grid regular"),
 ])
 def test_voxelize_fitted_refusals(invoke, tmp_path: Path, sample_scenes: Path, extra: list[str], phrase: str):
@@ -608,6 +609,17 @@ def test_voxelize_fitted_refusals(invoke, tmp_path: Path, sample_scenes: Path, e
     assert result.exit_code == 2
     assert phrase in result.output
     assert not (tmp_path / "x.exr").exists()
+
+
+def test_voxelize_fitted_conservative_from_the_command_line(invoke, tmp_path: Path, sample_scenes: Path):
+    out = tmp_path / "c.exr"
+    result = invoke("voxelize", sample_scenes / "creature.obj", "--grid", "fitted", "--mode", "conservative",
+                    "-r", 64, "-o", out, "--json")
+    assert result.exit_code == 0, result.output
+    report = json.loads(result.stdout)
+    assert report["grid"] == "fitted" and report["fitted"]["mean_depth_gain"] > 2
+    sm = formats.read(out)
+    assert sm.grid.is_fitted and sm.mode == "conservative" and sm.count() > 0
 
 
 def test_voxelize_help_documents_the_grid_option(invoke):

@@ -305,3 +305,32 @@ def test_a_second_context_leaves_the_first_one_working(gl_ctx, sample_scenes, in
     after = voxelize(scene, small, mode="surface", ctx=gl_ctx)
     assert gl_ctx.error == "GL_NO_ERROR"
     assert np.array_equal(before.words, after.words)
+
+
+@pytest.mark.gl
+@pytest.mark.parametrize("name", ["creature.obj", "tree.glb", "room.gltf"])
+def test_fitted_conservative_gl_against_the_exact_fitted_set(gl_ctx, sample_scenes, name, capsys):
+    """--grid fitted --mode conservative: each column fitted to the triangles' depths within it
+    (exact.conservative_range_cpu), GL sets every voxel the exact clipping method sets (recall
+    1.0) and few more (precision >= 0.98), by every GL path alike."""
+    from slicemap_cli.exact import conservative_fitted_cpu
+    from slicemap_cli.scene import load_scene
+
+    scene = load_scene(sample_scenes / name)
+    for resolution in (64, 128):
+        grid = vox.fit_grid(scene, Grid.for_bounds(scene.bounds(), resolution=resolution), mode="conservative")
+        assert grid.is_fitted and grid.depth_gain() > 2
+        vertices, faces = vox.grid_triangles(scene, grid)
+        exact = conservative_fitted_cpu(vertices.astype(np.float64)[faces], grid.width, grid.height, grid.depth,
+                                        grid.column_range)
+        first, *others = _gl_paths(gl_ctx, scene, grid, "conservative")
+        for other in others:
+            assert np.array_equal(first, other)
+        hit = int(popcount(first & exact).sum())
+        recall, precision = hit / int(popcount(exact).sum()), hit / int(popcount(first).sum())
+        with capsys.disabled():
+            print(f"\n[fitted conservative] {name} {resolution}: gain {grid.depth_gain():.1f}, "
+                  f"recall {recall:.6f} precision {precision:.6f}")
+        assert recall == 1.0 and precision >= 0.98
+        assert np.array_equal(vox.voxelize(scene, grid, mode="conservative", backend="cpu").words, exact)
+    assert gl_ctx.error == "GL_NO_ERROR"

@@ -23,7 +23,7 @@ from slicemap_cli import formats, stream
 from slicemap_cli.errors import FormatError, GridError
 from slicemap_cli.grid import Grid
 from slicemap_cli.scene import Scene
-from slicemap_cli.slicemap import Slicemap
+from slicemap_cli.slicemap import Slicemap, popcount
 from slicemap_cli.voxelize import voxelize
 
 SLICEMAP = [sys.executable, "-m", "slicemap_cli.cli.main"]
@@ -405,7 +405,7 @@ def test_fitted_exr_stream_is_read_by_openexr(tmp_path):
     assert np.array_equal(np.stack([near, far]), slicemap.grid.column_range, equal_nan=True)
 
 
-@pytest.mark.parametrize("mode", ["surface", "solid"])
+@pytest.mark.parametrize("mode", ["surface", "solid", "conservative"])
 @pytest.mark.parametrize("ext", ["exr", "npy", "u32"])
 def test_streamed_fitted_voxelize_gives_the_in_memory_file(tmp_path, mode, ext):
     from slicemap_cli.voxelize import fit_grid
@@ -429,14 +429,23 @@ def test_streamed_fitted_gl_voxelize_matches_in_memory(tmp_path, gl_ctx):
     from slicemap_cli.voxelize import fit_grid
 
     scene = dyadic_sphere()
-    for mode in ("surface", "solid"):
+    for mode in ("surface", "solid", "conservative"):
         grid = fit_grid(scene, Grid.for_bounds([[0, 0, 0], [1, 1, 1]], resolution=64), mode)
         whole = voxelize(scene, grid, mode=mode, backend="gl", ctx=gl_ctx)
         out = tmp_path / f"{mode}.exr"
         result = stream.voxelize_to_file(scene, grid, out, mode=mode, ctx=gl_ctx, band_bytes=16 * 2 * 64 * 4)
         assert result.bands == 4
         again = formats.read(out)
-        assert again.equals(whole) and again.grid.same_as(grid), mode
+        assert again.grid.same_as(grid), mode
+        if mode != "conservative":
+            assert again.equals(whole), mode
+            continue
+        # GL conservative widens each test by a float32 margin relative to the band's own
+        # coordinates, so a band may settle a tie voxel differently: both hold every exact voxel
+        exact = voxelize(scene, grid, mode=mode, backend="cpu").words
+        for words in (again.words, whole.words):
+            assert not (exact & ~words).any()
+        assert popcount(again.words ^ whole.words).sum() <= 1e-3 * popcount(exact).sum()
 
 
 @pytest.mark.parametrize("ext", ["exr", "npy"])

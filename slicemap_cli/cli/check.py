@@ -31,9 +31,10 @@ def _non_negative(ctx: click.Context, param: click.Parameter, value: Any) -> Any
               metavar="N", help="How many disagreeing voxels to list.")
 @options.grid_options
 @options.view_options
+@options.grid_kind_option
 @options.json_option
 def check(scene_path: str, mode: str, show: int, axis: str, resolution: int, bounds: Any, size: Any,
-          voxel_size: float | None, as_json: bool, **view: Any) -> None:
+          voxel_size: float | None, grid_kind: str, as_json: bool, **view: Any) -> None:
     """Voxelize SCENE on GL and with the CPU oracle on the same grid, and compare.
 
     \b
@@ -52,6 +53,7 @@ def check(scene_path: str, mode: str, show: int, axis: str, resolution: int, bou
       slicemap check tree.glb
       slicemap check statue.obj --mode solid -r 256
       slicemap check room.gltf --mode conservative -r 128 --json
+      slicemap check tree.glb --mode conservative --grid fitted -r 128
     """
     from .. import gl
 
@@ -61,6 +63,8 @@ def check(scene_path: str, mode: str, show: int, axis: str, resolution: int, bou
         log.warning("%s: %s", scene_path, warning)
     grid_opts = dict(view, axis=axis, resolution=resolution, size=size, voxel_size=voxel_size, bounds=bounds)
     grid = options.build_grid(scene.used_vertices(), scene.bounds() if bounds is None else bounds, grid_opts)
+    if grid_kind == "fitted":
+        grid = vox.fit_grid(scene, grid, mode)
     start = time.perf_counter()
     with gl.context() as gl_ctx:
         slicemap = vox.voxelize(scene, grid, mode=mode, backend="gl", ctx=gl_ctx)
@@ -68,6 +72,7 @@ def check(scene_path: str, mode: str, show: int, axis: str, resolution: int, bou
     vertices, faces = vox.grid_triangles(scene, grid)
     report = run_check(vertices.astype("float64")[faces], grid, slicemap.words, mode, show)
     report = {"input": scene_path, "grid": [grid.width, grid.height, grid.depth],
+              "fitted": options.fitted_summary(grid),
               "triangles": scene.triangle_count, "seconds_gl": seconds_gl} | report
     if as_json:
         options.emit_json(report)

@@ -94,7 +94,7 @@ def grid_kind_option(f: F) -> F:
         "--grid", "grid_kind", type=click.Choice(["regular", "fitted"]), default="regular", show_default=True,
         help="regular: every column's D slices span the grid's whole depth. fitted: a depth pre-pass "
              "gives each column its own near and far, so its D slices cover just its geometry "
-             "(surface and solid modes; the file stores the ranges, see docs/FORMAT.md).",
+             "(every mode; the file stores the ranges, see docs/FORMAT.md).",
     )(f)
 
 

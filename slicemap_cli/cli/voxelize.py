@@ -104,8 +104,6 @@ def voxelize(
         # The fitted ranges are one (2, H, W) array computed up front; bands stream with them.
         if robust:
             raise click.UsageError("--robust needs --grid regular")
-        if mode == "conservative":
-            raise click.UsageError("--grid fitted supports --mode surface and solid, not conservative (yet)")
     batch = len(scenes) > 1
     if batch and output == "-":
         raise click.UsageError("several scenes cannot all go to stdout; give -o FOLDER")
