@@ -576,6 +576,8 @@ def voxelize_cpu(
     mode: str = "surface",
     eye_linear_ratio: float = 1.0,
     column_range: np.ndarray | None = None,
+    words: np.ndarray | None = None,
+    finish: bool = True,
 ) -> np.ndarray:
     """Voxelize triangles given in grid coordinates (see the module docstring for the rules).
 
@@ -594,6 +596,10 @@ def voxelize_cpu(
     column_range : (2, H, W) float32, optional
         A fitted grid's (near, far) per column (``Grid.column_range``, e.g. from
         :func:`depth_range_cpu`); see "Fitted grids" in the module docstring.
+    words : (D/32, H, W) uint32, optional
+        Fragments of earlier triangles (a call with ``finish=False``) to add these to.
+    finish : bool
+        False leaves solid mode's toggles unresolved, for more triangles in a later call.
 
     Returns
     -------
@@ -602,10 +608,13 @@ def voxelize_cpu(
     """
     tris = _check(tri_grid, width, height, depth, mode)
     fitted, ranges = _ranges(column_range, width, height)
-    words = np.zeros((depth // WORD_BITS, height, width), np.uint32)
+    if words is None:
+        words = np.zeros((depth // WORD_BITS, height, width), np.uint32)
+    elif words.shape != (depth // WORD_BITS, height, width) or words.dtype != np.uint32:
+        raise ValueError(f"words must be ({depth // WORD_BITS}, {height}, {width}) uint32")
     _rasterize(tris, int(width), int(height), int(depth), mode == "solid", words, float(eye_linear_ratio),
                fitted, ranges)
-    if mode == "solid":
+    if mode == "solid" and finish:
         _prefix_xor(words)
     return words
 

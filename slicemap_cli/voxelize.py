@@ -78,6 +78,10 @@ def grid_triangles(scene: Scene, grid: Grid) -> tuple[np.ndarray, np.ndarray]:
     """
     if len(scene.vertices) >= 2**32:
         raise SlicemapError("scene has too many vertices for 32-bit indices")
+    if grid.is_affine:
+        inside = _affine_inside(grid, scene.vertices)
+        if inside is not None:
+            return inside, np.ascontiguousarray(scene.faces, dtype=np.uint32)
     homogeneous = _transform(grid.world_to_grid, scene.vertices)
     q_min = 1.0
     if not grid.is_affine:
@@ -85,13 +89,7 @@ def grid_triangles(scene: Scene, grid: Grid) -> tuple[np.ndarray, np.ndarray]:
         # Half the near distance: nearer geometry is in front of the grid anyway (surface
         # ignores it) and would give huge screen coordinates.
         q_min = 0.5 * near
-    m = CLIP_MARGIN
-    planes = np.array([
-        [1.0, 0.0, 0.0, m],                   # u >= -m
-        [-1.0, 0.0, 0.0, grid.width + m],     # u <= W + m
-        [0.0, 1.0, 0.0, m],                   # v >= -m
-        [0.0, -1.0, 0.0, grid.height + m],    # v <= H + m
-    ])
+    planes = _column_planes(grid)
     if not grid.is_affine:
         planes = np.vstack([[0.0, 0.0, 0.0, 1.0], planes])  # q >= q_min first
         offsets = np.array([q_min, 0, 0, 0, 0])
@@ -113,6 +111,56 @@ def grid_triangles(scene: Scene, grid: Grid) -> tuple[np.ndarray, np.ndarray]:
     divided = corners[..., :3] / corners[..., 3:4]
     vertices = divided.reshape(-1, 3).astype(np.float32)
     return vertices, np.arange(len(vertices), dtype=np.uint32).reshape(-1, 3)
+
+
+#: Vertices per block of ``_affine_inside``: its float64 temporaries stay a few MB, which the
+#: allocator reuses, instead of fresh pages per call (5.2M triangles took 7x the time of 1.3M).
+TRANSFORM_BLOCK = 1 << 17
+
+
+def _affine_inside(grid: Grid, points: np.ndarray) -> np.ndarray | None:
+    """(N, 3) float32 grid coordinates of ``points`` when every one lies within the clip margin
+    of an affine grid's columns (nothing to clip), else None. Block by block, with the same
+    elementwise arithmetic as ``_transform`` and ``grid_triangles`` (so the same bits)."""
+    pts = np.asarray(points, dtype=np.float64)
+    out = np.empty((len(pts), 3), dtype=np.float32)
+    planes = _column_planes(grid)
+    for start in range(0, len(pts), TRANSFORM_BLOCK):
+        block = _transform(grid.world_to_grid, pts[start:start + TRANSFORM_BLOCK])
+        if any(np.any(_dot4(block, plane) < 0.0) for plane in planes):
+            return None
+        out[start:start + len(block)] = block[:, :3]
+    return out
+
+
+def _column_planes(grid: Grid) -> np.ndarray:
+    """(4, 4) homogeneous planes p . plane >= 0 of the grid's columns, widened by CLIP_MARGIN."""
+    m = CLIP_MARGIN
+    return np.array([
+        [1.0, 0.0, 0.0, m],                   # u >= -m
+        [-1.0, 0.0, 0.0, grid.width + m],     # u <= W + m
+        [0.0, 1.0, 0.0, m],                   # v >= -m
+        [0.0, -1.0, 0.0, grid.height + m],    # v <= H + m
+    ])
+
+
+#: Triangles gathered to float64 (F, 3, 3) at a time for the CPU kernels (~19 MB).
+GATHER_BLOCK = 1 << 18
+
+
+def voxelize_cpu_indexed(vertices: np.ndarray, faces: np.ndarray, grid: Grid, mode: str) -> np.ndarray:
+    """``raster_cpu.voxelize_cpu`` over (V, 3) float32 vertices and (F, 3) faces, gathering the
+    float64 corners block by block rather than all at once (fragments only OR or XOR bits, so
+    the order of blocks does not matter; the result is the same words)."""
+    from .raster_cpu import voxelize_cpu
+
+    words = None
+    corners = vertices.astype(np.float64)
+    for start in range(0, max(len(faces), 1), GATHER_BLOCK):
+        triangles = corners[faces[start:start + GATHER_BLOCK]] if len(faces) else np.zeros((0, 3, 3))
+        words = voxelize_cpu(triangles, grid.width, grid.height, grid.depth, mode, grid.eye_linear_ratio,
+                             grid.column_range, words=words, finish=start + GATHER_BLOCK >= len(faces))
+    return words
 
 
 def _transform(matrix: np.ndarray, points: np.ndarray) -> np.ndarray:
@@ -275,21 +323,18 @@ def voxelize(
     with timings.timed("transform"):
         vertices, faces = grid_triangles(scene, grid)
     if backend == "cpu":
-        from .raster_cpu import voxelize_cpu
-
         with timings.timed("raster"):
-            triangles = vertices.astype(np.float64)[faces]
             if mode == "conservative" and grid.is_fitted:
                 from .exact import conservative_fitted_cpu
 
-                words = conservative_fitted_cpu(triangles, grid.width, grid.height, grid.depth, grid.column_range)
+                words = conservative_fitted_cpu(vertices.astype(np.float64)[faces], grid.width, grid.height,
+                                                grid.depth, grid.column_range)
             elif mode == "conservative":
                 from .exact import conservative_cpu
 
-                words = conservative_cpu(triangles, grid.width, grid.height, grid.depth)
+                words = conservative_cpu(vertices.astype(np.float64)[faces], grid.width, grid.height, grid.depth)
             else:
-                words = voxelize_cpu(triangles, grid.width, grid.height, grid.depth, mode, grid.eye_linear_ratio,
-                                     grid.column_range)
+                words = voxelize_cpu_indexed(vertices, faces, grid, mode)
         if progress:
             progress(1, 1)
     elif ctx is not None:
