@@ -120,16 +120,39 @@ TRANSFORM_BLOCK = 1 << 17
 
 def _affine_inside(grid: Grid, points: np.ndarray) -> np.ndarray | None:
     """(N, 3) float32 grid coordinates of ``points`` when every one lies within the clip margin
-    of an affine grid's columns (nothing to clip), else None. Block by block, with the same
-    elementwise arithmetic as ``_transform`` and ``grid_triangles`` (so the same bits)."""
+    of an affine grid's columns (nothing to clip), else None. Block by block into reused
+    contiguous buffers, with the same elementwise arithmetic, in the same order, as
+    ``_transform`` and ``_dot4`` (so the same bits)."""
     pts = np.asarray(points, dtype=np.float64)
-    out = np.empty((len(pts), 3), dtype=np.float32)
+    n = len(pts)
+    out = np.empty((n, 3), dtype=np.float32)
+    matrix = grid.world_to_grid
     planes = _column_planes(grid)
-    for start in range(0, len(pts), TRANSFORM_BLOCK):
-        block = _transform(grid.world_to_grid, pts[start:start + TRANSFORM_BLOCK])
-        if any(np.any(_dot4(block, plane) < 0.0) for plane in planes):
-            return None
-        out[start:start + len(block)] = block[:, :3]
+    size = min(TRANSFORM_BLOCK, max(n, 1))
+    xyz, uvwq = np.empty((3, size)), np.empty((4, size))
+    term, total = np.empty(size), np.empty(size)
+    for start in range(0, n, size):
+        k = min(size, n - start)
+        x, t, acc = xyz[:, :k], term[:k], total[:k]
+        x[...] = pts[start:start + k].T
+        for rows, weights in ((uvwq, matrix), (None, planes)):
+            for r, weight in enumerate(weights):
+                source = x if rows is not None else uvwq[:, :k]
+                target = rows[r, :k] if rows is not None else acc
+                # ((a0 w0 + a1 w1) + a2 w2) + (a3 w3 | w3), as _transform and _dot4 do it
+                np.multiply(source[0], weight[0], out=target)
+                np.multiply(source[1], weight[1], out=t)
+                target += t
+                np.multiply(source[2], weight[2], out=t)
+                target += t
+                if rows is not None:
+                    target += weight[3]
+                    continue
+                np.multiply(source[3], weight[3], out=t)
+                target += t
+                if (target < 0.0).any():
+                    return None
+        out[start:start + k] = uvwq[:3, :k].T
     return out
 
 
