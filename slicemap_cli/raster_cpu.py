@@ -93,7 +93,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 from .errors import GridError
 from .grid import MAX_DIMENSION, WORD_BITS, check_column_range
@@ -304,14 +304,19 @@ def _rasterize(tris, width, height, depth, solid, words, ratio, fitted, ranges):
                     words[k >> 5, j, i] |= np.uint32(1 << (k & 31))
 
 
-@njit(cache=True)
+@njit(cache=True, parallel=True)
 def _prefix_xor(words):
-    """Turn toggle bits into spans: bit k becomes the XOR of toggles 0..k of its column."""
+    """Turn toggle bits into spans: bit k becomes the XOR of toggles 0..k of its column.
+
+    Rows in parallel (each thread owns whole rows), words in order within a row, with the
+    row's carries in a small array that stays in cache (a grid-sized carry array made every
+    word's pass stream it through memory again: 2048^3 took 3 s).
+    """
     nq, h, w = words.shape
-    carry = np.zeros((h, w), np.uint64)
     mask32 = np.uint64(0xFFFFFFFF)
-    for q in range(nq):
-        for j in range(h):
+    for j in prange(h):
+        carry = np.zeros(w, np.uint64)
+        for q in range(nq):
             for i in range(w):
                 # uint64 so the shifts cannot spill into a sign bit; the low 32 bits are the word.
                 x = np.uint64(words[q, j, i])
@@ -320,9 +325,9 @@ def _prefix_xor(words):
                 x ^= x << np.uint64(4)
                 x ^= x << np.uint64(8)
                 x ^= x << np.uint64(16)
-                x = (x & mask32) ^ carry[j, i]
+                x = (x & mask32) ^ carry[i]
                 words[q, j, i] = np.uint32(x)
-                carry[j, i] = mask32 if (x >> np.uint64(31)) & np.uint64(1) else np.uint64(0)
+                carry[i] = mask32 if (x >> np.uint64(31)) & np.uint64(1) else np.uint64(0)
 
 
 @njit(cache=True)
