@@ -54,7 +54,7 @@ import numpy as np
 from numba import njit, prange
 
 from .grid import WORD_BITS
-from .raster_cpu import _check
+from .raster_cpu import _check, column_ranges
 
 #: Axes per triangle besides the 3 box axes: 3 x_w x e_m, the normal, 3 x_u x e_m, 3 x_v x e_m.
 _AXES = 10
@@ -492,17 +492,4 @@ def conservative_range_cpu(tri_grid: np.ndarray, width: int, height: int, depth:
     _fitted_kernel(tris, int(width), int(height), int(depth), _scale(tris, width, height, depth),
                    np.zeros((2, 1, 1)), dummy_words, lo, hi, False)
     full = np.isfinite(lo)
-    d = float(depth)
-    near = np.where(full, lo, 0.0)
-    far = np.where(full, np.maximum(hi, near), 0.0)
-    far = np.maximum(far, near + min_span)
-    over = far > d
-    far = np.where(over, d, far)
-    near = np.where(over, np.minimum(near, d - min_span), near)
-    near32 = near.astype(np.float32)
-    near32 = np.where(near32.astype(np.float64) > near, np.nextafter(near32, np.float32(-np.inf)), near32)
-    far32 = far.astype(np.float32)
-    far32 = np.where(far32.astype(np.float64) < far, np.nextafter(far32, np.float32(np.inf)), far32)
-    out = np.stack([near32, far32]).astype(np.float32)
-    out[:, ~full] = np.float32(np.nan)
-    return out
+    return column_ranges(lo, np.maximum(hi, lo), full, depth, min_span)

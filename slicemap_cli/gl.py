@@ -202,6 +202,26 @@ def is_software(ctx: Any) -> bool:
     return any(word in name for word in SOFTWARE_RENDERERS)
 
 
+def column_range_texture(ctx: Any, column_range: Any, empty: tuple[float, float] | None = None) -> Any:
+    """A fitted grid's column ranges (2, H, W) as an RG32F texture, texel (i, j) = (near, far) of
+    column (i, j), nearest filtering; a 1 x 1 placeholder when ``column_range`` is None (shaders
+    that declare the sampler need something bound). ``empty`` replaces the NaN pair of empty
+    columns (e.g. (0, -1), so that 'far > near' fails without relying on NaN handling)."""
+    import numpy as np
+
+    if column_range is None:
+        texture = ctx.texture((1, 1), 2, np.zeros(2, np.float32), dtype="f4")
+    else:
+        ranges = np.array(column_range, dtype=np.float32)
+        if empty is not None:
+            blank = np.isnan(ranges[0])
+            ranges[0][blank], ranges[1][blank] = empty
+        height, width = ranges.shape[1:]
+        texture = ctx.texture((width, height), 2, np.ascontiguousarray(np.moveaxis(ranges, 0, -1)), dtype="f4")
+    texture.filter = (ctx.NEAREST, ctx.NEAREST)
+    return texture
+
+
 def bind_default_framebuffer(ctx: Any) -> None:
     """Bind framebuffer 0. moderngl re-binds the last used framebuffer when it creates the next
     one; if that one was released meanwhile, the re-bind is GL_INVALID_OPERATION. Call this

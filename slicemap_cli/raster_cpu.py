@@ -670,13 +670,21 @@ def depth_range_cpu(
     else:
         near, far = lo, hi
         full = counts > 0
+    return column_ranges(near, far, full, depth, min_span)
+
+
+def column_ranges(near: np.ndarray, far: np.ndarray, full: np.ndarray, depth: int, min_span: float) -> np.ndarray:
+    """(2, H, W) float32 fitted ranges from float64 (near, far) per column and the columns that
+    hold anything (``full``; the others become NaN): far is raised to near + ``min_span``
+    (lowering near when that passes D), then near is rounded down and far up to float32, so
+    [near, far] still holds everything it held."""
+    d = float(depth)
     near = np.where(full, near, 0.0)
     far = np.where(full, far, 0.0)
     far = np.maximum(far, near + min_span)
     over = far > d
     far = np.where(over, d, far)
     near = np.where(over, np.minimum(near, d - min_span), near)
-    # Directed rounding: near down, far up, so that [near, far] still holds every fragment.
     near32 = near.astype(np.float32)
     near32 = np.where(near32.astype(np.float64) > near, np.nextafter(near32, np.float32(-np.inf)), near32)
     far32 = far.astype(np.float32)

@@ -725,14 +725,7 @@ class GLVoxelizer:
     def _range_texture(self, grid: Grid, unit: int) -> Any:
         """The whole grid's column ranges as an RG32F texture bound at ``unit``; empty columns
         (NaN) become (0, -1), so 'far > near' fails without relying on NaN handling."""
-        import moderngl
-
-        ranges = np.array(grid.column_range, dtype=np.float32)
-        empty = np.isnan(ranges[0])
-        ranges[0][empty], ranges[1][empty] = 0.0, -1.0
-        texture = self.ctx.texture((grid.width, grid.height), 2, np.ascontiguousarray(np.moveaxis(ranges, 0, -1)),
-                                   dtype="f4")
-        texture.filter = (moderngl.NEAREST, moderngl.NEAREST)
+        texture = gl.column_range_texture(self.ctx, grid.column_range, empty=(0.0, -1.0))
         texture.use(location=unit)
         return texture
 

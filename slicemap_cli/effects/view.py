@@ -365,12 +365,7 @@ def _render_slicemap(ctx: Any, slicemap: Slicemap, camera: Camera, box: tuple[np
             # Integer textures are incomplete (read as 0) with a linear filter.
             bits.filter = (ctx.NEAREST, ctx.NEAREST)
             resources.append(bits)
-            if grid.column_range is not None:
-                ranges = np.ascontiguousarray(np.moveaxis(grid.column_range, 0, -1), dtype=np.float32)
-                range_tex = ctx.texture((grid.width, grid.height), 2, ranges, dtype="f4")
-            else:
-                range_tex = ctx.texture((1, 1), 2, np.zeros(2, np.float32), dtype="f4")
-            range_tex.filter = (ctx.NEAREST, ctx.NEAREST)
+            range_tex = gl.column_range_texture(ctx, grid.column_range)
             resources.append(range_tex)
             color = ctx.texture((w, h), 4, dtype="f1")
             hit = ctx.texture((w, h), 4, dtype="f4")
