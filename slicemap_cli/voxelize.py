@@ -679,8 +679,6 @@ class GLVoxelizer:
         progress: Progress | None = None,
     ) -> np.ndarray:
         """Rasterize; returns words (D/32, H, W) uint32."""
-        import moderngl
-
         ctx = self.ctx
         fitted = grid.column_range is not None
         if fitted and mode == "conservative" and max(grid.width, grid.height) > self.limits["max_texture_size"]:
@@ -707,7 +705,7 @@ class GLVoxelizer:
                     table = np.zeros((rows * VERTEX_ROW, 3), dtype=np.float32)
                     table[: len(vertices)] = vertices
                     points = ctx.texture((VERTEX_ROW, rows), 3, data=table, dtype="f4")
-                    points.filter = (moderngl.NEAREST, moderngl.NEAREST)
+                    points.filter = (ctx.NEAREST, ctx.NEAREST)
                     del table
             buffers = (vbo, ibo, points)
             if passes is not None and not self._render(words, buffers, grid, mode, passes, footprint, timings, progress):
@@ -823,8 +821,6 @@ class GLVoxelizer:
         progress: Progress | None,
     ) -> bool:
         """Draw ``passes`` tile by tile into ``words``; False when the overflow flag is set."""
-        import moderngl
-
         ctx = self.ctx
         vbo, ibo, points = buffers
         solid, conservative = mode == "solid", mode == "conservative"
@@ -854,7 +850,7 @@ class GLVoxelizer:
                 ranges[0][empty], ranges[1][empty] = 0.0, -1.0
                 ranges = np.ascontiguousarray(np.moveaxis(ranges, 0, -1))  # (H, W, 2)
                 range_tex = ctx.texture((tile_w, tile_h), 2, dtype="f4")
-                range_tex.filter = (moderngl.NEAREST, moderngl.NEAREST)
+                range_tex.filter = (ctx.NEAREST, ctx.NEAREST)
             for slab in passes:
                 # flagged: the pass has the flag target (overflow bit; in the point pass, also
                 # the bit that says some triangle is left to the geometry shader).
@@ -891,7 +887,7 @@ class GLVoxelizer:
                         flag = flags[: region[2] * region[3]].reshape(region[3], region[2])
                         with timings.timed("raster"):
                             fbo.use()
-                            ctx.disable(moderngl.DEPTH_TEST | moderngl.CULL_FACE | moderngl.BLEND)
+                            ctx.disable(ctx.DEPTH_TEST | ctx.CULL_FACE | ctx.BLEND)
                             # z is 0 anyway; depth clamp too, so no driver ever clips a crossing.
                             self.logic.depth_clamp(True)
                             self.logic.off()
@@ -914,9 +910,9 @@ class GLVoxelizer:
                             if points is not None:
                                 points.use(location=1)
                                 stages[0]["u_marker"].value = (float(x0), float(y0))
-                                ctx.enable(moderngl.PROGRAM_POINT_SIZE)
-                                draws[0][1].render(moderngl.POINTS)
-                                ctx.disable(moderngl.PROGRAM_POINT_SIZE)
+                                ctx.enable(ctx.PROGRAM_POINT_SIZE)
+                                draws[0][1].render(ctx.POINTS)
+                                ctx.disable(ctx.PROGRAM_POINT_SIZE)
                                 large = True
                                 if flagged:
                                     ctx.finish()
@@ -924,9 +920,9 @@ class GLVoxelizer:
                                                   dtype="u1")
                                     large = bool(np.bitwise_and(flag, 2).any())
                                 if large:
-                                    draws[1][1].render(moderngl.TRIANGLES)
+                                    draws[1][1].render(ctx.TRIANGLES)
                             else:
-                                draws[0][1].render(moderngl.TRIANGLES)
+                                draws[0][1].render(ctx.TRIANGLES)
                             self.logic.off()
                             ctx.finish()
                         with timings.timed("readback"):

@@ -334,3 +334,14 @@ def test_fitted_conservative_gl_against_the_exact_fitted_set(gl_ctx, sample_scen
         assert recall == 1.0 and precision >= 0.98
         assert np.array_equal(vox.voxelize(scene, grid, mode="conservative", backend="cpu").words, exact)
     assert gl_ctx.error == "GL_NO_ERROR"
+
+
+def test_gl_py_is_the_only_module_that_imports_moderngl():
+    """The GL boundary stays narrow: other modules take GL constants from the context."""
+    import re
+    from pathlib import Path
+
+    package = Path(importlib.import_module("slicemap_cli").__file__).parent
+    importers = sorted(str(path.relative_to(package)) for path in package.rglob("*.py")
+                       if re.search(r"^\s*(import moderngl|from moderngl)", path.read_text(), re.M))
+    assert importers == ["gl.py"], importers

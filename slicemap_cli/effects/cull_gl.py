@@ -73,10 +73,7 @@ class ShadowCounter:
     """Scene pass once, then any number of volume passes, on one GL context."""
 
     def __init__(self, ctx: Any, scene: Scene, camera: Camera, light: Light) -> None:
-        import moderngl
-
         self.ctx, self.camera, self.light = ctx, camera, light
-        self._moderngl = moderngl
         self.size = (camera.width, camera.height)
         self.near, self.far = camera.depth_range(used_vertices(scene))
         rotation = np.eye(4)
@@ -87,7 +84,7 @@ class ShadowCounter:
         self._released = False
         self._objects: list[Any] = []
         self.surface_tex = self._keep(ctx.texture(self.size, 4, dtype="f4"))
-        self.surface_tex.filter = (moderngl.NEAREST, moderngl.NEAREST)
+        self.surface_tex.filter = (ctx.NEAREST, ctx.NEAREST)
         self.count_tex = self._keep(ctx.texture(self.size, 1, dtype="f4"))
         self.depth = self._keep(ctx.depth_renderbuffer(self.size))
         self.scene_fbo = self._keep(ctx.framebuffer(color_attachments=[self.surface_tex], depth_attachment=self.depth))
@@ -112,7 +109,7 @@ class ShadowCounter:
             program[name].value = tuple(float(x) for x in row)
 
     def _scene_pass(self, scene: Scene) -> np.ndarray:
-        ctx, mgl = self.ctx, self._moderngl
+        ctx = mgl = self.ctx  # GL constants are the context's attributes
         eye = self.camera.eye
         tris = scene.vertices[scene.faces]
         planes = _eye_planes(triangle_planes(tris), eye)
@@ -149,7 +146,7 @@ class ShadowCounter:
 
     def count(self, volumes: Sequence[Volume]) -> tuple[np.ndarray, list[int]]:
         """Winding numbers (H, W) float32 through ``volumes``, and each volume's fill (fragments)."""
-        ctx, mgl = self.ctx, self._moderngl
+        ctx = mgl = self.ctx  # GL constants are the context's attributes
         eye = self.camera.eye
         sizes = [v.triangle_count for v in volumes]
         fills = [0] * len(volumes)

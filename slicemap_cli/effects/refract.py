@@ -377,8 +377,6 @@ class RefractRenderer:
         timings: Timings | None = None,
     ) -> RefractResult:
         """Render; see ``render_refraction``. ``scene=None`` renders the thickness map only."""
-        import moderngl
-
         _check_grid(slicemap)
         if not ior >= 1.0:
             raise SlicemapError(f"index of refraction must be >= 1, got {ior}")
@@ -409,24 +407,24 @@ class RefractRenderer:
                 data, n_layers = voxel_texture_data(slicemap.words)
                 bits = ctx.texture_array((grid.width, grid.height, n_layers), 4, data.tobytes(), dtype="u4")
                 resources.append(bits)
-                bits.filter = (moderngl.NEAREST, moderngl.NEAREST)
+                bits.filter = (ctx.NEAREST, ctx.NEAREST)
                 bits.repeat_x = bits.repeat_y = False
                 ranges = range_texture_data(grid)
                 range_tex = ctx.texture((ranges.shape[1], ranges.shape[0]), 2, ranges.tobytes(), dtype="f4")
                 resources.append(range_tex)
-                range_tex.filter = (moderngl.NEAREST, moderngl.NEAREST)
+                range_tex.filter = (ctx.NEAREST, ctx.NEAREST)
                 image = backdrop.image
                 bg_size = (1, 1) if image is None else (image.shape[1], image.shape[0])
                 bg_data = (np.zeros((1, 1, 3), np.float32) if image is None
                            else np.ascontiguousarray(image[::-1], dtype=np.float32))
                 bg_tex = ctx.texture(bg_size, 3, bg_data.tobytes(), dtype="f4")
                 resources.append(bg_tex)
-                bg_tex.filter = (moderngl.LINEAR, moderngl.LINEAR)
+                bg_tex.filter = (ctx.LINEAR, ctx.LINEAR)
                 bg_tex.repeat_x = bg_tex.repeat_y = False
                 surfaces = [ctx.texture((w, h), 4, dtype="f4") for _ in range(peeled)]
                 resources.extend(surfaces)
                 for tex in surfaces:
-                    tex.filter = (moderngl.NEAREST, moderngl.NEAREST)
+                    tex.filter = (ctx.NEAREST, ctx.NEAREST)
                 if refract:
                     assert scene is not None
                     corners = scene.faces.reshape(-1)
@@ -456,8 +454,8 @@ class RefractRenderer:
                     program["u_previous"].value = 0
                     vao = ctx.vertex_array(program, [(vbo, "3f 3f", "in_position", "in_normal")])
                     resources.append(vao)
-                    ctx.disable(moderngl.CULL_FACE | moderngl.BLEND)
-                    ctx.enable(moderngl.DEPTH_TEST)
+                    ctx.disable(ctx.CULL_FACE | ctx.BLEND)
+                    ctx.enable(ctx.DEPTH_TEST)
                     ctx.depth_func = "<"
                     for n, fbo in enumerate(targets):
                         fbo.use()
@@ -466,8 +464,8 @@ class RefractRenderer:
                         program["u_peel"].value = int(n > 0)
                         if n > 0:
                             surfaces[n - 1].use(0)
-                        vao.render(moderngl.TRIANGLES)
-                    ctx.disable(moderngl.DEPTH_TEST)
+                        vao.render(ctx.TRIANGLES)
+                    ctx.disable(ctx.DEPTH_TEST)
                     gl.bind_default_framebuffer(ctx)
                 ctx.finish()
 
@@ -499,8 +497,8 @@ class RefractRenderer:
                 resources.append(quad)
                 fbo2.use()
                 ctx.viewport = (0, 0, w, h)
-                ctx.disable(moderngl.DEPTH_TEST | moderngl.CULL_FACE | moderngl.BLEND)
-                quad.render(moderngl.TRIANGLES, vertices=3)
+                ctx.disable(ctx.DEPTH_TEST | ctx.CULL_FACE | ctx.BLEND)
+                quad.render(ctx.TRIANGLES, vertices=3)
                 ctx.finish()
 
             with timings.timed("readback"):
