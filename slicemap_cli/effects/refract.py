@@ -46,7 +46,6 @@ import numpy as np
 
 from .. import gl
 from ..errors import GridError, SlicemapError
-from ..grid import Grid
 from ..scene import Scene
 from ..slicemap import Slicemap
 from ..voxelize import Timings
@@ -320,18 +319,6 @@ def voxel_texture_data(words: np.ndarray) -> tuple[np.ndarray, int]:
     return np.ascontiguousarray(padded.reshape(layers, 4, h, w).transpose(0, 2, 3, 1)), layers
 
 
-def range_texture_data(grid: Grid) -> np.ndarray:
-    """(H, W, 2) float32 (near, far) per column for the RG32F range texture of a fitted grid;
-    empty columns are (0, -1), so that 'far > near' fails for them without relying on the
-    driver's NaN handling. A regular grid gives one dummy texel (the shader does not read it)."""
-    if grid.column_range is None:
-        return np.zeros((1, 1, 2), dtype=np.float32)
-    ranges = np.array(grid.column_range, dtype=np.float32)
-    empty = np.isnan(ranges[0])
-    ranges[0][empty], ranges[1][empty] = 0.0, -1.0
-    return np.ascontiguousarray(np.moveaxis(ranges, 0, -1))
-
-
 #: Texture unit of the range texture: after the voxels (0), the background (1) and the layers.
 RANGE_UNIT = 2 + MAX_LAYERS
 
@@ -409,10 +396,9 @@ class RefractRenderer:
                 resources.append(bits)
                 bits.filter = (ctx.NEAREST, ctx.NEAREST)
                 bits.repeat_x = bits.repeat_y = False
-                ranges = range_texture_data(grid)
-                range_tex = ctx.texture((ranges.shape[1], ranges.shape[0]), 2, ranges.tobytes(), dtype="f4")
+                # empty columns (0, -1): 'far > near' fails without relying on NaN handling
+                range_tex = gl.column_range_texture(ctx, grid.column_range, empty=(0.0, -1.0))
                 resources.append(range_tex)
-                range_tex.filter = (ctx.NEAREST, ctx.NEAREST)
                 image = backdrop.image
                 bg_size = (1, 1) if image is None else (image.shape[1], image.shape[0])
                 bg_data = (np.zeros((1, 1, 3), np.float32) if image is None
