@@ -643,10 +643,17 @@ def test_missing_libegl_names_library_packages_and_cpu_backend(invoke, tmp_path,
             raise OSError(f"{name}: cannot open shared object file: No such file or directory")
         return real_cdll(name, *args, **kwargs)
 
+    from slicemap_cli import gl
+
     monkeypatch.setattr(ctypes.util, "find_library", lambda name: None)
     monkeypatch.setattr(ctypes, "CDLL", no_egl)
+    # gl caches the library it found: start from none, and leave none behind for later tests
+    gl._egl_library.cache_clear()
     out = tmp_path / "o.exr"
-    result = invoke("voxelize", BAD / "zero_area.obj", "-o", out)
+    try:
+        result = invoke("voxelize", BAD / "zero_area.obj", "-o", out)
+    finally:
+        gl._egl_library.cache_clear()
     assert result.exit_code == 1
     line = one_clean_line(result.stderr, "libEGL.so.1")
     assert EGL_PACKAGES in line and "--backend cpu" in line
