@@ -202,6 +202,19 @@ def is_software(ctx: Any) -> bool:
     return any(word in name for word in SOFTWARE_RENDERERS)
 
 
+def word_texture_data(words: Any) -> tuple[Any, int]:
+    """Slicemap words (D/32, H, W) -> ((layers, H, W, 4) uint32, layers) for an RGBA32UI array
+    texture: texel (i, j) of layer l holds words 4l..4l+3 of column (i, j) in R, G, B, A, so word
+    q is component q % 4 of layer q // 4; the last layer is padded with zero words."""
+    import numpy as np
+
+    q, h, w = words.shape
+    layers = -(-q // 4)
+    padded = np.zeros((layers * 4, h, w), dtype=np.uint32)
+    padded[:q] = words
+    return np.ascontiguousarray(padded.reshape(layers, 4, h, w).transpose(0, 2, 3, 1)), layers
+
+
 def column_range_texture(ctx: Any, column_range: Any, empty: tuple[float, float] | None = None) -> Any:
     """A fitted grid's column ranges (2, H, W) as an RG32F texture, texel (i, j) = (near, far) of
     column (i, j), nearest filtering; a 1 x 1 placeholder when ``column_range`` is None (shaders

@@ -47,7 +47,7 @@ import numpy as np
 from numpy.lib import format as npformat
 
 from . import gl
-from .errors import FormatError, GridError, SlicemapError
+from .errors import FormatError, GridError
 from .formats import exr, format_for
 from .formats.atomic import check_target
 from .formats.base import STDIO, fail
@@ -57,13 +57,12 @@ from .grid import Grid
 from .scene import Scene
 from .slicemap import Slicemap, popcount
 from .voxelize import (
-    BACKENDS,
     CLIP_MARGIN,
-    VOXEL_MODES,
     GLVoxelizer,
     Progress,
     Timings,
     available_memory,
+    check_request,
     grid_triangles,
     voxelize,
 )
@@ -638,12 +637,7 @@ def voxelize_to_file(
         Refused before anything is allocated (``check_stream``), or the write failed; the
         target is then untouched and no temporary file is left.
     """
-    if mode not in VOXEL_MODES:
-        raise SlicemapError(f"unknown mode {mode!r} (known: {', '.join(VOXEL_MODES)})")
-    if backend not in BACKENDS:
-        raise SlicemapError(f"unknown backend {backend!r} (known: {', '.join(BACKENDS)})")
-    if mode == "conservative" and not grid.is_affine:
-        raise GridError("--mode conservative needs an orthographic grid (not --eye/--look-at)")
+    check_request(grid, mode, backend)
     scene_bytes = 4 * (scene.vertices.nbytes + scene.faces.nbytes)  # transformed and clipped copies
     rows = check_stream(grid, path, format, band_bytes, scene_bytes, assume_compression)
     timings = timings if timings is not None else Timings()

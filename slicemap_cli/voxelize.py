@@ -254,6 +254,16 @@ def available_memory() -> int | None:
     return None
 
 
+def check_request(grid: Grid, mode: str, backend: str | None = None) -> None:
+    """Refuse an unknown mode or backend, and conservative mode on a perspective grid."""
+    if mode not in VOXEL_MODES:
+        raise SlicemapError(f"unknown mode {mode!r} (known: {', '.join(VOXEL_MODES)})")
+    if backend is not None and backend not in BACKENDS:
+        raise SlicemapError(f"unknown backend {backend!r} (known: {', '.join(BACKENDS)})")
+    if mode == "conservative" and not grid.is_affine:
+        raise GridError("--mode conservative needs an orthographic grid (not --eye/--look-at)")
+
+
 def fit_grid(scene: Scene, grid: Grid, mode: str = "surface") -> Grid:
     """``grid`` fitted to ``scene``: each column's D slices span just its geometry's depth.
 
@@ -268,10 +278,7 @@ def fit_grid(scene: Scene, grid: Grid, mode: str = "surface") -> Grid:
     """
     from .raster_cpu import depth_range_cpu
 
-    if mode not in VOXEL_MODES:
-        raise SlicemapError(f"unknown mode {mode!r} (known: {', '.join(VOXEL_MODES)})")
-    if mode == "conservative" and not grid.is_affine:
-        raise GridError("--mode conservative needs an orthographic grid (not --eye/--look-at)")
+    check_request(grid, mode)
     base = grid.base()
     # Only the ranges are held here, not the grid's bits (a streamed grid may exceed memory):
     # (2, H, W) float32 out, and three (H, W) 8-byte planes while fitting.
@@ -326,7 +333,8 @@ def voxelize(
     mode : {'surface', 'solid', 'conservative'}
         'surface' is the paper's method: one voxel per covered pixel centre per triangle, so steep
         or small triangles leave holes. 'solid' fills closed meshes by parity at voxel centres.
-        'conservative': every voxel whose box touches a triangle (regular orthographic grids).
+        'conservative': every voxel whose box touches a triangle (orthographic grids, regular or
+        fitted).
     backend : {'gl', 'cpu'}
         'gl' rasterizes on a headless EGL context (``ctx``, or one made and released here);
         'cpu' runs the exact same rules in numba.
@@ -335,12 +343,7 @@ def voxelize(
     progress : callable(done, total), optional
         Called after each pass/tile.
     """
-    if mode not in VOXEL_MODES:
-        raise SlicemapError(f"unknown mode {mode!r} (known: {', '.join(VOXEL_MODES)})")
-    if backend not in BACKENDS:
-        raise SlicemapError(f"unknown backend {backend!r} (known: {', '.join(BACKENDS)})")
-    if mode == "conservative" and not grid.is_affine:
-        raise GridError("--mode conservative needs an orthographic grid (not --eye/--look-at)")
+    check_request(grid, mode, backend)
     check_memory(grid)
     timings = timings if timings is not None else Timings()
     with timings.timed("transform"):

@@ -306,19 +306,6 @@ def _check_grid(slicemap: Slicemap) -> None:
         raise GridError("refraction marches orthographic (affine) grids only; this one is projective")
 
 
-def voxel_texture_data(words: np.ndarray) -> tuple[np.ndarray, int]:
-    """Words (D/32, H, W) -> (layers, H, W, 4) uint32 for an RGBA32UI array texture.
-
-    Texel (i, j) of layer l holds words 4l..4l+3 of column (i, j) in R, G, B, A; the last layer
-    is padded with zero words. Returns the array and the layer count.
-    """
-    q, h, w = words.shape
-    layers = -(-q // 4)
-    padded = np.zeros((layers * 4, h, w), dtype=np.uint32)
-    padded[:q] = words
-    return np.ascontiguousarray(padded.reshape(layers, 4, h, w).transpose(0, 2, 3, 1)), layers
-
-
 #: Texture unit of the range texture: after the voxels (0), the background (1) and the layers.
 RANGE_UNIT = 2 + MAX_LAYERS
 
@@ -391,7 +378,7 @@ class RefractRenderer:
         gl.bind_default_framebuffer(ctx)
         try:
             with timings.timed("upload"):
-                data, n_layers = voxel_texture_data(slicemap.words)
+                data, n_layers = gl.word_texture_data(slicemap.words)
                 bits = ctx.texture_array((grid.width, grid.height, n_layers), 4, data.tobytes(), dtype="u4")
                 resources.append(bits)
                 bits.filter = (ctx.NEAREST, ctx.NEAREST)

@@ -682,15 +682,14 @@ def face_normals(triangles: np.ndarray) -> np.ndarray:
 
 
 def _texels(maps: LightMaps) -> tuple[np.ndarray, int]:
-    """Words of every layer as RGBA32UI array-texture data: ((layers*texels, H, W, 4), texels)."""
+    """Words of every layer as RGBA32UI array-texture data: ((layers*texels, H, W, 4), texels),
+    layer l's texels (``gl.word_texture_data``) one after another."""
     grid = maps.grid
     texels = -(-grid.words // 4)
-    data = np.zeros((max(len(maps.layers), 1) * texels, grid.height, grid.width, 4), dtype=np.uint32)
-    for index, layer in enumerate(maps.layers):
-        words = layer.slicemap.words
-        for q in range(grid.words):
-            data[index * texels + q // 4, :, :, q % 4] = words[q]
-    return data, texels
+    if not maps.layers:
+        return np.zeros((texels, grid.height, grid.width, 4), dtype=np.uint32), texels
+    data = [gl.word_texture_data(layer.slicemap.words)[0] for layer in maps.layers]
+    return (data[0] if len(data) == 1 else np.concatenate(data)), texels
 
 
 def render_shadows(

@@ -245,16 +245,6 @@ def _depth_range(camera: Camera, grid: Grid, clip_lo: np.ndarray, clip_hi: np.nd
     return float(distance.min()), float(distance.max())
 
 
-def _texture_data(words: np.ndarray) -> tuple[np.ndarray, int]:
-    """Words (D/32, H, W) -> ((layers, H, W, 4) uint32, layers): word q of a column is
-    component q % 4 of layer q // 4; the last layer is padded with zero words."""
-    q, h, w = words.shape
-    layers = -(-q // 4)
-    padded = np.zeros((layers * 4, h, w), dtype=np.uint32)
-    padded[:q] = words
-    return np.ascontiguousarray(padded.reshape(layers, 4, h, w).transpose(0, 2, 3, 1)), layers
-
-
 def render_slicemap(
     slicemap: Slicemap,
     camera: Camera,
@@ -342,7 +332,7 @@ def _render_slicemap(ctx: Any, slicemap: Slicemap, camera: Camera, box: tuple[np
     grid = slicemap.grid
     lo, hi = box
     with timings.timed("prepare"):
-        data, layers = _texture_data(slicemap.words)
+        data, layers = gl.word_texture_data(slicemap.words)
         _check_limits(ctx, grid, layers, camera)
         clip_lo, clip_hi = _clip_box(grid, lo, hi)
         world_to_grid = grid.world_to_grid
