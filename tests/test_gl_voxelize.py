@@ -12,7 +12,7 @@ import importlib
 from slicemap_cli.grid import Grid
 from slicemap_cli.raster_cpu import ambiguous_cpu, voxelize_cpu
 from slicemap_cli.scene import Scene
-from slicemap_cli.slicemap import Slicemap, popcount
+from slicemap_cli.slicemap import popcount
 
 # The module, not the function ``slicemap_cli.voxelize`` that the package re-exports.
 vox = importlib.import_module("slicemap_cli.voxelize")

@@ -25,6 +25,8 @@ from slicemap_cli.grid import Grid
 from slicemap_cli.scene import Scene
 from slicemap_cli.voxelize import voxelize
 
+from raycast import cast
+
 #: Every test here renders on GL; the gl_ctx fixture skips them where no EGL context exists
 #: (the CLI tests request it for that alone).
 pytestmark = pytest.mark.gl
@@ -32,42 +34,11 @@ pytestmark = pytest.mark.gl
 # -- the exact tracer --------------------------------------------------------------------------
 
 
-@numba.njit(cache=True)
-def _first_hits(tris, origins, dirs, eps, out_t, out_f, out_uv):  # pragma: no cover - numba
-    for r in range(origins.shape[0]):
-        ox, oy, oz = origins[r, 0], origins[r, 1], origins[r, 2]
-        dx, dy, dz = dirs[r, 0], dirs[r, 1], dirs[r, 2]
-        best, bf, bu, bv = np.inf, -1, 0.0, 0.0
-        for f in range(tris.shape[0]):
-            ax, ay, az = tris[f, 0, 0], tris[f, 0, 1], tris[f, 0, 2]
-            e1x, e1y, e1z = tris[f, 1, 0] - ax, tris[f, 1, 1] - ay, tris[f, 1, 2] - az
-            e2x, e2y, e2z = tris[f, 2, 0] - ax, tris[f, 2, 1] - ay, tris[f, 2, 2] - az
-            px, py, pz = dy * e2z - dz * e2y, dz * e2x - dx * e2z, dx * e2y - dy * e2x
-            det = e1x * px + e1y * py + e1z * pz
-            if abs(det) < 1e-20:
-                continue
-            inv = 1.0 / det
-            tx, ty, tz = ox - ax, oy - ay, oz - az
-            u = (tx * px + ty * py + tz * pz) * inv
-            if u < 0.0 or u > 1.0:
-                continue
-            qx, qy, qz = ty * e1z - tz * e1y, tz * e1x - tx * e1z, tx * e1y - ty * e1x
-            v = (dx * qx + dy * qy + dz * qz) * inv
-            if v < 0.0 or u + v > 1.0:
-                continue
-            t = (e2x * qx + e2y * qy + e2z * qz) * inv
-            if eps < t < best:
-                best, bf, bu, bv = t, f, u, v
-        out_t[r], out_f[r], out_uv[r, 0], out_uv[r, 1] = best, bf, bu, bv
-
-
 def first_hits(mesh: trimesh.Trimesh, origins: np.ndarray, dirs: np.ndarray, eps: float):
     """Nearest hit beyond ``eps``: t (N,) (inf: none), point (N, 3), smooth normal (N, 3)."""
     tris = np.ascontiguousarray(mesh.vertices[mesh.faces], dtype=np.float64)
-    n = len(origins)
-    t, f, uv = np.empty(n), np.empty(n, np.int64), np.empty((n, 2))
-    _first_hits(tris, np.ascontiguousarray(origins, np.float64), np.ascontiguousarray(dirs, np.float64),
-                eps, t, f, uv)
+    t, f, _, uv = cast(tris, origins, dirs, eps, max_hits=1, nearest_only=True, det_min=1e-20, with_uv=True)
+    t, f, uv = t[:, 0], f[:, 0], uv[:, 0]
     weights = np.stack([1 - uv[:, 0] - uv[:, 1], uv[:, 0], uv[:, 1]], axis=1)
     normals = (np.asarray(mesh.vertex_normals)[mesh.faces[np.maximum(f, 0)]] * weights[:, :, None]).sum(axis=1)
     normals /= np.linalg.norm(normals, axis=1, keepdims=True)
