@@ -57,6 +57,7 @@ from ..grid import WORD_BITS, Grid
 from ..scene import Scene, SceneObject
 from ..slicemap import Slicemap, popcount
 from ..voxelize import Timings, voxelize
+from . import scene_pass
 from .camera import Camera, vector3 as _vector
 
 #: Where the light grid's columns go (``fit_light_grid``): over the part of the light's view
@@ -674,13 +675,6 @@ def spot_frustum(light: Light) -> np.ndarray:
     return frustum.world_to_grid
 
 
-def face_normals(triangles: np.ndarray) -> np.ndarray:
-    """(F, 3, 3) corners -> (F, 3) float64 unit normals (zero for degenerate faces)."""
-    n = np.cross(triangles[:, 1] - triangles[:, 0], triangles[:, 2] - triangles[:, 0])
-    length = np.linalg.norm(n, axis=1, keepdims=True)
-    return np.divide(n, length, out=np.zeros_like(n), where=length > 0)
-
-
 def _texels(maps: LightMaps) -> tuple[np.ndarray, int]:
     """Words of every layer as RGBA32UI array-texture data: ((layers*texels, H, W, 4), texels),
     layer l's texels (``gl.word_texture_data``) one after another."""
@@ -736,18 +730,7 @@ def _render(ctx: Any, scene: Scene, maps: LightMaps, camera: Camera, bias: float
             receiver_plane: bool, timings: Timings) -> ShadowRender:
     grid = maps.grid
     with timings.timed("prepare"):
-        bounds = scene.bounds()
-        origin = (bounds[0] + bounds[1]) / 2
-        triangles = scene.triangles()  # (F, 3, 3) float64
-        normals = face_normals(triangles)
-        color_of = {o.id: o.base_color[:3] for o in scene.objects}
-        face_color = np.array([color_of.get(int(i), (0.8, 0.8, 0.8)) for i in np.unique(scene.face_object)])
-        face_color = face_color[np.searchsorted(np.unique(scene.face_object), scene.face_object)]
-        # Unshared corners: (F*3, 9) float32 = local position, face normal, colour.
-        local = (triangles - origin).reshape(-1, 3)
-        attributes = np.concatenate(
-            [local, np.repeat(normals, 3, axis=0), np.repeat(face_color, 3, axis=0)], axis=1
-        ).astype(np.float32)
+        attributes, origin = scene_pass.corner_attributes(scene)
         near, far = camera.depth_range(scene.vertices[np.unique(scene.faces)])
         clip = camera.projection_matrix(near, far) @ camera.view_matrix(origin)
         # The grid matrix takes local coordinates: world = local + origin.
@@ -766,7 +749,7 @@ def _render(ctx: Any, scene: Scene, maps: LightMaps, camera: Camera, bias: float
         texture_data, texels = _texels(maps)
     with timings.timed("compile"):
         program = ctx.program(
-            vertex_shader=gl.shader_source(__file__, "shadow.render.vert.glsl"),
+            vertex_shader=scene_pass.vertex_shader(),
             fragment_shader=gl.shader_source(
                 __file__, "shadow.render.frag.glsl",
                 {"N_LAYERS": len(maps.layers), "WORDS": grid.words, "TEXELS": texels, "FITTED": int(grid.is_fitted)},
@@ -775,9 +758,9 @@ def _render(ctx: Any, scene: Scene, maps: LightMaps, camera: Camera, bias: float
     resources: list[Any] = [program]
     try:
         with timings.timed("upload"):
-            vbo = ctx.buffer(np.ascontiguousarray(attributes))
+            vbo = ctx.buffer(attributes)
             resources.append(vbo)
-            vao = ctx.vertex_array(program, [(vbo, "3f 3f 3f", "in_local", "in_normal", "in_color")])
+            vao = ctx.vertex_array(program, [(vbo, *scene_pass.ATTRIBUTES)])
             resources.append(vao)
             bits = ctx.texture_array((grid.width, grid.height, texture_data.shape[0]), 4,
                                      np.ascontiguousarray(texture_data), dtype="u4")

@@ -46,7 +46,8 @@ from ..scene import Scene
 from ..slicemap import Slicemap
 from ..voxelize import Timings
 from .camera import DEFAULT_VIEW_DIRECTION, Camera
-from .shadow import face_normals, write_png
+from . import scene_pass
+from .shadow import write_png
 
 __all__ = [
     "BACKGROUND", "COLOR_MODES", "Camera", "Montage", "ViewRender", "camera_frame", "default_camera",
@@ -443,28 +444,18 @@ def _render_scene(ctx: Any, scene: Scene, camera: Camera, ambient: float, timing
         viewport = gl.limits(ctx)["max_viewport"]
         if max(w, h) > viewport:
             raise SlicemapError(f"image {w}x{h} is larger than this GL's limit of {viewport} pixels per side")
-        bounds = scene.bounds()
-        origin = (bounds[0] + bounds[1]) / 2
-        triangles = scene.triangles()
-        normals = face_normals(triangles)
-        color_of = {o.id: tuple(float(c) for c in o.base_color[:3]) for o in scene.objects}
-        face_color = np.array([color_of.get(int(i), FIXED_COLOR) for i in range(int(scene.face_object.max()) + 1)])
-        face_color = face_color[scene.face_object]
-        # Unshared corners: (F*3, 9) float32 = local position, face normal, colour.
-        attributes = np.concatenate([
-            (triangles - origin).reshape(-1, 3), np.repeat(normals, 3, axis=0), np.repeat(face_color, 3, axis=0),
-        ], axis=1).astype(np.float32)
+        attributes, origin = scene_pass.corner_attributes(scene)
         near, far = camera.depth_range(scene.used_vertices())
         clip = camera.projection_matrix(near, far) @ camera.view_matrix(origin)
     with timings.timed("compile"):
-        program = ctx.program(vertex_shader=gl.shader_source(__file__, "view.scene.vert.glsl"),
+        program = ctx.program(vertex_shader=scene_pass.vertex_shader(),
                               fragment_shader=gl.shader_source(__file__, "view.scene.frag.glsl"))
     resources: list[Any] = [program]
     try:
         with timings.timed("upload"):
-            vbo = ctx.buffer(np.ascontiguousarray(attributes))
+            vbo = ctx.buffer(attributes)
             resources.append(vbo)
-            vao = ctx.vertex_array(program, [(vbo, "3f 3f 3f", "in_local", "in_normal", "in_color")])
+            vao = ctx.vertex_array(program, [(vbo, *scene_pass.ATTRIBUTES)])
             resources.append(vao)
             color = ctx.texture((w, h), 4, dtype="f1")
             hit = ctx.texture((w, h), 4, dtype="f4")

@@ -1,7 +1,8 @@
 #version 330 core
-// Scene pass of ``slicemap view``: triangles with unshared corners, so the face normal and the
-// object's base colour ride along as flat attributes. Positions are world minus a centre
-// (u_origin on the CPU side), for float32 precision far from the world origin.
+// The camera pass of slicemap shadow and of slicemap view's scene render (scene_pass.py):
+// triangles with unshared corners, so the face normal and the object's base colour ride along as
+// flat attributes. Positions are world minus a centre (the origin on the CPU side), for float32
+// precision far from the world origin.
 in vec3 in_local;
 in vec3 in_normal;
 in vec3 in_color;
