@@ -453,23 +453,31 @@ def fit_light_grid(
     gets columns several times finer under its casters at the same cost, and every shadow the
     scene grid holds is still inside.
     """
+    return _fit_light_grid(scene, light, resolution, slices, fit, opacity, scope, backend, ctx, timings)[0]
+
+
+def _fit_light_grid(scene: Scene, light: Light, resolution: int, slices: int | None, fit: str,
+                    opacity: float | None, scope: str, backend: str, ctx: Any,
+                    timings: Timings | None) -> tuple[Grid, Slicemap | None]:
+    """``fit_light_grid``, and its first voxelization when the grid is the one it was made on
+    (so that a single opacity layer need not be voxelized again), else None."""
     if fit not in LIGHT_FITS:
         raise SlicemapError(f"unknown light grid fit {fit!r} (known: {', '.join(LIGHT_FITS)})")
     base = light_grid(scene, light, resolution, slices)
     if fit == "scene":
-        return base
+        return base, None
     blocking = [o for alpha, objects in opacity_classes(scene, opacity, scope) for o in objects]
     if not blocking:
-        return base
+        return base, None
     probe = voxelize(sub_scene(scene, blocking), base, mode="surface", backend=backend, ctx=ctx, timings=timings)
     box = shadow_columns(probe)
     if box is None:
-        return base
+        return base, probe
     lo, hi = box
     if float(np.max(hi - lo)) * FOCUS_MIN_GAIN > max(base.width, base.height):
-        return base
+        return base, probe
     used = scene.vertices[np.unique(scene.faces)]
-    return focused_grid(base, light, lo, hi, resolution, used)
+    return focused_grid(base, light, lo, hi, resolution, used), None
 
 
 def build_light_maps(
@@ -498,14 +506,18 @@ def build_light_maps(
     fit : {'shadows', 'scene'}
         See ``fit_light_grid``.
     """
+    probe = None
     if grid is None:
-        grid = fit_light_grid(scene, light, resolution, slices, fit, opacity, scope, backend, ctx, timings)
+        grid, probe = _fit_light_grid(scene, light, resolution, slices, fit, opacity, scope, backend, ctx, timings)
     if grid.is_affine != (light.kind == "directional"):
         raise GridError("a directional light needs an orthographic grid, a spot light a perspective one")
     classes = opacity_classes(scene, opacity, scope)
     layers = []
     for index, (alpha, objects) in enumerate(classes):
-        sm = voxelize(sub_scene(scene, objects), grid, mode="surface", backend=backend, ctx=ctx, timings=timings)
+        if probe is not None and len(classes) == 1:
+            sm = probe  # the first pass voxelized exactly this layer's objects on this grid
+        else:
+            sm = voxelize(sub_scene(scene, objects), grid, mode="surface", backend=backend, ctx=ctx, timings=timings)
         sm.meta[META_KEY] = {"layer": index, "layers": len(classes), "alpha": alpha, "light": light.to_metadata()}
         layers.append(Layer(alpha, sm, [o.name for o in objects]))
     return LightMaps(light, grid, layers)
