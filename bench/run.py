@@ -218,10 +218,17 @@ def work_slicemap(spec: dict) -> list[dict]:
     from slicemap_cli.scene import Scene
     from slicemap_cli.voxelize import Timings, voxelize
 
-    backend = spec["tool"].split("-", 1)[1]
+    from slicemap_cli.voxelize import SCAN_ENV, GLVoxelizer
+
+    # slicemap-gl: the GL backend as it chooses its surface/solid path on this driver;
+    # slicemap-gl-raster / -compute: that path forced (voxelize.scan_path).
+    backend, _, scan = spec["tool"].split("-", 1)[1].partition("-")
+    if scan:
+        os.environ[SCAN_ENV] = scan
     mode = spec["mode"]
     ctx = gl.create_context() if backend == "gl" else None
     renderer = gl.renderer(ctx) if ctx is not None else None
+    gl_path = GLVoxelizer.of(ctx).scan if ctx is not None else None
     rows = []
     for case in spec["cases"]:
         r = case["resolution"]
@@ -249,6 +256,8 @@ def work_slicemap(spec: dict) -> list[dict]:
                "triangles": int(len(faces)), "seconds": seconds, "all_seconds": all_seconds,
                "stages": {k: statistics.median(s.get(k, 0.0) for s in stages) for k in stages[0]},
                "voxels_set": result.count(), "renderer": renderer}
+        if gl_path and mode != "conservative":
+            row["gl_path"] = gl_path
         if case.get("ties") and backend == "cpu" and mode in ("surface", "solid"):
             # Voxels two correct implementations of the sampling rules may set differently
             # (pixel centres on edges, depths at slice centres): GL is compared outside them.
@@ -510,7 +519,10 @@ def side_by_side(meshes: list[dict], tmp: Path, repeats: int, quick: bool) -> tu
     for mesh in meshes:
         name, path = mesh["name"], mesh["path"]
         for mode in ("solid", "conservative"):
-            for tool in ("slicemap-cpu", "slicemap-gl"):  # cpu first: it is the reference
+            # cpu first: it is the reference. The GL rasterizer path too where the default
+            # is the compute one (llvmpipe), so both are measured on this driver.
+            tools = ["slicemap-cpu", "slicemap-gl"] + (["slicemap-gl-raster"] if mode == "solid" else [])
+            for tool in tools:
                 add({"tool": tool, "mode": mode, "repeats": repeats,
                      "cases": [{"mesh": path, "resolution": r, "bits": bits(f"{name}-{mode}-{tool}-{r}"),
                                 "ties": bits(f"{name}-{mode}-ties-{r}")}]})
@@ -540,7 +552,7 @@ def side_by_side(meshes: list[dict], tmp: Path, repeats: int, quick: bool) -> tu
             add({"tool": "slicemap-cpu", "mode": "conservative", "repeats": 1,
                  "cases": [{"mesh": big["path"], "resolution": res,
                             "bits": bits(f"{big['name']}-conservative-slicemap-cpu-{res}")}]})
-        for tool in ("slicemap-cpu", "slicemap-gl"):
+        for tool in ("slicemap-cpu", "slicemap-gl", "slicemap-gl-raster"):
             add({"tool": tool, "mode": "surface", "repeats": repeats,
                  "cases": [{"mesh": big["path"], "resolution": res, "bits": bits(f"{big['name']}-surface-{tool}-{res}"),
                             "ties": bits(f"{big['name']}-surface-ties-{res}")}]})
@@ -557,7 +569,7 @@ def side_by_side(meshes: list[dict], tmp: Path, repeats: int, quick: bool) -> tu
             row["score"] = score(row["bits"], ref)
             row["reference"] = ("slicemap-cpu solid (parity at voxel centres)" if reference_mode == "solid"
                                 else "exact.conservative_cpu (closed box meets triangle)")
-        if row["tool"] == "slicemap-gl" and row["mode"] in ("surface", "solid"):
+        if row["tool"].startswith("slicemap-gl") and row["mode"] in ("surface", "solid"):
             # GL against the CPU backend's same rules: equal outside the documented ties?
             same = bits(f"{row['mesh']}-{row['mode']}-slicemap-cpu-{row['resolution']}")
             if Path(same).exists() and Path(row["bits"]).exists():
@@ -582,8 +594,9 @@ def scaling(tmp: Path, repeats: int, quick: bool, side_meshes: list[dict]) -> di
             say(f"bench: scaling {tool} {mode}: {len(tri_meshes)} meshes at 512^3, {big['name']} at "
                 f"{', '.join(map(str, resolutions))} ...")
             # One process per (backend, mode) for the whole sweep; each point is warmed up on a
-            # thin grid of the same depth, then timed up to `repeats` times within 3 s.
-            got = run_worker({"tool": tool, "mode": mode, "repeats": repeats, "budget": 3.0, "warmup": "thin",
+            # thin grid of the same depth, then timed up to `repeats` times while under 20 s in
+            # all: 3 runs even at 2048^3, where a single run was noise (CPU solid: 0.8 to 3.1 s).
+            got = run_worker({"tool": tool, "mode": mode, "repeats": repeats, "budget": 20.0, "warmup": "thin",
                               "cases": cases}, tmp, timeout=900)
             for row, case in zip(got, cases):
                 row["sweep"] = case["sweep"]
@@ -837,10 +850,10 @@ def print_side(rows: list[dict], meshes: list[dict]) -> None:
     print(f"\nside by side: voxelization call, median of the runs shown, fresh process per row; IoU, recall, "
           f"precision, missed and extra voxels against the reference of the row's mode (solid: slicemap-cpu "
           f"solid; conservative and surface: exact.conservative_cpu); load: 1-min load average at the start")
-    print(f"{'mesh':8} {'mode':12} {'R':>5} {'tool':15} {'seconds':>8} {'runs':>4} {'peak MB':>8} {'voxels':>10} "
+    print(f"{'mesh':8} {'mode':12} {'R':>5} {'tool':18} {'seconds':>8} {'runs':>4} {'peak MB':>8} {'voxels':>10} "
           f"{'IoU':>7} {'recall':>7} {'prec':>7} {'missed':>8} {'extra':>8} {'load':>5}  slicemap-gl / slicemap-cpu is ... than this row")
     for row in rows:
-        head = f"{row.get('mesh', '?'):8} {row.get('mode') or '':12} {row.get('resolution', ''):>5} {row['tool']:15}"
+        head = f"{row.get('mesh', '?'):8} {row.get('mode') or '':12} {row.get('resolution', ''):>5} {row['tool']:18}"
         if "skipped" in row:
             print(f"{head} skipped: {row['skipped']}")
             continue
@@ -856,7 +869,8 @@ def print_side(rows: list[dict], meshes: list[dict]) -> None:
               f"{row['voxels_set']:>10} {' '.join(cells)} {load if load is not None else '-':>5}  "
               f"{ratios[0]} / {ratios[1]}")
         if row.get("stages"):
-            print(f"{'':28}stages: " + ", ".join(f"{k} {v * 1000:.0f} ms" for k, v in row["stages"].items()))
+            print(f"{'':28}stages: " + ", ".join(f"{k} {v * 1000:.0f} ms" for k, v in row["stages"].items())
+                  + (f"; GL path: {row['gl_path']}" if row.get("gl_path") else ""))
         if row.get("vs_cpu"):
             vs = row["vs_cpu"]
             print(f"{'':28}vs slicemap-cpu {row['mode']} (same rules): {vs['missed'] + vs['extra']} voxels differ, "
@@ -924,7 +938,7 @@ def targets(rows: list[dict], meshes: list[dict], e2e: dict, scaling_result: dic
 
 
 def print_scaling(result: dict) -> None:
-    print(f"\nscaling (voxelization call; median of up to 3 runs within 3 s after a warm-up on an 8x8xR grid; "
+    print(f"\nscaling (voxelization call; median of up to 3 runs within 20 s after a warm-up on an 8x8xR grid; "
           f"one process per backend and mode, so peak RSS is not per row)")
     print(f"{'sweep':10} {'tool':13} {'mode':8} {'triangles':>9} {'R':>5} {'seconds':>8} {'runs':>4}  stages")
     for row in result["rows"]:

@@ -10,6 +10,7 @@ exactly those float32 positions.
 from __future__ import annotations
 
 import logging
+import os
 import time
 from dataclasses import dataclass, field
 from typing import Any, Callable, Iterator
@@ -483,6 +484,10 @@ RANGE_UNIT = 3
 #: Vertices per row of the RGB32F texture the conservative point pass reads corners from.
 VERTEX_ROW = 4096
 
+#: Largest image the compute paths write at once (surface and solid take the footprint in
+#: bands of rows within it; conservative mode falls back to the rasterizer beyond it).
+COMPUTE_IMAGE_BYTES = 640 * 2**20
+
 #: A u_span bound that the shaders never reach (the grid's own edge: nothing lies beyond it).
 _NO_BOUND = 2**30
 
@@ -517,6 +522,38 @@ class _Targets:
         self.textures, self.flag, self.fbos = [], None, {}
 
 
+#: Environment variable that picks the surface and solid path: 'raster' or 'compute'.
+SCAN_ENV = "SLICEMAP_GL_SCAN"
+
+
+def scan_path(ctx: Any) -> str:
+    """'compute' or 'raster' for surface and solid modes on ``ctx``: ``$SLICEMAP_GL_SCAN`` when
+    set, else 'compute' on software rasterizers and 'raster' on hardware.
+
+    On llvmpipe every small triangle costs its setup, binning and 4x4-block shading whether or
+    not it covers a centre (a shader that discards every fragment takes as long as the real
+    one); the compute shader tests each triangle's few centres directly. Measured on 2 cores:
+    the bunny (69k triangles) solid at 512^3 in 0.08 s through the rasterizer and 0.055 s
+    through compute, the dragon (871k) surface at 1024^3 in 0.40 s and 0.22 s. A GPU does the
+    setup in fixed-function hardware, so there the paper's path stays until measured otherwise.
+    """
+    chosen = os.environ.get(SCAN_ENV, "").strip().lower()
+    if chosen in ("raster", "compute"):
+        return chosen
+    if chosen:
+        raise GridError(f"${SCAN_ENV} must be 'raster' or 'compute', not {chosen!r}")
+    return "compute" if gl.is_software(ctx) else "raster"
+
+
+def _repeat_top_parity(words: np.ndarray, end: int, footprint: tuple[int, int, int, int]) -> None:
+    """Solid words above ``end`` (past the geometry's depth): every crossing lies below them,
+    so each column repeats the parity of its slice ``32 end - 1``."""
+    if 0 < end < len(words):
+        rows, cols = slice(footprint[1], footprint[3]), slice(footprint[0], footprint[2])
+        top = words[end - 1, rows, cols] >> np.uint32(WORD_BITS - 1)
+        words[end:, rows, cols] = top * np.uint32(0xFFFFFFFF)
+
+
 class GLVoxelizer:
     """Logic-op voxelization on one GL context; programs are built once per layout and reused.
 
@@ -536,8 +573,13 @@ class GLVoxelizer:
         self.max_point = int(min(MAX_POINT_SIDE, float(point_range[1])))
         if self.max_point < 8:
             self.max_point = 0
-        #: conservative mode through a compute shader (GL 4.3+: image atomics, storage buffers)
+        #: compute shaders available (GL 4.3+: image atomics, storage buffers): conservative mode
+        #: always takes them, surface and solid when ``scan`` is 'compute'
         self.compute = ctx.version_code >= 430
+        #: how surface and solid modes reach the pixel centres: 'raster' (the rasterizer and
+        #: logic-op blending, the paper's method) or 'compute' (voxelize_scan.comp.glsl); see
+        #: scan_path
+        self.scan = scan_path(ctx) if self.compute else "raster"
 
     @classmethod
     def of(cls, ctx: Any) -> "GLVoxelizer":
@@ -547,6 +589,16 @@ class GLVoxelizer:
             voxelizer = cls(ctx)
             ctx._slicemap_voxelizer = voxelizer
         return voxelizer
+
+    def uses_compute(self, grid: Grid, mode: str) -> bool:
+        """True when ``run`` tries the compute shaders first for this grid and mode (regular,
+        not eye-linear grids for surface and solid; they fall back to the rasterizer when a
+        run reaches outside the image)."""
+        if not self.compute:
+            return False
+        if mode == "conservative":
+            return True
+        return self.scan == "compute" and grid.column_range is None and grid.eye_linear_ratio == 1.0
 
     def program(self, targets: int, mode: str, fitted: bool = False, overflow: bool = False,
                 flag: bool | None = None, stage: str = "triangles") -> Any:
@@ -691,8 +743,7 @@ class GLVoxelizer:
         if len(faces) == 0:
             return words
         footprint = self.footprint(vertices, grid)
-        if mode == "conservative" and self.compute and self._conservative_compute(
-                words, vertices, faces, grid, footprint, timings):
+        if self.uses_compute(grid, mode) and self._compute(words, vertices, faces, grid, mode, footprint, timings):
             if progress:
                 progress(1, 1)
             return words
@@ -730,18 +781,26 @@ class GLVoxelizer:
         texture.use(location=unit)
         return texture
 
-    def _conservative_compute(
+    def _compute(
         self,
         words: np.ndarray,
         vertices: np.ndarray,
         faces: np.ndarray,
         grid: Grid,
+        mode: str,
         footprint: tuple[int, int, int, int],
         timings: Timings,
     ) -> bool:
-        """Conservative voxels through voxelize_conservative.comp.glsl into ``words``; False
-        (``words`` untouched) where the grid or mesh exceeds the context's limits or a run
-        reached outside the image, and the rasterizer path is to be used."""
+        """Voxels through compute shaders into ``words``: conservative mode through
+        voxelize_conservative.comp.glsl, surface and solid through voxelize_scan.comp.glsl (and,
+        solid, voxelize_prefix.comp.glsl). False (``words`` untouched) where the grid or mesh
+        exceeds the context's limits or a run reached outside the image: the rasterizer path
+        is to be used then.
+
+        Surface and solid go through the footprint in bands of rows, each image at most
+        COMPUTE_IMAGE_BYTES (every band scans all triangles; each keeps only its own rows).
+        Conservative mode takes the footprint in one image or falls back.
+        """
         ctx = self.ctx
         span = self.depth_words(vertices, grid) or (0, grid.words)
         layers = span[1] - span[0]
@@ -750,18 +809,29 @@ class GLVoxelizer:
             return True
         info = ctx.info
         storage = int(info.get("GL_MAX_SHADER_STORAGE_BLOCK_SIZE", 0))
-        if (max(size) > self.limits["max_texture_size"] or layers > int(info.get("GL_MAX_ARRAY_TEXTURE_LAYERS", 0))
-                or max(faces.nbytes, vertices.nbytes, 4 * len(faces) + 8) > storage
-                or size[0] * size[1] * layers * 4 > CACHED_TARGET_BYTES * 4):
+        band = max(1, COMPUTE_IMAGE_BYTES // (size[0] * layers * 4))
+        if mode == "conservative" and band < size[1]:
+            return False
+        band = min(band, size[1])
+        if (max(size[0], band) > self.limits["max_texture_size"]
+                or layers > int(info.get("GL_MAX_ARRAY_TEXTURE_LAYERS", 0))
+                or max(faces.nbytes, vertices.nbytes, 4 * len(faces) + 8) > storage):
             return False
         fitted = grid.column_range is not None
         programs = []
         for large in (0, 1):
-            key = ("compute", large, fitted)
+            key = ("compute", mode, large, fitted)
             if key not in self._programs:
-                self._programs[key] = ctx.compute_shader(
-                    gl.shader_source(__file__, "voxelize_conservative.comp.glsl", {"LARGE": large, "FITTED": int(fitted)}))
+                if mode == "conservative":
+                    source = gl.shader_source(__file__, "voxelize_conservative.comp.glsl",
+                                              {"LARGE": large, "FITTED": int(fitted)})
+                else:
+                    source = gl.shader_source(__file__, "voxelize_scan.comp.glsl",
+                                              {"LARGE": large, "SOLID": int(mode == "solid")})
+                self._programs[key] = ctx.compute_shader(source)
             programs.append(self._programs[key])
+        if mode == "solid" and ("prefix",) not in self._programs:
+            self._programs[("prefix",)] = ctx.compute_shader(gl.shader_source(__file__, "voxelize_prefix.comp.glsl"))
         resources = []
         try:
             if fitted:
@@ -771,42 +841,58 @@ class GLVoxelizer:
             with timings.timed("upload"):
                 vbo = ctx.buffer(np.ascontiguousarray(vertices, dtype=np.float32))
                 ibo = ctx.buffer(faces)
-                queue = ctx.buffer(np.zeros(2 + len(faces), dtype=np.uint32))
-                image = ctx.texture_array((size[0], size[1], layers), 1, dtype="u4")
+                queue = ctx.buffer(reserve=4 * (2 + len(faces)))
+                image = ctx.texture_array((size[0], band, layers), 1, dtype="u4")
                 resources += [vbo, ibo, queue, image]
-                gl.clear_texture(image)
-            with timings.timed("raster"):
-                vbo.bind_to_storage_buffer(0)
-                ibo.bind_to_storage_buffer(1)
-                queue.bind_to_storage_buffer(2)
-                image.bind_to_image(0, read=True, write=True)
-                for program in programs:
-                    program["u_origin"].value = footprint[:2]
-                    program["u_size"].value = size
-                    program["u_layers"].value = layers
-                    program["u_first_word"].value = span[0]
-                    program["u_grid"].value = (float(grid.width), float(grid.height))
-                    program["u_depth"].value = grid.depth
-                programs[0]["u_count"].value = len(faces)
-                groups = -(-len(faces) // 64)
-                programs[0].run(min(groups, 65535), -(-groups // 65535))
-                ctx.memory_barrier()
-                overflow, large = np.frombuffer(queue.read(size=8), dtype=np.uint32)
-                if large:
-                    programs[1].run(min(int(large), 65535), -(-int(large) // 65535))
+            block = None
+            for v0 in range(footprint[1], footprint[3], band):
+                rows = min(band, footprint[3] - v0)
+                origin = (footprint[0], v0)
+                with timings.timed("upload"):
+                    gl.clear_texture(image)
+                    queue.write(np.zeros(2, dtype=np.uint32))
+                with timings.timed("raster"):
+                    vbo.bind_to_storage_buffer(0)
+                    ibo.bind_to_storage_buffer(1)
+                    queue.bind_to_storage_buffer(2)
+                    image.bind_to_image(0, read=True, write=True)
+                    for program in programs:
+                        program["u_origin"].value = origin
+                        program["u_size"].value = (size[0], rows)
+                        program["u_layers"].value = layers
+                        program["u_first_word"].value = span[0]
+                        program["u_grid"].value = (float(grid.width), float(grid.height))
+                        program["u_depth"].value = grid.depth
+                    programs[0]["u_count"].value = len(faces)
+                    groups = -(-len(faces) // 64)
+                    programs[0].run(min(groups, 65535), -(-groups // 65535))
                     ctx.memory_barrier()
-                    overflow = np.frombuffer(queue.read(size=4), dtype=np.uint32)[0]
-                ctx.finish()
-            if overflow:
-                log.debug("a conservative run reached outside the image: using the rasterizer path")
-                return False
-            with timings.timed("readback"):
-                if size == (grid.width, grid.height):
-                    image.read_into(words[span[0] : span[1]])
-                else:
-                    block = np.empty((layers, size[1], size[0]), dtype=np.uint32)
+                    overflow, large = np.frombuffer(queue.read(size=8), dtype=np.uint32)
+                    if large:
+                        programs[1].run(min(int(large), 65535), -(-int(large) // 65535))
+                        ctx.memory_barrier()
+                        overflow = np.frombuffer(queue.read(size=4), dtype=np.uint32)[0]
+                    if mode == "solid" and not overflow:
+                        prefix = self._programs[("prefix",)]
+                        prefix["u_size"].value = (size[0], rows)
+                        prefix["u_layers"].value = layers
+                        prefix.run(-(-size[0] // 8), -(-rows // 8))
+                        ctx.memory_barrier()
+                    ctx.finish()
+                if overflow:
+                    log.debug("a compute run reached outside the image: using the rasterizer path")
+                    words[:] = 0
+                    return False
+                with timings.timed("readback"):
+                    if (size[0], rows) == (grid.width, grid.height):
+                        image.read_into(words[span[0] : span[1]])
+                        continue
+                    if block is None:
+                        block = np.empty((layers, band, size[0]), dtype=np.uint32)
                     image.read_into(block)
-                    words[span[0] : span[1], footprint[1] : footprint[3], footprint[0] : footprint[2]] = block
+                    words[span[0] : span[1], v0 : v0 + rows, footprint[0] : footprint[2]] = block[:, :rows]
+            if mode == "solid":
+                _repeat_top_parity(words, span[1], footprint)
         finally:
             for resource in reversed(resources):
                 resource.release()
@@ -945,12 +1031,8 @@ class GLVoxelizer:
                     done += 1
                     if progress:
                         progress(done, total)
-            if solid and rendered[1] < grid.words:
-                # Above the rendered words every fragment set every bit: each column repeats
-                # the parity of its last rendered slice.
-                rows, cols = slice(footprint[1], footprint[3]), slice(footprint[0], footprint[2])
-                top = words[rendered[1] - 1, rows, cols] >> np.uint32(WORD_BITS - 1)
-                words[rendered[1] :, rows, cols] = top * np.uint32(0xFFFFFFFF)
+            if solid:
+                _repeat_top_parity(words, rendered[1], footprint)
         finally:
             gl.release(ctx, vaos + ([range_tex] if range_tex is not None else []))
             if not cached:

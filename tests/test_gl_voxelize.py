@@ -7,6 +7,7 @@ import trimesh
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+import dataclasses
 import importlib
 
 from slicemap_cli.grid import Grid
@@ -31,6 +32,18 @@ def _disagreement(scene: Scene, grid: Grid, mode: str, gl_ctx) -> tuple[int, int
     return int(popcount(differ).sum()), int(popcount(ties).sum()), int(popcount(cpu_words).sum())
 
 
+@pytest.fixture(params=["raster", "compute"])
+def scan(request, gl_ctx):
+    """Runs the test with the context's voxelizer on either surface/solid path."""
+    voxelizer = vox.GLVoxelizer.of(gl_ctx)
+    if request.param == "compute" and not voxelizer.compute:
+        pytest.skip("no compute shaders on this GL")
+    before = voxelizer.scan
+    voxelizer.scan = request.param
+    yield request.param
+    voxelizer.scan = before
+
+
 def _icosphere(radius: float = 1.0, subdivisions: int = 4) -> Scene:
     mesh = trimesh.creation.icosphere(subdivisions=subdivisions, radius=radius)
     return Scene.from_arrays(mesh.vertices, mesh.faces, name="sphere")
@@ -38,7 +51,7 @@ def _icosphere(radius: float = 1.0, subdivisions: int = 4) -> Scene:
 
 @pytest.mark.parametrize("mode", ["surface", "solid"])
 @pytest.mark.parametrize("axis", ["x", "y", "z"])
-def test_gl_matches_cpu_on_a_sphere(gl_ctx, mode, axis):
+def test_gl_matches_cpu_on_a_sphere(gl_ctx, scan, mode, axis):
     scene = _icosphere()
     grid = Grid.for_bounds(scene.bounds(), axis=axis, resolution=96)
     differ, ties, total = _disagreement(scene, grid, mode, gl_ctx)
@@ -48,14 +61,14 @@ def test_gl_matches_cpu_on_a_sphere(gl_ctx, mode, axis):
 
 @pytest.mark.parametrize("name", ["tree.glb", "creature.obj", "room.gltf"])
 @pytest.mark.parametrize("mode", ["surface", "solid"])
-def test_gl_matches_cpu_on_sample_scenes(gl_ctx, sample_scenes, name, mode):
+def test_gl_matches_cpu_on_sample_scenes(gl_ctx, scan, sample_scenes, name, mode):
     from slicemap_cli.scene import load_scene
 
     scene = load_scene(sample_scenes / name)
     grid = Grid.for_bounds(scene.bounds(), resolution=128)
     differ, ties, total = _disagreement(scene, grid, mode, gl_ctx)
     assert total > 0
-    assert differ == 0, f"{name} {mode}: {differ} voxels differ outside {ties} tie voxels"
+    assert differ == 0, f"{name} {mode} {scan}: {differ} voxels differ outside {ties} tie voxels"
 
 
 @st.composite
@@ -74,10 +87,21 @@ def random_meshes(draw):
 @settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(scene=random_meshes(), mode=st.sampled_from(["surface", "solid"]),
        axis=st.sampled_from(["x", "y", "z"]), resolution=st.integers(8, 80))
-def test_gl_matches_cpu_on_random_meshes(gl_ctx, scene, mode, axis, resolution):
+def test_gl_matches_cpu_on_random_meshes(gl_ctx, scan, scene, mode, axis, resolution):
     grid = Grid.for_bounds(scene.bounds(), axis=axis, resolution=resolution)
     differ, ties, _ = _disagreement(scene, grid, mode, gl_ctx)
     assert differ == 0, f"{differ} voxels differ outside {ties} tie voxels"
+
+
+def _backend(gl_ctx, name: str, monkeypatch) -> str:
+    """'cpu', or 'gl' with the context's voxelizer set to the path after 'gl-'."""
+    if name.startswith("gl-"):
+        voxelizer = vox.GLVoxelizer.of(gl_ctx)
+        if name == "gl-compute" and not voxelizer.compute:
+            pytest.skip("no compute shaders on this GL")
+        monkeypatch.setattr(voxelizer, "scan", name[3:])
+        return "gl"
+    return name
 
 
 def _box_scene(lo, hi) -> Scene:
@@ -85,8 +109,9 @@ def _box_scene(lo, hi) -> Scene:
     return Scene.from_arrays(box.vertices, box.faces, name="box")
 
 
-@pytest.mark.parametrize("backend", ["gl", "cpu"])
-def test_axis_aligned_box_counts_are_exact(gl_ctx, backend):
+@pytest.mark.parametrize("backend", ["gl-raster", "gl-compute", "cpu"])
+def test_axis_aligned_box_counts_are_exact(gl_ctx, backend, monkeypatch):
+    backend = _backend(gl_ctx, backend, monkeypatch)
     # Box faces on integer grid coordinates: no centre lies on a face, so counts are exact.
     grid = Grid.for_bounds([[0, 0, 0], [16, 16, 32]], size=(16, 16, 32))
     scene = _box_scene([2, 3, 4], [10, 7, 20])
@@ -101,8 +126,9 @@ def test_axis_aligned_box_counts_are_exact(gl_ctx, backend):
     assert np.array_equal(surface.to_dense(), expected)
 
 
-@pytest.mark.parametrize("backend", ["gl", "cpu"])
-def test_box_on_the_grid_bounds_keeps_its_far_face(gl_ctx, backend):
+@pytest.mark.parametrize("backend", ["gl-raster", "gl-compute", "cpu"])
+def test_box_on_the_grid_bounds_keeps_its_far_face(gl_ctx, backend, monkeypatch):
+    backend = _backend(gl_ctx, backend, monkeypatch)
     # The peers' trap: with --bounds equal to the mesh bounds the far face lies on w == D and
     # belongs to the last slice (closed-box rule); the solid fills the whole grid.
     scene = _box_scene([0, 0, 0], [1, 1, 1])
@@ -114,7 +140,7 @@ def test_box_on_the_grid_bounds_keeps_its_far_face(gl_ctx, backend):
     assert solid.count() == 32**3
 
 
-def test_sphere_solid_volume_within_one_percent_at_128(gl_ctx):
+def test_sphere_solid_volume_within_one_percent_at_128(gl_ctx, scan):
     radius = 1.0
     mesh = trimesh.creation.uv_sphere(radius=radius, count=[128, 128])
     scene = Scene.from_arrays(mesh.vertices, mesh.faces)
@@ -233,8 +259,8 @@ def test_robust_solid_equals_plain_solid_on_a_closed_mesh(gl_ctx):
 
 
 def _gl_paths(gl_ctx, scene: Scene, grid: Grid, mode: str) -> list[np.ndarray]:
-    """words from: the context's voxelizer as configured (compute shader for conservative on GL
-    4.3+, restricted depth passes); rasterizer with point sprites; geometry shader only; every
+    """words from: the context's voxelizer as configured (compute shaders on GL 4.3+: always
+    for conservative, on software rasterizers for surface and solid; restricted depth passes); rasterizer with point sprites; geometry shader only; every
     word rendered (no depth restriction)."""
     vertices, faces = vox.grid_triangles(scene, grid)
     out = [vox.GLVoxelizer.of(gl_ctx).run(vertices, faces, grid, mode, vox.Timings())]
@@ -259,6 +285,17 @@ def test_gl_paths_agree_on_a_mesh_in_part_of_the_depth(gl_ctx, mode):
     grid = Grid.for_bounds([[0, 0, 0], [300, 300, 1024]], size=(300, 300, 1024))
     first, *others = _gl_paths(gl_ctx, scene, grid, mode)
     assert first.any()
+    if mode != "conservative":
+        # The context's voxelizer scans with the compute shader here (llvmpipe): the same rules
+        # in other arithmetic, so it may differ from the rasterizer in tie voxels only.
+        assert vox.GLVoxelizer.of(gl_ctx).scan == "compute"
+        vertices, faces = vox.grid_triangles(scene, grid)
+        tris = vertices.astype(np.float64)[faces]
+        cpu = voxelize_cpu(tris, grid.width, grid.height, grid.depth, mode)
+        ties = ambiguous_cpu(tris, grid.width, grid.height, grid.depth, mode)
+        for words in (first, *others):
+            assert not ((words ^ cpu) & ~ties).any()
+        first, *others = others
     for other in others:
         assert np.array_equal(first, other)
 
@@ -345,3 +382,75 @@ def test_gl_py_is_the_only_module_that_imports_moderngl():
     importers = sorted(str(path.relative_to(package)) for path in package.rglob("*.py")
                        if re.search(r"^\s*(import moderngl|from moderngl)", path.read_text(), re.M))
     assert importers == ["gl.py"], importers
+
+
+def test_scan_path_follows_the_environment(gl_ctx, monkeypatch):
+    monkeypatch.delenv(vox.SCAN_ENV, raising=False)
+    assert vox.scan_path(gl_ctx) == "compute"  # llvmpipe: a software rasterizer
+    for value in ("raster", "compute", " Raster "):
+        monkeypatch.setenv(vox.SCAN_ENV, value)
+        assert vox.scan_path(gl_ctx) == value.strip().lower()
+    monkeypatch.setenv(vox.SCAN_ENV, "fast")
+    with pytest.raises(vox.GridError, match="SLICEMAP_GL_SCAN"):
+        vox.scan_path(gl_ctx)
+
+
+def test_bad_scan_path_is_one_line_from_the_cli(sample_scenes, invoke, tmp_path, monkeypatch):
+    monkeypatch.setenv(vox.SCAN_ENV, "fast")
+    result = invoke("voxelize", sample_scenes / "creature.obj", "--resolution", "16", "-o", tmp_path / "c.exr")
+    assert result.exit_code != 0
+    assert "SLICEMAP_GL_SCAN" in result.output and "Traceback" not in result.output
+    assert not list(tmp_path.iterdir())
+
+
+@pytest.mark.parametrize("mode", ["surface", "solid"])
+def test_compute_scan_falls_back_when_a_bit_lands_outside_the_layers(gl_ctx, mode):
+    mesh = trimesh.creation.icosphere(subdivisions=2)
+    scene = Scene.from_arrays(mesh.vertices * 20 + [32, 32, 100], mesh.faces)
+    grid = Grid.for_bounds([[0, 0, 0], [64, 64, 256]], size=(64, 64, 256))
+    vertices, faces = vox.grid_triangles(scene, grid)
+    raster = vox.GLVoxelizer(gl_ctx)
+    raster.scan = "raster"
+    expected = raster.run(vertices, faces, grid, mode, vox.Timings())
+    narrow = vox.GLVoxelizer(gl_ctx)
+    narrow.scan = "compute"
+    narrow.depth_words = lambda *args: (3, 4)  # one word: most bits land outside it
+    calls = []
+    original = narrow._render
+    narrow._render = lambda *args: calls.append(1) or original(*args)
+    assert np.array_equal(narrow.run(vertices, faces, grid, mode, vox.Timings()), expected)
+    assert calls, "the rasterizer path did not run"
+
+
+def test_compute_scan_leaves_fitted_and_eye_linear_grids_to_the_rasterizer(gl_ctx):
+    voxelizer = vox.GLVoxelizer(gl_ctx)
+    voxelizer.scan = "compute"
+    grid = Grid.for_bounds([[0, 0, 0], [8, 8, 8]], size=(8, 8, 32))
+    assert voxelizer.uses_compute(grid, "solid")
+    fitted = dataclasses.replace(grid, column_range=np.stack([np.zeros((8, 8), np.float32), np.full((8, 8), 8.0, np.float32)]))
+    assert not voxelizer.uses_compute(fitted, "solid")
+    assert voxelizer.uses_compute(fitted, "conservative")
+    spot = Grid.for_perspective([0, 0, 5], [0, 0, 0], 40.0, near=1.0, far=9.0, size=(8, 8, 32))
+    assert spot.eye_linear_ratio != 1.0 and not voxelizer.uses_compute(spot, "surface")
+    ndc = Grid.for_perspective([0, 0, 5], [0, 0, 0], 40.0, near=1.0, far=9.0, size=(8, 8, 32), spacing="ndc")
+    assert voxelizer.uses_compute(ndc, "surface")  # projective depth is affine in the image
+
+
+@pytest.mark.parametrize("mode", ["surface", "solid"])
+def test_compute_scan_in_bands_of_rows_gives_the_same_bits(gl_ctx, mode, monkeypatch):
+    from slicemap_cli.scene import load_scene
+
+    scene = load_scene(vox.__file__.rsplit("/", 2)[0] + "/sample_scenes/creature.obj")
+    grid = Grid.for_bounds(scene.bounds(), resolution=96)
+    vertices, faces = vox.grid_triangles(scene, grid)
+    voxelizer = vox.GLVoxelizer(gl_ctx)
+    voxelizer.scan = "compute"
+    whole = voxelizer.run(vertices, faces, grid, mode, vox.Timings())
+    words = vox.GLVoxelizer.depth_words(vertices, grid)
+    width = np.subtract(*vox.GLVoxelizer.footprint(vertices, grid)[2::-2])
+    monkeypatch.setattr(vox, "COMPUTE_IMAGE_BYTES", 7 * width * (words[1] - words[0]) * 4)  # 7 rows a band
+    calls = []
+    voxelizer._render = lambda *args: calls.append(1)
+    banded = voxelizer.run(vertices, faces, grid, mode, vox.Timings())
+    assert not calls and whole.any()
+    assert np.array_equal(banded, whole)

@@ -1,0 +1,121 @@
+#version 430
+// Surface and solid modes on GL 4.3+ without the rasterizer, for drivers where per-triangle
+// setup is what costs most (a software rasterizer spends it on every small triangle): one
+// invocation per triangle tests the pixel centres of its bounding box with raster_cpu's rules
+// (canonical edges, simulation-of-simplicity ties, the plane through the corners) in float32,
+// and sets each covered centre's bit with an image atomic:
+//   SOLID == 0: the bit of slice min(floor(w), D - 1) for 0 <= w <= D, OR-combined;
+//   SOLID == 1: one toggle bit at kstart = floor(w - 0.5) + 1 clamped to [0, D] (none at D),
+//               XOR-combined; voxelize_prefix.comp.glsl then turns toggles into spans.
+// Both triangles of a shared edge evaluate it bit for bit alike, so every centre of a closed
+// mesh is crossed by exactly one of them and column parity holds (what solid needs).
+// A bounding box of more than LARGE_PIXELS centres is queued in large[] instead; the LARGE == 1
+// variant walks each queued one with a whole work group.
+// u_words layer l holds word u_first_word + l of column u_origin + (x, y); centres outside the
+// image's columns are left to the caller's other bands. A bit outside the layers counts in
+// overflow (the caller then falls back).
+// Injected: SOLID, LARGE.
+layout(local_size_x = 64) in;
+layout(std430, binding = 0) readonly buffer Vertices { float vertex_data[]; };   // x, y, z per vertex
+layout(std430, binding = 1) readonly buffer Faces { uint face_data[]; };   // 3 indices per triangle
+layout(std430, binding = 2) buffer Queue { uint overflow; uint large_count; uint large[]; };
+layout(r32ui, binding = 0) uniform coherent uimage2DArray u_words;
+uniform ivec2 u_origin;
+uniform ivec2 u_size;
+uniform int u_layers;
+uniform int u_first_word;
+uniform vec2 u_grid;   // grid width and height in columns
+uniform int u_depth;
+uniform uint u_count;  // triangles
+
+const float LARGE_PIXELS = 64.0;
+
+vec3 vertex(uint v) {
+    return vec3(vertex_data[3u * v], vertex_data[3u * v + 1u], vertex_data[3u * v + 2u]);
+}
+
+// Edge p -> q in canonical order (lexicographically smaller (u, v) first): origin, direction,
+// and the sign that makes sign * E(point) > 0 mean "on the inner side".
+struct Edge { vec2 origin; vec2 direction; float sign; };
+
+Edge canonical(vec2 p, vec2 q, float orient) {
+    if (p.x < q.x || (p.x == q.x && p.y < q.y)) return Edge(p, q - p, orient);
+    return Edge(q, p - q, -orient);
+}
+
+bool inside(Edge e, vec2 point) {
+    precise float value = e.direction.x * (point.y - e.origin.y) - e.direction.y * (point.x - e.origin.x);
+    // A centre on the edge counts as point + (eps, eps^2): the sign of -dv, else of du.
+    if (value == 0.0) value = e.direction.y <= 0.0 ? 1.0 : -1.0;
+    return value * e.sign > 0.0;
+}
+
+void set_bit(ivec2 column, int slice) {
+    int layer = (slice >> 5) - u_first_word;
+    ivec2 texel = column - u_origin;
+    if (layer < 0 || layer >= u_layers) {
+        atomicAdd(overflow, 1u);
+        return;
+    }
+    uint bit = 1u << uint(slice & 31);
+#if SOLID
+    imageAtomicXor(u_words, ivec3(texel, layer), bit);
+#else
+    imageAtomicOr(u_words, ivec3(texel, layer), bit);
+#endif
+}
+
+// Centre (i + 0.5, j + 0.5) against the triangle: its bit when covered.
+void test_centre(ivec2 column, Edge e0, Edge e1, Edge e2, vec3 a, vec2 gradient) {
+    vec2 centre = vec2(column) + 0.5;
+    if (!inside(e0, centre) || !inside(e1, centre) || !inside(e2, centre)) return;
+    float w = a.z + gradient.x * (centre.x - a.x) + gradient.y * (centre.y - a.y);
+    if (isnan(w)) return;
+#if SOLID
+    int kstart = int(floor(clamp(w, -1.0, float(u_depth) + 1.0) - 0.5)) + 1;
+    kstart = clamp(kstart, 0, u_depth);
+    if (kstart < u_depth) set_bit(column, kstart);
+#else
+    if (w < 0.0 || w > float(u_depth)) return;
+    set_bit(column, min(int(floor(w)), u_depth - 1));
+#endif
+}
+
+void main() {
+    uint group = gl_WorkGroupID.x + gl_WorkGroupID.y * gl_NumWorkGroups.x;
+#if LARGE
+    if (group >= large_count) return;
+    uint t = large[group];
+#else
+    uint t = group * 64u + gl_LocalInvocationID.x;
+    if (t >= u_count) return;
+#endif
+    vec3 a = vertex(face_data[3u * t]), b = vertex(face_data[3u * t + 1u]), c = vertex(face_data[3u * t + 2u]);
+    precise float area = (b.x - a.x) * (c.y - a.y) - (b.y - a.y) * (c.x - a.x);
+    if (area == 0.0 || isnan(area) || isinf(area)) return;
+    float orient = area > 0.0 ? 1.0 : -1.0;
+    Edge e0 = canonical(a.xy, b.xy, orient), e1 = canonical(b.xy, c.xy, orient), e2 = canonical(c.xy, a.xy, orient);
+    vec2 gradient = vec2((b.z - a.z) * (c.y - a.y) - (c.z - a.z) * (b.y - a.y),
+                         (c.z - a.z) * (b.x - a.x) - (b.z - a.z) * (c.x - a.x)) / area;
+    // Centres i + 0.5 in [min, max] of the corners, inside the grid and this image's columns.
+    vec2 lo = max(ceil(min(min(a.xy, b.xy), c.xy) - 0.5), max(vec2(0.0), vec2(u_origin)));
+    vec2 hi = min(floor(max(max(a.xy, b.xy), c.xy) - 0.5), min(u_grid, vec2(u_origin + u_size)) - 1.0);
+    if (any(greaterThan(lo, hi)) || any(isnan(lo)) || any(isnan(hi))) return;
+    ivec2 first = ivec2(lo), size = ivec2(hi) - first + 1;
+#if LARGE
+    uint width = uint(size.x), n = uint(size.x) * uint(size.y);
+    for (uint p = gl_LocalInvocationID.x; p < n; p += 64u) {
+        test_centre(first + ivec2(int(p % width), int(p / width)), e0, e1, e2, a, gradient);
+    }
+#else
+    if (float(size.x) * float(size.y) > LARGE_PIXELS) {
+        large[atomicAdd(large_count, 1u)] = t;
+        return;
+    }
+    for (int y = 0; y < size.y; ++y) {
+        for (int x = 0; x < size.x; ++x) {
+            test_centre(first + ivec2(x, y), e0, e1, e2, a, gradient);
+        }
+    }
+#endif
+}
