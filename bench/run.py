@@ -405,8 +405,8 @@ def work_trimesh(spec: dict) -> list[dict]:
     return rows
 
 
-WORKERS = {"slicemap-gl": work_slicemap, "slicemap-cpu": work_slicemap, "vtk": work_vtk,
-           "open3d": work_open3d, "cuda_voxelizer": work_cudavox, "trimesh": work_trimesh}
+WORKERS = {"slicemap-gl": work_slicemap, "slicemap-gl-raster": work_slicemap, "slicemap-cpu": work_slicemap,
+           "vtk": work_vtk, "open3d": work_open3d, "cuda_voxelizer": work_cudavox, "trimesh": work_trimesh}
 
 
 def worker_main(spec_text: str) -> None:

@@ -9,6 +9,7 @@ exactly those float32 positions.
 """
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
 import time
@@ -36,15 +37,26 @@ Progress = Callable[[int, int], None]
 
 @dataclass
 class Timings:
-    """Seconds per stage, filled in as a run goes."""
+    """Seconds per stage, filled in as a run goes.
+
+    With ``gpu=True`` the GL voxelizer also times each draw and dispatch with a GL timer query
+    (GL_TIME_ELAPSED: the GPU's own time for it) into ``gpu_passes``, as {'what', 'seconds'}.
+    Reading a query waits for the GPU, so this is for measuring, not for production runs.
+    """
 
     stages: dict[str, float] = field(default_factory=dict)
+    gpu: bool = False
+    gpu_passes: list[dict[str, Any]] = field(default_factory=list)
 
     def add(self, stage: str, seconds: float) -> None:
         self.stages[stage] = self.stages.get(stage, 0.0) + seconds
 
     def timed(self, stage: str) -> "_Timer":
         return _Timer(self, stage)
+
+    def gpu_timed(self, ctx: Any, what: str) -> Any:
+        """Context manager around GL work: its GPU time goes to ``gpu_passes`` (when ``gpu``)."""
+        return _GPUTimer(self, ctx, what) if self.gpu else contextlib.nullcontext()
 
     def summary(self) -> str:
         return ", ".join(f"{k} {v * 1000:.1f} ms" for k, v in self.stages.items())
@@ -60,6 +72,23 @@ class _Timer:
 
     def __exit__(self, *exc: Any) -> None:
         self.timings.add(self.stage, time.perf_counter() - self.start)
+
+
+class _GPUTimer:
+    def __init__(self, timings: Timings, ctx: Any, what: str) -> None:
+        self.timings, self.what = timings, what
+        # one query object per context, reused (moderngl gives queries no release)
+        self.query = getattr(ctx, "_slicemap_timer", None)
+        if self.query is None:
+            self.query = ctx._slicemap_timer = ctx.query(time=True)
+
+    def __enter__(self) -> "_GPUTimer":
+        self.query.__enter__()
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.query.__exit__(*exc)
+        self.timings.gpu_passes.append({"what": self.what, "seconds": self.query.elapsed / 1e9})
 
 
 #: Triangles are clipped to the grid's columns grown by this many pixels: what lies outside
@@ -865,18 +894,21 @@ class GLVoxelizer:
                         program["u_depth"].value = grid.depth
                     programs[0]["u_count"].value = len(faces)
                     groups = -(-len(faces) // 64)
-                    programs[0].run(min(groups, 65535), -(-groups // 65535))
+                    with timings.gpu_timed(ctx, f"{mode} compute rows {v0}+{rows}"):
+                        programs[0].run(min(groups, 65535), -(-groups // 65535))
                     ctx.memory_barrier()
                     overflow, large = np.frombuffer(queue.read(size=8), dtype=np.uint32)
                     if large:
-                        programs[1].run(min(int(large), 65535), -(-int(large) // 65535))
+                        with timings.gpu_timed(ctx, f"{mode} compute rows {v0}+{rows}, {int(large)} large triangles"):
+                            programs[1].run(min(int(large), 65535), -(-int(large) // 65535))
                         ctx.memory_barrier()
                         overflow = np.frombuffer(queue.read(size=4), dtype=np.uint32)[0]
                     if mode == "solid" and not overflow:
                         prefix = self._programs[("prefix",)]
                         prefix["u_size"].value = (size[0], rows)
                         prefix["u_layers"].value = layers
-                        prefix.run(-(-size[0] // 8), -(-rows // 8))
+                        with timings.gpu_timed(ctx, f"prefix rows {v0}+{rows}"):
+                            prefix.run(-(-size[0] // 8), -(-rows // 8))
                         ctx.memory_barrier()
                     ctx.finish()
                 if overflow:
@@ -996,11 +1028,14 @@ class GLVoxelizer:
                             for program in stages:
                                 program["u_tile"].value = (float(u0), float(v0), float(tw), float(th))
                             self.logic.set("xor" if solid else "or")
+                            what = (f"{mode} words {slab.first_word}+{4 * slab.targets} "
+                                    f"tile {u0},{v0}")
                             if points is not None:
                                 points.use(location=1)
                                 stages[0]["u_marker"].value = (float(x0), float(y0))
                                 ctx.enable(ctx.PROGRAM_POINT_SIZE)
-                                draws[0][1].render(ctx.POINTS)
+                                with timings.gpu_timed(ctx, f"{what} points"):
+                                    draws[0][1].render(ctx.POINTS)
                                 ctx.disable(ctx.PROGRAM_POINT_SIZE)
                                 large = True
                                 if flagged:
@@ -1009,9 +1044,11 @@ class GLVoxelizer:
                                                   dtype="u1")
                                     large = bool(np.bitwise_and(flag, 2).any())
                                 if large:
-                                    draws[1][1].render(ctx.TRIANGLES)
+                                    with timings.gpu_timed(ctx, f"{what} geometry shader"):
+                                        draws[1][1].render(ctx.TRIANGLES)
                             else:
-                                draws[0][1].render(ctx.TRIANGLES)
+                                with timings.gpu_timed(ctx, what):
+                                    draws[0][1].render(ctx.TRIANGLES)
                             self.logic.off()
                             ctx.finish()
                         with timings.timed("readback"):

@@ -454,3 +454,24 @@ def test_compute_scan_in_bands_of_rows_gives_the_same_bits(gl_ctx, mode, monkeyp
     banded = voxelizer.run(vertices, faces, grid, mode, vox.Timings())
     assert not calls and whole.any()
     assert np.array_equal(banded, whole)
+
+
+@pytest.mark.parametrize("mode", ["surface", "solid", "conservative"])
+@pytest.mark.parametrize("path", ["raster", "compute"])
+def test_gpu_timings_name_every_pass(gl_ctx, mode, path):
+    mesh = trimesh.creation.icosphere(subdivisions=2)
+    scene = Scene.from_arrays(mesh.vertices, mesh.faces)
+    grid = Grid.for_bounds(scene.bounds(), size=(40, 30, 300))  # 10 words: 3 raster targets
+    vertices, faces = vox.grid_triangles(scene, grid)
+    voxelizer = vox.GLVoxelizer(gl_ctx)
+    voxelizer.scan = path
+    voxelizer.compute = voxelizer.compute and path == "compute"
+    timings = vox.Timings(gpu=True)
+    words = voxelizer.run(vertices, faces, grid, mode, timings)
+    assert words.any() and timings.gpu_passes
+    expected = ("compute rows", "prefix rows") if path == "compute" else ("words",)
+    assert all(any(e in p["what"] for e in expected) and p["seconds"] >= 0 for p in timings.gpu_passes), \
+        timings.gpu_passes
+    if path == "compute" and mode == "solid":
+        assert any(p["what"].startswith("prefix") for p in timings.gpu_passes)
+    assert not vox.Timings().gpu_passes  # off by default: no query, no wait
