@@ -609,6 +609,8 @@ class GLVoxelizer:
         #: logic-op blending, the paper's method) or 'compute' (voxelize_scan.comp.glsl); see
         #: scan_path
         self.scan = scan_path(ctx) if self.compute else "raster"
+        #: the path the last ``run`` took: 'compute' or 'raster' (None before the first)
+        self.last_path: str | None = None
 
     @classmethod
     def of(cls, ctx: Any) -> "GLVoxelizer":
@@ -773,9 +775,11 @@ class GLVoxelizer:
             return words
         footprint = self.footprint(vertices, grid)
         if self.uses_compute(grid, mode) and self._compute(words, vertices, faces, grid, mode, footprint, timings):
+            self.last_path = "compute"
             if progress:
                 progress(1, 1)
             return words
+        self.last_path = "raster"
         passes = self.word_span(vertices, grid, mode)
         vbo = ibo = points = None
         try:

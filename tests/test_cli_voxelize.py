@@ -411,3 +411,23 @@ def test_renders_show_their_stages_on_a_terminal(sample_scenes, tmp_path, comman
     assert f"{command}  [" in on_terminal and "100%" in on_terminal
     piped = subprocess.run(SLICEMAP + args, capture_output=True, text=True, timeout=300)
     assert piped.returncode == 0 and "100%" not in piped.stderr
+
+
+@pytest.mark.gl
+def test_json_names_the_gl_path(invoke, sample_scenes, tmp_path, monkeypatch):
+    from slicemap_cli.voxelize import SCAN_ENV
+
+    seen = {}
+    for path in ("raster", "compute"):
+        monkeypatch.setenv(SCAN_ENV, path)
+        for mode in ("solid", "conservative"):
+            out = tmp_path / f"{path}-{mode}.exr"
+            result = invoke("voxelize", sample_scenes / "creature.obj", "--mode", mode, "-r", "32", "-o", out, "--json")
+            assert result.exit_code == 0, result.output
+            seen[path, mode] = json.loads(result.stdout)["gl_path"]
+    # conservative mode takes its compute shader whatever the variable says
+    assert seen == {("raster", "solid"): "raster", ("compute", "solid"): "compute",
+                    ("raster", "conservative"): "compute", ("compute", "conservative"): "compute"}
+    result = invoke("voxelize", sample_scenes / "creature.obj", "--backend", "cpu", "-r", "32", "-o",
+                    tmp_path / "cpu.exr", "--json")
+    assert json.loads(result.stdout)["gl_path"] is None

@@ -12,7 +12,7 @@ import click
 from .. import formats
 from ..errors import SlicemapError
 from ..scene import load_scene
-from ..voxelize import Timings, fit_grid, voxelize as run_voxelize, voxelize_robust
+from ..voxelize import GLVoxelizer, Timings, fit_grid, voxelize as run_voxelize, voxelize_robust
 from .. import stream as streaming
 from . import options
 
@@ -278,6 +278,11 @@ def _output_for(scene_path: str, output: str | None, fmt: str | None, batch: boo
     return output
 
 
+def _gl_path(ctx: Any) -> str | None:
+    """'compute' or 'raster': how the context's voxelizer reached the pixel centres last."""
+    return GLVoxelizer.of(ctx).last_path if ctx is not None else None
+
+
 def _one(scene_path: str, target: str, mode: str, grid_opts: dict[str, Any], backend: str,
          fmt: str | None, gl_ctx: Any, quiet: bool) -> dict[str, Any]:
     timings = Timings()
@@ -335,7 +340,8 @@ def _one(scene_path: str, target: str, mode: str, grid_opts: dict[str, Any], bac
         count = slicemap.count()
     total = time.perf_counter() - start
     voxels = grid.width * grid.height * grid.depth
-    log.debug("%s: %s", scene_path, timings.summary())
+    gl_path = _gl_path(gl_ctx) if backend == "gl" else None
+    log.debug("%s: %s%s", scene_path, timings.summary(), f" (GL path: {gl_path})" if gl_path else "")
     if str(target) != "-":
         log.info("%s -> %s: %s, %d voxels set (%.3g%%) in %.2f s", scene_path, written,
                  grid.describe(), count, 100.0 * count / voxels, total)
@@ -344,6 +350,7 @@ def _one(scene_path: str, target: str, mode: str, grid_opts: dict[str, Any], bac
         "output": str(written),
         "mode": mode,
         "backend": backend,
+        "gl_path": gl_path,
         "width": grid.width,
         "height": grid.height,
         "slices": grid.depth,
