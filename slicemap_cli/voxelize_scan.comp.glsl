@@ -9,30 +9,10 @@
 //               XOR-combined; voxelize_prefix.comp.glsl then turns toggles into spans.
 // Both triangles of a shared edge evaluate it bit for bit alike, so every centre of a closed
 // mesh is crossed by exactly one of them and column parity holds (what solid needs).
-// A bounding box of more than LARGE_PIXELS centres is queued in large[] instead; the LARGE == 1
-// variant walks each queued one with a whole work group.
-// u_words layer l holds word u_first_word + l of column u_origin + (x, y); centres outside the
-// image's columns are left to the caller's other bands. A bit outside the layers counts in
-// overflow (the caller then falls back).
+// Centres outside the image's columns (u_origin, u_size) are left to the caller's other bands;
+// a bit outside the layers counts in overflow.
 // Injected: SOLID, LARGE.
-layout(local_size_x = 64) in;
-layout(std430, binding = 0) readonly buffer Vertices { float vertex_data[]; };   // x, y, z per vertex
-layout(std430, binding = 1) readonly buffer Faces { uint face_data[]; };   // 3 indices per triangle
-layout(std430, binding = 2) buffer Queue { uint overflow; uint large_count; uint large[]; };
-layout(r32ui, binding = 0) uniform coherent uimage2DArray u_words;
-uniform ivec2 u_origin;
-uniform ivec2 u_size;
-uniform int u_layers;
-uniform int u_first_word;
-uniform vec2 u_grid;   // grid width and height in columns
-uniform int u_depth;
-uniform uint u_count;  // triangles
-
-const float LARGE_PIXELS = 64.0;
-
-vec3 vertex(uint v) {
-    return vec3(vertex_data[3u * v], vertex_data[3u * v + 1u], vertex_data[3u * v + 2u]);
-}
+#include "voxelize_compute.common.glsl"
 
 // Edge p -> q in canonical order (lexicographically smaller (u, v) first): origin, direction,
 // and the sign that makes sign * E(point) > 0 mean "on the inner side".
@@ -82,15 +62,9 @@ void test_centre(ivec2 column, Edge e0, Edge e1, Edge e2, vec3 a, vec2 gradient)
 }
 
 void main() {
-    uint group = gl_WorkGroupID.x + gl_WorkGroupID.y * gl_NumWorkGroups.x;
-#if LARGE
-    if (group >= large_count) return;
-    uint t = large[group];
-#else
-    uint t = group * 64u + gl_LocalInvocationID.x;
-    if (t >= u_count) return;
-#endif
-    vec3 a = vertex(face_data[3u * t]), b = vertex(face_data[3u * t + 1u]), c = vertex(face_data[3u * t + 2u]);
+    uint t;
+    vec3 a, b, c;
+    if (!this_triangle(t, a, b, c)) return;
     precise float area = (b.x - a.x) * (c.y - a.y) - (b.y - a.y) * (c.x - a.x);
     if (area == 0.0 || isnan(area) || isinf(area)) return;
     float orient = area > 0.0 ? 1.0 : -1.0;
