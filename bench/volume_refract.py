@@ -86,7 +86,7 @@ def volume_table(resolutions: list[int], ctx) -> list[dict]:
 
 def render_timings(size: int, resolutions: list[int], ctx, out_png: Path | None) -> list[dict]:
     scene = load_scene(REPO / "sample_scenes" / "creature.obj")
-    camera = rf.Camera.framing(scene.bounds(), size, size)
+    camera = rf.default_camera(scene.bounds(), size, size)
     rows = []
     print()
     print(f"refraction render {size}x{size}, creature ({scene.triangle_count} triangles), seconds per stage")

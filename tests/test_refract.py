@@ -192,7 +192,7 @@ def test_exit_points_and_colours_match_exact_tracing(gl_ctx, creature, tmp_path)
     scene = Scene.from_arrays(creature.vertices, creature.faces, name="creature")
     grid = Grid.for_bounds(scene.bounds(), axis="z", resolution=192)
     solid = voxelize(scene, grid, mode="solid", backend="gl", ctx=gl_ctx)
-    camera = rf.Camera.framing(scene.bounds(), 96, 72)
+    camera = rf.default_camera(scene.bounds(), 96, 72)
     backdrop = rf.Backdrop.behind(camera, scene.bounds(), image=smooth_background())
     sigma = (0.8, 0.3, 0.1)
     got = rf.render_refraction(scene, solid, camera, ior=1.5, absorb=sigma, backdrop=backdrop, ctx=gl_ctx)
@@ -230,7 +230,7 @@ def test_checker_background_matches_off_the_object(gl_ctx, creature):
     scene = Scene.from_arrays(creature.vertices, creature.faces)
     grid = Grid.for_bounds(scene.bounds(), resolution=64)
     solid = voxelize(scene, grid, mode="solid", ctx=gl_ctx)
-    camera = rf.Camera.framing(scene.bounds(), 64, 48, direction=(0.0, 0.2, 1.0))
+    camera = rf.default_camera(scene.bounds(), 64, 48, direction=(0.0, 0.2, 1.0))
     backdrop = rf.Backdrop.behind(camera, scene.bounds())
     got = rf.render_refraction(scene, solid, camera, backdrop=backdrop, ctx=gl_ctx)
     d0 = camera_rays(camera)
@@ -276,7 +276,7 @@ def test_absorption_darkens_by_beer_lambert(gl_ctx, creature):
     scene = Scene.from_arrays(creature.vertices, creature.faces)
     grid = Grid.for_bounds(scene.bounds(), resolution=96)
     solid = voxelize(scene, grid, mode="solid", ctx=gl_ctx)
-    camera = rf.Camera.framing(scene.bounds(), 48, 36)
+    camera = rf.default_camera(scene.bounds(), 48, 36)
     clear = rf.render_refraction(scene, solid, camera, fresnel=False, ctx=gl_ctx)
     sigma = np.array([2.0, 0.5, 0.0])
     tinted = rf.render_refraction(scene, solid, camera, absorb=sigma, fresnel=False, ctx=gl_ctx)
@@ -291,14 +291,15 @@ def test_surface_slicemaps_are_refused(gl_ctx):
     scene = Scene.from_arrays(mesh.vertices, mesh.faces)
     grid = Grid.for_bounds(scene.bounds(), resolution=32)
     surface = voxelize(scene, grid, mode="surface", ctx=gl_ctx)
-    camera = rf.Camera.framing(scene.bounds(), 16, 16)
+    camera = rf.default_camera(scene.bounds(), 16, 16)
     with pytest.raises(SlicemapError, match="needs? filled voxels|mode solid"):
         rf.render_refraction(scene, surface, camera, ctx=gl_ctx)
 
 
 def test_camera_rays_match_the_projection():
     camera = rf.Camera(eye=(1.0, 2.0, 3.0), look_at=(0.0, 0.5, 0.0), fov=50, width=40, height=30)
-    d = camera.directions()
+    d = camera.pixel_rays()[::-1]  # the renders' row 0 is at the top, GL's at the bottom
+    d = d / np.linalg.norm(d, axis=-1, keepdims=True)
     assert np.allclose(d.reshape(-1, 3), camera_rays(camera))
     clip = camera.view_projection(0.1, 100) @ np.append(np.array(camera.eye) + 5 * d[3, 7], 1.0)
     ndc = clip[:2] / clip[3]
@@ -440,7 +441,7 @@ def test_full_ranges_render_like_the_regular_grid(gl_ctx, creature):
     solid = voxelize(scene, grid, mode="solid", ctx=gl_ctx)
     full = np.stack([np.zeros((grid.height, grid.width)), np.full((grid.height, grid.width), grid.depth)])
     same = type(solid)(solid.words, grid.fitted(full.astype(np.float32)), "solid", dict(solid.meta))
-    camera = rf.Camera.framing(scene.bounds(), 48, 36)
+    camera = rf.default_camera(scene.bounds(), 48, 36)
     for layers in (0, rf.DEFAULT_LAYERS):
         a = rf.render_refraction(scene, solid, camera, thickness=True, layers=layers, ctx=gl_ctx)
         b = rf.render_refraction(scene, same, camera, thickness=True, layers=layers, ctx=gl_ctx)
@@ -460,7 +461,7 @@ def test_fitted_refraction_matches_exact_tracing_and_the_regular_render(gl_ctx, 
     over the same base grid; and the fitted render against the regular one."""
     scene = Scene.from_arrays(creature.vertices, creature.faces, name="creature")
     base = Grid.for_bounds(scene.bounds(), axis="z", resolution=96)
-    camera = rf.Camera.framing(scene.bounds(), 96, 72)
+    camera = rf.default_camera(scene.bounds(), 96, 72)
     backdrop = rf.Backdrop.behind(camera, scene.bounds(), image=smooth_background())
     sigma = (0.8, 0.3, 0.1)
     want, mask, exits, path, n_exits = trace_exact(creature, camera, backdrop, 1.5, sigma)

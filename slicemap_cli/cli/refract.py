@@ -51,7 +51,7 @@ def _ior(ctx: click.Context, param: click.Parameter, value: float) -> float:
               callback=_non_negative, metavar="R G B",
               help="Beer-Lambert coefficients per world unit: colour *= exp(-sigma * path length).")
 @options.camera_options('in front of the object, +Z side, a little right and above',
-                        "the centre of the object's bounds", fov=35.0, size_help='Image size in pixels.')
+                        "the centre of the object's bounds", fov=rf.DEFAULT_FOV, size_help='Image size in pixels.')
 @click.option("--background", default="checker", show_default=True, metavar="checker|IMAGE",
               help="Behind the object: a generated checkerboard, or an image file stretched over "
                    "the view of a plane behind the object.")
@@ -146,13 +146,13 @@ def refract(
                     grid = fit_grid(scene, grid, "solid")
                 solid = run_voxelize(scene, grid, mode="solid", backend=backend, ctx=gl_ctx)
         bar.step("voxels")
-        defaults = rf.Camera.framing(bounds, size[0], size[1], fov=fov, up=up)
-        target_point = tuple(look_at) if look_at is not None else defaults.look_at
+        defaults = rf.default_camera(bounds, size[0], size[1], fov=fov, up=up)
+        target_point = defaults.look_at if look_at is None else np.asarray(look_at, dtype=np.float64)
         if eye is not None:
-            camera_eye = tuple(eye)
+            camera_eye = np.asarray(eye, dtype=np.float64)
         else:  # keep the default distance and direction, about the chosen point
-            camera_eye = tuple(np.asarray(defaults.eye) - np.asarray(defaults.look_at) + np.asarray(target_point))
-        camera = rf.Camera(camera_eye, target_point, tuple(up), fov, size[0], size[1])
+            camera_eye = defaults.eye - defaults.look_at + target_point
+        camera = rf.Camera(camera_eye, target_point, up, fov, size[0], size[1])
         backdrop = rf.Backdrop.behind(camera, bounds, checks=checks, image=backdrop_image)
         result = bar("render", lambda: rf.render_refraction(
             scene, solid, camera, ior=ior, absorb=absorb, backdrop=backdrop,
@@ -169,7 +169,7 @@ def refract(
         if thickness_path is not None:
             assert result.thickness is not None
             rf.write_thickness_exr(thickness_path, result.thickness, {
-                "slicemap_camera": camera.to_dict(), "slicemap_units": "world units along the view ray"})
+                "slicemap_camera": camera.to_metadata(), "slicemap_units": "world units along the view ray"})
     bar.step("write")
     bar.close()
     total = time.perf_counter() - start
@@ -186,7 +186,7 @@ def refract(
             "grid": {"width": solid.grid.width, "height": solid.grid.height, "slices": solid.grid.depth,
                      "voxel_size": solid.grid.voxel_size.tolist(),
                      "fitted": options.fitted_summary(solid.grid)},
-            "camera": camera.to_dict(),
+            "camera": camera.to_metadata(),
             "ior": ior,
             "absorb": list(absorb),
             "object_pixels": object_pixels,

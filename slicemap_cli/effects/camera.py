@@ -1,5 +1,5 @@
-"""The pinhole camera the renderers share (shadow, cull, view): OpenGL conventions, looking down
--z of its frame with +y up, framed on a scene by default."""
+"""The pinhole camera the renderers share (shadow, cull, view, refract): OpenGL conventions,
+looking down -z of its frame with +y up, framed on a scene by default."""
 from __future__ import annotations
 
 import math
@@ -99,6 +99,50 @@ class Camera:
             eye_point = vector3(eye, "camera eye")
         return cls(eye_point, target, np.asarray(up, dtype=np.float64), float(fov), width, height)
 
+    @classmethod
+    def framing_box(
+        cls,
+        bounds: np.ndarray,
+        width: int = 800,
+        height: int = 600,
+        fov: float = 40.0,
+        direction: Sequence[float] = DEFAULT_VIEW_DIRECTION,
+        up: Sequence[float] = (0.0, 1.0, 0.0),
+        margin: float = 1.1,
+    ) -> "Camera":
+        """A camera looking at the centre of the box ``bounds`` (2, 3) from ``direction`` (from
+        the box towards the eye), just far enough that the box's eight corners fit the view with
+        ``margin`` to spare: a closer fit than ``framing``'s bounding sphere."""
+        box = np.asarray(bounds, dtype=np.float64).reshape(2, 3)
+        centre = box.mean(axis=0)
+        towards_eye = vector3(direction, "view direction")
+        towards_eye = towards_eye / np.linalg.norm(towards_eye)
+        # the camera's axes do not depend on its distance: take them from one at unit distance
+        probe = cls(centre + towards_eye, centre, up, fov, width, height)
+        right, true_up, forward = probe.frame()
+        corners = np.array([[box[i, 0], box[j, 1], box[k, 2]] for i in (0, 1) for j in (0, 1) for k in (0, 1)])
+        rel = corners - centre
+        tan_v = probe.tan_half_fov
+        tan_h = tan_v * probe.aspect
+        # a corner at depth (distance + rel.forward) fits when |rel.right| <= tan_h * depth / margin
+        need = np.concatenate([
+            margin * np.abs(rel @ right) / tan_h - rel @ forward,
+            margin * np.abs(rel @ true_up) / tan_v - rel @ forward,
+        ])
+        radius = float(np.linalg.norm(box[1] - box[0])) / 2
+        distance = max(float(need.max()), 1.05 * radius, 1e-9)  # the eye stays outside the object
+        return cls(centre + distance * towards_eye, centre, up, fov, width, height)
+
+    @property
+    def aspect(self) -> float:
+        """Image width over height."""
+        return self.width / self.height
+
+    @property
+    def tan_half_fov(self) -> float:
+        """tan(fov / 2): the top of the view at unit distance along ``forward``."""
+        return math.tan(math.radians(self.fov) / 2)
+
     @property
     def forward(self) -> np.ndarray:
         """(3,) unit viewing direction."""
@@ -136,6 +180,10 @@ class Camera:
         m[3, 2] = -1.0
         return m
 
+    def view_projection(self, near: float, far: float) -> np.ndarray:
+        """(4, 4) float64 world -> clip matrix: ``projection_matrix(near, far) @ view_matrix()``."""
+        return self.projection_matrix(near, far) @ self.view_matrix()
+
     def depth_range(self, points: np.ndarray) -> tuple[float, float]:
         """(near, far) planes that hold every point in front of the camera, with a margin."""
         depth = (np.asarray(points, dtype=np.float64).reshape(-1, 3) - self.eye) @ self.forward
@@ -153,6 +201,11 @@ class Camera:
         s = np.cross(f, self.up)
         s /= np.linalg.norm(s)
         return np.stack([s, np.cross(s, f), -f])
+
+    def frame(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(right, up, forward): the camera's orthonormal world axes, (3,) float64 each."""
+        side, true_up, _ = self.rotation()
+        return side, true_up, self.forward
 
     def ray_basis(self) -> np.ndarray:
         """(3, 3) rows rx, ry, rz: the ray through NDC (x, y) is x rx + y ry + rz (rz = forward)."""

@@ -30,12 +30,17 @@ than the voxels), it leaves with the view direction, as through a sheet of paral
 The thickness map is the inside length of each view ray through the set voxels (exact over the
 voxel boxes, from the same traversal).
 
+The camera is ``effects.camera.Camera`` (``default_camera`` frames an object's box). Pixel (x, y)
+of a W x H image looks along ``normalize(forward + sx tan(fov/2) aspect right + sy tan(fov/2) up)``
+with ``sx = 2 (x + 0.5) / W - 1`` and ``sy = 1 - 2 (y + 0.5) / H``, (right, up, forward) =
+``Camera.frame()``: GL renders row 0 at the bottom (``Camera.pixel_rays``), and the read-back
+flips it.
+
 GL through ``slicemap_cli.gl``; no click. Images are (H, W, ...) with row 0 at the top.
 """
 from __future__ import annotations
 
 import logging
-import math
 import os
 import tempfile
 from dataclasses import dataclass, field
@@ -49,6 +54,7 @@ from ..errors import GridError, SlicemapError
 from ..scene import Scene
 from ..slicemap import Slicemap
 from ..voxelize import Timings
+from .camera import Camera
 from .volume import require_solid
 
 log = logging.getLogger(__name__)
@@ -79,117 +85,26 @@ MATCH_PLANE_VOXELS = 1.5
 
 # -- camera -------------------------------------------------------------------------------------
 
+#: Default view: a little narrower than the other renderers' and from lower in front, framing
+#: the object's box itself (``Camera.framing_box``) rather than its bounding sphere.
+DEFAULT_FOV = 35.0
+DEFAULT_VIEW_DIRECTION = (0.35, 0.3, 1.0)
+#: How much wider than the object's box the default view is.
+FRAMING_MARGIN = 1.1
 
-@dataclass(frozen=True)
-class Camera:
-    """A pinhole camera.
 
-    Pixel (x, y) of a W x H image (row 0 at the top) looks along
-    ``normalize(forward + sx * tan(fov/2) * aspect * right + sy * tan(fov/2) * up)`` with
-    ``sx = 2 (x + 0.5) / W - 1`` and ``sy = 1 - 2 (y + 0.5) / H``; ``fov`` is vertical, in degrees.
-    """
-
-    eye: tuple[float, float, float]
-    look_at: tuple[float, float, float]
-    up: tuple[float, float, float] = (0.0, 1.0, 0.0)
-    fov: float = 35.0
-    width: int = 640
-    height: int = 480
-
-    def __post_init__(self) -> None:
-        for name in ("eye", "look_at", "up"):
-            value = np.asarray(getattr(self, name), dtype=np.float64)
-            if value.shape != (3,) or not np.all(np.isfinite(value)):
-                raise SlicemapError(f"camera {name} must be three finite numbers, got {getattr(self, name)}")
-            object.__setattr__(self, name, tuple(float(v) for v in value))
-        if not 0.0 < self.fov < 180.0:
-            raise SlicemapError(f"camera fov must be between 0 and 180 degrees, got {self.fov}")
-        if int(self.width) < 1 or int(self.height) < 1 or max(self.width, self.height) > 16384:
-            raise SlicemapError(f"image size must be 1..16384 pixels per side, got {self.width} x {self.height}")
-        object.__setattr__(self, "width", int(self.width))
-        object.__setattr__(self, "height", int(self.height))
-        forward = np.subtract(self.look_at, self.eye)
-        if np.linalg.norm(forward) == 0:
-            raise SlicemapError("camera eye and look-at are the same point")
-        if np.linalg.norm(np.cross(forward, self.up)) <= 1e-9 * np.linalg.norm(forward) * np.linalg.norm(self.up):
-            raise SlicemapError(f"camera up {list(self.up)} is parallel to the view direction")
-
-    @classmethod
-    def framing(
-        cls,
-        bounds: np.ndarray,
-        width: int = 640,
-        height: int = 480,
-        fov: float = 35.0,
-        direction: Sequence[float] = (0.35, 0.3, 1.0),
-        up: Sequence[float] = (0.0, 1.0, 0.0),
-        margin: float = 1.1,
-    ) -> "Camera":
-        """A camera looking at the centre of ``bounds`` (2, 3) from ``direction`` (from the
-        object towards the eye), just far enough that the box's eight corners fit the view with
-        ``margin`` to spare."""
-        box = np.asarray(bounds, dtype=np.float64).reshape(2, 3)
-        centre = box.mean(axis=0)
-        towards_eye = np.asarray(direction, dtype=np.float64)
-        towards_eye = towards_eye / np.linalg.norm(towards_eye)
-        probe = cls(tuple(centre + towards_eye), tuple(centre), tuple(up), fov, width, height)
-        right, true_up, forward = probe.frame()
-        corners = np.array([[box[i, 0], box[j, 1], box[k, 2]] for i in (0, 1) for j in (0, 1) for k in (0, 1)])
-        rel = corners - centre
-        tan_v = probe.tan_half_fov
-        tan_h = tan_v * probe.aspect
-        # a corner at depth (distance + rel.forward) fits when |rel.right| <= tan_h * depth / margin
-        need = np.concatenate([
-            margin * np.abs(rel @ right) / tan_h - rel @ forward,
-            margin * np.abs(rel @ true_up) / tan_v - rel @ forward,
-        ])
-        radius = float(np.linalg.norm(box[1] - box[0])) / 2
-        distance = max(float(need.max()), 1.05 * radius, 1e-9)  # the eye stays outside the object
-        return cls(tuple(centre + distance * towards_eye), tuple(centre), tuple(up), fov, width, height)
-
-    @property
-    def aspect(self) -> float:
-        return self.width / self.height
-
-    def frame(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(right, up, forward): orthonormal world axes of the camera, float64 (3,) each."""
-        forward = np.subtract(self.look_at, self.eye)
-        forward = forward / np.linalg.norm(forward)
-        right = np.cross(forward, self.up)
-        right /= np.linalg.norm(right)
-        return right, np.cross(right, forward), forward
-
-    @property
-    def tan_half_fov(self) -> float:
-        return math.tan(math.radians(self.fov) / 2)
-
-    def directions(self) -> np.ndarray:
-        """(H, W, 3) float64 unit view directions of the pixel centres (row 0 at the top)."""
-        right, up, forward = self.frame()
-        sx = (2 * (np.arange(self.width) + 0.5) / self.width - 1) * self.tan_half_fov * self.aspect
-        sy = (1 - 2 * (np.arange(self.height) + 0.5) / self.height) * self.tan_half_fov
-        d = forward + sx[None, :, None] * right + sy[:, None, None] * up
-        return d / np.linalg.norm(d, axis=-1, keepdims=True)
-
-    def view_projection(self, near: float, far: float) -> np.ndarray:
-        """(4, 4) float64 world -> clip matrix matching ``directions`` (OpenGL conventions)."""
-        right, up, forward = self.frame()
-        eye = np.asarray(self.eye)
-        view = np.eye(4)
-        view[0, :3], view[1, :3], view[2, :3] = right, up, -forward
-        view[:3, 3] = -view[:3, :3] @ eye
-        f = 1.0 / self.tan_half_fov
-        proj = np.zeros((4, 4))
-        proj[0, 0] = f / self.aspect
-        proj[1, 1] = f
-        proj[2, 2] = (far + near) / (near - far)
-        proj[2, 3] = 2 * far * near / (near - far)
-        proj[3, 2] = -1.0
-        return proj @ view
-
-    def to_dict(self) -> dict[str, Any]:
-        return {"eye": list(self.eye), "look_at": list(self.look_at), "up": list(self.up),
-                "fov": self.fov, "width": self.width, "height": self.height}
+def default_camera(
+    bounds: np.ndarray,
+    width: int = 800,
+    height: int = 600,
+    fov: float = DEFAULT_FOV,
+    direction: Sequence[float] = DEFAULT_VIEW_DIRECTION,
+    up: Sequence[float] = (0.0, 1.0, 0.0),
+    margin: float = FRAMING_MARGIN,
+) -> Camera:
+    """A camera looking at the centre of ``bounds`` (2, 3) from ``direction`` (from the object
+    towards the eye), just far enough that the box's corners fit with ``margin`` to spare."""
+    return Camera.framing_box(bounds, width, height, fov=fov, direction=direction, up=up, margin=margin)
 
 
 # -- backdrop -------------------------------------------------------------------------------------
@@ -478,6 +393,7 @@ class RefractRenderer:
                 planes = []
                 for t in range(3):
                     raw = fbo2.read(viewport=(0, 0, w, h), components=4, attachment=t, dtype="f4")
+                    # GL's row 0 is the bottom (Camera.pixel_rays); the images' is the top
                     planes.append(np.frombuffer(raw, dtype=np.float32).reshape(h, w, 4)[::-1])
         finally:
             gl.bind_default_framebuffer(ctx)

@@ -116,10 +116,7 @@ def default_camera(
 
 def camera_frame(camera: Camera) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(right, up, forward): the camera's orthonormal world axes, (3,) float64 each."""
-    forward = camera.forward
-    right = np.cross(forward, camera.up)
-    right /= np.linalg.norm(right)
-    return right, np.cross(right, forward), forward
+    return camera.frame()
 
 
 def pixel_directions(camera: Camera) -> np.ndarray:
