@@ -621,15 +621,10 @@ class GLVoxelizer:
             ctx._slicemap_voxelizer = voxelizer
         return voxelizer
 
-    def uses_compute(self, grid: Grid, mode: str) -> bool:
-        """True when ``run`` tries the compute shaders first for this grid and mode (regular,
-        not eye-linear grids for surface and solid; they fall back to the rasterizer when a
-        run reaches outside the image)."""
-        if not self.compute:
-            return False
-        if mode == "conservative":
-            return True
-        return self.scan == "compute" and grid.column_range is None and grid.eye_linear_ratio == 1.0
+    def uses_compute(self, mode: str) -> bool:
+        """True when ``run`` tries the compute shaders first for ``mode`` (it falls back to the
+        rasterizer when a run reaches outside the image or the context's limits)."""
+        return self.compute and (mode == "conservative" or self.scan == "compute")
 
     def program(self, targets: int, mode: str, fitted: bool = False, overflow: bool = False,
                 flag: bool | None = None, stage: str = "triangles") -> Any:
@@ -774,7 +769,7 @@ class GLVoxelizer:
         if len(faces) == 0:
             return words
         footprint = self.footprint(vertices, grid)
-        if self.uses_compute(grid, mode) and self._compute(words, vertices, faces, grid, mode, footprint, timings):
+        if self.uses_compute(mode) and self._compute(words, vertices, faces, grid, mode, footprint, timings):
             self.last_path = "compute"
             if progress:
                 progress(1, 1)
@@ -842,15 +837,16 @@ class GLVoxelizer:
             return True
         info = ctx.info
         storage = int(info.get("GL_MAX_SHADER_STORAGE_BLOCK_SIZE", 0))
+        fitted = grid.column_range is not None  # its ranges go in one texture of the whole grid
         band = max(1, COMPUTE_IMAGE_BYTES // (size[0] * layers * 4))
         if mode == "conservative" and band < size[1]:
             return False
         band = min(band, size[1])
         if (max(size[0], band) > self.limits["max_texture_size"]
+                or (fitted and max(grid.width, grid.height) > self.limits["max_texture_size"])
                 or layers > int(info.get("GL_MAX_ARRAY_TEXTURE_LAYERS", 0))
                 or max(faces.nbytes, vertices.nbytes, 4 * len(faces) + 8) > storage):
             return False
-        fitted = grid.column_range is not None
         programs = []
         for large in (0, 1):
             key = ("compute", mode, large, fitted)
@@ -860,7 +856,7 @@ class GLVoxelizer:
                                               {"LARGE": large, "FITTED": int(fitted)})
                 else:
                     source = gl.shader_source(__file__, "voxelize_scan.comp.glsl",
-                                              {"LARGE": large, "SOLID": int(mode == "solid")})
+                                              {"LARGE": large, "SOLID": int(mode == "solid"), "FITTED": int(fitted)})
                 self._programs[key] = ctx.compute_shader(source)
             programs.append(self._programs[key])
         if mode == "solid" and ("prefix",) not in self._programs:
@@ -896,6 +892,8 @@ class GLVoxelizer:
                         program["u_first_word"].value = span[0]
                         program["u_grid"].value = (float(grid.width), float(grid.height))
                         program["u_depth"].value = grid.depth
+                        if mode != "conservative":
+                            program["u_eye_ratio"].value = grid.eye_linear_ratio
                     programs[0]["u_count"].value = len(faces)
                     groups = -(-len(faces) // 64)
                     with timings.gpu_timed(ctx, f"{mode} compute rows {v0}+{rows}"):

@@ -54,3 +54,18 @@ def shared_scenes() -> Path:
     if not SHARED_SCENES.is_dir():
         pytest.skip("../shared/scenes is not present")
     return SHARED_SCENES
+
+
+@pytest.fixture(params=["raster", "compute"])
+def scan(request: Any, gl_ctx: Any) -> Iterator[str]:
+    """Runs the test with the session context's voxelizer on either surface/solid GL path
+    (``GLVoxelizer.scan``): the rasterizer, or the compute-shader scan."""
+    from slicemap_cli.voxelize import GLVoxelizer
+
+    voxelizer = GLVoxelizer.of(gl_ctx)
+    if request.param == "compute" and not voxelizer.compute:
+        pytest.skip("no compute shaders on this GL")
+    before = voxelizer.scan
+    voxelizer.scan = request.param
+    yield request.param
+    voxelizer.scan = before

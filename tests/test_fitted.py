@@ -147,7 +147,7 @@ def test_fit_grid_for_conservative_and_the_robust_refusal():
 @pytest.mark.gl
 @pytest.mark.parametrize("mode", ["surface", "solid"])
 @pytest.mark.parametrize("axis", ["x", "y", "z"])
-def test_gl_matches_cpu_on_a_fitted_sphere(gl_ctx, mode, axis):
+def test_gl_matches_cpu_on_a_fitted_sphere(gl_ctx, scan, mode, axis):
     scene, _ = _icosphere(4)
     grid = vox.fit_grid(scene, Grid.for_bounds(scene.bounds(), axis=axis, resolution=96), mode)
     differ, ties, total = _disagreement(scene, grid, mode, gl_ctx)
@@ -158,7 +158,7 @@ def test_gl_matches_cpu_on_a_fitted_sphere(gl_ctx, mode, axis):
 @pytest.mark.gl
 @pytest.mark.parametrize("name", ["tree.glb", "creature.obj", "room.gltf"])
 @pytest.mark.parametrize("mode", ["surface", "solid"])
-def test_gl_matches_cpu_on_fitted_sample_scenes(gl_ctx, sample_scenes, name, mode):
+def test_gl_matches_cpu_on_fitted_sample_scenes(gl_ctx, scan, sample_scenes, name, mode):
     scene = load_scene(sample_scenes / name)
     grid = vox.fit_grid(scene, Grid.for_bounds(scene.bounds(), resolution=128), mode)
     assert grid.depth_gain() > 1
@@ -170,7 +170,7 @@ def test_gl_matches_cpu_on_fitted_sample_scenes(gl_ctx, sample_scenes, name, mod
 @pytest.mark.gl
 @pytest.mark.parametrize("spacing", ["linear", "ndc"])
 @pytest.mark.parametrize("mode", ["surface", "solid"])
-def test_gl_matches_cpu_on_a_fitted_perspective_grid(gl_ctx, sample_scenes, spacing, mode):
+def test_gl_matches_cpu_on_a_fitted_perspective_grid(gl_ctx, scan, sample_scenes, spacing, mode):
     scene = load_scene(sample_scenes / "creature.obj")
     points = scene.used_vertices()
     centre, reach = points.mean(axis=0), np.ptp(points, axis=0).max()
@@ -184,7 +184,9 @@ def test_gl_matches_cpu_on_a_fitted_perspective_grid(gl_ctx, sample_scenes, spac
 
 @pytest.mark.gl
 def test_fitted_ranges_follow_passes_and_tiles(gl_ctx, monkeypatch):
-    # 1120 slices need two passes; a 40-pixel tile makes the range texture move between tiles.
+    # 1120 slices need two passes; a 40-pixel tile makes the range texture move between tiles
+    # (the rasterizer path's passes and tiles: the context's voxelizer is set to it here).
+    monkeypatch.setattr(vox.GLVoxelizer.of(gl_ctx), "scan", "raster")
     mesh = trimesh.creation.icosphere(subdivisions=3)
     mesh.vertices[:, 2] *= 4
     scene = Scene.from_arrays(mesh.vertices, mesh.faces)
@@ -214,7 +216,7 @@ def random_meshes(draw):
 @settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(scene=random_meshes(), mode=st.sampled_from(["surface", "solid"]),
        axis=st.sampled_from(["x", "y", "z"]), resolution=st.integers(8, 80))
-def test_gl_matches_cpu_on_fitted_random_meshes(gl_ctx, scene, mode, axis, resolution):
+def test_gl_matches_cpu_on_fitted_random_meshes(gl_ctx, scan, scene, mode, axis, resolution):
     grid = vox.fit_grid(scene, Grid.for_bounds(scene.bounds(), axis=axis, resolution=resolution), mode)
     differ, ties, _ = _disagreement(scene, grid, mode, gl_ctx)
     assert differ == 0, f"{differ} voxels differ outside {ties} tie voxels"

@@ -32,18 +32,6 @@ def _disagreement(scene: Scene, grid: Grid, mode: str, gl_ctx) -> tuple[int, int
     return int(popcount(differ).sum()), int(popcount(ties).sum()), int(popcount(cpu_words).sum())
 
 
-@pytest.fixture(params=["raster", "compute"])
-def scan(request, gl_ctx):
-    """Runs the test with the context's voxelizer on either surface/solid path."""
-    voxelizer = vox.GLVoxelizer.of(gl_ctx)
-    if request.param == "compute" and not voxelizer.compute:
-        pytest.skip("no compute shaders on this GL")
-    before = voxelizer.scan
-    voxelizer.scan = request.param
-    yield request.param
-    voxelizer.scan = before
-
-
 def _icosphere(radius: float = 1.0, subdivisions: int = 4) -> Scene:
     mesh = trimesh.creation.icosphere(subdivisions=subdivisions, radius=radius)
     return Scene.from_arrays(mesh.vertices, mesh.faces, name="sphere")
@@ -422,18 +410,14 @@ def test_compute_scan_falls_back_when_a_bit_lands_outside_the_layers(gl_ctx, mod
     assert calls, "the rasterizer path did not run"
 
 
-def test_compute_scan_leaves_fitted_and_eye_linear_grids_to_the_rasterizer(gl_ctx):
+def test_compute_scan_is_tried_per_mode(gl_ctx):
     voxelizer = vox.GLVoxelizer(gl_ctx)
     voxelizer.scan = "compute"
-    grid = Grid.for_bounds([[0, 0, 0], [8, 8, 8]], size=(8, 8, 32))
-    assert voxelizer.uses_compute(grid, "solid")
-    fitted = dataclasses.replace(grid, column_range=np.stack([np.zeros((8, 8), np.float32), np.full((8, 8), 8.0, np.float32)]))
-    assert not voxelizer.uses_compute(fitted, "solid")
-    assert voxelizer.uses_compute(fitted, "conservative")
-    spot = Grid.for_perspective([0, 0, 5], [0, 0, 0], 40.0, near=1.0, far=9.0, size=(8, 8, 32))
-    assert spot.eye_linear_ratio != 1.0 and not voxelizer.uses_compute(spot, "surface")
-    ndc = Grid.for_perspective([0, 0, 5], [0, 0, 0], 40.0, near=1.0, far=9.0, size=(8, 8, 32), spacing="ndc")
-    assert voxelizer.uses_compute(ndc, "surface")  # projective depth is affine in the image
+    assert all(voxelizer.uses_compute(mode) for mode in ("surface", "solid", "conservative"))
+    voxelizer.scan = "raster"
+    assert voxelizer.uses_compute("conservative") and not voxelizer.uses_compute("solid")
+    voxelizer.compute = False
+    assert not voxelizer.uses_compute("conservative")
 
 
 @pytest.mark.parametrize("mode", ["surface", "solid"])

@@ -80,7 +80,7 @@ def test_perspective_grid_survives_every_format(tmp_path, ext):
 
 @pytest.mark.gl
 @pytest.mark.parametrize("spacing", ["linear", "ndc"])
-def test_perspective_solid_is_exact_at_voxel_centres(gl_ctx, spacing):
+def test_perspective_solid_is_exact_at_voxel_centres(gl_ctx, scan, spacing):
     from slicemap_cli.voxelize import voxelize
 
     centre, radius = np.array([0.2, -0.1, 0.3]), 1.0
@@ -99,7 +99,7 @@ def test_perspective_solid_is_exact_at_voxel_centres(gl_ctx, spacing):
 
 
 @pytest.mark.gl
-def test_perspective_gl_matches_cpu_with_geometry_behind_the_eye(gl_ctx):
+def test_perspective_gl_matches_cpu_with_geometry_behind_the_eye(gl_ctx, scan):
     from slicemap_cli.raster_cpu import ambiguous_cpu, voxelize_cpu
     from slicemap_cli.slicemap import popcount
     from slicemap_cli.voxelize import grid_triangles, voxelize
