@@ -513,9 +513,10 @@ RANGE_UNIT = 3
 #: Vertices per row of the RGB32F texture the conservative point pass reads corners from.
 VERTEX_ROW = 4096
 
-#: Largest image the compute paths write at once (surface and solid take the footprint in
-#: bands of rows within it; conservative mode falls back to the rasterizer beyond it).
-COMPUTE_IMAGE_BYTES = 640 * 2**20
+#: Largest image the compute paths write at once: the footprint goes through in bands of
+#: rows within it. The image and its readback copy are the memory beyond the words (a streamed
+#: band stays near its budget); 128 MiB bands were as fast as 640 MiB ones at 2048^3.
+COMPUTE_IMAGE_BYTES = 128 * 2**20
 
 #: A u_span bound that the shaders never reach (the grid's own edge: nothing lies beyond it).
 _NO_BOUND = 2**30
@@ -825,9 +826,8 @@ class GLVoxelizer:
         exceeds the context's limits or a run reached outside the image: the rasterizer path
         is to be used then.
 
-        Surface and solid go through the footprint in bands of rows, each image at most
-        COMPUTE_IMAGE_BYTES (every band scans all triangles; each keeps only its own rows).
-        Conservative mode takes the footprint in one image or falls back.
+        The footprint goes through in bands of rows, each image at most COMPUTE_IMAGE_BYTES
+        (every band visits all triangles; each keeps only its own rows).
         """
         ctx = self.ctx
         span = self.depth_words(vertices, grid) or (0, grid.words)
@@ -838,10 +838,7 @@ class GLVoxelizer:
         info = ctx.info
         storage = int(info.get("GL_MAX_SHADER_STORAGE_BLOCK_SIZE", 0))
         fitted = grid.column_range is not None  # its ranges go in one texture of the whole grid
-        band = max(1, COMPUTE_IMAGE_BYTES // (size[0] * layers * 4))
-        if mode == "conservative" and band < size[1]:
-            return False
-        band = min(band, size[1])
+        band = min(max(1, COMPUTE_IMAGE_BYTES // (size[0] * layers * 4)), size[1])
         if (max(size[0], band) > self.limits["max_texture_size"]
                 or (fitted and max(grid.width, grid.height) > self.limits["max_texture_size"])
                 or layers > int(info.get("GL_MAX_ARRAY_TEXTURE_LAYERS", 0))

@@ -16,8 +16,7 @@ void column(vec2 pixel, vec3 a, vec3 b, vec3 c) {
     int word_first = k_first >> 5;
     int word_last = k_last >> 5;
     ivec2 texel = ivec2(pixel) - u_origin;
-    if (word_first < u_first_word || word_last >= u_first_word + u_layers
-            || any(lessThan(texel, ivec2(0))) || any(greaterThanEqual(texel, u_size))) {
+    if (word_first < u_first_word || word_last >= u_first_word + u_layers) {
         atomicAdd(overflow, 1u);
         return;
     }
@@ -35,8 +34,9 @@ void main() {
     if (!this_triangle(i, a, b, c)) return;
     vec2 lo = floor(min(min(a.xy, b.xy), c.xy) - RECT_MARGIN);
     vec2 hi = ceil(max(max(a.xy, b.xy), c.xy) + RECT_MARGIN);
-    lo = max(lo, vec2(0.0));
-    hi = min(hi, u_grid);
+    // inside the grid and this image's columns (the caller's other bands take the rest)
+    lo = max(lo, max(vec2(0.0), vec2(u_origin)));
+    hi = min(hi, min(u_grid, vec2(u_origin + u_size)));
     if (any(greaterThanEqual(lo, hi))) return;
     vec2 size = hi - lo;
 #if LARGE

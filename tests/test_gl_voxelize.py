@@ -420,11 +420,11 @@ def test_compute_scan_is_tried_per_mode(gl_ctx):
     assert not voxelizer.uses_compute("conservative")
 
 
-@pytest.mark.parametrize("mode", ["surface", "solid"])
-def test_compute_scan_in_bands_of_rows_gives_the_same_bits(gl_ctx, mode, monkeypatch):
+@pytest.mark.parametrize("mode", ["surface", "solid", "conservative"])
+def test_compute_scan_in_bands_of_rows_gives_the_same_bits(gl_ctx, sample_scenes, mode, monkeypatch):
     from slicemap_cli.scene import load_scene
 
-    scene = load_scene(vox.__file__.rsplit("/", 2)[0] + "/sample_scenes/creature.obj")
+    scene = load_scene(sample_scenes / "creature.obj")
     grid = Grid.for_bounds(scene.bounds(), resolution=96)
     vertices, faces = vox.grid_triangles(scene, grid)
     voxelizer = vox.GLVoxelizer(gl_ctx)
@@ -435,8 +435,10 @@ def test_compute_scan_in_bands_of_rows_gives_the_same_bits(gl_ctx, mode, monkeyp
     monkeypatch.setattr(vox, "COMPUTE_IMAGE_BYTES", 7 * width * (words[1] - words[0]) * 4)  # 7 rows a band
     calls = []
     voxelizer._render = lambda *args: calls.append(1)
-    banded = voxelizer.run(vertices, faces, grid, mode, vox.Timings())
-    assert not calls and whole.any()
+    timings = vox.Timings(gpu=True)
+    banded = voxelizer.run(vertices, faces, grid, mode, timings)
+    bands = {p["what"].split(",")[0] for p in timings.gpu_passes if " compute rows " in p["what"]}
+    assert not calls and whole.any() and len(bands) > 5
     assert np.array_equal(banded, whole)
 
 
