@@ -822,7 +822,7 @@ class GLVoxelizer:
     ) -> bool:
         """Voxels through compute shaders into ``words``: conservative mode through
         voxelize_conservative.comp.glsl, surface and solid through voxelize_scan.comp.glsl (and,
-        solid, voxelize_prefix.comp.glsl). False (``words`` untouched) where the grid or mesh
+        solid, voxelize_prefix.comp.glsl). False, with ``words`` all zero, where the grid or mesh
         exceeds the context's limits or a run reached outside the image: the rasterizer path
         is to be used then.
 
