@@ -7,7 +7,6 @@ import trimesh
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-import dataclasses
 import importlib
 
 from slicemap_cli.grid import Grid
