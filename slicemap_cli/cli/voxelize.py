@@ -36,9 +36,10 @@ log = logging.getLogger("slicemap")
 @options.view_options
 @options.grid_kind_option
 @click.option("--backend", type=click.Choice(["gl", "cpu", "auto"]), default="gl", show_default=True,
-              help="gl: headless EGL OpenGL (llvmpipe or a GPU driver). cpu: the same rules in numba. "
-                   "auto: gl on a hardware driver, cpu where GL is a software rasterizer (llvmpipe: "
-                   "the numba kernels are faster there) or missing.")
+              help="gl: headless EGL OpenGL (llvmpipe or a GPU driver); surface and solid rasterize "
+                   "on a GPU and run a compute-shader scan on llvmpipe (SLICEMAP_GL_SCAN=raster|compute "
+                   "forces one). cpu: the same rules in numba. auto: gl on a hardware driver, cpu where "
+                   "GL is a software rasterizer (llvmpipe) or missing.")
 @options.format_option
 @click.option("--stream", "stream", is_flag=True,
               help="Voxelize in row bands and write each band to the file as it is done, so "
