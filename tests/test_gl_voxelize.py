@@ -460,3 +460,23 @@ def test_gpu_timings_name_every_pass(gl_ctx, mode, path):
     if path == "compute" and mode == "solid":
         assert any(p["what"].startswith("prefix") for p in timings.gpu_passes)
     assert not vox.Timings().gpu_passes  # off by default: no query, no wait
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_gl_covers_shared_edges_and_fan_vertices_once(gl_ctx, scan, seed):
+    # Not compared through the tie mask (which flags these very columns): on this slab every
+    # vertex is a pixel centre and every edge runs through centres, so a centre counted twice
+    # or not at all would flip its whole column. Both GL paths must give the exact slab.
+    from test_raster_cpu import fan_slab
+
+    tris = fan_slab(np.random.default_rng(seed))
+    scene = Scene.from_arrays(tris.reshape(-1, 3), np.arange(len(tris) * 3).reshape(-1, 3))
+    grid = Grid.for_bounds([[0, 0, 0], [16, 16, 32]], size=(16, 16, 32))  # grid = world units
+    solid = vox.voxelize(scene, grid, mode="solid", ctx=gl_ctx).to_dense()
+    slab = np.zeros((32, 16, 16), bool)
+    slab[4:12, 2:10, 2:10] = True
+    assert np.array_equal(solid, slab)
+    surface = vox.voxelize(scene, grid, mode="surface", ctx=gl_ctx).to_dense()
+    faces = np.zeros((32, 16, 16), bool)
+    faces[[4, 12], 2:10, 2:10] = True
+    assert np.array_equal(surface, faces)
