@@ -25,28 +25,16 @@ uniform ivec2 u_span;
 layout(location = N_TARGETS) out uint overflow;
 #endif
 
+#include "voxelize_depth.common.glsl"
+
 void main() {
-    // A sliver's depth plane can overflow: drop non-finite depths (the CPU backend's
-    // zero-area triangles cover nothing, and slivers are tie cases for the comparison).
-    if (isnan(v_depth) || isinf(v_depth)) discard;
     float w = v_depth;
-    if (u_eye_ratio != 1.0) {
-        // v_depth is projective depth (affine in screen space); map it to eye-linear slices.
-        float t = w / float(u_depth);
-        float denominator = 1.0 - t * (1.0 - u_eye_ratio);
-        w = denominator > 0.0 ? float(u_depth) * u_eye_ratio * t / denominator : float(u_depth) + 1.0;
-    }
 #if FITTED
     vec2 range = texelFetch(u_range, ivec2(gl_FragCoord.xy), 0).xy;
-    if (!(range.y > range.x)) discard;   // an empty column takes no fragment
-#if !SOLID
-    if (w < 0.0 || w > float(u_depth)) discard;   // the base grid's test, before the remap
+#else
+    vec2 range = vec2(0.0);
 #endif
-    // Every fragment the range was fitted to lies in [near, far]; only rounding leaves it.
-    w = clamp(float(u_depth) * (w - range.x) / (range.y - range.x), 0.0, float(u_depth));
-#endif
-    // Clamp before int conversion: geometry far outside the grid must not overflow.
-    w = clamp(w, -1.0, float(u_depth) + 1.0);
+    if (!slice_depth(w, range)) discard;
 #if SOLID
     int first_inside = int(floor(w - 0.5)) + 1;   // first slice whose centre is beyond w
 #if OVERFLOW

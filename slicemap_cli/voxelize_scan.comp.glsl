@@ -12,13 +12,15 @@
 // Centres outside the image's columns (u_origin, u_size) are left to the caller's other bands;
 // a bit outside the layers counts in overflow.
 // u_eye_ratio != 1 (eye-linear slices) and FITTED == 1 (each column's own (near, far) from
-// u_range, the whole grid's; empty columns (0, -1)) remap w exactly as voxelize.frag.glsl does.
+// u_range, the whole grid's; empty columns (0, -1)) remap w in voxelize_depth.common.glsl,
+// the steps voxelize.frag.glsl takes too.
 // Injected: SOLID, LARGE, FITTED.
 #include "voxelize_compute.common.glsl"
 uniform float u_eye_ratio;   // near / far when slices are uniform in eye depth, else 1
 #if FITTED
 uniform sampler2D u_range;   // RG32F (near, far), texel (i, j) = column (i, j)
 #endif
+#include "voxelize_depth.common.glsl"
 
 // Edge p -> q in canonical order (lexicographically smaller (u, v) first): origin, direction,
 // and the sign that makes sign * E(point) > 0 mean "on the inner side".
@@ -56,25 +58,14 @@ void test_centre(ivec2 column, Edge e0, Edge e1, Edge e2, vec3 a, vec2 gradient)
     vec2 centre = vec2(column) + 0.5;
     if (!inside(e0, centre) || !inside(e1, centre) || !inside(e2, centre)) return;
     float w = a.z + gradient.x * (centre.x - a.x) + gradient.y * (centre.y - a.y);
-    if (isnan(w) || isinf(w)) return;
-    // From here on voxelize.frag.glsl's steps, in its order.
-    if (u_eye_ratio != 1.0) {
-        // w is projective depth (affine in the image); map it to eye-linear slices.
-        float t = w / float(u_depth);
-        float denominator = 1.0 - t * (1.0 - u_eye_ratio);
-        w = denominator > 0.0 ? float(u_depth) * u_eye_ratio * t / denominator : float(u_depth) + 1.0;
-    }
 #if FITTED
     vec2 range = texelFetch(u_range, column, 0).xy;
-    if (!(range.y > range.x)) return;   // an empty column takes no fragment
-#if !SOLID
-    if (w < 0.0 || w > float(u_depth)) return;   // the base grid's test, before the remap
+#else
+    vec2 range = vec2(0.0);
 #endif
-    w = clamp(float(u_depth) * (w - range.x) / (range.y - range.x), 0.0, float(u_depth));
-#endif
+    if (!slice_depth(w, range)) return;
 #if SOLID
-    int kstart = int(floor(clamp(w, -1.0, float(u_depth) + 1.0) - 0.5)) + 1;
-    kstart = clamp(kstart, 0, u_depth);
+    int kstart = clamp(int(floor(w - 0.5)) + 1, 0, u_depth);   // first slice whose centre is beyond w
     if (kstart < u_depth) set_bit(column, kstart);
 #else
     if (w < 0.0 || w > float(u_depth)) return;
