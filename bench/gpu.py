@@ -28,12 +28,16 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
+sys.path.insert(0, str(HERE))
 
 import numpy as np  # noqa: E402
 
 from slicemap_cli import gl  # noqa: E402
 from slicemap_cli.grid import Grid  # noqa: E402
 from slicemap_cli.scene import Scene, load_scene  # noqa: E402
+from slicemap_cli.slicemap import popcount  # noqa: E402
+
+from run import bumpy_icosphere, unit_box  # noqa: E402  (bench/run.py: the same meshes, normalised alike)
 
 # The module, not the function ``slicemap_cli.voxelize`` that the package re-exports.
 vox = importlib.import_module("slicemap_cli.voxelize")
@@ -50,20 +54,15 @@ def unit_mesh(path: Path | None) -> tuple[np.ndarray, np.ndarray, str]:
             continue
         if candidate.suffix == ".npz":
             data = np.load(candidate)
-            vertices, faces = np.asarray(data["vertices"], np.float64), np.asarray(data["faces"], np.int64)
+            vertices, faces = data["vertices"], np.asarray(data["faces"], np.int64)
         else:
             scene = load_scene(candidate)
             vertices, faces = scene.vertices, scene.faces
-        low = vertices.min(axis=0)
-        return (vertices - low) / float((vertices.max(axis=0) - low).max()), faces, candidate.stem
+        return unit_box(vertices), faces, candidate.stem
     if path is not None:
         raise SystemExit(f"gpu.py: no mesh at {path}")
-    sys.path.insert(0, str(HERE))
-    from run import bumpy_icosphere  # noqa: E402
-
     vertices, faces = bumpy_icosphere(8)
-    low = vertices.min(axis=0)
-    return (vertices - low) / float((vertices.max(axis=0) - low).max()), faces, "icosphere8"
+    return unit_box(vertices), faces, "icosphere8"
 
 
 def voxelizer_for(ctx, mode: str, path: str):
@@ -97,7 +96,7 @@ def measure(ctx, vertices, faces, grid, mode: str, path: str, repeats: int) -> d
     return {"mode": mode, "path": path, "seconds": statistics.median(walls), "all_seconds": walls,
             "stages": middle.stages, "gpu_passes": middle.gpu_passes,
             "gpu_seconds": sum(p["seconds"] for p in middle.gpu_passes),
-            "voxels_set": int(np.unpackbits(words.view(np.uint8)).sum()), "words": words}
+            "voxels_set": int(popcount(words).sum(dtype=np.int64)), "words": words}
 
 
 def check(row: dict, vertices, faces, grid) -> str:
@@ -109,12 +108,12 @@ def check(row: dict, vertices, faces, grid) -> str:
     words = row["words"]
     if row["mode"] == "conservative":
         exact = conservative_cpu(tris, grid.width, grid.height, grid.depth)
-        missed = int(np.unpackbits((exact & ~words).view(np.uint8)).sum())
-        extra = int(np.unpackbits((words & ~exact).view(np.uint8)).sum())
+        missed = int(popcount(exact & ~words).sum(dtype=np.int64))
+        extra = int(popcount(words & ~exact).sum(dtype=np.int64))
         return f"vs exact conservative: {missed} missed, {extra} extra"
     cpu = voxelize_cpu(tris, grid.width, grid.height, grid.depth, row["mode"])
     ties = ambiguous_cpu(tris, grid.width, grid.height, grid.depth, row["mode"])
-    differ = int(np.unpackbits(((words ^ cpu) & ~ties).view(np.uint8)).sum())
+    differ = int(popcount((words ^ cpu) & ~ties).sum(dtype=np.int64))
     return f"vs cpu {row['mode']}: {differ} voxels differ outside the tie mask"
 
 

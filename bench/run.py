@@ -108,6 +108,15 @@ def bumpy_icosphere(subdivisions: int):
     return vertices * (1 + 0.3 * bump)[:, None], np.asarray(mesh.faces, dtype=np.int64)
 
 
+def unit_box(vertices):
+    """(N, 3) float64 ``vertices`` translated to start at 0 and divided by their longest side."""
+    import numpy as np
+
+    vertices = np.asarray(vertices, dtype=np.float64)
+    low = vertices.min(axis=0)
+    return (vertices - low) / float((vertices.max(axis=0) - low).max())
+
+
 def save_unit_mesh(path: Path, vertices, faces, source: str) -> None:
     """Store the mesh translated to start at 0 and divided by its longest side.
 
@@ -116,10 +125,7 @@ def save_unit_mesh(path: Path, vertices, faces, source: str) -> None:
     """
     import numpy as np
 
-    vertices = np.asarray(vertices, dtype=np.float64)
-    low = vertices.min(axis=0)
-    longest = float((vertices.max(axis=0) - low).max())
-    unit = (vertices - low) / longest
+    unit = unit_box(vertices)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(".tmp.npz")
     np.savez(tmp, vertices=unit, faces=np.asarray(faces, dtype=np.int64), source=np.array(source))
@@ -216,9 +222,7 @@ def work_slicemap(spec: dict) -> list[dict]:
     from slicemap_cli import gl
     from slicemap_cli.grid import Grid
     from slicemap_cli.scene import Scene
-    from slicemap_cli.voxelize import Timings, voxelize
-
-    from slicemap_cli.voxelize import SCAN_ENV, GLVoxelizer
+    from slicemap_cli.voxelize import SCAN_ENV, GLVoxelizer, Timings, voxelize
 
     # slicemap-gl: the GL backend as it chooses its surface/solid path on this driver;
     # slicemap-gl-raster / -compute: that path forced (voxelize.scan_path).

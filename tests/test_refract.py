@@ -240,17 +240,9 @@ def test_checker_background_matches_off_the_object(gl_ctx, creature):
     assert np.abs(got.image.reshape(-1, 3)[off] - want[off]).max() < 1e-5
 
 
-def test_sphere_thickness_through_the_centre_is_the_diameter(gl_ctx, tmp_path):
-    radius = 0.7
-    mesh = trimesh.creation.icosphere(subdivisions=5, radius=radius)
-    mesh.apply_translation([0.3, -0.2, 0.1])
-    scene = Scene.from_arrays(mesh.vertices, mesh.faces, name="sphere")
-    grid = Grid.for_bounds(scene.bounds(), axis="y", resolution=100)
-    solid = voxelize(scene, grid, mode="solid", ctx=gl_ctx)
-    centre = np.array([0.3, -0.2, 0.1])
-    camera = rf.Camera(eye=tuple(centre + [1.0, 1.5, 3.0]), look_at=tuple(centre), fov=40, width=33, height=33)
-    thick = rf.thickness_map(solid, camera, ctx=gl_ctx)
-    voxel = float(grid.voxel_size.max())
+def assert_sphere_chords(thick: np.ndarray, camera: rf.Camera, centre: np.ndarray, radius: float,
+                         voxel: float) -> None:
+    """A 33 x 33 thickness map of a voxelized sphere against the exact chords."""
     assert abs(thick[16, 16] - 2 * radius) <= voxel, (thick[16, 16], 2 * radius, voxel)
     # every other pixel: the chord 2 sqrt(r^2 - b^2), b the ray's distance from the centre
     d = camera_rays(camera)
@@ -266,6 +258,19 @@ def test_sphere_thickness_through_the_centre_is_the_diameter(gl_ctx, tmp_path):
     assert np.all((error * cos_theta)[away_from_rim] <= math.sqrt(3))
     assert np.median(error[away_from_rim]) < 0.5
     assert np.all(thick[chord == 0] == 0)
+
+
+def test_sphere_thickness_through_the_centre_is_the_diameter(gl_ctx, tmp_path):
+    radius = 0.7
+    mesh = trimesh.creation.icosphere(subdivisions=5, radius=radius)
+    mesh.apply_translation([0.3, -0.2, 0.1])
+    scene = Scene.from_arrays(mesh.vertices, mesh.faces, name="sphere")
+    grid = Grid.for_bounds(scene.bounds(), axis="y", resolution=100)
+    solid = voxelize(scene, grid, mode="solid", ctx=gl_ctx)
+    centre = np.array([0.3, -0.2, 0.1])
+    camera = rf.Camera(eye=tuple(centre + [1.0, 1.5, 3.0]), look_at=tuple(centre), fov=40, width=33, height=33)
+    thick = rf.thickness_map(solid, camera, ctx=gl_ctx)
+    assert_sphere_chords(thick, camera, centre, radius, float(grid.voxel_size.max()))
     # the file: one FLOAT channel, read back equal
     path = rf.write_thickness_exr(tmp_path / "t.exr", thick)
     assert np.array_equal(rf.read_thickness_exr(path), thick)
@@ -421,16 +426,7 @@ def test_fitted_thickness_is_exact_over_the_fitted_boxes(gl_ctx):
     print(f"fitted thickness vs the boxes: max {np.abs(thick - exact_boxes).max() / voxel:.2e} voxels")
     assert np.abs(thick - exact_boxes).max() <= 1e-2 * voxel
     # and against the sphere, with the regular test's tolerances (fitted boxes are no larger)
-    to_centre = centre - np.array(camera.eye)
-    b2 = (to_centre @ to_centre) - (d @ to_centre) ** 2
-    chord = 2 * np.sqrt(np.maximum(radius**2 - b2, 0)).reshape(33, 33)
-    cos_theta = chord / (2 * radius)
-    away_from_rim = cos_theta > 0.2
-    error = np.abs(thick - chord) / voxel
-    assert np.all((error * cos_theta)[away_from_rim] <= math.sqrt(3))
-    assert np.median(error[away_from_rim]) < 0.5
-    assert np.all(thick[chord == 0] == 0)
-    assert abs(thick[16, 16] - 2 * radius) <= voxel
+    assert_sphere_chords(thick, camera, centre, radius, voxel)
 
 
 def test_full_ranges_render_like_the_regular_grid(gl_ctx, creature):

@@ -279,11 +279,6 @@ def _output_for(scene_path: str, output: str | None, fmt: str | None, batch: boo
     return output
 
 
-def _gl_path(ctx: Any) -> str | None:
-    """'compute' or 'raster': how the context's voxelizer reached the pixel centres last."""
-    return GLVoxelizer.of(ctx).last_path if ctx is not None else None
-
-
 def _one(scene_path: str, target: str, mode: str, grid_opts: dict[str, Any], backend: str,
          fmt: str | None, gl_ctx: Any, quiet: bool) -> dict[str, Any]:
     timings = Timings()
@@ -341,7 +336,8 @@ def _one(scene_path: str, target: str, mode: str, grid_opts: dict[str, Any], bac
         count = slicemap.count()
     total = time.perf_counter() - start
     voxels = grid.width * grid.height * grid.depth
-    gl_path = _gl_path(gl_ctx) if backend == "gl" else None
+    # 'compute' or 'raster': how the context's voxelizer reached the pixel centres
+    gl_path = GLVoxelizer.of(gl_ctx).last_path if backend == "gl" and gl_ctx is not None else None
     log.debug("%s: %s%s", scene_path, timings.summary(), f" (GL path: {gl_path})" if gl_path else "")
     if str(target) != "-":
         log.info("%s -> %s: %s, %d voxels set (%.3g%%) in %.2f s", scene_path, written,
