@@ -25,10 +25,12 @@ from click.testing import CliRunner
 
 REPO = Path(__file__).resolve().parents[1]
 SAMPLES = REPO / "sample_scenes"
-SHARED = REPO.parent / "shared" / "scenes"
+# ../shared/scenes beside the checkout (or beside a folder above it, for a git worktree)
+SHARED = next((p / "shared" / "scenes" for p in REPO.parents if (p / "shared" / "scenes").is_dir()),
+              REPO.parent / "shared" / "scenes")
 
 # keys whose values differ between identical runs
-VOLATILE = re.compile(r"(time|seconds|elapsed|rss|_ms$|^ms$|_s$|timings|path|output|file|scene)", re.I)
+VOLATILE = re.compile(r"(time|seconds|elapsed|rss|_ms$|^ms$|_s$|timings|stages)", re.I)
 
 
 def scrub(value: Any) -> Any:
@@ -135,6 +137,14 @@ PREREQUISITES = {"vox/creature/regular/solid/cpu", "vox/tree/fitted/surface/cpu"
                  "shadow/tree", "convert/solid/binvox"}
 
 
+def neutral(data: bytes, scratch: Path) -> bytes:
+    """Text with the run's folders replaced by fixed names, so that where the checkout and the
+    scratch folder lie does not change a hash."""
+    for folder, name in ((scratch, b"<scratch>"), (SHARED, b"<shared>"), (REPO, b"<repo>")):
+        data = data.replace(str(folder).encode(), name)
+    return data
+
+
 def run_case(cli: Any, scratch: Path, name: str, env: dict[str, str], argv: list[str]) -> dict[str, Any]:
     folder = scratch / name
     folder.mkdir(parents=True, exist_ok=True)
@@ -152,8 +162,8 @@ def run_case(cli: Any, scratch: Path, name: str, env: dict[str, str], argv: list
     record: dict[str, Any] = {"exit": result.exit_code}
     if result.exit_code:
         message = (getattr(result, "stderr", "") or result.output or repr(result.exception)).strip()
-        record["error"] = message.splitlines()[-1][:300] if message else repr(result.exception)
-    stdout = result.stdout_bytes if hasattr(result, "stdout_bytes") else result.output.encode()
+        record["error"] = neutral(message.encode(), scratch).decode().splitlines()[-1][:300] if message else ""
+    stdout = neutral(result.stdout_bytes if hasattr(result, "stdout_bytes") else result.output.encode(), scratch)
     try:
         doc = json.loads(stdout)
         record["stdout"] = hashlib.sha256(json.dumps(scrub(doc), sort_keys=True).encode()).hexdigest()[:16]
@@ -164,7 +174,7 @@ def run_case(cli: Any, scratch: Path, name: str, env: dict[str, str], argv: list
             data = path.read_bytes()
             if path.suffix == ".json":
                 try:
-                    data = json.dumps(scrub(json.loads(data)), sort_keys=True).encode()
+                    data = json.dumps(scrub(json.loads(neutral(data, scratch))), sort_keys=True).encode()
                 except ValueError:
                     pass
             record[str(path.relative_to(folder))] = hashlib.sha256(data).hexdigest()[:16]
