@@ -1,0 +1,432 @@
+"""glTF 2.0 scenes (.gltf, .glb): validation before trimesh, then one Instance per primitive.
+
+``gltf_instances`` splits a .glb into its JSON and BIN chunks (or parses a .gltf), checks the
+JSON against what must not reach trimesh (URIs by the sandbox rules, buffers, bufferViews,
+accessors, primitives, nodes, compression extensions: ``_check_gltf``), has trimesh build the
+geometry, and matches trimesh's frames and geometries back to glTF nodes and primitives by
+trimesh's own naming rule, so that names and materials come from the JSON.
+"""
+from __future__ import annotations
+
+import base64
+import binascii
+import importlib.util
+import json
+import os
+import struct
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import SceneError
+from .messages import fail, quote_uri, short_error
+from .model import Instance
+from .sandbox import mesh_nodes, trimesh_scene, uri_paths
+
+#: glTF componentType -> bytes, and accessor type -> components.
+_COMPONENT_BYTES = {5120: 1, 5121: 1, 5122: 2, 5123: 2, 5125: 4, 5126: 4}
+_TYPE_COMPONENTS = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4, "MAT2": 4, "MAT3": 9, "MAT4": 16}
+#: Primitive modes trimesh turns into geometry (points, lines, triangles, strips); the rest it drops.
+_GLTF_MODES_READ = {0, 1, 4, 5}
+_GLTF_MODE_NAMES = {2: "LINE_LOOP", 3: "LINE_STRIP", 6: "TRIANGLE_FAN"}
+#: An accessor without a bufferView is allocated as zeros: refuse absurd ones before numpy tries.
+_MAX_ZERO_ACCESSOR_BYTES = 1 << 30
+_GLB_MAGIC, _GLB_JSON, _GLB_BIN = b"glTF", 0x4E4F534A, 0x004E4942
+#: glTF's default material (spec 3.9.2): white, opaque.
+_GLTF_DEFAULT = ((1.0, 1.0, 1.0, 1.0), 1.0, "OPAQUE")
+
+
+def _int(value: object, what: str, minimum: int = 0) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
+        raise ValueError(f"{what} is {value!r}, expected an integer >= {minimum}")
+    return value
+
+
+def _index(value: object, length: int, what: str) -> int:
+    value = _int(value, what)
+    if value >= length:
+        raise ValueError(f"{what} is {value}, but there are only {length}")
+    return value
+
+
+def _list(header: dict, key: str) -> list:
+    value = header.get(key, [])
+    if not isinstance(value, list) or not all(isinstance(v, dict) for v in value):
+        raise ValueError(f"'{key}' is not a list of objects")
+    return value
+
+
+def _parse_glb(path: Path, data: bytes) -> tuple[dict, bytes | None]:
+    """The JSON chunk (parsed) and the BIN chunk of a .glb."""
+    if len(data) < 12:
+        raise fail(path, f"truncated .glb: {len(data)} bytes, shorter than the 12-byte header")
+    magic, version, length = struct.unpack_from("<4sII", data, 0)
+    if magic != _GLB_MAGIC:
+        raise fail(path, f"not a .glb file (starts with {magic!r}, expected b'glTF')")
+    if version != 2:
+        raise fail(path, f"glTF binary version {version} is not supported (only 2)")
+    if length > len(data):
+        raise fail(path, f"truncated .glb: the header says {length} bytes, the file has {len(data)}")
+    chunks, offset = [], 12
+    while offset < length:
+        if offset + 8 > length:
+            raise fail(path, f"truncated .glb: chunk header at byte {offset} runs past the end ({length})")
+        chunk_length, chunk_type = struct.unpack_from("<II", data, offset)
+        offset += 8
+        if offset + chunk_length > length:
+            raise fail(
+                path, f"truncated .glb: chunk {len(chunks)} needs {chunk_length} bytes at byte "
+                f"{offset}, the file ends at {length}"
+            )
+        chunks.append((chunk_type, data[offset : offset + chunk_length]))
+        offset += chunk_length
+    if not chunks or chunks[0][0] != _GLB_JSON:
+        raise fail(path, "malformed .glb: the first chunk is not JSON")
+    header = _parse_json(path, chunks[0][1])
+    binary = chunks[1][1] if len(chunks) > 1 and chunks[1][0] == _GLB_BIN else None
+    return header, binary
+
+
+def _parse_json(path: Path, raw: bytes) -> dict:
+    try:
+        header = json.loads(raw.decode("utf-8-sig"))
+    except UnicodeDecodeError as exc:
+        raise fail(path, f"invalid JSON: not UTF-8 (byte {exc.start})") from None
+    except json.JSONDecodeError as exc:
+        raise fail(path, f"invalid JSON (line {exc.lineno} column {exc.colno}: {exc.msg})") from None
+    except (ValueError, RecursionError) as exc:
+        raise fail(path, f"invalid JSON ({short_error(exc)})") from None
+    if not isinstance(header, dict):
+        raise fail(path, "invalid glTF: the JSON is not an object")
+    asset = header.get("asset", {})
+    version = asset.get("version", "2.0") if isinstance(asset, dict) else "2.0"
+    if not str(version).startswith("2"):
+        raise fail(path, f"glTF version {version} is not supported (only 2.x)")
+    return header
+
+
+def _check_gltf(
+    path: Path, header: dict, binary: bytes | None, glb: bool, allow_external: bool
+) -> tuple[dict[str, list[str]], dict[str, int]]:
+    """Refuse what must not reach trimesh; return the checked buffer files (uri -> paths).
+
+    Checks, before anything but the scene file itself is read: every buffer/image URI (see
+    ``uri_paths``), buffer sizes against the files and data URIs that back them, bufferViews
+    against buffers, accessors against bufferViews, the indices primitives use. Also returns
+    the count of primitives per mode trimesh drops (fans, line loops/strips).
+
+    The checks run in this order and each stops at the first problem, so a file with several
+    gets the same message every time.
+    """
+    folder = os.path.abspath(path.parent)
+    buffers = _list(header, "buffers")
+    allowed = _check_uris(path, header, folder, allow_external)
+    declared = _check_buffers(path, buffers, allowed, binary, glb, folder)
+    views, view_length = _check_buffer_views(path, header, buffers, declared)
+    accessors, sparse = _check_accessors(path, header, views, view_length)
+    meshes, skipped_modes = _check_meshes(path, header, accessors, sparse)
+    _check_nodes(header, meshes)
+    _check_extensions(path, header)
+    return allowed, skipped_modes
+
+
+def _check_uris(path: Path, header: dict, folder: str, allow_external: bool) -> dict[str, list[str]]:
+    """Every buffer and image URI against the sandbox rules; the buffer files (uri -> paths)."""
+    allowed: dict[str, list[str]] = {}
+    for kind in ("buffers", "images"):
+        for i, item in enumerate(_list(header, kind)):
+            if "uri" not in item:
+                continue
+            uri = item["uri"]
+            if isinstance(uri, str) and uri[:5].lower() == "data:":
+                continue
+            try:
+                paths = uri_paths(uri, folder, allow_external)
+            except ValueError as exc:
+                raise fail(path, f"{kind[:-1]} {i} uri {quote_uri(uri)} {exc}") from None
+            if kind == "buffers":
+                allowed[uri] = paths
+    return allowed
+
+
+def _check_buffers(
+    path: Path, buffers: list, allowed: dict[str, list[str]], binary: bytes | None, glb: bool, folder: str
+) -> list[int]:
+    """Each buffer's byteLength against what really backs it; the declared lengths.
+
+    Only a stat and the base64 length: nothing else is read.
+    """
+    declared, actual = [], []
+    for i, buf in enumerate(buffers):
+        declared.append(_int(buf.get("byteLength"), f"buffer {i} byteLength"))
+        uri = buf.get("uri")
+        if uri is None:
+            if not (glb and i == 0):
+                raise ValueError(f"buffer {i} has no uri")
+            if binary is None:
+                raise ValueError("buffer 0 has no uri and the .glb has no BIN chunk")
+            actual.append(len(binary))
+            where = "the BIN chunk"
+        elif uri[:5].lower() == "data:":
+            head, sep, payload = uri.partition(",")
+            if not sep or not head.lower().endswith(";base64"):
+                raise ValueError(f"buffer {i}: only base64 data: URIs are supported")
+            try:
+                actual.append(len(base64.b64decode(payload)))
+            except (binascii.Error, ValueError):
+                raise ValueError(f"buffer {i}: invalid base64 data") from None
+            where = "its data: URI"
+        else:
+            found = [p for p in allowed[uri] if os.path.isfile(p)]
+            if not found:
+                raise fail(path, f"buffer {i} file {quote_uri(uri)} not found (looked in {folder})")
+            actual.append(os.path.getsize(found[0]))
+            where = quote_uri(uri)
+        if actual[-1] < declared[-1]:
+            raise fail(
+                path, f"buffer {i}: {where} has {actual[-1]} bytes, but byteLength says "
+                f"{declared[-1]} (truncated or wrong file?)"
+            )
+    return declared
+
+
+def _check_buffer_views(path: Path, header: dict, buffers: list, declared: list[int]) -> tuple[list, list[int]]:
+    """Each bufferView inside its buffer; the views and their byte lengths."""
+    views = _list(header, "bufferViews")
+    view_length = []
+    for j, view in enumerate(views):
+        b = _index(view.get("buffer"), len(buffers), f"bufferView {j} buffer")
+        start = _int(view.get("byteOffset", 0), f"bufferView {j} byteOffset")
+        length = _int(view.get("byteLength"), f"bufferView {j} byteLength")
+        if "byteStride" in view:
+            _int(view["byteStride"], f"bufferView {j} byteStride", minimum=1)
+        if start + length > declared[b]:
+            raise fail(
+                path, f"bufferView {j} (bytes {start}..{start + length}) runs past the end of "
+                f"buffer {b} ({declared[b]} bytes)"
+            )
+        view_length.append(length)
+    return views, view_length
+
+
+def _check_accessors(path: Path, header: dict, views: list, view_length: list[int]) -> tuple[list, set[int]]:
+    """Each accessor's type and extent inside its bufferView; the accessors and the sparse ones."""
+    accessors = _list(header, "accessors")
+    sparse = set()
+    for k, acc in enumerate(accessors):
+        component = _COMPONENT_BYTES.get(acc.get("componentType"))
+        components = _TYPE_COMPONENTS.get(acc.get("type"))
+        if component is None or components is None:
+            raise ValueError(
+                f"accessor {k} has componentType {acc.get('componentType')!r} / type {acc.get('type')!r}"
+            )
+        count = _int(acc.get("count"), f"accessor {k} count")
+        element = component * components
+        if "sparse" in acc:
+            sparse.add(k)
+        if "bufferView" not in acc:
+            if count * element > _MAX_ZERO_ACCESSOR_BYTES:
+                raise fail(path, f"accessor {k}: {count} elements without a bufferView is absurd")
+            continue
+        j = _index(acc["bufferView"], len(views), f"accessor {k} bufferView")
+        stride = views[j].get("byteStride") or element
+        offset = _int(acc.get("byteOffset", 0), f"accessor {k} byteOffset")
+        needed = offset + (count - 1) * stride + element if count else offset
+        if needed > view_length[j]:
+            raise fail(
+                path, f"accessor {k} ({count} x {element} bytes, stride {stride}, offset {offset}) "
+                f"needs {needed} bytes, past the end of bufferView {j} ({view_length[j]} bytes)"
+            )
+    return accessors, sparse
+
+
+def _check_meshes(path: Path, header: dict, accessors: list, sparse: set[int]) -> tuple[list, dict[str, int]]:
+    """Each primitive's mode, material and accessors; the meshes and the skipped-mode counts."""
+    meshes = _list(header, "meshes")
+    materials = _list(header, "materials")
+    skipped_modes: dict[str, int] = {}
+    for m, mesh in enumerate(meshes):
+        prims = mesh.get("primitives")
+        if not isinstance(prims, list) or not all(isinstance(p, dict) for p in prims):
+            raise ValueError(f"mesh {m} primitives is not a list of objects")
+        for p, prim in enumerate(prims):
+            mode = _int(prim.get("mode", 4), f"mesh {m} primitive {p} mode")
+            if "material" in prim:
+                _index(prim["material"], len(materials), f"mesh {m} primitive {p} material")
+            if mode not in _GLTF_MODES_READ:
+                name = _GLTF_MODE_NAMES.get(mode, f"mode {mode}")
+                skipped_modes[name] = skipped_modes.get(name, 0) + 1
+                continue
+            _check_primitive_accessors(path, m, p, prim, accessors, sparse)
+    return meshes, skipped_modes
+
+
+def _check_primitive_accessors(path: Path, m: int, p: int, prim: dict, accessors: list, sparse: set[int]) -> None:
+    """A triangle or line primitive's POSITION (VEC3) and indices (SCALAR) accessors."""
+    attributes = prim.get("attributes")
+    if not isinstance(attributes, dict) or "POSITION" not in attributes:
+        raise ValueError(f"mesh {m} primitive {p} has no POSITION attribute")
+    used = [attributes["POSITION"]] + ([prim["indices"]] if "indices" in prim else [])
+    for name, a, kind in zip(("POSITION", "indices"), used, ("VEC3", "SCALAR")):
+        _index(a, len(accessors), f"mesh {m} primitive {p} {name} accessor")
+        if accessors[a].get("type") != kind:
+            got = accessors[a].get("type")
+            raise ValueError(f"mesh {m} primitive {p} {name} accessor {a} is {got!r}, not {kind}")
+        if a in sparse:
+            raise fail(path, f"mesh {m} primitive {p}: sparse {name} accessors are not supported")
+
+
+def _check_nodes(header: dict, meshes: list) -> None:
+    """Each node's mesh and children are indices that exist."""
+    for i, node in enumerate(_list(header, "nodes")):
+        if "mesh" in node:
+            _index(node["mesh"], len(meshes), f"node {i} mesh")
+        for c in node.get("children", []):
+            _index(c, len(header.get("nodes", [])), f"node {i} child")
+
+
+def _check_extensions(path: Path, header: dict) -> None:
+    """Refuse compressed geometry that cannot be decoded: meshopt always, draco without DracoPy."""
+    required = header.get("extensionsRequired", [])
+    if "EXT_meshopt_compression" in required or "KHR_meshopt_compression" in required:
+        raise fail(path, "meshopt-compressed geometry is not supported")
+    if "KHR_draco_mesh_compression" in required and importlib.util.find_spec("DracoPy") is None:
+        raise fail(path, "draco-compressed geometry needs the DracoPy package (pip install DracoPy)")
+
+
+def _gltf_material(header: dict, mesh: int, prim: int) -> tuple:
+    """(base_color, opacity, alpha_mode) of one primitive, straight from the JSON.
+
+    Read from the JSON rather than trimesh's PBRMaterial, which keeps colours as uint8 (an
+    alpha of 0.3 would come back as 0.298) and would decode the textures.
+    """
+    primitive = header["meshes"][mesh]["primitives"][prim]
+    if "material" not in primitive:
+        return _GLTF_DEFAULT
+    material = header["materials"][primitive["material"]]
+    pbr = material.get("pbrMetallicRoughness", {})
+    factor = pbr.get("baseColorFactor", [1.0, 1.0, 1.0, 1.0]) if isinstance(pbr, dict) else None
+    try:
+        color = tuple(float(c) for c in np.clip(np.asarray(factor, dtype=np.float64).reshape(4), 0.0, 1.0))
+    except (TypeError, ValueError):
+        color = _GLTF_DEFAULT[0]
+    mode = str(material.get("alphaMode") or "OPAQUE").upper()
+    if mode == "BLEND":
+        opacity = color[3]
+    elif mode == "MASK":
+        cutoff = material.get("alphaCutoff", 0.5)
+        cutoff = float(cutoff) if isinstance(cutoff, (int, float)) else 0.5
+        opacity = 1.0 if color[3] >= cutoff else 0.0
+    else:
+        mode, opacity = "OPAQUE", 1.0
+    return color, float(opacity), mode
+
+
+#: glTF normalized integer component types -> the divisor that maps them to [-1, 1] or [0, 1].
+_NORMALISED_DIVISOR = {5120: 127.0, 5121: 255.0, 5122: 32767.0, 5123: 65535.0}
+
+
+def _denormalise(values: np.ndarray, component_type: int) -> np.ndarray:
+    """Normalized integer accessor values as floats (glTF 2.0 spec 3.11, 'normalized')."""
+    divisor = _NORMALISED_DIVISOR.get(component_type)
+    if divisor is None:
+        return values
+    return np.maximum(np.asarray(values, dtype=np.float64) / divisor, -1.0)
+
+
+def _gltf_frames(header: dict, base_frame: str) -> dict[str, int]:
+    """trimesh's frame name -> glTF node index.
+
+    trimesh names node frames ``name`` (else ``str(index)``) made unique with
+    ``trimesh.util.unique_name`` in node order; this repeats that with the same function.
+    """
+    from trimesh.util import unique_name
+
+    name_index: dict[str, int] = {}
+    counts: dict = {}
+    for i, node in enumerate(header.get("nodes", [])):
+        name_index[unique_name(node.get("name", str(i)), name_index, counts=counts)] = i
+    names = {i: n for n, i in name_index.items()}
+    if base_frame in name_index:
+        names[name_index[base_frame]] = unique_name(base_frame, set(names.values()))
+    return {n: i for i, n in names.items()}
+
+
+def _gltf_primitives(header: dict) -> dict[str, tuple[int, int]]:
+    """trimesh's geometry name -> (mesh index, primitive index), by the same naming rule."""
+    from trimesh.util import unique_name
+
+    added: dict[str, tuple[int, int]] = {}
+    counts: dict = {}
+    for m, mesh in enumerate(header.get("meshes", [])):
+        for p, prim in enumerate(mesh.get("primitives", [])):
+            name = unique_name(mesh.get("name", "GLTF"), added, counts=counts)
+            if prim.get("mode", 4) in _GLTF_MODES_READ:
+                added[name] = (m, p)
+    return added
+
+
+def gltf_instances(
+    path: Path, data: bytes, ext: str, allow_external: bool, warnings: list[str]
+) -> list[Instance]:
+    """One Instance per (node, triangle primitive), sorted by node index then primitive."""
+    glb = ext == ".glb"
+    header, binary = _parse_glb(path, data) if glb else (_parse_json(path, data), None)
+    try:
+        allowed, skipped_modes = _check_gltf(path, header, binary, glb, allow_external)
+    except SceneError:
+        raise
+    except ValueError as exc:  # a field out of range, worded by the checks
+        raise fail(path, f"malformed glTF: {exc}") from None
+    except Exception as exc:  # a field of the wrong type (a number where a list belongs ...)
+        raise fail(path, f"malformed glTF ({short_error(exc)})") from None
+    for mode, n in skipped_modes.items():
+        warnings.append(f"skipped {n} {mode} primitive{'s' if n > 1 else ''} (not triangles or lines)")
+    if "EXT_mesh_gpu_instancing" in header.get("extensionsUsed", []):
+        warnings.append("EXT_mesh_gpu_instancing ignored: each instanced mesh is placed once, at its node")
+
+    # materials come from the JSON, so trimesh need not build them (nor decode any texture)
+    tscene = trimesh_scene(path, data, allowed, skip_materials=True)
+    try:
+        meshes, nodes = header.get("meshes", []), header.get("nodes", [])
+        accessors = header.get("accessors", [])
+        frames = _gltf_frames(header, tscene.graph.base_frame)
+        primitives = _gltf_primitives(header)
+        parents = tscene.graph.transforms.parents
+        found = []
+        for order, (frame, transform, geom_name, geom) in enumerate(mesh_nodes(tscene, warnings)):
+            # a multi-primitive mesh hangs one extra frame per primitive under its node's frame
+            node = frames.get(frame, frames.get(parents.get(frame)))
+            mesh_prim = primitives.get(geom_name)
+            vertices = geom.vertices
+            position = None
+            if mesh_prim is not None:
+                primitive = meshes[mesh_prim[0]]["primitives"][mesh_prim[1]]
+                position = accessors[primitive["attributes"]["POSITION"]]
+                if position["count"] != len(vertices) or (
+                    node is not None and nodes[node].get("mesh") != mesh_prim[0]
+                ):  # the naming rule did not match: don't guess
+                    mesh_prim = position = None
+            if mesh_prim is None:
+                material = _GLTF_DEFAULT
+                warnings.append(f"material of '{geom_name}' not identified; using the glTF default")
+            else:
+                material = _gltf_material(header, *mesh_prim)
+            if position is not None and position.get("normalized"):
+                # KHR_mesh_quantization: trimesh leaves normalized integers unscaled
+                vertices = _denormalise(vertices, position["componentType"])
+            name = None
+            if node is not None:
+                name = nodes[node].get("name")
+                if not (isinstance(name, str) and name):
+                    mesh_index = nodes[node].get("mesh", mesh_prim[0] if mesh_prim else None)
+                    mesh_name = meshes[mesh_index].get("name") if mesh_index is not None else None
+                    name = mesh_name if isinstance(mesh_name, str) and mesh_name else f"node{node}"
+            key = (node if node is not None else len(nodes), order)
+            found.append((key, Instance(name or str(geom_name), transform, vertices, geom.faces, material)))
+    except SceneError:
+        raise
+    except Exception as exc:
+        raise fail(path, f"malformed glTF ({short_error(exc)})") from None
+    found.sort(key=lambda item: item[0])
+    return [inst for _, inst in found]

@@ -1,0 +1,174 @@
+"""OBJ scenes and their .mtl materials.
+
+``obj_instances`` reads the ``mtllib`` files the sandbox allows (the first one, as trimesh does,
+plus any others declared), parses the few .mtl lines that matter (``Kd``, ``d``, ``Tr``) itself,
+and has trimesh split the geometry by object, group and material: one ``Instance`` per piece,
+in file order.
+"""
+from __future__ import annotations
+
+import os
+import re
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import SceneError
+from .messages import fail, quote_uri, short_error
+from .model import DEFAULT_MATERIAL, Instance
+from .sandbox import mesh_nodes, trimesh_scene, uri_paths
+
+
+def _parse_mtl(text: str) -> dict[str, dict[str, object]]:
+    """``newmtl`` name -> {'Kd': (r, g, b), 'd': float, 'Tr': float}; other lines are ignored.
+
+    trimesh keeps ``d`` as an unparsed string and drops the meaning of ``Tr``, so the few
+    lines that matter here are read directly.
+    """
+    materials: dict[str, dict[str, object]] = {}
+    current = None
+    for line in text.splitlines():
+        parts = line.split()
+        if len(parts) < 2:
+            continue
+        key = parts[0].lower()
+        if key == "newmtl":
+            current = materials.setdefault(" ".join(parts[1:]), {})
+            continue
+        if current is None:
+            continue
+        try:
+            if key == "kd" and len(parts) >= 4:
+                current["Kd"] = tuple(float(x) for x in parts[1:4])
+            elif key == "d":
+                current["d"] = float(parts[1])
+            elif key == "tr":
+                current["Tr"] = float(parts[1])
+        except ValueError:
+            continue  # a malformed number: keep the defaults, as renderers do
+    return materials
+
+
+def _obj_material(entry: dict | None, fallback: object) -> tuple:
+    """(base_color, opacity, alpha_mode) from a parsed .mtl entry (or trimesh's material)."""
+    if entry is None:
+        if fallback is None:
+            return DEFAULT_MATERIAL
+        # only trimesh knew this material: its uint8 diffuse and raw kwargs
+        rgb = tuple(_normalise_color(getattr(fallback, "diffuse", None))[:3])
+        entry = {"Kd": rgb}
+        d = getattr(fallback, "kwargs", {}).get("d")
+        try:
+            entry["d"] = float(d[0] if isinstance(d, (list, tuple)) else d)
+        except (TypeError, ValueError, IndexError):
+            pass
+    rgb = entry.get("Kd", DEFAULT_MATERIAL[0][:3])
+    if "d" in entry:
+        opacity = float(entry["d"])
+    elif "Tr" in entry:
+        opacity = 1.0 - float(entry["Tr"])
+    else:
+        opacity = 1.0
+    # a NaN in a .mtl means nothing sensible: opaque, default grey
+    opacity = float(np.clip(np.nan_to_num(opacity, nan=1.0), 0.0, 1.0))
+    rgb = np.clip(np.nan_to_num(np.asarray(rgb, dtype=np.float64), nan=0.8), 0.0, 1.0)
+    color = tuple(float(c) for c in rgb) + (opacity,)
+    return color, opacity, ("BLEND" if opacity < 1.0 else "OPAQUE")
+
+
+def _normalise_color(value: object) -> tuple[float, ...]:
+    """RGBA in 0..1 from trimesh's colours, which are uint8 0..255 or floats 0..1."""
+    if value is None:
+        return DEFAULT_MATERIAL[0]
+    arr = np.asarray(value).reshape(-1)
+    if arr.dtype.kind in "ui":
+        arr = arr.astype(np.float64) / 255.0
+    arr = np.clip(arr.astype(np.float64), 0.0, 1.0)
+    if len(arr) == 3:
+        arr = np.append(arr, 1.0)
+    return tuple(float(c) for c in arr[:4])
+
+
+def obj_instances(path: Path, data: bytes, allow_external: bool, warnings: list[str]) -> list[Instance]:
+    """One Instance per (object, group, material) piece trimesh splits the OBJ into, file order."""
+    try:
+        text = data.decode("utf-8-sig")
+    except UnicodeDecodeError:  # exporters on Windows write latin-1 names and comments
+        text = data.decode("latin-1")
+    text = text.replace("\r\n", "\n")
+    folder = os.path.abspath(path.parent)
+    # trimesh reads only the first 'mtllib', taking the rest of its line as one file name
+    first = text.find("mtllib")
+    first_name = None
+    if first >= 0:
+        end = text.find("\n", first)
+        first_name = text[first + 6 : end if end >= 0 else len(text)].strip()
+    libraries = re.findall(r"^[ \t]*mtllib[ \t]+(.+?)[ \t]*$", text, flags=re.M)
+    declared = set(libraries)  # real mtllib lines: the only ones worth a warning
+    if first_name and first_name not in declared:
+        libraries.insert(0, first_name)
+    usemtl = set(re.findall(r"^[ \t]*usemtl[ \t]+(.+?)[ \t]*$", text, flags=re.M))
+
+    allowed: dict[str, list[str]] = {}
+    mtl: dict[str, dict] = {}
+    first_count = 0
+    for lib in libraries:
+        try:
+            paths = uri_paths(lib, folder, allow_external)
+        except ValueError as exc:
+            if lib in declared:
+                warnings.append(f"material library {quote_uri(lib)} ignored: it {exc}")
+            continue
+        found = [p for p in paths if os.path.isfile(p)]
+        if not found:
+            if lib in declared:
+                warnings.append(f"material library {quote_uri(lib)} not found; default materials used")
+            continue
+        try:
+            with open(found[0], "rb") as f:
+                parsed = _parse_mtl(f.read().decode("utf-8", errors="replace"))
+        except OSError as exc:
+            warnings.append(f"material library {quote_uri(lib)} unreadable ({exc.strerror or exc})")
+            continue
+        allowed[lib] = paths
+        for name, entry in parsed.items():
+            mtl.setdefault(name, entry)
+        if lib == first_name:
+            first_count = len(parsed)
+
+    # split by 'o' and 'g', and by material so each piece has one material
+    # hand trimesh the text as UTF-8: it chokes on other encodings (latin-1 comments are common)
+    tscene = trimesh_scene(
+        path, text.encode("utf-8"), allowed, split_objects=True, split_groups=True, group_material=True
+    )
+    try:
+        walked = mesh_nodes(tscene, warnings)
+        instances = []
+        # trimesh builds OBJ geometry by popping chunks off the end: reversed is file order
+        for frame, transform, geom_name, geom in reversed(walked):
+            material = getattr(getattr(geom, "visual", None), "material", None)
+            mname = getattr(material, "name", None) if material is not None else None
+            name = str(geom_name)
+            # with more than one material trimesh appends '_<material>' to the object/group
+            # name; the material is kept separately, so take it off again
+            if first_count > 1:
+                candidates = [mname] if mname else sorted(usemtl - set(mtl), key=len, reverse=True)
+                for c in candidates:
+                    if name == c:
+                        name = ""
+                        break
+                    if name.endswith("_" + c):
+                        name = name[: -len(c) - 1]
+                        break
+            if name in ("", path.name):
+                name = path.stem
+            entry = mtl.get(mname) if mname else None
+            instances.append(
+                Instance(name, transform, geom.vertices, geom.faces,
+                         _obj_material(entry, material if (mname and entry is None) else None))
+            )
+    except SceneError:
+        raise
+    except Exception as exc:
+        raise fail(path, f"malformed OBJ ({short_error(exc)})") from None
+    return instances
