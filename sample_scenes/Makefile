@@ -29,6 +29,8 @@ TOOL ?= $(wildcard ../slicemap_cli/*.py ../slicemap_cli/*/*.py ../slicemap_cli/*
 # numba caches its kernels with the venv, as the top-level Makefile does.
 export NUMBA_CACHE_DIR ?= $(abspath ../.venv/numba-cache)
 
+# The scene formats load_scene reads; a copy of slicemap_cli/scene/extensions.py EXTENSIONS
+# (make cannot import Python): keep the two in step.
 SCENE_EXTENSIONS = glb gltf obj ply
 
 # What `make` builds: surface slicemaps of every scene, solids of the closed ones.

@@ -8,11 +8,9 @@ from typing import Any
 import click
 
 from .. import formats
-from ..scene import Scene, load_scene
+from ..scene import EXTENSIONS, Scene, load_scene
 from ..slicemap import Slicemap
 from . import options
-
-SCENE_EXTENSIONS = (".glb", ".gltf", ".obj", ".ply")
 
 
 @click.command(short_help="Describe a slicemap or a scene.")
@@ -35,7 +33,7 @@ def info(path: str, fmt: str | None, allow_external_uris: bool, as_json: bool) -
       slicemap info room.gltf --json
       slicemap voxelize tree.glb -f exr -o - | slicemap info -
     """
-    if path != "-" and Path(path).suffix.lower() in SCENE_EXTENSIONS and fmt is None:
+    if path != "-" and Path(path).suffix.lower() in EXTENSIONS and fmt is None:
         report = scene_report(load_scene(path, allow_external_uris=allow_external_uris))
     else:
         slicemap = formats.read(path, format=fmt)

@@ -6,7 +6,7 @@ import logging
 import sys
 import time
 from contextlib import contextmanager
-from typing import Any, Callable, Iterator, Sequence
+from typing import Any, Callable, Iterator
 
 import click
 
@@ -295,7 +295,3 @@ class StageTimer:
         if self._bar is not None:
             bar, self._bar = self._bar, None
             bar.__exit__(None, None, None)
-
-
-def scene_extensions() -> Sequence[str]:
-    return (".glb", ".gltf", ".obj", ".ply")

@@ -11,6 +11,7 @@ import click
 from .. import formats
 from ..errors import SlicemapError
 from ..formats.atomic import check_target
+from ..scene import EXTENSIONS
 from . import options
 
 log = logging.getLogger("slicemap")
@@ -95,7 +96,7 @@ def view(
       slicemap voxelize tree.glb -f exr -o - | slicemap view - -o tree.png
       slicemap view room.gltf -o room.png --json
     """
-    is_scene = path != "-" and fmt is None and Path(path).suffix.lower() in options.scene_extensions()
+    is_scene = path != "-" and fmt is None and Path(path).suffix.lower() in EXTENSIONS
     if slices is not None and not montage:
         raise click.UsageError("--slices goes with --montage")
     if montage and is_scene:

@@ -11,13 +11,11 @@ import click
 from .. import formats
 from ..effects.volume import estimate_volume, object_volumes, require_solid
 from ..grid import Grid
-from ..scene import load_scene
+from ..scene import EXTENSIONS, load_scene
 from ..voxelize import Timings, fit_grid, voxelize as run_voxelize
 from . import options
 
 log = logging.getLogger("slicemap")
-
-SCENE_EXTENSIONS = (".glb", ".gltf", ".obj", ".ply")
 
 
 @click.command(short_help="Volume and centroid of closed objects, with an error bound.")
@@ -70,7 +68,7 @@ def volume(
     """
     start = time.perf_counter()
     timings = Timings()
-    is_scene = path != "-" and Path(path).suffix.lower() in SCENE_EXTENSIONS and fmt is None
+    is_scene = path != "-" and Path(path).suffix.lower() in EXTENSIONS and fmt is None
     report: dict[str, Any] = {"input": path, "kind": "scene" if is_scene else "slicemap"}
     if is_scene:
         with timings.timed("load"):
