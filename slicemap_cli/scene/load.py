@@ -12,15 +12,13 @@ from pathlib import Path
 
 import numpy as np
 
+from .checks import count_zero_area, is_watertight
 from .extensions import EXTENSIONS
 from .gltf import gltf_instances
 from .messages import fail
 from .model import Instance, Scene, SceneObject
 from .obj import obj_instances
 from .ply import ply_instances
-
-#: trimesh rounds positions to this many decimals before merging (trimesh.tol.merge = 1e-8).
-_MERGE_DIGITS = 8
 
 
 def load_scene(
@@ -43,7 +41,7 @@ def load_scene(
         is ever fetched from a network.
     compute_watertight : bool
         Fill ``SceneObject.watertight`` (every edge shared by exactly two triangles once
-        coincident vertices are merged, as trimesh's ``is_watertight``). About 0.5 s per
+        coincident vertices are merged, as trimesh's ``is_watertight``). About 0.1 s per
         million triangles; False leaves every object ``watertight=False``.
 
     Returns
@@ -134,50 +132,6 @@ def _unique_names(names: list[str]) -> list[str]:
     return out
 
 
-def _watertight(vertices: np.ndarray, faces: np.ndarray) -> bool:
-    """trimesh's ``merge_vertices()`` + ``is_watertight``, vectorised without building a Trimesh.
-
-    Positions are rounded to 1e-8 (trimesh.tol.merge) and merged; the mesh is watertight when
-    every undirected edge belongs to exactly two triangles. About 3x faster than trimesh on a
-    million triangles; tests compare the two.
-    """
-    if len(faces) == 0:
-        return False
-    # unreferenced vertices may join groups but no edge names them, so merge them all
-    digits = _MERGE_DIGITS
-    extent = float(np.abs(vertices).max()) if len(vertices) else 0.0
-    if extent * 10.0**digits > 2.0**62:  # keep the rounded keys inside int64
-        digits = int(np.floor(np.log10(2.0**62 / extent)))
-    keys = np.round(vertices * 10.0**digits).astype(np.int64)
-    order = np.lexsort(keys.T[::-1])
-    sorted_keys = keys[order]
-    new = np.ones(len(keys), dtype=bool)
-    new[1:] = np.any(sorted_keys[1:] != sorted_keys[:-1], axis=1)
-    merged = np.empty(len(keys), dtype=np.int64)
-    merged[order] = np.cumsum(new) - 1
-    a = merged[faces]
-    b = a[:, [1, 2, 0]]
-    code = np.minimum(a, b) * (int(merged.max()) + 1) + np.maximum(a, b)
-    code = np.sort(code.reshape(-1))
-    if len(code) % 2:
-        return False
-    # sorted, every edge exactly twice: equal pairs, and no pair equal to the next one
-    pairs = code.reshape(-1, 2)
-    return bool(np.all(pairs[:, 0] == pairs[:, 1]) and np.all(pairs[1:, 0] != pairs[:-1, 0]))
-
-
-def _count_zero_area(vertices: np.ndarray, faces: np.ndarray) -> int:
-    """How many triangles have an exactly zero cross product (repeated or collinear corners)."""
-    a = vertices[faces[:, 0]]
-    e1 = vertices[faces[:, 1]] - a
-    e2 = vertices[faces[:, 2]] - a
-    # np.cross is several times slower than writing out the three components
-    nonzero = e1[:, 1] * e2[:, 2] != e1[:, 2] * e2[:, 1]
-    nonzero |= e1[:, 2] * e2[:, 0] != e1[:, 0] * e2[:, 2]
-    nonzero |= e1[:, 0] * e2[:, 1] != e1[:, 1] * e2[:, 0]
-    return int(len(faces) - np.count_nonzero(nonzero))
-
-
 def _assemble(path: Path, instances: list[Instance], warnings: list[str], compute_watertight: bool) -> Scene:
     """Transform, check and join the instances into one Scene."""
     kept: list[tuple[Instance, np.ndarray, np.ndarray]] = []  # (instance, world vertices, local faces)
@@ -214,7 +168,7 @@ def _assemble(path: Path, instances: list[Instance], warnings: list[str], comput
     if bad:
         raise fail(path, f"{bad} vertices are not finite (NaN or inf)")
 
-    degenerate = _count_zero_area(vertices, faces)
+    degenerate = count_zero_area(vertices, faces)
     if degenerate:
         warnings.append(f"{degenerate} zero-area triangles kept (surface and solid modes skip them; conservative mode sets the voxels they touch)")
 
@@ -224,7 +178,7 @@ def _assemble(path: Path, instances: list[Instance], warnings: list[str], comput
     objects, first = [], 0
     for i, ((inst, v, f), name) in enumerate(zip(kept, names)):
         color, opacity, mode = inst.material
-        tight = _watertight(v, f) if compute_watertight else False
+        tight = is_watertight(v, f) if compute_watertight else False
         objects.append(SceneObject(i, name, first, len(f), tuple(color), float(opacity), mode, tight))
         first += len(f)
     return Scene(vertices, faces, face_object, objects, warnings=warnings)
