@@ -8,16 +8,39 @@ Library entry points::
     slicemap = sm.voxelize(scene, grid, mode="surface")
     slicemap.write("tree.exr")
     again = sm.Slicemap.read("tree.exr")
+
+The names below are imported on first use (PEP 562), so that ``import slicemap_cli`` (and with
+it every ``slicemap`` command, ``--version`` and ``--help`` included) loads nothing heavy until
+a command needs it.
 """
-from .errors import FormatError, GLUnavailable, GridError, SceneError, SlicemapError
-from .grid import Grid
-from .scene import Scene, SceneObject, load_scene
-from .slicemap import Slicemap
-from .voxelize import voxelize
+from __future__ import annotations
+
+import importlib
+from typing import Any
 
 __version__ = "0.1.0"
 
-__all__ = [
-    "FormatError", "GLUnavailable", "Grid", "GridError", "Scene", "SceneError", "SceneObject",
-    "Slicemap", "SlicemapError", "load_scene", "voxelize", "__version__",
-]
+#: public name -> the module that defines it
+_EXPORTS = {
+    "FormatError": "errors", "GLUnavailable": "errors", "GridError": "errors", "SceneError": "errors",
+    "SlicemapError": "errors",
+    "Grid": "grid",
+    "Scene": "scene", "SceneObject": "scene", "load_scene": "scene",
+    "Slicemap": "slicemap",
+    "voxelize": "voxelize",
+}
+
+__all__ = sorted(_EXPORTS) + ["__version__"]
+
+
+def __getattr__(name: str) -> Any:
+    module = _EXPORTS.get(name)
+    if module is None:
+        raise AttributeError(f"module 'slicemap_cli' has no attribute {name!r}")
+    value = getattr(importlib.import_module(f".{module}", __name__), name)
+    globals()[name] = value  # later lookups skip this function
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_EXPORTS))

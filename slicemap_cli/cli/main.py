@@ -10,19 +10,25 @@ from typing import Any
 
 import click
 
+from .. import __version__
 from ..errors import SlicemapError
 
-#: Subcommand name -> "module:function", imported only when the command runs (fast --help).
+#: Subcommand name -> ("module:function", its one-line help). The command's module is imported
+#: only when it runs or shows its own --help; ``slicemap --help`` lists the lines below instead
+#: (tests/test_cli_startup.py keeps them equal to each command's docstring).
 COMMANDS = {
-    "voxelize": "slicemap_cli.cli.voxelize:voxelize",
-    "info": "slicemap_cli.cli.info:info",
-    "check": "slicemap_cli.cli.check:check",
-    "convert": "slicemap_cli.cli.convert:convert",
-    "volume": "slicemap_cli.cli.volume:volume",
-    "refract": "slicemap_cli.cli.refract:refract",
-    "shadow": "slicemap_cli.cli.shadow:shadow",
-    "cull": "slicemap_cli.cli.cull:cull",
-    "view": "slicemap_cli.cli.view:view",
+    "voxelize": ("slicemap_cli.cli.voxelize:voxelize", "Voxelize scenes into slicemap files."),
+    "info": ("slicemap_cli.cli.info:info", "Describe a slicemap or a scene."),
+    "check": ("slicemap_cli.cli.check:check", "Check the GL voxelization of a scene against the CPU oracle."),
+    "convert": ("slicemap_cli.cli.convert:convert", "Convert slicemaps to and from other voxel and mesh formats."),
+    "volume": ("slicemap_cli.cli.volume:volume", "Volume and centroid of closed objects, with an error bound."),
+    "refract": ("slicemap_cli.cli.refract:refract", "Render a closed object as refracting glass."),
+    "shadow": ("slicemap_cli.cli.shadow:shadow",
+               "Render a scene with transmittance shadows (layered, semi-transparent)."),
+    "cull": ("slicemap_cli.cli.cull:cull",
+             "Cull and clamp shadow volumes with a receiver slicemap; measure the fill saved."),
+    "view": ("slicemap_cli.cli.view:view",
+             "Picture of a slicemap (shaded voxels or a montage of slices) or of a scene."),
 }
 
 EXIT_CODES = """\b
@@ -76,11 +82,17 @@ class LazyGroup(click.Group):
         return sorted(COMMANDS)
 
     def get_command(self, ctx: click.Context, name: str) -> click.Command | None:
-        target = COMMANDS.get(name)
-        if target is None:
+        entry = COMMANDS.get(name)
+        if entry is None:
             return None
-        module, attr = target.split(":")
+        module, attr = entry[0].split(":")
         return getattr(importlib.import_module(module), attr)
+
+    def format_commands(self, ctx: click.Context, formatter: click.HelpFormatter) -> None:
+        """The command list from COMMANDS, as click would print it, without importing them."""
+        rows = [(name, COMMANDS[name][1]) for name in self.list_commands(ctx)]
+        with formatter.section("Commands"):
+            formatter.write_dl(rows)
 
     def invoke(self, ctx: click.Context) -> Any:
         try:
@@ -111,7 +123,7 @@ class LazyGroup(click.Group):
 
 
 @click.group(cls=LazyGroup, epilog=EXIT_CODES)
-@click.version_option(package_name="slicemap", prog_name="slicemap")
+@click.version_option(__version__, prog_name="slicemap")
 @click.option("-v", "--verbose", count=True, help="More log output on stderr (-v: stage timings).")
 @click.option("-q", "--quiet", is_flag=True, help="Only errors on stderr; no progress bars.")
 @click.pass_context
