@@ -25,6 +25,7 @@ from slicemap_cli import gl  # noqa: E402
 from slicemap_cli.effects import refract as rf  # noqa: E402
 from slicemap_cli.effects.volume import estimate_volume  # noqa: E402
 from slicemap_cli.grid import Grid  # noqa: E402
+from slicemap_cli.io.png import write_png  # noqa: E402
 from slicemap_cli.scene import load_scene  # noqa: E402
 from slicemap_cli.voxelize import Timings, voxelize  # noqa: E402
 
@@ -110,7 +111,7 @@ def render_timings(size: int, resolutions: list[int], ctx, out_png: Path | None)
                          "seconds": dict(timings.stages), "total": total,
                          "object_pixels": int(result.mask.sum())})
             if out_png is not None and layers == rf.DEFAULT_LAYERS and res == resolutions[-1]:
-                rf.write_png(out_png, result.image)
+                write_png(out_png, result.to_uint8())
     return rows
 
 

@@ -49,8 +49,8 @@ from numpy.lib import format as npformat
 from . import gl
 from .errors import FormatError, GridError
 from .formats import exr, format_for
-from .formats.atomic import check_target
-from .formats.base import STDIO, fail
+from .io.atomic import check_target
+from .io.registry import STDIO, fail
 from .formats.base import RANGE_DTYPE
 from .formats.sidecar import range_path, sidecar_json, sidecar_path
 from .grid import Grid

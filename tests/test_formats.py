@@ -26,8 +26,9 @@ from hypothesis import strategies as st
 
 from slicemap_cli import formats
 from slicemap_cli.errors import FormatError
-from slicemap_cli.formats import atomic, exr
+from slicemap_cli.formats import exr
 from slicemap_cli.grid import Grid
+from slicemap_cli.io import atomic
 from slicemap_cli.slicemap import Slicemap
 
 OpenEXR = pytest.importorskip("OpenEXR")

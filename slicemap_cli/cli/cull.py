@@ -12,7 +12,9 @@ import click
 from .. import formats
 from ..effects import cull as effect
 from ..errors import SlicemapError
-from ..formats.atomic import check_target, write_atomically
+from ..io.atomic import check_target, write_atomically
+from ..io.jsonvalues import json_default
+from ..io.png import write_png
 from ..scene import load_scene
 from ..voxelize import Timings
 from . import options
@@ -186,7 +188,7 @@ def cull(
             for path, name in ((render_path, "culled"), (render_full_path, "full")):
                 if path is not None:
                     image = cull_gl.shade(passes, scene, name, receiver_ids, ambient)
-                    timed("write", lambda: effect.write_png(image, path))
+                    timed("write", lambda: write_png(path, image))
     finally:
         gl.release_context(gl_ctx)
 
@@ -203,7 +205,7 @@ def cull(
                "render_full": render_full_path, "slicemap": save_path}
     report["outputs"] = {k: v for k, v in outputs.items() if v is not None}
     if report_path is not None:
-        text = (json.dumps(report, indent=2, default=options._json_default) + "\n").encode("utf-8")
+        text = (json.dumps(report, indent=2, default=json_default) + "\n").encode("utf-8")
         write_atomically(Path(report_path), lambda fp: fp.write(text))
 
     totals = report["totals"]

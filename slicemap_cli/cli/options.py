@@ -10,6 +10,8 @@ from typing import Any, Callable, Iterator, Sequence
 
 import click
 
+from ..io.jsonvalues import json_default
+
 F = Callable[..., Any]
 
 log = logging.getLogger("slicemap")
@@ -217,17 +219,7 @@ def format_option(f: F) -> F:
 
 def emit_json(obj: Any) -> None:
     """One JSON object on stdout, for pipelines."""
-    click.echo(json.dumps(obj, indent=None, sort_keys=False, default=_json_default))
-
-
-def _json_default(value: Any) -> Any:
-    import numpy as np
-
-    if isinstance(value, np.generic):
-        return value.item()
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    raise TypeError(f"not JSON serializable: {type(value).__name__}")
+    click.echo(json.dumps(obj, indent=None, sort_keys=False, default=json_default))
 
 
 @contextmanager

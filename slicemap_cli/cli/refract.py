@@ -13,6 +13,7 @@ from .. import formats
 from ..effects import refract as rf
 from ..effects.volume import require_solid
 from ..grid import Grid
+from ..io.png import write_png
 from ..scene import load_scene
 from ..voxelize import Timings, fit_grid, voxelize as run_voxelize
 from . import options
@@ -165,7 +166,7 @@ def refract(
     finally:
         gl.release_context(gl_ctx)
     with timings.timed("write"):
-        rf.write_png(output, result.image)
+        write_png(output, result.to_uint8())
         if thickness_path is not None:
             assert result.thickness is not None
             rf.write_thickness_exr(thickness_path, result.thickness, {

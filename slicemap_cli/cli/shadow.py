@@ -9,7 +9,8 @@ from typing import Any
 import click
 
 from ..effects import shadow as effect
-from ..formats.atomic import check_target
+from ..io.atomic import check_target
+from ..io.png import write_png
 from ..scene import load_scene
 from ..voxelize import Timings
 from . import options
@@ -207,7 +208,7 @@ def shadow(
                    "receiver_plane": receiver_plane,
                    "source": Path(scene_path).name, "source_sha256": scene.sha256}
     def write() -> None:
-        effect.write_png(result.image, output)
+        write_png(output, result.image)
         if maps_path is not None:
             effect.write_maps_exr(result, maps_path, description)
 

@@ -10,7 +10,8 @@ import click
 
 from .. import formats
 from ..errors import SlicemapError
-from ..formats.atomic import check_target
+from ..io.atomic import check_target
+from ..io.png import write_png
 from . import options
 
 log = logging.getLogger("slicemap")
@@ -164,7 +165,7 @@ def view(
             summary = f"{grid.describe()}, {100 * result.coverage():.1f}% of the pixels covered"
     bar.step("draw")
     begin = time.perf_counter()
-    bar("write", lambda: effect.write_png(image, output))
+    bar("write", lambda: write_png(output, image))
     bar.close()
     seconds["write"] = time.perf_counter() - begin
     seconds["total"] = time.perf_counter() - start

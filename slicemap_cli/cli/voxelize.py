@@ -246,7 +246,7 @@ def _run_parallel(work: list[tuple[str, str]], mode: str, grid_opts: dict[str, A
 
 def _remove_temporaries(target: str) -> None:
     """A killed worker cannot clean up: remove the temporary files it left beside ``target``
-    (formats.atomic names them .<name>.<random>.tmp)."""
+    (io.atomic names them .<name>.<random>.tmp)."""
     path = Path(target)
     for temp in path.parent.glob(f".{path.name}.*.tmp"):
         temp.unlink(missing_ok=True)

@@ -1627,7 +1627,7 @@ def write_volumes(result: CullResult, path: Any) -> Any:
 
     import trimesh
 
-    from ..formats.atomic import write_atomically
+    from ..io.atomic import write_atomically
 
     target = Path(path)
     ext = target.suffix.lower()
@@ -1659,18 +1659,3 @@ def write_volumes(result: CullResult, path: Any) -> Any:
         head = data.index(b"\n", data.index(b"format")) + 1
         data = data[:head] + comments + data[head:]
     return write_atomically(target, lambda fp: fp.write(data))
-
-
-def write_png(image: np.ndarray, path: Any) -> Any:
-    """Write an (H, W, 3) uint8 image as PNG, atomically."""
-    import io
-    from pathlib import Path
-
-    from PIL import Image
-
-    from ..formats.atomic import write_atomically
-
-    buffer = io.BytesIO()
-    Image.fromarray(np.ascontiguousarray(image)).save(buffer, format="PNG")
-    data = buffer.getvalue()
-    return write_atomically(Path(path), lambda fp: fp.write(data))

@@ -41,16 +41,15 @@ GL through ``slicemap_cli.gl``; no click. Images are (H, W, ...) with row 0 at t
 from __future__ import annotations
 
 import logging
-import os
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Any, BinaryIO, Sequence
 
 import numpy as np
 
 from .. import gl
 from ..errors import GridError, SlicemapError
+from ..io.atomic import write_atomically
 from ..scene import Scene
 from ..slicemap import Slicemap
 from ..voxelize import Timings
@@ -551,39 +550,6 @@ def thickness_map(slicemap: Slicemap, camera: Camera, ctx: Any = None, timings: 
 # -- files -----------------------------------------------------------------------------------------
 
 
-def _write_via_temp(path: str | Path, write: Callable[[str], None]) -> Path:
-    """Write through a temporary file in the target's folder, then ``os.replace`` it."""
-    target = Path(path)
-    if target.is_dir():
-        raise SlicemapError(f"{target}: is a folder, not a file name")
-    folder = target.parent
-    if not folder.is_dir():
-        raise SlicemapError(f"{target}: cannot write: folder '{folder}' does not exist")
-    fd, temp = tempfile.mkstemp(prefix="." + target.name + ".", suffix=".tmp", dir=folder)
-    os.close(fd)
-    try:
-        write(temp)
-        mask = os.umask(0o022)
-        os.umask(mask)
-        os.chmod(temp, 0o666 & ~mask)
-        os.replace(temp, target)
-    except OSError as exc:
-        raise SlicemapError(f"{target}: cannot write ({exc.strerror or exc})") from None
-    finally:
-        if os.path.exists(temp):
-            os.unlink(temp)
-    return target
-
-
-def write_png(path: str | Path, rgb: np.ndarray) -> Path:
-    """(H, W, 3) float in [0, 1] or uint8 -> an 8-bit RGB PNG (Pillow), written atomically."""
-    from PIL import Image
-
-    data = rgb if rgb.dtype == np.uint8 else np.round(np.clip(rgb, 0, 1) * 255).astype(np.uint8)
-    image = Image.fromarray(np.ascontiguousarray(data), mode="RGB")
-    return _write_via_temp(path, lambda temp: image.save(temp, format="PNG"))
-
-
 def write_thickness_exr(path: str | Path, thickness: np.ndarray, meta: dict[str, Any] | None = None) -> Path:
     """(H, W) float32 -> an OpenEXR file with one FLOAT channel 'thickness', written atomically.
 
@@ -596,11 +562,11 @@ def write_thickness_exr(path: str | Path, thickness: np.ndarray, meta: dict[str,
     for key, value in (meta or {}).items():
         header[key] = str(value)
 
-    def write(temp: str) -> None:
+    def fill(fp: BinaryIO) -> None:
         with OpenEXR.File(header, {"thickness": data}) as exr:
-            exr.write(temp)
+            exr.write(fp)
 
-    return _write_via_temp(path, write)
+    return write_atomically(Path(path), fill)
 
 
 def read_thickness_exr(path: str | Path) -> np.ndarray:

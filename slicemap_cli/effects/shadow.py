@@ -867,22 +867,12 @@ def _set(program: Any, name: str, value: Any) -> None:
 # -- files -----------------------------------------------------------------------------------
 
 
-def write_png(image: np.ndarray, path: str | os.PathLike[str]) -> Path:
-    """Write an (H, W, 3) uint8 image as PNG, atomically."""
-    from PIL import Image
-
-    from ..formats.atomic import write_atomically
-
-    picture = Image.fromarray(np.ascontiguousarray(image, dtype=np.uint8), mode="RGB")
-    return write_atomically(Path(path), lambda fp: picture.save(fp, format="PNG"))
-
-
 def write_maps_exr(render: ShadowRender, path: str | os.PathLike[str], meta: dict[str, Any] | None = None) -> Path:
     """Write T, n and depth as FLOAT channels of an OpenEXR image (row 0 at the top), atomically.
 
     ``meta`` goes to a ``slicemapShadow`` string attribute as JSON (light, camera, ...).
     """
-    from ..formats.atomic import write_atomically
+    from ..io.atomic import write_atomically
 
     try:
         import OpenEXR

@@ -47,12 +47,10 @@ from ..slicemap import Slicemap
 from ..voxelize import Timings
 from .camera import DEFAULT_VIEW_DIRECTION, Camera
 from . import scene_pass
-from .shadow import write_png
 
 __all__ = [
     "BACKGROUND", "COLOR_MODES", "Camera", "Montage", "ViewRender", "camera_frame", "default_camera",
     "montage", "occupied_box", "parse_slices", "pixel_directions", "render_scene", "render_slicemap",
-    "write_png",
 ]
 
 #: Background of renders, linear RGB (gamma-encoded on output, like the shaded pixels).

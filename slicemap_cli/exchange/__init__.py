@@ -15,22 +15,19 @@ docs/CONVERT.md for the axis conventions of each format.
 from __future__ import annotations
 
 import os
-import sys
 from pathlib import Path
 
-from ..formats.atomic import write_atomically
+from ..io.atomic import write_atomically
+from ..io.registry import display, fail, is_stdio, merge, read_failure, read_stdin, write_stdout
 from ..slicemap import Slicemap
 from . import binvox, dense, mesh, points, vox
-from .base import MESH_KINDS, Decoder, Encoder, Options, fail
+from .base import MESH_KINDS, Decoder, Encoder, Options
 from .grids import resample
 
 __all__ = [
     "MESH_KINDS", "Options", "known_readers", "known_writers", "read", "reader_for", "resample",
     "write", "writer_for", "writers", "readers",
 ]
-
-#: The path that means stdin (reading) or stdout (writing).
-STDIO = "-"
 
 #: Extension -> format name, where they differ or are ambiguous. '.npy' is ours (uint32 words,
 #: ``slicemap_cli.formats``), so the dense bool array is only reached by name; '.ply' is
@@ -57,21 +54,11 @@ DESCRIPTIONS = {
 }
 
 
-def _merge(*tables: dict[str, object]) -> dict[str, object]:
-    merged: dict[str, object] = {}
-    for table in tables:
-        for name, function in table.items():
-            if name in merged:  # two modules claiming one name is a programming error
-                raise RuntimeError(f"exchange format {name!r} registered twice")
-            merged[name] = function
-    return dict(sorted(merged.items()))
-
-
 #: Format name -> encode(slicemap, where, options) -> bytes.
-writers: dict[str, Encoder] = _merge(binvox.writers, vox.writers, dense.writers, points.writers, mesh.writers)  # type: ignore[assignment]
+writers: dict[str, Encoder] = merge("exchange", binvox.writers, vox.writers, dense.writers, points.writers, mesh.writers)
 
 #: Format name -> decode(data, where, options) -> Slicemap.
-readers: dict[str, Decoder] = _merge(binvox.readers, vox.readers, dense.readers, points.readers, mesh.readers)  # type: ignore[assignment]
+readers: dict[str, Decoder] = merge("exchange", binvox.readers, vox.readers, dense.readers, points.readers, mesh.readers)
 
 
 def known_writers() -> list[str]:
@@ -90,7 +77,7 @@ def name_for(path: str | os.PathLike[str], format: str | None = None, *, mesh: s
     if format is not None:
         name = format.lower()
         name = EXTENSIONS.get(name if name.startswith(".") else "." + name, name.lstrip("."))
-    elif os.fspath(path) == STDIO:
+    elif is_stdio(path):
         return None
     else:
         name = EXTENSIONS.get(Path(path).suffix.lower())
@@ -104,7 +91,7 @@ def writer_for(path: str | os.PathLike[str], format: str | None = None, *, mesh:
     name = name_for(path, format, mesh=mesh)
     if name is None or name not in writers:
         asked = format if format is not None else (Path(path).suffix or "(no extension)")
-        raise fail(_display(path, True), f"unknown output format {asked!r} (foreign formats: {', '.join(writers)})")
+        raise fail(display(path, True), f"unknown output format {asked!r} (foreign formats: {', '.join(writers)})")
     return name, writers[name]
 
 
@@ -113,14 +100,8 @@ def reader_for(path: str | os.PathLike[str], format: str | None = None) -> tuple
     name = name_for(path, format)
     if name is None or name not in readers:
         asked = format if format is not None else (Path(path).suffix or "(no extension)")
-        raise fail(_display(path, False), f"unknown input format {asked!r} (foreign formats read: {', '.join(readers)})")
+        raise fail(display(path, False), f"unknown input format {asked!r} (foreign formats read: {', '.join(readers)})")
     return name, readers[name]
-
-
-def _display(path: str | os.PathLike[str], writing: bool) -> str:
-    if os.fspath(path) == STDIO:
-        return "<stdout>" if writing else "<stdin>"
-    return os.fspath(path)
 
 
 def write(slicemap: Slicemap, path: str | os.PathLike[str], format: str | None = None,
@@ -147,15 +128,10 @@ def write(slicemap: Slicemap, path: str | os.PathLike[str], format: str | None =
     # the grid's own mapping; formats of one regular lattice refuse them without --resample.
     name, encode = writer_for(path, format, mesh=options.mesh)
     if options.mesh is not None and name not in ("obj", "glb", "ply-mesh"):
-        raise fail(_display(path, True), f"a mesh kind applies to .obj, .glb and .ply outputs, not {name}")
-    data = encode(slicemap, _display(path, True), options)
-    if os.fspath(path) == STDIO:
-        try:
-            sys.stdout.buffer.write(data)
-            sys.stdout.buffer.flush()
-        except (OSError, AttributeError, ValueError) as exc:
-            raise fail("<stdout>", f"cannot write standard output ({exc})") from None
-        return Path(STDIO)
+        raise fail(display(path, True), f"a mesh kind applies to .obj, .glb and .ply outputs, not {name}")
+    data = encode(slicemap, display(path, True), options)
+    if is_stdio(path):
+        return write_stdout(data)
     return write_atomically(Path(path), lambda fp: fp.write(data))
 
 
@@ -167,21 +143,16 @@ def read(path: str | os.PathLike[str], format: str | None = None, options: Optio
     """
     options = options or Options()
     name, decode = reader_for(path, format)
-    where = _display(path, False)
-    if os.fspath(path) == STDIO:
-        try:
-            data = sys.stdin.buffer.read()
-        except (OSError, AttributeError, ValueError) as exc:
-            raise fail(where, f"cannot read standard input ({exc})") from None
+    where = display(path, False)
+    if is_stdio(path):
+        data = read_stdin()
     else:
         try:
             data = Path(path).read_bytes()
-        except FileNotFoundError:
-            raise fail(where, "no such file") from None
         except IsADirectoryError:
             raise fail(where, "is a folder, not a file") from None
         except OSError as exc:
-            raise fail(where, f"cannot read ({exc.strerror or exc})") from None
+            raise read_failure(where, exc) from None
     return decode(data, where, options)
 
 

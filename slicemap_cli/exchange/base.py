@@ -1,4 +1,4 @@
-"""What the foreign-format modules share: conversion options and one-line errors.
+"""What the foreign-format modules share: the conversion options and the function types.
 
 A foreign format is a pair of functions, each module listing its own in small dicts (trimesh's
 exchange/ style):
@@ -11,7 +11,6 @@ atomically or send it to stdout, and so that a failure never leaves half a file.
 """
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass
 from typing import Callable, Optional
 
@@ -64,8 +63,3 @@ Encoder = Callable[[Slicemap, str, Options], bytes]
 
 #: decode(data, where, options) -> Slicemap; ``where`` names the file in errors.
 Decoder = Callable[[bytes, str, Options], Slicemap]
-
-
-def fail(where: str | os.PathLike[str], message: str) -> FormatError:
-    """A one-line ``FormatError`` naming the file: ``'out.vox: message'``."""
-    return FormatError(f"{os.fspath(where)}: {' '.join(str(message).split())}")

@@ -22,8 +22,9 @@ import os
 
 import numpy as np
 
+from ..io.registry import fail
 from ..slicemap import Slicemap
-from .base import Options, fail
+from .base import Options
 from .grids import from_world_dense, prepare, world_dense
 
 log = logging.getLogger(__name__)

@@ -34,8 +34,10 @@ from numpy.lib import format as npformat
 
 from ..errors import FormatError, GridError
 from ..grid import Grid, round_up_depth
+from ..io.jsonvalues import json_default
+from ..io.registry import fail
 from ..slicemap import Slicemap
-from .base import Options, fail
+from .base import Options
 from .grids import from_world_dense, one_lattice
 
 #: Zip members get this time stamp (zip's earliest), so the bytes depend on the data alone.
@@ -68,7 +70,7 @@ def encode_npz(slicemap: Slicemap, where: str, options: Options) -> bytes:
     try:
         metadata = json.dumps(
             {"grid": slicemap.grid.to_metadata(), "mode": slicemap.mode, "meta": slicemap.meta},
-            sort_keys=True, allow_nan=False, default=_plain,
+            sort_keys=True, allow_nan=False, default=json_default,
         )
     except (TypeError, ValueError) as exc:
         raise fail(where, f"slicemap meta cannot be stored as JSON ({exc})") from None
@@ -85,16 +87,6 @@ def encode_npz(slicemap: Slicemap, where: str, options: Options) -> bytes:
             info.external_attr = 0o644 << 16
             archive.writestr(info, _npy_bytes(array))
     return buffer.getvalue()
-
-
-def _plain(value: Any) -> Any:
-    if isinstance(value, np.generic):
-        return value.item()
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    if isinstance(value, os.PathLike):
-        return os.fspath(value)
-    raise TypeError(f"{type(value).__name__} is not JSON serialisable")
 
 
 def _load_npy(data: bytes, where: str) -> np.ndarray:

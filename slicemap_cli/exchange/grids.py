@@ -18,8 +18,9 @@ from typing import Any
 import numpy as np
 
 from ..grid import AXIS_FRAMES, Grid, round_up_depth
+from ..io.registry import fail
 from ..slicemap import Slicemap
-from .base import Options, fail
+from .base import Options
 
 log = logging.getLogger(__name__)
 

@@ -30,8 +30,9 @@ from typing import Any, Iterator
 import numpy as np
 
 from ..grid import MAX_DIMENSION
+from ..io.registry import fail
 from ..slicemap import Slicemap
-from .base import Options, fail
+from .base import Options
 from .grids import from_world_dense, prepare, world_dense
 
 log = logging.getLogger(__name__)

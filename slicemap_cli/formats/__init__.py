@@ -13,30 +13,20 @@ formats that are one self-describing stream (.exr) can use it.
 from __future__ import annotations
 
 import os
-import sys
 from pathlib import Path
 from typing import Any
 
 from ..errors import FormatError
+from ..io.registry import display, fail, is_stdio, merge, read_stdin, write_stdout
 from ..slicemap import Slicemap
 from . import exr, npy, raw
-from .base import STDIO, Format, fail
+from .base import Format
 
 __all__ = ["Format", "FormatError", "format_for", "known", "read", "read_metadata", "registry", "write"]
 
 
-def _merge(*tables: dict[str, Format]) -> dict[str, Format]:
-    merged: dict[str, Format] = {}
-    for table in tables:
-        for name, fmt in table.items():
-            if name in merged:  # two modules claiming one extension is a programming error
-                raise RuntimeError(f"slicemap format {name!r} registered twice")
-            merged[name] = fmt
-    return dict(sorted(merged.items()))
-
-
 #: Every format, by lower-case extension without the dot.
-registry: dict[str, Format] = _merge(exr.formats, npy.formats, raw.formats)
+registry: dict[str, Format] = merge("slicemap", exr.formats, npy.formats, raw.formats)
 
 
 def known() -> list[str]:
@@ -48,10 +38,6 @@ def _known_text() -> str:
     return ", ".join(known())
 
 
-def _is_stdio(path: str | os.PathLike[str]) -> bool:
-    return os.fspath(path) == STDIO
-
-
 def format_for(path: str | os.PathLike[str], format: str | None = None, *, writing: bool = False) -> Format:
     """The ``Format`` for ``path``: the one named by ``format``, else by the path's extension.
 
@@ -61,13 +47,13 @@ def format_for(path: str | os.PathLike[str], format: str | None = None, *, writi
         The name or extension is unknown, or ``path`` is '-' and no format is given
         (a stream has no extension; reading stdin sniffs instead, see ``read``).
     """
-    where = _display(path, writing)
+    where = display(path, writing)
     if format is not None:
         name = format.lower().lstrip(".")
         if name not in registry:
             raise fail(where, f"unknown slicemap format {format!r} (known: {_known_text()})")
         return registry[name]
-    if _is_stdio(path):
+    if is_stdio(path):
         raise fail(where, f"'-' has no extension to tell the format; pass --format (streams: {_stream_text()})")
     suffix = Path(path).suffix.lower()
     if not suffix:
@@ -79,19 +65,6 @@ def format_for(path: str | os.PathLike[str], format: str | None = None, *, writi
 
 def _stream_text() -> str:
     return ", ".join(fmt.extension for fmt in registry.values() if fmt.read_bytes is not None)
-
-
-def _display(path: str | os.PathLike[str], writing: bool) -> str:
-    if _is_stdio(path):
-        return "<stdout>" if writing else "<stdin>"
-    return os.fspath(path)
-
-
-def _stdin_bytes() -> bytes:
-    try:
-        return sys.stdin.buffer.read()
-    except (OSError, AttributeError, ValueError) as exc:
-        raise fail("<stdin>", f"cannot read standard input ({exc})") from None
 
 
 def _stream_format(fmt: Format, where: str) -> Format:
@@ -125,8 +98,8 @@ def read(path: str | os.PathLike[str], format: str | None = None) -> Slicemap:
     FormatError
         One line naming the file: unknown format, missing sidecar, foreign or damaged file.
     """
-    if _is_stdio(path):
-        data = _stdin_bytes()
+    if is_stdio(path):
+        data = read_stdin()
         if format is not None:
             fmt = _stream_format(format_for(path, format), "<stdin>")
         else:
@@ -152,7 +125,7 @@ def read_metadata(path: str | os.PathLike[str], format: str | None = None) -> di
     Returns the sidecar schema of docs/FORMAT.md ('width', 'height', 'slices', 'mode',
     'grid_to_world', 'view', 'slice_mapping', 'source', 'source_sha256', 'tool_version', 'meta').
     """
-    if _is_stdio(path):
+    if is_stdio(path):
         raise fail("<stdin>", "read_metadata needs a file, not '-'")
     return format_for(path, format).read_metadata(Path(path))
 
@@ -164,14 +137,8 @@ def write(slicemap: Slicemap, path: str | os.PathLike[str], format: str | None =
     ``path`` and ``path.json``. An existing file is replaced; a missing folder is an error.
     """
     fmt = format_for(path, format, writing=True)
-    if _is_stdio(path):
+    if is_stdio(path):
         fmt = _stream_format(fmt, "<stdout>")
         assert fmt.write_bytes is not None
-        data = fmt.write_bytes(slicemap)  # whole file first: EXR's writer seeks back
-        try:
-            sys.stdout.buffer.write(data)
-            sys.stdout.buffer.flush()
-        except (OSError, AttributeError, ValueError) as exc:
-            raise fail("<stdout>", f"cannot write standard output ({exc})") from None
-        return Path(STDIO)
+        return write_stdout(fmt.write_bytes(slicemap))  # whole file first: EXR's writer seeks back
     return fmt.write(slicemap, Path(path))

@@ -17,19 +17,15 @@ import numpy as np
 
 from ..errors import FormatError, GridError
 from ..grid import SLICE_MAPPINGS, WORD_BITS, Grid
+from ..io.jsonvalues import json_default
+from ..io.registry import fail
 from ..slicemap import Slicemap
 
 #: The version this code writes and the only one it reads.
 FORMAT_VERSION = 1
 
-
-
-
 #: ``Slicemap.meta`` keys stored as fields of their own; every other key goes to "meta".
 PROVENANCE_KEYS = ("source", "source_sha256")
-
-#: The path that means stdin (reading) or stdout (writing).
-STDIO = "-"
 
 #: Sidecar field: how words map to voxels, for a person reading the JSON.
 LAYOUT = "words[q, j, i], bit b of word is voxel (i, j, 32q+b)"
@@ -74,12 +70,6 @@ class Format:
         return "." + self.name
 
 
-def fail(where: str | os.PathLike[str], message: str) -> FormatError:
-    """A one-line ``FormatError`` naming the file: ``'out.npy: message'``."""
-    text = " ".join(str(message).split())  # library messages from OpenEXR/numpy can span lines
-    return FormatError(f"{where}: {text}")
-
-
 def tool_version() -> str:
     """The version string written into files."""
     try:
@@ -89,21 +79,10 @@ def tool_version() -> str:
     return str(getattr(package, "__version__", "0.1.0"))
 
 
-def _json_default(value: Any) -> Any:
-    # numpy scalars/arrays and paths turn up in meta dicts built by commands; store them plainly.
-    if isinstance(value, np.generic):
-        return value.item()
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    if isinstance(value, os.PathLike):
-        return os.fspath(value)
-    raise TypeError(f"{type(value).__name__} is not JSON serialisable")
-
-
 def dumps(value: Any, *, spaced: bool = False) -> str:
     """Deterministic one-line ASCII JSON (same value -> same bytes); raises TypeError/ValueError."""
     separators = (", ", ": ") if spaced else (",", ":")
-    return json.dumps(value, separators=separators, ensure_ascii=True, allow_nan=False, default=_json_default)
+    return json.dumps(value, separators=separators, ensure_ascii=True, allow_nan=False, default=json_default)
 
 
 def metadata_of(slicemap: Slicemap, where: str) -> dict[str, Any]:

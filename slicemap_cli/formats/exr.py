@@ -27,8 +27,9 @@ from typing import Any, BinaryIO
 import numpy as np
 
 from ..grid import WORD_BITS
+from ..io.atomic import write_atomically
+from ..io.registry import fail, read_failure
 from ..slicemap import Slicemap
-from .atomic import write_atomically
 from .base import (
     FORMAT_VERSION,
     RANGE_DTYPE,
@@ -36,7 +37,6 @@ from .base import (
     Format,
     check_metadata,
     dumps,
-    fail,
     fitted_grid,
     metadata_of,
     slicemap_of,
@@ -301,10 +301,8 @@ def _header_from_file(path: Path) -> tuple[ExrHeader, BinaryIO]:
         raise fail(path, "is a folder, not a slicemap file")
     try:
         fp = open(path, "rb")
-    except FileNotFoundError:
-        raise fail(path, "no such file") from None
     except OSError as exc:
-        raise fail(path, f"cannot read ({exc.strerror or exc})") from None
+        raise read_failure(path, exc) from None
     try:
         buf = b""
         chunk = 1 << 16

@@ -13,8 +13,9 @@ import numpy as np
 from numpy.lib import format as npformat
 
 from ..grid import Grid
+from ..io.registry import fail
 from ..slicemap import Slicemap
-from .base import Format, expected_shape, fail
+from .base import Format, expected_shape
 from .sidecar import file_size, metadata_with_sidecar, read_with_sidecar, write_with_sidecar
 
 MAGIC = b"\x93NUMPY"

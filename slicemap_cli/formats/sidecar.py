@@ -15,15 +15,15 @@ from typing import Any, BinaryIO, Callable
 import numpy as np
 
 from ..grid import Grid
+from ..io.atomic import replace_atomically
+from ..io.registry import fail, read_failure
 from ..slicemap import Slicemap
-from .atomic import replace_atomically
 from .base import (
     LAYOUT,
     RANGE_DTYPE,
     check_metadata,
     dumps,
     expected_shape,
-    fail,
     fitted_grid,
     metadata_of,
     slicemap_of,
@@ -156,7 +156,5 @@ def file_size(path: Path) -> int:
         raise fail(path, "is a folder, not a slicemap file")
     try:
         return os.stat(path).st_size
-    except FileNotFoundError:
-        raise fail(path, "no such file") from None
     except OSError as exc:
-        raise fail(path, f"cannot read ({exc.strerror or exc})") from None
+        raise read_failure(path, exc) from None

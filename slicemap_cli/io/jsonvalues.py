@@ -1,0 +1,24 @@
+"""JSON for the values our metadata, sidecars and reports hold: numpy scalars and arrays, paths.
+
+Commands and effects build dicts with numpy numbers and ``Path`` objects in them; every
+``json.dumps`` that writes such a dict (a sidecar, an .npz's metadata, a ``--json`` line, a
+report) passes ``default=json_default`` so they all store the same plain values.
+"""
+from __future__ import annotations
+
+import os
+from typing import Any
+
+import numpy as np
+
+
+def json_default(value: Any) -> Any:
+    """``json.dumps``'s ``default=``: numpy scalars -> Python numbers, arrays -> lists,
+    paths -> strings; anything else raises ``TypeError`` ('X is not JSON serialisable')."""
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, os.PathLike):
+        return os.fspath(value)
+    raise TypeError(f"{type(value).__name__} is not JSON serialisable")
