@@ -435,7 +435,7 @@ class Grid:
         grid w is that of the point's column (floor(u), floor(v), closed on the far faces):
         NaN outside the grid's columns and in empty columns.
         """
-        uvw = _apply(self.world_to_grid, points)
+        uvw = transform_points(self.world_to_grid, points)
         if self.slice_mapping != "linear":
             uvw[:, 2] = self.slice_coordinate(uvw[:, 2])
         if self.column_range is not None:
@@ -456,7 +456,7 @@ class Grid:
             uvw[:, 2] = near + uvw[:, 2] * ((far - near) / self.depth)
         if self.slice_mapping != "linear":
             uvw[:, 2] = self.projective_depth(uvw[:, 2])
-        return _apply(self.grid_to_world, uvw)
+        return transform_points(self.grid_to_world, uvw)
 
     def _column_of(self, uvw: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(near, far, in_columns) float64, float64, bool per point, from (u, v); NaN outside."""
@@ -590,7 +590,9 @@ def check_column_range(column_range: Any, width: int, height: int) -> np.ndarray
     return out
 
 
-def _apply(matrix: np.ndarray, points: np.ndarray) -> np.ndarray:
+def transform_points(matrix: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Points (N, 3) through a 4x4 matrix -> (N, 3) float64, divided by the homogeneous
+    coordinate unless the matrix is affine there (every last coordinate exactly 1)."""
     pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     homo = pts @ matrix[:3, :3].T + matrix[:3, 3]
     last = pts @ matrix[3, :3] + matrix[3, 3]

@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from ..grid import AXIS_FRAMES, Grid, round_up_depth
+from ..grid import AXIS_FRAMES, Grid, round_up_depth, transform_points
 from ..io.registry import fail
 from ..slicemap import Slicemap
 from .base import Options
@@ -134,7 +134,7 @@ def resample(slicemap: Slicemap, voxel_size: float | None = None, axis: str = "z
         k, rest = np.divmod(index, target.height * target.width)
         j, i = np.divmod(rest, target.width)
         centres = np.stack([i, j, k], axis=1).astype(np.float64) + 0.5
-        uvw = _apply(to_source, centres) if to_source is not None else source.to_grid(target.to_world(centres))
+        uvw = transform_points(to_source, centres) if to_source is not None else source.to_grid(target.to_world(centres))
         # closed-box rule (docs/FORMAT.md): a centre on the far face of a grid (or of a fitted
         # column's range) belongs to the last voxel
         inside = np.all((uvw >= 0) & (uvw <= dims), axis=1)
@@ -281,15 +281,6 @@ def from_world_dense(
     if requested != depth:
         log.debug("depth padded from %d to %d slices (a multiple of 32)", requested, depth)
     return Slicemap.from_dense(dense, grid, mode, meta)
-
-
-def _apply(matrix: np.ndarray, points: np.ndarray) -> np.ndarray:
-    homo = points @ matrix[:3, :3].T + matrix[:3, 3]
-    last = points @ matrix[3, :3] + matrix[3, 3]
-    if np.all(last == 1.0):
-        return homo
-    with np.errstate(divide="ignore", invalid="ignore"):
-        return homo / last[:, None]
 
 
 def _vector(values: Any) -> str:
