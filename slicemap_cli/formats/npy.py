@@ -14,9 +14,8 @@ from numpy.lib import format as npformat
 
 from ..grid import Grid
 from ..io.registry import fail
-from ..slicemap import Slicemap
-from .base import Format, expected_shape
-from .sidecar import file_size, metadata_with_sidecar, read_with_sidecar, write_with_sidecar
+from .base import expected_shape
+from .sidecar import file_size, sidecar_format
 
 MAGIC = b"\x93NUMPY"
 
@@ -68,33 +67,11 @@ def _read_words(path: Path, md: dict[str, Any], grid: Grid) -> np.ndarray:
     return words.reshape(want).astype(np.uint32, copy=False)
 
 
-def read(path: Path) -> Slicemap:
-    """Read ``path`` and its sidecar ``path.json``."""
-    return read_with_sidecar(Path(path), _read_words)
-
-
-def read_metadata(path: Path) -> dict[str, Any]:
-    """The sidecar's metadata, validated (the array header is not checked)."""
-    return metadata_with_sidecar(Path(path))
-
-
-def write(slicemap: Slicemap, path: Path) -> Path:
-    """Write ``path`` (format 1.0 .npy) and ``path.json``, both atomically."""
-    words = np.ascontiguousarray(slicemap.words, dtype="<u4")
-
-    def fill(fp: BinaryIO) -> None:
-        npformat.write_array(fp, words, version=(1, 0), allow_pickle=False)
-
-    return write_with_sidecar(slicemap, Path(path), fill)
+def _write_words(fp: BinaryIO, words: np.ndarray) -> None:
+    npformat.write_array(fp, words, version=(1, 0), allow_pickle=False)  # format 1.0
 
 
 formats = {
-    "npy": Format(
-        name="npy",
-        description="numpy .npy of uint32 words (D/32, H, W) plus a .json sidecar",
-        read=read,
-        write=write,
-        probe=probe,
-        read_metadata=read_metadata,
-    ),
+    "npy": sidecar_format("npy", "numpy .npy of uint32 words (D/32, H, W) plus a .json sidecar",
+                          probe, _read_words, _write_words),
 }

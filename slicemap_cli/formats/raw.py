@@ -12,9 +12,8 @@ import numpy as np
 
 from ..grid import Grid
 from ..io.registry import fail
-from ..slicemap import Slicemap
-from .base import Format, expected_shape
-from .sidecar import file_size, metadata_with_sidecar, read_with_sidecar, write_with_sidecar
+from .base import expected_shape
+from .sidecar import file_size, sidecar_format
 
 
 def probe(head: bytes) -> bool:
@@ -40,33 +39,11 @@ def _read_words(path: Path, md: dict[str, Any], grid: Grid) -> np.ndarray:
     return words.reshape(want).astype(np.uint32, copy=False)
 
 
-def read(path: Path) -> Slicemap:
-    """Read ``path`` and its sidecar ``path.json``."""
-    return read_with_sidecar(Path(path), _read_words)
-
-
-def read_metadata(path: Path) -> dict[str, Any]:
-    """The sidecar's metadata, validated."""
-    return metadata_with_sidecar(Path(path))
-
-
-def write(slicemap: Slicemap, path: Path) -> Path:
-    """Write ``path`` (raw words) and ``path.json``, both atomically."""
-    words = np.ascontiguousarray(slicemap.words, dtype="<u4")
-
-    def fill(fp: BinaryIO) -> None:
-        fp.write(memoryview(words).cast("B"))
-
-    return write_with_sidecar(slicemap, Path(path), fill)
+def _write_words(fp: BinaryIO, words: np.ndarray) -> None:
+    fp.write(memoryview(words).cast("B"))
 
 
 formats = {
-    "u32": Format(
-        name="u32",
-        description="raw little-endian uint32 words (D/32, H, W) plus a .json sidecar",
-        read=read,
-        write=write,
-        probe=probe,
-        read_metadata=read_metadata,
-    ),
+    "u32": sidecar_format("u32", "raw little-endian uint32 words (D/32, H, W) plus a .json sidecar",
+                          probe, _read_words, _write_words),
 }

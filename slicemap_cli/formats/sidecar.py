@@ -4,6 +4,10 @@
 fitted grid's column ranges go to ``out.npy.range``: bare little-endian float32, (2, H, W) C
 order, near plane then far plane, rows not flipped. All are written through temporary files
 and renamed, data first, then the ranges, then the JSON.
+
+``sidecar_format`` makes the ``Format`` of such a pair: the format module gives only how its
+data file holds the words (a reader and a writer of the bytes); reading, checking and writing
+the sidecar and the ranges around them is the same for every array format and lives here.
 """
 from __future__ import annotations
 
@@ -21,6 +25,7 @@ from ..slicemap import Slicemap
 from .base import (
     LAYOUT,
     RANGE_DTYPE,
+    Format,
     check_metadata,
     dumps,
     expected_shape,
@@ -31,6 +36,9 @@ from .base import (
 
 #: Reads the words of a data file once its metadata is known: (path, metadata, grid) -> words.
 WordReader = Callable[[Path, dict[str, Any], Grid], np.ndarray]
+
+#: Writes the whole data file: (open file, (D/32, H, W) little-endian uint32 C-order words).
+WordWriter = Callable[[BinaryIO, np.ndarray], None]
 
 
 def sidecar_path(path: Path) -> Path:
@@ -158,3 +166,24 @@ def file_size(path: Path) -> int:
         return os.stat(path).st_size
     except OSError as exc:
         raise read_failure(path, exc) from None
+
+
+def sidecar_format(name: str, description: str, probe: Callable[[bytes], bool],
+                   read_words: WordReader, write_words: WordWriter) -> Format:
+    """The ``Format`` of a data file ``name`` described by a sidecar: ``read`` checks the sidecar
+    (and a fitted grid's ``.range``) and then calls ``read_words``; ``write`` writes the data
+    through ``write_words``, the ranges and the sidecar, all atomically. No stream form: the
+    grid lives in a second file."""
+
+    def read(path: Path) -> Slicemap:
+        return read_with_sidecar(Path(path), read_words)
+
+    def read_metadata(path: Path) -> dict[str, Any]:
+        return metadata_with_sidecar(Path(path))
+
+    def write(slicemap: Slicemap, path: Path) -> Path:
+        words = np.ascontiguousarray(slicemap.words, dtype="<u4")
+        return write_with_sidecar(slicemap, Path(path), lambda fp: write_words(fp, words))
+
+    return Format(name=name, description=description, read=read, write=write, probe=probe,
+                  read_metadata=read_metadata)
