@@ -1,0 +1,265 @@
+"""Whole processes, as a user runs them: start-up, small scenes, and the dragon beside its peers.
+
+    .venv-bench/bin/python bench/startup.py            # ~2-3 min; prints a table, writes JSON
+    .venv-bench/bin/python bench/startup.py --json out.json --repeats 5
+
+Every row is a fresh process timed from spawn to exit (median of --repeats, default 5), so it
+holds everything a shell loop or a Makefile pays per file: interpreter, imports, reading the
+scene, GL context or numba kernels, the work, the write. Rows:
+
+* floor: ``python -c "import numpy"`` (no Python tool that touches an array beats it);
+* ``slicemap --version``, ``slicemap --help``, ``slicemap voxelize --help``;
+* ``voxelize Duck.glb -r 64 -o d.npy`` on the GL and the CPU backend;
+* ``voxelize dragon_vrip.ply -r 512`` solid and conservative, both backends, beside VTK's
+  vtkPolyDataToImageStencil (solid) and Open3D's VoxelGrid (conservative) run the same way: a
+  script that reads the PLY with the peer's own reader, voxelizes a grid of the same voxel size
+  over the same box and writes the voxels with numpy;
+* loading the dragon in-process (``load_scene``, surface and solid mode), best of --repeats;
+* numba's first-run compile time: the CPU commands run once with an empty kernel cache, then
+  again with the filled one; the difference is what a fresh install pays once.
+
+The timed numbers are never asserted anywhere; bench/run.py prints the targets beside them.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+REPO = HERE.parent
+SCENES = REPO.parent / "shared" / "scenes"
+DRAGON = SCENES / "classic" / "dragon_vrip.ply"
+DUCK = SCENES / "gltf" / "Duck.glb"
+
+#: issue 16's targets, seconds (whole process, median)
+TARGETS = {
+    "version": 0.1, "help": 0.25, "voxelize-help": 0.25,
+    "duck-gl": 0.3, "duck-cpu": 0.3,
+    "dragon-solid": 0.6, "dragon-conservative": 0.7,
+    "dragon-load": 0.1,
+}
+TARGET_VTK_RATIO = 25.0
+TARGET_OPEN3D_RATIO = 7.0
+
+# The peers' whole processes: read with their own reader, the same box and voxel size as
+# slicemap's `-r 512` (longest side 512 voxels, the others rounded up), write with numpy.
+VTK_SCRIPT = r"""
+import sys, math
+import numpy as np
+import vtk
+from vtk.util.numpy_support import vtk_to_numpy
+reader = vtk.vtkPLYReader(); reader.SetFileName(sys.argv[1]); reader.Update()
+poly = reader.GetOutput()
+x0, x1, y0, y1, z0, z1 = poly.GetBounds()
+r = int(sys.argv[2]); voxel = max(x1 - x0, y1 - y0, z1 - z0) / r
+dims = [max(1, math.ceil((hi - lo) / voxel)) for lo, hi in ((x0, x1), (y0, y1), (z0, z1))]
+stencil = vtk.vtkPolyDataToImageStencil(); stencil.SetInputData(poly)
+stencil.SetOutputOrigin(x0 + voxel / 2, y0 + voxel / 2, z0 + voxel / 2)
+stencil.SetOutputSpacing(voxel, voxel, voxel)
+stencil.SetOutputWholeExtent(0, dims[0] - 1, 0, dims[1] - 1, 0, dims[2] - 1)
+image = vtk.vtkImageStencilToImage(); image.SetInputConnection(stencil.GetOutputPort())
+image.SetInsideValue(1); image.SetOutsideValue(0); image.SetOutputScalarTypeToUnsignedChar(); image.Update()
+dense = vtk_to_numpy(image.GetOutput().GetPointData().GetScalars()).reshape(dims[2], dims[1], dims[0])
+np.save(sys.argv[3], np.packbits(dense != 0, axis=0))
+"""
+OPEN3D_SCRIPT = r"""
+import sys
+import numpy as np
+import open3d as o3d
+mesh = o3d.io.read_triangle_mesh(sys.argv[1])
+low, high = mesh.get_min_bound(), mesh.get_max_bound()
+voxel = float(np.max(high - low)) / int(sys.argv[2])
+grid = o3d.geometry.VoxelGrid.create_from_triangle_mesh_within_bounds(mesh, voxel, low, high)
+np.save(sys.argv[3], np.array([v.grid_index for v in grid.get_voxels()], dtype=np.int32))
+"""
+
+
+def slicemap_exe() -> Path:
+    """The user's slicemap (the .venv `make demo` uses), else the running venv's."""
+    for exe in (REPO / ".venv" / "bin" / "slicemap", Path(sys.executable).parent / "slicemap"):
+        if exe.exists():
+            return exe
+    raise FileNotFoundError("no slicemap executable in .venv or beside this python")
+
+
+def timed(cmd: list[str], repeats: int, env: dict | None = None) -> dict:
+    """Median wall time of ``cmd`` from spawn to exit; the error line when it fails."""
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        proc = subprocess.run(cmd, capture_output=True, text=True, env=env)
+        times.append(time.perf_counter() - start)
+        if proc.returncode != 0:
+            return {"error": (proc.stderr.strip().splitlines() or ["exit %d" % proc.returncode])[-1]}
+    return {"seconds": statistics.median(times), "all_seconds": times}
+
+
+def load_times(python: Path, repeats: int) -> dict:
+    """load_scene of the dragon in one process after its imports, best of ``repeats``."""
+    code = (
+        "import sys, time, json\n"
+        "from slicemap_cli.scene import load_scene\n"
+        "out = {}\n"
+        "for mode, tight in (('surface', False), ('solid', True)):\n"
+        "    best = 1e9\n"
+        f"    for _ in range({repeats}):\n"
+        "        t = time.perf_counter(); load_scene(sys.argv[1], compute_watertight=tight)\n"
+        "        best = min(best, time.perf_counter() - t)\n"
+        "    out[mode] = best\n"
+        "print(json.dumps(out))\n"
+    )
+    proc = subprocess.run([str(python), "-c", code, str(DRAGON)], capture_output=True, text=True)
+    if proc.returncode:
+        return {"error": proc.stderr.strip().splitlines()[-1:]}
+    return json.loads(proc.stdout)
+
+
+def compile_times(exe: Path, out: Path) -> dict:
+    """Each CPU mode once with an empty numba cache and once with the cache it filled."""
+    rows = {}
+    with tempfile.TemporaryDirectory(prefix="numba-cold-") as cache:
+        env = dict(os.environ, NUMBA_CACHE_DIR=cache)
+        for mode in ("surface", "solid", "conservative"):
+            cmd = [str(exe), "-q", "voxelize", str(DRAGON), "-r", "64", "--mode", mode, "--backend", "cpu",
+                   "-o", str(out / "cold.npy")]
+            cold = timed(cmd, 1, env)
+            warm = timed(cmd, 3, env)
+            if "error" in cold or "error" in warm:
+                rows[mode] = {"error": cold.get("error") or warm.get("error")}
+            else:
+                rows[mode] = {"cold": cold["seconds"], "warm": warm["seconds"],
+                              "compile": cold["seconds"] - warm["seconds"]}
+    return rows
+
+
+def measure(repeats: int) -> dict:
+    exe = slicemap_exe()
+    python = exe.parent / "python"
+    rows: dict = {}
+    with tempfile.TemporaryDirectory(prefix="slicemap-startup-") as tmp:
+        out = Path(tmp)
+        rows["floor"] = timed([str(python), "-c", "import numpy"], repeats)
+        rows["version"] = timed([str(exe), "--version"], repeats)
+        rows["help"] = timed([str(exe), "--help"], repeats)
+        rows["voxelize-help"] = timed([str(exe), "voxelize", "--help"], repeats)
+        if DUCK.is_file():
+            for backend in ("gl", "cpu"):
+                rows[f"duck-{backend}"] = timed([str(exe), "-q", "voxelize", str(DUCK), "-r", "64", "--backend", backend,
+                                                 "-o", str(out / "d.npy")], repeats)
+        if DRAGON.is_file():
+            for mode in ("solid", "conservative"):
+                for backend in ("gl", "cpu"):
+                    rows[f"dragon-{mode}-{backend}"] = timed(
+                        [str(exe), "-q", "voxelize", str(DRAGON), "-r", "512", "--mode", mode, "--backend", backend,
+                         "-o", str(out / "d.npy")], repeats)
+            for peer, script, module in (("vtk", VTK_SCRIPT, "vtk"), ("open3d", OPEN3D_SCRIPT, "open3d")):
+                probe = subprocess.run([sys.executable, "-c", f"import {module}"], capture_output=True)
+                rows[f"dragon-{peer}"] = (
+                    timed([sys.executable, "-c", script, str(DRAGON), "512", str(out / f"{peer}.npy")], repeats)
+                    if probe.returncode == 0 else {"error": f"{module} does not import in {sys.executable}"})
+            rows["dragon-load"] = load_times(python, repeats)
+            rows["numba-compile"] = compile_times(exe, out)
+    return {"executable": str(exe), "repeats": repeats, "load1": os.getloadavg()[0], "rows": rows}
+
+
+def best_of(rows: dict, *names: str) -> tuple[str, float] | None:
+    found = [(n, rows[n]["seconds"]) for n in names if "seconds" in rows.get(n, {})]
+    return min(found, key=lambda item: item[1]) if found else None
+
+
+def report(result: dict, kernel_ratios: dict | None = None) -> list[str]:
+    """The table as lines; ``kernel_ratios`` (from bench/run.py's side-by-side part of the same
+    run, when it ran) are printed beside the whole-process ratios."""
+    rows = result["rows"]
+    lines = [f"whole processes (median of {result['repeats']}, spawn to exit; load average {result['load1']:.2f})",
+             f"{'what':34s} {'seconds':>8s}  target"]
+
+    def line(label: str, name: str, target: float | None = None) -> None:
+        row = rows.get(name, {})
+        if "seconds" not in row:
+            lines.append(f"{label:34s} {'-':>8s}  {row.get('error', 'not measured')}")
+            return
+        mark = "" if target is None else f"<= {target:g} s  {'PASS' if row['seconds'] <= target else 'FAIL'}"
+        lines.append(f"{label:34s} {row['seconds']:8.3f}  {mark}")
+
+    line('python -c "import numpy" (floor)', "floor")
+    line("slicemap --version", "version", TARGETS["version"])
+    line("slicemap --help", "help", TARGETS["help"])
+    line("slicemap voxelize --help", "voxelize-help", TARGETS["voxelize-help"])
+    line("voxelize Duck.glb -r 64 (gl)", "duck-gl", TARGETS["duck-gl"])
+    line("voxelize Duck.glb -r 64 (cpu)", "duck-cpu", TARGETS["duck-cpu"])
+    for mode in ("solid", "conservative"):
+        for backend in ("gl", "cpu"):
+            line(f"dragon 512 {mode} ({backend})", f"dragon-{mode}-{backend}", TARGETS[f"dragon-{mode}"])
+    line("VTK stencil, whole process", "dragon-vtk")
+    line("Open3D VoxelGrid, whole process", "dragon-open3d")
+    for mode, peer, target in (("solid", "vtk", TARGET_VTK_RATIO), ("conservative", "open3d", TARGET_OPEN3D_RATIO)):
+        ours = best_of(rows, f"dragon-{mode}-gl", f"dragon-{mode}-cpu")
+        theirs = rows.get(f"dragon-{peer}", {}).get("seconds")
+        if ours and theirs:
+            ratio = theirs / ours[1]
+            kernel = (kernel_ratios or {}).get(mode)
+            beside = f"; kernel only {kernel:.1f}x" if kernel else ""
+            lines.append(f"  {mode}: {peer} / slicemap ({ours[0].rsplit('-', 1)[1]}) = {ratio:.1f}x whole process"
+                         f" (target >= {target:g}x: {'PASS' if ratio >= target else 'FAIL'}){beside}")
+    load = rows.get("dragon-load", {})
+    for mode in ("surface", "solid"):
+        if mode in load:
+            ok = load[mode] <= TARGETS["dragon-load"]
+            lines.append(f"{'load_scene(dragon), ' + mode + ' mode':34s} {load[mode]:8.3f}  "
+                         f"<= {TARGETS['dragon-load']:g} s  {'PASS' if ok else 'FAIL'}")
+    for mode, row in rows.get("numba-compile", {}).items():
+        if "compile" in row:
+            lines.append(f"numba first run, cpu {mode:12s}       {row['compile']:8.2f}  (cold {row['cold']:.2f} s, "
+                         f"cached {row['warm']:.2f} s)")
+        else:
+            lines.append(f"numba first run, cpu {mode:12s}       {'-':>8s}  {row.get('error')}")
+    return lines
+
+
+def verdicts(result: dict) -> list[tuple[str, bool | None, str]]:
+    """(target, passed, measured) for bench/run.py's target list."""
+    rows, out = result["rows"], []
+    for name, label in (("version", "slicemap --version"), ("help", "slicemap --help"),
+                        ("voxelize-help", "slicemap voxelize --help"),
+                        ("duck-gl", "voxelize Duck.glb -r 64 (gl)"), ("duck-cpu", "voxelize Duck.glb -r 64 (cpu)")):
+        s = rows.get(name, {}).get("seconds")
+        out.append((f"{label} <= {TARGETS[name]:g} s", None if s is None else s <= TARGETS[name],
+                    "-" if s is None else f"{s:.3f} s"))
+    for mode, peer, target in (("solid", "vtk", TARGET_VTK_RATIO), ("conservative", "open3d", TARGET_OPEN3D_RATIO)):
+        ours = best_of(rows, f"dragon-{mode}-gl", f"dragon-{mode}-cpu")
+        limit = TARGETS[f"dragon-{mode}"]
+        out.append((f"dragon 512 {mode} whole process <= {limit:g} s", None if ours is None else ours[1] <= limit,
+                    "-" if ours is None else f"{ours[1]:.3f} s ({ours[0].rsplit('-', 1)[1]})"))
+        theirs = rows.get(f"dragon-{peer}", {}).get("seconds")
+        ratio = theirs / ours[1] if ours and theirs else None
+        out.append((f"dragon 512 {mode}: >= {target:g}x {peer} whole process", None if ratio is None else ratio >= target,
+                    "-" if ratio is None else f"{ratio:.1f}x"))
+    load = rows.get("dragon-load", {})
+    for mode in ("surface", "solid"):
+        s = load.get(mode)
+        out.append((f"load_scene(dragon) {mode} mode <= {TARGETS['dragon-load']:g} s",
+                    None if s is None else s <= TARGETS["dragon-load"], "-" if s is None else f"{s:.3f} s"))
+    return out
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--json", type=Path, default=None, help="write the measurements here")
+    args = parser.parse_args()
+    result = measure(args.repeats)
+    print("\n".join(report(result)))
+    if args.json:
+        args.json.write_text(json.dumps(result, indent=1))
+
+
+if __name__ == "__main__":
+    main()
