@@ -36,6 +36,7 @@ from slicemap_cli import gl  # noqa: E402
 from slicemap_cli.grid import Grid  # noqa: E402
 from slicemap_cli.scene import Scene, load_scene  # noqa: E402
 from slicemap_cli.slicemap import popcount  # noqa: E402
+from slicemap_cli.timings import Timings  # noqa: E402
 
 from run import bumpy_icosphere, unit_box  # noqa: E402  (bench/run.py: the same meshes, normalised alike)
 
@@ -84,10 +85,10 @@ def measure(ctx, vertices, faces, grid, mode: str, path: str, repeats: int) -> d
     voxelizer = voxelizer_for(ctx, mode, path)
     if voxelizer is None:
         return {"mode": mode, "path": path, "skipped": "no compute shaders (GL < 4.3)"}
-    voxelizer.run(vertices, faces, grid, mode, vox.Timings())  # warm-up: programs, targets
+    voxelizer.run(vertices, faces, grid, mode, Timings())  # warm-up: programs, targets
     walls, runs, words = [], [], None
     for _ in range(repeats):
-        timings = vox.Timings(gpu=True)
+        timings = Timings(gpu=True)
         start = time.perf_counter()
         words = voxelizer.run(vertices, faces, grid, mode, timings)
         walls.append(time.perf_counter() - start)
@@ -101,8 +102,8 @@ def measure(ctx, vertices, faces, grid, mode: str, path: str, repeats: int) -> d
 
 def check(row: dict, vertices, faces, grid) -> str:
     """The row's words against the CPU backend: same rules outside the ties, or exact set."""
-    from slicemap_cli.raster_cpu import ambiguous_cpu, voxelize_cpu
-    from slicemap_cli.exact import conservative_cpu
+    from slicemap_cli.voxelize.conservative_cpu import conservative_cpu
+    from slicemap_cli.voxelize.cpu import ambiguous_cpu, voxelize_cpu
 
     tris = vertices.astype(np.float64)[faces]
     words = row["words"]

@@ -15,7 +15,7 @@ What it measures (see bench/README.md for the caveats):
   dragon. Every mesh is translated and scaled so its bounding box starts at 0 and its longest
   side spans R; every tool gets the same R x R x R grid of unit voxels [0, R]^3.
 * scoring: solid results against slicemap's CPU solid (parity at voxel centres), conservative and
-  surface results against slicemap_cli.exact.conservative_cpu (closed voxel box meets triangle):
+  surface results against slicemap_cli.voxelize.conservative_cpu (closed voxel box meets triangle):
   IoU, recall, precision.
 * scaling: time against triangle count (generated icospheres, 20k to 5.2M) at 512^3 and against
   resolution (128^3 to 2048^3) on the dragon, slicemap gl and cpu, surface and solid; a table and
@@ -222,7 +222,8 @@ def work_slicemap(spec: dict) -> list[dict]:
     from slicemap_cli import gl
     from slicemap_cli.grid import Grid
     from slicemap_cli.scene import Scene
-    from slicemap_cli.voxelize import SCAN_ENV, GLVoxelizer, Timings, voxelize
+    from slicemap_cli.timings import Timings
+    from slicemap_cli.voxelize import SCAN_ENV, GLVoxelizer, voxelize
 
     # slicemap-gl: the GL backend as it chooses its surface/solid path on this driver;
     # slicemap-gl-raster / -compute: that path forced (voxelize.scan_path).
@@ -265,7 +266,7 @@ def work_slicemap(spec: dict) -> list[dict]:
         if case.get("ties") and backend == "cpu" and mode in ("surface", "solid"):
             # Voxels two correct implementations of the sampling rules may set differently
             # (pixel centres on edges, depths at slice centres): GL is compared outside them.
-            from slicemap_cli.raster_cpu import ambiguous_cpu
+            from slicemap_cli.voxelize.cpu import ambiguous_cpu
             from slicemap_cli.voxelize import grid_triangles
 
             tri_v, tri_f = grid_triangles(scene, grid)
@@ -279,7 +280,7 @@ def work_slicemap(spec: dict) -> list[dict]:
         del result
         rows.append(row)
     if ctx is not None:
-        ctx.release()
+        gl.release_context(ctx)
     return rows
 
 
@@ -572,7 +573,7 @@ def side_by_side(meshes: list[dict], tmp: Path, repeats: int, quick: bool) -> tu
         if Path(ref).exists() and Path(row["bits"]).exists():
             row["score"] = score(row["bits"], ref)
             row["reference"] = ("slicemap-cpu solid (parity at voxel centres)" if reference_mode == "solid"
-                                else "exact.conservative_cpu (closed box meets triangle)")
+                                else "voxelize.conservative_cpu (closed box meets triangle)")
         if row["tool"].startswith("slicemap-gl") and row["mode"] in ("surface", "solid"):
             # GL against the CPU backend's same rules: equal outside the documented ties?
             same = bits(f"{row['mesh']}-{row['mode']}-slicemap-cpu-{row['resolution']}")
@@ -853,7 +854,7 @@ def print_side(rows: list[dict], meshes: list[dict]) -> None:
 
     print(f"\nside by side: voxelization call, median of the runs shown, fresh process per row; IoU, recall, "
           f"precision, missed and extra voxels against the reference of the row's mode (solid: slicemap-cpu "
-          f"solid; conservative and surface: exact.conservative_cpu); load: 1-min load average at the start")
+          f"solid; conservative and surface: voxelize.conservative_cpu); load: 1-min load average at the start")
     print(f"{'mesh':8} {'mode':12} {'R':>5} {'tool':18} {'seconds':>8} {'runs':>4} {'peak MB':>8} {'voxels':>10} "
           f"{'IoU':>7} {'recall':>7} {'prec':>7} {'missed':>8} {'extra':>8} {'load':>5}  slicemap-gl / slicemap-cpu is ... than this row")
     for row in rows:

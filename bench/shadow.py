@@ -25,7 +25,7 @@ sys.path.insert(0, str(HERE.parent))
 from slicemap_cli import gl  # noqa: E402
 from slicemap_cli.effects import shadow  # noqa: E402
 from slicemap_cli.scene import load_scene  # noqa: E402
-from slicemap_cli.voxelize import Timings  # noqa: E402
+from slicemap_cli.timings import Timings  # noqa: E402
 
 TREE = HERE.parent / "sample_scenes" / "tree.glb"
 

@@ -26,7 +26,8 @@ from slicemap_cli.effects import refract as rf  # noqa: E402
 from slicemap_cli.effects.volume import estimate_volume  # noqa: E402
 from slicemap_cli.grid import Grid  # noqa: E402
 from slicemap_cli.scene import load_scene  # noqa: E402
-from slicemap_cli.voxelize import Timings, voxelize  # noqa: E402
+from slicemap_cli.timings import Timings  # noqa: E402
+from slicemap_cli.voxelize import voxelize  # noqa: E402
 
 SHARED = REPO.parent / "shared" / "scenes"
 MESHES = [

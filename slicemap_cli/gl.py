@@ -1,9 +1,10 @@
 """The one place that talks to OpenGL.
 
 Creates headless EGL contexts through moderngl, reaches the two GL entry points moderngl does not
-wrap (``glEnable(GL_COLOR_LOGIC_OP)`` and ``glLogicOp``) through ``eglGetProcAddress``, and loads
-the ``.glsl`` files that sit next to the modules that use them. Nothing else in the library
-imports moderngl.
+wrap (``glEnable(GL_COLOR_LOGIC_OP)`` and ``glLogicOp``) through ``eglGetProcAddress``, keeps
+what the library caches per context in one ``Session`` (``session(ctx)``), and loads the
+``.glsl`` files from the shader folders of the modules that use them. Nothing else in the
+library imports moderngl.
 """
 from __future__ import annotations
 
@@ -11,7 +12,10 @@ import ctypes
 import ctypes.util
 import functools
 import logging
+import os
+import weakref
 from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterable, Iterator
 
@@ -97,6 +101,35 @@ def clear_texture(texture: Any) -> None:
 _clear_tex_image: Any = None
 
 
+@dataclass(eq=False)
+class Session:
+    """What the library keeps with one GL context, in named slots: ``session(ctx)`` makes it on
+    first use, ``release_context`` drops it with the context (the GL objects in it die with the
+    context). This module names the slots; the modules that fill them own what goes in."""
+
+    #: (display, draw, read, context) of EGL current before ``create_context`` made this one
+    previous: tuple[int, int, int, int] | None = None
+    #: the context's own voxelizer (``voxelize.GLVoxelizer.of``)
+    voxelizer: Any = None
+    #: the render targets every voxelizer of the context shares (``voxelize.gl_raster``)
+    targets: Any = None
+    #: the GL_TIME_ELAPSED query ``Timings.gpu_timed`` reuses (moderngl gives queries no release)
+    timer: Any = None
+
+
+#: Sessions by context. Weak keys: a session never outlives its context's Python object (its
+#: slots refer back to the context, so ``release_context`` drops it explicitly).
+_sessions: "weakref.WeakKeyDictionary[Any, Session]" = weakref.WeakKeyDictionary()
+
+
+def session(ctx: Any) -> Session:
+    """The ``Session`` of ``ctx`` (made on first use)."""
+    found = _sessions.get(ctx)
+    if found is None:
+        found = _sessions[ctx] = Session()
+    return found
+
+
 def create_context() -> Any:
     """A headless OpenGL 3.3+ core context on EGL (llvmpipe or a vendor driver)."""
     try:
@@ -113,7 +146,7 @@ def create_context() -> Any:
             f"cannot create an EGL OpenGL 3.3 context ({reason}): no usable EGL driver (Mesa's is "
             f"{EGL_DRIVER}); install one with apt-get install {EGL_PACKAGES}, or use --backend cpu"
         ) from None
-    ctx._slicemap_previous = previous  # for release_context
+    session(ctx).previous = previous  # for release_context
     log.debug("GL: %s, %s", ctx.info.get("GL_RENDERER"), ctx.info.get("GL_VERSION"))
     return ctx
 
@@ -135,8 +168,10 @@ def release_context(ctx: Any) -> None:
     """Release a context from ``create_context`` and make current again the one that was current
     before it was made. Creating a context makes it current, and Mesa leaves a destroyed one
     current: without this, the older context's later calls reach the dead one, where the
-    objects it made earlier do not exist (GL_INVALID_OPERATION, wrong results)."""
-    previous = getattr(ctx, "_slicemap_previous", None)
+    objects it made earlier do not exist (GL_INVALID_OPERATION, wrong results). The context's
+    ``Session`` goes with it."""
+    dropped = _sessions.pop(ctx, None)
+    previous = dropped.previous if dropped is not None else None
     ctx.release()
     if previous and previous[3]:
         egl = _egl_library()
@@ -173,11 +208,11 @@ def limits(ctx: Any) -> dict[str, int]:
     }
 
 
-def shader_source(next_to: str, name: str, defines: dict[str, Any] | None = None) -> str:
-    """Text of the ``.glsl`` file ``name`` beside the module file ``next_to`` (pass ``__file__``),
-    with ``#define``s inserted after its ``#version`` line and each ``#include "file"`` line
-    replaced by that file's text (from the same folder; one level)."""
-    folder = Path(next_to).parent
+def shader_source(folder: str | os.PathLike[str], name: str, defines: dict[str, Any] | None = None) -> str:
+    """Text of the ``.glsl`` file ``name`` in ``folder``, with ``#define``s inserted after its
+    ``#version`` line and each ``#include "file"`` line replaced by that file's text (from the
+    same folder; one level)."""
+    folder = Path(folder)
     text = (folder / name).read_text()
     if "#include" in text:
         text = "\n".join(

@@ -9,10 +9,10 @@ import pytest
 import trimesh
 
 from slicemap_cli import formats
-from slicemap_cli.check import check, check_conservative, check_rules, first_voxels, surface_holes
+from slicemap_cli.voxelize.check import check, check_conservative, check_rules, first_voxels, surface_holes
 from slicemap_cli.errors import SlicemapError
 from slicemap_cli.grid import Grid
-from slicemap_cli.raster_cpu import voxelize_cpu
+from slicemap_cli.voxelize.cpu import voxelize_cpu
 from slicemap_cli.scene import Scene, load_scene
 
 vox = importlib.import_module("slicemap_cli.voxelize")  # the module, not the re-exported function

@@ -1,5 +1,5 @@
 """Conservative GL voxelization on every mesh of ../shared/scenes: recall 1.0, precision >= 0.98
-against the exact triangle/box test (slicemap_cli.exact), at 128^3 and 256^3."""
+against the exact triangle/box test (slicemap_cli.voxelize.conservative_cpu), at 128^3 and 256^3."""
 from __future__ import annotations
 
 import importlib
@@ -7,7 +7,7 @@ import importlib
 import numpy as np
 import pytest
 
-from slicemap_cli.exact import conservative_cpu
+from slicemap_cli.voxelize.conservative_cpu import conservative_cpu
 from slicemap_cli.grid import Grid
 from slicemap_cli.scene import load_scene
 from slicemap_cli.slicemap import popcount
@@ -42,7 +42,7 @@ def test_conservative_recall_and_precision_on_shared_meshes(gl_ctx, shared_scene
 @pytest.mark.parametrize("name", MESHES)
 def test_fitted_conservative_recall_and_precision_on_shared_meshes(gl_ctx, shared_scenes, name):
     """The same on a grid fitted to the conservative rule, against the exact clipping method."""
-    from slicemap_cli.exact import conservative_fitted_cpu
+    from slicemap_cli.voxelize.conservative_cpu import conservative_fitted_cpu
 
     scene = load_scene(shared_scenes / name)
     grid = vox.fit_grid(scene, Grid.for_bounds(scene.bounds(), resolution=128), mode="conservative")

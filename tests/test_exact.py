@@ -1,6 +1,6 @@
 """The exact conservative voxelizer against a brute-force separating-axis test and analytic sets.
 
-The reference here is written independently of ``slicemap_cli.exact``: it tests every voxel of a
+The reference here is written independently of ``slicemap_cli.voxelize.conservative_cpu``: it tests every voxel of a
 small grid against every triangle with Akenine-Moller's 13 axes, vertices translated to the box
 centre, in plain numpy. Coordinates are multiples of 1/8 (or 1/64) of small magnitude, so every
 product and sum in both implementations is exact and the comparison is voxel for voxel.
@@ -16,9 +16,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from slicemap_cli.errors import GridError
-from slicemap_cli import exact
-from slicemap_cli.exact import conservative_cpu
-from slicemap_cli.raster_cpu import voxelize_cpu
+from slicemap_cli.voxelize import conservative_cpu as exact
+from slicemap_cli.voxelize.conservative_cpu import conservative_cpu
+from slicemap_cli.voxelize.cpu import voxelize_cpu
 from slicemap_cli.slicemap import popcount
 
 # -- references ----------------------------------------------------------------------------
@@ -282,7 +282,6 @@ def test_contains_the_paper_surface_voxels_of_a_sphere():
 
 def test_parallel_bands_match_one_band(monkeypatch):
     # Many rows: several bands, triangles crossing band edges set up twice; same bits as one band.
-    from slicemap_cli import exact
 
     mesh = trimesh.creation.icosphere(subdivisions=3, radius=30.0)
     tris = mesh.vertices[mesh.faces] + [35.0, 35.0, 40.0]

@@ -23,9 +23,10 @@ from hypothesis import strategies as st
 from slicemap_cli import formats
 from slicemap_cli.errors import FormatError, GridError
 from slicemap_cli.grid import Grid
-from slicemap_cli.raster_cpu import MIN_SPAN, ambiguous_cpu, depth_range_cpu, voxelize_cpu
+from slicemap_cli.voxelize.cpu import MIN_SPAN, ambiguous_cpu, depth_range_cpu, voxelize_cpu
 from slicemap_cli.scene import Scene, load_scene
 from slicemap_cli.slicemap import Slicemap, popcount
+from slicemap_cli.voxelize import gl_raster
 
 vox = importlib.import_module("slicemap_cli.voxelize")
 
@@ -191,7 +192,7 @@ def test_fitted_ranges_follow_passes_and_tiles(gl_ctx, monkeypatch):
     mesh.vertices[:, 2] *= 4
     scene = Scene.from_arrays(mesh.vertices, mesh.faces)
     base = Grid.for_bounds(scene.bounds(), size=(70, 50, 1100))
-    monkeypatch.setattr(vox, "MAX_TILE", 40)
+    monkeypatch.setattr(gl_raster, "MAX_TILE", 40)
     for mode in ("surface", "solid"):
         grid = vox.fit_grid(scene, base, mode)
         differ, ties, total = _disagreement(scene, grid, mode, gl_ctx)

@@ -9,10 +9,13 @@ from hypothesis import strategies as st
 
 import importlib
 
+from slicemap_cli.errors import GridError
 from slicemap_cli.grid import Grid
-from slicemap_cli.raster_cpu import ambiguous_cpu, voxelize_cpu
 from slicemap_cli.scene import Scene
 from slicemap_cli.slicemap import popcount
+from slicemap_cli.timings import Timings
+from slicemap_cli.voxelize import gl_compute, gl_raster
+from slicemap_cli.voxelize.cpu import ambiguous_cpu, voxelize_cpu
 
 # The module, not the function ``slicemap_cli.voxelize`` that the package re-exports.
 vox = importlib.import_module("slicemap_cli.voxelize")
@@ -144,7 +147,7 @@ def test_multi_pass_and_tiles_give_the_same_bits(gl_ctx, monkeypatch):
     scene = Scene.from_arrays(mesh.vertices, mesh.faces)
     grid = Grid.for_bounds(scene.bounds(), size=(70, 50, 1100))
     assert grid.depth == 1120
-    monkeypatch.setattr(vox, "MAX_TILE", 40)
+    monkeypatch.setattr(gl_raster, "MAX_TILE", 40)
     for mode in ("surface", "solid"):
         differ, ties, total = _disagreement(scene, grid, mode, gl_ctx)
         assert total > 0 and differ == 0, f"{mode}: {differ} differ outside {ties} ties"
@@ -158,11 +161,11 @@ def test_deep_grid_of_4096_slices(gl_ctx):
     assert total > 0 and differ == 0
 
 
-# -- conservative mode against the exact triangle/box test (slicemap_cli.exact) ---------------
+# -- conservative mode against the exact triangle/box test (voxelize.conservative_cpu) -----------
 
 
 def _recall_precision(scene: Scene, grid: Grid, gl_ctx) -> tuple[float, float]:
-    from slicemap_cli.exact import conservative_cpu
+    from slicemap_cli.voxelize.conservative_cpu import conservative_cpu
 
     gl_words = vox.voxelize(scene, grid, mode="conservative", ctx=gl_ctx).words
     vertices, faces = vox.grid_triangles(scene, grid)
@@ -250,16 +253,16 @@ def _gl_paths(gl_ctx, scene: Scene, grid: Grid, mode: str) -> list[np.ndarray]:
     for conservative, on software rasterizers for surface and solid; restricted depth passes); rasterizer with point sprites; geometry shader only; every
     word rendered (no depth restriction)."""
     vertices, faces = vox.grid_triangles(scene, grid)
-    out = [vox.GLVoxelizer.of(gl_ctx).run(vertices, faces, grid, mode, vox.Timings())]
+    out = [vox.GLVoxelizer.of(gl_ctx).run(vertices, faces, grid, mode, Timings())]
     points = vox.GLVoxelizer(gl_ctx)
     points.compute = False
-    out.append(points.run(vertices, faces, grid, mode, vox.Timings()))
+    out.append(points.run(vertices, faces, grid, mode, Timings()))
     triangles = vox.GLVoxelizer(gl_ctx)
-    triangles.compute, triangles.max_point = False, 0
-    out.append(triangles.run(vertices, faces, grid, mode, vox.Timings()))
+    triangles.compute, triangles.raster_path.max_point = False, 0
+    out.append(triangles.run(vertices, faces, grid, mode, Timings()))
     every = vox.GLVoxelizer(gl_ctx)
     every.compute, every.word_span = False, lambda *args: None
-    out.append(every.run(vertices, faces, grid, mode, vox.Timings()))
+    out.append(every.run(vertices, faces, grid, mode, Timings()))
     return out
 
 
@@ -302,11 +305,11 @@ def test_gl_depth_restriction_falls_back_when_a_fragment_overshoots(gl_ctx):
     grid = Grid.for_bounds([[0, 0, 0], [64, 64, 256]], size=(64, 64, 256))
     vertices, faces = vox.grid_triangles(scene, grid)
     for mode in ("surface", "solid", "conservative"):
-        expected = vox.GLVoxelizer(gl_ctx).run(vertices, faces, grid, mode, vox.Timings())
+        expected = vox.GLVoxelizer(gl_ctx).run(vertices, faces, grid, mode, Timings())
         narrow = vox.GLVoxelizer(gl_ctx)
         narrow.compute = False
-        narrow.word_span = lambda *args: [vox._Pass(3, 1, overflow=True)]  # words 3..6: too few
-        assert np.array_equal(narrow.run(vertices, faces, grid, mode, vox.Timings()), expected), mode
+        narrow.word_span = lambda *args: [gl_raster.Pass(3, 1, overflow=True)]  # words 3..6: too few
+        assert np.array_equal(narrow.run(vertices, faces, grid, mode, Timings()), expected), mode
 
 
 @pytest.mark.gl
@@ -335,10 +338,10 @@ def test_a_second_context_leaves_the_first_one_working(gl_ctx, sample_scenes, in
 @pytest.mark.parametrize("name", ["creature.obj", "tree.glb", "room.gltf"])
 def test_fitted_conservative_gl_against_the_exact_fitted_set(gl_ctx, sample_scenes, name, capsys):
     """--grid fitted --mode conservative: each column fitted to the triangles' depths within it
-    (exact.conservative_range_cpu), GL sets every voxel the exact clipping method sets (recall
+    (conservative_cpu.conservative_range_cpu), GL sets every voxel the exact clipping method sets (recall
     1.0) and few more (precision >= 0.98), by every GL path alike."""
-    from slicemap_cli.exact import conservative_fitted_cpu
     from slicemap_cli.scene import load_scene
+    from slicemap_cli.voxelize.conservative_cpu import conservative_fitted_cpu
 
     scene = load_scene(sample_scenes / name)
     for resolution in (64, 128):
@@ -378,7 +381,7 @@ def test_scan_path_follows_the_environment(gl_ctx, monkeypatch):
         monkeypatch.setenv(vox.SCAN_ENV, value)
         assert vox.scan_path(gl_ctx) == value.strip().lower()
     monkeypatch.setenv(vox.SCAN_ENV, "fast")
-    with pytest.raises(vox.GridError, match="SLICEMAP_GL_SCAN"):
+    with pytest.raises(GridError, match="SLICEMAP_GL_SCAN"):
         vox.scan_path(gl_ctx)
 
 
@@ -398,14 +401,14 @@ def test_compute_scan_falls_back_when_a_bit_lands_outside_the_layers(gl_ctx, mod
     vertices, faces = vox.grid_triangles(scene, grid)
     raster = vox.GLVoxelizer(gl_ctx)
     raster.scan = "raster"
-    expected = raster.run(vertices, faces, grid, mode, vox.Timings())
+    expected = raster.run(vertices, faces, grid, mode, Timings())
     narrow = vox.GLVoxelizer(gl_ctx)
     narrow.scan = "compute"
     narrow.depth_words = lambda *args: (3, 4)  # one word: most bits land outside it
     calls = []
     original = narrow._render
     narrow._render = lambda *args: calls.append(1) or original(*args)
-    assert np.array_equal(narrow.run(vertices, faces, grid, mode, vox.Timings()), expected)
+    assert np.array_equal(narrow.run(vertices, faces, grid, mode, Timings()), expected)
     assert calls, "the rasterizer path did not run"
 
 
@@ -428,13 +431,13 @@ def test_compute_scan_in_bands_of_rows_gives_the_same_bits(gl_ctx, sample_scenes
     vertices, faces = vox.grid_triangles(scene, grid)
     voxelizer = vox.GLVoxelizer(gl_ctx)
     voxelizer.scan = "compute"
-    whole = voxelizer.run(vertices, faces, grid, mode, vox.Timings())
+    whole = voxelizer.run(vertices, faces, grid, mode, Timings())
     words = vox.GLVoxelizer.depth_words(vertices, grid)
     width = np.subtract(*vox.GLVoxelizer.footprint(vertices, grid)[2::-2])
-    monkeypatch.setattr(vox, "COMPUTE_IMAGE_BYTES", 7 * width * (words[1] - words[0]) * 4)  # 7 rows a band
+    monkeypatch.setattr(gl_compute, "COMPUTE_IMAGE_BYTES", 7 * width * (words[1] - words[0]) * 4)  # 7 rows a band
     calls = []
     voxelizer._render = lambda *args: calls.append(1)
-    timings = vox.Timings(gpu=True)
+    timings = Timings(gpu=True)
     banded = voxelizer.run(vertices, faces, grid, mode, timings)
     bands = {p["what"].split(",")[0] for p in timings.gpu_passes if " compute rows " in p["what"]}
     assert not calls and whole.any() and len(bands) > 5
@@ -451,7 +454,7 @@ def test_gpu_timings_name_every_pass(gl_ctx, mode, path):
     voxelizer = vox.GLVoxelizer(gl_ctx)
     voxelizer.scan = path
     voxelizer.compute = voxelizer.compute and path == "compute"
-    timings = vox.Timings(gpu=True)
+    timings = Timings(gpu=True)
     words = voxelizer.run(vertices, faces, grid, mode, timings)
     assert words.any() and timings.gpu_passes
     expected = ("compute rows", "prefix rows") if path == "compute" else ("words",)
@@ -459,7 +462,7 @@ def test_gpu_timings_name_every_pass(gl_ctx, mode, path):
         timings.gpu_passes
     if path == "compute" and mode == "solid":
         assert any(p["what"].startswith("prefix") for p in timings.gpu_passes)
-    assert not vox.Timings().gpu_passes  # off by default: no query, no wait
+    assert not Timings().gpu_passes  # off by default: no query, no wait
 
 
 @pytest.mark.parametrize("seed", range(3))

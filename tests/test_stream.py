@@ -19,12 +19,12 @@ import numpy as np
 import pytest
 import trimesh
 
-from slicemap_cli import formats, stream
+from slicemap_cli import formats
 from slicemap_cli.errors import FormatError, GridError
 from slicemap_cli.grid import Grid
 from slicemap_cli.scene import Scene
 from slicemap_cli.slicemap import Slicemap, popcount
-from slicemap_cli.voxelize import voxelize
+from slicemap_cli.voxelize import stream, voxelize
 
 SLICEMAP = [sys.executable, "-m", "slicemap_cli.cli.main"]
 

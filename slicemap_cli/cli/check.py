@@ -8,7 +8,7 @@ from typing import Any
 
 import click
 
-from ..check import SHOW, check as run_check
+from ..voxelize.check import SHOW, check as run_check
 from ..scene import load_scene
 from . import options
 

@@ -14,7 +14,7 @@ from ..effects import cull as effect
 from ..errors import SlicemapError
 from ..formats.atomic import check_target, write_atomically
 from ..scene import load_scene
-from ..voxelize import Timings
+from ..timings import Timings
 from . import options
 
 log = logging.getLogger("slicemap")

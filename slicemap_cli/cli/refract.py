@@ -14,7 +14,8 @@ from ..effects import refract as rf
 from ..effects.volume import require_solid
 from ..grid import Grid
 from ..scene import load_scene
-from ..voxelize import Timings, fit_grid, voxelize as run_voxelize
+from ..timings import Timings
+from ..voxelize import fit_grid, voxelize as run_voxelize
 from . import options
 
 log = logging.getLogger("slicemap")

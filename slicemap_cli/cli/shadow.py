@@ -11,7 +11,7 @@ import click
 from ..effects import shadow as effect
 from ..formats.atomic import check_target
 from ..scene import load_scene
-from ..voxelize import Timings
+from ..timings import Timings
 from . import options
 
 log = logging.getLogger("slicemap")

@@ -113,7 +113,7 @@ def view(
     check_target(Path(output))
 
     from ..effects import view as effect
-    from ..voxelize import Timings
+    from ..timings import Timings
 
     start = time.perf_counter()
     seconds: dict[str, float] = {}

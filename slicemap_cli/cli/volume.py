@@ -12,7 +12,8 @@ from .. import formats
 from ..effects.volume import estimate_volume, object_volumes, require_solid
 from ..grid import Grid
 from ..scene import load_scene
-from ..voxelize import Timings, fit_grid, voxelize as run_voxelize
+from ..timings import Timings
+from ..voxelize import fit_grid, voxelize as run_voxelize
 from . import options
 
 log = logging.getLogger("slicemap")

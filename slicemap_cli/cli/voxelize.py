@@ -12,8 +12,9 @@ import click
 from .. import formats
 from ..errors import SlicemapError
 from ..scene import load_scene
-from ..voxelize import GLVoxelizer, Timings, fit_grid, voxelize as run_voxelize, voxelize_robust
-from .. import stream as streaming
+from ..timings import Timings
+from ..voxelize import GLVoxelizer, fit_grid, voxelize as run_voxelize, voxelize_robust
+from ..voxelize import stream as streaming
 from . import options
 
 log = logging.getLogger("slicemap")

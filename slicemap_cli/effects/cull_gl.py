@@ -13,6 +13,7 @@ Shading (``shade``) is done on the CPU from the read-back passes.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, Sequence
 
 import numpy as np
@@ -90,12 +91,12 @@ class ShadowCounter:
         self.scene_fbo = self._keep(ctx.framebuffer(color_attachments=[self.surface_tex], depth_attachment=self.depth))
         self.count_fbo = self._keep(ctx.framebuffer(color_attachments=[self.count_tex]))
         self.scene_program = self._keep(ctx.program(
-            vertex_shader=gl.shader_source(__file__, "cull.scene.vert.glsl"),
-            fragment_shader=gl.shader_source(__file__, "cull.scene.frag.glsl"),
+            vertex_shader=gl.shader_source(Path(__file__).parent, "cull.scene.vert.glsl"),
+            fragment_shader=gl.shader_source(Path(__file__).parent, "cull.scene.frag.glsl"),
         ))
         self.volume_program = self._keep(ctx.program(
-            vertex_shader=gl.shader_source(__file__, "cull.volume.vert.glsl"),
-            fragment_shader=gl.shader_source(__file__, "cull.volume.frag.glsl"),
+            vertex_shader=gl.shader_source(Path(__file__).parent, "cull.volume.vert.glsl"),
+            fragment_shader=gl.shader_source(Path(__file__).parent, "cull.volume.frag.glsl"),
         ))
         self.surface = self._scene_pass(scene)
 

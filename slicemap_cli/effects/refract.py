@@ -53,7 +53,7 @@ from .. import gl
 from ..errors import GridError, SlicemapError
 from ..scene import Scene
 from ..slicemap import Slicemap
-from ..voxelize import Timings
+from ..timings import Timings
 from .camera import Camera
 from .volume import require_solid
 
@@ -239,8 +239,8 @@ class RefractRenderer:
         key = (vert, frag, tuple(sorted(defines.items())))
         if key not in self._programs:
             self._programs[key] = self.ctx.program(
-                vertex_shader=gl.shader_source(__file__, vert),
-                fragment_shader=gl.shader_source(__file__, frag, defines),
+                vertex_shader=gl.shader_source(Path(__file__).parent, vert),
+                fragment_shader=gl.shader_source(Path(__file__).parent, frag, defines),
             )
         return self._programs[key]
 

@@ -4,6 +4,8 @@ colour, drawn by ``scene_pass.vert.glsl``. Positions are world minus the scene's
 then keeps its precision on scenes far from the world origin."""
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 
 from .. import gl
@@ -41,4 +43,4 @@ def corner_attributes(scene: Scene) -> tuple[np.ndarray, np.ndarray]:
 
 def vertex_shader() -> str:
     """Source of the scene pass's vertex shader."""
-    return gl.shader_source(__file__, "scene_pass.vert.glsl")
+    return gl.shader_source(Path(__file__).parent, "scene_pass.vert.glsl")

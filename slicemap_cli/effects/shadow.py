@@ -56,7 +56,8 @@ from ..errors import FormatError, GridError, SlicemapError
 from ..grid import WORD_BITS, Grid
 from ..scene import Scene, SceneObject
 from ..slicemap import Slicemap, popcount
-from ..voxelize import Timings, voxelize
+from ..timings import Timings
+from ..voxelize import voxelize
 from . import scene_pass
 from .camera import Camera, vector3 as _vector
 
@@ -763,7 +764,7 @@ def _render(ctx: Any, scene: Scene, maps: LightMaps, camera: Camera, bias: float
         program = ctx.program(
             vertex_shader=scene_pass.vertex_shader(),
             fragment_shader=gl.shader_source(
-                __file__, "shadow.render.frag.glsl",
+                Path(__file__).parent, "shadow.render.frag.glsl",
                 {"N_LAYERS": len(maps.layers), "WORDS": grid.words, "TEXELS": texels, "FITTED": int(grid.is_fitted)},
             ),
         )

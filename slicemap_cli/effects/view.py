@@ -35,6 +35,7 @@ from __future__ import annotations
 import math
 import re
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, Sequence
 
 import numpy as np
@@ -44,7 +45,7 @@ from ..errors import SlicemapError
 from ..grid import WORD_BITS, Grid
 from ..scene import Scene
 from ..slicemap import Slicemap
-from ..voxelize import Timings
+from ..timings import Timings
 from .camera import DEFAULT_VIEW_DIRECTION, Camera
 from . import scene_pass
 from .shadow import write_png
@@ -341,8 +342,8 @@ def _render_slicemap(ctx: Any, slicemap: Slicemap, camera: Camera, box: tuple[np
         colors = DEPTH_COLORS if color_by == "depth" else (rgb, rgb)
     with timings.timed("compile"):
         program = ctx.program(
-            vertex_shader=gl.shader_source(__file__, "view.fullscreen.vert.glsl"),
-            fragment_shader=gl.shader_source(__file__, "view.march.frag.glsl", {
+            vertex_shader=gl.shader_source(Path(__file__).parent, "view.fullscreen.vert.glsl"),
+            fragment_shader=gl.shader_source(Path(__file__).parent, "view.march.frag.glsl", {
                 "EYE_LINEAR": int(grid.slice_mapping == "eye_linear"), "FITTED": int(grid.is_fitted)}),
         )
     resources: list[Any] = [program]
@@ -446,7 +447,7 @@ def _render_scene(ctx: Any, scene: Scene, camera: Camera, ambient: float, timing
         clip = camera.projection_matrix(near, far) @ camera.view_matrix(origin)
     with timings.timed("compile"):
         program = ctx.program(vertex_shader=scene_pass.vertex_shader(),
-                              fragment_shader=gl.shader_source(__file__, "view.scene.frag.glsl"))
+                              fragment_shader=gl.shader_source(Path(__file__).parent, "view.scene.frag.glsl"))
     resources: list[Any] = [program]
     try:
         with timings.timed("upload"):

@@ -3,13 +3,14 @@
 Two claims, one per kind of mode:
 
 surface, solid
-    The GL backend follows the sampling rules of :mod:`slicemap_cli.raster_cpu` exactly, except
-    on voxels whose value two correct implementations may legitimately disagree on (the tie
-    mask, :func:`~slicemap_cli.raster_cpu.ambiguous_cpu`). Claim: no voxel differs outside the
-    ties.
+    The GL backend follows the sampling rules of :mod:`slicemap_cli.voxelize.cpu` exactly,
+    except on voxels whose value two correct implementations may legitimately disagree on (the
+    tie mask, :func:`~slicemap_cli.voxelize.cpu.ambiguous_cpu`). Claim: no voxel differs
+    outside the ties.
 conservative
-    Every voxel whose closed box touches a triangle is set (:mod:`slicemap_cli.exact`). Claim:
-    recall 1.0 against the exact set; precision (how few extra voxels are set) is reported.
+    Every voxel whose closed box touches a triangle is set
+    (:mod:`slicemap_cli.voxelize.conservative_cpu`). Claim: recall 1.0 against the exact set;
+    precision (how few extra voxels are set) is reported.
 
 For surface mode the report also says how many voxels of the exact set the paper's method
 leaves out (its holes): the recall of surface against the exact conservative set.
@@ -25,11 +26,11 @@ from typing import Any
 
 import numpy as np
 
-from .errors import SlicemapError
-from .exact import conservative_cpu, conservative_fitted_cpu
-from .grid import WORD_BITS, Grid
-from .raster_cpu import ambiguous_cpu, voxelize_cpu
-from .slicemap import popcount
+from ..errors import SlicemapError
+from ..grid import WORD_BITS, Grid
+from ..slicemap import popcount
+from .conservative_cpu import conservative_cpu, conservative_fitted_cpu
+from .cpu import ambiguous_cpu, voxelize_cpu
 
 #: Modes :func:`check` knows the claims of.
 CHECK_MODES = ("surface", "solid", "conservative")
@@ -153,7 +154,7 @@ def check_conservative(
     tri_grid, grid, words, show
         As for :func:`check_rules`.
     exact : (D/32, H, W) uint32, optional
-        The exact set, if already computed (:func:`slicemap_cli.exact.conservative_cpu`).
+        The exact set, if already computed (:func:`slicemap_cli.voxelize.conservative_cpu.conservative_cpu`).
 
     Returns
     -------

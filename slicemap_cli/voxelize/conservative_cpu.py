@@ -53,8 +53,8 @@ import numba
 import numpy as np
 from numba import njit, prange
 
-from .grid import WORD_BITS
-from .raster_cpu import _check, column_ranges
+from ..grid import WORD_BITS
+from .cpu import check_triangles, column_ranges
 
 #: Axes per triangle besides the 3 box axes: 3 x_w x e_m, the normal, 3 x_u x e_m, 3 x_v x e_m.
 _AXES = 10
@@ -330,7 +330,7 @@ def conservative_cpu(tri_grid: np.ndarray, width: int, height: int, depth: int) 
     words : (D/32, H, W) uint32
         Bit ``k % 32`` of ``words[k // 32, j, i]`` is voxel (i, j, k).
     """
-    tris = _check(tri_grid, width, height, depth, None)
+    tris = check_triangles(tri_grid, width, height, depth, None)
     width, height, depth = int(width), int(height), int(depth)
     words = np.zeros((depth // WORD_BITS, height, width), np.uint32)
     if len(tris) == 0:
@@ -465,9 +465,9 @@ def conservative_fitted_cpu(tri_grid: np.ndarray, width: int, height: int, depth
     ``column_range`` (2, H, W) float32: each column's (near, far) in base slices, NaN when empty
     (``Grid.column_range``). Returns words (D/32, H, W) uint32.
     """
-    from .grid import check_column_range
+    from ..grid import check_column_range
 
-    tris = _check(tri_grid, width, height, depth, None)
+    tris = check_triangles(tri_grid, width, height, depth, None)
     ranges = np.ascontiguousarray(check_column_range(column_range, width, height), dtype=np.float64)
     words = np.zeros((depth // WORD_BITS, height, width), np.uint32)
     dummy = np.zeros((1, 1))
@@ -485,7 +485,7 @@ def conservative_range_cpu(tri_grid: np.ndarray, width: int, height: int, depth:
     its column's range; far is at least near + ``min_span`` (kept inside [0, D]), near is
     rounded down and far up to float32, and columns no triangle meets are empty (NaN).
     """
-    tris = _check(tri_grid, width, height, depth, None)
+    tris = check_triangles(tri_grid, width, height, depth, None)
     lo = np.full((height, width), np.inf)
     hi = np.full((height, width), -np.inf)
     dummy_words = np.zeros((1, 1, 1), np.uint32)

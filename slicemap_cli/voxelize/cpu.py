@@ -95,8 +95,8 @@ import math
 import numpy as np
 from numba import njit, prange
 
-from .errors import GridError
-from .grid import MAX_DIMENSION, WORD_BITS, check_column_range
+from ..errors import GridError
+from ..grid import MAX_DIMENSION, WORD_BITS, Grid, check_column_range
 
 #: Modes this backend rasterizes.
 MODES = ("surface", "solid")
@@ -552,7 +552,9 @@ def _ambiguous(tris, width, height, depth, solid, coverage_eps, depth_eps, mask,
 # -- public API --------------------------------------------------------------------------------
 
 
-def _check(tri_grid: np.ndarray, width: int, height: int, depth: int, mode: str | None) -> np.ndarray:
+def check_triangles(tri_grid: np.ndarray, width: int, height: int, depth: int, mode: str | None = None) -> np.ndarray:
+    """``tri_grid`` as contiguous (F, 3, 3) float64 for the kernels, after checking its shape,
+    the grid size (D a multiple of 32) and ``mode`` (None: any; else one of ``MODES``)."""
     tris = np.ascontiguousarray(tri_grid, dtype=np.float64)
     if tris.ndim != 3 or tris.shape[1:] != (3, 3):
         raise ValueError(f"tri_grid must have shape (F, 3, 3), got {tris.shape}")
@@ -611,7 +613,7 @@ def voxelize_cpu(
     words : (D/32, H, W) uint32
         Bit ``k % 32`` of ``words[k // 32, j, i]`` is voxel (i, j, k).
     """
-    tris = _check(tri_grid, width, height, depth, mode)
+    tris = check_triangles(tri_grid, width, height, depth, mode)
     fitted, ranges = _ranges(column_range, width, height)
     if words is None:
         words = np.zeros((depth // WORD_BITS, height, width), np.uint32)
@@ -621,6 +623,23 @@ def voxelize_cpu(
                fitted, ranges)
     if mode == "solid" and finish:
         _prefix_xor(words)
+    return words
+
+
+#: Triangles gathered to float64 (F, 3, 3) at a time for ``voxelize_cpu_indexed`` (~19 MB).
+GATHER_BLOCK = 1 << 18
+
+
+def voxelize_cpu_indexed(vertices: np.ndarray, faces: np.ndarray, grid: Grid, mode: str) -> np.ndarray:
+    """``voxelize_cpu`` over (V, 3) float32 vertices and (F, 3) faces, gathering the float64
+    corners block by block rather than all at once (fragments only OR or XOR bits, so the order
+    of blocks does not matter; the result is the same words)."""
+    words = None
+    corners = vertices.astype(np.float64)
+    for start in range(0, max(len(faces), 1), GATHER_BLOCK):
+        triangles = corners[faces[start:start + GATHER_BLOCK]] if len(faces) else np.zeros((0, 3, 3))
+        words = voxelize_cpu(triangles, grid.width, grid.height, grid.depth, mode, grid.eye_linear_ratio,
+                             grid.column_range, words=words, finish=start + GATHER_BLOCK >= len(faces))
     return words
 
 
@@ -651,7 +670,7 @@ def depth_range_cpu(
     column_range : (2, H, W) float32
         ``[0]`` near, ``[1]`` far, both in [0, D]; NaN in empty columns.
     """
-    tris = _check(tri_grid, width, height, depth, mode)
+    tris = check_triangles(tri_grid, width, height, depth, mode)
     if not 0.0 < min_span <= depth:
         raise ValueError(f"min_span must be in (0, {depth}], got {min_span}")
     lo = np.full((height, width), np.inf)
@@ -702,7 +721,7 @@ def count_fragments(tri_grid: np.ndarray, width: int, height: int) -> np.ndarray
     counts : (H, W) int32
         ``counts[j, i]`` for centre (i + 0.5, j + 0.5). On a closed mesh every entry is even.
     """
-    tris = _check(tri_grid, width, height, WORD_BITS, None)
+    tris = check_triangles(tri_grid, width, height, WORD_BITS, None)
     counts = np.zeros((height, width), np.int32)
     _count(tris, int(width), int(height), counts)
     return counts
@@ -742,7 +761,7 @@ def ambiguous_cpu(
     mask : (D/32, H, W) uint32
         Packed like the words: a set bit marks an ambiguous voxel.
     """
-    tris = _check(tri_grid, width, height, depth, mode)
+    tris = check_triangles(tri_grid, width, height, depth, mode)
     if not coverage_eps >= 0.0:
         raise ValueError(f"coverage_eps must be >= 0, got {coverage_eps}")
     if depth_eps is not None and not depth_eps >= 0.0:

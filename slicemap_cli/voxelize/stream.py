@@ -2,7 +2,7 @@
 
 A *band* is grid rows v0..v1-1 with every column's full depth. It is voxelized on a sub-grid
 whose ``grid_to_world`` is the parent's translated by v0 rows, so the band's words are the
-parent's words ``[:, v0:v1, :]``; ``voxelize.grid_triangles`` clips the scene to the band's
+parent's words ``[:, v0:v1, :]``; ``prepare.grid_triangles`` clips the scene to the band's
 rows. Each finished band goes straight to the file, so peak memory is one band's words plus
 a bounded working set (the scene arrays, one render tile, one EXR chunk group), whatever the
 grid's size:
@@ -18,7 +18,7 @@ grid's size:
   itself (the rows of a few chunks at a time written as a small image, its chunks lifted out),
   so the file is byte-identical to what ``formats.write`` makes of the same words.
 
-Fitted grids (``voxelize.fit_grid``: a (near, far) range per column, computed up front for the
+Fitted grids (``fit_grid``: a (near, far) range per column, computed up front for the
 whole grid; a small (2, H, W) float32 array) stream the same way: each band is voxelized on
 its rows' ranges, an .exr carries the ranges' rows in the FLOAT channels ``near`` and ``far``
 of the band's own chunks, and .npy / .u32 get the ``.range`` file (written whole when the data
@@ -46,26 +46,20 @@ from typing import Any, BinaryIO, Sequence
 import numpy as np
 from numpy.lib import format as npformat
 
-from . import gl
-from .errors import FormatError, GridError
-from .formats import exr, format_for
-from .formats.atomic import check_target
-from .formats.base import STDIO, fail
-from .formats.base import RANGE_DTYPE
-from .formats.sidecar import range_path, sidecar_json, sidecar_path
-from .grid import Grid
-from .scene import Scene
-from .slicemap import Slicemap, popcount
-from .voxelize import (
-    CLIP_MARGIN,
-    GLVoxelizer,
-    Progress,
-    Timings,
-    available_memory,
-    check_request,
-    grid_triangles,
-    voxelize,
-)
+from .. import gl
+from ..errors import FormatError, GridError
+from ..formats import exr, format_for
+from ..formats.atomic import check_target
+from ..formats.base import STDIO, fail
+from ..formats.base import RANGE_DTYPE
+from ..formats.sidecar import range_path, sidecar_json, sidecar_path
+from ..grid import Grid
+from ..scene import Scene
+from ..slicemap import Slicemap, popcount
+from ..timings import Progress, Timings
+from .api import check_request, voxelize
+from .gl_voxelizer import GLVoxelizer
+from .prepare import CLIP_MARGIN, available_memory, grid_triangles
 
 log = logging.getLogger(__name__)
 
@@ -615,7 +609,7 @@ def voxelize_to_file(
     Parameters
     ----------
     scene, grid, mode, backend, ctx, timings, progress
-        As for ``voxelize.voxelize``; ``progress(done, total)`` counts thousandths of the run.
+        As for ``voxelize``; ``progress(done, total)`` counts thousandths of the run.
     path : str or PathLike
         .exr, .npy or .u32 (or ``format``); the folder must exist. Not '-'.
     band_bytes : int

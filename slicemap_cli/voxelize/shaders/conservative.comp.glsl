@@ -5,10 +5,10 @@
 // atomics. No per-primitive setup (what costs most on a software rasterizer), and the same
 // voxels as the fragment shader path, column for column.
 // Injected: LARGE, FITTED (see the common file).
-#include "voxelize_compute.common.glsl"
+#include "compute.common.glsl"
 
 const float RECT_MARGIN = 1e-4;   // voxelize_conservative.geom.glsl's MARGIN
-#include "voxelize_conservative.common.glsl"
+#include "conservative.common.glsl"
 
 void column(vec2 pixel, vec3 a, vec3 b, vec3 c) {
     int k_first, k_last;

@@ -28,7 +28,7 @@ layout(location = N_TARGETS) out uint flag;
 uniform ivec2 u_span;
 #endif
 
-#include "voxelize_conservative.common.glsl"
+#include "conservative.common.glsl"
 
 void main() {
     vec2 pixel = floor(gl_FragCoord.xy) + u_tile.xy;

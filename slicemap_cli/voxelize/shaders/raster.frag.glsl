@@ -25,7 +25,7 @@ uniform ivec2 u_span;
 layout(location = N_TARGETS) out uint overflow;
 #endif
 
-#include "voxelize_depth.common.glsl"
+#include "depth.common.glsl"
 
 void main() {
     float w = v_depth;

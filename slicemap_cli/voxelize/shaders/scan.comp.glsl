@@ -15,12 +15,12 @@
 // u_range, the whole grid's; empty columns (0, -1)) remap w in voxelize_depth.common.glsl,
 // the steps voxelize.frag.glsl takes too.
 // Injected: SOLID, LARGE, FITTED.
-#include "voxelize_compute.common.glsl"
+#include "compute.common.glsl"
 uniform float u_eye_ratio;   // near / far when slices are uniform in eye depth, else 1
 #if FITTED
 uniform sampler2D u_range;   // RG32F (near, far), texel (i, j) = column (i, j)
 #endif
-#include "voxelize_depth.common.glsl"
+#include "depth.common.glsl"
 
 // Edge p -> q in canonical order (lexicographically smaller (u, v) first): origin, direction,
 // and the sign that makes sign * E(point) > 0 mean "on the inner side".
