@@ -103,7 +103,8 @@ def measure(ctx, vertices, faces, grid, mode: str, path: str, repeats: int) -> d
 def check(row: dict, vertices, faces, grid) -> str:
     """The row's words against the CPU backend: same rules outside the ties, or exact set."""
     from slicemap_cli.voxelize.conservative_cpu import conservative_cpu
-    from slicemap_cli.voxelize.cpu import ambiguous_cpu, voxelize_cpu
+    from slicemap_cli.voxelize.cpu import voxelize_cpu
+    from slicemap_cli.voxelize.ties import ambiguous_cpu
 
     tris = vertices.astype(np.float64)[faces]
     words = row["words"]

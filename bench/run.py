@@ -266,7 +266,7 @@ def work_slicemap(spec: dict) -> list[dict]:
         if case.get("ties") and backend == "cpu" and mode in ("surface", "solid"):
             # Voxels two correct implementations of the sampling rules may set differently
             # (pixel centres on edges, depths at slice centres): GL is compared outside them.
-            from slicemap_cli.voxelize.cpu import ambiguous_cpu
+            from slicemap_cli.voxelize.ties import ambiguous_cpu
             from slicemap_cli.voxelize import grid_triangles
 
             tri_v, tri_f = grid_triangles(scene, grid)

@@ -23,7 +23,8 @@ from hypothesis import strategies as st
 from slicemap_cli import formats
 from slicemap_cli.errors import FormatError, GridError
 from slicemap_cli.grid import Grid
-from slicemap_cli.voxelize.cpu import MIN_SPAN, ambiguous_cpu, depth_range_cpu, voxelize_cpu
+from slicemap_cli.voxelize.cpu import MIN_SPAN, depth_range_cpu, voxelize_cpu
+from slicemap_cli.voxelize.ties import ambiguous_cpu
 from slicemap_cli.scene import Scene, load_scene
 from slicemap_cli.slicemap import Slicemap, popcount
 from slicemap_cli.voxelize import gl_raster

@@ -15,7 +15,8 @@ from slicemap_cli.scene import Scene
 from slicemap_cli.slicemap import popcount
 from slicemap_cli.timings import Timings
 from slicemap_cli.voxelize import gl_compute, gl_raster
-from slicemap_cli.voxelize.cpu import ambiguous_cpu, voxelize_cpu
+from slicemap_cli.voxelize.cpu import voxelize_cpu
+from slicemap_cli.voxelize.ties import ambiguous_cpu
 
 # The module, not the function ``slicemap_cli.voxelize`` that the package re-exports.
 vox = importlib.import_module("slicemap_cli.voxelize")

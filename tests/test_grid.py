@@ -100,7 +100,8 @@ def test_perspective_solid_is_exact_at_voxel_centres(gl_ctx, scan, spacing):
 
 @pytest.mark.gl
 def test_perspective_gl_matches_cpu_with_geometry_behind_the_eye(gl_ctx, scan):
-    from slicemap_cli.voxelize.cpu import ambiguous_cpu, voxelize_cpu
+    from slicemap_cli.voxelize.cpu import voxelize_cpu
+    from slicemap_cli.voxelize.ties import ambiguous_cpu
     from slicemap_cli.slicemap import popcount
     from slicemap_cli.voxelize import grid_triangles, voxelize
 

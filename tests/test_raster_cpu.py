@@ -11,7 +11,8 @@ from hypothesis import strategies as st
 from scipy.spatial import ConvexHull, QhullError
 
 from slicemap_cli.errors import GridError
-from slicemap_cli.voxelize.cpu import ambiguous_cpu, count_fragments, voxelize_cpu
+from slicemap_cli.voxelize.cpu import count_fragments, voxelize_cpu
+from slicemap_cli.voxelize.ties import ambiguous_cpu
 
 # -- independent numpy helpers -----------------------------------------------------------------
 

@@ -9,8 +9,9 @@ The modules, in the order a run goes through them:
 - ``gl_voxelizer``: ``GLVoxelizer``, the GL backend, which picks per run between
   ``gl_raster`` (rasterizer and logic-op blending, the paper's method) and ``gl_compute``
   (compute-shader scan); ``gl_common`` holds what both use. Shaders in ``shaders/``.
-- ``cpu``: the CPU backend (numba) and the sampling rules both backends follow, with their tie
-  mask; ``conservative_cpu``: the exact conservative voxelizer (triangle/box test).
+- ``cpu``: the CPU backend (numba) and the sampling rules both backends follow; ``ties``: the
+  voxels where two correct implementations may differ (the tie mask GL is compared outside
+  of); ``conservative_cpu``: the exact conservative voxelizer (triangle/box test).
 - ``check``: a voxelization against the CPU oracles (``slicemap check``).
 - ``stream``: grids bigger than memory, voxelized in row bands straight into the file.
 

@@ -5,7 +5,7 @@ Two claims, one per kind of mode:
 surface, solid
     The GL backend follows the sampling rules of :mod:`slicemap_cli.voxelize.cpu` exactly,
     except on voxels whose value two correct implementations may legitimately disagree on (the
-    tie mask, :func:`~slicemap_cli.voxelize.cpu.ambiguous_cpu`). Claim: no voxel differs
+    tie mask, :func:`~slicemap_cli.voxelize.ties.ambiguous_cpu`). Claim: no voxel differs
     outside the ties.
 conservative
     Every voxel whose closed box touches a triangle is set
@@ -30,7 +30,8 @@ from ..errors import SlicemapError
 from ..grid import WORD_BITS, Grid
 from ..slicemap import popcount
 from .conservative_cpu import conservative_cpu, conservative_fitted_cpu
-from .cpu import ambiguous_cpu, voxelize_cpu
+from .cpu import voxelize_cpu
+from .ties import ambiguous_cpu
 
 #: Modes :func:`check` knows the claims of.
 CHECK_MODES = ("surface", "solid", "conservative")
