@@ -123,7 +123,7 @@ def test_band_writer_bytes_equal_formats_write(tmp_path, ext, shape, rows):
 def test_exr_header_matches_the_openexr_header_byte_for_byte():
     slicemap = random_slicemap(9, 20, 288, seed=3)  # 9 words: layers s000..s002, a partial last one
     data = formats.exr.write_bytes(slicemap)
-    header = stream.exr_header(slicemap, "x.exr")
+    header = formats.exr.header_bytes(slicemap, "x.exr")
     assert data.startswith(header)
     parsed = formats.exr._parse_header(data, "x.exr")
     assert parsed.end == len(header)

@@ -5,6 +5,7 @@ The array is uint32 little-endian ('<u4'), C order, shape (D/32, H, W): ``numpy.
 """
 from __future__ import annotations
 
+import io
 from pathlib import Path
 from tokenize import TokenError
 from typing import Any, BinaryIO
@@ -23,6 +24,14 @@ MAGIC = b"\x93NUMPY"
 def probe(head: bytes) -> bool:
     """True for bytes that start like a .npy file."""
     return head.startswith(MAGIC)
+
+
+def header_bytes(shape: tuple[int, int, int]) -> bytes:
+    """The format 1.0 header ``write`` (``numpy.save``) puts before words of ``shape``: the
+    data of a file written in place (``voxelize.stream``) starts after it."""
+    buffer = io.BytesIO()
+    npformat.write_array_header_1_0(buffer, {"descr": "<u4", "fortran_order": False, "shape": shape})
+    return buffer.getvalue()
 
 
 def _read_words(path: Path, md: dict[str, Any], grid: Grid) -> np.ndarray:

@@ -8,15 +8,17 @@ a bounded working set (the scene arrays, one render tile, one EXR chunk group), 
 grid's size:
 
 - ``.npy`` / ``.u32``: positional writes into a preallocated temporary file (word plane q of a
-  band is one contiguous run of the (D/32, H, W) array), then the sidecar, then both renamed.
+  band is one contiguous run of the (D/32, H, W) array; .npy after ``formats.npy.header_bytes``),
+  then the sidecar, then both renamed.
   Plain ``pwrite`` rather than ``numpy.memmap``: a mapping keeps every page written through it
   in the process's resident set, so an 8 GiB map shows up as 8 GiB of RSS.
-- ``.exr``: a scanline writer of our own: the header of ``formats.exr`` (same attributes, same
-  channel list, same order), a placeholder offset table, the ZIP chunks (16 scanlines each) as
-  they come, then the table filled in by seeking back. Image row r is grid row H-1-r, so bands
-  run from the top grid row down. Each chunk's compressed bytes come from the OpenEXR library
-  itself (the rows of a few chunks at a time written as a small image, its chunks lifted out),
-  so the file is byte-identical to what ``formats.write`` makes of the same words.
+- ``.exr``: a scanline writer of our own: the header ``formats.exr.header_bytes`` gives (the
+  attributes, channel list and order OpenEXR writes), a placeholder offset table, the ZIP
+  chunks (16 scanlines each) as they come, then the table filled in by seeking back. Image row
+  r is grid row H-1-r, so bands run from the top grid row down. Each chunk's compressed bytes
+  come from the OpenEXR library itself (``exr.zip_chunks``: the rows of a few chunks at a time
+  written as a small image, its chunks lifted out), so the file is byte-identical to what
+  ``formats.write`` makes of the same words.
 
 Fitted grids (``fit_grid``: a (near, far) range per column, computed up front for the
 whole grid; a small (2, H, W) float32 array) stream the same way: each band is voxelized on
@@ -31,7 +33,6 @@ numpy and the format modules only; no click, no printing.
 """
 from __future__ import annotations
 
-import io
 import logging
 import os
 import shutil
@@ -44,11 +45,10 @@ from pathlib import Path
 from typing import Any, BinaryIO, Sequence
 
 import numpy as np
-from numpy.lib import format as npformat
 
 from .. import gl
 from ..errors import FormatError, GridError
-from ..formats import exr, format_for
+from ..formats import exr, format_for, npy
 from ..formats.atomic import check_target
 from ..formats.base import STDIO, fail
 from ..formats.base import RANGE_DTYPE
@@ -75,7 +75,7 @@ STREAM_THRESHOLD = 512 * 2**20
 STREAM_FORMATS = ("exr", "npy", "u32")
 
 #: Scanlines per ZIP chunk (OpenEXR's constant for ZIP compression).
-EXR_CHUNK_ROWS = 16
+EXR_CHUNK_ROWS = exr.ZIP_CHUNK_ROWS
 
 #: Rows handed to OpenEXR in one go when compressing chunks: at most this many bytes of words.
 EXR_GROUP_BYTES = 64 * 2**20
@@ -359,11 +359,7 @@ def _pwrite_all(fd: int, data: memoryview, offset: int) -> None:
 
 
 def _npy_header(grid: Grid) -> bytes:
-    buffer = io.BytesIO()
-    npformat.write_array_header_1_0(
-        buffer, {"descr": "<u4", "fortran_order": False, "shape": (grid.words, grid.height, grid.width)}
-    )
-    return buffer.getvalue()
+    return npy.header_bytes((grid.words, grid.height, grid.width))
 
 
 def _npy_header_length(grid: Grid) -> int:
@@ -422,8 +418,8 @@ class ExrWriter(BandWriter):
 
     def __init__(self, path: Path, grid: Grid, mode: str, meta: dict[str, Any]) -> None:
         super().__init__(path, grid, mode, meta)
-        self.OpenEXR = exr._openexr(str(self.path))
-        self.header = exr_header(self.placeholder, str(self.path))
+        exr._openexr(str(self.path))  # missing OpenEXR fails here, before any file exists
+        self.header = exr.header_bytes(self.placeholder, str(self.path))
         self.count = -(-grid.height // EXR_CHUNK_ROWS)
         self.offsets: list[int] = []
         self.next_row = 0  # next image row expected (image row r is grid row H-1-r)
@@ -460,37 +456,11 @@ class ExrWriter(BandWriter):
             ranges = None
             if grid.column_range is not None:
                 ranges = grid.column_range[:, v0 + lo:v0 + hi]
-            for y, payload in self._chunks(words[:, lo:hi], ranges):
+            for y, payload in exr.zip_chunks(words[:, lo:hi], ranges, str(self.path)):
                 self.offsets.append(fp.tell())
                 fp.write(struct.pack("<ii", first + start + y, len(payload)))
                 fp.write(payload)
         self.next_row = first + rows
-
-    def _chunks(self, block: np.ndarray, ranges: np.ndarray | None = None) -> list[tuple[int, bytes]]:
-        """(first scanline within ``block``, chunk bytes) of the rows of ``block`` flipped, as
-        OpenEXR writes them: a small image of those rows (and of a fitted grid's ``ranges``
-        (2, rows, W), the FLOAT channels near and far), its chunks lifted out."""
-        OpenEXR = self.OpenEXR
-        channels = {exr.channel_name(q): np.ascontiguousarray(block[q, ::-1]) for q in range(block.shape[0])}
-        if ranges is not None:
-            for plane, name in enumerate(exr.RANGE_CHANNELS):
-                channels[name] = np.ascontiguousarray(ranges[plane, ::-1], dtype=np.float32)
-        header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
-        buffer = io.BytesIO()
-        try:
-            OpenEXR.File(header, channels).write(buffer)
-        except Exception as exc:  # noqa: BLE001 - OpenEXR raises RuntimeError/ValueError/TypeError
-            raise fail(self.path, f"OpenEXR could not compress the image ({exc})") from None
-        data = buffer.getvalue()
-        parsed = exr._parse_header(data, "<chunk>")
-        count = -(-block.shape[1] // EXR_CHUNK_ROWS)
-        offsets = struct.unpack_from(f"<{count}Q", data, parsed.end)
-        out = []
-        for offset in offsets:
-            y, size = struct.unpack_from("<ii", data, offset)
-            out.append((y, data[offset + 8:offset + 8 + size]))
-        out.sort()
-        return out
 
     def _finish(self) -> None:
         if self.next_row != self.grid.height or len(self.offsets) != self.count:
@@ -499,43 +469,6 @@ class ExrWriter(BandWriter):
         fp.seek(len(self.header))
         fp.write(struct.pack(f"<{self.count}Q", *self.offsets))
         self.temps[0].finish()
-
-
-def _attribute(name: str, kind: str, value: bytes) -> bytes:
-    return name.encode("ascii") + b"\0" + kind.encode("ascii") + b"\0" + struct.pack("<i", len(value)) + value
-
-
-def exr_header(slicemap: Slicemap, where: str) -> bytes:
-    """The header bytes ``formats.exr`` writes for ``slicemap`` (through OpenEXR): magic,
-    version 2, every attribute sorted by name, the terminating 0. The offset table follows."""
-    grid = slicemap.grid
-    types = {name: exr.UINT for name in exr.channel_names(grid.words)}
-    if grid.column_range is not None:
-        types.update({name: exr.FLOAT for name in exr.RANGE_CHANNELS})
-    chlist = b"".join(n.encode("ascii") + b"\0" + struct.pack("<iB3xii", types[n], 0, 1, 1) for n in sorted(types)) + b"\0"
-    window = struct.pack("<4i", 0, 0, grid.width - 1, grid.height - 1)
-    attributes = {
-        "channels": ("chlist", chlist),
-        "compression": ("compression", bytes([exr.ZIP_COMPRESSION])),
-        "dataWindow": ("box2i", window),
-        "displayWindow": ("box2i", window),
-        "lineOrder": ("lineOrder", b"\0"),
-        "pixelAspectRatio": ("float", struct.pack("<f", 1.0)),
-        "screenWindowCenter": ("v2f", struct.pack("<2f", 0.0, 0.0)),
-        "screenWindowWidth": ("float", struct.pack("<f", 1.0)),
-        "type": ("string", b"scanlineimage"),
-    }
-    for name, value in exr.header_attributes(slicemap, where).items():
-        kind = exr.ATTRIBUTES[name]
-        if kind == "int":
-            raw = struct.pack("<i", int(value))
-        elif kind == "m44d":
-            raw = struct.pack("<16d", *np.asarray(value, dtype=np.float64).ravel())
-        else:
-            raw = str(value).encode("utf-8")
-        attributes[name] = (kind, raw)
-    body = b"".join(_attribute(name, kind, raw) for name, (kind, raw) in sorted(attributes.items()))
-    return exr.MAGIC + struct.pack("<I", 2) + body + b"\0"
 
 
 def open_writer(
@@ -689,6 +622,6 @@ def band_plan(grid: Grid, format: str, band_bytes: int = DEFAULT_BAND_BYTES) -> 
 
 __all__ = [
     "DEFAULT_BAND_BYTES", "STREAM_THRESHOLD", "ArrayWriter", "BandWriter", "ExrWriter", "StreamResult",
-    "band_grid", "band_plan", "band_rows", "can_stream", "check_stream", "exr_header", "grid_bytes", "open_writer",
+    "band_grid", "band_plan", "band_rows", "can_stream", "check_stream", "grid_bytes", "open_writer",
     "output_bytes", "plan_bands", "should_stream", "voxelize_to_file",
 ]
