@@ -117,8 +117,9 @@ class Session:
     timer: Any = None
 
 
-#: Sessions by context. Weak keys: a session never outlives its context's Python object (its
-#: slots refer back to the context, so ``release_context`` drops it explicitly).
+#: Sessions by context. The keys are weak, so this table alone keeps no context alive; but a
+#: session's slots refer back to its context, so ``release_context`` drops the session
+#: explicitly (a context released some other way keeps its session until the process ends).
 _sessions: "weakref.WeakKeyDictionary[Any, Session]" = weakref.WeakKeyDictionary()
 
 

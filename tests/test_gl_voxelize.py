@@ -364,6 +364,27 @@ def test_fitted_conservative_gl_against_the_exact_fitted_set(gl_ctx, sample_scen
     assert gl_ctx.error == "GL_NO_ERROR"
 
 
+def test_what_a_context_caches_is_its_gl_session_and_goes_with_it(gl_ctx):
+    """The voxelizer, its render targets and the GPU timer query live in ``gl.session(ctx)``, not
+    on moderngl's context object; ``release_context`` drops the session."""
+    from slicemap_cli import gl
+
+    mesh = trimesh.creation.icosphere(subdivisions=1)
+    scene = Scene.from_arrays(mesh.vertices, mesh.faces)
+    grid = Grid.for_bounds(scene.bounds(), resolution=16)
+    with gl.context() as ctx:
+        voxelizer = vox.GLVoxelizer.of(ctx)
+        assert vox.GLVoxelizer.of(ctx) is voxelizer is gl.session(ctx).voxelizer
+        voxelizer.scan = "raster"
+        timings = Timings(gpu=True)
+        words = vox.voxelize(scene, grid, mode="surface", ctx=ctx, timings=timings).words
+        session = gl.session(ctx)
+        assert session.targets is not None and session.timer is not None and timings.gpu_passes
+        assert not [name for name in vars(ctx) if name.startswith("_slicemap")]
+    assert ctx not in gl._sessions
+    assert gl.session(gl_ctx) is not session and words.any()
+
+
 def test_gl_py_is_the_only_module_that_imports_moderngl():
     """The GL boundary stays narrow: other modules take GL constants from the context."""
     import re

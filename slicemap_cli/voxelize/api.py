@@ -30,7 +30,7 @@ VOXEL_MODES = ("surface", "solid", "conservative")
 
 #: ``runner(vertices, faces, grid, mode, ctx, timings, progress) -> words`` (D/32, H, W) uint32,
 #: from ``grid_triangles``' float32 vertices and uint32 faces.
-BackendRunner = Callable[[np.ndarray, np.ndarray, Grid, str, Any, Timings, "Progress | None"], np.ndarray]
+BackendRunner = Callable[[np.ndarray, np.ndarray, Grid, str, Any, Timings, Progress | None], np.ndarray]
 
 
 def _run_gl(vertices: np.ndarray, faces: np.ndarray, grid: Grid, mode: str, ctx: Any, timings: Timings,
