@@ -119,7 +119,8 @@ class RasterPath:
                     stages = {"vertex_shader": shader("conservative_points.vert.glsl", {"VERTEX_ROW": VERTEX_ROW})}
                 else:
                     stages = {"vertex_shader": shader("conservative.vert.glsl"),
-                              "geometry_shader": shader("conservative.geom.glsl", {"CULL_SMALL": int(stage == "large")})}
+                              "geometry_shader": shader("conservative.geom.glsl",
+                                                        {"CULL_SMALL": int(stage == "large")})}
                 self._programs[key] = self.ctx.program(
                     **stages,
                     fragment_shader=shader("conservative.frag.glsl", defines),

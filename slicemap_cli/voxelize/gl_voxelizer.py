@@ -129,7 +129,8 @@ class GLVoxelizer:
         self.last_path = "raster"
         passes = self.word_span(vertices, grid, mode)
         with self.raster_path.buffers(vertices, faces, mode, timings) as buffers:
-            if passes is not None and not self._render(words, buffers, grid, mode, passes, footprint, timings, progress):
+            if passes is not None and not self._render(words, buffers, grid, mode, passes, footprint, timings,
+                                                       progress):
                 log.debug("a fragment reached past the geometry's depth range: rendering every word")
                 words[:] = 0
                 passes = None
