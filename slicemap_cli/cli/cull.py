@@ -16,7 +16,7 @@ from ..io.atomic import check_target, write_atomically
 from ..io.jsonvalues import json_default
 from ..io.png import write_png
 from ..scene import load_scene
-from ..voxelize import Timings
+from ..timings import Timings
 from . import options
 
 log = logging.getLogger("slicemap")

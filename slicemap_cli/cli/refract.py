@@ -15,7 +15,8 @@ from ..effects.volume import require_solid
 from ..grid import Grid
 from ..io.png import write_png
 from ..scene import load_scene
-from ..voxelize import Timings, fit_grid, voxelize as run_voxelize
+from ..timings import Timings
+from ..voxelize import fit_grid, voxelize as run_voxelize
 from . import options
 
 log = logging.getLogger("slicemap")

@@ -12,7 +12,7 @@ from ..effects import shadow as effect
 from ..io.atomic import check_target
 from ..io.png import write_png
 from ..scene import load_scene
-from ..voxelize import Timings
+from ..timings import Timings
 from . import options
 
 log = logging.getLogger("slicemap")

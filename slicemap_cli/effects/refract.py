@@ -52,7 +52,7 @@ from ..errors import GridError, SlicemapError
 from ..io.atomic import write_atomically
 from ..scene import Scene
 from ..slicemap import Slicemap
-from ..voxelize import Timings
+from ..timings import Timings
 from .camera import Camera
 from .volume import require_solid
 
@@ -238,8 +238,8 @@ class RefractRenderer:
         key = (vert, frag, tuple(sorted(defines.items())))
         if key not in self._programs:
             self._programs[key] = self.ctx.program(
-                vertex_shader=gl.shader_source(__file__, vert),
-                fragment_shader=gl.shader_source(__file__, frag, defines),
+                vertex_shader=gl.shader_source(Path(__file__).parent, vert),
+                fragment_shader=gl.shader_source(Path(__file__).parent, frag, defines),
             )
         return self._programs[key]
 

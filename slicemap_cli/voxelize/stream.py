@@ -2,23 +2,25 @@
 
 A *band* is grid rows v0..v1-1 with every column's full depth. It is voxelized on a sub-grid
 whose ``grid_to_world`` is the parent's translated by v0 rows, so the band's words are the
-parent's words ``[:, v0:v1, :]``; ``voxelize.grid_triangles`` clips the scene to the band's
+parent's words ``[:, v0:v1, :]``; ``prepare.grid_triangles`` clips the scene to the band's
 rows. Each finished band goes straight to the file, so peak memory is one band's words plus
 a bounded working set (the scene arrays, one render tile, one EXR chunk group), whatever the
 grid's size:
 
 - ``.npy`` / ``.u32``: positional writes into a preallocated temporary file (word plane q of a
-  band is one contiguous run of the (D/32, H, W) array), then the sidecar, then both renamed.
+  band is one contiguous run of the (D/32, H, W) array; .npy after ``formats.npy.header_bytes``),
+  then the sidecar, then both renamed.
   Plain ``pwrite`` rather than ``numpy.memmap``: a mapping keeps every page written through it
   in the process's resident set, so an 8 GiB map shows up as 8 GiB of RSS.
-- ``.exr``: a scanline writer of our own: the header of ``formats.exr`` (same attributes, same
-  channel list, same order), a placeholder offset table, the ZIP chunks (16 scanlines each) as
-  they come, then the table filled in by seeking back. Image row r is grid row H-1-r, so bands
-  run from the top grid row down. Each chunk's compressed bytes come from the OpenEXR library
-  itself (the rows of a few chunks at a time written as a small image, its chunks lifted out),
-  so the file is byte-identical to what ``formats.write`` makes of the same words.
+- ``.exr``: a scanline writer of our own: the header ``formats.exr.header_bytes`` gives (the
+  attributes, channel list and order OpenEXR writes), a placeholder offset table, the ZIP
+  chunks (16 scanlines each) as they come, then the table filled in by seeking back. Image row
+  r is grid row H-1-r, so bands run from the top grid row down. Each chunk's compressed bytes
+  come from the OpenEXR library itself (``exr.zip_chunks``: the rows of a few chunks at a time
+  written as a small image, its chunks lifted out), so the file is byte-identical to what
+  ``formats.write`` makes of the same words.
 
-Fitted grids (``voxelize.fit_grid``: a (near, far) range per column, computed up front for the
+Fitted grids (``fit_grid``: a (near, far) range per column, computed up front for the
 whole grid; a small (2, H, W) float32 array) stream the same way: each band is voxelized on
 its rows' ranges, an .exr carries the ranges' rows in the FLOAT channels ``near`` and ``far``
 of the band's own chunks, and .npy / .u32 get the ``.range`` file (written whole when the data
@@ -31,41 +33,30 @@ numpy and the format modules only; no click, no printing.
 """
 from __future__ import annotations
 
-import io
 import logging
 import os
 import shutil
-import signal
 import struct
-import tempfile
-import threading
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, BinaryIO, Sequence
 
 import numpy as np
-from numpy.lib import format as npformat
 
-from . import gl
-from .errors import FormatError, GridError
-from .formats import exr, format_for
-from .io.atomic import check_target
-from .io.registry import STDIO, fail
-from .formats.base import RANGE_DTYPE
-from .formats.sidecar import range_path, sidecar_json, sidecar_path
-from .grid import Grid
-from .scene import Scene
-from .slicemap import Slicemap, popcount
-from .voxelize import (
-    CLIP_MARGIN,
-    GLVoxelizer,
-    Progress,
-    Timings,
-    available_memory,
-    check_request,
-    grid_triangles,
-    voxelize,
-)
+from .. import gl
+from ..errors import FormatError, GridError
+from ..formats import exr, format_for, npy
+from ..io.atomic import TempFile, check_target, new_temp
+from ..io.registry import STDIO, fail
+from ..formats.base import RANGE_DTYPE
+from ..formats.sidecar import range_path, sidecar_json, sidecar_path
+from ..grid import Grid
+from ..scene import Scene
+from ..slicemap import Slicemap, popcount
+from ..timings import Progress, Timings
+from .api import check_request, voxelize
+from .gl_voxelizer import GLVoxelizer
+from .prepare import CLIP_MARGIN, available_memory, grid_triangles
 
 log = logging.getLogger(__name__)
 
@@ -81,7 +72,7 @@ STREAM_THRESHOLD = 512 * 2**20
 STREAM_FORMATS = ("exr", "npy", "u32")
 
 #: Scanlines per ZIP chunk (OpenEXR's constant for ZIP compression).
-EXR_CHUNK_ROWS = 16
+EXR_CHUNK_ROWS = exr.ZIP_CHUNK_ROWS
 
 #: Rows handed to OpenEXR in one go when compressing chunks: at most this many bytes of words.
 EXR_GROUP_BYTES = 64 * 2**20
@@ -229,53 +220,6 @@ def check_stream(
 # -- band writers --------------------------------------------------------------------------------
 
 
-class _Temp:
-    """A temporary file beside its target; ``commit`` renames, ``discard`` removes."""
-
-    def __init__(self, target: Path) -> None:
-        self.target = target
-        fd, name = tempfile.mkstemp(prefix="." + target.name + ".", suffix=".tmp", dir=target.parent)
-        self.name = name
-        self.fp: BinaryIO = os.fdopen(fd, "w+b")
-
-    def finish(self) -> None:
-        self.fp.flush()
-        os.fsync(self.fp.fileno())
-        self.fp.close()
-        os.chmod(self.name, 0o666 & ~_umask())
-
-    def discard(self) -> None:
-        try:
-            self.fp.close()
-        except OSError:
-            pass
-        try:
-            os.unlink(self.name)
-        except FileNotFoundError:
-            pass
-
-
-def _new_temp(target: Path, temps: list[_Temp]) -> _Temp:
-    """A ``_Temp`` already in ``temps``: SIGINT/SIGTERM are held back between creating the file
-    and recording it, so an interrupt can never leave a temporary file nobody knows about."""
-    held = {signal.SIGINT, signal.SIGTERM}
-    main = threading.current_thread() is threading.main_thread()
-    previous = signal.pthread_sigmask(signal.SIG_BLOCK, held) if main else None
-    try:
-        temp = _Temp(target)
-        temps.append(temp)
-    finally:
-        if previous is not None:
-            signal.pthread_sigmask(signal.SIG_SETMASK, previous)
-    return temp
-
-
-def _umask() -> int:
-    mask = os.umask(0o022)
-    os.umask(mask)
-    return mask
-
-
 class BandWriter:
     """Receives a slicemap's words band by band and leaves the finished file under ``path``.
 
@@ -297,7 +241,7 @@ class BandWriter:
         # Slicemap checks and lets the format modules build their headers and sidecars.
         words = np.broadcast_to(np.zeros((), np.uint32), (grid.words, grid.height, grid.width))
         self.placeholder = Slicemap(words, grid, mode, dict(meta))
-        self.temps: list[_Temp] = []
+        self.temps: list[TempFile] = []
         self.voxels_set = 0
         self.committed = False
 
@@ -333,7 +277,7 @@ class BandWriter:
         try:
             self._finish()
             for temp in self.temps:
-                os.replace(temp.name, temp.target)
+                temp.commit()
             self.temps.clear()
             self.committed = True
         except OSError as exc:
@@ -365,11 +309,7 @@ def _pwrite_all(fd: int, data: memoryview, offset: int) -> None:
 
 
 def _npy_header(grid: Grid) -> bytes:
-    buffer = io.BytesIO()
-    npformat.write_array_header_1_0(
-        buffer, {"descr": "<u4", "fortran_order": False, "shape": (grid.words, grid.height, grid.width)}
-    )
-    return buffer.getvalue()
+    return npy.header_bytes((grid.words, grid.height, grid.width))
 
 
 def _npy_header_length(grid: Grid) -> int:
@@ -386,7 +326,7 @@ class ArrayWriter(BandWriter):
         header = _npy_header(grid) if npy else b""
         self.offset = len(header)
         try:
-            data = _new_temp(self.path, self.temps)
+            data = new_temp(self.path, self.temps)
             data.fp.write(header)
             data.fp.flush()
             os.ftruncate(data.fp.fileno(), self.offset + grid_bytes(grid))
@@ -413,10 +353,10 @@ class ArrayWriter(BandWriter):
     def _finish(self) -> None:
         self.temps[0].finish()
         if self.grid.column_range is not None:  # data, ranges, sidecar: write_with_sidecar's order
-            ranges = _new_temp(range_path(self.path), self.temps)
+            ranges = new_temp(range_path(self.path), self.temps)
             ranges.fp.write(memoryview(np.ascontiguousarray(self.grid.column_range, dtype=RANGE_DTYPE)).cast("B"))
             ranges.finish()
-        side = _new_temp(sidecar_path(self.path), self.temps)
+        side = new_temp(sidecar_path(self.path), self.temps)
         side.fp.write(self.sidecar)
         side.finish()
 
@@ -428,13 +368,13 @@ class ExrWriter(BandWriter):
 
     def __init__(self, path: Path, grid: Grid, mode: str, meta: dict[str, Any]) -> None:
         super().__init__(path, grid, mode, meta)
-        self.OpenEXR = exr._openexr(str(self.path))
-        self.header = exr_header(self.placeholder, str(self.path))
+        exr._openexr(str(self.path))  # missing OpenEXR fails here, before any file exists
+        self.header = exr.header_bytes(self.placeholder, str(self.path))
         self.count = -(-grid.height // EXR_CHUNK_ROWS)
         self.offsets: list[int] = []
         self.next_row = 0  # next image row expected (image row r is grid row H-1-r)
         try:
-            data = _new_temp(self.path, self.temps)
+            data = new_temp(self.path, self.temps)
             data.fp.write(self.header)
             data.fp.write(bytes(8 * self.count))  # the offset table, filled in by _finish
         except OSError as exc:
@@ -466,37 +406,11 @@ class ExrWriter(BandWriter):
             ranges = None
             if grid.column_range is not None:
                 ranges = grid.column_range[:, v0 + lo:v0 + hi]
-            for y, payload in self._chunks(words[:, lo:hi], ranges):
+            for y, payload in exr.zip_chunks(words[:, lo:hi], ranges, str(self.path)):
                 self.offsets.append(fp.tell())
                 fp.write(struct.pack("<ii", first + start + y, len(payload)))
                 fp.write(payload)
         self.next_row = first + rows
-
-    def _chunks(self, block: np.ndarray, ranges: np.ndarray | None = None) -> list[tuple[int, bytes]]:
-        """(first scanline within ``block``, chunk bytes) of the rows of ``block`` flipped, as
-        OpenEXR writes them: a small image of those rows (and of a fitted grid's ``ranges``
-        (2, rows, W), the FLOAT channels near and far), its chunks lifted out."""
-        OpenEXR = self.OpenEXR
-        channels = {exr.channel_name(q): np.ascontiguousarray(block[q, ::-1]) for q in range(block.shape[0])}
-        if ranges is not None:
-            for plane, name in enumerate(exr.RANGE_CHANNELS):
-                channels[name] = np.ascontiguousarray(ranges[plane, ::-1], dtype=np.float32)
-        header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
-        buffer = io.BytesIO()
-        try:
-            OpenEXR.File(header, channels).write(buffer)
-        except Exception as exc:  # noqa: BLE001 - OpenEXR raises RuntimeError/ValueError/TypeError
-            raise fail(self.path, f"OpenEXR could not compress the image ({exc})") from None
-        data = buffer.getvalue()
-        parsed = exr._parse_header(data, "<chunk>")
-        count = -(-block.shape[1] // EXR_CHUNK_ROWS)
-        offsets = struct.unpack_from(f"<{count}Q", data, parsed.end)
-        out = []
-        for offset in offsets:
-            y, size = struct.unpack_from("<ii", data, offset)
-            out.append((y, data[offset + 8:offset + 8 + size]))
-        out.sort()
-        return out
 
     def _finish(self) -> None:
         if self.next_row != self.grid.height or len(self.offsets) != self.count:
@@ -505,43 +419,6 @@ class ExrWriter(BandWriter):
         fp.seek(len(self.header))
         fp.write(struct.pack(f"<{self.count}Q", *self.offsets))
         self.temps[0].finish()
-
-
-def _attribute(name: str, kind: str, value: bytes) -> bytes:
-    return name.encode("ascii") + b"\0" + kind.encode("ascii") + b"\0" + struct.pack("<i", len(value)) + value
-
-
-def exr_header(slicemap: Slicemap, where: str) -> bytes:
-    """The header bytes ``formats.exr`` writes for ``slicemap`` (through OpenEXR): magic,
-    version 2, every attribute sorted by name, the terminating 0. The offset table follows."""
-    grid = slicemap.grid
-    types = {name: exr.UINT for name in exr.channel_names(grid.words)}
-    if grid.column_range is not None:
-        types.update({name: exr.FLOAT for name in exr.RANGE_CHANNELS})
-    chlist = b"".join(n.encode("ascii") + b"\0" + struct.pack("<iB3xii", types[n], 0, 1, 1) for n in sorted(types)) + b"\0"
-    window = struct.pack("<4i", 0, 0, grid.width - 1, grid.height - 1)
-    attributes = {
-        "channels": ("chlist", chlist),
-        "compression": ("compression", bytes([exr.ZIP_COMPRESSION])),
-        "dataWindow": ("box2i", window),
-        "displayWindow": ("box2i", window),
-        "lineOrder": ("lineOrder", b"\0"),
-        "pixelAspectRatio": ("float", struct.pack("<f", 1.0)),
-        "screenWindowCenter": ("v2f", struct.pack("<2f", 0.0, 0.0)),
-        "screenWindowWidth": ("float", struct.pack("<f", 1.0)),
-        "type": ("string", b"scanlineimage"),
-    }
-    for name, value in exr.header_attributes(slicemap, where).items():
-        kind = exr.ATTRIBUTES[name]
-        if kind == "int":
-            raw = struct.pack("<i", int(value))
-        elif kind == "m44d":
-            raw = struct.pack("<16d", *np.asarray(value, dtype=np.float64).ravel())
-        else:
-            raw = str(value).encode("utf-8")
-        attributes[name] = (kind, raw)
-    body = b"".join(_attribute(name, kind, raw) for name, (kind, raw) in sorted(attributes.items()))
-    return exr.MAGIC + struct.pack("<I", 2) + body + b"\0"
 
 
 def open_writer(
@@ -615,7 +492,7 @@ def voxelize_to_file(
     Parameters
     ----------
     scene, grid, mode, backend, ctx, timings, progress
-        As for ``voxelize.voxelize``; ``progress(done, total)`` counts thousandths of the run.
+        As for ``voxelize``; ``progress(done, total)`` counts thousandths of the run.
     path : str or PathLike
         .exr, .npy or .u32 (or ``format``); the folder must exist. Not '-'.
     band_bytes : int
@@ -695,6 +572,6 @@ def band_plan(grid: Grid, format: str, band_bytes: int = DEFAULT_BAND_BYTES) -> 
 
 __all__ = [
     "DEFAULT_BAND_BYTES", "STREAM_THRESHOLD", "ArrayWriter", "BandWriter", "ExrWriter", "StreamResult",
-    "band_grid", "band_plan", "band_rows", "can_stream", "check_stream", "exr_header", "grid_bytes", "open_writer",
+    "band_grid", "band_plan", "band_rows", "can_stream", "check_stream", "grid_bytes", "open_writer",
     "output_bytes", "plan_bands", "should_stream", "voxelize_to_file",
 ]
