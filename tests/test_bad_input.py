@@ -428,7 +428,7 @@ def exr_fields(data: bytes) -> tuple[tuple[int, str], ...]:
         at = data.index(tag) + len(tag)
         fields.append((at, "<i"))  # the attribute's size
         fields += [(at + 4 + 4 * k, "<i") for k in range(count)]
-    header = formats.exr._parse_header(data, "seed")
+    header = formats.exr.parse_header(data, "seed")
     offsets = struct.unpack_from("<3Q", data, header.end)
     fields += [(header.end + 8 * k, "<Q") for k in range(3)]
     fields += [(o, "<i") for o in offsets] + [(o + 4, "<i") for o in offsets]
@@ -437,7 +437,7 @@ def exr_fields(data: bytes) -> tuple[tuple[int, str], ...]:
 
 EXR_SEED = formats.exr.write_bytes(fuzz_slicemap())
 EXR_FIELDS = exr_fields(EXR_SEED)
-EXR_HEAD = formats.exr._parse_header(EXR_SEED, "seed").end + 24
+EXR_HEAD = formats.exr.parse_header(EXR_SEED, "seed").end + 24
 
 
 @fuzz(1000)

@@ -377,7 +377,7 @@ def test_failed_exr_write_keeps_the_old_file(tmp_path: Path, monkeypatch: pytest
             raise RuntimeError("simulated OpenEXR failure")
 
     fake = SimpleNamespace(File=BrokenFile, ZIP_COMPRESSION=OpenEXR.ZIP_COMPRESSION, scanlineimage=OpenEXR.scanlineimage)
-    monkeypatch.setattr(exr, "_openexr", lambda where: fake)
+    monkeypatch.setattr(exr, "openexr_module", lambda where: fake)
     message = error_of(formats.write, random_slicemap(4, 4, 32, seed=2), target)
     assert "m.exr" in message and "simulated OpenEXR failure" in message
     assert target.read_bytes() == before

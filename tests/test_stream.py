@@ -20,6 +20,7 @@ import pytest
 import trimesh
 
 from slicemap_cli import formats
+from slicemap_cli.formats import exr_stream
 from slicemap_cli.errors import FormatError, GridError
 from slicemap_cli.grid import Grid
 from slicemap_cli.scene import Scene
@@ -123,9 +124,9 @@ def test_band_writer_bytes_equal_formats_write(tmp_path, ext, shape, rows):
 def test_exr_header_matches_the_openexr_header_byte_for_byte():
     slicemap = random_slicemap(9, 20, 288, seed=3)  # 9 words: layers s000..s002, a partial last one
     data = formats.exr.write_bytes(slicemap)
-    header = formats.exr.header_bytes(slicemap, "x.exr")
+    header = exr_stream.header_bytes(slicemap, "x.exr")
     assert data.startswith(header)
-    parsed = formats.exr._parse_header(data, "x.exr")
+    parsed = formats.exr.parse_header(data, "x.exr")
     assert parsed.end == len(header)
 
 

@@ -57,6 +57,8 @@ _COMPRESSIONS = {
     5: ("pxr24", 16), 6: ("b44", 32), 7: ("b44a", 32), 8: ("dwaa", 32), 9: ("dwab", 256),
 }
 NO_COMPRESSION, ZIPS_COMPRESSION, ZIP_COMPRESSION = 0, 2, 3
+#: Scanlines per ZIP chunk (OpenEXR's constant for ZIP compression).
+ZIP_CHUNK_ROWS = _COMPRESSIONS[ZIP_COMPRESSION][1]
 _NATIVE = (NO_COMPRESSION, ZIPS_COMPRESSION, ZIP_COMPRESSION)
 
 #: Deflate emits at least 2 bits per 258-byte match, so no zlib chunk expands more than this.
@@ -109,7 +111,7 @@ def probe(head: bytes) -> bool:
 # -- writing ---------------------------------------------------------------------------------
 
 
-def _openexr(where: str) -> Any:
+def openexr_module(where: str) -> Any:
     try:
         import OpenEXR
     except ImportError:
@@ -144,7 +146,7 @@ def header_attributes(slicemap: Slicemap, where: str) -> dict[str, Any]:
 
 def encode(slicemap: Slicemap, fp: BinaryIO, where: str) -> None:
     """Write the EXR bytes of ``slicemap`` to a seekable binary file object."""
-    OpenEXR = _openexr(where)
+    OpenEXR = openexr_module(where)
     header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
     header.update(header_attributes(slicemap, where))
     # Image row r is grid row H-1-r. OpenEXR.File replaces the dict's arrays with Channel
@@ -249,7 +251,7 @@ def _decode_attribute(kind: str, data: bytes, name: str, where: str) -> Any:
     return data
 
 
-def _parse_header(buf: bytes, where: str) -> ExrHeader:
+def parse_header(buf: bytes, where: str) -> ExrHeader:
     """Parse magic, version and attributes from the start of ``buf``; raises ``_Short``."""
     if len(buf) < 8:
         if not MAGIC.startswith(buf[:4]):
@@ -310,7 +312,7 @@ def _header_from_file(path: Path) -> tuple[ExrHeader, BinaryIO]:
             more = fp.read(chunk)
             buf += more
             try:
-                return _parse_header(buf, str(path)), fp
+                return parse_header(buf, str(path)), fp
             except _Short:
                 if not more:
                     raise fail(path, "truncated: the file ends inside the EXR header") from None
@@ -510,9 +512,9 @@ def _decode_native(buf: bytes, header: ExrHeader, names: list[str], md: dict[str
     return words
 
 
-def _decode_openexr(buf: bytes, names: list[str], md: dict[str, Any], where: str) -> np.ndarray:
+def _decodeopenexr_module(buf: bytes, names: list[str], md: dict[str, Any], where: str) -> np.ndarray:
     """The words, like ``_decode_native``, for the other compressions, through OpenEXR."""
-    OpenEXR = _openexr(where)
+    OpenEXR = openexr_module(where)
     try:
         image = OpenEXR.File(io.BytesIO(buf), separate_channels=True)
         channels = image.channels()
@@ -533,7 +535,7 @@ def _decode_openexr(buf: bytes, names: list[str], md: dict[str, Any], where: str
 def decode(buf: bytes, where: str) -> Slicemap:
     """A slicemap from the complete bytes of an EXR file."""
     try:
-        header = _parse_header(buf, where)
+        header = parse_header(buf, where)
     except _Short:
         raise fail(where, "truncated: the file ends inside the EXR header") from None
     md = metadata_from_header(header, where)
@@ -545,7 +547,7 @@ def decode(buf: bytes, where: str) -> Slicemap:
     else:
         if compression in _COMPRESSIONS:  # unknown codes: left to OpenEXR's own checks
             _chunk_table(buf, header, names, md, where)
-        words = _decode_openexr(buf, names, md, where)
+        words = _decodeopenexr_module(buf, names, md, where)
     words, column_range = _split(words, names)
     if column_range is not None:
         grid = fitted_grid(grid, column_range, where)
@@ -596,73 +598,3 @@ formats = {
         write_bytes=write_bytes,
     ),
 }
-
-
-# -- streamed writing: the bytes of a file written band by band (voxelize.stream) ------------
-
-#: Scanlines per ZIP chunk (OpenEXR's constant for ZIP compression).
-ZIP_CHUNK_ROWS = _COMPRESSIONS[ZIP_COMPRESSION][1]
-
-
-def _attribute(name: str, kind: str, value: bytes) -> bytes:
-    return name.encode("ascii") + b"\0" + kind.encode("ascii") + b"\0" + struct.pack("<i", len(value)) + value
-
-
-def header_bytes(slicemap: Slicemap, where: str) -> bytes:
-    """The header bytes ``write`` gives ``slicemap`` (through OpenEXR): magic, version 2, every
-    attribute sorted by name, the terminating 0. The offset table follows."""
-    grid = slicemap.grid
-    types = {name: UINT for name in channel_names(grid.words)}
-    if grid.column_range is not None:
-        types.update({name: FLOAT for name in RANGE_CHANNELS})
-    chlist = b"".join(n.encode("ascii") + b"\0" + struct.pack("<iB3xii", types[n], 0, 1, 1) for n in sorted(types)) + b"\0"
-    window = struct.pack("<4i", 0, 0, grid.width - 1, grid.height - 1)
-    attributes = {
-        "channels": ("chlist", chlist),
-        "compression": ("compression", bytes([ZIP_COMPRESSION])),
-        "dataWindow": ("box2i", window),
-        "displayWindow": ("box2i", window),
-        "lineOrder": ("lineOrder", b"\0"),
-        "pixelAspectRatio": ("float", struct.pack("<f", 1.0)),
-        "screenWindowCenter": ("v2f", struct.pack("<2f", 0.0, 0.0)),
-        "screenWindowWidth": ("float", struct.pack("<f", 1.0)),
-        "type": ("string", b"scanlineimage"),
-    }
-    for name, value in header_attributes(slicemap, where).items():
-        kind = ATTRIBUTES[name]
-        if kind == "int":
-            raw = struct.pack("<i", int(value))
-        elif kind == "m44d":
-            raw = struct.pack("<16d", *np.asarray(value, dtype=np.float64).ravel())
-        else:
-            raw = str(value).encode("utf-8")
-        attributes[name] = (kind, raw)
-    body = b"".join(_attribute(name, kind, raw) for name, (kind, raw) in sorted(attributes.items()))
-    return MAGIC + struct.pack("<I", 2) + body + b"\0"
-
-
-def zip_chunks(block: np.ndarray, ranges: np.ndarray | None, where: str) -> list[tuple[int, bytes]]:
-    """(first scanline within ``block``, chunk bytes) of the word rows ``block`` (Q, rows, W)
-    flipped, as OpenEXR writes them: a small image of those rows (and of a fitted grid's
-    ``ranges`` (2, rows, W), the FLOAT channels near and far), its chunks lifted out."""
-    OpenEXR = _openexr(where)
-    channels = {channel_name(q): np.ascontiguousarray(block[q, ::-1]) for q in range(block.shape[0])}
-    if ranges is not None:
-        for plane, name in enumerate(RANGE_CHANNELS):
-            channels[name] = np.ascontiguousarray(ranges[plane, ::-1], dtype=np.float32)
-    header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
-    buffer = io.BytesIO()
-    try:
-        OpenEXR.File(header, channels).write(buffer)
-    except Exception as exc:  # noqa: BLE001 - OpenEXR raises RuntimeError/ValueError/TypeError
-        raise fail(where, f"OpenEXR could not compress the image ({exc})") from None
-    data = buffer.getvalue()
-    parsed = _parse_header(data, "<chunk>")
-    count = -(-block.shape[1] // ZIP_CHUNK_ROWS)
-    offsets = struct.unpack_from(f"<{count}Q", data, parsed.end)
-    out = []
-    for offset in offsets:
-        y, size = struct.unpack_from("<ii", data, offset)
-        out.append((y, data[offset + 8:offset + 8 + size]))
-    out.sort()
-    return out

@@ -12,11 +12,11 @@ grid's size:
   then the sidecar, then both renamed.
   Plain ``pwrite`` rather than ``numpy.memmap``: a mapping keeps every page written through it
   in the process's resident set, so an 8 GiB map shows up as 8 GiB of RSS.
-- ``.exr``: a scanline writer of our own: the header ``formats.exr.header_bytes`` gives (the
+- ``.exr``: a scanline writer of our own: the header ``formats.exr_stream.header_bytes`` gives (the
   attributes, channel list and order OpenEXR writes), a placeholder offset table, the ZIP
   chunks (16 scanlines each) as they come, then the table filled in by seeking back. Image row
   r is grid row H-1-r, so bands run from the top grid row down. Each chunk's compressed bytes
-  come from the OpenEXR library itself (``exr.zip_chunks``: the rows of a few chunks at a time
+  come from the OpenEXR library itself (``exr_stream.zip_chunks``: the rows of a few chunks at a time
   written as a small image, its chunks lifted out), so the file is byte-identical to what
   ``formats.write`` makes of the same words.
 
@@ -45,7 +45,7 @@ import numpy as np
 
 from .. import gl
 from ..errors import FormatError, GridError
-from ..formats import exr, format_for, npy
+from ..formats import exr, exr_stream, format_for, npy
 from ..io.atomic import TempFile, check_target, new_temp
 from ..io.registry import STDIO, fail
 from ..formats.base import RANGE_DTYPE
@@ -72,7 +72,7 @@ STREAM_THRESHOLD = 512 * 2**20
 STREAM_FORMATS = ("exr", "npy", "u32")
 
 #: Scanlines per ZIP chunk (OpenEXR's constant for ZIP compression).
-EXR_CHUNK_ROWS = exr.ZIP_CHUNK_ROWS
+EXR_CHUNK_ROWS = exr_stream.ZIP_CHUNK_ROWS
 
 #: Rows handed to OpenEXR in one go when compressing chunks: at most this many bytes of words.
 EXR_GROUP_BYTES = 64 * 2**20
@@ -368,8 +368,8 @@ class ExrWriter(BandWriter):
 
     def __init__(self, path: Path, grid: Grid, mode: str, meta: dict[str, Any]) -> None:
         super().__init__(path, grid, mode, meta)
-        exr._openexr(str(self.path))  # missing OpenEXR fails here, before any file exists
-        self.header = exr.header_bytes(self.placeholder, str(self.path))
+        exr.openexr_module(str(self.path))  # missing OpenEXR fails here, before any file exists
+        self.header = exr_stream.header_bytes(self.placeholder, str(self.path))
         self.count = -(-grid.height // EXR_CHUNK_ROWS)
         self.offsets: list[int] = []
         self.next_row = 0  # next image row expected (image row r is grid row H-1-r)
@@ -406,7 +406,7 @@ class ExrWriter(BandWriter):
             ranges = None
             if grid.column_range is not None:
                 ranges = grid.column_range[:, v0 + lo:v0 + hi]
-            for y, payload in exr.zip_chunks(words[:, lo:hi], ranges, str(self.path)):
+            for y, payload in exr_stream.zip_chunks(words[:, lo:hi], ranges, str(self.path)):
                 self.offsets.append(fp.tell())
                 fp.write(struct.pack("<ii", first + start + y, len(payload)))
                 fp.write(payload)
