@@ -15,12 +15,9 @@ from slicemap_cli.grid import Grid
 from slicemap_cli.voxelize.cpu import voxelize_cpu
 from slicemap_cli.scene import Scene, load_scene
 
+from scenes import box_scene
+
 vox = importlib.import_module("slicemap_cli.voxelize")  # the module, not the re-exported function
-
-
-def box_scene(lo, hi) -> Scene:
-    box = trimesh.creation.box(bounds=[lo, hi])
-    return Scene.from_arrays(box.vertices, box.faces, name="box")
 
 
 def triangles(scene: Scene, grid: Grid) -> np.ndarray:

@@ -14,12 +14,9 @@ import trimesh
 from slicemap_cli import formats
 from slicemap_cli.cli.main import COMMANDS
 
+from scenes import write_box_obj
+
 SLICEMAP = [sys.executable, "-m", "slicemap_cli.cli.main"]
-
-
-def write_box_obj(path: Path, lo=(0, 0, 0), hi=(1, 1, 1)) -> Path:
-    trimesh.creation.box(bounds=[lo, hi]).export(path)
-    return path
 
 
 @pytest.mark.parametrize("command", sorted(COMMANDS))

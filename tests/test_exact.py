@@ -21,6 +21,8 @@ from slicemap_cli.voxelize.conservative_cpu import conservative_cpu
 from slicemap_cli.voxelize.cpu import voxelize_cpu
 from slicemap_cli.slicemap import popcount
 
+from scenes import box_triangles
+
 # -- references ----------------------------------------------------------------------------
 
 
@@ -73,11 +75,6 @@ def box_shell(lo, hi, shape) -> np.ndarray:
         meets &= (idx <= b) & (idx + 1 >= a)
         inside &= (idx > a) & (idx + 1 < b)  # strictly inside the open box on this axis
     return meets & ~inside
-
-
-def box_triangles(lo, hi) -> np.ndarray:
-    mesh = trimesh.creation.box(bounds=[lo, hi])
-    return np.asarray(mesh.vertices, dtype=np.float64)[mesh.faces]
 
 
 def run(tris, width, height, depth=32) -> np.ndarray:

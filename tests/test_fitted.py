@@ -29,24 +29,9 @@ from slicemap_cli.scene import Scene, load_scene
 from slicemap_cli.slicemap import Slicemap, popcount
 from slicemap_cli.voxelize import gl_raster
 
+from scenes import gl_cpu_disagreement, icosphere_scene, random_meshes
+
 vox = importlib.import_module("slicemap_cli.voxelize")
-
-
-def _icosphere(subdivisions: int = 3, radius: float = 1.0) -> tuple[Scene, trimesh.Trimesh]:
-    mesh = trimesh.creation.icosphere(subdivisions=subdivisions, radius=radius)
-    return Scene.from_arrays(mesh.vertices, mesh.faces, name="sphere"), mesh
-
-
-def _disagreement(scene: Scene, grid: Grid, mode: str, gl_ctx: Any) -> tuple[int, int, int]:
-    """(voxels differing outside the tie mask, tie voxels, CPU set voxels), fitted GL vs CPU."""
-    gl_words = vox.voxelize(scene, grid, mode=mode, backend="gl", ctx=gl_ctx).words
-    vertices, faces = vox.grid_triangles(scene, grid)
-    tris = vertices.astype(np.float64)[faces]
-    cpu = voxelize_cpu(tris, grid.width, grid.height, grid.depth, mode, grid.eye_linear_ratio, grid.column_range)
-    ties = ambiguous_cpu(tris, grid.width, grid.height, grid.depth, mode,
-                         eye_linear_ratio=grid.eye_linear_ratio, column_range=grid.column_range)
-    differ = (gl_words ^ cpu) & ~ties
-    return int(popcount(differ).sum()), int(popcount(ties).sum()), int(popcount(cpu).sum())
 
 
 def _planes(mesh: trimesh.Trimesh) -> tuple[np.ndarray, np.ndarray]:
@@ -60,7 +45,7 @@ def _planes(mesh: trimesh.Trimesh) -> tuple[np.ndarray, np.ndarray]:
 
 @pytest.mark.parametrize("mode", ["surface", "solid"])
 def test_column_ranges_are_the_first_and_last_crossings_of_a_convex_mesh(mode):
-    scene, mesh = _icosphere(3)
+    scene, mesh = icosphere_scene(3)
     base = Grid.for_bounds(scene.bounds(), size=(40, 40, 64))
     grid = vox.fit_grid(scene, base, mode)
     assert grid.is_fitted and grid.base().same_as(base) and not grid.base().is_fitted
@@ -130,7 +115,7 @@ def test_solid_open_column_runs_to_the_far_face():
 
 
 def test_fit_grid_for_conservative_and_the_robust_refusal():
-    scene, _ = _icosphere(1)
+    scene, _ = icosphere_scene(1)
     base = Grid.for_bounds(scene.bounds(), resolution=16)
     fitted = vox.fit_grid(scene, base, "conservative")
     words = vox.voxelize(scene, fitted, mode="conservative", backend="cpu").words
@@ -150,9 +135,9 @@ def test_fit_grid_for_conservative_and_the_robust_refusal():
 @pytest.mark.parametrize("mode", ["surface", "solid"])
 @pytest.mark.parametrize("axis", ["x", "y", "z"])
 def test_gl_matches_cpu_on_a_fitted_sphere(gl_ctx, scan, mode, axis):
-    scene, _ = _icosphere(4)
+    scene, _ = icosphere_scene(4)
     grid = vox.fit_grid(scene, Grid.for_bounds(scene.bounds(), axis=axis, resolution=96), mode)
-    differ, ties, total = _disagreement(scene, grid, mode, gl_ctx)
+    differ, ties, total = gl_cpu_disagreement(scene, grid, mode, gl_ctx)
     assert total > 0
     assert differ == 0, f"{differ} voxels differ outside {ties} tie voxels"
 
@@ -164,7 +149,7 @@ def test_gl_matches_cpu_on_fitted_sample_scenes(gl_ctx, scan, sample_scenes, nam
     scene = load_scene(sample_scenes / name)
     grid = vox.fit_grid(scene, Grid.for_bounds(scene.bounds(), resolution=128), mode)
     assert grid.depth_gain() > 1
-    differ, ties, total = _disagreement(scene, grid, mode, gl_ctx)
+    differ, ties, total = gl_cpu_disagreement(scene, grid, mode, gl_ctx)
     assert total > 0
     assert differ == 0, f"{name} {mode}: {differ} voxels differ outside {ties} tie voxels"
 
@@ -180,7 +165,7 @@ def test_gl_matches_cpu_on_a_fitted_perspective_grid(gl_ctx, scan, sample_scenes
                                 resolution=96, spacing=spacing)
     grid = vox.fit_grid(scene, base, mode)
     assert grid.depth_gain() > 2
-    differ, ties, total = _disagreement(scene, grid, mode, gl_ctx)
+    differ, ties, total = gl_cpu_disagreement(scene, grid, mode, gl_ctx)
     assert total > 0 and differ == 0, f"{differ} voxels differ outside {ties} tie voxels"
 
 
@@ -196,31 +181,17 @@ def test_fitted_ranges_follow_passes_and_tiles(gl_ctx, monkeypatch):
     monkeypatch.setattr(gl_raster, "MAX_TILE", 40)
     for mode in ("surface", "solid"):
         grid = vox.fit_grid(scene, base, mode)
-        differ, ties, total = _disagreement(scene, grid, mode, gl_ctx)
+        differ, ties, total = gl_cpu_disagreement(scene, grid, mode, gl_ctx)
         assert total > 0 and differ == 0, f"{mode}: {differ} differ outside {ties} ties"
-
-
-@st.composite
-def random_meshes(draw):
-    rng = np.random.default_rng(draw(st.integers(0, 2**31 - 1)))
-    kind = draw(st.sampled_from(["hull", "soup", "flat"]))
-    if kind == "hull":
-        mesh = trimesh.convex.convex_hull(rng.normal(size=(draw(st.integers(4, 40)), 3)))
-        return Scene.from_arrays(mesh.vertices, mesh.faces)
-    count = draw(st.integers(1, 60))
-    tris = rng.uniform(-1, 1, size=(count, 3, 3))
-    if kind == "flat":  # triangles facing the view: flat columns, gain D
-        tris[:, :, 2] = rng.uniform(-1, 1, size=(count, 1))
-    return Scene.from_arrays(tris.reshape(-1, 3), np.arange(count * 3).reshape(-1, 3))
 
 
 @pytest.mark.gl
 @settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
-@given(scene=random_meshes(), mode=st.sampled_from(["surface", "solid"]),
+@given(scene=random_meshes(kinds=("hull", "soup", "flat")), mode=st.sampled_from(["surface", "solid"]),
        axis=st.sampled_from(["x", "y", "z"]), resolution=st.integers(8, 80))
 def test_gl_matches_cpu_on_fitted_random_meshes(gl_ctx, scan, scene, mode, axis, resolution):
     grid = vox.fit_grid(scene, Grid.for_bounds(scene.bounds(), axis=axis, resolution=resolution), mode)
-    differ, ties, _ = _disagreement(scene, grid, mode, gl_ctx)
+    differ, ties, _ = gl_cpu_disagreement(scene, grid, mode, gl_ctx)
     assert differ == 0, f"{differ} voxels differ outside {ties} tie voxels"
 
 
@@ -229,7 +200,7 @@ def test_gl_matches_cpu_on_fitted_random_meshes(gl_ctx, scan, scene, mode, axis,
 
 @pytest.mark.parametrize("backend", ["gl", "cpu"])
 def test_fitted_solid_voxel_centres_are_inside_iff_set(gl_ctx, backend):
-    scene, mesh = _icosphere(3)
+    scene, mesh = icosphere_scene(3)
     base = Grid.for_bounds([[-1, -1, -1], [1, 1, 1]], size=(64, 64, 32))
     grid = vox.fit_grid(scene, base, "solid")
     dense = vox.voxelize(scene, grid, mode="solid", backend=backend, ctx=gl_ctx).to_dense()
@@ -335,7 +306,7 @@ def test_same_as_and_metadata():
 
 
 def _fitted_slicemap(mode: str = "solid", perspective: bool = False) -> Slicemap:
-    scene, _ = _icosphere(3)
+    scene, _ = icosphere_scene(3)
     if perspective:
         base = Grid.for_perspective((0.3, -0.2, -5.0), (0, 0, 0), 40, points=scene.vertices, size=(24, 20, 64))
     else:

@@ -18,34 +18,20 @@ from slicemap_cli.voxelize import gl_compute, gl_raster
 from slicemap_cli.voxelize.cpu import voxelize_cpu
 from slicemap_cli.voxelize.ties import ambiguous_cpu
 
+from scenes import box_scene, gl_cpu_disagreement, icosphere_scene, random_meshes
+
 # The module, not the function ``slicemap_cli.voxelize`` that the package re-exports.
 vox = importlib.import_module("slicemap_cli.voxelize")
 
 pytestmark = pytest.mark.gl
 
 
-def _disagreement(scene: Scene, grid: Grid, mode: str, gl_ctx) -> tuple[int, int, int]:
-    """(voxels that differ outside the tie mask, tie voxels, set voxels) for GL vs CPU."""
-    gl_words = vox.voxelize(scene, grid, mode=mode, backend="gl", ctx=gl_ctx).words
-    vertices, faces = vox.grid_triangles(scene, grid)
-    tris = vertices.astype(np.float64)[faces]
-    cpu_words = voxelize_cpu(tris, grid.width, grid.height, grid.depth, mode)
-    ties = ambiguous_cpu(tris, grid.width, grid.height, grid.depth, mode)
-    differ = (gl_words ^ cpu_words) & ~ties
-    return int(popcount(differ).sum()), int(popcount(ties).sum()), int(popcount(cpu_words).sum())
-
-
-def _icosphere(radius: float = 1.0, subdivisions: int = 4) -> Scene:
-    mesh = trimesh.creation.icosphere(subdivisions=subdivisions, radius=radius)
-    return Scene.from_arrays(mesh.vertices, mesh.faces, name="sphere")
-
-
 @pytest.mark.parametrize("mode", ["surface", "solid"])
 @pytest.mark.parametrize("axis", ["x", "y", "z"])
 def test_gl_matches_cpu_on_a_sphere(gl_ctx, scan, mode, axis):
-    scene = _icosphere()
+    scene, _ = icosphere_scene(4)
     grid = Grid.for_bounds(scene.bounds(), axis=axis, resolution=96)
-    differ, ties, total = _disagreement(scene, grid, mode, gl_ctx)
+    differ, ties, total = gl_cpu_disagreement(scene, grid, mode, gl_ctx)
     assert total > 0
     assert differ == 0, f"{differ} voxels differ outside {ties} tie voxels"
 
@@ -57,22 +43,9 @@ def test_gl_matches_cpu_on_sample_scenes(gl_ctx, scan, sample_scenes, name, mode
 
     scene = load_scene(sample_scenes / name)
     grid = Grid.for_bounds(scene.bounds(), resolution=128)
-    differ, ties, total = _disagreement(scene, grid, mode, gl_ctx)
+    differ, ties, total = gl_cpu_disagreement(scene, grid, mode, gl_ctx)
     assert total > 0
     assert differ == 0, f"{name} {mode} {scan}: {differ} voxels differ outside {ties} tie voxels"
-
-
-@st.composite
-def random_meshes(draw):
-    seed = draw(st.integers(0, 2**31 - 1))
-    rng = np.random.default_rng(seed)
-    kind = draw(st.sampled_from(["hull", "soup"]))
-    if kind == "hull":
-        mesh = trimesh.convex.convex_hull(rng.normal(size=(draw(st.integers(4, 40)), 3)))
-        return Scene.from_arrays(mesh.vertices, mesh.faces)
-    count = draw(st.integers(1, 60))
-    tris = rng.uniform(-1, 1, size=(count, 3, 3))
-    return Scene.from_arrays(tris.reshape(-1, 3), np.arange(count * 3).reshape(-1, 3))
 
 
 @settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
@@ -80,7 +53,7 @@ def random_meshes(draw):
        axis=st.sampled_from(["x", "y", "z"]), resolution=st.integers(8, 80))
 def test_gl_matches_cpu_on_random_meshes(gl_ctx, scan, scene, mode, axis, resolution):
     grid = Grid.for_bounds(scene.bounds(), axis=axis, resolution=resolution)
-    differ, ties, _ = _disagreement(scene, grid, mode, gl_ctx)
+    differ, ties, _ = gl_cpu_disagreement(scene, grid, mode, gl_ctx)
     assert differ == 0, f"{differ} voxels differ outside {ties} tie voxels"
 
 
@@ -95,17 +68,12 @@ def _backend(gl_ctx, name: str, monkeypatch) -> str:
     return name
 
 
-def _box_scene(lo, hi) -> Scene:
-    box = trimesh.creation.box(bounds=[lo, hi])
-    return Scene.from_arrays(box.vertices, box.faces, name="box")
-
-
 @pytest.mark.parametrize("backend", ["gl-raster", "gl-compute", "cpu"])
 def test_axis_aligned_box_counts_are_exact(gl_ctx, backend, monkeypatch):
     backend = _backend(gl_ctx, backend, monkeypatch)
     # Box faces on integer grid coordinates: no centre lies on a face, so counts are exact.
     grid = Grid.for_bounds([[0, 0, 0], [16, 16, 32]], size=(16, 16, 32))
-    scene = _box_scene([2, 3, 4], [10, 7, 20])
+    scene = box_scene([2, 3, 4], [10, 7, 20])
     solid = vox.voxelize(scene, grid, mode="solid", backend=backend, ctx=gl_ctx)
     expected = np.zeros(grid.shape, bool)
     expected[4:20, 3:7, 2:10] = True
@@ -122,7 +90,7 @@ def test_box_on_the_grid_bounds_keeps_its_far_face(gl_ctx, backend, monkeypatch)
     backend = _backend(gl_ctx, backend, monkeypatch)
     # The peers' trap: with --bounds equal to the mesh bounds the far face lies on w == D and
     # belongs to the last slice (closed-box rule); the solid fills the whole grid.
-    scene = _box_scene([0, 0, 0], [1, 1, 1])
+    scene = box_scene([0, 0, 0], [1, 1, 1])
     grid = Grid.for_bounds(scene.bounds(), resolution=32)
     assert grid.shape == (32, 32, 32)
     surface = vox.voxelize(scene, grid, mode="surface", backend=backend, ctx=gl_ctx).to_dense()
@@ -150,7 +118,7 @@ def test_multi_pass_and_tiles_give_the_same_bits(gl_ctx, monkeypatch):
     assert grid.depth == 1120
     monkeypatch.setattr(gl_raster, "MAX_TILE", 40)
     for mode in ("surface", "solid"):
-        differ, ties, total = _disagreement(scene, grid, mode, gl_ctx)
+        differ, ties, total = gl_cpu_disagreement(scene, grid, mode, gl_ctx)
         assert total > 0 and differ == 0, f"{mode}: {differ} differ outside {ties} ties"
 
 
@@ -158,7 +126,7 @@ def test_deep_grid_of_4096_slices(gl_ctx):
     mesh = trimesh.creation.icosphere(subdivisions=2)
     scene = Scene.from_arrays(mesh.vertices, mesh.faces)
     grid = Grid.for_bounds(scene.bounds(), size=(8, 8, 4096))
-    differ, ties, total = _disagreement(scene, grid, "solid", gl_ctx)
+    differ, ties, total = gl_cpu_disagreement(scene, grid, "solid", gl_ctx)
     assert total > 0 and differ == 0
 
 

@@ -27,6 +27,8 @@ from slicemap_cli.scene import Scene
 from slicemap_cli.slicemap import Slicemap, popcount
 from slicemap_cli.voxelize import stream, voxelize
 
+from scenes import box_scene, write_box_obj
+
 SLICEMAP = [sys.executable, "-m", "slicemap_cli.cli.main"]
 
 
@@ -44,11 +46,6 @@ def write_streamed(slicemap: Slicemap, path: Path, rows: int) -> None:
     with stream.open_writer(path, slicemap.grid, slicemap.mode, slicemap.meta) as writer:
         for v0, v1 in stream.plan_bands(slicemap.grid, rows):
             writer.write_band(v0, slicemap.words[:, v0:v1])
-
-
-def box_scene(lo=0.25, hi=0.75) -> Scene:
-    mesh = trimesh.creation.box(bounds=[[lo] * 3, [hi] * 3])
-    return Scene.from_arrays(mesh.vertices, mesh.faces, name="box")
 
 
 def dyadic_sphere() -> Scene:
@@ -248,13 +245,8 @@ def test_streamed_box_has_the_analytic_voxels(tmp_path):
 # -- the command line --------------------------------------------------------------------------------
 
 
-def write_box_obj(path: Path) -> Path:
-    trimesh.creation.box(bounds=[[0.25] * 3, [0.75] * 3]).export(path)
-    return path
-
-
 def test_cli_stream_flag_gives_the_same_file(invoke, tmp_path):
-    box = write_box_obj(tmp_path / "box.obj")
+    box = write_box_obj(tmp_path / "box.obj", 0.25, 0.75)
     args = ["voxelize", box, "--backend", "cpu", "--mode", "solid", "--bounds", "0", "0", "0", "1", "1", "1", "-r", "48"]
     plain = invoke(*args, "-o", tmp_path / "plain.exr", "--json")
     streamed = invoke(*args, "-o", tmp_path / "streamed.exr", "--json", "--stream", "--band-memory", "1")
@@ -268,7 +260,7 @@ def test_cli_stream_flag_gives_the_same_file(invoke, tmp_path):
 def test_cli_streams_by_itself_above_the_threshold(invoke, tmp_path, monkeypatch):
     monkeypatch.setattr(stream, "STREAM_THRESHOLD", 1000)
     monkeypatch.setattr(stream, "DEFAULT_BAND_BYTES", 1000)  # not the CLI default: --band-memory is
-    box = write_box_obj(tmp_path / "box.obj")
+    box = write_box_obj(tmp_path / "box.obj", 0.25, 0.75)
     result = invoke("voxelize", box, "--backend", "cpu", "-r", "40", "--band-memory", "1", "-o", tmp_path / "b.npy", "--json")
     assert result.exit_code == 0, result.output
     assert json.loads(result.stdout)["streamed"]["bands"] == 1
@@ -283,7 +275,7 @@ def test_cli_streams_by_itself_above_the_threshold(invoke, tmp_path, monkeypatch
     (["--band-memory", "0", "-o", "x.exr"], "positive integer"),
 ])
 def test_cli_stream_usage_errors(invoke, tmp_path, monkeypatch, args, phrase):
-    box = write_box_obj(tmp_path / "box.obj")
+    box = write_box_obj(tmp_path / "box.obj", 0.25, 0.75)
     monkeypatch.chdir(tmp_path)
     result = invoke("voxelize", box, "--backend", "cpu", *args)
     assert result.exit_code == 2 and phrase in result.stderr
@@ -291,7 +283,7 @@ def test_cli_stream_usage_errors(invoke, tmp_path, monkeypatch, args, phrase):
 
 
 def test_verbose_prints_peak_rss(invoke, tmp_path):
-    box = write_box_obj(tmp_path / "box.obj")
+    box = write_box_obj(tmp_path / "box.obj", 0.25, 0.75)
     result = invoke("-v", "voxelize", box, "--backend", "cpu", "-r", "16", "-o", tmp_path / "b.exr")
     assert result.exit_code == 0
     line = next(line for line in result.stderr.splitlines() if "peak RSS" in line)
@@ -301,7 +293,7 @@ def test_verbose_prints_peak_rss(invoke, tmp_path):
 def test_streaming_bounds_peak_memory(tmp_path):
     """A 1024 x 1024 x 2048 grid (256 MiB of words) in bands of 8 MiB: the process's peak RSS
     stays well under what the in-memory run needs."""
-    box = write_box_obj(tmp_path / "box.obj")
+    box = write_box_obj(tmp_path / "box.obj", 0.25, 0.75)
 
     def peak(*extra: str) -> float:
         out = tmp_path / "o.npy"
@@ -324,7 +316,7 @@ def test_streaming_bounds_peak_memory(tmp_path):
 
 
 def _interrupt(tmp_path: Path, sig: int, backend: str) -> subprocess.CompletedProcess:
-    box = write_box_obj(tmp_path / "box.obj")
+    box = write_box_obj(tmp_path / "box.obj", 0.25, 0.75)
     out = tmp_path / "big.npy"
     proc = subprocess.Popen(SLICEMAP + ["voxelize", str(box), "--backend", backend, "--mode", "solid",
                                         "--size", "2048", "2048", "1024", "--stream", "--band-memory", "4",
@@ -451,7 +443,7 @@ def test_streamed_fitted_gl_voxelize_matches_in_memory(tmp_path, gl_ctx):
 
 @pytest.mark.parametrize("ext", ["exr", "npy"])
 def test_cli_stream_fitted_gives_the_same_files(invoke, tmp_path, ext):
-    box = write_box_obj(tmp_path / "box.obj")
+    box = write_box_obj(tmp_path / "box.obj", 0.25, 0.75)
     args = ["voxelize", box, "--backend", "cpu", "--mode", "solid", "--grid", "fitted",
             "--bounds", "0", "0", "0", "1", "1", "1", "-r", "48"]
     plain = invoke(*args, "-o", tmp_path / f"plain.{ext}", "--json")

@@ -16,6 +16,8 @@ from slicemap_cli.scene import Scene, load_scene
 from slicemap_cli.slicemap import Slicemap
 from slicemap_cli.voxelize import voxelize
 
+from scenes import icosphere_scene
+
 #: Watertight meshes of ../shared/scenes (SOURCES.md), with the loader's path.
 SHARED_WATERTIGHT = [
     "classic/nefertiti.obj",
@@ -217,11 +219,6 @@ def test_fitted_volume_weights_each_column_by_its_depth_scale():
     assert np.allclose(estimate.centroid, expected)
 
 
-def _sphere_scene(subdivisions: int, radius: float) -> tuple[Scene, trimesh.Trimesh]:
-    mesh = trimesh.creation.icosphere(subdivisions=subdivisions, radius=radius)
-    return Scene.from_arrays(mesh.vertices, mesh.faces), mesh
-
-
 @pytest.mark.parametrize("name, resolution", [("creature", 128), ("sphere", 64), ("sphere", 128)])
 def test_fitted_volume_against_trimesh_is_as_good_as_regular(sample_scenes, name, resolution):
     from slicemap_cli.voxelize import fit_grid
@@ -230,7 +227,7 @@ def test_fitted_volume_against_trimesh_is_as_good_as_regular(sample_scenes, name
         exact, centre = exact_volume(sample_scenes / "creature.obj")
         scene = load_scene(sample_scenes / "creature.obj")
     else:
-        scene, mesh = _sphere_scene(5, 0.8)
+        scene, mesh = icosphere_scene(5, 0.8)
         exact, centre = float(mesh.volume), np.asarray(mesh.center_mass)
     base = Grid.for_bounds(scene.bounds(), resolution=resolution)
     regular = _check(scene, exact, centre, resolution)
@@ -253,7 +250,7 @@ def test_fitted_bound_covers_every_misclassified_point(size):
     # volume error and must stay under the bound
     from slicemap_cli.voxelize import fit_grid
 
-    scene, mesh = _sphere_scene(3, 1.0)
+    scene, mesh = icosphere_scene(3, 1.0)
     base = Grid.for_bounds([[-1, -1, -1], [1, 1, 1]], size=size)
     grid = fit_grid(scene, base, "solid")
     solid = voxelize(scene, grid, mode="solid", backend="cpu")
