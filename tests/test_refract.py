@@ -152,6 +152,20 @@ def trace_exact(mesh, camera, backdrop, ior=1.5, sigma=(0, 0, 0), fresnel=True, 
             path.reshape(h, w), ex.reshape(h, w))
 
 
+def read_thickness_exr(path: str | Path) -> np.ndarray:
+    """The 'thickness' channel of a file from ``rf.write_thickness_exr``: (H, W) float32."""
+    import OpenEXR
+
+    try:
+        with OpenEXR.File(str(path)) as exr:
+            channels = exr.channels()
+            if "thickness" not in channels:
+                raise SlicemapError(f"{path}: no 'thickness' channel (has {', '.join(channels)})")
+            return np.asarray(channels["thickness"].pixels, dtype=np.float32)
+    except (OSError, RuntimeError) as exc:
+        raise SlicemapError(f"{path}: cannot read ({exc})") from None
+
+
 # -- fixtures --------------------------------------------------------------------------------------
 
 
@@ -273,7 +287,7 @@ def test_sphere_thickness_through_the_centre_is_the_diameter(gl_ctx, tmp_path):
     assert_sphere_chords(thick, camera, centre, radius, float(grid.voxel_size.max()))
     # the file: one FLOAT channel, read back equal
     path = rf.write_thickness_exr(tmp_path / "t.exr", thick)
-    assert np.array_equal(rf.read_thickness_exr(path), thick)
+    assert np.array_equal(read_thickness_exr(path), thick)
     assert [p.name for p in tmp_path.iterdir()] == ["t.exr"]  # no temporary file left
 
 
@@ -321,7 +335,7 @@ def test_cli_refract_writes_render_and_thickness(gl_ctx, invoke, sample_scenes, 
     report = json.loads(result.stdout)
     image = np.asarray(Image.open(out))
     assert image.shape == (48, 64, 3)
-    t = rf.read_thickness_exr(thick)
+    t = read_thickness_exr(thick)
     assert t.shape == (48, 64) and t.max() > 0
     assert report["object_pixels"] > 100
     assert set(report["seconds"]) >= {"voxelize", "upload", "gbuffer", "march", "readback"}
@@ -513,4 +527,4 @@ def test_cli_refract_a_fitted_slicemap(gl_ctx, invoke, sample_scenes, tmp_path):
         assert result.exit_code == 0, result.output
         report = json.loads(result.stdout)
         assert report["grid"]["fitted"]["mean_depth_gain"] > 1 and report["object_pixels"] > 50
-        assert Image.open(out).size == (32, 24) and rf.read_thickness_exr(thick).max() > 0
+        assert Image.open(out).size == (32, 24) and read_thickness_exr(thick).max() > 0

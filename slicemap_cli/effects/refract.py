@@ -333,7 +333,7 @@ class RefractRenderer:
                     assert scene is not None
                     scene_bounds = scene.bounds()
                     near, far = _near_far(camera, scene_bounds)
-                    program = self._program("refract_gbuffer.vert.glsl", "refract_gbuffer.frag.glsl", {})
+                    program = self._program("refract.gbuffer.vert.glsl", "refract.gbuffer.frag.glsl", {})
                     program["u_view_projection"].write(
                         camera.view_projection(near, far).T.astype(np.float32).tobytes())
                     program["u_eye"].value = tuple(camera.eye)
@@ -366,7 +366,7 @@ class RefractRenderer:
                     "N_LAYERS": peeled, "MATCH_EXITS": int(layers > 0),
                     "FITTED": int(grid.is_fitted),
                 }
-                program = self._program("refract_fullscreen.vert.glsl", "refract.frag.glsl", defines)
+                program = self._program("fullscreen.vert.glsl", "refract.march.frag.glsl", defines)
                 self._set_uniforms(program, slicemap, camera, backdrop, ior, sigma, fresnel)
                 outputs = [ctx.texture((w, h), 4, dtype="f4") for _ in range(3)]
                 resources.extend(outputs)
@@ -601,17 +601,3 @@ def write_thickness_exr(path: str | Path, thickness: np.ndarray, meta: dict[str,
             exr.write(temp)
 
     return _write_via_temp(path, write)
-
-
-def read_thickness_exr(path: str | Path) -> np.ndarray:
-    """The 'thickness' channel of a file from ``write_thickness_exr``: (H, W) float32."""
-    import OpenEXR
-
-    try:
-        with OpenEXR.File(str(path)) as exr:
-            channels = exr.channels()
-            if "thickness" not in channels:
-                raise SlicemapError(f"{path}: no 'thickness' channel (has {', '.join(channels)})")
-            return np.asarray(channels["thickness"].pixels, dtype=np.float32)
-    except (OSError, RuntimeError) as exc:
-        raise SlicemapError(f"{path}: cannot read ({exc})") from None

@@ -341,7 +341,7 @@ def _render_slicemap(ctx: Any, slicemap: Slicemap, camera: Camera, box: tuple[np
         colors = DEPTH_COLORS if color_by == "depth" else (rgb, rgb)
     with timings.timed("compile"):
         program = ctx.program(
-            vertex_shader=gl.shader_source(__file__, "view.fullscreen.vert.glsl"),
+            vertex_shader=gl.shader_source(__file__, "fullscreen.vert.glsl"),
             fragment_shader=gl.shader_source(__file__, "view.march.frag.glsl", {
                 "EYE_LINEAR": int(grid.slice_mapping == "eye_linear"), "FITTED": int(grid.is_fitted)}),
         )
