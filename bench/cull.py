@@ -1,6 +1,6 @@
 """`make bench` part for `slicemap cull`: the cost of culling and clamping next to the fill it saves.
 
-On the generated many-caster scene (``slicemap_cli.effects.cull.caster_field``: boxes over a large
+On the generated many-caster scene (``caster_field`` of tests/cull_oracles.py: boxes over a large
 floor, a roof with boxes in its shadow) this times, each as the median of ``--repeats`` runs in one
 process after a warm-up run (shader compilation, numba caches):
 
@@ -27,8 +27,9 @@ from pathlib import Path
 from typing import Any
 
 REPO = Path(__file__).resolve().parents[1]
-if str(REPO) not in sys.path:
-    sys.path.insert(0, str(REPO))
+for _path in (REPO, REPO / "tests"):  # the package, and tests/cull_oracles.py (the scene)
+    if str(_path) not in sys.path:
+        sys.path.insert(0, str(_path))
 
 
 def run(casters: int = 400, resolution: int = 512, size: tuple[int, int] = (800, 600), tiles: int = 1,
@@ -37,14 +38,18 @@ def run(casters: int = 400, resolution: int = 512, size: tuple[int, int] = (800,
     import numpy as np
 
     from slicemap_cli import gl
-    from slicemap_cli.effects import cull, cull_gl
+    from cull_oracles import caster_field
+    from slicemap_cli.effects import cull
+    from slicemap_cli.effects.camera import Camera
+    from slicemap_cli.effects.cull import gl as cull_gl
+    from slicemap_cli.effects.light import Light
 
-    scene = cull.caster_field(casters, 120.0, seed=seed)
-    light = cull.Light.directional((0.35, -1.0, 0.25))
+    scene = caster_field(casters, 120.0, seed=seed)
+    light = Light.directional((0.35, -1.0, 0.25))
     receiver_objects = cull.select_objects(scene, ["floor"], "receivers")
     caster_objects = [o for o in scene.objects if o.name != "floor"]
     receivers = scene.select(["floor"])
-    camera = cull.Camera(np.array([-20.0, 25.0, 35.0]), np.array([-25.0, 0.0, -10.0]), fov=50,
+    camera = Camera(np.array([-20.0, 25.0, 35.0]), np.array([-25.0, 0.0, -10.0]), fov=50,
                          width=size[0], height=size[1])
     stages: dict[str, list[float]] = {}
 
@@ -58,7 +63,7 @@ def run(casters: int = 400, resolution: int = 512, size: tuple[int, int] = (800,
         renderer = gl.renderer(ctx)
         result = passes = rmap = None
         for attempt in range(repeats + 1):
-            grid = timed("grid", lambda: light.grid(cull.used_vertices(receivers), resolution))
+            grid = timed("grid", lambda: cull.light_grid(light, receivers.used_vertices(), resolution))
             rmap = timed("receiver_slicemap", lambda: cull.build_receiver_map(receivers, grid, ctx=ctx))
             result = timed("cull_and_clamp", lambda: cull.cull_casters(
                 scene, light, rmap, caster_objects, camera, tiles=tiles, receivers=["floor"]))

@@ -24,6 +24,8 @@ sys.path.insert(0, str(HERE.parent))
 
 from slicemap_cli import gl  # noqa: E402
 from slicemap_cli.effects import shadow  # noqa: E402
+from slicemap_cli.effects.camera import Camera  # noqa: E402
+from slicemap_cli.effects.light import Light  # noqa: E402
 from slicemap_cli.scene import load_scene  # noqa: E402
 from slicemap_cli.voxelize import Timings  # noqa: E402
 
@@ -89,8 +91,8 @@ def _embree_transmittance(scene, render, light, alpha):
 
 def run(sample: int = 20000, repeats: int = 3) -> dict:
     scene = load_scene(TREE)
-    light = shadow.Light(np.array([-0.4, -1.0, -0.3]))
-    camera = shadow.Camera(np.array([-4.5, 4.2, 6.0]), np.array([-0.9, 1.0, -0.6]), fov=45, width=1920, height=1080)
+    light = Light(np.array([-0.4, -1.0, -0.3]))
+    camera = Camera(np.array([-4.5, 4.2, 6.0]), np.array([-0.9, 1.0, -0.6]), fov=45, width=1920, height=1080)
     ctx = gl.create_context()
     out: dict = {"scene": str(TREE.name), "renderer": gl.renderer(ctx), "image": [1920, 1080], "light_resolution": 512}
     try:

@@ -18,9 +18,14 @@ import trimesh
 from PIL import Image
 
 from slicemap_cli.effects import cull
+from slicemap_cli.effects.camera import Camera
+from slicemap_cli.effects.light import Light
+from slicemap_cli.errors import GridError
 from slicemap_cli.grid import Grid
 from slicemap_cli.scene import Scene, load_scene
 from slicemap_cli.slicemap import Slicemap
+
+from cull_oracles import caster_field, ray_cast_shadows
 
 
 # -- helpers -----------------------------------------------------------------------------------
@@ -87,9 +92,9 @@ def test_clamped_volume_winding_is_the_shadow_count_inside_the_intervals(tiles: 
     box = tilted_box()
     faces = box.faces[2:] if open_mesh else box.faces
     caster = trimesh.Trimesh(box.vertices, faces, process=False)
-    light = cull.Light.directional(LIGHT)
+    light = Light.directional(LIGHT)
     floor = trimesh.creation.box((6.0, 0.2, 6.0)).vertices
-    grid = Grid.for_view(floor, light.vector, resolution=48)
+    grid = Grid.for_view(floor, light.direction, resolution=48)
     rmap = slab_receiver_map(grid, 10, 20)
     result = cull.CasterResult("box", 0, "", len(faces), cull.build_chain(box.vertices, faces, light),
                                cull.Volume.empty())
@@ -103,10 +108,10 @@ def test_clamped_volume_winding_is_the_shadow_count_inside_the_intervals(tiles: 
     rng = np.random.default_rng(3)
     points = rng.random((1500, 3)) * [5.0, 3.0, 5.0] - [2.5, 0.6, 2.5]
     # and as many along light rays through the box, where shadow and interval boundaries are
-    inner = box.sample(1000, seed=4) + rng.random((1000, 1)) * 3.0 * light.vector + rng.normal(0, 0.05, (1000, 3))
+    inner = box.sample(1000, seed=4) + rng.random((1000, 1)) * 3.0 * light.direction + rng.normal(0, 0.05, (1000, 3))
     points = np.concatenate([points, inner])
     s = cull.to_light_space(grid, points)[:, 2]
-    crossings = crossings_towards(caster, points, -light.vector)
+    crossings = crossings_towards(caster, points, -light.direction)
     shadow = (crossings + 1) // 2 if not open_mesh else crossings
     expected = np.where((s > s0) & (s < s1), shadow, 0)
     got = winding_numbers(result.clamped.triangles(), points)
@@ -131,7 +136,7 @@ def test_split_keeps_shared_edges_identical() -> None:
 
 
 def test_chain_kind_follows_closedness_and_winding() -> None:
-    light = cull.Light.directional(LIGHT)
+    light = Light.directional(LIGHT)
     box = trimesh.creation.box()
     assert cull.build_chain(box.vertices, box.faces, light).kind == "silhouette"
     assert cull.build_chain(box.vertices, box.faces[1:], light).kind == "per-triangle"
@@ -142,7 +147,7 @@ def test_chain_kind_follows_closedness_and_winding() -> None:
     # a box lit from a generic direction shows 3 faces, with a 6-edge silhouette
     assert len(chain.triangles) == 6 and len(chain.edges) == 6
     normals = np.cross(chain.triangles[:, 1] - chain.triangles[:, 0], chain.triangles[:, 2] - chain.triangles[:, 0])
-    assert np.all(normals @ -light.vector > 0)
+    assert np.all(normals @ -light.direction > 0)
 
 
 def test_columns_touched_is_conservative_and_tight() -> None:
@@ -185,36 +190,36 @@ def test_receiver_intervals_have_margins_and_merge() -> None:
 
 
 def test_point_light_grid_refuses_receivers_around_the_light() -> None:
-    light = cull.Light.point((0.0, 1.0, 0.0))
+    light = Light.point((0.0, 1.0, 0.0))
     around = np.array([[-5, 0, -5], [5, 0, 5], [-5, 3, 5], [5, 3, -5.0]])
-    with pytest.raises(cull.GridError, match="point light"):
-        light.grid(around)
-    grid = cull.Light.point((0.0, 10.0, 0.0)).grid(around, 64)
+    with pytest.raises(GridError, match="point light"):
+        cull.light_grid(light, around)
+    grid = cull.light_grid(Light.point((0.0, 10.0, 0.0)), around, 64)
     assert not grid.is_affine
     uvs = cull.to_light_space(grid, around)
     assert np.all((uvs[:, :2] >= 0) & (uvs[:, :2] <= 64))
 
 
 def test_caster_field_is_deterministic() -> None:
-    a, b = cull.caster_field(50, seed=2), cull.caster_field(50, seed=2)
+    a, b = caster_field(50, seed=2), caster_field(50, seed=2)
     assert np.array_equal(a.vertices, b.vertices) and np.array_equal(a.faces, b.faces)
     assert a.object_names()[:2] == ["floor", "box_0"] and len(a.objects) == 1 + 50 + 5
-    assert not np.array_equal(a.vertices, cull.caster_field(50, seed=3).vertices)
+    assert not np.array_equal(a.vertices, caster_field(50, seed=3).vertices)
 
 
 # -- GL ------------------------------------------------------------------------------------------
 
 
-def run_cull(gl_ctx, scene: Scene, light: cull.Light, receivers: list[str], casters: list[str] | None,
-             camera: cull.Camera | None = None, resolution: int = 256, tiles: int = 1, kind: str = "regular"):
-    from slicemap_cli.effects import cull_gl
+def run_cull(gl_ctx, scene: Scene, light: Light, receivers: list[str], casters: list[str] | None,
+             camera: Camera | None = None, resolution: int = 256, tiles: int = 1, kind: str = "regular"):
+    from slicemap_cli.effects.cull import gl as cull_gl
 
     receiver_objects = cull.select_objects(scene, receivers, "receivers")
     caster_objects = cull.select_objects(scene, casters, "casters")
     sub = scene.select(receivers)
-    grid = light.grid(cull.used_vertices(sub), resolution)
+    grid = cull.light_grid(light, sub.used_vertices(), resolution)
     rmap = cull.build_receiver_map(sub, grid, ctx=gl_ctx, kind=kind)
-    camera = camera or cull.Camera.framing(cull.used_vertices(sub), 240, 180)
+    camera = camera or Camera.framing(sub.used_vertices(), 240, 180)
     result = cull.cull_casters(scene, light, rmap, caster_objects, camera, tiles=tiles, receivers=receivers)
     passes = cull_gl.measure(gl_ctx, scene, result, camera)
     ids = [o.id for o in receiver_objects]
@@ -222,14 +227,14 @@ def run_cull(gl_ctx, scene: Scene, light: cull.Light, receivers: list[str], cast
 
 
 def check_shadows(scene, light, result, passes, ids, casters, label: str) -> dict:
-    from slicemap_cli.effects import cull_gl
+    from slicemap_cli.effects.cull import gl as cull_gl
 
     report = cull.report(result, passes, ids)
     totals = report["totals"]
     receivers = passes.receiver_mask(ids)
     full = passes.shadow_mask("full", ids)
     differing = int(np.count_nonzero(full != passes.shadow_mask("culled", ids)))
-    rays = cull_gl.ray_cast_shadows(passes, scene, casters, light, receivers)
+    rays = ray_cast_shadows(passes, scene, casters, light, receivers)
     agree = float(np.count_nonzero((rays == full) & receivers)) / receivers.sum()
     print(f"{label}: {totals['receiver_pixels']} receiver pixels, {totals['shadowed_pixels']} shadowed, "
           f"differing {differing}; ray-cast agreement {100 * agree:.3f}%; fill {totals['fill_before']} -> "
@@ -244,7 +249,7 @@ def check_shadows(scene, light, result, passes, ids, casters, label: str) -> dic
 @pytest.mark.parametrize("tiles, kind", [(1, "regular"), (3, "regular"), (1, "fitted")])
 def test_room_directional(gl_ctx, sample_scenes: Path, tiles: int, kind: str) -> None:
     scene = load_scene(sample_scenes / "room.gltf")
-    light = cull.Light.directional(cull.DEFAULT_LIGHT_DIRECTION)
+    light = Light.directional(cull.DEFAULT_LIGHT_DIRECTION)
     casters = [n for n in scene.object_names() if n not in ("floor", "wall_back", "wall_left")]
     result, passes, ids, objs = run_cull(gl_ctx, scene, light, ["floor", "wall_*"], casters, tiles=tiles, kind=kind)
     report = check_shadows(scene, light, result, passes, ids, objs, f"room, {kind} receiver grid, tiles {tiles}")
@@ -260,8 +265,8 @@ def test_room_directional(gl_ctx, sample_scenes: Path, tiles: int, kind: str) ->
 @pytest.mark.gl
 def test_room_point_light_all_objects(gl_ctx, sample_scenes: Path) -> None:
     scene = load_scene(sample_scenes / "room.gltf")
-    light = cull.Light.point((1.5, 6.0, 1.0))
-    camera = cull.Camera.framing(cull.used_vertices(scene.select(["floor", "wall_*"])), 160, 120)
+    light = Light.point((1.5, 6.0, 1.0))
+    camera = Camera.framing(scene.select(["floor", "wall_*"]).used_vertices(), 160, 120)
     # every object both casts and receives (except the far ones, which the light frustum cannot hold)
     near = [n for n in scene.object_names() if n not in ("balloon", "satellite")]
     result, passes, ids, objs = run_cull(gl_ctx, scene, light, near, None, camera=camera)
@@ -271,9 +276,9 @@ def test_room_point_light_all_objects(gl_ctx, sample_scenes: Path) -> None:
 
 @pytest.mark.gl
 def test_many_casters_fill_drops_at_least_twice(gl_ctx) -> None:
-    scene = cull.caster_field(300, 120.0, seed=0)
-    light = cull.Light.directional((0.35, -1.0, 0.25))
-    camera = cull.Camera(np.array([-20.0, 25.0, 35.0]), np.array([-25.0, 0.0, -10.0]), fov=50, width=240, height=180)
+    scene = caster_field(300, 120.0, seed=0)
+    light = Light.directional((0.35, -1.0, 0.25))
+    camera = Camera(np.array([-20.0, 25.0, 35.0]), np.array([-25.0, 0.0, -10.0]), fov=50, width=240, height=180)
     casters = [n for n in scene.object_names() if n != "floor"]
     result, passes, ids, objs = run_cull(gl_ctx, scene, light, ["floor"], casters, camera=camera, resolution=384)
     report = check_shadows(scene, light, result, passes, ids, objs, "300 casters")

@@ -17,6 +17,8 @@ import pytest
 from PIL import Image
 
 from slicemap_cli.effects import shadow as sh
+from slicemap_cli.effects.camera import Camera
+from slicemap_cli.effects.light import Light
 from slicemap_cli.errors import FormatError, SlicemapError
 from slicemap_cli.grid import Grid
 from slicemap_cli.scene import Scene, SceneObject, load_scene
@@ -32,7 +34,7 @@ TREE_EYE, TREE_TARGET = (2.5, 5.5, 5.0), (-0.8, 0.5, -0.5)
 # -- the oracle --------------------------------------------------------------------------------
 
 
-def toward_light(light: sh.Light, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def toward_light(light: Light, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Unit directions from each point to the light and the segment lengths (inf: directional),
     from the light's parameters alone."""
     if light.kind == "directional":
@@ -43,7 +45,7 @@ def toward_light(light: sh.Light, points: np.ndarray) -> tuple[np.ndarray, np.nd
     return offset / length[:, None], length
 
 
-def crossings(scene: Scene, light: sh.Light, points: np.ndarray, tmin: float) -> list[tuple[np.ndarray, np.ndarray]]:
+def crossings(scene: Scene, light: Light, points: np.ndarray, tmin: float) -> list[tuple[np.ndarray, np.ndarray]]:
     """Per point, the distinct surfaces the segment towards the light crosses: (t, faces).
 
     Hits at one distance (a ray through an edge shared by two triangles) are one surface.
@@ -61,7 +63,7 @@ def crossings(scene: Scene, light: sh.Light, points: np.ndarray, tmin: float) ->
     return out
 
 
-def camera_rays(camera: sh.Camera) -> np.ndarray:
+def camera_rays(camera: Camera) -> np.ndarray:
     """(H*W, 3) unit directions through the pixel centres, row 0 at the top (pinhole model)."""
     forward = camera.look_at - camera.eye
     forward /= np.linalg.norm(forward)
@@ -90,12 +92,12 @@ def tree(sample_scenes: Path) -> Scene:
 
 
 @pytest.fixture(scope="module")
-def tree_maps(tree: Scene, gl_ctx) -> sh.LightMaps:
-    return sh.build_light_maps(tree, sh.Light(LIGHT), resolution=512, ctx=gl_ctx)
+def tree_maps(tree: Scene, gl_ctx) -> LightMaps:
+    return sh.build_light_maps(tree, Light(LIGHT), resolution=512, ctx=gl_ctx)
 
 
-def tree_camera(width: int, height: int) -> sh.Camera:
-    return sh.Camera(TREE_EYE, TREE_TARGET, width=width, height=height, fov=50)
+def tree_camera(width: int, height: int) -> Camera:
+    return Camera(TREE_EYE, TREE_TARGET, width=width, height=height, fov=50)
 
 
 def stacked_quads() -> Scene:
@@ -146,7 +148,7 @@ def test_counting_rule_skips_bias_slices_before_the_receiver():
     """n counts the set slices k < floor(w - bias): analytic slices of the stacked quads."""
     scene = stacked_quads()
     grid = quads_grid()
-    maps = sh.build_light_maps(scene, sh.Light((0, -1, 0)), grid=grid, backend="cpu")
+    maps = sh.build_light_maps(scene, Light((0, -1, 0)), grid=grid, backend="cpu")
     assert [layer.alpha for layer in maps.layers] == [1.0, 0.5]
     slices = np.floor((3.5 - np.array([2.95, 1.97, 1.03])) * 16)  # 8, 24, 39
     # receivers at x=-0.3 (under the leaves, not the roof), at many depths
@@ -168,7 +170,7 @@ def test_counting_rule_skips_bias_slices_before_the_receiver():
 
 
 def test_camera_framing_sees_the_whole_scene(tree):
-    camera = sh.Camera.framing(tree.vertices, 320, 200, fov=35)
+    camera = Camera.framing(tree.vertices, 320, 200, fov=35)
     view = camera.view_matrix()
     near, far = camera.depth_range(tree.vertices)
     clip = (camera.projection_matrix(near, far) @ view @ np.c_[tree.vertices, np.ones(len(tree.vertices))].T).T
@@ -177,9 +179,9 @@ def test_camera_framing_sees_the_whole_scene(tree):
     assert np.all(np.abs(ndc) <= 1.0)
     assert np.abs(ndc[:, :2]).max() > 0.3  # framed, not a dot in the middle
     with pytest.raises(SlicemapError, match="parallel"):
-        sh.Camera((0, 5, 0), (0, 0, 0), up=(0, 1, 0))
+        Camera((0, 5, 0), (0, 0, 0), up=(0, 1, 0))
     with pytest.raises(SlicemapError, match="field of view"):
-        sh.Camera((0, 0, 5), (0, 0, 0), fov=180)
+        Camera((0, 0, 5), (0, 0, 0), fov=180)
 
 
 # -- GL: exact quads, shader vs CPU rule ---------------------------------------------------------
@@ -188,9 +190,9 @@ def test_camera_framing_sees_the_whole_scene(tree):
 @pytest.mark.gl
 def test_gl_render_of_stacked_quads_has_exact_transmittance(gl_ctx):
     scene = stacked_quads()
-    maps = sh.build_light_maps(scene, sh.Light((0, -1, 0)), grid=quads_grid(), ctx=gl_ctx)
+    maps = sh.build_light_maps(scene, Light((0, -1, 0)), grid=quads_grid(), ctx=gl_ctx)
     # from above only the top leaf and the roof would show: look at the ground from below
-    below = sh.Camera((0.0, -6.0, 0.0), (0.0, 0.0, 0.0), up=(0, 0, -1), fov=30, width=120, height=120)
+    below = Camera((0.0, -6.0, 0.0), (0.0, 0.0, 0.0), up=(0, 0, -1), fov=30, width=120, height=120)
     render = sh.render_shadows(scene, maps, below, ctx=gl_ctx)
     x, z = render.position[..., 0], render.position[..., 2]
     on_ground = render.covered & (np.abs(render.position[..., 1] - 0.01) < 1e-4)
@@ -251,7 +253,7 @@ def test_receiver_plane_moves_to_the_column_centre_line():
 # -- GL: against the ray-casting oracle ----------------------------------------------------------
 
 
-def _blocker_agreement(scene: Scene, maps: sh.LightMaps, render: sh.ShadowRender, count: int, seed: int):
+def _blocker_agreement(scene: Scene, maps: LightMaps, render: sh.ShadowRender, count: int, seed: int):
     rng = np.random.default_rng(seed)
     covered = np.flatnonzero(render.covered.ravel())
     pick = rng.choice(covered, size=min(count, len(covered)), replace=False)
@@ -306,10 +308,10 @@ RESOLUTION = {"directional": 512, "spot": 768}
 ORACLE_COLUMNS, ORACLE_SLICES = 2048, 256
 
 
-def make_light(kind: str, scene: Scene) -> sh.Light:
+def make_light(kind: str, scene: Scene) -> Light:
     if kind == "spot":
-        return sh.Light.spot(SPOT, points=scene.vertices)  # aimed at the centre, fov fitted
-    return sh.Light(LIGHT)
+        return Light.spot(SPOT, points=scene.vertices)  # aimed at the centre, fov fitted
+    return Light(LIGHT)
 
 
 @pytest.mark.gl
@@ -328,7 +330,7 @@ def test_blocker_counts_match_ray_casting(case, light_kind, request, gl_ctx, cap
     folder = request.getfixturevalue("sample_scenes" if kind == "sample" else "shared_scenes")
     scene = load_scene(folder / name)
     light = make_light(light_kind, scene)
-    camera = tree_camera(320, 240) if name == "tree.glb" else sh.Camera.framing(scene.vertices, 320, 240, fov=25)
+    camera = tree_camera(320, 240) if name == "tree.glb" else Camera.framing(scene.vertices, 320, 240, fov=25)
     for resolution, slices in ((512, None), (ORACLE_COLUMNS, ORACLE_SLICES)):
         maps = sh.build_light_maps(scene, light, resolution=resolution, slices=slices, ctx=gl_ctx)
         render = sh.render_shadows(scene, maps, camera, ctx=gl_ctx)
@@ -445,7 +447,7 @@ def depth_shadow_map(ctx, scene: Scene, grid: Grid) -> np.ndarray:
 
 @pytest.mark.gl
 def test_opaque_case_matches_a_depth_shadow_map(tree, gl_ctx, capsys):
-    maps = sh.build_light_maps(tree, sh.Light(LIGHT), resolution=512, opacity=1.0, scope="all", ctx=gl_ctx)
+    maps = sh.build_light_maps(tree, Light(LIGHT), resolution=512, opacity=1.0, scope="all", ctx=gl_ctx)
     assert [layer.alpha for layer in maps.layers] == [1.0]
     render = sh.render_shadows(tree, maps, tree_camera(320, 240), bias=1.0, ctx=gl_ctx)
     nearest = depth_shadow_map(gl_ctx, tree, maps.grid)

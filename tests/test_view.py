@@ -18,7 +18,7 @@ from PIL import Image
 from scipy import ndimage
 
 from slicemap_cli.effects import view
-from slicemap_cli.effects.shadow import Camera
+from slicemap_cli.effects.camera import Camera
 from slicemap_cli.errors import SlicemapError
 from slicemap_cli.grid import Grid
 from slicemap_cli.scene import Scene

@@ -11,6 +11,8 @@ import click
 
 from .. import formats
 from ..effects import cull as effect
+from ..effects.camera import Camera
+from ..effects.light import Light
 from ..errors import SlicemapError
 from ..formats.atomic import check_target, write_atomically
 from ..scene import load_scene
@@ -149,17 +151,17 @@ def cull(
     receiver_objects = effect.select_objects(scene, receiver_patterns, "receivers")
     receivers = scene.select([o.name for o in receiver_objects]) if receiver_patterns else scene
     if light_pos is not None:
-        light = effect.Light.point(light_pos)
+        light = Light.point(light_pos)
     else:
-        light = effect.Light.directional(light_dir if light_dir is not None else effect.DEFAULT_LIGHT_DIRECTION)
+        light = Light.directional(light_dir if light_dir is not None else effect.DEFAULT_LIGHT_DIRECTION)
     try:
-        camera = effect.Camera.framing(effect.used_vertices(receivers), width=size[0], height=size[1], fov=fov,
+        camera = Camera.framing(receivers.used_vertices(), width=size[0], height=size[1], fov=fov,
                                        up=up, eye=eye, look_at=look_at)
     except SlicemapError as exc:
         raise click.UsageError(str(exc)) from None
 
     from .. import gl
-    from ..effects import cull_gl
+    from ..effects.cull import gl as cull_gl
 
     gl_ctx = gl.create_context()
     try:
@@ -168,7 +170,7 @@ def cull(
             receiver_map = timed("receiver_slicemap",
                                   lambda: _read_receiver_map(slicemap_path, scene, receivers, light))
         else:
-            grid = light.grid(effect.used_vertices(receivers), light_resolution)
+            grid = effect.light_grid(light, receivers.used_vertices(), light_resolution)
             timings = Timings()
             receiver_map = timed("receiver_slicemap", lambda: effect.build_receiver_map(
                 receivers, grid, ctx=gl_ctx, timings=timings, kind=receiver_grid))
@@ -224,7 +226,7 @@ def _names(objects: list[Any]) -> str:
     return ", ".join(names[:6]) + (f" and {len(names) - 6} more" if len(names) > 6 else "")
 
 
-def _read_receiver_map(path: str, scene: Any, receivers: Any, light: effect.Light) -> effect.ReceiverMap:
+def _read_receiver_map(path: str, scene: Any, receivers: Any, light: Light) -> effect.ReceiverMap:
     """A receiver slicemap from a file, refused when it was made from another scene, other
     receivers or another light."""
     slicemap = formats.read(path)

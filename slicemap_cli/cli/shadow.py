@@ -9,6 +9,8 @@ from typing import Any
 import click
 
 from ..effects import shadow as effect
+from ..effects.camera import Camera
+from ..effects.light import MAX_SPOT_FOV, Light
 from ..formats.atomic import check_target
 from ..scene import load_scene
 from ..voxelize import Timings
@@ -41,8 +43,8 @@ def _slices(ctx: click.Context, param: click.Parameter, value: Any) -> Any:
 
 
 def _light_fov(ctx: click.Context, param: click.Parameter, value: Any) -> Any:
-    if value is not None and not 0.0 < value <= effect.MAX_SPOT_FOV:
-        raise click.BadParameter(f"must be between 0 and {effect.MAX_SPOT_FOV:g} degrees, got {value}")
+    if value is not None and not 0.0 < value <= MAX_SPOT_FOV:
+        raise click.BadParameter(f"must be between 0 and {MAX_SPOT_FOV:g} degrees, got {value}")
     return value
 
 
@@ -176,10 +178,10 @@ def shadow(
                 slicemap_path, scene, opacity=opacity, scope=opacity_for))
         else:
             if light_pos is not None:
-                light = effect.Light.spot(light_pos, light_target, light_fov,
+                light = Light.spot(light_pos, light_target, light_fov,
                                           points=scene.used_vertices())
             else:
-                light = effect.Light(light_dir if light_dir is not None else effect.DEFAULT_LIGHT_DIRECTION)
+                light = Light(light_dir if light_dir is not None else effect.DEFAULT_LIGHT_DIRECTION)
             maps = timed("light_maps", lambda: effect.build_light_maps(
                 scene, light, resolution=light_resolution, slices=slices, opacity=opacity,
                 scope=opacity_for, ctx=gl_ctx, timings=light_timings, fit=light_fit))
@@ -194,7 +196,7 @@ def shadow(
         saved = []
         if save_path is not None:
             saved = timed("save_slicemap", lambda: effect.save_light_maps(maps, save_path))
-        camera = effect.Camera.framing(scene.used_vertices(), width=size[0], height=size[1],
+        camera = Camera.framing(scene.used_vertices(), width=size[0], height=size[1],
                                        fov=fov, up=up, eye=eye, look_at=look_at)
         result = timed("render", lambda: effect.render_shadows(
             scene, maps, camera, bias=bias, ambient=ambient, receiver_plane=receiver_plane, ctx=gl_ctx,
@@ -242,7 +244,7 @@ def shadow(
         })
 
 
-def _describe_layers(maps: effect.LightMaps) -> str:
+def _describe_layers(maps: LightMaps) -> str:
     if not maps.layers:
         return "nothing casts a shadow"
     parts = [f"alpha {layer.alpha:.3g} ({len(layer.objects)} objects)" for layer in maps.layers]

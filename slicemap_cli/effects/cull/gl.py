@@ -17,9 +17,13 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from .. import gl
-from ..scene import Scene
-from .cull import Camera, CullResult, Light, Volume, triangle_planes, used_vertices
+from ... import gl
+from ...scene import Scene
+from ..camera import Camera
+from ..light import Light
+from .geometry import triangle_planes
+from .results import CullResult
+from .volumes import Volume
 
 #: Relative tolerance of the volume pass's depth comparison (see cull.volume.frag.glsl).
 DEPTH_TOLERANCE = 1e-5
@@ -75,7 +79,7 @@ class ShadowCounter:
     def __init__(self, ctx: Any, scene: Scene, camera: Camera, light: Light) -> None:
         self.ctx, self.camera, self.light = ctx, camera, light
         self.size = (camera.width, camera.height)
-        self.near, self.far = camera.depth_range(used_vertices(scene))
+        self.near, self.far = camera.depth_range(scene.used_vertices())
         rotation = np.eye(4)
         rotation[:3, :3] = camera.rotation()
         self.view_proj = camera.projection_matrix(self.near, self.far) @ rotation
@@ -120,9 +124,9 @@ class ShadowCounter:
         program["u_view_proj"].write(_matrix_bytes(self.view_proj))
         self._set_rays(program)
         if self.light.kind == "directional":
-            program["u_light"].value = tuple(float(x) for x in -self.light.vector) + (0.0,)
+            program["u_light"].value = tuple(float(x) for x in -self.light.direction) + (0.0,)
         else:
-            program["u_light"].value = tuple(float(x) for x in self.light.vector - eye) + (1.0,)
+            program["u_light"].value = tuple(float(x) for x in self.light.position - eye) + (1.0,)
         buffers = [ctx.buffer(np.ascontiguousarray(a)) for a in (pos, plane, ident)]
         vao = ctx.vertex_array(program, [(buffers[0], "3f", "in_pos"), (buffers[1], "4f", "in_plane"),
                                          (buffers[2], "1f", "in_id")])
@@ -241,41 +245,3 @@ def shade(passes: Passes, scene: Scene, name: str, receiver_ids: Sequence[int], 
     rgb[ids < 0] = BACKGROUND
     srgb = np.where(rgb <= 0.0031308, 12.92 * rgb, 1.055 * np.power(np.clip(rgb, 0, 1), 1 / 2.4) - 0.055)
     return (np.clip(srgb, 0, 1) * 255 + 0.5).astype(np.uint8)[::-1]
-
-
-def ray_cast_shadows(passes: Passes, scene: Scene, casters: Sequence[Any], light: Light,
-                     mask: np.ndarray, chunk: int = 20000) -> np.ndarray:
-    """Shadow test by ray casting (trimesh): (H, W) bool, True where the ray from the visible point
-    towards the light hits a caster triangle; only pixels in ``mask`` are cast.
-
-    The ray starts a little off the surface (1e-6 of the scene's size, towards the light) so
-    that it does not hit the surface it starts on; for a point light only hits before the light
-    count. Rays go to trimesh ``chunk`` at a time.
-    """
-    import trimesh
-
-    faces = np.concatenate([scene.faces[o.first_face : o.first_face + o.face_count] for o in casters])
-    mesh = trimesh.Trimesh(scene.vertices, faces, process=False)
-    points = passes.points()[mask]
-    out = np.zeros(mask.shape, bool)
-    if len(points) == 0:
-        return out
-    size = float(np.linalg.norm(np.ptp(used_vertices(scene), axis=0)))
-    to_light = light.toward(points)
-    distance = np.linalg.norm(to_light, axis=1)
-    direction = to_light / distance[:, None]
-    origins = points + direction * size * 1e-6
-    intersector = trimesh.ray.ray_triangle.RayMeshIntersector(mesh)
-    hit = np.zeros(len(points), bool)
-    for start in range(0, len(points), chunk):  # trimesh's candidate lists grow with the rays
-        part = slice(start, start + chunk)
-        if light.kind == "directional":
-            hit[part] = intersector.intersects_any(origins[part], direction[part])
-            continue
-        locations, ray_index, _ = intersector.intersects_location(origins[part], direction[part],
-                                                                  multiple_hits=False)
-        if len(ray_index):
-            reach = np.linalg.norm(locations - origins[part][ray_index], axis=1) < distance[part][ray_index]
-            hit[start + ray_index[reach]] = True
-    out[mask] = hit
-    return out
