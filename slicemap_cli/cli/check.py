@@ -15,19 +15,13 @@ from . import options
 log = logging.getLogger("slicemap")
 
 
-def _non_negative(ctx: click.Context, param: click.Parameter, value: Any) -> Any:
-    if value < 0:
-        raise click.BadParameter(f"must be >= 0, got {value}")
-    return value
-
-
 @click.command(short_help="Check the GL voxelization of a scene against the CPU oracle.")
 @click.argument("scene_path", metavar="SCENE")
 @click.option("--mode", type=click.Choice(["surface", "solid", "conservative"]), default="surface",
               show_default=True,
               help="surface/solid: compare with the CPU rules outside the tie mask. conservative: "
                    "recall and precision against the exact triangle/box test.")
-@click.option("-n", "--show", type=int, default=SHOW, show_default=True, callback=_non_negative,
+@click.option("-n", "--show", type=int, default=SHOW, show_default=True, callback=options.non_negative,
               metavar="N", help="How many disagreeing voxels to list.")
 @options.grid_options
 @options.view_options

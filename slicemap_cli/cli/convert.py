@@ -3,7 +3,6 @@ from __future__ import annotations
 
 import logging
 from pathlib import Path
-from typing import Any
 
 import click
 
@@ -24,12 +23,6 @@ def _all_readers() -> list[str]:
     return list(formats.registry) + exchange.known_readers()
 
 
-def _positive_float(ctx: click.Context, param: click.Parameter, value: Any) -> Any:
-    if value is not None and not value > 0:
-        raise click.BadParameter(f"must be a positive number, got {value}")
-    return value
-
-
 @click.command(short_help="Convert slicemaps to and from other voxel and mesh formats.")
 @click.argument("source", metavar="IN")
 @click.argument("target", metavar="OUT")
@@ -48,7 +41,7 @@ def _positive_float(ctx: click.Context, param: click.Parameter, value: Any) -> A
                    ".binvox and .vox hold only axis-aligned cubes; fitted grids: .binvox, .vox, "
                    ".npz and dense hold one regular lattice) into an axis-aligned world grid, "
                    "nearest voxel centre. Without it such a grid is refused.")
-@click.option("--voxel-size", type=float, default=None, callback=_positive_float, metavar="S",
+@click.option("--voxel-size", type=float, default=None, callback=options.positive_float, metavar="S",
               help="Voxel edge of the --resample grid (default: the smallest voxel edge of IN).")
 @click.option("--axis", type=click.Choice(["x", "y", "z"]), default="z", show_default=True,
               help="View axis of the grid that .binvox, .vox and dense inputs are read into, and "

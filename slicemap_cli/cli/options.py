@@ -4,36 +4,71 @@ from __future__ import annotations
 import json
 import logging
 import sys
-import time
 from contextlib import contextmanager
 from typing import Any, Callable, Iterator, Sequence
 
 import click
+
+from ..effects.stages import Stages
 
 F = Callable[..., Any]
 
 log = logging.getLogger("slicemap")
 
 
-def _positive_int(ctx: click.Context, param: click.Parameter, value: Any) -> Any:
+# -- option callbacks (click's ``callback=``): each checks one kind of value, and is used by
+#    every option that takes that kind --------------------------------------------------------
+
+
+def positive_int(ctx: click.Context, param: click.Parameter, value: Any) -> Any:
     if value is not None and value < 1:
         raise click.BadParameter(f"must be a positive integer, got {value}")
     return value
 
 
-def _positive_float(ctx: click.Context, param: click.Parameter, value: Any) -> Any:
+def positive_float(ctx: click.Context, param: click.Parameter, value: Any) -> Any:
     if value is not None and not value > 0:
         raise click.BadParameter(f"must be a positive number, got {value}")
     return value
 
 
-def _sizes(ctx: click.Context, param: click.Parameter, value: Any) -> Any:
+def non_negative(ctx: click.Context, param: click.Parameter, value: Any) -> Any:
+    if value < 0:
+        raise click.BadParameter(f"must be >= 0, got {value}")
+    return value
+
+
+def non_negative_triple(ctx: click.Context, param: click.Parameter, value: Any) -> Any:
+    if value is not None and min(value) < 0:
+        raise click.BadParameter(f"needs three non-negative numbers, got {' '.join(map(str, value))}")
+    return value
+
+
+def unit_interval(ctx: click.Context, param: click.Parameter, value: Any) -> Any:
+    if value is not None and not 0.0 <= value <= 1.0:
+        raise click.BadParameter(f"must be between 0 and 1, got {value}")
+    return value
+
+
+def rgb_color(ctx: click.Context, param: click.Parameter, value: Any) -> Any:
+    if value is not None and not all(0.0 <= c <= 1.0 for c in value):
+        raise click.BadParameter(f"needs three numbers in 0..1 (R G B), got {' '.join(map(str, value))}")
+    return value
+
+
+def nonzero_direction(ctx: click.Context, param: click.Parameter, value: Any) -> Any:
+    if value is not None and not any(value):
+        raise click.BadParameter("must not be the zero vector")
+    return value
+
+
+def grid_size(ctx: click.Context, param: click.Parameter, value: Any) -> Any:
     if value is not None and min(value) < 1:
         raise click.BadParameter(f"W H D must be positive integers, got {' '.join(map(str, value))}")
     return value
 
 
-def _bounds(ctx: click.Context, param: click.Parameter, value: Any) -> Any:
+def box_bounds(ctx: click.Context, param: click.Parameter, value: Any) -> Any:
     if value is None:
         return None
     lo, hi = value[:3], value[3:]
@@ -42,19 +77,91 @@ def _bounds(ctx: click.Context, param: click.Parameter, value: Any) -> Any:
     return (lo, hi)
 
 
+def slice_count(ctx: click.Context, param: click.Parameter, value: Any) -> Any:
+    if value is not None and (value < 32 or value % 32):
+        raise click.BadParameter(f"must be a positive multiple of 32, got {value}")
+    return value
+
+
+def bias_slices(ctx: click.Context, param: click.Parameter, value: Any) -> Any:
+    if value is not None and not value >= 0:
+        raise click.BadParameter(f"must be a number of slices >= 0, got {value}")
+    return value
+
+
+def spot_fov(ctx: click.Context, param: click.Parameter, value: Any) -> Any:
+    from ..effects.light import MAX_SPOT_FOV
+
+    if value is not None and not 0.0 < value <= MAX_SPOT_FOV:
+        raise click.BadParameter(f"must be between 0 and {MAX_SPOT_FOV:g} degrees, got {value}")
+    return value
+
+
+def camera_fov(ctx: click.Context, param: click.Parameter, value: Any) -> Any:
+    if not 0.0 < value < 180.0:
+        raise click.BadParameter(f"must be between 0 and 180 degrees, got {value}")
+    return value
+
+
+def refractive_index(ctx: click.Context, param: click.Parameter, value: float) -> float:
+    if not value >= 1.0:
+        raise click.BadParameter(f"must be at least 1 (glass is about 1.5), got {value}")
+    return value
+
+
+def image_size(ctx: click.Context, param: click.Parameter, value: Any) -> Any:
+    if min(value) < 1 or max(value) > 16384:
+        raise click.BadParameter(f"W H must be integers in 1..16384, got {' '.join(map(str, value))}")
+    return value
+
+
+def png_path(ctx: click.Context, param: click.Parameter, value: Any) -> Any:
+    from pathlib import Path
+
+    if value is not None and Path(value).suffix.lower() != ".png":
+        raise click.BadParameter(f"writes PNG; give a .png file name, not {value!r}")
+    return value
+
+
+def volume_mesh_path(ctx: click.Context, param: click.Parameter, value: Any) -> Any:
+    from pathlib import Path
+
+    from ..effects.cull import VOLUME_FORMATS
+
+    if value is not None and Path(value).suffix.lower() not in VOLUME_FORMATS:
+        raise click.BadParameter(f"give a .ply or .obj file name, not {value!r}")
+    return value
+
+
+def montage_slices(ctx: click.Context, param: click.Parameter, value: Any) -> Any:
+    if value is None:
+        return None
+    from ..effects.view import parse_slices
+    from ..errors import SlicemapError
+
+    try:
+        parse_slices(value)  # syntax only; the range is checked against the file
+    except SlicemapError as exc:
+        raise click.BadParameter(str(exc)) from None
+    return value
+
+
+# -- option groups -----------------------------------------------------------------------------
+
+
 def grid_options(f: F) -> F:
     """--axis, --resolution, --bounds, --size, --voxel-size."""
     decorators = [
         click.option("--axis", type=click.Choice(["x", "y", "z"]), default="z", show_default=True,
                      help="View direction: columns run along this world axis, slice 0 at its minimum."),
-        click.option("-r", "--resolution", type=int, default=256, show_default=True, callback=_positive_int,
+        click.option("-r", "--resolution", type=int, default=256, show_default=True, callback=positive_int,
                      help="Voxels on the longest side of the bounds (cubic voxels)."),
-        click.option("--bounds", type=float, nargs=6, default=None, callback=_bounds,
+        click.option("--bounds", type=float, nargs=6, default=None, callback=box_bounds,
                      metavar="XMIN YMIN ZMIN XMAX YMAX ZMAX",
                      help="World box to voxelize (default: the scene's bounds). Exact: no padding."),
-        click.option("--size", type=int, nargs=3, default=None, callback=_sizes, metavar="W H D",
+        click.option("--size", type=int, nargs=3, default=None, callback=grid_size, metavar="W H D",
                      help="Grid size in voxels; voxels stretch to fill the bounds exactly."),
-        click.option("--voxel-size", type=float, default=None, callback=_positive_float, metavar="S",
+        click.option("--voxel-size", type=float, default=None, callback=positive_float, metavar="S",
                      help="Cubic voxel edge in world units (instead of --resolution)."),
     ]
     for decorator in reversed(decorators):
@@ -76,9 +183,9 @@ def view_options(f: F) -> F:
                      help="Point the perspective grid looks at."),
         click.option("--fov", type=float, default=60.0, show_default=True, metavar="DEG",
                      help="Vertical field of view of a perspective grid."),
-        click.option("--near", type=float, default=None, callback=_positive_float,
+        click.option("--near", type=float, default=None, callback=positive_float,
                      help="Near distance of a perspective grid (default: fitted to the scene)."),
-        click.option("--far", type=float, default=None, callback=_positive_float,
+        click.option("--far", type=float, default=None, callback=positive_float,
                      help="Far distance of a perspective grid (default: fitted to the scene)."),
         click.option("--slice-spacing", type=click.Choice(["linear", "ndc"]), default="linear", show_default=True,
                      help="Perspective slices uniform in eye depth (linear) or in GPU depth (ndc)."),
@@ -146,26 +253,6 @@ def fitted_summary(grid: Any) -> dict[str, Any] | None:
     }
 
 
-def fov_callback(ctx: click.Context, param: click.Parameter, value: Any) -> Any:
-    if not 0.0 < value < 180.0:
-        raise click.BadParameter(f"must be between 0 and 180 degrees, got {value}")
-    return value
-
-
-def image_size_callback(ctx: click.Context, param: click.Parameter, value: Any) -> Any:
-    if min(value) < 1 or max(value) > 16384:
-        raise click.BadParameter(f"W H must be integers in 1..16384, got {' '.join(map(str, value))}")
-    return value
-
-
-def png_path_callback(ctx: click.Context, param: click.Parameter, value: Any) -> Any:
-    from pathlib import Path
-
-    if value is not None and Path(value).suffix.lower() != ".png":
-        raise click.BadParameter(f"writes PNG; give a .png file name, not {value!r}")
-    return value
-
-
 def camera_options(eye_default: str, look_at_default: str, fov: float = 40.0,
                    size_help: str = "Image size in pixels.") -> Callable[[F], F]:
     """--eye, --look-at, --up, --fov, --size of the commands that render from a camera; each
@@ -179,16 +266,58 @@ def camera_options(eye_default: str, look_at_default: str, fov: float = 40.0,
                          help=f"Point the camera looks at (default: {look_at_default})."),
             click.option("--up", type=float, nargs=3, default=(0.0, 1.0, 0.0), show_default=True, metavar="X Y Z",
                          help="Camera up direction."),
-            click.option("--fov", type=float, default=fov, show_default=True, callback=fov_callback, metavar="DEG",
+            click.option("--fov", type=float, default=fov, show_default=True, callback=camera_fov, metavar="DEG",
                          help="Camera vertical field of view."),
             click.option("--size", type=int, nargs=2, default=(800, 600), show_default=True,
-                         callback=image_size_callback, metavar="W H", help=size_help),
+                         callback=image_size, metavar="W H", help=size_help),
         ]
         for decorator in reversed(decorators):
             f = decorator(f)
         return f
 
     return decorate
+
+
+def light_options(direction_help: str, position_help: str, spot: bool = False) -> Callable[[F], F]:
+    """--light-dir (a directional light, the direction its light travels) and --light-pos (a light
+    at a point), and with ``spot`` --light-target and --light-fov (a spot light's aim and angle);
+    each command says what its lights are and their defaults."""
+
+    def decorate(f: F) -> F:
+        decorators = [
+            click.option("--light-dir", type=float, nargs=3, default=None, callback=nonzero_direction,
+                         metavar="DX DY DZ", help=direction_help),
+            click.option("--light-pos", type=float, nargs=3, default=None, metavar="X Y Z", help=position_help),
+        ]
+        if spot:
+            decorators += [
+                click.option("--light-target", type=float, nargs=3, default=None, metavar="X Y Z",
+                             help="With --light-pos: the point the spot aims at [default: the scene's centre]."),
+                click.option("--light-fov", type=float, default=None, callback=spot_fov, metavar="DEG",
+                             help="With --light-pos: the spot's full angle [default: just enough for the scene]."),
+            ]
+        for decorator in reversed(decorators):
+            f = decorator(f)
+        return f
+
+    return decorate
+
+
+def light_resolution_option(default: int, help: str) -> Callable[[F], F]:
+    """--light-resolution N: the light grid's columns (each command says how they are laid out)."""
+    return click.option("--light-resolution", type=int, default=default, show_default=True, callback=positive_int,
+                        metavar="N", help=help)
+
+
+def one_light(light_dir: Any, light_pos: Any, positional: str) -> None:
+    """Refuse --light-dir together with --light-pos (``positional``: what a light at a point is)."""
+    if light_dir is not None and light_pos is not None:
+        raise click.UsageError(f"give --light-dir (directional) or --light-pos ({positional}), not both")
+
+
+def report_bytes(obj: Any) -> bytes:
+    """A report written to a file: indented JSON, one trailing newline."""
+    return (json.dumps(obj, indent=2, default=_json_default) + "\n").encode("utf-8")
 
 
 def backend_option(f: F) -> F:
@@ -257,17 +386,18 @@ def progress_bar(label: str, enabled: bool = True) -> Iterator[Callable[[int, in
             state["bar"].__exit__(None, None, None)
 
 
-class StageTimer:
+class StageTimer(Stages):
     """Seconds per stage of a command, and a bar on stderr (on a terminal, not with -q) that
     advances as each stage ends and names it.
 
     ``timer(stage, work)`` runs ``work()`` and records its time; ``timer.step(stage)`` only
     advances the bar; ``timer.close()`` ends the bar (an error closes it too, so the error line
-    starts on a line of its own).
+    starts on a line of its own). The library's ``run_<effect>`` functions take one as their
+    ``stages``.
     """
 
     def __init__(self, label: str, stages: int) -> None:
-        self.seconds: dict[str, float] = {}
+        super().__init__()
         self._bar: Any = None
         ctx = click.get_current_context(silent=True)
         quiet = bool(ctx and ctx.find_root().obj and ctx.find_root().obj.get("quiet"))
@@ -275,17 +405,6 @@ class StageTimer:
             self._bar = click.progressbar(length=stages, label=label, file=sys.stderr,
                                           item_show_func=lambda stage: stage)
             self._bar.__enter__()
-
-    def __call__(self, stage: str, work: Callable[[], Any]) -> Any:
-        begin = time.perf_counter()
-        try:
-            return work()
-        except BaseException:
-            self.close()
-            raise
-        finally:
-            self.seconds[stage] = self.seconds.get(stage, 0.0) + time.perf_counter() - begin
-            self.step(stage)
 
     def step(self, stage: str) -> None:
         if self._bar is not None:

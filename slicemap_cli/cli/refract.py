@@ -20,18 +20,6 @@ from . import options
 log = logging.getLogger("slicemap")
 
 
-def _non_negative(ctx: click.Context, param: click.Parameter, value: Any) -> Any:
-    if value is not None and min(value) < 0:
-        raise click.BadParameter(f"needs three non-negative numbers, got {' '.join(map(str, value))}")
-    return value
-
-
-def _ior(ctx: click.Context, param: click.Parameter, value: float) -> float:
-    if not value >= 1.0:
-        raise click.BadParameter(f"must be at least 1 (glass is about 1.5), got {value}")
-    return value
-
-
 @click.command(short_help="Render a closed object as refracting glass.")
 @click.argument("scene_path", metavar="OBJECT")
 @click.option("-o", "--output", required=True, metavar="PNG", help="The render (8-bit RGB PNG).")
@@ -39,16 +27,16 @@ def _ior(ctx: click.Context, param: click.Parameter, value: float) -> float:
               help="A solid slicemap of OBJECT (slicemap voxelize --mode solid). Default: "
                    "voxelize it here at --resolution. Regular and fitted (--grid fitted) "
                    "slicemaps both work.")
-@click.option("-r", "--resolution", type=int, default=256, show_default=True, callback=options._positive_int,
+@click.option("-r", "--resolution", type=int, default=256, show_default=True, callback=options.positive_int,
               help="Voxels on the longest side when voxelizing here.")
 @options.grid_kind_option
 @options.backend_option
 @click.option("--object", "patterns", multiple=True, metavar="NAME",
               help="Only the objects whose names match this glob (repeatable). Default: all.")
-@click.option("--ior", type=float, default=1.5, show_default=True, callback=_ior,
+@click.option("--ior", type=float, default=1.5, show_default=True, callback=options.refractive_index,
               help="Index of refraction inside the object (outside: 1).")
 @click.option("--absorb", type=float, nargs=3, default=(0.0, 0.0, 0.0), show_default=True,
-              callback=_non_negative, metavar="R G B",
+              callback=options.non_negative_triple, metavar="R G B",
               help="Beer-Lambert coefficients per world unit: colour *= exp(-sigma * path length).")
 @options.camera_options('in front of the object, +Z side, a little right and above',
                         "the centre of the object's bounds", fov=rf.DEFAULT_FOV, size_help='Image size in pixels.')

@@ -9,48 +9,29 @@ from typing import Any
 import click
 
 from .. import formats
-from ..errors import SlicemapError
 from ..formats.atomic import check_target
 from . import options
 
 log = logging.getLogger("slicemap")
 
 
-def _color(ctx: click.Context, param: click.Parameter, value: Any) -> Any:
-    if value is not None and not all(0.0 <= c <= 1.0 for c in value):
-        raise click.BadParameter(f"needs three numbers in 0..1 (R G B), got {' '.join(map(str, value))}")
-    return value
-
-
-def _slices(ctx: click.Context, param: click.Parameter, value: Any) -> Any:
-    if value is None:
-        return None
-    from ..effects.view import parse_slices
-
-    try:
-        parse_slices(value)  # syntax only; the range is checked against the file
-    except SlicemapError as exc:
-        raise click.BadParameter(str(exc)) from None
-    return value
-
-
 @click.command(short_help="Picture of a slicemap (shaded voxels or a montage of slices) or of a scene.")
 @click.argument("path", metavar="IN")
-@click.option("-o", "--output", required=True, callback=options.png_path_callback, metavar="PNG", help="The picture (8-bit RGB PNG).")
+@click.option("-o", "--output", required=True, callback=options.png_path, metavar="PNG", help="The picture (8-bit RGB PNG).")
 @options.camera_options("in front, above right, the whole grid's box in view",
                         "the centre of the grid's box or the scene's bounds", fov=40.0, size_help='Image size in pixels (renders; a montage sizes itself).')
 @click.option("--color-by", type=click.Choice(["depth", "fixed"]), default=None,
               help="Voxel colour: a ramp by distance from the camera (default), or one colour (--color).")
-@click.option("--color", type=float, nargs=3, default=None, callback=_color, metavar="R G B",
+@click.option("--color", type=float, nargs=3, default=None, callback=options.rgb_color, metavar="R G B",
               help="The colour of --color-by fixed, linear RGB in 0..1 [default: 0.8 0.8 0.8]; "
                    "implies --color-by fixed.")
 @click.option("--montage", is_flag=True, help="A grid of slice images instead of a 3D render (no GL needed).")
-@click.option("--slices", default=None, callback=_slices, metavar="SPEC",
+@click.option("--slices", default=None, callback=options.montage_slices, metavar="SPEC",
               help="With --montage: slices to show, e.g. 0,5,9 or 0..63 or 0..255:8 (inclusive; "
                    "'A..' to the last) [default: the slices holding voxels, at most 64 evenly spaced].")
-@click.option("--tile", type=int, default=128, show_default=True, callback=options._positive_int, metavar="PX",
+@click.option("--tile", type=int, default=128, show_default=True, callback=options.positive_int, metavar="PX",
               help="With --montage: longest side of a tile; slices are enlarged or reduced by whole factors.")
-@click.option("--columns", type=int, default=None, callback=options._positive_int, metavar="N",
+@click.option("--columns", type=int, default=None, callback=options.positive_int, metavar="N",
               help="With --montage: tiles per row [default: a near 4:3 picture].")
 @options.format_option
 @options.allow_external_uris_option

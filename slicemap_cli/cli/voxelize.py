@@ -45,7 +45,7 @@ log = logging.getLogger("slicemap")
               help="Voxelize in row bands and write each band to the file as it is done, so "
                    "memory holds one band, not the grid (automatic above 512 MiB of bits).")
 @click.option("--band-memory", type=int, default=streaming.DEFAULT_BAND_BYTES // 2**20, show_default=True,
-              callback=options._positive_int, metavar="MIB", help="Memory for one band when streaming.")
+              callback=options.positive_int, metavar="MIB", help="Memory for one band when streaming.")
 @options.allow_external_uris_option
 @click.option("-j", "--jobs", type=click.IntRange(1, 64), default=1, show_default=True,
               help="With several scenes: worker processes, each with its own GL context.")

@@ -68,7 +68,7 @@ Modules, in the order a run goes through them: ``objects`` (casters and receiver
 intervals), ``geometry`` (triangle soups: planes, splits, boundaries), ``volumes`` (chains and
 unclamped volumes), ``clamp`` (the rules and the clamped pieces; ``results`` holds what they
 find), ``occluders`` (rule b), ``gl`` (counting and fill on GL), ``report`` (the JSON report and
-the files).
+the files), ``run`` (the command as one call).
 
 numpy only at import; GL is imported by the functions that need it (``cull.gl`` is imported on
 its own).
@@ -87,13 +87,14 @@ from .receivers import (
 )
 from .report import VOLUME_FORMATS, interval_report, report, write_png, write_volumes
 from .results import RULES, CasterResult, CullResult, Piece
+from .run import CameraOptionsError, CullRun, cull_light, read_receiver_map, run_cull, run_report
 from .volumes import VOLUME_KINDS, Chain, Volume, build_chain, build_chains, full_volume
 
 __all__ = [
     "CULL_LIGHTS", "DEFAULT_LIGHT_DIRECTION", "INTERVAL_MARGIN", "MAX_POINT_FOV", "RECEIVER_GRIDS", "RULES",
-    "VOLUME_FORMATS", "VOLUME_KINDS", "CasterResult", "Chain", "CullResult", "Piece", "ReceiverMap", "Volume",
+    "VOLUME_FORMATS", "VOLUME_KINDS", "CameraOptionsError", "CasterResult", "Chain", "CullResult", "CullRun", "Piece", "ReceiverMap", "Volume",
     "boundary_edges", "build_chain", "build_chains", "build_receiver_map", "clamp_caster", "clip_closed",
-    "columns_touched", "cull_casters", "from_light_space", "full_volume", "interval_report", "light_grid",
-    "light_plane", "object_faces", "receiver_mode", "report", "sampled_pad", "select_objects", "split_patterns",
+    "columns_touched", "cull_casters", "cull_light", "from_light_space", "full_volume", "interval_report", "light_grid",
+    "light_plane", "object_faces", "read_receiver_map", "receiver_mode", "report", "run_cull", "run_report", "sampled_pad", "select_objects", "split_patterns",
     "split_triangles", "to_light_space", "triangle_planes", "write_png", "write_volumes", "wrap_receiver_map",
 ]

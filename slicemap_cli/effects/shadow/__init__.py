@@ -42,7 +42,7 @@ scene.
 
 Modules: ``layers`` (opacity classes and the light maps), ``build`` (the light grid and the
 voxelization of each layer), ``lookup`` (the rule on the CPU), ``render`` (the GL render),
-``files`` (the PNG, the maps EXR and the light slicemap files). Lights are ``effects.light.Light``
+``files`` (the PNG, the maps EXR and the light slicemap files), ``run`` (the command as one call). Lights are ``effects.light.Light``
 (directional or spot here).
 """
 from __future__ import annotations
@@ -55,12 +55,13 @@ from .files import check_belongs, layer_paths, load_light_maps, save_light_maps,
 from .layers import META_KEY, OPACITY_SCOPES, SHADOW_LIGHTS, Layer, LightMaps, opacity_classes, sub_scene
 from .lookup import RECEIVER_PLANE_MAX_SLICES, receiver_depth, transmittance_at
 from .render import BACKGROUND, FULL_SHADOW_T, NO_SHADOW_T, ShadowRender, render_shadows, spot_frustum
+from .run import ShadowRun, describe_layers, report, run_shadow, shadow_light
 
 __all__ = [
     "BACKGROUND", "DEFAULT_LIGHT_DIRECTION", "FOCUS_MIN_GAIN", "FOCUS_PAD_COLUMNS", "FULL_SHADOW_T", "LIGHT_FITS",
     "META_KEY", "NO_SHADOW_T", "OPACITY_SCOPES", "RECEIVER_PLANE_MAX_SLICES", "SHADOW_LIGHTS", "Layer",
-    "LightMaps", "ShadowRender", "build_light_maps", "check_belongs", "fit_light_grid", "focused_grid",
-    "layer_paths", "light_grid", "load_light_maps", "opacity_classes", "receiver_depth", "render_shadows",
-    "save_light_maps", "shadow_columns", "spot_frustum", "sub_scene", "transmittance_at", "write_maps_exr",
+    "LightMaps", "ShadowRender", "ShadowRun", "build_light_maps", "check_belongs", "fit_light_grid", "focused_grid",
+    "describe_layers", "layer_paths", "light_grid", "load_light_maps", "opacity_classes", "receiver_depth", "render_shadows", "report", "run_shadow",
+    "save_light_maps", "shadow_columns", "shadow_light", "spot_frustum", "sub_scene", "transmittance_at", "write_maps_exr",
     "write_png",
 ]

@@ -1,0 +1,187 @@
+"""``slicemap shadow`` as a library call: ``run_shadow`` loads the scene, builds (or reads) the
+light maps, renders and writes; ``report`` is what ``--json`` prints."""
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Sequence
+
+from ... import gl
+from ...scene import Scene, load_scene
+from ...voxelize import Timings
+from ..camera import Camera
+from ..light import Light
+from ..stages import Stages, stages_or_default
+from .build import DEFAULT_LIGHT_DIRECTION, build_light_maps
+from .files import load_light_maps, save_light_maps, write_maps_exr, write_png
+from .layers import META_KEY, LightMaps, opacity_classes
+from .render import ShadowRender, render_shadows
+
+log = logging.getLogger(__name__)
+
+Vector = Sequence[float]
+
+
+@dataclass(eq=False)
+class ShadowRun:
+    """What ``run_shadow`` did: the light maps and the render, the files it wrote, its timings.
+
+    ``light_fit`` is None when the light maps came from a file; ``seconds`` holds the stages
+    (load, light_maps, save_slicemap, render, write) and the total; ``light_timings`` and
+    ``render_timings`` the finer stages of building the maps and of the render.
+    """
+
+    scene_path: str
+    scene: Scene
+    maps: LightMaps
+    camera: Camera
+    render: ShadowRender
+    output: str
+    maps_path: str | None
+    saved: list[Path]
+    light_fit: str | None
+    bias: float
+    receiver_plane: bool
+    seconds: dict[str, float]
+    light_timings: Timings
+    render_timings: Timings
+
+
+def shadow_light(scene: Scene, light_dir: Vector | None = None, light_pos: Vector | None = None,
+                 light_target: Vector | None = None, light_fov: float | None = None) -> Light:
+    """The light the shadow options describe: a spot at ``light_pos`` (aimed and opened to fit
+    the scene where not given), else directional along ``light_dir`` (default
+    ``DEFAULT_LIGHT_DIRECTION``)."""
+    if light_pos is not None:
+        return Light.spot(light_pos, light_target, light_fov, points=scene.used_vertices())
+    return Light(light_dir if light_dir is not None else DEFAULT_LIGHT_DIRECTION)
+
+
+def describe_layers(maps: LightMaps) -> str:
+    if not maps.layers:
+        return "nothing casts a shadow"
+    parts = [f"alpha {layer.alpha:.3g} ({len(layer.objects)} objects)" for layer in maps.layers]
+    return f"{len(parts)} opacity layer{'s' if len(parts) > 1 else ''}: " + ", ".join(parts)
+
+
+def run_shadow(
+    scene_path: str,
+    output: str,
+    *,
+    light_dir: Vector | None = None,
+    light_pos: Vector | None = None,
+    light_target: Vector | None = None,
+    light_fov: float | None = None,
+    light_resolution: int = 512,
+    slices: int | None = None,
+    light_fit: str = "shadows",
+    opacity: float | None = None,
+    opacity_for: str = "transparent",
+    bias: float = 1.0,
+    receiver_plane: bool = True,
+    ambient: float = 0.25,
+    eye: Vector | None = None,
+    look_at: Vector | None = None,
+    up: Vector = (0.0, 1.0, 0.0),
+    fov: float = 40.0,
+    size: tuple[int, int] = (800, 600),
+    maps_path: str | None = None,
+    slicemap_path: str | None = None,
+    save_path: str | None = None,
+    stages: Stages | None = None,
+) -> ShadowRun:
+    """Render the scene at ``scene_path`` with transmittance shadows into the PNG ``output``.
+
+    The light maps are read from ``slicemap_path`` (the light then comes from the file), or
+    built from the light the ``light_*`` arguments describe (``shadow_light``) on a grid of
+    ``light_resolution`` columns (``slices``, ``light_fit``: see ``build_light_maps``).
+    ``opacity``/``opacity_for`` override the scene's opacities; ``bias``, ``receiver_plane``
+    and ``ambient`` go to ``render_shadows``; the camera frames the scene (``Camera.framing``)
+    where ``eye``/``look_at`` are not given. ``maps_path`` also writes T, n and depth (EXR),
+    ``save_path`` the light slicemaps. ``stages`` times the stages (and shows progress).
+    """
+    start = time.perf_counter()
+    timed = stages_or_default(stages)
+    light_timings, render_timings = Timings(), Timings()
+    scene = timed("load", lambda: load_scene(scene_path))
+    for warning in scene.warnings:
+        log.warning("%s: %s", scene_path, warning)
+
+    gl_ctx = gl.create_context()
+    try:
+        log.debug("GL renderer: %s", gl.renderer(gl_ctx))
+        if slicemap_path is not None:
+            maps = timed("light_maps", lambda: load_light_maps(slicemap_path, scene, opacity=opacity, scope=opacity_for))
+            _warn_single_layer(maps, scene, slicemap_path, opacity, opacity_for)
+        else:
+            light = shadow_light(scene, light_dir, light_pos, light_target, light_fov)
+            maps = timed("light_maps", lambda: build_light_maps(
+                scene, light, resolution=light_resolution, slices=slices, opacity=opacity,
+                scope=opacity_for, ctx=gl_ctx, timings=light_timings, fit=light_fit))
+        log.info("%s: %s, light grid %s, %s", scene_path, maps.light.describe(), maps.grid.describe(),
+                 describe_layers(maps))
+        saved: list[Path] = []
+        if save_path is not None:
+            saved = timed("save_slicemap", lambda: save_light_maps(maps, save_path))
+        camera = Camera.framing(scene.used_vertices(), width=size[0], height=size[1],
+                                fov=fov, up=up, eye=eye, look_at=look_at)
+        result = timed("render", lambda: render_shadows(
+            scene, maps, camera, bias=bias, ambient=ambient, receiver_plane=receiver_plane, ctx=gl_ctx,
+            timings=render_timings))
+    finally:
+        gl.release_context(gl_ctx)
+
+    description = {"light": maps.light.to_metadata(), "camera": camera.to_metadata(), "bias": bias,
+                   "receiver_plane": receiver_plane,
+                   "source": Path(scene_path).name, "source_sha256": scene.sha256}
+
+    def write() -> None:
+        write_png(result.image, output)
+        if maps_path is not None:
+            write_maps_exr(result, maps_path, description)
+
+    timed("write", write)
+    timed.close()
+    timed.seconds["total"] = time.perf_counter() - start
+    return ShadowRun(scene_path, scene, maps, camera, result, output, maps_path, saved,
+                     None if slicemap_path is not None else light_fit, bias, receiver_plane, timed.seconds,
+                     light_timings, render_timings)
+
+
+def _warn_single_layer(maps: LightMaps, scene: Scene, slicemap_path: str, opacity: float | None,
+                       opacity_for: str) -> None:
+    """A plain slicemap is one layer: say so when the scene has several opacity classes."""
+    if maps.layers and META_KEY not in maps.layers[0].slicemap.meta:
+        classes = opacity_classes(scene, opacity, opacity_for)
+        if len(classes) > 1:
+            log.warning("%s holds every object in one layer of alpha %g; the scene has %d opacity "
+                        "classes (make the slicemap with --save-slicemap to keep them apart)",
+                        Path(slicemap_path).name, maps.layers[0].alpha, len(classes))
+
+
+def report(run: ShadowRun) -> dict[str, Any]:
+    """The JSON-ready account of a run (what ``slicemap shadow --json`` prints)."""
+    maps, grid = run.maps, run.maps.grid
+    stages = {f"light_{k}": v for k, v in run.light_timings.stages.items()}
+    stages.update({f"render_{k}": v for k, v in run.render_timings.stages.items()})
+    return {
+        "input": run.scene_path,
+        "output": str(run.output),
+        "maps": run.maps_path,
+        "slicemaps": [str(p) for p in run.saved],
+        "light": maps.light.to_metadata(),
+        "light_grid": {"width": grid.width, "height": grid.height, "slices": grid.depth,
+                       "voxel_size": grid.voxel_size.tolist() if grid.is_affine else None,
+                       "fit": run.light_fit,
+                       "view": grid.view},
+        "layers": [{"alpha": layer.alpha, "objects": layer.objects, "voxels_set": layer.slicemap.count()}
+                   for layer in maps.layers],
+        "camera": run.camera.to_metadata(),
+        "bias": run.bias,
+        "receiver_plane": run.receiver_plane,
+        "pixels": run.render.fractions(),
+        "seconds": {k: round(v, 6) for k, v in run.seconds.items()},
+        "stages": {k: round(v, 6) for k, v in stages.items()},
+    }
