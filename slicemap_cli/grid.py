@@ -598,3 +598,18 @@ def _apply(matrix: np.ndarray, points: np.ndarray) -> np.ndarray:
         return homo
     with np.errstate(divide="ignore", invalid="ignore"):
         return homo / last[:, None]
+
+
+def fitted_summary(grid: Grid) -> dict[str, Any] | None:
+    """What ``info``, ``voxelize --json`` and the effects' reports say about a fitted grid (None
+    for a regular one): columns, empty columns, and the mean depth resolution gain over the
+    regular grid (mean over non-empty columns of D / (far - near); null when every column is
+    empty)."""
+    if not grid.is_fitted:
+        return None
+    gain = grid.depth_gain()
+    return {
+        "columns": int(grid.width * grid.height),
+        "empty_columns": int(grid.empty_columns.sum()),
+        "mean_depth_gain": None if math.isnan(gain) else round(gain, 6),
+    }

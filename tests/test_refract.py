@@ -20,6 +20,7 @@ import trimesh
 from PIL import Image
 
 from slicemap_cli.effects import refract as rf
+from slicemap_cli.effects.camera import Camera
 from slicemap_cli.errors import SlicemapError
 from slicemap_cli.grid import Grid
 from slicemap_cli.scene import Scene
@@ -53,7 +54,7 @@ def snell(d: np.ndarray, n: np.ndarray, eta: float) -> tuple[np.ndarray, np.ndar
     return out, k < 0
 
 
-def camera_rays(camera: rf.Camera) -> np.ndarray:
+def camera_rays(camera: Camera) -> np.ndarray:
     """(H*W, 3) unit pixel-centre directions, row 0 at the top, from the camera's definition."""
     eye, target, up = (np.array(v, float) for v in (camera.eye, camera.look_at, camera.up))
     forward = (target - eye) / np.linalg.norm(target - eye)
@@ -68,7 +69,7 @@ def camera_rays(camera: rf.Camera) -> np.ndarray:
     return (d / np.linalg.norm(d, axis=-1, keepdims=True)).reshape(-1, 3)
 
 
-def backdrop_colour(backdrop: rf.Backdrop, camera: rf.Camera, o: np.ndarray, d: np.ndarray) -> np.ndarray:
+def backdrop_colour(backdrop: rf.Backdrop, camera: Camera, o: np.ndarray, d: np.ndarray) -> np.ndarray:
     """The documented backdrop lookup (plane, checker or bilinear image, sky)."""
     eye, target, up = (np.array(v, float) for v in (camera.eye, camera.look_at, camera.up))
     forward = (target - eye) / np.linalg.norm(target - eye)
@@ -254,7 +255,7 @@ def test_checker_background_matches_off_the_object(gl_ctx, creature):
     assert np.abs(got.image.reshape(-1, 3)[off] - want[off]).max() < 1e-5
 
 
-def assert_sphere_chords(thick: np.ndarray, camera: rf.Camera, centre: np.ndarray, radius: float,
+def assert_sphere_chords(thick: np.ndarray, camera: Camera, centre: np.ndarray, radius: float,
                          voxel: float) -> None:
     """A 33 x 33 thickness map of a voxelized sphere against the exact chords."""
     assert abs(thick[16, 16] - 2 * radius) <= voxel, (thick[16, 16], 2 * radius, voxel)
@@ -282,7 +283,7 @@ def test_sphere_thickness_through_the_centre_is_the_diameter(gl_ctx, tmp_path):
     grid = Grid.for_bounds(scene.bounds(), axis="y", resolution=100)
     solid = voxelize(scene, grid, mode="solid", ctx=gl_ctx)
     centre = np.array([0.3, -0.2, 0.1])
-    camera = rf.Camera(eye=tuple(centre + [1.0, 1.5, 3.0]), look_at=tuple(centre), fov=40, width=33, height=33)
+    camera = Camera(eye=tuple(centre + [1.0, 1.5, 3.0]), look_at=tuple(centre), fov=40, width=33, height=33)
     thick = rf.thickness_map(solid, camera, ctx=gl_ctx)
     assert_sphere_chords(thick, camera, centre, radius, float(grid.voxel_size.max()))
     # the file: one FLOAT channel, read back equal
@@ -316,7 +317,7 @@ def test_surface_slicemaps_are_refused(gl_ctx):
 
 
 def test_camera_rays_match_the_projection():
-    camera = rf.Camera(eye=(1.0, 2.0, 3.0), look_at=(0.0, 0.5, 0.0), fov=50, width=40, height=30)
+    camera = Camera(eye=(1.0, 2.0, 3.0), look_at=(0.0, 0.5, 0.0), fov=50, width=40, height=30)
     d = camera.pixel_rays()[::-1]  # the renders' row 0 is at the top, GL's at the bottom
     d = d / np.linalg.norm(d, axis=-1, keepdims=True)
     assert np.allclose(d.reshape(-1, 3), camera_rays(camera))
@@ -432,7 +433,7 @@ def test_fitted_thickness_is_exact_over_the_fitted_boxes(gl_ctx):
     grid = _fitted(scene, base)
     solid = voxelize(scene, grid, mode="solid", ctx=gl_ctx)
     centre = np.array([0.3, -0.2, 0.1])
-    camera = rf.Camera(eye=tuple(centre + [1.0, 1.5, 3.0]), look_at=tuple(centre), fov=40, width=33, height=33)
+    camera = Camera(eye=tuple(centre + [1.0, 1.5, 3.0]), look_at=tuple(centre), fov=40, width=33, height=33)
     thick = rf.thickness_map(solid, camera, ctx=gl_ctx)
     d = camera_rays(camera)
     exact_boxes = box_thickness(solid, camera.eye, d).reshape(33, 33)

@@ -178,7 +178,7 @@ def test_cli_volume_help(invoke):
 
 
 def _fitted_volume_module():
-    from slicemap_cli.effects import volume_fitted
+    from slicemap_cli.effects.volume import fitted as volume_fitted
 
     return volume_fitted
 

@@ -9,6 +9,7 @@ from typing import Any
 import click
 
 from ..check import SHOW, check as run_check
+from ..grid import fitted_summary
 from ..scene import load_scene
 from . import options
 
@@ -66,7 +67,7 @@ def check(scene_path: str, mode: str, show: int, axis: str, resolution: int, bou
     vertices, faces = vox.grid_triangles(scene, grid)
     report = run_check(vertices.astype("float64")[faces], grid, slicemap.words, mode, show)
     report = {"input": scene_path, "grid": [grid.width, grid.height, grid.depth],
-              "fitted": options.fitted_summary(grid),
+              "fitted": fitted_summary(grid),
               "triangles": scene.triangle_count, "seconds_gl": seconds_gl} | report
     if as_json:
         options.emit_json(report)

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import logging
 from pathlib import Path
+from typing import Any
 
 import click
 
@@ -124,7 +125,13 @@ def cull(
         text = options.report_bytes(report)
         write_atomically(Path(report_path), lambda fp: fp.write(text))
 
-    totals = report["totals"]
+    _log_totals(report["totals"])
+    if as_json:
+        options.emit_json(report)
+
+
+def _log_totals(totals: dict[str, Any]) -> None:
+    """What culling and clamping saved, and whether the shadow mask stayed the same."""
     by = ", ".join(f"{rule}: {n}" for rule, n in totals["culled_by"].items())
     ratio = totals["fill_ratio"]
     log.info("%d of %d casters culled (%s); fill %d -> %d fragments (%s less); polygons %d -> %d",
@@ -133,5 +140,3 @@ def cull(
     level = logging.INFO if totals["differing_pixels"] == 0 else logging.WARNING
     log.log(level, "shadow mask on %d receiver pixels: %d differ with culling and clamping",
             totals["receiver_pixels"], totals["differing_pixels"])
-    if as_json:
-        options.emit_json(report)

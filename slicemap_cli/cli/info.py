@@ -8,6 +8,7 @@ from typing import Any
 import click
 
 from .. import formats
+from ..grid import fitted_summary
 from ..scene import Scene, load_scene
 from ..slicemap import Slicemap
 from . import options
@@ -70,7 +71,7 @@ def slicemap_report(slicemap: Slicemap, path: str) -> dict[str, Any]:
         "file_bytes": os.path.getsize(path) if path != "-" and os.path.isfile(path) else None,
         "source": slicemap.meta.get("source", ""),
         "source_sha256": slicemap.meta.get("source_sha256", ""),
-        "fitted": options.fitted_summary(grid),
+        "fitted": fitted_summary(grid),
     }
 
 

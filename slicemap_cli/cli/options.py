@@ -237,22 +237,6 @@ def build_grid(points: Any, bounds: Any, options: dict[str, Any]) -> Any:
                            voxel_size=options.get("voxel_size"))
 
 
-def fitted_summary(grid: Any) -> dict[str, Any] | None:
-    """What ``info`` and ``voxelize --json`` say about a fitted grid (None for a regular one):
-    columns, empty columns, and the mean depth resolution gain over the regular grid (mean over
-    non-empty columns of D / (far - near); null when every column is empty)."""
-    if not grid.is_fitted:
-        return None
-    import math
-
-    gain = grid.depth_gain()
-    return {
-        "columns": int(grid.width * grid.height),
-        "empty_columns": int(grid.empty_columns.sum()),
-        "mean_depth_gain": None if math.isnan(gain) else round(gain, 6),
-    }
-
-
 def camera_options(eye_default: str, look_at_default: str, fov: float = 40.0,
                    size_help: str = "Image size in pixels.") -> Callable[[F], F]:
     """--eye, --look-at, --up, --fov, --size of the commands that render from a camera; each

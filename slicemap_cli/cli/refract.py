@@ -2,19 +2,11 @@
 from __future__ import annotations
 
 import logging
-import time
-from pathlib import Path
 from typing import Any
 
 import click
-import numpy as np
 
-from .. import formats
 from ..effects import refract as rf
-from ..effects.volume import require_solid
-from ..grid import Grid
-from ..scene import load_scene
-from ..voxelize import Timings, fit_grid, voxelize as run_voxelize
 from . import options
 
 log = logging.getLogger("slicemap")
@@ -99,101 +91,16 @@ def refract(
       slicemap refract statue.obj --slicemap solid.exr -o statue.png --thickness t.exr
       slicemap refract statue.obj -o out.png --background photo.jpg --size 1024 1024 --eye 0 1 3
     """
-    start = time.perf_counter()
-    timings = Timings()
-    bar = options.StageTimer("refract", 4)
-    with timings.timed("load"):
-        scene = load_scene(scene_path).select(list(patterns) or None)
-    bar.step("load")
-    for warning in scene.warnings:
-        log.warning("%s: %s", scene_path, warning)
-    open_objects = [o.name for o in scene.objects if not o.watertight]
-    if open_objects:
-        log.warning("%s: not watertight (%s); the inside of the voxels may be wrong", scene_path,
-                    ", ".join(open_objects[:5]) + (" ..." if len(open_objects) > 5 else ""))
-    bounds = scene.bounds()
-    backdrop_image = None if background == "checker" else rf.load_background(background)
-    # Fail on unwritable outputs before any work (the writes themselves are atomic).
-    for target in (output, thickness_path):
-        if target is not None and not Path(target).resolve().parent.is_dir():
-            raise click.FileError(target, hint="its folder does not exist")
-
-    from .. import gl
-
-    gl_ctx = gl.create_context()
     try:
-        if slicemap_path is not None:
-            with timings.timed("read"):
-                solid = formats.read(slicemap_path, format=fmt)
-            require_solid(solid, what=slicemap_path)
-            _check_match(solid, scene, slicemap_path)
-        else:
-            grid = Grid.for_bounds(bounds, axis="z", resolution=resolution)
-            with timings.timed("voxelize"):
-                if grid_kind == "fitted":
-                    grid = fit_grid(scene, grid, "solid")
-                solid = run_voxelize(scene, grid, mode="solid", backend=backend, ctx=gl_ctx)
-        bar.step("voxels")
-        defaults = rf.default_camera(bounds, size[0], size[1], fov=fov, up=up)
-        target_point = defaults.look_at if look_at is None else np.asarray(look_at, dtype=np.float64)
-        if eye is not None:
-            camera_eye = np.asarray(eye, dtype=np.float64)
-        else:  # keep the default distance and direction, about the chosen point
-            camera_eye = defaults.eye - defaults.look_at + target_point
-        camera = rf.Camera(camera_eye, target_point, up, fov, size[0], size[1])
-        backdrop = rf.Backdrop.behind(camera, bounds, checks=checks, image=backdrop_image)
-        result = bar("render", lambda: rf.render_refraction(
-            scene, solid, camera, ior=ior, absorb=absorb, backdrop=backdrop,
-            thickness=thickness_path is not None, fresnel=fresnel, kernel_radius=smoothing,
-            layers=layers, ctx=gl_ctx, timings=timings,
-        ))
-    except BaseException:
-        bar.close()
-        raise
-    finally:
-        gl.release_context(gl_ctx)
-    with timings.timed("write"):
-        rf.write_png(output, result.image)
-        if thickness_path is not None:
-            assert result.thickness is not None
-            rf.write_thickness_exr(thickness_path, result.thickness, {
-                "slicemap_camera": camera.to_metadata(), "slicemap_units": "world units along the view ray"})
-    bar.step("write")
-    bar.close()
-    total = time.perf_counter() - start
-    object_pixels = int(result.mask.sum())
-    log.debug("%s: %s", scene_path, timings.summary())
+        run = rf.run_refract(
+            scene_path, output, slicemap_path=slicemap_path, resolution=resolution, grid_kind=grid_kind,
+            backend=backend, patterns=patterns, ior=ior, absorb=absorb, eye=eye, look_at=look_at, up=up, fov=fov,
+            size=size, background=background, checks=checks, thickness_path=thickness_path, smoothing=smoothing,
+            layers=layers, fresnel=fresnel, fmt=fmt, stages=options.StageTimer("refract", 4))
+    except rf.MissingFolderError as exc:
+        raise click.FileError(exc.path, hint="its folder does not exist") from None
+    log.debug("%s: %s", scene_path, run.timings.summary())
     log.info("%s -> %s: %d x %d, %d object pixels, grid %s, in %.2f s", scene_path, output,
-             camera.width, camera.height, object_pixels, solid.grid.describe(), total)
+             run.camera.width, run.camera.height, run.object_pixels, run.solid.grid.describe(), run.total)
     if as_json:
-        options.emit_json({
-            "input": scene_path,
-            "output": output,
-            "thickness": thickness_path,
-            "slicemap": slicemap_path,
-            "grid": {"width": solid.grid.width, "height": solid.grid.height, "slices": solid.grid.depth,
-                     "voxel_size": solid.grid.voxel_size.tolist(),
-                     "fitted": options.fitted_summary(solid.grid)},
-            "camera": camera.to_metadata(),
-            "ior": ior,
-            "absorb": list(absorb),
-            "object_pixels": object_pixels,
-            "internal_reflection_pixels": int((result.exits > 1).sum()),
-            "thin_pixels": int(result.thin.sum()),
-            "matched_exits": float(np.nanmean(result.matched)) if object_pixels else None,
-            "mean_path_length": float(np.nanmean(result.path_length)) if object_pixels else None,
-            "seconds": {k: round(v, 6) for k, v in timings.stages.items()} | {"total": round(total, 6)},
-        })
-
-
-def _check_match(solid: Any, scene: Any, path: str) -> None:
-    """Warn when the slicemap was made from another file or does not cover the object."""
-    source_sha = solid.meta.get("source_sha256", "")
-    if source_sha and scene.sha256 and source_sha != scene.sha256:
-        log.warning("%s was voxelized from another file (%s), not from %s", path,
-                    solid.meta.get("source", "?"), Path(scene.source).name or "this scene")
-    box = solid.grid.world_bounds()
-    scene_box = scene.bounds()
-    slack = float(solid.grid.voxel_size.max())
-    if np.any(scene_box[0] < box[0] - slack) or np.any(scene_box[1] > box[1] + slack):
-        log.warning("%s does not cover the whole object; light paths outside its grid see no inside", path)
+        options.emit_json(rf.report(run))

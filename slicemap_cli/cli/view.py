@@ -2,13 +2,10 @@
 from __future__ import annotations
 
 import logging
-import time
 from pathlib import Path
-from typing import Any
 
 import click
 
-from .. import formats
 from ..formats.atomic import check_target
 from . import options
 
@@ -94,67 +91,15 @@ def view(
     check_target(Path(output))
 
     from ..effects import view as effect
-    from ..voxelize import Timings
 
-    start = time.perf_counter()
-    seconds: dict[str, float] = {}
-    report: dict[str, Any] = {"input": path, "output": output}
-    bar = options.StageTimer("view", 3)
-    if is_scene:
-        from ..scene import load_scene
-
-        begin = time.perf_counter()
-        scene = load_scene(path, allow_external_uris=allow_external_uris)
-        seconds["load"] = time.perf_counter() - begin
-        bar.step("load")
-        for warning in scene.warnings:
-            log.warning("%s: %s", path, warning)
-        camera = effect.Camera.framing(scene.used_vertices(), width=size[0], height=size[1], fov=fov, up=up,
-                                       eye=eye, look_at=look_at)
-        timings = Timings()
-        result = effect.render_scene(scene, camera, timings=timings)
-        image = result.image
-        report.update(kind="scene", camera=camera.to_metadata(), triangles=scene.triangle_count,
-                      pixels={"covered": result.coverage()})
-        summary = f"{scene.triangle_count} triangles, {100 * result.coverage():.1f}% of the pixels covered"
-    else:
-        begin = time.perf_counter()
-        slicemap = formats.read(path, format=fmt)
-        seconds["read"] = time.perf_counter() - begin
-        bar.step("read")
-        grid = slicemap.grid
-        report.update(grid=grid.describe(), voxels_set=slicemap.count())
-        timings = Timings()
-        if montage:
-            chosen = None if slices is None else effect.parse_slices(slices, grid.depth)
-            begin = time.perf_counter()
-            tiles = effect.montage(slicemap, chosen, tile_size=tile, columns=columns)
-            seconds["montage"] = time.perf_counter() - begin
-            image = tiles.image
-            report.update(kind="montage", slices=tiles.slices, columns=tiles.columns,
-                          tile={"width": tiles.tile[0], "height": tiles.tile[1], "scale": tiles.scale,
-                                "reduce": tiles.reduce})
-            summary = f"{len(tiles.slices)} slices of {grid.describe()}"
-        else:
-            camera = effect.default_camera(grid, size[0], size[1], fov=fov, eye=eye, look_at=look_at, up=up)
-            mode = color_by or ("fixed" if color is not None else "depth")
-            result = effect.render_slicemap(slicemap, camera, color_by=mode, color=color, timings=timings)
-            image = result.image
-            report.update(kind="render", camera=camera.to_metadata(), color_by=mode,
-                          pixels={"covered": result.coverage()})
-            summary = f"{grid.describe()}, {100 * result.coverage():.1f}% of the pixels covered"
-    bar.step("draw")
-    begin = time.perf_counter()
-    bar("write", lambda: effect.write_png(image, output))
-    bar.close()
-    seconds["write"] = time.perf_counter() - begin
-    seconds["total"] = time.perf_counter() - start
-    report["size"] = [int(image.shape[1]), int(image.shape[0])]
-    log.info("%s -> %s: %dx%d, %s in %.2f s", path, output, image.shape[1], image.shape[0], summary,
-             seconds["total"])
-    if timings.stages:
-        log.debug("view: %s", timings.summary())
+    run = effect.run_view(
+        path, output, is_scene=is_scene, eye=eye, look_at=look_at, up=up, fov=fov, size=size, color_by=color_by,
+        color=color, as_montage=montage, slices=slices, tile=tile, columns=columns, fmt=fmt,
+        allow_external_uris=allow_external_uris, stages=options.StageTimer("view", 3))
+    image = run.image
+    log.info("%s -> %s: %dx%d, %s in %.2f s", path, output, image.shape[1], image.shape[0], run.summary(),
+             run.seconds["total"])
+    if run.timings.stages:
+        log.debug("view: %s", run.timings.summary())
     if as_json:
-        report["seconds"] = {k: round(v, 6) for k, v in seconds.items()}
-        report["stages"] = {k: round(v, 6) for k, v in timings.stages.items()}
-        options.emit_json(report)
+        options.emit_json(effect.report(run))

@@ -1,21 +1,13 @@
 """``slicemap volume``: volume, centroid and error bound of closed objects."""
 from __future__ import annotations
 
-import logging
-import time
 from pathlib import Path
 from typing import Any
 
 import click
 
-from .. import formats
-from ..effects.volume import estimate_volume, object_volumes, require_solid
-from ..grid import Grid
-from ..scene import load_scene
-from ..voxelize import Timings, fit_grid, voxelize as run_voxelize
+from ..effects.volume import report as volume_report, run_volume
 from . import options
-
-log = logging.getLogger("slicemap")
 
 SCENE_EXTENSIONS = (".glb", ".gltf", ".obj", ".ply")
 
@@ -68,61 +60,10 @@ def volume(
       slicemap volume statue.obj --grid fitted
       slicemap voxelize statue.obj --mode solid -o statue.exr && slicemap volume statue.exr
     """
-    start = time.perf_counter()
-    timings = Timings()
     is_scene = path != "-" and Path(path).suffix.lower() in SCENE_EXTENSIONS and fmt is None
-    report: dict[str, Any] = {"input": path, "kind": "scene" if is_scene else "slicemap"}
-    if is_scene:
-        with timings.timed("load"):
-            scene = load_scene(path)
-        for warning in scene.warnings:
-            log.warning("%s: %s", path, warning)
-        open_objects = [o.name for o in scene.objects if not o.watertight]
-        if open_objects:
-            shown = ", ".join(open_objects[:5]) + (" ..." if len(open_objects) > 5 else "")
-            log.warning("%s: not watertight (%s); their volumes are unreliable", path, shown)
-        box = scene.bounds() if bounds is None else bounds
-        grid = Grid.for_bounds(box, axis=axis, resolution=resolution, size=size, voxel_size=voxel_size)
-        if grid_kind == "fitted":
-            with timings.timed("fit"):
-                grid = fit_grid(scene, grid, "solid")
-        gl_ctx = None
-        try:
-            if backend == "gl":
-                from .. import gl
-
-                gl_ctx = gl.create_context()
-            with timings.timed("voxelize"):
-                solid = run_voxelize(scene, grid, mode="solid", backend=backend, ctx=gl_ctx)
-            with timings.timed("measure"):
-                total = estimate_volume(solid)
-            objects = []
-            if per_object:
-                with timings.timed("objects"):
-                    objects = object_volumes(scene, grid, backend=backend, ctx=gl_ctx, whole=solid,
-                                             fitted=grid.is_fitted)
-        finally:
-            if gl_ctx is not None:
-                gl.release_context(gl_ctx)
-        report.update(backend=backend, watertight=not open_objects, triangles=scene.triangle_count)
-    else:
-        with timings.timed("read"):
-            solid = formats.read(path, format=fmt)
-        require_solid(solid, what="<stdin>" if path == "-" else path)
-        grid = solid.grid
-        with timings.timed("measure"):
-            total = estimate_volume(solid)
-        objects = []
-        report.update(source=solid.meta.get("source", ""))
-    report.update(
-        grid={"width": grid.width, "height": grid.height, "slices": grid.depth,
-              "voxel_size": grid.voxel_size.tolist(),
-              "fitted": options.fitted_summary(grid) if grid.is_fitted else None},
-        **total.to_dict(),
-        objects=[o.to_dict() for o in objects],
-        seconds={k: round(v, 6) for k, v in timings.stages.items()}
-        | {"total": round(time.perf_counter() - start, 6)},
-    )
+    run = run_volume(path, is_scene=is_scene, axis=axis, resolution=resolution, bounds=bounds, size=size,
+                     voxel_size=voxel_size, grid_kind=grid_kind, backend=backend, fmt=fmt, per_object=per_object)
+    report = volume_report(run)
     if as_json:
         options.emit_json(report)
     else:

@@ -11,6 +11,7 @@ import click
 
 from .. import formats
 from ..errors import SlicemapError
+from ..grid import fitted_summary
 from ..scene import load_scene
 from ..voxelize import GLVoxelizer, Timings, fit_grid, voxelize as run_voxelize, voxelize_robust
 from .. import stream as streaming
@@ -289,25 +290,8 @@ def _one(scene_path: str, target: str, mode: str, grid_opts: dict[str, Any], bac
                            compute_watertight=mode == "solid" and not grid_opts.get("robust", False))
     for warning in scene.warnings:
         log.warning("%s: %s", scene_path, warning)
-    bounds = grid_opts.get("bounds")
-    grid = options.build_grid(scene.used_vertices(), scene.bounds() if bounds is None else bounds, grid_opts)
-    requested = grid.view.get("requested_depth", grid.depth)
-    if requested != grid.depth:
-        log.info("depth rounded up from %d to %d slices (a multiple of 32); the grid extends "
-                 "past the far bound", requested, grid.depth)
+    grid = _grid_for(scene_path, scene, mode, grid_opts, timings)
     robust = grid_opts.get("robust", False)
-    if mode == "solid" and not robust:
-        open_objects = [o.name for o in scene.objects if not o.watertight]
-        if open_objects:
-            shown = ", ".join(open_objects[:5]) + (" ..." if len(open_objects) > 5 else "")
-            log.warning("%s: not watertight (%s); solid voxels may be wrong in columns that "
-                        "cross an open surface", scene_path, shown)
-    if grid_opts.get("grid_kind") == "fitted":
-        with timings.timed("fit"):
-            grid = fit_grid(scene, grid, mode)
-        fit = options.fitted_summary(grid)
-        log.info("fitted grid: %d of %d columns empty, mean depth resolution gain %.3gx over the regular grid",
-                 fit["empty_columns"], fit["columns"], grid.depth_gain())
     report, streamed = None, None
     use_stream = grid_opts.get("stream", False) or (
         not robust and str(target) != "-" and streaming.should_stream(grid) and streaming.can_stream(grid))
@@ -342,6 +326,38 @@ def _one(scene_path: str, target: str, mode: str, grid_opts: dict[str, Any], bac
     if str(target) != "-":
         log.info("%s -> %s: %s, %d voxels set (%.3g%%) in %.2f s", scene_path, written,
                  grid.describe(), count, 100.0 * count / voxels, total)
+    return _record(scene_path, written, mode, backend, gl_path, grid, count, scene, report, streamed, timings, total)
+
+
+def _grid_for(scene_path: str, scene: Any, mode: str, grid_opts: dict[str, Any], timings: Timings) -> Any:
+    """The grid the options describe for ``scene`` (fitted when asked), saying what it rounded
+    and warning about open objects in solid mode."""
+    bounds = grid_opts.get("bounds")
+    grid = options.build_grid(scene.used_vertices(), scene.bounds() if bounds is None else bounds, grid_opts)
+    requested = grid.view.get("requested_depth", grid.depth)
+    if requested != grid.depth:
+        log.info("depth rounded up from %d to %d slices (a multiple of 32); the grid extends "
+                 "past the far bound", requested, grid.depth)
+    robust = grid_opts.get("robust", False)
+    if mode == "solid" and not robust:
+        open_objects = [o.name for o in scene.objects if not o.watertight]
+        if open_objects:
+            shown = ", ".join(open_objects[:5]) + (" ..." if len(open_objects) > 5 else "")
+            log.warning("%s: not watertight (%s); solid voxels may be wrong in columns that "
+                        "cross an open surface", scene_path, shown)
+    if grid_opts.get("grid_kind") == "fitted":
+        with timings.timed("fit"):
+            grid = fit_grid(scene, grid, mode)
+        fit = fitted_summary(grid)
+        log.info("fitted grid: %d of %d columns empty, mean depth resolution gain %.3gx over the regular grid",
+                 fit["empty_columns"], fit["columns"], grid.depth_gain())
+    return grid
+
+
+def _record(scene_path: str, written: Any, mode: str, backend: str, gl_path: str | None, grid: Any, count: int,
+            scene: Any, report: Any, streamed: Any, timings: Timings, total: float) -> dict[str, Any]:
+    """One scene's entry of ``--json``."""
+    voxels = grid.width * grid.height * grid.depth
     return {
         "input": scene_path,
         "output": str(written),
@@ -359,7 +375,7 @@ def _one(scene_path: str, target: str, mode: str, grid_opts: dict[str, Any], bac
         "objects": len(scene.objects),
         "robust": report.to_dict() if report else None,
         "grid": "fitted" if grid.is_fitted else "regular",
-        "fitted": options.fitted_summary(grid),
+        "fitted": fitted_summary(grid),
         "streamed": {"bands": streamed.bands, "band_rows": streamed.band_rows} if streamed else None,
         "peak_rss_mib": round(peak_rss_mib(), 1),
         "seconds": {k: round(v, 6) for k, v in timings.stages.items()} | {"total": round(total, 6)},

@@ -103,10 +103,7 @@ def run_cull(
     scene = timed("load", lambda: load_scene(scene_path))
     for warning in scene.warnings:
         log.warning("%s: %s", scene_path, warning)
-    casters = select_objects(scene, split_patterns(caster_globs), "casters")
-    receiver_patterns = split_patterns(receiver_globs)
-    receiver_objects = select_objects(scene, receiver_patterns, "receivers")
-    receivers = scene.select([o.name for o in receiver_objects]) if receiver_patterns else scene
+    casters, receiver_objects, receivers = pick_objects(scene, caster_globs, receiver_globs)
     light = cull_light(light_dir, light_pos)
     try:
         camera = Camera.framing(receivers.used_vertices(), width=size[0], height=size[1], fov=fov,
@@ -120,16 +117,8 @@ def run_cull(
     gl_ctx = gl.create_context()
     try:
         log.debug("GL renderer: %s", gl.renderer(gl_ctx))
-        if slicemap_path is not None:
-            receiver_map = timed("receiver_slicemap",
-                                 lambda: read_receiver_map(slicemap_path, scene, receivers, light))
-        else:
-            grid = light_grid(light, receivers.used_vertices(), light_resolution)
-            timings = Timings()
-            receiver_map = timed("receiver_slicemap", lambda: build_receiver_map(
-                receivers, grid, ctx=gl_ctx, timings=timings, kind=receiver_grid))
-            receiver_map.slicemap.meta["cull"] = {"light": light.to_metadata(),
-                                                  "receivers": [o.name for o in receiver_objects]}
+        receiver_map = _receiver_map(scene, receivers, receiver_objects, light, slicemap_path, light_resolution,
+                                     receiver_grid, gl_ctx, timed)
         log.info("%s: %s, receivers %s: %s slicemap %s", scene_path, light.describe(),
                  names(receiver_objects), receiver_map.slicemap.mode, receiver_map.grid.describe())
         result = timed("cull", lambda: cull_casters(
@@ -155,6 +144,35 @@ def run_cull(
                "render_full": render_full_path, "slicemap": save_path}
     return CullRun(scene_path, scene, light, receiver_objects, receiver_map, camera, result, passes,
                    {k: v for k, v in outputs.items() if v is not None}, seconds)
+
+
+def pick_objects(scene: Scene, caster_globs: Sequence[str], receiver_globs: Sequence[str]
+                 ) -> tuple[list[SceneObject], list[SceneObject], Scene]:
+    """The casters, the receivers and the scene of the receivers alone (the whole scene when no
+    receiver globs are given)."""
+    casters = select_objects(scene, split_patterns(caster_globs), "casters")
+    receiver_patterns = split_patterns(receiver_globs)
+    receiver_objects = select_objects(scene, receiver_patterns, "receivers")
+    receivers = scene.select([o.name for o in receiver_objects]) if receiver_patterns else scene
+    return casters, receiver_objects, receivers
+
+
+def _receiver_map(scene: Scene, receivers: Scene, receiver_objects: list[SceneObject], light: Light,
+                  slicemap_path: str | None, light_resolution: int, receiver_grid: str, gl_ctx: Any,
+                  timed: Stages) -> ReceiverMap:
+    """The receiver map: read from ``slicemap_path``, or built on the light's grid (its
+    slicemap's metadata says which light and receivers it was made for)."""
+    if slicemap_path is not None:
+        receiver_map = timed("receiver_slicemap",
+                             lambda: read_receiver_map(slicemap_path, scene, receivers, light))
+    else:
+        grid = light_grid(light, receivers.used_vertices(), light_resolution)
+        timings = Timings()
+        receiver_map = timed("receiver_slicemap", lambda: build_receiver_map(
+            receivers, grid, ctx=gl_ctx, timings=timings, kind=receiver_grid))
+        receiver_map.slicemap.meta["cull"] = {"light": light.to_metadata(),
+                                              "receivers": [o.name for o in receiver_objects]}
+    return receiver_map
 
 
 def run_report(run: CullRun) -> dict[str, Any]:

@@ -33,7 +33,7 @@ import math
 import numpy as np
 from numba import njit
 
-from ..grid import WORD_BITS
+from ...grid import WORD_BITS
 
 
 @njit(cache=True)

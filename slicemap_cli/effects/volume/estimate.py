@@ -19,7 +19,7 @@ thinner than a voxel) can straddle voxels that no neighbour test sees.
 
 On a fitted grid (each column its own depth range) a voxel of column (i, j) has volume
 ``voxel_volume * depth_scale()[j, i]`` and the neighbour test runs on boxes of different
-heights, counting also the depths a column's range leaves out; see ``volume_fitted``.
+heights, counting also the depths a column's range leaves out; see ``volume.fitted``.
 
 numpy only: no GL, no click. ``object_volumes`` voxelizes, on GL or the CPU, through
 ``slicemap_cli.voxelize``.
@@ -31,10 +31,10 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import GridError, SlicemapError
-from ..grid import WORD_BITS, Grid
-from ..scene import Scene, SceneObject
-from ..slicemap import Slicemap, popcount
+from ...errors import GridError, SlicemapError
+from ...grid import WORD_BITS, Grid
+from ...scene import Scene, SceneObject
+from ...slicemap import Slicemap, popcount
 
 #: Rows per block when dilating, so that the temporaries stay near 8 x (D/32) x rows x W words.
 _ROWS_PER_BLOCK = 64
@@ -123,7 +123,7 @@ def estimate_volume(slicemap: Slicemap) -> VolumeEstimate:
         raise GridError("volume needs an orthographic grid (all voxels the same size); this one is projective")
     voxel_volume = grid.voxel_volume
     if grid.is_fitted:
-        from .volume_fitted import fitted_volume
+        from .fitted import fitted_volume
 
         terms = fitted_volume(slicemap.words, grid.column_range, grid.depth)
         centroid = None
@@ -270,7 +270,7 @@ def object_volumes(
     that overlap would cancel each other's voxels in one solid slicemap. ``whole`` (the solid
     slicemap of the entire scene on ``grid``) is reused for a one-object scene.
     """
-    from ..voxelize import fit_grid, voxelize
+    from ...voxelize import fit_grid, voxelize
 
     if whole is not None and len(scene.objects) == 1:
         return [ObjectVolume(scene.objects[0], estimate_volume(whole))]

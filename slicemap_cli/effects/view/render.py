@@ -1,59 +1,22 @@
-"""Pictures of slicemaps and scenes: a shaded render of the set voxels, a montage of slices.
-
-``render_slicemap`` marches every camera ray through the voxels on GL, in one fullscreen pass
-(``view.march.frag.glsl``). The ray p(t) = eye + t d goes to homogeneous grid coordinates,
-H(t) = world_to_grid (eye, 1) + t world_to_grid (d, 0), a straight line also for a perspective
-grid (a projective map keeps lines straight). It is clipped to the box of the set voxels, then
-walks the grid's columns (u, v) with a 2D DDA (Amanatides & Woo), every boundary crossing solved
-exactly in t. In each column the ray spans a range of slices; the first set bit of that range
-in ray order (findLSB/findMSB over the column's words, fetched with texelFetch from an RGBA32UI
-array texture, 4 words per texel) is the voxel it hits, or it goes on to the next column. Since
-the slice coordinate is monotonic along the ray, a ray reads about (columns crossed + D / 32)
-words, not one per voxel.
-
-Every grid kind is drawn as it is stored: affine grids; perspective grids (their frustum voxels,
-with eye-linear or projective slices); fitted grids (each column's own depth range from a float
-texture of ``Grid.column_range``: the slice range of a column segment is taken in that
-column's slices).
-
-The hit face is shaded flat, Lambert plus ambient, under a light fixed to the camera (above
-left, behind the viewer: ``LIGHT_IN_CAMERA``); the colour is a ramp by distance from the camera
-over the set voxels' box (``color_by='depth'``) or one colour (``'fixed'``). The background is
-plain (``BACKGROUND``).
-
-``render_scene`` rasterizes a scene's triangles from the same camera, flat-shaded by face
-normal under the same light, in each object's base colour. ``montage`` lays slices out as a
-black-on-white grid of tiles, with numpy and Pillow only (no GL).
-
-Cameras are ``slicemap_cli.effects.shadow.Camera``: pixel (x, y) of a W x H image (row 0 at
-the top) looks along ``normalize(f + sx tan(fov/2) (W/H) r + sy tan(fov/2) u)``, with
-``sx = 2 (x + 0.5) / W - 1``, ``sy = 1 - 2 (y + 0.5) / H`` and (r, u, f) the camera's right, up
-and forward axes (``camera_frame``); ``default_camera`` frames a grid's world box.
-"""
+"""The view renders on GL: the set voxels of a slicemap, marched per pixel in one fullscreen
+pass (``view.march.frag.glsl``), and a scene's triangles rasterized (``view.scene.frag.glsl``),
+both flat-shaded under a light fixed to the camera; see the package docstring."""
 from __future__ import annotations
 
 import math
-import re
 from dataclasses import dataclass, field
 from typing import Any, Sequence
 
 import numpy as np
 
-from .. import gl
-from ..errors import SlicemapError
-from ..grid import WORD_BITS, Grid
-from ..scene import Scene
-from ..slicemap import Slicemap
-from ..voxelize import Timings
-from .camera import DEFAULT_VIEW_DIRECTION, Camera
-from . import scene_pass
-from .shadow import write_png
-
-__all__ = [
-    "BACKGROUND", "COLOR_MODES", "Camera", "Montage", "ViewRender", "camera_frame", "default_camera",
-    "montage", "occupied_box", "parse_slices", "pixel_directions", "render_scene", "render_slicemap",
-    "write_png",
-]
+from ... import gl
+from ...errors import SlicemapError
+from ...grid import Grid
+from ...scene import Scene
+from ...slicemap import Slicemap
+from ...voxelize import Timings
+from .. import fullscreen, scene_pass
+from ..camera import DEFAULT_VIEW_DIRECTION, Camera
 
 #: Background of renders, linear RGB (gamma-encoded on output, like the shaded pixels).
 BACKGROUND = (0.82, 0.85, 0.89)
@@ -72,23 +35,6 @@ DEPTH_COLORS = ((0.95, 0.62, 0.25), (0.25, 0.45, 0.85))
 FIXED_COLOR = (0.8, 0.8, 0.8)
 
 COLOR_MODES = ("depth", "fixed")
-
-#: Montage layout, pixels and 8-bit colours (see ``montage``).
-MONTAGE_MARGIN = 8
-MONTAGE_GAP = 6
-MONTAGE_LABEL = 14
-MONTAGE_MIN_BLOCK = 32
-MONTAGE_PAGE = (208, 208, 208)
-MONTAGE_BORDER = (64, 64, 64)
-MONTAGE_SET = (0, 0, 0)
-MONTAGE_CLEAR = (255, 255, 255)
-MONTAGE_TEXT = (32, 32, 32)
-
-#: Default longest tile side of a montage, pixels, and the most tiles a default montage shows.
-MONTAGE_TILE = 128
-MONTAGE_DEFAULT_TILES = 64
-#: Most tiles any montage may have (a picture of ~1024 tiles of 128 px is ~200 megapixels).
-MONTAGE_MAX_TILES = 1024
 
 
 # -- cameras -----------------------------------------------------------------------------------
@@ -333,15 +279,11 @@ def _render_slicemap(ctx: Any, slicemap: Slicemap, camera: Camera, box: tuple[np
         data, layers = gl.word_texture_data(slicemap.words)
         _check_limits(ctx, grid, layers, camera)
         clip_lo, clip_hi = _clip_box(grid, lo, hi)
-        world_to_grid = grid.world_to_grid
-        h0 = world_to_grid @ np.append(camera.eye, 1.0)
-        right, up, forward = camera_frame(camera)
-        tan = math.tan(math.radians(camera.fov) / 2)
         near, far = _depth_range(camera, grid, clip_lo, clip_hi)
         colors = DEPTH_COLORS if color_by == "depth" else (rgb, rgb)
     with timings.timed("compile"):
         program = ctx.program(
-            vertex_shader=gl.shader_source(__file__, "fullscreen.vert.glsl"),
+            vertex_shader=fullscreen.vertex_shader(),
             fragment_shader=gl.shader_source(__file__, "view.march.frag.glsl", {
                 "EYE_LINEAR": int(grid.slice_mapping == "eye_linear"), "FITTED": int(grid.is_fitted)}),
         )
@@ -363,27 +305,7 @@ def _render_slicemap(ctx: Any, slicemap: Slicemap, camera: Camera, box: tuple[np
             resources.append(fbo)
             vao = ctx.vertex_array(program, [])
             resources.append(vao)
-        values: dict[str, Any] = {
-            "u_bits": 0, "u_range": 1,
-            "u_dims": (grid.width, grid.height, grid.depth),
-            "u_lo": tuple(int(x) for x in lo), "u_hi": tuple(int(x) for x in hi),
-            "u_clip_lo": tuple(float(x) for x in clip_lo), "u_clip_hi": tuple(float(x) for x in clip_hi),
-            "u_h0": tuple(float(x) for x in h0),
-            "u_ratio": float(grid.eye_linear_ratio),
-            "u_size": (float(w), float(h)),
-            "u_right": tuple(right), "u_up": tuple(up), "u_forward": tuple(forward),
-            "u_half_extent": (tan * w / h, tan),
-            "u_to_light": tuple(_to_light(camera)),
-            "u_ambient": float(ambient),
-            "u_color_near": tuple(colors[0]), "u_color_far": tuple(colors[1]),
-            "u_depth_range": (near, far),
-            "u_background": BACKGROUND,
-        }
-        for index in range(4):
-            values[f"u_row{index}"] = tuple(float(x) for x in world_to_grid[index])
-        for name, value in values.items():
-            if name in program:  # the compiler drops what a variant does not use
-                program[name].value = value
+        _set_march_uniforms(program, grid, camera, lo, hi, clip_lo, clip_hi, (near, far), colors, ambient)
         with timings.timed("march"):
             fbo.use()
             ctx.viewport = (0, 0, w, h)
@@ -409,6 +331,39 @@ def _render_slicemap(ctx: Any, slicemap: Slicemap, camera: Camera, box: tuple[np
         voxel_ijk = np.where(covered[..., None], cells[..., :3], -1).astype(np.int32)
         face = np.where(covered, cells[..., 3], -1).astype(np.int8)
     return ViewRender(image, covered, depth, normal, voxel_ijk, face, camera, timings)
+
+
+def _set_march_uniforms(program: Any, grid: Grid, camera: Camera, lo: np.ndarray, hi: np.ndarray,
+                        clip_lo: np.ndarray, clip_hi: np.ndarray, depth_range: tuple[float, float],
+                        colors: Any, ambient: float) -> None:
+    """The march's uniforms: the grid and the occupied box, the camera's rays, the shading."""
+    world_to_grid = grid.world_to_grid
+    h0 = world_to_grid @ np.append(camera.eye, 1.0)
+    right, up, forward = camera_frame(camera)
+    tan = math.tan(math.radians(camera.fov) / 2)
+    w, h = camera.width, camera.height
+    near, far = depth_range
+    values: dict[str, Any] = {
+        "u_bits": 0, "u_range": 1,
+        "u_dims": (grid.width, grid.height, grid.depth),
+        "u_lo": tuple(int(x) for x in lo), "u_hi": tuple(int(x) for x in hi),
+        "u_clip_lo": tuple(float(x) for x in clip_lo), "u_clip_hi": tuple(float(x) for x in clip_hi),
+        "u_h0": tuple(float(x) for x in h0),
+        "u_ratio": float(grid.eye_linear_ratio),
+        "u_size": (float(w), float(h)),
+        "u_right": tuple(right), "u_up": tuple(up), "u_forward": tuple(forward),
+        "u_half_extent": (tan * w / h, tan),
+        "u_to_light": tuple(_to_light(camera)),
+        "u_ambient": float(ambient),
+        "u_color_near": tuple(colors[0]), "u_color_far": tuple(colors[1]),
+        "u_depth_range": (near, far),
+        "u_background": BACKGROUND,
+    }
+    for index in range(4):
+        values[f"u_row{index}"] = tuple(float(x) for x in world_to_grid[index])
+    for name, value in values.items():
+        if name in program:  # the compiler drops what a variant does not use
+            program[name].value = value
 
 
 # -- scene render ------------------------------------------------------------------------------
@@ -490,174 +445,3 @@ def _render_scene(ctx: Any, scene: Scene, camera: Camera, ambient: float, timing
         depth = np.where(covered, hits[..., 0], np.inf).astype(np.float32)
         normal = np.where(covered[..., None], hits[..., 1:], np.nan).astype(np.float32)
     return ViewRender(image, covered, depth, normal, None, None, camera, timings)
-
-
-# -- montage -----------------------------------------------------------------------------------
-
-
-_RANGE = re.compile(r"^(\d*)\.\.(\d*)(?::(\d+))?$")
-
-
-def parse_slices(spec: str, depth: int | None = None) -> list[int]:
-    """Slice indices from a spec: comma-separated ``K``, ``A..B`` (inclusive), ``A..B:STEP``;
-    ``A..`` runs to the last slice, ``..B`` from 0. Order kept, repeats dropped.
-
-    With ``depth`` None only the syntax is checked (open ranges give no indices).
-
-    Raises
-    ------
-    SlicemapError
-        Bad syntax, a step of 0, a descending range, or (with ``depth``) a slice outside
-        0..depth-1.
-    """
-    out: list[int] = []
-    items = [item.strip() for item in str(spec).split(",")]
-    if not any(items):
-        raise SlicemapError(f"no slices in {spec!r} (give e.g. 0,5,9 or 0..63 or 0..255:8)")
-    for item in items:
-        if item.isdigit():
-            first, last, step = int(item), int(item), 1
-        else:
-            match = _RANGE.match(item)
-            if match is None:
-                raise SlicemapError(f"cannot read slices {item!r} (give K, A..B or A..B:STEP, comma-separated)")
-            step = int(match.group(3) or 1)
-            if step < 1:
-                raise SlicemapError(f"slice step must be at least 1 in {item!r}")
-            first = int(match.group(1) or 0)
-            if match.group(2):
-                last = int(match.group(2))
-            elif depth is not None:
-                last = depth - 1
-            else:
-                continue
-            if last < first:
-                raise SlicemapError(f"slice range {item!r} runs backwards")
-        if depth is not None:
-            for k in (first, last):
-                if k >= depth:
-                    raise SlicemapError(f"slice {k} is out of range: the slicemap has {depth} slices (0..{depth - 1})")
-        out.extend(range(first, last + 1, step))
-    return list(dict.fromkeys(out))
-
-
-def default_slices(slicemap: Slicemap, most: int = MONTAGE_DEFAULT_TILES) -> list[int]:
-    """The slices from the first to the last that holds a set voxel (every slice when none
-    does), evenly thinned to at most ``most``."""
-    box = occupied_box(slicemap)
-    first, stop = (0, slicemap.grid.depth) if box is None else (int(box[0][2]), int(box[1][2]))
-    step = max(1, -(-(stop - first) // most))
-    return list(range(first, stop, step))
-
-
-@dataclass
-class Montage:
-    """A grid of slice tiles, and where they are.
-
-    Each tile is one block: a label strip of ``MONTAGE_LABEL`` rows with the slice index, then
-    the slice framed by a 1-pixel border (``MONTAGE_BORDER``). Set voxels are black, clear ones
-    white; u runs to the right and v up (row H - 1 of the slice at the top). Blocks are laid
-    out row by row, ``columns`` to a row, ``MONTAGE_GAP`` apart, ``MONTAGE_MARGIN`` from the
-    edge, on ``MONTAGE_PAGE``.
-
-    Attributes
-    ----------
-    image : (H, W, 3) uint8
-    slices : list of int
-        The slice of each tile, in layout order.
-    columns : int
-        Tiles per row.
-    scale : int
-        Pixels per voxel (>= 1) when tiles are enlarged; 1 when reduced.
-    reduce : int
-        Voxels per pixel side (>= 1) when tiles are reduced: a pixel is black when any voxel of
-        its ``reduce`` x ``reduce`` block is set; 1 when enlarged.
-    origins : (N, 2) int64
-        (x, y) of each tile's top-left slice pixel (inside the border).
-    tile : (int, int)
-        Slice pixels of a tile, (width, height).
-    """
-
-    image: np.ndarray
-    slices: list[int]
-    columns: int
-    scale: int
-    reduce: int
-    origins: np.ndarray
-    tile: tuple[int, int]
-
-
-def _slice_image(words: np.ndarray, k: int) -> np.ndarray:
-    """(H, W) bool: slice k of words (D/32, H, W)."""
-    return ((words[k // WORD_BITS] >> np.uint32(k % WORD_BITS)) & np.uint32(1)).astype(bool)
-
-
-def montage(
-    slicemap: Slicemap,
-    slices: Sequence[int] | None = None,
-    tile_size: int = MONTAGE_TILE,
-    columns: int | None = None,
-) -> Montage:
-    """Lay ``slices`` (default ``default_slices``) out as a picture; numpy and Pillow, no GL.
-
-    Tiles are the stored slices (of a perspective or fitted grid: surfaces in the world, not
-    planes). A slice whose longer side is under ``tile_size`` is enlarged by a whole factor up to
-    it; a larger one is reduced by the smallest whole factor that fits, keeping every set voxel
-    visible (see ``Montage.reduce``). ``columns`` defaults to a near 4:3 picture.
-    """
-    from PIL import Image, ImageDraw, ImageFont
-
-    grid = slicemap.grid
-    chosen = default_slices(slicemap) if slices is None else [int(k) for k in slices]
-    if not chosen:
-        raise SlicemapError("no slices to show")
-    if len(chosen) > MONTAGE_MAX_TILES:
-        raise SlicemapError(f"{len(chosen)} slices is more than a montage shows ({MONTAGE_MAX_TILES}); "
-                            "take every n-th with A..B:STEP")
-    bad = [k for k in chosen if not 0 <= k < grid.depth]
-    if bad:
-        raise SlicemapError(f"slice {bad[0]} is out of range: the slicemap has {grid.depth} slices (0..{grid.depth - 1})")
-    if int(tile_size) < 1:
-        raise SlicemapError(f"tile size must be a positive number of pixels, got {tile_size}")
-    longest = max(grid.width, grid.height)
-    if longest <= tile_size:
-        scale, reduce = max(1, int(tile_size) // longest), 1
-    else:
-        scale, reduce = 1, -(-longest // int(tile_size))
-    tw = -(-grid.width // reduce) * scale
-    th = -(-grid.height // reduce) * scale
-    block_w, block_h = max(tw + 2, MONTAGE_MIN_BLOCK), MONTAGE_LABEL + th + 2
-    n = len(chosen)
-    if columns is None:
-        columns = int(math.ceil(math.sqrt(n * 4 / 3 * block_h / block_w)))
-    columns = int(min(max(columns, 1), n))
-    rows = -(-n // columns)
-    width = 2 * MONTAGE_MARGIN + columns * block_w + (columns - 1) * MONTAGE_GAP
-    height = 2 * MONTAGE_MARGIN + rows * block_h + (rows - 1) * MONTAGE_GAP
-    page = np.empty((height, width, 3), dtype=np.uint8)
-    page[:] = MONTAGE_PAGE
-    origins = np.zeros((n, 2), dtype=np.int64)
-    labels = []
-    for index, k in enumerate(chosen):
-        x = MONTAGE_MARGIN + (index % columns) * (block_w + MONTAGE_GAP)
-        y = MONTAGE_MARGIN + (index // columns) * (block_h + MONTAGE_GAP)
-        page[y:y + block_h, x:x + block_w] = MONTAGE_CLEAR
-        page[y + MONTAGE_LABEL:y + block_h, x:x + tw + 2] = MONTAGE_BORDER
-        bits = _slice_image(slicemap.words, k)[::-1]  # v up: the last row at the top
-        if reduce > 1:
-            pad_h, pad_w = (-bits.shape[0]) % reduce, (-bits.shape[1]) % reduce
-            # Pad at the top (row 0 after the flip is v = H - 1) so that blocks align with v = 0.
-            bits = np.pad(bits, ((pad_h, 0), (0, pad_w)))
-            bits = bits.reshape(bits.shape[0] // reduce, reduce, bits.shape[1] // reduce, reduce).any(axis=(1, 3))
-        elif scale > 1:
-            bits = np.repeat(np.repeat(bits, scale, axis=0), scale, axis=1)
-        ox, oy = x + 1, y + MONTAGE_LABEL + 1
-        page[oy:oy + th, ox:ox + tw] = np.where(bits[..., None], MONTAGE_SET, MONTAGE_CLEAR).astype(np.uint8)
-        origins[index] = (ox, oy)
-        labels.append((x + 2, y + 1, str(k)))
-    picture = Image.fromarray(page, mode="RGB")
-    draw = ImageDraw.Draw(picture)
-    font = ImageFont.load_default()
-    for x, y, text in labels:
-        draw.text((x, y), text, fill=MONTAGE_TEXT, font=font)
-    return Montage(np.asarray(picture), chosen, columns, scale, reduce, origins, (tw, th))
