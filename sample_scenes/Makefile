@@ -24,7 +24,7 @@ SLICEMAP ?= ../.venv/bin/slicemap
 BUILD ?= ../out/scenes
 DOCS ?= ../docs
 RESOLUTION ?= 128
-TOOL ?= $(wildcard ../slicemap_cli/*.py ../slicemap_cli/*/*.py ../slicemap_cli/*/*.glsl ../slicemap_cli/*.glsl)
+TOOL ?= $(wildcard ../slicemap_cli/*.py ../slicemap_cli/*/*.py ../slicemap_cli/*/*/*.py ../slicemap_cli/*.glsl ../slicemap_cli/*/*.glsl ../slicemap_cli/*/*/*.glsl)
 
 # numba caches its kernels with the venv, as the top-level Makefile does.
 export NUMBA_CACHE_DIR ?= $(abspath ../.venv/numba-cache)

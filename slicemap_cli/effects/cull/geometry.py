@@ -90,15 +90,6 @@ def split_triangles(
     out_above.append((tris[whole_above], parents[whole_above], labels[whole_above]))
     out_below.append((tris[whole_below], parents[whole_below], labels[whole_below]))
 
-    def cut(p: np.ndarray, dp: np.ndarray, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
-        # p below (dp < 0), q above (dq >= 0): always computed in this order
-        t = dp / (dp - dq)
-        x = p + t[:, None] * (q - p)
-        x = np.where((dq == 0)[:, None], q, x)
-        if snap_axis is not None:
-            x[:, snap_axis] = -plane[3] / plane[snap_axis]
-        return x
-
     for n_below in (1, 2):
         rows = count == n_below
         if not rows.any():
@@ -112,9 +103,9 @@ def split_triangles(
         cut_col = np.full(len(sel), cut_label, np.int64)
         inner = np.full(len(sel), INTERIOR, np.int64)
         if n_below == 1:  # a below, b and c above
-            x_ab, x_ca = cut(a, da, b, db), cut(a, da, c, dc)
+            x_ab, x_ca = _cut(a, da, b, db, plane, snap_axis), _cut(a, da, c, dc, plane, snap_axis)
         else:  # a above, b and c below
-            x_ab, x_ca = cut(b, db, a, da), cut(c, dc, a, da)
+            x_ab, x_ca = _cut(b, db, a, da, plane, snap_axis), _cut(c, dc, a, da, plane, snap_axis)
         lone = (np.stack([a, x_ab, x_ca], axis=1), par, np.stack([lab_ab, cut_col, lab_ca], axis=1))
         quad1 = (np.stack([x_ab, b, c], axis=1), par, np.stack([lab_ab, lab_bc, inner], axis=1))
         quad2 = (np.stack([x_ab, c, x_ca], axis=1), par, np.stack([inner, lab_ca, cut_col], axis=1))
@@ -125,12 +116,26 @@ def split_triangles(
             out_above.append(lone)
             out_below += [quad1, quad2]
 
-    def join(parts: list[tuple[np.ndarray, np.ndarray, np.ndarray]]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        t = np.concatenate([p[0] for p in parts]).reshape(-1, 3, 3)
-        return _drop_degenerate(t, np.concatenate([p[1] for p in parts]).astype(np.int64),
-                                np.concatenate([p[2] for p in parts]).reshape(-1, 3).astype(np.int64))
+    return _join(out_below), _join(out_above)
 
-    return join(out_below), join(out_above)
+
+def _cut(p: np.ndarray, dp: np.ndarray, q: np.ndarray, dq: np.ndarray, plane: np.ndarray,
+         snap_axis: int | None) -> np.ndarray:
+    """Where edges p-q cross ``plane``: p below (dp < 0), q above (dq >= 0), always computed in
+    this order so that both triangles of an edge get the same bits."""
+    t = dp / (dp - dq)
+    x = p + t[:, None] * (q - p)
+    x = np.where((dq == 0)[:, None], q, x)
+    if snap_axis is not None:
+        x[:, snap_axis] = -plane[3] / plane[snap_axis]
+    return x
+
+
+def _join(parts: list[tuple[np.ndarray, np.ndarray, np.ndarray]]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One (triangles, parents, edge labels) of the pieces, degenerate triangles dropped."""
+    t = np.concatenate([p[0] for p in parts]).reshape(-1, 3, 3)
+    return _drop_degenerate(t, np.concatenate([p[1] for p in parts]).astype(np.int64),
+                            np.concatenate([p[2] for p in parts]).reshape(-1, 3).astype(np.int64))
 
 
 def clip_closed(
