@@ -24,14 +24,11 @@ SLICEMAP ?= ../.venv/bin/slicemap
 BUILD ?= ../out/scenes
 DOCS ?= ../docs
 RESOLUTION ?= 128
-TOOL ?= $(wildcard ../slicemap_cli/*.py ../slicemap_cli/*/*.py ../slicemap_cli/*/*.glsl ../slicemap_cli/*.glsl \
-                  ../slicemap_cli/*/*/*.glsl)
+TOOL ?= $(wildcard ../slicemap_cli/*.py ../slicemap_cli/*/*.py ../slicemap_cli/*/*/*.py ../slicemap_cli/*.glsl ../slicemap_cli/*/*.glsl ../slicemap_cli/*/*/*.glsl)
 
 # numba caches its kernels with the venv, as the top-level Makefile does.
 export NUMBA_CACHE_DIR ?= $(abspath ../.venv/numba-cache)
 
-# The scene formats load_scene reads; a copy of slicemap_cli/scene/extensions.py EXTENSIONS
-# (make cannot import Python): keep the two in step.
 SCENE_EXTENSIONS = glb gltf obj ply
 
 # What `make` builds: surface slicemaps of every scene, solids of the closed ones.

@@ -6,7 +6,6 @@ import json
 
 import numpy as np
 import pytest
-import trimesh
 
 from slicemap_cli import formats
 from slicemap_cli.voxelize.check import check, check_conservative, check_rules, first_voxels, surface_holes

@@ -20,6 +20,7 @@ import trimesh
 from PIL import Image
 
 from slicemap_cli.effects import refract as rf
+from slicemap_cli.effects.camera import Camera
 from slicemap_cli.errors import SlicemapError
 from slicemap_cli.grid import Grid
 from slicemap_cli.scene import Scene
@@ -53,7 +54,7 @@ def snell(d: np.ndarray, n: np.ndarray, eta: float) -> tuple[np.ndarray, np.ndar
     return out, k < 0
 
 
-def camera_rays(camera: rf.Camera) -> np.ndarray:
+def camera_rays(camera: Camera) -> np.ndarray:
     """(H*W, 3) unit pixel-centre directions, row 0 at the top, from the camera's definition."""
     eye, target, up = (np.array(v, float) for v in (camera.eye, camera.look_at, camera.up))
     forward = (target - eye) / np.linalg.norm(target - eye)
@@ -68,7 +69,7 @@ def camera_rays(camera: rf.Camera) -> np.ndarray:
     return (d / np.linalg.norm(d, axis=-1, keepdims=True)).reshape(-1, 3)
 
 
-def backdrop_colour(backdrop: rf.Backdrop, camera: rf.Camera, o: np.ndarray, d: np.ndarray) -> np.ndarray:
+def backdrop_colour(backdrop: rf.Backdrop, camera: Camera, o: np.ndarray, d: np.ndarray) -> np.ndarray:
     """The documented backdrop lookup (plane, checker or bilinear image, sky)."""
     eye, target, up = (np.array(v, float) for v in (camera.eye, camera.look_at, camera.up))
     forward = (target - eye) / np.linalg.norm(target - eye)
@@ -150,6 +151,20 @@ def trace_exact(mesh, camera, backdrop, ior=1.5, sigma=(0, 0, 0), fresnel=True, 
     ex[idx] = exits
     return (image.reshape(h, w, 3), mask.reshape(h, w), exit_points.reshape(h, w, 3),
             path.reshape(h, w), ex.reshape(h, w))
+
+
+def read_thickness_exr(path: str | Path) -> np.ndarray:
+    """The 'thickness' channel of a file from ``rf.write_thickness_exr``: (H, W) float32."""
+    import OpenEXR
+
+    try:
+        with OpenEXR.File(str(path)) as exr:
+            channels = exr.channels()
+            if "thickness" not in channels:
+                raise SlicemapError(f"{path}: no 'thickness' channel (has {', '.join(channels)})")
+            return np.asarray(channels["thickness"].pixels, dtype=np.float32)
+    except (OSError, RuntimeError) as exc:
+        raise SlicemapError(f"{path}: cannot read ({exc})") from None
 
 
 # -- fixtures --------------------------------------------------------------------------------------
@@ -240,7 +255,7 @@ def test_checker_background_matches_off_the_object(gl_ctx, creature):
     assert np.abs(got.image.reshape(-1, 3)[off] - want[off]).max() < 1e-5
 
 
-def assert_sphere_chords(thick: np.ndarray, camera: rf.Camera, centre: np.ndarray, radius: float,
+def assert_sphere_chords(thick: np.ndarray, camera: Camera, centre: np.ndarray, radius: float,
                          voxel: float) -> None:
     """A 33 x 33 thickness map of a voxelized sphere against the exact chords."""
     assert abs(thick[16, 16] - 2 * radius) <= voxel, (thick[16, 16], 2 * radius, voxel)
@@ -268,12 +283,12 @@ def test_sphere_thickness_through_the_centre_is_the_diameter(gl_ctx, tmp_path):
     grid = Grid.for_bounds(scene.bounds(), axis="y", resolution=100)
     solid = voxelize(scene, grid, mode="solid", ctx=gl_ctx)
     centre = np.array([0.3, -0.2, 0.1])
-    camera = rf.Camera(eye=tuple(centre + [1.0, 1.5, 3.0]), look_at=tuple(centre), fov=40, width=33, height=33)
+    camera = Camera(eye=tuple(centre + [1.0, 1.5, 3.0]), look_at=tuple(centre), fov=40, width=33, height=33)
     thick = rf.thickness_map(solid, camera, ctx=gl_ctx)
     assert_sphere_chords(thick, camera, centre, radius, float(grid.voxel_size.max()))
     # the file: one FLOAT channel, read back equal
     path = rf.write_thickness_exr(tmp_path / "t.exr", thick)
-    assert np.array_equal(rf.read_thickness_exr(path), thick)
+    assert np.array_equal(read_thickness_exr(path), thick)
     assert [p.name for p in tmp_path.iterdir()] == ["t.exr"]  # no temporary file left
 
 
@@ -302,7 +317,7 @@ def test_surface_slicemaps_are_refused(gl_ctx):
 
 
 def test_camera_rays_match_the_projection():
-    camera = rf.Camera(eye=(1.0, 2.0, 3.0), look_at=(0.0, 0.5, 0.0), fov=50, width=40, height=30)
+    camera = Camera(eye=(1.0, 2.0, 3.0), look_at=(0.0, 0.5, 0.0), fov=50, width=40, height=30)
     d = camera.pixel_rays()[::-1]  # the renders' row 0 is at the top, GL's at the bottom
     d = d / np.linalg.norm(d, axis=-1, keepdims=True)
     assert np.allclose(d.reshape(-1, 3), camera_rays(camera))
@@ -321,7 +336,7 @@ def test_cli_refract_writes_render_and_thickness(gl_ctx, invoke, sample_scenes, 
     report = json.loads(result.stdout)
     image = np.asarray(Image.open(out))
     assert image.shape == (48, 64, 3)
-    t = rf.read_thickness_exr(thick)
+    t = read_thickness_exr(thick)
     assert t.shape == (48, 64) and t.max() > 0
     assert report["object_pixels"] > 100
     assert set(report["seconds"]) >= {"voxelize", "upload", "gbuffer", "march", "readback"}
@@ -418,7 +433,7 @@ def test_fitted_thickness_is_exact_over_the_fitted_boxes(gl_ctx):
     grid = _fitted(scene, base)
     solid = voxelize(scene, grid, mode="solid", ctx=gl_ctx)
     centre = np.array([0.3, -0.2, 0.1])
-    camera = rf.Camera(eye=tuple(centre + [1.0, 1.5, 3.0]), look_at=tuple(centre), fov=40, width=33, height=33)
+    camera = Camera(eye=tuple(centre + [1.0, 1.5, 3.0]), look_at=tuple(centre), fov=40, width=33, height=33)
     thick = rf.thickness_map(solid, camera, ctx=gl_ctx)
     d = camera_rays(camera)
     exact_boxes = box_thickness(solid, camera.eye, d).reshape(33, 33)
@@ -513,4 +528,4 @@ def test_cli_refract_a_fitted_slicemap(gl_ctx, invoke, sample_scenes, tmp_path):
         assert result.exit_code == 0, result.output
         report = json.loads(result.stdout)
         assert report["grid"]["fitted"]["mean_depth_gain"] > 1 and report["object_pixels"] > 50
-        assert Image.open(out).size == (32, 24) and rf.read_thickness_exr(thick).max() > 0
+        assert Image.open(out).size == (32, 24) and read_thickness_exr(thick).max() > 0

@@ -17,7 +17,7 @@ from slicemap_cli.scene.ply import read_binary_triangles
 def _ply(vertex_props, vertices, faces, endian="<", count_t="u1", index_t="i4", extra=b"", polygons=None) -> bytes:
     fmt = {"<": "binary_little_endian", ">": "binary_big_endian"}[endian]
     names = {"f4": "float", "f8": "double", "u1": "uchar", "i4": "int", "u4": "uint", "i2": "short", "u2": "ushort"}
-    head = [f"ply", f"format {fmt} 1.0", "comment written by the test", f"element vertex {len(vertices)}"]
+    head = ["ply", f"format {fmt} 1.0", "comment written by the test", f"element vertex {len(vertices)}"]
     head += [f"property {names[t]} {n}" for n, t in vertex_props]
     rows = faces if polygons is None else polygons
     head += [f"element face {len(rows)}", f"property list {names[count_t]} {names[index_t]} vertex_indices"]

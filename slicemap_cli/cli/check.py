@@ -9,16 +9,11 @@ from typing import Any
 import click
 
 from ..voxelize.check import SHOW, check as run_check
+from ..grid import fitted_summary
 from ..scene import load_scene
 from . import options
 
 log = logging.getLogger("slicemap")
-
-
-def _non_negative(ctx: click.Context, param: click.Parameter, value: Any) -> Any:
-    if value < 0:
-        raise click.BadParameter(f"must be >= 0, got {value}")
-    return value
 
 
 @click.command(short_help="Check the GL voxelization of a scene against the CPU oracle.")
@@ -27,7 +22,7 @@ def _non_negative(ctx: click.Context, param: click.Parameter, value: Any) -> Any
               show_default=True,
               help="surface/solid: compare with the CPU rules outside the tie mask. conservative: "
                    "recall and precision against the exact triangle/box test.")
-@click.option("-n", "--show", type=int, default=SHOW, show_default=True, callback=_non_negative,
+@click.option("-n", "--show", type=int, default=SHOW, show_default=True, callback=options.non_negative,
               metavar="N", help="How many disagreeing voxels to list.")
 @options.grid_options
 @options.view_options
@@ -72,7 +67,7 @@ def check(scene_path: str, mode: str, show: int, axis: str, resolution: int, bou
     vertices, faces = vox.grid_triangles(scene, grid)
     report = run_check(vertices.astype("float64")[faces], grid, slicemap.words, mode, show)
     report = {"input": scene_path, "grid": [grid.width, grid.height, grid.depth],
-              "fitted": options.fitted_summary(grid),
+              "fitted": fitted_summary(grid),
               "triangles": scene.triangle_count, "seconds_gl": seconds_gl} | report
     if as_json:
         options.emit_json(report)

@@ -8,9 +8,11 @@ from typing import Any
 import click
 
 from .. import formats
+from ..grid import fitted_summary
 from ..scene import EXTENSIONS, Scene, load_scene
 from ..slicemap import Slicemap
 from . import options
+
 
 
 @click.command(short_help="Describe a slicemap or a scene.")
@@ -68,7 +70,7 @@ def slicemap_report(slicemap: Slicemap, path: str) -> dict[str, Any]:
         "file_bytes": os.path.getsize(path) if path != "-" and os.path.isfile(path) else None,
         "source": slicemap.meta.get("source", ""),
         "source_sha256": slicemap.meta.get("source_sha256", ""),
-        "fitted": options.fitted_summary(grid),
+        "fitted": fitted_summary(grid),
     }
 
 

@@ -2,57 +2,34 @@
 from __future__ import annotations
 
 import logging
-import time
 from pathlib import Path
-from typing import Any
 
 import click
 
-from .. import formats
-from ..errors import SlicemapError
 from ..io.atomic import check_target
-from ..io.png import write_png
 from ..scene import EXTENSIONS
 from . import options
 
 log = logging.getLogger("slicemap")
 
 
-def _color(ctx: click.Context, param: click.Parameter, value: Any) -> Any:
-    if value is not None and not all(0.0 <= c <= 1.0 for c in value):
-        raise click.BadParameter(f"needs three numbers in 0..1 (R G B), got {' '.join(map(str, value))}")
-    return value
-
-
-def _slices(ctx: click.Context, param: click.Parameter, value: Any) -> Any:
-    if value is None:
-        return None
-    from ..effects.view import parse_slices
-
-    try:
-        parse_slices(value)  # syntax only; the range is checked against the file
-    except SlicemapError as exc:
-        raise click.BadParameter(str(exc)) from None
-    return value
-
-
 @click.command(short_help="Picture of a slicemap (shaded voxels or a montage of slices) or of a scene.")
 @click.argument("path", metavar="IN")
-@click.option("-o", "--output", required=True, callback=options.png_path_callback, metavar="PNG", help="The picture (8-bit RGB PNG).")
+@click.option("-o", "--output", required=True, callback=options.png_path, metavar="PNG", help="The picture (8-bit RGB PNG).")
 @options.camera_options("in front, above right, the whole grid's box in view",
                         "the centre of the grid's box or the scene's bounds", fov=40.0, size_help='Image size in pixels (renders; a montage sizes itself).')
 @click.option("--color-by", type=click.Choice(["depth", "fixed"]), default=None,
               help="Voxel colour: a ramp by distance from the camera (default), or one colour (--color).")
-@click.option("--color", type=float, nargs=3, default=None, callback=_color, metavar="R G B",
+@click.option("--color", type=float, nargs=3, default=None, callback=options.rgb_color, metavar="R G B",
               help="The colour of --color-by fixed, linear RGB in 0..1 [default: 0.8 0.8 0.8]; "
                    "implies --color-by fixed.")
 @click.option("--montage", is_flag=True, help="A grid of slice images instead of a 3D render (no GL needed).")
-@click.option("--slices", default=None, callback=_slices, metavar="SPEC",
+@click.option("--slices", default=None, callback=options.montage_slices, metavar="SPEC",
               help="With --montage: slices to show, e.g. 0,5,9 or 0..63 or 0..255:8 (inclusive; "
                    "'A..' to the last) [default: the slices holding voxels, at most 64 evenly spaced].")
-@click.option("--tile", type=int, default=128, show_default=True, callback=options._positive_int, metavar="PX",
+@click.option("--tile", type=int, default=128, show_default=True, callback=options.positive_int, metavar="PX",
               help="With --montage: longest side of a tile; slices are enlarged or reduced by whole factors.")
-@click.option("--columns", type=int, default=None, callback=options._positive_int, metavar="N",
+@click.option("--columns", type=int, default=None, callback=options.positive_int, metavar="N",
               help="With --montage: tiles per row [default: a near 4:3 picture].")
 @options.format_option
 @options.allow_external_uris_option
@@ -115,67 +92,15 @@ def view(
     check_target(Path(output))
 
     from ..effects import view as effect
-    from ..timings import Timings
 
-    start = time.perf_counter()
-    seconds: dict[str, float] = {}
-    report: dict[str, Any] = {"input": path, "output": output}
-    bar = options.StageTimer("view", 3)
-    if is_scene:
-        from ..scene import load_scene
-
-        begin = time.perf_counter()
-        scene = load_scene(path, allow_external_uris=allow_external_uris)
-        seconds["load"] = time.perf_counter() - begin
-        bar.step("load")
-        for warning in scene.warnings:
-            log.warning("%s: %s", path, warning)
-        camera = effect.Camera.framing(scene.used_vertices(), width=size[0], height=size[1], fov=fov, up=up,
-                                       eye=eye, look_at=look_at)
-        timings = Timings()
-        result = effect.render_scene(scene, camera, timings=timings)
-        image = result.image
-        report.update(kind="scene", camera=camera.to_metadata(), triangles=scene.triangle_count,
-                      pixels={"covered": result.coverage()})
-        summary = f"{scene.triangle_count} triangles, {100 * result.coverage():.1f}% of the pixels covered"
-    else:
-        begin = time.perf_counter()
-        slicemap = formats.read(path, format=fmt)
-        seconds["read"] = time.perf_counter() - begin
-        bar.step("read")
-        grid = slicemap.grid
-        report.update(grid=grid.describe(), voxels_set=slicemap.count())
-        timings = Timings()
-        if montage:
-            chosen = None if slices is None else effect.parse_slices(slices, grid.depth)
-            begin = time.perf_counter()
-            tiles = effect.montage(slicemap, chosen, tile_size=tile, columns=columns)
-            seconds["montage"] = time.perf_counter() - begin
-            image = tiles.image
-            report.update(kind="montage", slices=tiles.slices, columns=tiles.columns,
-                          tile={"width": tiles.tile[0], "height": tiles.tile[1], "scale": tiles.scale,
-                                "reduce": tiles.reduce})
-            summary = f"{len(tiles.slices)} slices of {grid.describe()}"
-        else:
-            camera = effect.default_camera(grid, size[0], size[1], fov=fov, eye=eye, look_at=look_at, up=up)
-            mode = color_by or ("fixed" if color is not None else "depth")
-            result = effect.render_slicemap(slicemap, camera, color_by=mode, color=color, timings=timings)
-            image = result.image
-            report.update(kind="render", camera=camera.to_metadata(), color_by=mode,
-                          pixels={"covered": result.coverage()})
-            summary = f"{grid.describe()}, {100 * result.coverage():.1f}% of the pixels covered"
-    bar.step("draw")
-    begin = time.perf_counter()
-    bar("write", lambda: write_png(output, image))
-    bar.close()
-    seconds["write"] = time.perf_counter() - begin
-    seconds["total"] = time.perf_counter() - start
-    report["size"] = [int(image.shape[1]), int(image.shape[0])]
-    log.info("%s -> %s: %dx%d, %s in %.2f s", path, output, image.shape[1], image.shape[0], summary,
-             seconds["total"])
-    if timings.stages:
-        log.debug("view: %s", timings.summary())
+    run = effect.run_view(
+        path, output, is_scene=is_scene, eye=eye, look_at=look_at, up=up, fov=fov, size=size, color_by=color_by,
+        color=color, as_montage=montage, slices=slices, tile=tile, columns=columns, fmt=fmt,
+        allow_external_uris=allow_external_uris, stages=options.StageTimer("view", 3))
+    image = run.image
+    log.info("%s -> %s: %dx%d, %s in %.2f s", path, output, image.shape[1], image.shape[0], run.summary(),
+             run.seconds["total"])
+    if run.timings.stages:
+        log.debug("view: %s", run.timings.summary())
     if as_json:
-        report["seconds"] = {k: round(v, 6) for k, v in seconds.items()}
-        report["stages"] = {k: round(v, 6) for k, v in timings.stages.items()}
-        options.emit_json(report)
+        options.emit_json(effect.report(run))
