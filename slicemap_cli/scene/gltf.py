@@ -1,10 +1,12 @@
-"""glTF 2.0 scenes (.gltf, .glb): validation before trimesh, then one Instance per primitive.
+"""glTF 2.0 scenes (.gltf, .glb): validation first, then one Instance per primitive.
 
 ``gltf_instances`` splits a .glb into its JSON and BIN chunks (or parses a .gltf), checks the
 JSON against what must not reach trimesh (URIs by the sandbox rules, buffers, bufferViews,
-accessors, primitives, nodes, compression extensions: ``_check_gltf``), has trimesh build the
-geometry, and matches trimesh's frames and geometries back to glTF nodes and primitives by
-trimesh's own naming rule, so that names and materials come from the JSON.
+accessors, primitives, nodes, compression extensions: ``_check_gltf``). The common file is then
+read straight into numpy by ``gltf_direct`` (no trimesh import, bitwise what trimesh gives);
+anything that reader leaves alone goes to trimesh, which builds the geometry, and its frames and
+geometries are matched back to glTF nodes and primitives by trimesh's own naming rule. Either
+way names and materials come from the JSON.
 """
 from __future__ import annotations
 
@@ -19,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import SceneError
+from .gltf_direct import Placement, direct_placements
 from .messages import fail, quote_uri, short_error
 from .model import Instance
 from .sandbox import mesh_nodes, trimesh_scene, uri_paths
@@ -366,6 +369,27 @@ def _gltf_primitives(header: dict) -> dict[str, tuple[int, int]]:
     return added
 
 
+def _json_starts_with_bom(data: bytes, glb: bool) -> bool:
+    """Does the JSON (a .glb's first chunk) start with a UTF-8 byte-order mark?"""
+    return (data[20:23] if glb else data[:3]) == b"\xef\xbb\xbf"
+
+
+def _placed_instance(header: dict, placed: Placement) -> Instance:
+    """The Instance of a directly read primitive: the trimesh path's name, material and scaling."""
+    node = header["nodes"][placed.node]
+    name = node.get("name")
+    if not (isinstance(name, str) and name):
+        mesh_name = header["meshes"][placed.mesh].get("name")
+        name = mesh_name if isinstance(mesh_name, str) and mesh_name else f"node{placed.node}"
+    primitive = header["meshes"][placed.mesh]["primitives"][placed.primitive]
+    position = header["accessors"][primitive["attributes"]["POSITION"]]
+    vertices = placed.vertices
+    if position.get("normalized"):  # KHR_mesh_quantization
+        vertices = _denormalise(vertices, position["componentType"])
+    material = _gltf_material(header, placed.mesh, placed.primitive)
+    return Instance(name, placed.transform, vertices, placed.faces, material)
+
+
 def gltf_instances(
     path: Path, data: bytes, ext: str, allow_external: bool, warnings: list[str]
 ) -> list[Instance]:
@@ -384,6 +408,13 @@ def gltf_instances(
         warnings.append(f"skipped {n} {mode} primitive{'s' if n > 1 else ''} (not triangles or lines)")
     if "EXT_mesh_gpu_instancing" in header.get("extensionsUsed", []):
         warnings.append("EXT_mesh_gpu_instancing ignored: each instanced mesh is placed once, at its node")
+
+    placements = direct_placements(header, binary, allowed, _json_starts_with_bom(data, glb))
+    if placements is not None:
+        try:
+            return [_placed_instance(header, placed) for placed in placements]
+        except Exception as exc:  # as the trimesh path words it
+            raise fail(path, f"malformed glTF ({short_error(exc)})") from None
 
     # materials come from the JSON, so trimesh need not build them (nor decode any texture)
     tscene = trimesh_scene(path, data, allowed, skip_materials=True)
