@@ -9,7 +9,7 @@ from typing import Any, Callable, Iterator
 
 import click
 
-from ..effects.stages import Stages
+from ..timings import Stages
 from ..io.jsonvalues import json_default
 
 F = Callable[..., Any]

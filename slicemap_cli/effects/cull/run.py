@@ -14,7 +14,7 @@ from ...scene import Scene, SceneObject, load_scene
 from ...timings import Timings
 from ..camera import Camera
 from ..light import Light
-from ..stages import Stages, stages_or_default
+from ...timings import Stages, stages_or_default
 from .clamp import cull_casters
 from .lightspace import DEFAULT_LIGHT_DIRECTION, light_grid
 from .objects import select_objects, split_patterns

@@ -18,7 +18,7 @@ from ...slicemap import Slicemap
 from ...timings import Timings
 from ...voxelize import fit_grid, voxelize
 from ..camera import Camera
-from ..stages import Stages, stages_or_default
+from ...timings import Stages, stages_or_default
 from ..volume import require_solid
 from .backdrop import DEFAULT_FOV, Backdrop, default_camera, load_background
 from ...io.png import write_png

@@ -13,7 +13,7 @@ from ...scene import Scene, load_scene
 from ...timings import Timings
 from ..camera import Camera
 from ..light import Light
-from ..stages import Stages, stages_or_default
+from ...timings import Stages, stages_or_default
 from .build import DEFAULT_LIGHT_DIRECTION, build_light_maps
 from ...io.png import write_png
 from .files import load_light_maps, save_light_maps, write_maps_exr

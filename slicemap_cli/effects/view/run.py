@@ -14,7 +14,7 @@ from ...grid import Grid
 from ...timings import Timings
 from ..camera import Camera
 from ...io.png import write_png
-from ..stages import Stages, stages_or_default
+from ...timings import Stages, stages_or_default
 from .montage import Montage, montage, parse_slices
 from .render import default_camera, render_scene, render_slicemap
 
