@@ -10,18 +10,18 @@ from typing import Any, Sequence
 
 from ... import formats
 from ...errors import SlicemapError
+from ...io.png import write_png
 from ...scene import Scene, SceneObject, load_scene
-from ...timings import Timings
+from ...timings import Stages, Timings, stages_or_default
 from ..camera import Camera
 from ..light import Light
-from ...timings import Stages, stages_or_default
 from .clamp import cull_casters
 from .lightspace import DEFAULT_LIGHT_DIRECTION, light_grid
 from .objects import select_objects, split_patterns
 from .receivers import ReceiverMap, build_receiver_map, wrap_receiver_map
-from ...io.png import write_png
 from .report import report, write_volumes
 from .results import CullResult
+
 
 log = logging.getLogger(__name__)
 

@@ -13,17 +13,17 @@ import numpy as np
 from ... import formats, gl
 from ...errors import SlicemapError
 from ...grid import Grid, fitted_summary
+from ...io.png import write_png
 from ...scene import Scene, load_scene
 from ...slicemap import Slicemap
-from ...timings import Timings
+from ...timings import Stages, Timings, stages_or_default
 from ...voxelize import fit_grid, voxelize
 from ..camera import Camera
-from ...timings import Stages, stages_or_default
 from ..volume import require_solid
 from .backdrop import DEFAULT_FOV, Backdrop, default_camera, load_background
-from ...io.png import write_png
 from .files import write_thickness_exr
 from .render import DEFAULT_KERNEL_RADIUS, DEFAULT_LAYERS, RefractResult, render_refraction
+
 
 log = logging.getLogger(__name__)
 

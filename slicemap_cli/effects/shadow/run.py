@@ -9,16 +9,16 @@ from pathlib import Path
 from typing import Any, Sequence
 
 from ... import gl
+from ...io.png import write_png
 from ...scene import Scene, load_scene
-from ...timings import Timings
+from ...timings import Stages, Timings, stages_or_default
 from ..camera import Camera
 from ..light import Light
-from ...timings import Stages, stages_or_default
 from .build import DEFAULT_LIGHT_DIRECTION, build_light_maps
-from ...io.png import write_png
 from .files import load_light_maps, save_light_maps, write_maps_exr
 from .layers import META_KEY, LightMaps, opacity_classes
 from .render import ShadowRender, render_shadows
+
 
 log = logging.getLogger(__name__)
 

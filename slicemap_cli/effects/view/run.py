@@ -11,12 +11,12 @@ import numpy as np
 
 from ... import formats
 from ...grid import Grid
-from ...timings import Timings
-from ..camera import Camera
 from ...io.png import write_png
-from ...timings import Stages, stages_or_default
+from ...timings import Stages, Timings, stages_or_default
+from ..camera import Camera
 from .montage import Montage, montage, parse_slices
 from .render import default_camera, render_scene, render_slicemap
+
 
 log = logging.getLogger(__name__)
 
