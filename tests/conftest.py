@@ -1,11 +1,23 @@
 """Shared fixtures. GL contexts are created here and nowhere else in the tests."""
 from __future__ import annotations
 
+import os
 from pathlib import Path
 from typing import Any, Iterator
 
 import pytest
 from click.testing import CliRunner
+from hypothesis import settings
+
+# The memory checks read the kernel's MemAvailable, which moves with whatever else the machine
+# runs: the tests give them a fixed budget instead (tests of a refusal set their own).
+os.environ["SLICEMAP_MEMORY_MIB"] = "8192"
+
+# Property tests draw the same examples on every run (the suite passes on every run, not on
+# most), and keep no example database between runs. HYPOTHESIS_PROFILE=explore draws new ones.
+settings.register_profile("ci", derandomize=True, database=None, print_blob=True)
+settings.register_profile("explore", derandomize=False, database=None, print_blob=True)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
 
 REPO = Path(__file__).resolve().parents[1]
 SAMPLE_SCENES = REPO / "sample_scenes"

@@ -27,7 +27,6 @@ import socket
 import struct
 import subprocess
 import sys
-import time
 import tracemalloc
 from datetime import timedelta
 from pathlib import Path
@@ -238,10 +237,11 @@ def _rss_kib(field: str) -> int:
 
 
 @contextlib.contextmanager
-def allocation_budget(seconds: float = 0.5, mib: float = 50) -> Iterator[None]:
-    """Fails when the block takes longer than ``seconds``, or allocates (traced) or makes the
-    resident set grow by more than ``mib``. The resident peak is reset first (clear_refs 5),
-    so a lazily-touched allocation counts too."""
+def allocation_budget(mib: float = 50) -> Iterator[None]:
+    """Fails when the block allocates (traced) or makes the resident set grow by more than
+    ``mib``: a hostile file is refused before anything big is allocated. The resident peak is
+    reset first (clear_refs 5), so a lazily-touched allocation counts too. (Time is measured in
+    make bench, never asserted here.)"""
     try:
         with open("/proc/self/clear_refs", "w") as refs:
             refs.write("5")
@@ -249,14 +249,11 @@ def allocation_budget(seconds: float = 0.5, mib: float = 50) -> Iterator[None]:
     except OSError:
         base = None
     tracemalloc.start()
-    start = time.perf_counter()
     try:
         yield
     finally:
-        elapsed = time.perf_counter() - start
         _, traced = tracemalloc.get_traced_memory()
         tracemalloc.stop()
-    assert elapsed < seconds, f"took {elapsed:.3f} s"
     assert traced < mib * 2**20, f"allocated {traced / 2**20:.1f} MiB"
     if base is not None:
         grew = (_rss_kib("VmHWM") - base) / 1024

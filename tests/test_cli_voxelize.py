@@ -428,3 +428,15 @@ def test_json_names_the_gl_path(invoke, sample_scenes, tmp_path, monkeypatch):
     result = invoke("voxelize", sample_scenes / "creature.obj", "--backend", "cpu", "-r", "32", "-o",
                     tmp_path / "cpu.exr", "--json")
     assert json.loads(result.stdout)["gl_path"] is None
+
+
+def test_memory_budget_from_the_environment_refuses_a_grid_beyond_it(invoke, sample_scenes, tmp_path, monkeypatch):
+    monkeypatch.setenv("SLICEMAP_MEMORY_MIB", "1")
+    out = tmp_path / "big.npy"
+    result = invoke("voxelize", sample_scenes / "creature.obj", "-r", "512", "--backend", "cpu", "-o", out)
+    assert result.exit_code == 1
+    assert "GiB available" in result.stderr and "smaller --resolution" in result.stderr
+    assert not out.exists()
+    monkeypatch.setenv("SLICEMAP_MEMORY_MIB", "lots")
+    result = invoke("voxelize", sample_scenes / "creature.obj", "-r", "16", "--backend", "cpu", "-o", out)
+    assert result.exit_code == 1 and "SLICEMAP_MEMORY_MIB" in result.stderr and not out.exists()

@@ -9,6 +9,7 @@ words cannot fit before anything is allocated. numpy only.
 from __future__ import annotations
 
 import logging
+import os
 
 import numpy as np
 
@@ -181,8 +182,21 @@ def clip_triangles(corners: np.ndarray, plane: np.ndarray, offset: float = 0.0) 
     return np.concatenate(keep, axis=0)
 
 
+#: Environment variable: MiB the memory checks take as available instead of asking the kernel
+#: (a job's own budget on a shared machine; the tests set it so that no check depends on what
+#: else the machine is running).
+MEMORY_ENV = "SLICEMAP_MEMORY_MIB"
+
+
 def available_memory() -> int | None:
-    """Bytes the kernel says a new allocation can get (MemAvailable), or None if unknown."""
+    """Bytes a new allocation can get: ``$SLICEMAP_MEMORY_MIB`` when set, else what the kernel
+    says (MemAvailable), or None if unknown."""
+    budget = os.environ.get(MEMORY_ENV, "").strip()
+    if budget:
+        try:
+            return int(float(budget) * 2**20)
+        except ValueError:
+            raise GridError(f"${MEMORY_ENV} is {budget!r}, not a number of MiB") from None
     try:
         with open("/proc/meminfo") as meminfo:
             for line in meminfo:
