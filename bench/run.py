@@ -2,7 +2,7 @@
 
     .venv-bench/bin/python bench/run.py            # everything (10-11 min on 2 shared cores)
     BENCH_QUICK=1 .venv-bench/bin/python bench/run.py   # dragon only, no trimesh, fewer points (~2.5 min)
-    .venv-bench/bin/python bench/run.py --parts side,e2e     # a subset (side, scaling, e2e, extras)
+    .venv-bench/bin/python bench/run.py --parts side,e2e     # a subset (side, scaling, e2e, startup, extras)
 
 What it measures (see bench/README.md for the caveats):
 
@@ -22,6 +22,10 @@ What it measures (see bench/README.md for the caveats):
   bench/scaling.png.
 * end to end: `slicemap voxelize dragon_vrip.ply --resolution 512 -o d.exr`, process start to file,
   with its -v stage lines and a `python -X importtime` summary.
+* start-up: whole processes as a user runs them (bench/startup.py): --version, --help, a small
+  glTF on both backends, the dragon solid and conservative beside VTK's and Open3D's own whole
+  processes (their reader, their voxelizer, a numpy write), the dragon's load, numba's compile
+  time on a first run; each ratio printed beside the kernel-only ratio of the side part.
 * extras, when their scripts are here and import: bench/volume_refract.py, bench/scale.py,
   bench/cull.py.
 
@@ -942,6 +946,22 @@ def targets(rows: list[dict], meshes: list[dict], e2e: dict, scaling_result: dic
     return out
 
 
+def kernel_ratios(rows: list[dict]) -> dict[str, float]:
+    """Kernel-only ratios on the dragon (largest mesh) from the side part: VTK / slicemap solid and
+    Open3D / slicemap conservative, the faster slicemap backend each."""
+    def best(tool_prefix: str, mode: str) -> float | None:
+        times = [x["seconds"] for x in rows if str(x.get("tool", "")).startswith(tool_prefix) and x.get("mode") == mode
+                 and x.get("mesh") == "dragon" and x.get("resolution") == SIDE_R and "seconds" in x]
+        return min(times) if times else None
+
+    out = {}
+    for mode, peer in (("solid", "vtk"), ("conservative", "open3d")):
+        ours, theirs = best("slicemap-", mode), best(peer, mode)
+        if ours and theirs:
+            out[mode] = theirs / ours
+    return out
+
+
 def print_scaling(result: dict) -> None:
     print(f"\nscaling (voxelization call; median of up to 3 runs within 20 s after a warm-up on an 8x8xR grid; "
           f"one process per backend and mode, so peak RSS is not per row)")
@@ -977,7 +997,7 @@ def main() -> None:
     parser.add_argument("--worker", metavar="SPEC", help=argparse.SUPPRESS)
     parser.add_argument("--quick", action="store_true", default=os.environ.get("BENCH_QUICK", "") not in ("", "0"),
                         help="shorter run: the dragon only, no trimesh, fewer scaling points (also BENCH_QUICK=1)")
-    parser.add_argument("--parts", default="side,scaling,e2e,extras")
+    parser.add_argument("--parts", default="side,scaling,e2e,startup,extras")
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--output", default=str(HERE / "results.json"))
     parser.add_argument("--plot", default=str(HERE / "scaling.png"))
@@ -1024,6 +1044,11 @@ def main() -> None:
             say("bench: end to end ...")
             e2e = end_to_end(dragon, 512, out_dir, args.repeats)
             results["end_to_end"] = e2e
+        if "startup" in parts:
+            import startup
+
+            say("bench: whole processes (start-up) ...")
+            results["startup"] = startup.measure(5)
         if "extras" in parts:
             results["extras"] = extras(args.quick, tmp)
 
@@ -1045,6 +1070,10 @@ def main() -> None:
         print(f"plot: {results['scaling']['plot']}")
     if "e2e" in parts:
         print_e2e(e2e)
+    if "startup" in parts:
+        import startup
+
+        print("\n" + "\n".join(startup.report(results["startup"], kernel_ratios(rows))))
     if "extras" in parts:
         ex = results["extras"]
         if ex.get("volume_refract_text"):
@@ -1061,9 +1090,14 @@ def main() -> None:
                 print("\nbench/scale.py (slicemap voxelize --size N N N, process wall, file written):\n" + item["text"])
             else:
                 print(f"\nbench/cull.py: {item.get('scene')}: " + ", ".join(f"{k.strip()} {v} ms" for k, v in item.get("ms", {}).items()))
-    if parts & {"side", "e2e", "scaling"}:
+    if parts & {"side", "e2e", "scaling", "startup"}:
         results["targets"] = targets(rows, meshes, e2e, results.get("scaling"))
-        print("\ntargets (issue 9):")
+        if "startup" in parts:
+            import startup
+
+            results["targets"] += [{"target": f"{name} (issue 16)", "pass": passed, "detail": detail}
+                                   for name, passed, detail in startup.verdicts(results["startup"])]
+        print("\ntargets (issues 9 and 16):")
         for t in results["targets"]:
             flag = {True: "PASS", False: "FAIL", None: "----"}[t["pass"]]
             print(f"{flag}  {t['target']}: {t['detail']}")
