@@ -3,6 +3,7 @@
 #
 #   make demo            voxelize sample_scenes/ into out/ and describe the results
 #   make test            run the test suite (PYTEST_ARGS='-k grid -x' passes options)
+#   make test-fast       the tests not marked slow: under 2 minutes on 2 cores
 #   make bench           slicemap beside Open3D, VTK, cuda_voxelizer, trimesh (bench/run.py; ~10 min; BENCH_QUICK=1: ~3)
 #   make docs            regenerate the README pictures in docs/ with the tool
 #   make clean           remove venvs, out/, build artefacts and caches
@@ -21,10 +22,10 @@ export NUMBA_CACHE_DIR := $(CURDIR)/$(VENV)/numba-cache
 
 BOOTSTRAP = PYTHON='$(PYTHON)' VENV='$(VENV)' BENCH_VENV='$(BENCH_VENV)' CUDAVOX_VENV='$(CUDAVOX_VENV)' bash scripts/bootstrap.sh
 
-.PHONY: help bootstrap bootstrap-dev bootstrap-bench demo docs test bench clean
+.PHONY: help bootstrap bootstrap-dev bootstrap-bench demo docs test test-fast bench clean
 
 help:
-	@sed -n '4,8p' Makefile | sed 's/^#//'
+	@sed -n '4,9p' Makefile | sed 's/^#//'
 
 bootstrap:
 	@$(BOOTSTRAP)
@@ -45,6 +46,10 @@ docs: bootstrap
 
 test: bootstrap-dev
 	$(VENV)/bin/python -m pytest -q $(PYTEST_ARGS)
+
+# The same suite without the tests marked slow (tests/conftest.py says which and why).
+test-fast: bootstrap-dev
+	$(VENV)/bin/python -m pytest -q -m "not slow" $(PYTEST_ARGS)
 
 # The peers (open3d, vtk, matplotlib) live in their own venv so that the test
 # environment stays the one users get from `pip install slicemap[dev]`; CudaVox
