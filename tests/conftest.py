@@ -81,3 +81,50 @@ def scan(request: Any, gl_ctx: Any) -> Iterator[str]:
     voxelizer.scan = request.param
     yield request.param
     voxelizer.scan = before
+
+
+#: Left out of ``make test-fast`` (``-m "not slow"``): the tests that took 2.3 s or more each
+#: (all parameters together) in ``pytest --durations=0`` on this project's 2-core machine. They
+#: are ray-traced oracles on full pictures, property sweeps, big grids, whole-process runs and the
+#: sample-scene Makefile. A test added later that is that slow belongs here (or carries
+#: ``@pytest.mark.slow``).
+SLOW_TESTS = {
+    "test_bad_input.py::test_fuzz_glb",
+    "test_bad_input.py::test_fuzz_npy",
+    "test_bad_input.py::test_no_egl_vendor_driver_in_a_real_process",
+    "test_cli_voxelize.py::test_bad_scene_gives_one_clean_line",
+    "test_cli_voxelize.py::test_jobs_run_a_batch_in_worker_processes",
+    "test_cli_voxelize.py::test_pipe_exr_through_stdout_into_info",
+    "test_cli_voxelize.py::test_progress_bars_only_on_a_terminal",
+    "test_cli_voxelize.py::test_renders_show_their_stages_on_a_terminal",
+    "test_cli_voxelize.py::test_same_input_and_options_give_byte_identical_files",
+    "test_conservative_shared.py::test_conservative_recall_and_precision_on_shared_meshes",
+    "test_conservative_shared.py::test_fitted_conservative_recall_and_precision_on_shared_meshes",
+    "test_convert.py::test_fitted_boxes_mesh_is_the_union_of_the_fitted_boxes",
+    "test_cull.py::test_room_directional",
+    "test_cull.py::test_room_point_light_all_objects",
+    "test_exact.py::test_arbitrary_floats_differ_only_where_the_triangle_just_touches",
+    "test_exact.py::test_fitted_method_with_full_ranges_is_the_separating_axis_result",
+    "test_exact.py::test_fitted_voxels_hold_every_sampled_point",
+    "test_exact.py::test_matches_brute_force_separating_axis_test",
+    "test_exact.py::test_runs_across_words_of_a_deep_grid",
+    "test_fitted.py::test_fitted_solid_voxel_centres_are_inside_iff_set",
+    "test_refract.py::test_exit_points_and_colours_match_exact_tracing",
+    "test_refract.py::test_fitted_refraction_matches_exact_tracing_and_the_regular_render",
+    "test_refract.py::test_fitted_thickness_is_exact_over_the_fitted_boxes",
+    "test_shadow.py::test_blocker_counts_match_ray_casting",
+    "test_shadow.py::test_fitted_light_grid_follows_the_cpu_rule_and_the_regular_grid",
+    "test_shadow.py::test_transmittance_image_matches_ray_tracing",
+    "test_stream.py::test_interrupted_stream_leaves_nothing",
+    "test_stream.py::test_sigterm_during_gl_raster_leaves_nothing",
+    "test_stream.py::test_streaming_bounds_peak_memory",
+    "test_view.py::test_sample_scenes_makefile_builds_in_parallel_and_then_has_nothing_to_do",
+    "test_volume.py::test_fitted_bound_covers_every_misclassified_point",
+    "test_volume.py::test_shared_watertight_meshes_within_half_a_percent",
+}
+
+
+def pytest_collection_modifyitems(config: Any, items: list[Any]) -> None:
+    for item in items:
+        if f"{item.path.name}::{getattr(item, 'originalname', item.name)}" in SLOW_TESTS:
+            item.add_marker(pytest.mark.slow)
