@@ -14,10 +14,11 @@ import numpy as np
 
 from ...errors import GridError
 from ...grid import Grid
+from ..defaults import CULL_LIGHT_DIRECTION
 from ..light import Light
 
-#: The sample room's suggested light (travelling down, a little towards +x and -z).
-DEFAULT_LIGHT_DIRECTION = (0.3, -1.0, -0.2)
+#: The sample room's suggested light (kept in ``effects.defaults``: ``slicemap cull --help`` shows it).
+DEFAULT_LIGHT_DIRECTION = CULL_LIGHT_DIRECTION
 
 #: Largest point-light frustum the fitted light grid may need.
 MAX_POINT_FOV = 170.0

@@ -17,6 +17,7 @@ from ...errors import SlicemapError
 from ...grid import Grid
 from ...scene import Scene
 from ...slicemap import Slicemap
+from ..defaults import CULL_RECEIVER_GRIDS as RECEIVER_GRIDS
 from .lightspace import columns_touched, gradients, to_light_space
 
 #: Receiver intervals get this much margin (in slices) on both sides, so that no cap plane lies
@@ -149,9 +150,6 @@ def sampled_pad(receivers: Scene, grid: Grid) -> np.ndarray:
     final[:, 1:] = np.maximum(final[:, 1:], out[:, :-1])
     final[:, :-1] = np.maximum(final[:, :-1], out[:, 1:])
     return final.reshape(-1)
-
-
-RECEIVER_GRIDS = ("regular", "fitted")
 
 
 def build_receiver_map(

@@ -10,10 +10,11 @@ import numpy as np
 
 from ...errors import SlicemapError
 from ..camera import Camera
+from ..defaults import REFRACT_FOV as DEFAULT_FOV
 
-#: Default view: a little narrower than the other renderers' and from lower in front, framing
-#: the object's box itself (``Camera.framing_box``) rather than its bounding sphere.
-DEFAULT_FOV = 35.0
+#: Default view: a little narrower than the other renderers' (``DEFAULT_FOV``, from
+#: ``effects.defaults``) and from lower in front, framing the object's box itself
+#: (``Camera.framing_box``) rather than its bounding sphere.
 DEFAULT_VIEW_DIRECTION = (0.35, 0.3, 1.0)
 #: How much wider than the object's box the default view is.
 FRAMING_MARGIN = 1.1

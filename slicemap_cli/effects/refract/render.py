@@ -16,6 +16,9 @@ from ...slicemap import Slicemap
 from ...timings import Timings
 from .. import fullscreen
 from ..camera import Camera
+from ..defaults import REFRACT_KERNEL_RADIUS as DEFAULT_KERNEL_RADIUS
+from ..defaults import REFRACT_LAYERS as DEFAULT_LAYERS
+from ..defaults import REFRACT_MAX_LAYERS as MAX_LAYERS
 from ..volume import require_solid
 from .backdrop import Backdrop
 
@@ -26,15 +29,6 @@ SKIP_CELLS = 3
 #: Radius (voxels) of the density kernel whose 1/2 level refines exit points; small, since the
 #: bisection evaluates it eight times per exit.
 DENSITY_RADIUS = 2.0
-
-#: Default radius (voxels) of the kernel whose gradient gives exit normals. Against the exact
-#: normals of the sample creature at 192^3: median error 7 degrees at R = 2, 2.6 at R = 3,
-#: 1.3 at R = 4; the cost grows as R^3.
-DEFAULT_KERNEL_RADIUS = 3.0
-
-#: Depth-peeled layers of the exact surface searched for exits (at most ``MAX_LAYERS``).
-DEFAULT_LAYERS = 6
-MAX_LAYERS = 8
 
 #: An exit is matched to a layer's surface point s (seen through the exit's pixel) when the
 #: march exit q lies within this many voxels of s, within ``MATCH_PLANE_VOXELS`` of the tangent

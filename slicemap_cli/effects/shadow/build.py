@@ -13,12 +13,9 @@ from ...scene import Scene
 from ...slicemap import Slicemap, popcount
 from ...timings import Timings
 from ...voxelize import voxelize
+from ..defaults import SHADOW_LIGHT_FITS as LIGHT_FITS
 from ..light import Light
 from .layers import META_KEY, SHADOW_LIGHTS, Layer, LightMaps, opacity_classes, sub_scene
-
-#: Where the light grid's columns go (``fit_light_grid``): over the part of the light's view
-#: where a shadow can fall, or over the whole scene.
-LIGHT_FITS = ("shadows", "scene")
 
 #: Columns added round the shadow box on each side (a blocker's edge between two columns).
 FOCUS_PAD_COLUMNS = 2

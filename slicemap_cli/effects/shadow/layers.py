@@ -11,10 +11,8 @@ from ...errors import SlicemapError
 from ...grid import Grid
 from ...scene import Scene, SceneObject
 from ...slicemap import Slicemap
+from ..defaults import SHADOW_OPACITY_SCOPES as OPACITY_SCOPES
 from ..light import Light
-
-#: Which objects ``--opacity`` overrides: only the non-opaque ones, or every object.
-OPACITY_SCOPES = ("transparent", "all")
 
 #: The lights transmittance shadows are made for.
 SHADOW_LIGHTS = ("directional", "spot")
