@@ -1,6 +1,6 @@
-"""What a process loads before it does any work: ``slicemap --version`` and ``--help`` import none
-of the heavy libraries, so the start-up gain cannot quietly regress (the times themselves are
-measured in ``make bench``, never here)."""
+"""What a process loads before it does any work: ``slicemap --version``, ``--help`` and every
+command's ``--help`` import none of the heavy libraries, so the start-up gain cannot quietly
+regress (the times themselves are measured in ``make bench``, never here)."""
 from __future__ import annotations
 
 import subprocess
@@ -23,16 +23,49 @@ def _loaded_after(args: list[str]) -> set[str]:
         f"    cli({args!r}, prog_name='slicemap')\n"
         "except SystemExit as exc:\n"
         "    assert exc.code in (0, None), exc.code\n"
-        f"print(' '.join(m for m in {HEAVY!r} if m in sys.modules))\n"
+        f"print('loaded:', *(m for m in {HEAVY!r} if m in sys.modules))\n"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    lines = out.stdout.strip().splitlines()
-    return set(lines[-1].split()) if lines and not lines[-1].startswith(("slicemap", "Usage", " ")) else set()
+    last = out.stdout.splitlines()[-1]
+    assert last.startswith("loaded:"), out.stdout
+    return set(last.split()[1:])
 
 
 @pytest.mark.parametrize("args", [["--version"], ["--help"]])
 def test_version_and_help_import_nothing_heavy(args):
     assert _loaded_after(args) == set()
+
+
+@pytest.mark.parametrize("name", sorted(COMMANDS))
+def test_command_help_imports_nothing_heavy(name):
+    """A command's options are declared without the library: it is imported when the command runs."""
+    assert _loaded_after([name, "--help"]) == set()
+
+
+def test_option_values_written_in_the_cli_are_the_librarys():
+    """Defaults and choices the CLI cannot import at declaration time (their modules load numpy)
+    are written there; they must stay the library's."""
+    from slicemap_cli import exchange
+    from slicemap_cli.cli import check, convert, voxelize
+    from slicemap_cli.voxelize import check as oracle, stream
+
+    assert voxelize.BAND_MEMORY_MIB * 2**20 == stream.DEFAULT_BAND_BYTES
+    assert check.SHOW == oracle.SHOW
+    assert convert.MESH_KINDS == exchange.MESH_KINDS
+
+
+def test_effect_option_values_are_the_effects_own():
+    """``effects.defaults`` holds what the effect commands declare options with; each effect reads
+    the same objects under its own names."""
+    from slicemap_cli.effects import cull, defaults, refract, shadow
+
+    assert refract.DEFAULT_FOV is defaults.REFRACT_FOV
+    assert refract.DEFAULT_KERNEL_RADIUS is defaults.REFRACT_KERNEL_RADIUS
+    assert (refract.DEFAULT_LAYERS, refract.MAX_LAYERS) == (defaults.REFRACT_LAYERS, defaults.REFRACT_MAX_LAYERS)
+    assert shadow.LIGHT_FITS is defaults.SHADOW_LIGHT_FITS
+    assert shadow.OPACITY_SCOPES is defaults.SHADOW_OPACITY_SCOPES
+    assert cull.DEFAULT_LIGHT_DIRECTION is defaults.CULL_LIGHT_DIRECTION
+    assert cull.RECEIVER_GRIDS is defaults.CULL_RECEIVER_GRIDS
 
 
 def test_import_of_the_package_is_light():

@@ -8,12 +8,13 @@ from typing import Any
 
 import click
 
-from ..voxelize.check import SHOW, check as run_check
-from ..grid import fitted_summary
-from ..scene import load_scene
 from . import options
 
 log = logging.getLogger("slicemap")
+
+#: --show's default: ``voxelize.check.SHOW``, written here so that ``check --help`` does not load
+#: the oracles (numba); tests/test_cli_startup.py keeps the two equal.
+SHOW = 10
 
 
 @click.command(short_help="Check the GL voxelization of a scene against the CPU oracle.")
@@ -51,6 +52,9 @@ def check(scene_path: str, mode: str, show: int, axis: str, resolution: int, bou
       slicemap check tree.glb --mode conservative --grid fitted -r 128
     """
     from .. import gl
+    from ..grid import fitted_summary
+    from ..scene import load_scene
+    from ..voxelize.check import check as run_check
 
     vox = importlib.import_module("slicemap_cli.voxelize")  # the module, not the re-exported function
     scene = load_scene(scene_path)

@@ -3,23 +3,34 @@ from __future__ import annotations
 
 import logging
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import click
 
-from .. import exchange, formats
 from ..errors import FormatError
-from ..exchange.grids import prepare
-from ..slicemap import Slicemap
 from . import options
+
+if TYPE_CHECKING:
+    from .. import exchange
+    from ..slicemap import Slicemap
 
 log = logging.getLogger("slicemap")
 
+#: --mesh's choices: ``exchange.MESH_KINDS``, written here so that ``convert --help`` does not load
+#: the formats (numpy); tests/test_cli_startup.py keeps the two equal.
+MESH_KINDS = ("boxes", "marching-cubes")
+
+
 def _all_writers() -> list[str]:
     """Every output format name, ours first, for errors."""
+    from .. import exchange, formats
+
     return list(formats.registry) + [n for n in exchange.known_writers() if n != "ply-mesh"]
 
 
 def _all_readers() -> list[str]:
+    from .. import exchange, formats
+
     return list(formats.registry) + exchange.known_readers()
 
 
@@ -32,7 +43,7 @@ def _all_readers() -> list[str]:
 @click.option("--from", "from_fmt", default=None, metavar="NAME",
               help="IN's format when its extension does not say it: exr, npy, u32, binvox, vox, "
                    "dense, npz.")
-@click.option("--mesh", type=click.Choice(list(exchange.MESH_KINDS)), default=None,
+@click.option("--mesh", type=click.Choice(list(MESH_KINDS)), default=None,
               help="Mesh outputs (.obj, .glb; makes .ply a mesh instead of points): boxes, the "
                    "voxel cubes' outer faces (default); marching-cubes, a smooth surface "
                    "(needs scikit-image).")
@@ -86,6 +97,9 @@ def convert(
       slicemap convert chair.binvox chair.exr
       slicemap convert statue.exr - -f ply | other-tool
     """
+    from .. import exchange, formats
+    from ..exchange.grids import prepare
+
     if as_json and target == "-":
         raise click.UsageError("--json and OUT '-' both write to stdout; pick one")
     if voxel_size is not None and not resample:
@@ -123,6 +137,8 @@ def convert(
 
 def _output_format(target: str, fmt: str | None, mesh: str | None) -> tuple[str | None, str | None]:
     """(our format name, None) or (None, exchange name) for OUT; FormatError when unknown."""
+    from .. import exchange, formats
+
     if fmt is not None:
         name = fmt.lower().lstrip(".")
         if name in formats.registry:
@@ -149,6 +165,8 @@ def _output_format(target: str, fmt: str | None, mesh: str | None) -> tuple[str 
 
 def _read(source: str, from_fmt: str | None, opts: exchange.Options) -> tuple[Slicemap, str]:
     """Read IN through our formats or the exchange registry; returns (slicemap, format name)."""
+    from .. import exchange, formats
+
     if from_fmt is not None:
         name = from_fmt.lower().lstrip(".")
         if name in formats.registry:

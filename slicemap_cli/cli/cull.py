@@ -7,8 +7,7 @@ from typing import Any
 
 import click
 
-from ..effects import cull as effect
-from ..io.atomic import check_target, write_atomically
+from ..effects import defaults
 from . import options
 
 log = logging.getLogger("slicemap")
@@ -18,14 +17,14 @@ log = logging.getLogger("slicemap")
 @click.argument("scene_path", metavar="SCENE")
 @options.light_options(
     direction_help="Directional light: the direction its light travels "
-                   f"(default {' '.join(f'{x:g}' for x in effect.DEFAULT_LIGHT_DIRECTION)}).",
+                   f"(default {' '.join(f'{x:g}' for x in defaults.CULL_LIGHT_DIRECTION)}).",
     position_help="Point light at this position; its light grid is a perspective frustum fitted to the receivers.")
 @click.option("--casters", "caster_globs", multiple=True, metavar="GLOB",
               help="Objects that cast shadows, by name (glob; repeat or comma-separate). Default: all.")
 @click.option("--receivers", "receiver_globs", multiple=True, metavar="GLOB",
               help="Objects that receive shadows, by name (glob; repeat or comma-separate). Default: all.")
 @options.light_resolution_option(256, "Columns on the longest side of the receiver slicemap's light grid.")
-@click.option("--receiver-grid", type=click.Choice(effect.RECEIVER_GRIDS), default="regular", show_default=True,
+@click.option("--receiver-grid", type=click.Choice(defaults.CULL_RECEIVER_GRIDS), default="regular", show_default=True,
               help="regular: one slice depth for all columns, conservative voxels (orthographic light). "
                    "fitted: each column's slices span just its receivers (surface voxels, padded).")
 @click.option("--slicemap", "slicemap_path", default=None, metavar="FILE",
@@ -100,6 +99,9 @@ def cull(
       slicemap cull room.gltf --receivers 'floor,wall_*' --save-slicemap recv.exr
       slicemap cull room.gltf --receivers 'floor,wall_*' --slicemap recv.exr --render-full full.png
     """
+    from ..effects import cull as effect
+    from ..io.atomic import check_target, write_atomically
+
     options.one_light(light_dir, light_pos, "point")
     if slicemap_path is not None and save_path is not None:
         raise click.UsageError("--save-slicemap writes the slicemap built here; with --slicemap none is built")

@@ -3,15 +3,15 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import click
 
-from .. import formats
-from ..grid import fitted_summary
-from ..scene import EXTENSIONS, Scene, load_scene
-from ..slicemap import Slicemap
 from . import options
+
+if TYPE_CHECKING:
+    from ..scene import Scene
+    from ..slicemap import Slicemap
 
 
 
@@ -35,6 +35,9 @@ def info(path: str, fmt: str | None, allow_external_uris: bool, as_json: bool) -
       slicemap info room.gltf --json
       slicemap voxelize tree.glb -f exr -o - | slicemap info -
     """
+    from .. import formats
+    from ..scene import EXTENSIONS, load_scene
+
     if path != "-" and Path(path).suffix.lower() in EXTENSIONS and fmt is None:
         report = scene_report(load_scene(path, allow_external_uris=allow_external_uris))
     else:
@@ -47,6 +50,8 @@ def info(path: str, fmt: str | None, allow_external_uris: bool, as_json: bool) -
 
 
 def slicemap_report(slicemap: Slicemap, path: str) -> dict[str, Any]:
+    from ..grid import fitted_summary
+
     grid = slicemap.grid
     count = slicemap.count()
     voxels = grid.width * grid.height * grid.depth

@@ -1,4 +1,8 @@
-"""Options shared by several commands, written once and stacked as decorators."""
+"""Options shared by several commands, written once and stacked as decorators.
+
+Like the command modules, this one imports no library module that loads numpy: the callbacks
+and helpers import what they use when they run.
+"""
 from __future__ import annotations
 
 import json
@@ -10,7 +14,6 @@ from typing import Any, Callable, Iterator
 import click
 
 from ..timings import Stages
-from ..io.jsonvalues import json_default
 
 F = Callable[..., Any]
 
@@ -302,6 +305,8 @@ def one_light(light_dir: Any, light_pos: Any, positional: str) -> None:
 
 def report_bytes(obj: Any) -> bytes:
     """A report written to a file: indented JSON, one trailing newline."""
+    from ..io.jsonvalues import json_default
+
     return (json.dumps(obj, indent=2, default=json_default) + "\n").encode("utf-8")
 
 
@@ -331,6 +336,8 @@ def format_option(f: F) -> F:
 
 def emit_json(obj: Any) -> None:
     """One JSON object on stdout, for pipelines."""
+    from ..io.jsonvalues import json_default
+
     click.echo(json.dumps(obj, indent=None, sort_keys=False, default=json_default))
 
 

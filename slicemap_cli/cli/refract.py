@@ -6,7 +6,7 @@ from typing import Any
 
 import click
 
-from ..effects import refract as rf
+from ..effects import defaults
 from . import options
 
 log = logging.getLogger("slicemap")
@@ -31,7 +31,7 @@ log = logging.getLogger("slicemap")
               callback=options.non_negative_triple, metavar="R G B",
               help="Beer-Lambert coefficients per world unit: colour *= exp(-sigma * path length).")
 @options.camera_options('in front of the object, +Z side, a little right and above',
-                        "the centre of the object's bounds", fov=rf.DEFAULT_FOV, size_help='Image size in pixels.')
+                        "the centre of the object's bounds", fov=defaults.REFRACT_FOV, size_help='Image size in pixels.')
 @click.option("--background", default="checker", show_default=True, metavar="checker|IMAGE",
               help="Behind the object: a generated checkerboard, or an image file stretched over "
                    "the view of a plane behind the object.")
@@ -40,9 +40,9 @@ log = logging.getLogger("slicemap")
 @click.option("--thickness", "thickness_path", default=None, metavar="EXR",
               help="Also write the thickness map: inside length along each view ray, one FLOAT "
                    "channel 'thickness' in world units.")
-@click.option("--smoothing", type=float, default=rf.DEFAULT_KERNEL_RADIUS, show_default=True,
+@click.option("--smoothing", type=float, default=defaults.REFRACT_KERNEL_RADIUS, show_default=True,
               help="Radius in voxels of the density kernel whose gradient gives exit normals.")
-@click.option("--layers", type=click.IntRange(0, rf.MAX_LAYERS), default=rf.DEFAULT_LAYERS, show_default=True,
+@click.option("--layers", type=click.IntRange(0, defaults.REFRACT_MAX_LAYERS), default=defaults.REFRACT_LAYERS, show_default=True,
               help="Depth-peeled layers of the exact surface in which exits are matched (exact "
                    "exit normals where they match); 0: voxel normals everywhere.")
 @click.option("--fresnel/--no-fresnel", default=True, show_default=True,
@@ -91,6 +91,8 @@ def refract(
       slicemap refract statue.obj --slicemap solid.exr -o statue.png --thickness t.exr
       slicemap refract statue.obj -o out.png --background photo.jpg --size 1024 1024 --eye 0 1 3
     """
+    from ..effects import refract as rf
+
     try:
         run = rf.run_refract(
             scene_path, output, slicemap_path=slicemap_path, resolution=resolution, grid_kind=grid_kind,

@@ -6,8 +6,7 @@ from pathlib import Path
 
 import click
 
-from ..effects import shadow as effect
-from ..io.atomic import check_target
+from ..effects import defaults
 from . import options
 
 log = logging.getLogger("slicemap")
@@ -29,14 +28,14 @@ _LIGHT_FLAGS = {"light_dir": "--light-dir", "light_pos": "--light-pos", "light_t
                                       "over the scene's longest side would have (a spot: N x N columns of N slices).")
 @click.option("--slices", type=int, default=None, callback=options.slice_count, metavar="D",
               help="Light grid depth in slices, a multiple of 32 (default: see --light-resolution).")
-@click.option("--light-fit", type=click.Choice(effect.LIGHT_FITS), default="shadows", show_default=True,
+@click.option("--light-fit", type=click.Choice(defaults.SHADOW_LIGHT_FITS), default="shadows", show_default=True,
               help="Where the light grid's columns go: 'shadows' puts them over just the part of the "
                    "light's view where a shadow can fall (two surfaces in one light column, found by a "
                    "first voxelization of the scene), which is finer under the casters of a scene on a "
                    "large ground; 'scene' spreads them over the whole scene.")
 @click.option("--opacity", type=float, default=None, callback=options.unit_interval, metavar="A",
               help="Override the scene's opacity (glTF alpha, OBJ d) of the non-opaque objects.")
-@click.option("--opacity-for", type=click.Choice(effect.OPACITY_SCOPES), default="transparent", show_default=True,
+@click.option("--opacity-for", type=click.Choice(defaults.SHADOW_OPACITY_SCOPES), default="transparent", show_default=True,
               help="Which objects --opacity overrides: the non-opaque ones, or all.")
 @click.option("--bias", type=float, default=1.0, show_default=True, callback=options.bias_slices, metavar="SLICES",
               help="Slices skipped just before a receiver's own: counted are slices k < floor(w - bias).")
@@ -101,6 +100,9 @@ def shadow(
       slicemap shadow tree.glb --save-slicemap light.exr -o a.png
       slicemap shadow tree.glb --slicemap light.exr --eye 6 3 6 -o b.png
     """
+    from ..effects import shadow as effect
+    from ..io.atomic import check_target
+
     if slicemap_path is not None:
         given = [flag for name, flag in _LIGHT_FLAGS.items()
                  if ctx.get_parameter_source(name) == click.core.ParameterSource.COMMANDLINE]

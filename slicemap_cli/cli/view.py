@@ -6,8 +6,6 @@ from pathlib import Path
 
 import click
 
-from ..io.atomic import check_target
-from ..scene import EXTENSIONS
 from . import options
 
 log = logging.getLogger("slicemap")
@@ -74,6 +72,9 @@ def view(
       slicemap voxelize tree.glb -f exr -o - | slicemap view - -o tree.png
       slicemap view room.gltf -o room.png --json
     """
+    from ..io.atomic import check_target
+    from ..scene import EXTENSIONS
+
     is_scene = path != "-" and fmt is None and Path(path).suffix.lower() in EXTENSIONS
     if slices is not None and not montage:
         raise click.UsageError("--slices goes with --montage")

@@ -6,8 +6,6 @@ from typing import Any
 
 import click
 
-from ..effects.volume import report as volume_report, run_volume
-from ..scene import EXTENSIONS
 from . import options
 
 
@@ -60,6 +58,9 @@ def volume(
       slicemap volume statue.obj --grid fitted
       slicemap voxelize statue.obj --mode solid -o statue.exr && slicemap volume statue.exr
     """
+    from ..effects.volume import report as volume_report, run_volume
+    from ..scene import EXTENSIONS
+
     is_scene = path != "-" and Path(path).suffix.lower() in EXTENSIONS and fmt is None
     run = run_volume(path, is_scene=is_scene, axis=axis, resolution=resolution, bounds=bounds, size=size,
                      voxel_size=voxel_size, grid_kind=grid_kind, backend=backend, fmt=fmt, per_object=per_object)

@@ -9,16 +9,16 @@ from typing import Any
 
 import click
 
-from .. import formats
 from ..errors import SlicemapError
-from ..grid import fitted_summary
-from ..scene import load_scene
 from ..timings import Timings
-from ..voxelize import GLVoxelizer, fit_grid, voxelize as run_voxelize, voxelize_robust
-from ..voxelize import stream as streaming
 from . import options
 
 log = logging.getLogger("slicemap")
+
+#: --band-memory's default in MiB: ``voxelize.stream.DEFAULT_BAND_BYTES``, written here so that
+#: ``voxelize --help`` does not load the voxelizers (numpy); tests/test_cli_startup.py keeps the
+#: two equal.
+BAND_MEMORY_MIB = 512
 
 
 @click.command(short_help="Voxelize scenes into slicemap files.")
@@ -46,7 +46,7 @@ log = logging.getLogger("slicemap")
 @click.option("--stream", "stream", is_flag=True,
               help="Voxelize in row bands and write each band to the file as it is done, so "
                    "memory holds one band, not the grid (automatic above 512 MiB of bits).")
-@click.option("--band-memory", type=int, default=streaming.DEFAULT_BAND_BYTES // 2**20, show_default=True,
+@click.option("--band-memory", type=int, default=BAND_MEMORY_MIB, show_default=True,
               callback=options.positive_int, metavar="MIB", help="Memory for one band when streaming.")
 @options.allow_external_uris_option
 @click.option("-j", "--jobs", type=click.IntRange(1, 64), default=1, show_default=True,
@@ -283,6 +283,11 @@ def _output_for(scene_path: str, output: str | None, fmt: str | None, batch: boo
 
 def _one(scene_path: str, target: str, mode: str, grid_opts: dict[str, Any], backend: str,
          fmt: str | None, gl_ctx: Any, quiet: bool) -> dict[str, Any]:
+    from .. import formats
+    from ..scene import load_scene
+    from ..voxelize import GLVoxelizer, voxelize as run_voxelize, voxelize_robust
+    from ..voxelize import stream as streaming
+
     timings = Timings()
     start = time.perf_counter()
     with timings.timed("load"):
@@ -333,6 +338,9 @@ def _one(scene_path: str, target: str, mode: str, grid_opts: dict[str, Any], bac
 def _grid_for(scene_path: str, scene: Any, mode: str, grid_opts: dict[str, Any], timings: Timings) -> Any:
     """The grid the options describe for ``scene`` (fitted when asked), saying what it rounded
     and warning about open objects in solid mode."""
+    from ..grid import fitted_summary
+    from ..voxelize import fit_grid
+
     bounds = grid_opts.get("bounds")
     grid = options.build_grid(scene.used_vertices(), scene.bounds() if bounds is None else bounds, grid_opts)
     requested = grid.view.get("requested_depth", grid.depth)
@@ -358,6 +366,8 @@ def _grid_for(scene_path: str, scene: Any, mode: str, grid_opts: dict[str, Any],
 def _record(scene_path: str, written: Any, mode: str, backend: str, gl_path: str | None, grid: Any, count: int,
             scene: Any, report: Any, streamed: Any, timings: Timings, total: float) -> dict[str, Any]:
     """One scene's entry of ``--json``."""
+    from ..grid import fitted_summary
+
     voxels = grid.width * grid.height * grid.depth
     return {
         "input": scene_path,
