@@ -13,8 +13,6 @@ import time
 from dataclasses import dataclass, field
 from typing import Any, Callable, TypeVar
 
-from . import gl
-
 Progress = Callable[[int, int], None]
 
 
@@ -61,6 +59,8 @@ class _GPUTimer:
     def __init__(self, timings: Timings, ctx: Any, what: str) -> None:
         self.timings, self.what = timings, what
         # one query object per context, reused (moderngl gives queries no release)
+        from . import gl  # only a GPU timer needs the GL module (start-up time)
+
         session = gl.session(ctx)
         if session.timer is None:
             session.timer = ctx.query(time=True)

@@ -11,8 +11,23 @@ scene may make us read; the trimesh call), ``extensions`` (EXTENSIONS, the forma
 ``messages`` (error wording). Importing the package does not import trimesh: the parsers import
 it when a scene needs it.
 """
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
 from .extensions import EXTENSIONS
-from .load import load_scene
-from .model import Scene, SceneObject
 
 __all__ = ["EXTENSIONS", "Scene", "SceneObject", "load_scene"]
+
+# load_scene, Scene and SceneObject import numpy and the parsers: on first use (PEP 562), so that
+# a command that only needs EXTENSIONS (info, view and volume deciding what a path is) skips them.
+_LAZY = {"load_scene": "load", "Scene": "model", "SceneObject": "model"}
+
+
+def __getattr__(name: str) -> Any:
+    if name not in _LAZY:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(importlib.import_module(f".{_LAZY[name]}", __name__), name)
+    globals()[name] = value
+    return value
