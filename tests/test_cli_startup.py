@@ -3,6 +3,7 @@ command's ``--help`` import none of the heavy libraries, so the start-up gain ca
 regress (the times themselves are measured in ``make bench``, never here)."""
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 
@@ -87,3 +88,36 @@ def test_package_names_resolve_on_first_use():
 def test_listed_help_is_the_commands_own(name):
     command = cli.get_command(click.Context(cli), name)
     assert command.get_short_help_str(limit=1000) == COMMANDS[name][1]
+
+
+@pytest.mark.slow
+def test_numba_cache_goes_to_the_user_cache_when_the_package_is_read_only(tmp_path):
+    """Installed read-only (a system site-packages), the kernels still cache, in the user's
+    cache folder: numba's own fallback, checked here on a read-only bind mount of the package."""
+    import shutil
+    from pathlib import Path
+
+    import slicemap_cli
+
+    source = tmp_path / "source"
+    shutil.copytree(Path(slicemap_cli.__file__).parent, source / "slicemap_cli",
+                    ignore=shutil.ignore_patterns("__pycache__"))
+    mounted = tmp_path / "readonly"
+    mounted.mkdir()
+    bind = subprocess.run(["mount", "--bind", str(source), str(mounted)], capture_output=True)
+    if bind.returncode != 0:
+        pytest.skip("cannot bind-mount here (needs root): " + bind.stderr.decode().strip())
+    try:
+        remount = subprocess.run(["mount", "-o", "remount,ro,bind", str(mounted)], capture_output=True)
+        if remount.returncode != 0:
+            pytest.skip("cannot remount read-only here: " + remount.stderr.decode().strip())
+        cache = tmp_path / "cache"
+        env = {k: v for k, v in os.environ.items() if k != "NUMBA_CACHE_DIR"}
+        env.update(PYTHONPATH=str(mounted), XDG_CACHE_HOME=str(cache), HOME=str(tmp_path))
+        scene = Path(__file__).resolve().parents[1] / "sample_scenes" / "creature.obj"
+        subprocess.run([sys.executable, "-m", "slicemap_cli.cli.main", "-q", "voxelize", str(scene), "-r", "16",
+                        "--backend", "cpu", "-o", str(tmp_path / "c.npy")], env=env, check=True, cwd=tmp_path)
+        assert list((cache / "numba").rglob("*.nbi")), "no kernel cached in the user cache folder"
+        assert not list(mounted.rglob("*.nbi"))
+    finally:
+        subprocess.run(["umount", str(mounted)], capture_output=True)
