@@ -14,11 +14,8 @@ import numpy as np
 
 from .checks import count_zero_area, is_watertight
 from .extensions import EXTENSIONS
-from .gltf import gltf_instances
 from .messages import fail
 from .model import Instance, Scene, SceneObject
-from .obj import obj_instances
-from .ply import ply_instances
 
 
 def load_scene(
@@ -74,11 +71,18 @@ def load_scene(
     data = _read_source(path)
     ext = path.suffix.lower()
     warnings: list[str] = []
+    # each parser is imported for its own format only (start-up time of a one-file run)
     if ext in (".glb", ".gltf"):
+        from .gltf import gltf_instances
+
         instances = gltf_instances(path, data, ext, allow_external_uris, warnings)
     elif ext == ".obj":
+        from .obj import obj_instances
+
         instances = obj_instances(path, data, allow_external_uris, warnings)
     else:
+        from .ply import ply_instances
+
         instances = ply_instances(path, data, warnings)
     scene = _assemble(path, instances, warnings, compute_watertight)
     scene.source = str(path)
