@@ -20,24 +20,24 @@ def merged_vertex_ids(keys: np.ndarray) -> np.ndarray:
     """For (N, 3) int64 ``keys``, ids 0..K-1 that are equal exactly for equal rows.
 
     One sort of a 64-bit mix of each row stands in for the lexicographic sort of three columns
-    (several times slower): equal rows mix alike, so they end up next to each other unless two
-    different rows share a mix, which is checked and then falls back to the exact sort.
+    (several times slower). Equal rows mix alike, so they end up next to each other; the rows
+    next to an equal mix are compared in full (few: the duplicates), and should two different
+    rows share a mix, the exact three-column sort takes over.
     """
     u = keys.astype(np.uint64)
     with np.errstate(over="ignore"):
         mixed = u[:, 0] * _MIX[0] ^ u[:, 1] * _MIX[1] ^ u[:, 2] * _MIX[2]
     order = np.argsort(mixed)
-    ranked = keys[order]
-    new_key = np.ones(len(keys), dtype=bool)
-    new_key[1:] = np.any(ranked[1:] != ranked[:-1], axis=1)
-    new_mix = np.ones(len(keys), dtype=bool)
-    new_mix[1:] = mixed[order][1:] != mixed[order][:-1]
-    if np.any(new_key != new_mix):  # two different rows share a mix: sort the rows themselves
-        order = np.lexsort(keys.T[::-1])
-        ranked = keys[order]
-        new_key[1:] = np.any(ranked[1:] != ranked[:-1], axis=1)
+    ranked = mixed[order]
+    new = np.ones(len(keys), dtype=bool)
+    np.not_equal(ranked[1:], ranked[:-1], out=new[1:])
+    repeat = np.flatnonzero(~new)  # row order[r] mixes like row order[r - 1]
+    if len(repeat) and np.any(keys[order[repeat]] != keys[order[repeat - 1]]):
+        order = np.lexsort(keys.T[::-1])  # two different rows share a mix: sort the rows
+        ranked_keys = keys[order]
+        new[1:] = np.any(ranked_keys[1:] != ranked_keys[:-1], axis=1)
     ids = np.empty(len(keys), dtype=np.int64)
-    ids[order] = np.cumsum(new_key) - 1
+    ids[order] = np.cumsum(new) - 1
     return ids
 
 
