@@ -34,7 +34,9 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 REPO = HERE.parent
-SCENES = REPO.parent / "shared" / "scenes"
+# ../shared/scenes beside the checkout (or beside a folder above it, for a git worktree)
+SCENES = next((p / "shared" / "scenes" for p in REPO.parents if (p / "shared" / "scenes").is_dir()),
+              REPO.parent / "shared" / "scenes")
 DRAGON = SCENES / "classic" / "dragon_vrip.ply"
 DUCK = SCENES / "gltf" / "Duck.glb"
 
@@ -82,7 +84,10 @@ np.save(sys.argv[3], np.array([v.grid_index for v in grid.get_voxels()], dtype=n
 
 
 def slicemap_exe() -> Path:
-    """The user's slicemap (the .venv `make demo` uses), else the running venv's."""
+    """The user's slicemap (the .venv `make demo` uses), else the running venv's;
+    $SLICEMAP_EXE names another (e.g. an older checkout's, to compare before and after)."""
+    if os.environ.get("SLICEMAP_EXE"):
+        return Path(os.environ["SLICEMAP_EXE"])
     for exe in (REPO / ".venv" / "bin" / "slicemap", Path(sys.executable).parent / "slicemap"):
         if exe.exists():
             return exe
