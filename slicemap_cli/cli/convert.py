@@ -9,6 +9,7 @@ import click
 from .. import exchange, formats
 from ..errors import FormatError
 from ..exchange.grids import prepare
+from ..io.paths import refuse_recorded_source
 from ..slicemap import Slicemap
 from . import options
 
@@ -79,10 +80,10 @@ def convert(
 
     \b
     Examples:
-      slicemap convert statue.exr statue.binvox
-      slicemap convert tree.exr tree.vox --resample
-      slicemap convert statue.exr statue.obj --mesh boxes
-      slicemap convert statue.exr statue.npy -f dense
+      slicemap convert statue.exr statue_voxels.binvox
+      slicemap convert tree.exr tree_voxels.vox --resample
+      slicemap convert statue.exr statue_voxels.obj --mesh boxes
+      slicemap convert statue.exr statue_dense.npy -f dense
       slicemap convert chair.binvox chair.exr
       slicemap convert statue.exr - -f ply | other-tool
     """
@@ -96,7 +97,10 @@ def convert(
     if mesh is not None and foreign_out not in ("obj", "glb", "ply-mesh"):
         raise click.UsageError(f"--mesh applies to .obj, .glb and .ply outputs, not {foreign_out or ours_out}")
 
+    options.no_overwrite({"IN": source}, {"OUT": target})
     slicemap, read_as = _read(source, from_fmt, opts)
+    refuse_recorded_source("OUT", target, str(slicemap.meta.get("source") or ""),
+                           str(slicemap.meta.get("source_sha256") or ""), f"IN {source!r}")
     before, count = slicemap.grid, slicemap.count()
     if ours_out is not None:
         slicemap = prepare(slicemap, opts, target)

@@ -106,6 +106,9 @@ def cull(
     for name, flag in (("light_resolution", "--light-resolution"), ("receiver_grid", "--receiver-grid")):
         if slicemap_path is not None and ctx.get_parameter_source(name) == click.core.ParameterSource.COMMANDLINE:
             raise click.UsageError(f"{flag} cannot be combined with --slicemap: the grid comes from the file")
+    options.no_overwrite({"SCENE": scene_path, "--slicemap": slicemap_path},
+                         {"--report": report_path, "--volumes": volumes_path, "--render": render_path,
+                          "--render-full": render_full_path, "--save-slicemap": save_path})
     for target in (report_path, volumes_path, render_path, render_full_path, save_path):
         if target is not None:
             check_target(Path(target))

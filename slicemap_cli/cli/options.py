@@ -300,6 +300,60 @@ def one_light(light_dir: Any, light_pos: Any, positional: str) -> None:
         raise click.UsageError(f"give --light-dir (directional) or --light-pos ({positional}), not both")
 
 
+#: Our formats that keep the grid in a ``<file>.json`` sidecar beside the data file.
+_SIDECAR_SUFFIXES = (".npy", ".u32")
+
+
+def _side_files(label: str, path: Any, reading: bool) -> list[tuple[str, Any]]:
+    """``(label, path)`` and the files that travel with it: a slicemap's JSON sidecar, a
+    .gltf's external buffers and images (read from its JSON; cheap, and skipped when the JSON
+    cannot be read: the scene loader reports that)."""
+    import os
+    from pathlib import Path
+
+    if path is None or path == "-":
+        return []
+    named: list[tuple[str, Any]] = [(label, path)]
+    suffix = Path(path).suffix.lower()
+    if suffix in _SIDECAR_SUFFIXES:
+        sidecar = Path(path).with_name(Path(path).name + ".json")
+        if not reading or sidecar.exists():
+            named.append((f"{label}'s sidecar", str(sidecar)))
+    if reading and suffix == ".gltf":
+        from urllib.parse import unquote
+
+        try:
+            if os.path.getsize(path) < 64 * 2**20:
+                doc = json.loads(Path(path).read_text(encoding="utf-8"))
+                for entry in list(doc.get("buffers", [])) + list(doc.get("images", [])):
+                    uri = entry.get("uri") if isinstance(entry, dict) else None
+                    if isinstance(uri, str) and uri and ":" not in uri.split("/")[0]:
+                        named.append((f"{label}'s buffer", str(Path(path).parent / unquote(uri))))
+        except (OSError, ValueError, AttributeError, TypeError):
+            pass
+    return named
+
+
+def no_overwrite(inputs: dict[str, Any], outputs: dict[str, Any]) -> None:
+    """Refuse, before any work, a command line whose outputs include one of its inputs.
+
+    ``inputs`` and ``outputs`` map what names a file on the command line (``"SCENE"``,
+    ``"--slicemap"``, ``"-o"``) to its path, or to a list of paths, or None when not given.
+    Side files come along (a slicemap's .json sidecar, a .gltf's buffers). Every command calls
+    this once; the rule itself is ``io.paths.refuse_overwrite``.
+    """
+    from ..io.paths import refuse_overwrite
+
+    def expand(table: dict[str, Any], reading: bool) -> list[tuple[str, Any]]:
+        named: list[tuple[str, Any]] = []
+        for label, value in table.items():
+            for path in (value if isinstance(value, (list, tuple)) else [value]):
+                named += _side_files(label, path, reading)
+        return named
+
+    refuse_overwrite(expand(inputs, True), expand(outputs, False))
+
+
 def report_bytes(obj: Any) -> bytes:
     """A report written to a file: indented JSON, one trailing newline."""
     return (json.dumps(obj, indent=2, default=json_default) + "\n").encode("utf-8")

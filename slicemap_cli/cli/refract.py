@@ -91,6 +91,9 @@ def refract(
       slicemap refract statue.obj --slicemap solid.exr -o statue.png --thickness t.exr
       slicemap refract statue.obj -o out.png --background photo.jpg --size 1024 1024 --eye 0 1 3
     """
+    options.no_overwrite({"OBJECT": scene_path, "--slicemap": slicemap_path,
+                          "--background": None if background == "checker" else background},
+                         {"-o": output, "--thickness": thickness_path})
     try:
         run = rf.run_refract(
             scene_path, output, slicemap_path=slicemap_path, resolution=resolution, grid_kind=grid_kind,

@@ -113,6 +113,8 @@ def shadow(
     if maps_path is not None and Path(maps_path).suffix.lower() != ".exr":
         raise click.BadParameter(f"writes OpenEXR; give a .exr name, not {maps_path!r}", param_hint="--maps")
     output = output if output is not None else Path(scene_path).stem + "_shadow.png"
+    options.no_overwrite({"SCENE": scene_path, "--slicemap": slicemap_path},
+                         {"-o": output, "--maps": maps_path, "--save-slicemap": save_path})
     for target in (output, maps_path, save_path):
         if target is not None:
             check_target(Path(target))

@@ -89,6 +89,7 @@ def view(
         for name in ("tile", "columns"):
             if ctx.get_parameter_source(name) == click.core.ParameterSource.COMMANDLINE:
                 raise click.UsageError(f"--{name} goes with --montage")
+    options.no_overwrite({"IN": path}, {"-o": output})
     check_target(Path(output))
 
     from ..effects import view as effect

@@ -24,7 +24,7 @@ log = logging.getLogger("slicemap")
 @click.command(short_help="Voxelize scenes into slicemap files.")
 @click.argument("scenes", nargs=-1, required=True, metavar="SCENE...")
 @click.option("-o", "--output", default=None, metavar="PATH",
-              help="Output file (.exr, .npy, .u32; '-' for stdout with --format), or a folder "
+              help="Output file (.exr, .npy, .u32; '-' for stdout with --format), or a folder (made when missing) "
                    "when several scenes are given. Default: SCENE's name with .exr, here.")
 @click.option("--mode", type=click.Choice(["surface", "solid", "conservative"]), default="surface",
               show_default=True,
@@ -88,7 +88,7 @@ def voxelize(
       slicemap voxelize tree.glb --view-dir -0.4 -1 -0.3 -r 512 -o light.exr
       slicemap voxelize creature.obj --grid fitted --mode solid -r 256 -o creature.exr
       slicemap voxelize room.gltf --eye 2 3 1 --look-at 0 0 0 --fov 70 -o spot.exr
-      slicemap voxelize a.glb b.obj c.gltf -o outdir/
+      slicemap voxelize a.glb b.obj c.gltf -o outdir/   (made when missing)
       slicemap voxelize assets/*.glb -o outdir/ --jobs 2 --json
       slicemap voxelize tree.glb -f exr -o - | slicemap info -
       slicemap voxelize dragon.ply --size 4096 4096 4096 -o dragon.npy   (streamed)
@@ -110,14 +110,19 @@ def voxelize(
     batch = len(scenes) > 1
     if batch and output == "-":
         raise click.UsageError("several scenes cannot all go to stdout; give -o FOLDER")
-    if batch and output is not None and not Path(output).is_dir():
-        raise click.UsageError(f"with several scenes, -o must be an existing folder: {output}")
+    into_folder = output is not None and output != "-" and (batch or output.endswith("/") or Path(output).is_dir())
+    if into_folder and Path(output).exists() and not Path(output).is_dir():
+        raise click.UsageError(f"-o {output}: with several scenes (or a name ending in /) -o is a folder; "
+                               f"this is a file")
     quiet = ctx.find_root().obj.get("quiet", False)
 
     grid_opts = dict(view, robust=robust, axis=axis, resolution=resolution, size=size, voxel_size=voxel_size,
                      bounds=bounds, stream=stream, band_memory=band_memory,
                      allow_external_uris=allow_external_uris)
     work = [(scene_path, _output_for(scene_path, output, fmt, batch)) for scene_path in scenes]
+    options.no_overwrite({"SCENE": list(scenes)}, {"-o" if output else "output": [t for _, t in work]})
+    if into_folder:
+        _make_folder(output)
     if batch and jobs > 1:
         results = _run_parallel(work, mode, grid_opts, backend, fmt, jobs)
     else:
@@ -276,9 +281,17 @@ def _output_for(scene_path: str, output: str | None, fmt: str | None, batch: boo
     stem = Path(scene_path).stem
     if output is None:
         return stem + ext
-    if batch or Path(output).is_dir():
+    if batch or output.endswith("/") or Path(output).is_dir():
         return str(Path(output) / (stem + ext))
     return output
+
+
+def _make_folder(folder: str) -> None:
+    """-o FOLDER: created with its parents when missing, like ``mkdir -p``."""
+    try:
+        Path(folder).mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise SlicemapError(f"{folder}: cannot create the output folder ({exc.strerror or exc})") from None
 
 
 def _one(scene_path: str, target: str, mode: str, grid_opts: dict[str, Any], backend: str,

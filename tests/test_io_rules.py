@@ -1,0 +1,152 @@
+"""Issue 15's rules for every command's files: no command writes over its own inputs, -o
+folders are made, '-' streams where it can and is refused by name where it cannot, the
+extension decides the format, binary never goes to a terminal.
+"""
+from __future__ import annotations
+
+import os
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from slicemap_cli.grid import Grid
+from slicemap_cli.io.paths import OverwriteError, refuse_overwrite
+from slicemap_cli.slicemap import Slicemap
+
+
+def small_slicemap(**meta: str) -> Slicemap:
+    grid = Grid.for_bounds([[0.0, 0.0, 0.0], [1.0, 1.0, 1.0]], axis="z", resolution=8)
+    dense = np.zeros(grid.shape, dtype=bool)
+    dense[2:5, 1:6, 3:7] = True
+    sm = Slicemap.from_dense(dense, grid)
+    sm.meta.update(meta)
+    return sm
+
+
+@pytest.fixture
+def creature(tmp_path: Path, sample_scenes: Path) -> Path:
+    for name in ("creature.obj", "creature.mtl"):
+        shutil.copy(sample_scenes / name, tmp_path / name)
+    return tmp_path / "creature.obj"
+
+
+def assert_refused(result, *names: str) -> None:
+    assert result.exit_code == 1, result.output
+    line = result.output.strip().splitlines()[-1]
+    assert line.startswith("Error: "), line
+    assert "own input" in line or "input's source" in line or "buffer" in line, line
+    for name in names:
+        assert name in line, (name, line)
+    assert "Traceback" not in result.output
+
+
+# -- item 1: no command writes over one of its own inputs ------------------------------------
+
+
+def test_refuse_overwrite_resolves_links_and_dot_paths(tmp_path: Path) -> None:
+    source = tmp_path / "in.exr"
+    source.write_bytes(b"x")
+    (tmp_path / "link.exr").symlink_to(source)
+    os.link(source, tmp_path / "hard.exr")
+    refuse_overwrite([("IN", source)], [("OUT", tmp_path / "other.exr"), ("JSON", "-")])
+    for alias in (tmp_path / "." / "in.exr", tmp_path / "link.exr", tmp_path / "hard.exr"):
+        with pytest.raises(OverwriteError, match="is the input IN"):
+            refuse_overwrite([("IN", source)], [("OUT", alias)])
+    with pytest.raises(OverwriteError, match="same file"):
+        refuse_overwrite([], [("-o", tmp_path / "a.png"), ("--maps", tmp_path / "a.png")])
+
+
+def test_convert_refuses_to_write_over_its_input(invoke, tmp_path: Path, monkeypatch) -> None:
+    monkeypatch.chdir(tmp_path)
+    small_slicemap().write("statue.exr")
+    before = Path("statue.exr").read_bytes()
+    assert_refused(invoke("convert", "statue.exr", "./statue.exr", "-f", "exr"), "statue.exr", "IN", "OUT")
+    assert Path("statue.exr").read_bytes() == before
+
+
+def test_convert_refuses_to_write_over_a_sidecar_input(invoke, tmp_path: Path, monkeypatch) -> None:
+    monkeypatch.chdir(tmp_path)
+    small_slicemap().write("statue.npy")
+    before = Path("statue.npy.json").read_bytes()
+    assert_refused(invoke("convert", "statue.npy", "statue.npy.json", "-f", "ply"), "statue.npy.json")
+    assert Path("statue.npy.json").read_bytes() == before
+
+
+def test_readme_convert_example_does_not_destroy_the_scene(invoke, creature: Path, monkeypatch) -> None:
+    """The README case: the .exr was voxelized from statue.obj, and convert's OUT is statue.obj."""
+    monkeypatch.chdir(creature.parent)
+    before = creature.read_bytes()
+    assert invoke("voxelize", "creature.obj", "-r", "16", "-o", "creature.exr", "--backend", "cpu").exit_code == 0
+    result = invoke("convert", "creature.exr", "creature.obj")
+    assert_refused(result, "creature.obj", "creature.exr")
+    assert creature.read_bytes() == before
+
+
+def test_voxelize_refuses_to_write_over_its_scene(invoke, creature: Path, monkeypatch) -> None:
+    monkeypatch.chdir(creature.parent)
+    before = creature.read_bytes()
+    assert_refused(invoke("voxelize", "creature.obj", "-o", "creature.obj", "-f", "exr"), "SCENE", "-o")
+    assert creature.read_bytes() == before
+
+
+def test_voxelize_batch_refuses_two_scenes_onto_one_file(invoke, creature: Path, monkeypatch) -> None:
+    monkeypatch.chdir(creature.parent)
+    os.mkdir("more")
+    shutil.copy("creature.obj", "more/creature.obj")
+    result = invoke("voxelize", "creature.obj", "more/creature.obj", "-o", "out/")
+    assert result.exit_code == 1 and "same file" in result.output
+    assert not Path("out/creature.exr").exists()
+
+
+def test_view_refuses_to_write_over_its_input(invoke, tmp_path: Path, monkeypatch) -> None:
+    monkeypatch.chdir(tmp_path)
+    Path("pic.png").write_bytes(b"not a slicemap")
+    assert_refused(invoke("view", "pic.png", "-o", "pic.png", "-f", "exr"), "IN", "-o")
+    assert Path("pic.png").read_bytes() == b"not a slicemap"
+
+
+def test_shadow_refuses_to_write_over_its_slicemap(invoke, tmp_path: Path, monkeypatch, sample_scenes) -> None:
+    monkeypatch.chdir(tmp_path)
+    shutil.copy(sample_scenes / "tree.glb", "tree.glb")
+    Path("light.exr").write_bytes(b"saved maps")
+    result = invoke("shadow", "tree.glb", "--slicemap", "light.exr", "--maps", "light.exr")
+    assert_refused(result, "--maps", "--slicemap")
+    assert Path("light.exr").read_bytes() == b"saved maps"
+
+
+def test_gltf_buffers_count_as_inputs(invoke, tmp_path: Path, monkeypatch, sample_scenes) -> None:
+    monkeypatch.chdir(tmp_path)
+    for name in ("room.gltf", "room.bin"):
+        shutil.copy(sample_scenes / name, name)
+    before = Path("room.bin").read_bytes()
+    result = invoke("voxelize", "room.gltf", "-o", "room.bin", "-f", "exr")
+    assert_refused(result, "room.bin", "buffer")
+    assert Path("room.bin").read_bytes() == before
+
+
+# -- item 4: -o FOLDER is made like mkdir -p ---------------------------------------------------
+
+
+def test_voxelize_batch_makes_the_output_folder(invoke, creature: Path, monkeypatch) -> None:
+    monkeypatch.chdir(creature.parent)
+    shutil.copy("creature.obj", "second.obj")
+    result = invoke("voxelize", "creature.obj", "second.obj", "-r", "16", "--backend", "cpu", "-o", "out/deep/")
+    assert result.exit_code == 0, result.output
+    assert sorted(p.name for p in Path("out/deep").iterdir()) == ["creature.exr", "second.exr"]
+
+
+def test_voxelize_one_scene_into_a_new_folder(invoke, creature: Path, monkeypatch) -> None:
+    monkeypatch.chdir(creature.parent)
+    result = invoke("voxelize", "creature.obj", "-r", "16", "--backend", "cpu", "-o", "new/")
+    assert result.exit_code == 0, result.output
+    assert Path("new/creature.exr").is_file()
+
+
+def test_voxelize_batch_refuses_a_file_as_the_folder(invoke, creature: Path, monkeypatch) -> None:
+    monkeypatch.chdir(creature.parent)
+    Path("taken").write_bytes(b"mine")
+    result = invoke("voxelize", "creature.obj", "creature.obj", "-o", "taken")
+    assert result.exit_code == 2 and "this is a file" in result.output
+    assert Path("taken").read_bytes() == b"mine"
