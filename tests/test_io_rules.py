@@ -150,3 +150,122 @@ def test_voxelize_batch_refuses_a_file_as_the_folder(invoke, creature: Path, mon
     result = invoke("voxelize", "creature.obj", "creature.obj", "-o", "taken")
     assert result.exit_code == 2 and "this is a file" in result.output
     assert Path("taken").read_bytes() == b"mine"
+
+
+# -- item 3: '-' and extensions, the same rule for every command ------------------------------
+
+EXR_MAGIC = b"\x76\x2f\x31\x01"
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+JPEG_MAGIC = b"\xff\xd8\xff"
+
+
+@pytest.fixture
+def creature_exr(tmp_path: Path, monkeypatch) -> Path:
+    monkeypatch.chdir(tmp_path)
+    small_slicemap().write("creature.exr")
+    return tmp_path / "creature.exr"
+
+
+def test_voxelize_to_stdout_needs_no_format(invoke, creature: Path, monkeypatch) -> None:
+    monkeypatch.chdir(creature.parent)
+    result = invoke("voxelize", "creature.obj", "-r", "16", "--backend", "cpu", "-o", "-")
+    assert result.exit_code == 0, result.output
+    assert result.stdout_bytes.startswith(EXR_MAGIC)
+    assert not Path("-").exists()
+
+
+def test_voxelize_refuses_a_sidecar_format_on_stdout_at_once(invoke, creature: Path, monkeypatch) -> None:
+    monkeypatch.chdir(creature.parent)
+    result = invoke("voxelize", "creature.obj", "-f", "npy", "-o", "-")
+    assert result.exit_code == 2
+    assert ".npy cannot be streamed" in result.output and "streams: .exr" in result.output
+
+
+def test_view_writes_png_to_stdout_and_jpeg_by_extension(invoke, creature_exr: Path) -> None:
+    result = invoke("view", "creature.exr", "-o", "-", "--size", "64", "48")
+    assert result.exit_code == 0, result.output
+    assert result.stdout_bytes.startswith(PNG_MAGIC)
+    assert not Path("-").exists()
+    assert invoke("view", "creature.exr", "-o", "v.jpg", "--size", "64", "48").exit_code == 0
+    assert Path("v.jpg").read_bytes().startswith(JPEG_MAGIC)
+
+
+def test_shadow_writes_jpeg_for_a_jpg_name_and_png_to_stdout(invoke, tmp_path: Path, monkeypatch,
+                                                             sample_scenes: Path) -> None:
+    monkeypatch.chdir(tmp_path)
+    shutil.copy(sample_scenes / "tree.glb", "tree.glb")
+    small = ("--size", "64", "48", "--light-resolution", "64")
+    assert invoke("shadow", "tree.glb", "-o", "s.jpg", *small).exit_code == 0
+    assert Path("s.jpg").read_bytes().startswith(JPEG_MAGIC)
+    result = invoke("shadow", "tree.glb", "-o", "-", *small)
+    assert result.exit_code == 0, result.output
+    assert result.stdout_bytes.startswith(PNG_MAGIC) and not Path("-").exists()
+
+
+@pytest.mark.parametrize("args, option", [
+    (("view", "creature.exr", "-o", "v.bmp"), "-o"),
+    (("shadow", "creature.exr", "-o", "s.tif"), "-o"),
+    (("cull", "creature.exr", "--render", "c.gif"), "--render"),
+])
+def test_pictures_of_an_unknown_kind_are_refused_naming_the_kinds(invoke, creature_exr, args, option) -> None:
+    result = invoke(*args)
+    assert result.exit_code == 2
+    assert option in result.output and ".png, .jpg, .jpeg" in result.output
+
+
+@pytest.mark.parametrize("args, option", [
+    (("shadow", "tree.glb", "--maps", "-"), "--maps"),
+    (("shadow", "tree.glb", "--save-slicemap", "-"), "--save-slicemap"),
+    (("refract", "tree.glb", "-o", "r.png", "--thickness", "-"), "--thickness"),
+    (("cull", "tree.glb", "--report", "-"), "--report"),
+    (("cull", "tree.glb", "--volumes", "-"), "--volumes"),
+])
+def test_outputs_that_cannot_stream_refuse_dash_by_name(invoke, tmp_path, monkeypatch, args, option) -> None:
+    monkeypatch.chdir(tmp_path)
+    result = invoke(*args)
+    assert result.exit_code == 2, result.output
+    assert option in result.output and "'-' (stdout) is not supported" in result.output
+    assert not Path("-").exists()
+
+
+def test_two_things_on_stdout_are_a_usage_error(invoke, creature_exr: Path) -> None:
+    result = invoke("view", "creature.exr", "-o", "-", "--json")
+    assert result.exit_code == 2 and "both write to stdout" in result.output
+
+
+@pytest.fixture
+def terminal(monkeypatch):
+    """stdin and stdout look like a terminal to the stdio rule."""
+    from slicemap_cli.io import registry
+
+    monkeypatch.setattr(registry, "_isatty", lambda stream: True)
+    yield
+    registry.allow_terminal(False)
+
+
+@pytest.mark.parametrize("args", [
+    ("voxelize", "creature.obj", "-o", "-"),
+    ("convert", "creature.exr", "-", "-f", "binvox"),
+    ("view", "creature.exr", "-o", "-"),
+])
+def test_binary_is_not_written_to_a_terminal(invoke, creature_exr: Path, terminal, args) -> None:
+    result = invoke(*args)
+    assert result.exit_code == 1
+    assert "<stdout>: is a terminal" in result.output and "--force-tty" in result.output
+    assert result.stdout_bytes == b""
+
+
+def test_force_tty_writes_to_a_terminal_after_all(invoke, creature_exr: Path, terminal) -> None:
+    result = invoke("convert", "creature.exr", "-", "-f", "binvox", "--force-tty")
+    assert result.exit_code == 0, result.output
+    assert result.stdout_bytes.startswith(b"#binvox")
+
+
+@pytest.mark.parametrize("command", ["info", "view", "volume", "convert"])
+def test_dash_from_a_terminal_is_refused_at_once(invoke, tmp_path, monkeypatch, terminal, command) -> None:
+    monkeypatch.chdir(tmp_path)
+    args = {"info": ("info", "-"), "view": ("view", "-", "-o", "v.png"), "volume": ("volume", "-"),
+            "convert": ("convert", "-", "x.exr")}[command]
+    result = invoke(*args)
+    assert result.exit_code == 1
+    assert "<stdin>: is a terminal" in result.output and "--force-tty" in result.output

@@ -25,8 +25,8 @@ def _all_readers() -> list[str]:
 
 
 @click.command(short_help="Convert slicemaps to and from other voxel and mesh formats.")
-@click.argument("source", metavar="IN")
-@click.argument("target", metavar="OUT")
+@click.argument("source", metavar="IN", callback=options.stdin_input)
+@click.argument("target", metavar="OUT", callback=options.stdout_output)
 @click.option("-f", "--format", "fmt", default=None, metavar="NAME",
               help="OUT's format when its extension does not say it (or to override it): exr, npy, "
                    "u32 (ours); binvox, vox, dense (bool .npy), npz, ply, obj, glb.")
@@ -51,6 +51,7 @@ def _all_readers() -> list[str]:
               help=".vox: refuse grids over 256 voxels per axis instead of splitting them into "
                    "several models.")
 @options.json_option
+@options.force_tty_option
 def convert(
     source: str,
     target: str,
@@ -87,8 +88,6 @@ def convert(
       slicemap convert chair.binvox chair.exr
       slicemap convert statue.exr - -f ply | other-tool
     """
-    if as_json and target == "-":
-        raise click.UsageError("--json and OUT '-' both write to stdout; pick one")
     if voxel_size is not None and not resample:
         raise click.UsageError("--voxel-size sets the --resample grid; give --resample too")
     opts = exchange.Options(resample=resample, voxel_size=voxel_size, mesh=mesh, split=not no_split, axis=axis)
@@ -130,6 +129,10 @@ def _output_format(target: str, fmt: str | None, mesh: str | None) -> tuple[str 
     if fmt is not None:
         name = fmt.lower().lstrip(".")
         if name in formats.registry:
+            if target == "-" and formats.registry[name].write_bytes is None:
+                streams = ", ".join(f.extension for f in formats.registry.values() if f.write_bytes is not None)
+                raise click.UsageError(f"OUT '-' (stdout): .{name} cannot be streamed, its grid lives in a "
+                                       f"sidecar file; streams: {streams} and every foreign format")
             return name, None
         foreign = exchange.name_for(target, fmt, mesh=mesh)
         if foreign is not None and foreign in exchange.writers:

@@ -30,24 +30,25 @@ log = logging.getLogger("slicemap")
                    "fitted: each column's slices span just its receivers (surface voxels, padded).")
 @click.option("--slicemap", "slicemap_path", default=None, metavar="FILE",
               help="Read the receiver slicemap instead of building it (from --save-slicemap).")
-@click.option("--save-slicemap", "save_path", default=None, metavar="FILE",
+@click.option("--save-slicemap", "save_path", default=None, metavar="FILE", callback=options.file_only,
               help="Write the receiver slicemap built here (.exr, .npy, .u32).")
 @click.option("--tiles", type=int, default=1, show_default=True, callback=options.positive_int, metavar="N",
               help="Clamp per N x N tile of each caster's light-space footprint (1: per caster).")
 @click.option("--max-intervals", type=int, default=4, show_default=True, callback=options.positive_int,
               metavar="N", help="At most N receiver depth intervals per volume piece (nearest merged).")
-@click.option("--report", "report_path", default=None, metavar="JSON", help="Write the report as JSON.")
+@click.option("--report", "report_path", default=None, metavar="JSON", callback=options.file_only, help="Write the report as JSON.")
 @click.option("--volumes", "volumes_path", default=None, callback=options.volume_mesh_path, metavar="MESH",
               help="Write the clamped volumes (.ply or .obj, one object per caster).")
-@click.option("--render", "render_path", default=None, callback=options.png_path, metavar="PNG",
+@click.option("--render", "render_path", default=None, callback=options.picture_path, metavar="PICTURE",
               help="Write the camera image with stencil shadows through the culled, clamped volumes.")
-@click.option("--render-full", "render_full_path", default=None, callback=options.png_path, metavar="PNG",
+@click.option("--render-full", "render_full_path", default=None, callback=options.picture_path, metavar="PICTURE",
               help="Write the same image through the unculled, unclamped volumes.")
 @click.option("--ambient", type=float, default=0.3, show_default=True, callback=options.unit_interval, metavar="A",
               help="Ambient share of the shading in renders.")
 @options.camera_options('framing the receivers from above the front right',
                         "the receivers' centre", fov=40.0, size_help='Camera image size: the resolution fill is measured at.')
 @options.json_option
+@options.force_tty_option
 @click.pass_context
 def cull(
     ctx: click.Context,

@@ -16,10 +16,11 @@ from . import options
 
 
 @click.command(short_help="Describe a slicemap or a scene.")
-@click.argument("path", metavar="FILE")
+@click.argument("path", metavar="FILE", callback=options.stdin_input)
 @options.format_option
 @options.allow_external_uris_option
 @options.json_option
+@options.force_tty_option
 def info(path: str, fmt: str | None, allow_external_uris: bool, as_json: bool) -> None:
     """Describe FILE: a slicemap (.exr, .npy, .u32, or '-' for stdin) or a scene (.glb, .gltf,
     .obj, .ply).
@@ -33,7 +34,7 @@ def info(path: str, fmt: str | None, allow_external_uris: bool, as_json: bool) -
     Examples:
       slicemap info tree.exr
       slicemap info room.gltf --json
-      slicemap voxelize tree.glb -f exr -o - | slicemap info -
+      slicemap voxelize tree.glb -o - | slicemap info -
     """
     if path != "-" and Path(path).suffix.lower() in EXTENSIONS and fmt is None:
         report = scene_report(load_scene(path, allow_external_uris=allow_external_uris))

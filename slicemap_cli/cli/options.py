@@ -116,11 +116,80 @@ def image_size(ctx: click.Context, param: click.Parameter, value: Any) -> Any:
     return value
 
 
-def png_path(ctx: click.Context, param: click.Parameter, value: Any) -> Any:
+# -- file names: one rule for every command's inputs and outputs ------------------------------
+#    '-' works for every output that can stream and is refused by name for the others; binary
+#    never goes to a terminal and '-' is never read from one, unless --force-tty.
+
+
+def _label(param: click.Parameter) -> str:
+    """How a message names a parameter: '-o' for an option, 'OUT' for an argument."""
+    if isinstance(param, click.Argument):
+        return param.human_readable_name
+    return param.opts[0]
+
+
+def claim_stdout(ctx: click.Context, who: str) -> None:
+    """Record that ``who`` ('--json', '-o -') writes to stdout; a second claimant is a usage error."""
+    first = ctx.meta.setdefault("slicemap.stdout", who)
+    if first != who:
+        raise click.UsageError(f"{first} and {who} both write to stdout; pick one")
+
+
+def _set_force_tty(ctx: click.Context, param: click.Parameter, value: Any) -> Any:
+    from ..io.registry import allow_terminal
+
+    allow_terminal(bool(value))
+    return value
+
+
+def force_tty_option(f: F) -> F:
+    """--force-tty: the one flag that lets binary output reach a terminal and '-' be read from one."""
+    from ..io.registry import FORCE_TTY_FLAG
+
+    return click.option(FORCE_TTY_FLAG, is_flag=True, is_eager=True, expose_value=False,
+                        callback=_set_force_tty,
+                        help="Write binary data to stdout even on a terminal, and read '-' from a terminal.")(f)
+
+
+def stdout_output(ctx: click.Context, param: click.Parameter, value: Any) -> Any:
+    """An output that can stream: '-' is stdout, refused at once on a terminal."""
+    if value == "-":
+        from ..io.registry import check_stdout
+
+        check_stdout()
+        claim_stdout(ctx, f"{_label(param)} -")
+    return value
+
+
+def stdin_input(ctx: click.Context, param: click.Parameter, value: Any) -> Any:
+    """An input that can be '-' (stdin): refused at once when stdin is a terminal."""
+    if value == "-":
+        from ..io.registry import check_stdin
+
+        check_stdin()
+    return value
+
+
+def file_only(ctx: click.Context, param: click.Parameter, value: Any) -> Any:
+    """An output that cannot stream: '-' is refused by name instead of making a file called '-'."""
+    if value == "-":
+        raise click.BadParameter("writes a file; '-' (stdout) is not supported here, give a file name")
+    return value
+
+
+def picture_path(ctx: click.Context, param: click.Parameter, value: Any) -> Any:
+    """A picture: .png or .jpg/.jpeg by its extension, or '-' for a PNG on stdout."""
     from pathlib import Path
 
-    if value is not None and Path(value).suffix.lower() != ".png":
-        raise click.BadParameter(f"writes PNG; give a .png file name, not {value!r}")
+    from ..io.png import PICTURE_SUFFIXES
+
+    if value is None:
+        return value
+    if value == "-":
+        return stdout_output(ctx, param, value)
+    if Path(value).suffix.lower() not in PICTURE_SUFFIXES:
+        raise click.BadParameter(f"writes a picture: give a {', '.join(PICTURE_SUFFIXES)} file name, or '-' "
+                                 f"for PNG on stdout, not {value!r}")
     return value
 
 
@@ -129,6 +198,7 @@ def volume_mesh_path(ctx: click.Context, param: click.Parameter, value: Any) -> 
 
     from ..effects.cull import VOLUME_FORMATS
 
+    file_only(ctx, param, value)
     if value is not None and Path(value).suffix.lower() not in VOLUME_FORMATS:
         raise click.BadParameter(f"give a .ply or .obj file name, not {value!r}")
     return value
@@ -374,8 +444,15 @@ def allow_external_uris_option(f: F) -> F:
     )(f)
 
 
+def _json_to_stdout(ctx: click.Context, param: click.Parameter, value: Any) -> Any:
+    if value:
+        claim_stdout(ctx, "--json")
+    return value
+
+
 def json_option(f: F) -> F:
-    return click.option("--json", "as_json", is_flag=True, help="Print one JSON object on stdout.")(f)
+    return click.option("--json", "as_json", is_flag=True, callback=_json_to_stdout,
+                        help="Print one JSON object on stdout.")(f)
 
 
 def format_option(f: F) -> F:

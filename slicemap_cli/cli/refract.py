@@ -14,7 +14,8 @@ log = logging.getLogger("slicemap")
 
 @click.command(short_help="Render a closed object as refracting glass.")
 @click.argument("scene_path", metavar="OBJECT")
-@click.option("-o", "--output", required=True, metavar="PNG", help="The render (8-bit RGB PNG).")
+@click.option("-o", "--output", required=True, metavar="PICTURE", callback=options.picture_path,
+              help="The render: .png, .jpg or .jpeg, or '-' for PNG on stdout.")
 @click.option("--slicemap", "slicemap_path", default=None, metavar="PATH",
               help="A solid slicemap of OBJECT (slicemap voxelize --mode solid). Default: "
                    "voxelize it here at --resolution. Regular and fitted (--grid fitted) "
@@ -37,7 +38,7 @@ log = logging.getLogger("slicemap")
                    "the view of a plane behind the object.")
 @click.option("--checks", type=float, default=8.0, show_default=True,
               help="Checker squares along the image height.")
-@click.option("--thickness", "thickness_path", default=None, metavar="EXR",
+@click.option("--thickness", "thickness_path", default=None, metavar="EXR", callback=options.file_only,
               help="Also write the thickness map: inside length along each view ray, one FLOAT "
                    "channel 'thickness' in world units.")
 @click.option("--smoothing", type=float, default=rf.DEFAULT_KERNEL_RADIUS, show_default=True,
@@ -49,6 +50,7 @@ log = logging.getLogger("slicemap")
               help="Schlick reflection of the background at the entry.")
 @options.format_option
 @options.json_option
+@options.force_tty_option
 @click.pass_context
 def refract(
     ctx: click.Context,

@@ -20,8 +20,9 @@ _LIGHT_FLAGS = {"light_dir": "--light-dir", "light_pos": "--light-pos", "light_t
 
 @click.command(short_help="Render a scene with transmittance shadows (layered, semi-transparent).")
 @click.argument("scene_path", metavar="SCENE")
-@click.option("-o", "--output", default=None, metavar="PNG",
-              help="The shaded render, a PNG (default: SCENE's name + _shadow.png, here).")
+@click.option("-o", "--output", default=None, metavar="PICTURE", callback=options.picture_path,
+              help="The shaded render: .png, .jpg or .jpeg, or '-' for PNG on stdout (default: SCENE's "
+                   "name + _shadow.png, here).")
 @options.light_options(
     direction_help="Directional light: the direction light travels [default: -0.4 -1 -0.3, from above].",
     position_help="Spot light at this point instead (a perspective light grid).", spot=True)
@@ -47,14 +48,15 @@ _LIGHT_FLAGS = {"light_dir": "--light-dir", "light_pos": "--light-pos", "light_t
               help="Light reaching every surface, shadowed or not.")
 @options.camera_options('above-front, the whole scene in view',
                         "the centre of the scene's bounds", fov=40.0, size_help='Image size in pixels.')
-@click.option("--maps", "maps_path", default=None, metavar="EXR",
+@click.option("--maps", "maps_path", default=None, metavar="EXR", callback=options.file_only,
               help="Also write T, the blocker count n and the view depth per pixel (FLOAT channels).")
 @click.option("--slicemap", "slicemap_path", default=None, metavar="FILE",
               help="Use the light slicemap(s) saved by --save-slicemap (or any orthographic slicemap "
                    "of this scene) instead of voxelizing.")
-@click.option("--save-slicemap", "save_path", default=None, metavar="FILE",
+@click.option("--save-slicemap", "save_path", default=None, metavar="FILE", callback=options.file_only,
               help="Write the light slicemaps: FILE, FILE's name + .layer1, .layer2 ... per opacity class.")
 @options.json_option
+@options.force_tty_option
 @click.pass_context
 def shadow(
     ctx: click.Context,

@@ -14,8 +14,9 @@ log = logging.getLogger("slicemap")
 
 
 @click.command(short_help="Picture of a slicemap (shaded voxels or a montage of slices) or of a scene.")
-@click.argument("path", metavar="IN")
-@click.option("-o", "--output", required=True, callback=options.png_path, metavar="PNG", help="The picture (8-bit RGB PNG).")
+@click.argument("path", metavar="IN", callback=options.stdin_input)
+@click.option("-o", "--output", required=True, callback=options.picture_path, metavar="PICTURE",
+              help="The picture: .png, .jpg or .jpeg by its extension, or '-' for PNG on stdout.")
 @options.camera_options("in front, above right, the whole grid's box in view",
                         "the centre of the grid's box or the scene's bounds", fov=40.0, size_help='Image size in pixels (renders; a montage sizes itself).')
 @click.option("--color-by", type=click.Choice(["depth", "fixed"]), default=None,
@@ -34,6 +35,7 @@ log = logging.getLogger("slicemap")
 @options.format_option
 @options.allow_external_uris_option
 @options.json_option
+@options.force_tty_option
 @click.pass_context
 def view(
     ctx: click.Context,

@@ -13,7 +13,7 @@ from . import options
 
 
 @click.command(short_help="Volume and centroid of closed objects, with an error bound.")
-@click.argument("path", metavar="SCENE_OR_SLICEMAP")
+@click.argument("path", metavar="SCENE_OR_SLICEMAP", callback=options.stdin_input)
 @options.grid_options
 @options.grid_kind_option
 @options.backend_option
@@ -21,6 +21,7 @@ from . import options
 @click.option("--per-object/--no-per-object", default=True, show_default=True,
               help="For a scene: also voxelize each object alone and report its volume.")
 @options.json_option
+@options.force_tty_option
 @click.pass_context
 def volume(
     ctx: click.Context,

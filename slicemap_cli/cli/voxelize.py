@@ -23,8 +23,8 @@ log = logging.getLogger("slicemap")
 
 @click.command(short_help="Voxelize scenes into slicemap files.")
 @click.argument("scenes", nargs=-1, required=True, metavar="SCENE...")
-@click.option("-o", "--output", default=None, metavar="PATH",
-              help="Output file (.exr, .npy, .u32; '-' for stdout with --format), or a folder (made when missing) "
+@click.option("-o", "--output", default=None, metavar="PATH", callback=options.stdout_output,
+              help="Output file (.exr, .npy, .u32; '-' for stdout, .exr unless --format says), or a folder (made when missing) "
                    "when several scenes are given. Default: SCENE's name with .exr, here.")
 @click.option("--mode", type=click.Choice(["surface", "solid", "conservative"]), default="surface",
               show_default=True,
@@ -52,6 +52,7 @@ log = logging.getLogger("slicemap")
 @click.option("-j", "--jobs", type=click.IntRange(1, 64), default=1, show_default=True,
               help="With several scenes: worker processes, each with its own GL context.")
 @options.json_option
+@options.force_tty_option
 @click.pass_context
 def voxelize(
     ctx: click.Context,
@@ -90,15 +91,14 @@ def voxelize(
       slicemap voxelize room.gltf --eye 2 3 1 --look-at 0 0 0 --fov 70 -o spot.exr
       slicemap voxelize a.glb b.obj c.gltf -o outdir/   (made when missing)
       slicemap voxelize assets/*.glb -o outdir/ --jobs 2 --json
-      slicemap voxelize tree.glb -f exr -o - | slicemap info -
+      slicemap voxelize tree.glb -o - | slicemap info -
       slicemap voxelize dragon.ply --size 4096 4096 4096 -o dragon.npy   (streamed)
     """
     if robust and mode != "solid":
         raise click.UsageError("--robust applies to --mode solid")
-    if output == "-" and as_json:
-        raise click.UsageError("--json and -o - both write to stdout; pick one")
-    if output == "-" and not fmt:
-        raise click.UsageError("writing to stdout ('-o -') needs --format (exr or npy)")
+    if output == "-":
+        fmt = fmt or "exr"  # the one slicemap format that is a single stream
+        _refuse_unstreamable(fmt)
     if stream and output == "-":
         raise click.UsageError("--stream writes a file band by band; it cannot write to stdout ('-o -')")
     if stream and robust:
@@ -284,6 +284,16 @@ def _output_for(scene_path: str, output: str | None, fmt: str | None, batch: boo
     if batch or output.endswith("/") or Path(output).is_dir():
         return str(Path(output) / (stem + ext))
     return output
+
+
+def _refuse_unstreamable(fmt: str) -> None:
+    """-o -: a usage error naming the format when it cannot be one stream (a sidecar format)."""
+    name = fmt.lower().lstrip(".")
+    known = formats.registry.get(name)
+    if known is not None and known.write_bytes is None:
+        streams = ", ".join(f.extension for f in formats.registry.values() if f.write_bytes is not None)
+        raise click.UsageError(f"-o - (stdout): {known.extension} cannot be streamed, its grid lives in a "
+                               f"sidecar file; streams: {streams}")
 
 
 def _make_folder(folder: str) -> None:

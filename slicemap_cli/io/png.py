@@ -1,4 +1,8 @@
-"""PNG pictures, written atomically: the one ``write_png`` of the effects and the CLI.
+"""Pictures, written atomically: ``write_picture``, the one picture writer of the effects and
+the CLI, and ``write_png`` for a PNG whatever the name.
+
+The name's extension decides the format (``PICTURE_SUFFIXES``: .png, .jpg, .jpeg); ``-`` writes
+a PNG to stdout (never to a terminal, see ``registry.check_stdout``).
 
 Pillow is imported when a picture is written, not with the package (start-up time).
 """
@@ -10,6 +14,46 @@ from pathlib import Path
 import numpy as np
 
 from .atomic import write_atomically
+from .registry import fail, is_stdio, write_stdout
+
+#: Picture extension -> Pillow format and save options (JPEG at quality 95, no chroma
+#: subsampling: the pictures have hard edges).
+PICTURE_SUFFIXES = {
+    ".png": ("PNG", {}),
+    ".jpg": ("JPEG", {"quality": 95, "subsampling": 0}),
+    ".jpeg": ("JPEG", {"quality": 95, "subsampling": 0}),
+}
+
+
+def picture_format(path: str | os.PathLike[str]) -> str:
+    """'PNG' or 'JPEG' for ``path`` ('-': PNG); a ``FormatError`` naming what is supported."""
+    if is_stdio(path):
+        return "PNG"
+    suffix = Path(path).suffix.lower()
+    if suffix not in PICTURE_SUFFIXES:
+        shown = f"'{suffix}'" if suffix else "(no extension)"
+        raise fail(path, f"unknown picture format {shown}: pictures are "
+                         f"{', '.join(PICTURE_SUFFIXES)}, or '-' for PNG on stdout")
+    return PICTURE_SUFFIXES[suffix][0]
+
+
+def write_picture(path: str | os.PathLike[str], image: np.ndarray) -> Path:
+    """Write an (H, W, 3) uint8 RGB image as the picture ``path``'s extension names (PNG or
+    JPEG), atomically; ``-`` writes a PNG to stdout. Returns the path."""
+    from PIL import Image
+
+    if image.dtype != np.uint8:
+        raise TypeError(f"write_picture needs a uint8 image, got {image.dtype}")
+    name = picture_format(path)
+    options = {} if is_stdio(path) else PICTURE_SUFFIXES[Path(path).suffix.lower()][1]
+    picture = Image.fromarray(np.ascontiguousarray(image), mode="RGB")
+    if is_stdio(path):
+        import io
+
+        buffer = io.BytesIO()
+        picture.save(buffer, format=name)
+        return write_stdout(buffer.getvalue())
+    return write_atomically(Path(path), lambda fp: picture.save(fp, format=name, **options))
 
 
 def write_png(path: str | os.PathLike[str], image: np.ndarray) -> Path:

@@ -62,8 +62,45 @@ def merge(kind: str, *tables: Mapping[str, T]) -> dict[str, T]:
     return dict(sorted(merged.items()))
 
 
+#: The one flag, on every command with a '-', that lets binary data reach a terminal and a
+#: terminal be read as '-'.
+FORCE_TTY_FLAG = "--force-tty"
+
+_terminal_allowed = False
+
+
+def allow_terminal(allowed: bool) -> None:
+    """Set by ``--force-tty``: write binary to a terminal and read '-' from one after all."""
+    global _terminal_allowed
+    _terminal_allowed = bool(allowed)
+
+
+def _isatty(stream: object) -> bool:
+    try:
+        return bool(stream.isatty())  # type: ignore[attr-defined]
+    except (AttributeError, ValueError, OSError):
+        return False
+
+
+def check_stdin() -> None:
+    """Refuse at once to read '-' from a terminal: nothing was piped in, and a wait would look
+    like a hang."""
+    if not _terminal_allowed and _isatty(sys.stdin):
+        raise fail("<stdin>", f"is a terminal, nothing is piped in: pipe a file in "
+                              f"('slicemap voxelize … -o - | slicemap info -', '< file'), or pass {FORCE_TTY_FLAG}")
+
+
+def check_stdout() -> None:
+    """Refuse to write binary data to a terminal (it would garble it)."""
+    if not _terminal_allowed and _isatty(sys.stdout):
+        raise fail("<stdout>", f"is a terminal: binary data is not written to one; redirect it "
+                               f"('> file', '| command'), or pass {FORCE_TTY_FLAG}")
+
+
 def read_stdin() -> bytes:
-    """All of standard input, as bytes; a ``FormatError`` naming '<stdin>' when it cannot be read."""
+    """All of standard input, as bytes; a ``FormatError`` naming '<stdin>' when it cannot be read
+    or is a terminal (``check_stdin``)."""
+    check_stdin()
     try:
         return sys.stdin.buffer.read()
     except (OSError, AttributeError, ValueError) as exc:
@@ -72,7 +109,8 @@ def read_stdin() -> bytes:
 
 def write_stdout(data: bytes) -> Path:
     """Write a whole file to standard output and flush it; returns ``Path('-')``, what the
-    registries' ``write`` returns for stdout."""
+    registries' ``write`` returns for stdout. Refused on a terminal (``check_stdout``)."""
+    check_stdout()
     try:
         sys.stdout.buffer.write(data)
         sys.stdout.buffer.flush()

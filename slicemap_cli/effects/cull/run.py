@@ -10,7 +10,7 @@ from typing import Any, Sequence
 
 from ... import formats
 from ...errors import SlicemapError
-from ...io.png import write_png
+from ...io.png import write_picture
 from ...scene import Scene, SceneObject, load_scene
 from ...timings import Stages, Timings, stages_or_default
 from ..camera import Camera
@@ -131,7 +131,7 @@ def run_cull(
         for path, name in ((render_path, "culled"), (render_full_path, "full")):
             if path is not None:
                 image = cull_gl.shade(passes, scene, name, receiver_ids, ambient)
-                timed("write", lambda: write_png(path, image))
+                timed("write", lambda: write_picture(path, image))
     finally:
         gl.release_context(gl_ctx)
 

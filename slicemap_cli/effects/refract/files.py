@@ -1,5 +1,5 @@
 """Refraction files: the thickness map as OpenEXR, written atomically (the render goes through
-``io.png.write_png``)."""
+``io.png.write_picture``)."""
 from __future__ import annotations
 
 from pathlib import Path

@@ -13,7 +13,7 @@ import numpy as np
 from ... import formats, gl
 from ...errors import SlicemapError
 from ...grid import Grid, fitted_summary
-from ...io.png import write_png
+from ...io.png import write_picture
 from ...scene import Scene, load_scene
 from ...slicemap import Slicemap
 from ...timings import Stages, Timings, stages_or_default
@@ -133,7 +133,7 @@ def run_refract(
     finally:
         gl.release_context(gl_ctx)
     with timings.timed("write"):
-        write_png(output, result.to_uint8())
+        write_picture(output, result.to_uint8())
         if thickness_path is not None:
             assert result.thickness is not None
             write_thickness_exr(thickness_path, result.thickness, {

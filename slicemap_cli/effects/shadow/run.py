@@ -9,7 +9,7 @@ from pathlib import Path
 from typing import Any, Sequence
 
 from ... import gl
-from ...io.png import write_png
+from ...io.png import write_picture
 from ...scene import Scene, load_scene
 from ...timings import Stages, Timings, stages_or_default
 from ..camera import Camera
@@ -139,7 +139,7 @@ def run_shadow(
                    "source": Path(scene_path).name, "source_sha256": scene.sha256}
 
     def write() -> None:
-        write_png(output, result.image)
+        write_picture(output, result.image)
         if maps_path is not None:
             write_maps_exr(result, maps_path, description)
 

@@ -11,7 +11,7 @@ import numpy as np
 
 from ... import formats
 from ...grid import Grid
-from ...io.png import write_png
+from ...io.png import write_picture
 from ...timings import Stages, Timings, stages_or_default
 from ..camera import Camera
 from .montage import Montage, montage, parse_slices
@@ -91,7 +91,7 @@ def run_view(
                              tile, columns, fmt, seconds, bar)
     bar.step("draw")
     begin = time.perf_counter()
-    bar("write", lambda: write_png(output, run.image))
+    bar("write", lambda: write_picture(output, run.image))
     bar.close()
     seconds["write"] = time.perf_counter() - begin
     seconds["total"] = time.perf_counter() - start
