@@ -269,3 +269,39 @@ def test_dash_from_a_terminal_is_refused_at_once(invoke, tmp_path, monkeypatch, 
     result = invoke(*args)
     assert result.exit_code == 1
     assert "<stdin>: is a terminal" in result.output and "--force-tty" in result.output
+
+
+# -- item 5: voxelize writes every format convert writes ---------------------------------------
+
+
+@pytest.mark.parametrize("ext", [".binvox", ".vox", ".npz", ".ply", ".obj", ".glb"])
+def test_voxelize_writes_convert_formats_as_convert_does(invoke, creature: Path, monkeypatch, ext) -> None:
+    monkeypatch.chdir(creature.parent)
+    common = ("-r", "24", "--backend", "cpu")
+    assert invoke("voxelize", "creature.obj", *common, "-o", f"direct{ext}").exit_code == 0
+    assert invoke("voxelize", "creature.obj", *common, "-o", "via.exr").exit_code == 0
+    assert invoke("convert", "via.exr", f"via{ext}").exit_code == 0
+    assert Path(f"direct{ext}").read_bytes() == Path(f"via{ext}").read_bytes()
+
+
+def test_voxelize_writes_a_dense_array(invoke, creature: Path, monkeypatch) -> None:
+    monkeypatch.chdir(creature.parent)
+    assert invoke("voxelize", "creature.obj", "-r", "24", "--backend", "cpu", "-f", "dense").exit_code == 0
+    dense = np.load("creature.npy")
+    assert dense.dtype == bool and dense.any() and not Path("creature.npy.json").exists()
+
+
+def test_voxelize_refuses_an_unknown_extension_before_work(invoke, creature: Path, monkeypatch) -> None:
+    monkeypatch.chdir(creature.parent)
+    result = invoke("voxelize", "creature.obj", "-o", "c.txt")
+    assert result.exit_code == 1 and "'.txt'" in result.output and ".binvox" in result.output
+    assert "voxels set" not in result.output
+
+
+def test_convert_of_a_scene_says_how_to_voxelize_it(invoke, tmp_path: Path, monkeypatch, sample_scenes) -> None:
+    monkeypatch.chdir(tmp_path)
+    shutil.copy(sample_scenes / "tree.glb", "tree.glb")
+    result = invoke("convert", "tree.glb", "x.binvox")
+    assert result.exit_code == 1
+    assert "slicemap voxelize tree.glb -o x.binvox" in result.output
+    assert "unknown input format" not in result.output

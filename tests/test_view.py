@@ -491,7 +491,7 @@ def test_cli_errors(invoke, tmp_path):
     assert missing.exit_code == 1 and "nothing.npy" in missing.stderr
     grid = Grid.for_bounds([[0, 0, 0], [1, 1, 1]], size=(4, 4, 32))
     source = _write(Slicemap.empty(grid), tmp_path / "empty.npy")
-    assert invoke("view", source, "-o", tmp_path / "x.jpg").exit_code == 2
+    assert invoke("view", source, "-o", tmp_path / "x.bmp").exit_code == 2  # .jpg is a picture too (issue 15)
     lonely = invoke("view", source, "-o", tmp_path / "x.png", "--slices", "0..3")
     assert lonely.exit_code == 2 and "--montage" in lonely.stderr
     syntax = invoke("view", source, "-o", tmp_path / "x.png", "--montage", "--slices", "3-5")

@@ -97,7 +97,7 @@ def convert(
         raise click.UsageError(f"--mesh applies to .obj, .glb and .ply outputs, not {foreign_out or ours_out}")
 
     options.no_overwrite({"IN": source}, {"OUT": target})
-    slicemap, read_as = _read(source, from_fmt, opts)
+    slicemap, read_as = _read(source, from_fmt, opts, target)
     refuse_recorded_source("OUT", target, str(slicemap.meta.get("source") or ""),
                            str(slicemap.meta.get("source_sha256") or ""), f"IN {source!r}")
     before, count = slicemap.grid, slicemap.count()
@@ -154,7 +154,8 @@ def _output_format(target: str, fmt: str | None, mesh: str | None) -> tuple[str 
     )
 
 
-def _read(source: str, from_fmt: str | None, opts: exchange.Options) -> tuple[Slicemap, str]:
+def _read(source: str, from_fmt: str | None, opts: exchange.Options,
+          target_name: str = "OUT") -> tuple[Slicemap, str]:
     """Read IN through our formats or the exchange registry; returns (slicemap, format name)."""
     if from_fmt is not None:
         name = from_fmt.lower().lstrip(".")
@@ -168,6 +169,12 @@ def _read(source: str, from_fmt: str | None, opts: exchange.Options) -> tuple[Sl
         slicemap = formats.read(source)
         return slicemap, "stdin"
     suffix = Path(source).suffix.lower()
+    from ..scene import EXTENSIONS as SCENE_EXTENSIONS
+
+    if suffix in SCENE_EXTENSIONS and exchange.name_for(source) not in exchange.readers:
+        raise FormatError(
+            f"{source}: is a scene ({suffix}); convert reads voxel files. Voxelize it straight into "
+            f"{target_name}: slicemap voxelize {source} -o {target_name}")
     if suffix[1:] in formats.registry:
         return formats.read(source), suffix[1:]
     foreign = exchange.name_for(source)

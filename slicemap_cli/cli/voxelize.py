@@ -10,7 +10,7 @@ from typing import Any
 import click
 
 from .. import formats
-from ..errors import SlicemapError
+from ..errors import FormatError, SlicemapError
 from ..grid import fitted_summary
 from ..scene import load_scene
 from ..timings import Timings
@@ -42,7 +42,10 @@ log = logging.getLogger("slicemap")
                    "on a GPU and run a compute-shader scan on llvmpipe (SLICEMAP_GL_SCAN=raster|compute "
                    "forces one). cpu: the same rules in numba. auto: gl on a hardware driver, cpu where "
                    "GL is a software rasterizer (llvmpipe) or missing.")
-@options.format_option
+@click.option("-f", "--format", "fmt", default=None, metavar="NAME",
+              help="Output format when the extension does not say: exr, npy, u32 (slicemaps); binvox, "
+                   "vox, dense (bool .npy), npz, ply (voxel centres), obj, glb (box meshes), as convert "
+                   "writes them.")
 @click.option("--stream", "stream", is_flag=True,
               help="Voxelize in row bands and write each band to the file as it is done, so "
                    "memory holds one band, not the grid (automatic above 512 MiB of bits).")
@@ -74,7 +77,8 @@ def voxelize(
     as_json: bool,
     **view: Any,
 ) -> None:
-    """Voxelize SCENE (glTF .gltf/.glb, .obj, .ply) into a slicemap.
+    """Voxelize SCENE (glTF .gltf/.glb, .obj, .ply) into a slicemap, or straight into any
+    format convert writes (.binvox, .vox, .npz, .ply points, .obj/.glb box meshes, -f dense).
 
     The grid looks along --axis at the scene's bounds (or --bounds), with --resolution voxels
     on the longest side; --view-dir looks along any direction, --eye/--look-at makes a
@@ -92,6 +96,7 @@ def voxelize(
       slicemap voxelize a.glb b.obj c.gltf -o outdir/   (made when missing)
       slicemap voxelize assets/*.glb -o outdir/ --jobs 2 --json
       slicemap voxelize tree.glb -o - | slicemap info -
+      slicemap voxelize creature.obj -o creature.binvox   (also .vox, .npz, .ply, .obj, .glb)
       slicemap voxelize dragon.ply --size 4096 4096 4096 -o dragon.npy   (streamed)
     """
     if robust and mode != "solid":
@@ -120,6 +125,10 @@ def voxelize(
                      bounds=bounds, stream=stream, band_memory=band_memory,
                      allow_external_uris=allow_external_uris)
     work = [(scene_path, _output_for(scene_path, output, fmt, batch)) for scene_path in scenes]
+    kinds = {writer_for(target, fmt)[0] for _, target in work}  # an unknown format fails here, before work
+    if stream and "foreign" in kinds:
+        raise click.UsageError("--stream writes slicemap files (.exr, .npy, .u32) band by band; other formats "
+                               "need the whole grid")
     options.no_overwrite({"SCENE": list(scenes)}, {"-o" if output else "output": [t for _, t in work]})
     if into_folder:
         _make_folder(output)
@@ -276,8 +285,32 @@ def peak_rss_mib() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
+def writer_for(target: str, fmt: str | None) -> tuple[str, str]:
+    """('ours', 'exr') for a slicemap format, ('foreign', 'binvox') for one of convert's; a
+    ``FormatError`` naming both lists when the name or extension is neither."""
+    from .. import exchange
+
+    if fmt is not None:
+        name = fmt.lower().lstrip(".")
+        if name in formats.registry:
+            return "ours", name
+    elif target != "-":
+        suffix = Path(target).suffix.lower()[1:]
+        if suffix in formats.registry:
+            return "ours", suffix
+    foreign = exchange.name_for(target, fmt)
+    if foreign is not None and foreign in exchange.writers:
+        return "foreign", foreign
+    asked = f"format {fmt!r}" if fmt is not None else (
+        f"extension '{Path(target).suffix}'" if Path(target).suffix else "name (no extension)")
+    raise FormatError(
+        f"{target}: unknown output {asked}: slicemaps are {', '.join(formats.known())}; other tools' "
+        f"formats .binvox, .vox, .npz, .ply, .obj, .glb and --format dense (bool .npy); pass --format")
+
+
 def _output_for(scene_path: str, output: str | None, fmt: str | None, batch: bool) -> str:
-    ext = "." + (fmt or "exr").lstrip(".")
+    name = (fmt or "exr").lower().lstrip(".")
+    ext = ".npy" if name == "dense" else "." + name
     stem = Path(scene_path).stem
     if output is None:
         return stem + ext
@@ -317,8 +350,9 @@ def _one(scene_path: str, target: str, mode: str, grid_opts: dict[str, Any], bac
     grid = _grid_for(scene_path, scene, mode, grid_opts, timings)
     robust = grid_opts.get("robust", False)
     report, streamed = None, None
-    use_stream = grid_opts.get("stream", False) or (
-        not robust and str(target) != "-" and streaming.should_stream(grid) and streaming.can_stream(grid))
+    kind, name = writer_for(target, fmt)
+    use_stream = kind == "ours" and (grid_opts.get("stream", False) or (
+        not robust and str(target) != "-" and streaming.should_stream(grid) and streaming.can_stream(grid)))
     with options.progress_bar(f"voxelizing {Path(scene_path).name}", enabled=not quiet) as progress:
         if use_stream:
             band_bytes = grid_opts.get("band_memory", streaming.DEFAULT_BAND_BYTES // 2**20) * 2**20
@@ -340,7 +374,12 @@ def _one(scene_path: str, target: str, mode: str, grid_opts: dict[str, Any], bac
         written, count = streamed.path, streamed.voxels_set
     else:
         with timings.timed("write"):
-            written = formats.write(slicemap, target, format=fmt)
+            if kind == "ours":
+                written = formats.write(slicemap, target, format=fmt)
+            else:
+                from .. import exchange
+
+                written = exchange.write(slicemap, target, format=name, options=exchange.Options())
         count = slicemap.count()
     total = time.perf_counter() - start
     voxels = grid.width * grid.height * grid.depth
