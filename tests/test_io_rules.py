@@ -305,3 +305,36 @@ def test_convert_of_a_scene_says_how_to_voxelize_it(invoke, tmp_path: Path, monk
     assert result.exit_code == 1
     assert "slicemap voxelize tree.glb -o x.binvox" in result.output
     assert "unknown input format" not in result.output
+
+
+# -- item 6: our own .npy told apart from a dense array; a perspective grid's frame ----------
+
+
+def test_convert_refuses_our_npy_read_as_dense(invoke, tmp_path: Path, monkeypatch) -> None:
+    monkeypatch.chdir(tmp_path)
+    small_slicemap().write("c.npy")
+    result = invoke("convert", "c.npy", "x.exr", "--from", "dense")
+    assert result.exit_code == 1
+    assert "is a slicemap file" in result.output and "without --from dense" in result.output
+    assert not Path("x.exr").exists()
+
+
+def test_a_dense_npy_without_sidecar_points_to_from_dense(invoke, tmp_path: Path, monkeypatch) -> None:
+    monkeypatch.chdir(tmp_path)
+    np.save("d.npy", np.ones((4, 4, 4), dtype=bool))
+    result = invoke("convert", "d.npy", "x.exr")
+    assert result.exit_code == 1 and "--from dense" in result.output
+    assert invoke("convert", "d.npy", "x.exr", "--from", "dense").exit_code == 0
+
+
+def test_perspective_to_dense_says_it_loses_the_frame(invoke, tmp_path: Path, monkeypatch) -> None:
+    monkeypatch.chdir(tmp_path)
+    grid = Grid.for_perspective((2.0, 2.0, 2.0), (0.0, 0.0, 0.0), 60.0, near=1.0, far=4.0, resolution=8)
+    dense = np.zeros(grid.shape, dtype=bool)
+    dense[3:5, 2:6, 2:6] = True
+    Slicemap.from_dense(dense, grid).write("p.exr")
+    result = invoke("convert", "p.exr", "p.npy", "-f", "dense")
+    assert result.exit_code == 0, result.output
+    assert "keeps no frame" in result.output and "perspective" in result.output and ".npz" in result.output
+    kept = invoke("convert", "p.exr", "p.npz")
+    assert kept.exit_code == 0 and "keeps no frame" not in kept.output

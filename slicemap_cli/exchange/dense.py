@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import io
 import json
+import logging
 import os
 import zipfile
 from typing import Any
@@ -38,7 +39,9 @@ from ..io.jsonvalues import json_default
 from ..io.registry import fail
 from ..slicemap import Slicemap
 from .base import Options
-from .grids import from_world_dense, one_lattice
+from .grids import describe_misfit, from_world_dense, one_lattice
+
+log = logging.getLogger(__name__)
 
 #: Zip members get this time stamp (zip's earliest), so the bytes depend on the data alone.
 _ZIP_TIME = (1980, 1, 1, 0, 0, 0)
@@ -60,8 +63,15 @@ def _npy_bytes(array: np.ndarray) -> bytes:
 
 
 def encode_dense(slicemap: Slicemap, where: str, options: Options) -> bytes:
-    """A bool .npy of shape (W, H, D)."""
-    return _npy_bytes(occupancy(one_lattice(slicemap, options, where, "a dense .npy")))
+    """A bool .npy of shape (W, H, D). It keeps no frame: a grid that is not axis-aligned cubes
+    (perspective, rotated, stretched) is said to lose it, since it reads back as unit cubes."""
+    slicemap = one_lattice(slicemap, options, where, "a dense .npy")
+    misfit = describe_misfit(slicemap.grid)
+    if misfit is not None:
+        log.warning("%s: a dense .npy keeps no frame, and this grid is %s: its voxels read back as "
+                    "axis-aligned unit cubes. .npz keeps the grid (or --resample for a world grid)",
+                    where, misfit)
+    return _npy_bytes(occupancy(slicemap))
 
 
 def encode_npz(slicemap: Slicemap, where: str, options: Options) -> bytes:
@@ -108,7 +118,12 @@ def _as_bool(array: np.ndarray, where: str, what: str) -> np.ndarray:
 
 def decode_dense(data: bytes, where: str, options: Options) -> Slicemap:
     """A 3-D bool (or numeric: non-zero is set) .npy as [x, y, z] unit voxels at the origin."""
-    xyz = _as_bool(_load_npy(data, where), where, "a dense voxel array")
+    array = _load_npy(data, where)
+    sidecar = where + ".json"
+    if array.dtype == np.uint32 and os.path.isfile(sidecar):
+        raise fail(where, f"is a slicemap file (uint32 words, grid in {os.path.basename(sidecar)}), not a "
+                          f"dense voxel array: read it without --from dense")
+    xyz = _as_bool(array, where, "a dense voxel array")
     meta = {"source": os.path.basename(where), "imported_from": "dense npy"}
     return from_world_dense(xyz, np.zeros(3), 1.0, options.axis, "surface", meta)
 

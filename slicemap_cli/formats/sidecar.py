@@ -63,6 +63,25 @@ def sidecar_json(slicemap: Slicemap, data_path: Path) -> bytes:
     return ("{\n" + ",\n".join(lines) + "\n}\n").encode("ascii")
 
 
+def _foreign_npy_hint(path: Path) -> str:
+    """For a .npy without a sidecar whose array is not our uint32 words: say it looks like a
+    dense voxel array and how to read one (issue 15: the two kinds of .npy are told apart)."""
+    if path.suffix.lower() != ".npy":
+        return ""
+    try:
+        from numpy.lib import format as npformat
+
+        with open(path, "rb") as fp:
+            version = npformat.read_magic(fp)
+            header = npformat.read_array_header_1_0 if version == (1, 0) else npformat.read_array_header_2_0
+            _shape, _fortran, dtype = header(fp)  # the header only, not the data
+    except Exception:  # noqa: BLE001 - only a hint; the missing sidecar is the error
+        return ""
+    if dtype == np.uint32:
+        return ""
+    return f"; it holds a {dtype} array, not uint32 words: for a dense voxel array, convert --from dense"
+
+
 def read_sidecar(path: Path) -> dict[str, Any]:
     """Parse and check the sidecar of data file ``path``; return its metadata dict.
 
@@ -73,7 +92,8 @@ def read_sidecar(path: Path) -> dict[str, Any]:
     try:
         text = side.read_bytes()
     except FileNotFoundError:
-        raise fail(path, f"sidecar {side.name} is missing (the grid and mode live there; keep it beside the data)") from None
+        raise fail(path, f"sidecar {side.name} is missing (the grid and mode live there; keep it beside the data)"
+                         + _foreign_npy_hint(path)) from None
     except OSError as exc:
         raise fail(side, f"cannot read sidecar ({exc.strerror or exc})") from None
     try:
