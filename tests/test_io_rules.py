@@ -338,3 +338,41 @@ def test_perspective_to_dense_says_it_loses_the_frame(invoke, tmp_path: Path, mo
     assert "keeps no frame" in result.output and "perspective" in result.output and ".npz" in result.output
     kept = invoke("convert", "p.exr", "p.npz")
     assert kept.exit_code == 0 and "keeps no frame" not in kept.output
+
+
+# -- item 14: summaries say what was written and what was read ---------------------------------
+
+
+@pytest.mark.parametrize("out", ["r.binvox", "r.exr"])
+def test_convert_resample_summary_counts_what_the_file_holds(invoke, tmp_path: Path, monkeypatch, out) -> None:
+    from slicemap_cli import exchange, formats
+
+    monkeypatch.chdir(tmp_path)
+    grid = Grid.for_perspective((2.0, 2.0, 2.0), (0.0, 0.0, 0.0), 60.0, near=1.0, far=4.0, resolution=8)
+    dense = np.zeros(grid.shape, dtype=bool)
+    dense[3:5, 2:6, 2:6] = True
+    source = Slicemap.from_dense(dense, grid)
+    source.write("p.exr")
+    result = invoke("convert", "p.exr", out, "--resample")
+    assert result.exit_code == 0, result.output
+    held = (formats.read(out) if out.endswith(".exr") else exchange.read(out)).count()
+    assert held != source.count()
+    summary = [line for line in result.output.splitlines() if "-> " + out in line][-1]
+    assert f"{held} voxels set ({source.count()} in p.exr)" in summary
+
+
+def test_shadow_from_saved_maps_says_so(invoke, tmp_path: Path, monkeypatch, sample_scenes) -> None:
+    import json
+
+    monkeypatch.chdir(tmp_path)
+    shutil.copy(sample_scenes / "tree.glb", "tree.glb")
+    small = ("--size", "64", "48")
+    saved = invoke("shadow", "tree.glb", "--save-slicemap", "light.exr", "--light-resolution", "64", "-o", "a.png",
+                   *small, "--json")
+    assert saved.exit_code == 0, saved.output
+    assert json.loads(saved.stdout)["slicemaps_read"] == []
+    result = invoke("shadow", "tree.glb", "--slicemap", "light.exr", "-o", "b.png", *small, "--json")
+    assert result.exit_code == 0, result.output
+    report = json.loads(result.stdout)
+    assert report["slicemaps_read"] == ["light.exr", "light.layer1.exr"]
+    assert "light maps read from light.exr, light.layer1.exr" in result.stderr

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import logging
+from dataclasses import replace
 from pathlib import Path
 
 import click
@@ -107,12 +108,20 @@ def convert(
         wrote_as = ours_out
     else:
         assert foreign_out is not None
-        written = exchange.write(slicemap, target, format=foreign_out, options=opts)
+        write_opts = opts
+        if resample:  # resampled once, here, so that the summary can count what the file holds
+            slicemap = prepare(slicemap, opts, target)
+            write_opts = replace(opts, resample=False, voxel_size=None)
+        written = exchange.write(slicemap, target, format=foreign_out, options=write_opts)
         wrote_as = foreign_out
 
     if target != "-":
-        log.info("%s (%s) -> %s (%s): %s, %d voxels set", source, read_as, written, wrote_as,
-                 before.describe(), count)
+        if slicemap.grid is before:
+            log.info("%s (%s) -> %s (%s): %s, %d voxels set", source, read_as, written, wrote_as,
+                     before.describe(), count)
+        else:
+            log.info("%s (%s) -> %s (%s): resampled to %s, %d voxels set (%d in %s)", source, read_as,
+                     written, wrote_as, slicemap.grid.describe(), slicemap.count(), count, source)
     if as_json:
         options.emit_json({
             "input": source,

@@ -96,8 +96,10 @@ def load_light_maps(
     opacity: float | None = None,
     scope: str = "transparent",
     format: str | None = None,
+    files: list[Path] | None = None,
 ) -> LightMaps:
-    """Read a layer set written by ``save_light_maps``, or any orthographic slicemap.
+    """Read a layer set written by ``save_light_maps``, or any orthographic slicemap; each file
+    read is appended to ``files`` when given.
 
     A plain slicemap (from ``slicemap voxelize``) is one layer of alpha ``opacity`` (default 1)
     with the light along its grid's w axis. Every file must come from ``scene``'s file
@@ -108,6 +110,8 @@ def load_light_maps(
     check_opacity(opacity, scope)
     first = formats.read(path, format=format)
     check_belongs(first, scene, path)
+    if files is not None:
+        files.append(Path(path))
     light = Light.from_grid(first.grid)
     info = first.meta.get(META_KEY)
     if not isinstance(info, dict):
@@ -124,6 +128,8 @@ def load_light_maps(
         sm = first if index == 0 else _read_layer(target, format)
         if index:
             check_belongs(sm, scene, target)
+            if files is not None:
+                files.append(target)
         if count == 0:
             break
         part = sm.meta.get(META_KEY)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import logging
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -48,6 +48,7 @@ class ShadowRun:
     seconds: dict[str, float]
     light_timings: Timings
     render_timings: Timings
+    read: list[Path] = field(default_factory=list)  # the --slicemap files the light maps came from
 
 
 def shadow_light(scene: Scene, light_dir: Vector | None = None, light_pos: Vector | None = None,
@@ -113,9 +114,12 @@ def run_shadow(
     gl_ctx = gl.create_context()
     try:
         log.debug("GL renderer: %s", gl.renderer(gl_ctx))
+        read: list[Path] = []
         if slicemap_path is not None:
-            maps = timed("light_maps", lambda: load_light_maps(slicemap_path, scene, opacity=opacity, scope=opacity_for))
+            maps = timed("light_maps", lambda: load_light_maps(slicemap_path, scene, opacity=opacity,
+                                                               scope=opacity_for, files=read))
             _warn_single_layer(maps, scene, slicemap_path, opacity, opacity_for)
+            log.info("%s: light maps read from %s, not voxelized", scene_path, ", ".join(map(str, read)))
         else:
             light = shadow_light(scene, light_dir, light_pos, light_target, light_fov)
             maps = timed("light_maps", lambda: build_light_maps(
@@ -148,7 +152,7 @@ def run_shadow(
     timed.seconds["total"] = time.perf_counter() - start
     return ShadowRun(scene_path, scene, maps, camera, result, output, maps_path, saved,
                      None if slicemap_path is not None else light_fit, bias, receiver_plane, timed.seconds,
-                     light_timings, render_timings)
+                     light_timings, render_timings, read)
 
 
 def _warn_single_layer(maps: LightMaps, scene: Scene, slicemap_path: str, opacity: float | None,
@@ -172,6 +176,7 @@ def report(run: ShadowRun) -> dict[str, Any]:
         "output": str(run.output),
         "maps": run.maps_path,
         "slicemaps": [str(p) for p in run.saved],
+        "slicemaps_read": [str(p) for p in run.read],
         "light": maps.light.to_metadata(),
         "light_grid": {"width": grid.width, "height": grid.height, "slices": grid.depth,
                        "voxel_size": grid.voxel_size.tolist() if grid.is_affine else None,
