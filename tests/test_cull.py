@@ -382,12 +382,12 @@ def test_cli_help(invoke) -> None:
     (["--light-dir", "0", "-1", "0", "--light-pos", "0", "5", "0"], 2, "not both"),
     (["--light-dir", "0", "0", "0"], 2, "zero vector"),
     (["--volumes", "v.stl"], 2, ".ply or .obj"),
-    (["--render", "r.jpg"], 2, "PNG"),
+    (["--render", "r.bmp"], 2, ".png, .jpg, .jpeg"),  # .jpg is a picture too (issue 15)
     (["--tiles", "0"], 2, "positive integer"),
     (["--slicemap", "a.exr", "--save-slicemap", "b.exr"], 2, "--save-slicemap"),
 ])
 def test_cli_usage_errors(invoke, sample_scenes: Path, tmp_path: Path, args: list, code: int, phrase: str) -> None:
-    result = invoke("cull", sample_scenes / "room.gltf", *[str(tmp_path / a) if a.endswith((".stl", ".jpg")) else a for a in args])
+    result = invoke("cull", sample_scenes / "room.gltf", *[str(tmp_path / a) if a.endswith((".stl", ".bmp")) else a for a in args])
     assert result.exit_code == code, result.output
     assert phrase in result.stderr
 

@@ -376,3 +376,80 @@ def test_shadow_from_saved_maps_says_so(invoke, tmp_path: Path, monkeypatch, sam
     report = json.loads(result.stdout)
     assert report["slicemaps_read"] == ["light.exr", "light.layer1.exr"]
     assert "light maps read from light.exr, light.layer1.exr" in result.stderr
+
+
+# -- item 16: the progress bar gives its line back; long conversions show one -----------------
+
+
+def on_terminal(args: list[str], cwd: Path) -> bytes:
+    """Run ``slicemap ARGS`` with stdin, stdout and stderr on a pseudo-terminal; all it wrote."""
+    import pty
+    import subprocess
+    import sys
+
+    master, slave = pty.openpty()
+    process = subprocess.Popen([sys.executable, "-m", "slicemap_cli.cli.main", *args], cwd=cwd,
+                               stdin=slave, stdout=slave, stderr=slave, env=dict(os.environ))
+    os.close(slave)
+    chunks = []
+    while True:
+        try:
+            chunk = os.read(master, 65536)
+        except OSError:  # the terminal is closed once the process ends
+            break
+        if not chunk:
+            break
+        chunks.append(chunk)
+    os.close(master)
+    assert process.wait(timeout=300) == 0, b"".join(chunks).decode(errors="replace")
+    return b"".join(chunks)
+
+
+def visible_lines(raw: bytes) -> list[str]:
+    """What a terminal shows: per line, the text after the last carriage return or erase."""
+    import re
+
+    text = re.sub(r"\x1b\[\?25[hl]", "", raw.decode(errors="replace")).replace("\r\n", "\n")
+    lines = []
+    for line in text.split("\n"):
+        line = re.split(r"\r|\x1b\[K", line)[-1]
+        lines.append(line)
+    return [line for line in lines if line.strip()]
+
+
+def test_bar_is_erased_before_log_lines(monkeypatch) -> None:
+    import io
+    import logging
+
+    from slicemap_cli.cli import options
+
+    class Terminal(io.StringIO):
+        def isatty(self) -> bool:
+            return True
+
+    screen = Terminal()
+    monkeypatch.setattr("sys.stderr", screen)
+    logger = logging.getLogger("slicemap")
+    handler = logging.StreamHandler(screen)
+    logger.addHandler(handler)
+    before = logger.level
+    logger.setLevel(logging.INFO)
+    try:
+        with options.progress_bar("working") as progress:
+            progress(1, 4)
+            logger.info("slicemap: in the middle")
+            progress(4, 4)
+        logger.info("slicemap: after")
+    finally:
+        logger.removeHandler(handler)
+        logger.setLevel(before)
+    shown = visible_lines(screen.getvalue().encode())
+    assert shown == ["slicemap: in the middle", "slicemap: after"], shown
+
+
+def test_convert_shows_progress_on_a_terminal_and_leaves_none(tmp_path: Path) -> None:
+    small_slicemap().write(str(tmp_path / "c.exr"))
+    raw = on_terminal(["convert", "c.exr", "c.obj"], tmp_path)
+    assert b"converting c.exr" in raw and b"writing obj" in raw
+    shown = visible_lines(raw)
+    assert len(shown) == 1 and shown[0].startswith("slicemap: c.exr (exr) -> c.obj (obj)"), shown

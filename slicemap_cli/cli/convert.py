@@ -4,6 +4,7 @@ from __future__ import annotations
 import logging
 from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 import click
 
@@ -98,23 +99,18 @@ def convert(
         raise click.UsageError(f"--mesh applies to .obj, .glb and .ply outputs, not {foreign_out or ours_out}")
 
     options.no_overwrite({"IN": source}, {"OUT": target})
-    slicemap, read_as = _read(source, from_fmt, opts, target)
-    refuse_recorded_source("OUT", target, str(slicemap.meta.get("source") or ""),
-                           str(slicemap.meta.get("source_sha256") or ""), f"IN {source!r}")
-    before, count = slicemap.grid, slicemap.count()
-    if ours_out is not None:
-        slicemap = prepare(slicemap, opts, target)
-        written = formats.write(slicemap, target, format=fmt)
-        wrote_as = ours_out
-    else:
-        assert foreign_out is not None
-        write_opts = opts
-        if resample:  # resampled once, here, so that the summary can count what the file holds
-            slicemap = prepare(slicemap, opts, target)
-            write_opts = replace(opts, resample=False, voxel_size=None)
-        written = exchange.write(slicemap, target, format=foreign_out, options=write_opts)
-        wrote_as = foreign_out
-
+    # A bar on a terminal: big .obj / .vox / .ply outputs take tens of seconds to encode.
+    bar = options.StageTimer(f"converting {Path(source).name}", 2)
+    try:
+        slicemap, read_as = _read(source, from_fmt, opts, target)
+        refuse_recorded_source("OUT", target, str(slicemap.meta.get("source") or ""),
+                               str(slicemap.meta.get("source_sha256") or ""), f"IN {source!r}")
+        bar.step(f"read; writing {ours_out or foreign_out}")
+        summary = _write(slicemap, target, fmt, ours_out, foreign_out, opts)
+        bar.step("written")
+    finally:
+        bar.close()
+    written, wrote_as, before, count, slicemap = summary
     if target != "-":
         if slicemap.grid is before:
             log.info("%s (%s) -> %s (%s): %s, %d voxels set", source, read_as, written, wrote_as,
@@ -131,6 +127,25 @@ def convert(
             "input_grid": [before.width, before.height, before.depth],
             "voxels_set": count,
         })
+
+
+def _write(slicemap: Slicemap, target: str, fmt: str | None, ours_out: str | None, foreign_out: str | None,
+           opts: exchange.Options) -> tuple[Any, str, Any, int, Slicemap]:
+    """Write OUT; returns (path written, format name, IN's grid, IN's count, what was written)."""
+    before, count = slicemap.grid, slicemap.count()
+    if ours_out is not None:
+        slicemap = prepare(slicemap, opts, target)
+        written = formats.write(slicemap, target, format=fmt)
+        wrote_as = ours_out
+    else:
+        assert foreign_out is not None
+        write_opts = opts
+        if opts.resample:  # resampled once, here, so that the summary can count what the file holds
+            slicemap = prepare(slicemap, opts, target)
+            write_opts = replace(opts, resample=False, voxel_size=None)
+        written = exchange.write(slicemap, target, format=foreign_out, options=write_opts)
+        wrote_as = foreign_out
+    return written, wrote_as, before, count, slicemap
 
 
 def _output_format(target: str, fmt: str | None, mesh: str | None) -> tuple[str | None, str | None]:

@@ -465,6 +465,51 @@ def emit_json(obj: Any) -> None:
     click.echo(json.dumps(obj, indent=None, sort_keys=False, default=json_default))
 
 
+class _ClearBarLine(logging.Filter):
+    """On the handlers of our loggers while a bar is drawn: a record about to be written first
+    clears the bar's line, so the log line starts at column 0 (the bar redraws at its next step)."""
+
+    def __init__(self, bar: "TerminalBar") -> None:
+        super().__init__()
+        self.bar = bar
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        self.bar.clear()
+        return True
+
+
+class TerminalBar:
+    """A click progress bar on stderr that gives its line back: log lines written while it is
+    drawn start on a clean line, and ``close`` erases the bar instead of leaving a finished one
+    for the next line to be appended to."""
+
+    _LOGGERS = ("slicemap", "slicemap_cli")
+
+    def __init__(self, length: int, label: str, **kwargs: Any) -> None:
+        self.file = sys.stderr
+        self.bar = click.progressbar(length=length, label=label, file=self.file, **kwargs)
+        self.bar.__enter__()
+        self._filter = _ClearBarLine(self)
+        self._handlers = [h for name in self._LOGGERS for h in logging.getLogger(name).handlers]
+        for handler in self._handlers:
+            handler.addFilter(self._filter)
+
+    def update(self, steps: int, item: Any = None) -> None:
+        self.bar.update(steps, item) if item is not None else self.bar.update(steps)
+
+    def clear(self) -> None:
+        """Erase the bar's line; the bar draws itself again at its next update."""
+        self.file.write("\r\x1b[K")
+        self.file.flush()
+        self.bar._last_line = None  # click skips a redraw of an unchanged line
+
+    def close(self) -> None:
+        for handler in self._handlers:
+            handler.removeFilter(self._filter)
+        self.file.write("\r\x1b[K\x1b[?25h")  # erase the bar, show the cursor click hid
+        self.file.flush()
+
+
 @contextmanager
 def progress_bar(label: str, enabled: bool = True) -> Iterator[Callable[[int, int], None]]:
     """A ``progress(done, total)`` callback drawing a bar on stderr, only on a terminal."""
@@ -479,8 +524,7 @@ def progress_bar(label: str, enabled: bool = True) -> Iterator[Callable[[int, in
         if "bar" not in state:
             if total <= 1:
                 return
-            state["bar"] = click.progressbar(length=total, label=label, file=sys.stderr)
-            state["bar"].__enter__()
+            state["bar"] = TerminalBar(total, label)
             state["shown"] = 0
         state["bar"].update(done - state["shown"])
         state["shown"] = done
@@ -489,7 +533,7 @@ def progress_bar(label: str, enabled: bool = True) -> Iterator[Callable[[int, in
         yield update
     finally:
         if "bar" in state:
-            state["bar"].__exit__(None, None, None)
+            state["bar"].close()
 
 
 class StageTimer(Stages):
@@ -508,9 +552,7 @@ class StageTimer(Stages):
         ctx = click.get_current_context(silent=True)
         quiet = bool(ctx and ctx.find_root().obj and ctx.find_root().obj.get("quiet"))
         if not quiet and sys.stderr.isatty():
-            self._bar = click.progressbar(length=stages, label=label, file=sys.stderr,
-                                          item_show_func=lambda stage: stage)
-            self._bar.__enter__()
+            self._bar = TerminalBar(stages, label, item_show_func=lambda stage: stage)
 
     def step(self, stage: str) -> None:
         if self._bar is not None:
@@ -519,4 +561,4 @@ class StageTimer(Stages):
     def close(self) -> None:
         if self._bar is not None:
             bar, self._bar = self._bar, None
-            bar.__exit__(None, None, None)
+            bar.close()
