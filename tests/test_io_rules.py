@@ -12,7 +12,6 @@ import numpy as np
 import pytest
 
 from slicemap_cli.grid import Grid
-from slicemap_cli.io.paths import OverwriteError, refuse_overwrite
 from slicemap_cli.slicemap import Slicemap
 
 
@@ -46,6 +45,8 @@ def assert_refused(result, *names: str) -> None:
 
 
 def test_refuse_overwrite_resolves_links_and_dot_paths(tmp_path: Path) -> None:
+    from slicemap_cli.io.paths import OverwriteError, refuse_overwrite
+
     source = tmp_path / "in.exr"
     source.write_bytes(b"x")
     (tmp_path / "link.exr").symlink_to(source)
