@@ -495,7 +495,10 @@ class TerminalBar:
             handler.addFilter(self._filter)
 
     def update(self, steps: int, item: Any = None) -> None:
-        self.bar.update(steps, item) if item is not None else self.bar.update(steps)
+        if item is None:
+            self.bar.update(steps)
+        else:
+            self.bar.update(steps, item)
 
     def clear(self) -> None:
         """Erase the bar's line; the bar draws itself again at its next update."""
