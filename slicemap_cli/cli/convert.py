@@ -2,12 +2,14 @@
 from __future__ import annotations
 
 import logging
+from dataclasses import replace
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import click
 
 from ..errors import FormatError
+from ..io.paths import refuse_recorded_source
 from . import options
 
 if TYPE_CHECKING:
@@ -35,8 +37,8 @@ def _all_readers() -> list[str]:
 
 
 @click.command(short_help="Convert slicemaps to and from other voxel and mesh formats.")
-@click.argument("source", metavar="IN")
-@click.argument("target", metavar="OUT")
+@click.argument("source", metavar="IN", callback=options.stdin_input)
+@click.argument("target", metavar="OUT", callback=options.stdout_output)
 @click.option("-f", "--format", "fmt", default=None, metavar="NAME",
               help="OUT's format when its extension does not say it (or to override it): exr, npy, "
                    "u32 (ours); binvox, vox, dense (bool .npy), npz, ply, obj, glb.")
@@ -61,6 +63,7 @@ def _all_readers() -> list[str]:
               help=".vox: refuse grids over 256 voxels per axis instead of splitting them into "
                    "several models.")
 @options.json_option
+@options.force_tty_option
 def convert(
     source: str,
     target: str,
@@ -90,18 +93,15 @@ def convert(
 
     \b
     Examples:
-      slicemap convert statue.exr statue.binvox
-      slicemap convert tree.exr tree.vox --resample
-      slicemap convert statue.exr statue.obj --mesh boxes
-      slicemap convert statue.exr statue.npy -f dense
+      slicemap convert statue.exr statue_voxels.binvox
+      slicemap convert tree.exr tree_voxels.vox --resample
+      slicemap convert statue.exr statue_voxels.obj --mesh boxes
+      slicemap convert statue.exr statue_dense.npy -f dense
       slicemap convert chair.binvox chair.exr
       slicemap convert statue.exr - -f ply | other-tool
     """
-    from .. import exchange, formats
-    from ..exchange.grids import prepare
+    from .. import exchange
 
-    if as_json and target == "-":
-        raise click.UsageError("--json and OUT '-' both write to stdout; pick one")
     if voxel_size is not None and not resample:
         raise click.UsageError("--voxel-size sets the --resample grid; give --resample too")
     opts = exchange.Options(resample=resample, voxel_size=voxel_size, mesh=mesh, split=not no_split, axis=axis)
@@ -110,20 +110,26 @@ def convert(
     if mesh is not None and foreign_out not in ("obj", "glb", "ply-mesh"):
         raise click.UsageError(f"--mesh applies to .obj, .glb and .ply outputs, not {foreign_out or ours_out}")
 
-    slicemap, read_as = _read(source, from_fmt, opts)
-    before, count = slicemap.grid, slicemap.count()
-    if ours_out is not None:
-        slicemap = prepare(slicemap, opts, target)
-        written = formats.write(slicemap, target, format=fmt)
-        wrote_as = ours_out
-    else:
-        assert foreign_out is not None
-        written = exchange.write(slicemap, target, format=foreign_out, options=opts)
-        wrote_as = foreign_out
-
+    options.no_overwrite({"IN": source}, {"OUT": target})
+    # A bar on a terminal: big .obj / .vox / .ply outputs take tens of seconds to encode.
+    bar = options.StageTimer(f"converting {Path(source).name}", 2)
+    try:
+        slicemap, read_as = _read(source, from_fmt, opts, target)
+        refuse_recorded_source("OUT", target, str(slicemap.meta.get("source") or ""),
+                               str(slicemap.meta.get("source_sha256") or ""), f"IN {source!r}")
+        bar.step(f"read; writing {ours_out or foreign_out}")
+        summary = _write(slicemap, target, fmt, ours_out, foreign_out, opts)
+        bar.step("written")
+    finally:
+        bar.close()
+    written, wrote_as, before, count, slicemap = summary
     if target != "-":
-        log.info("%s (%s) -> %s (%s): %s, %d voxels set", source, read_as, written, wrote_as,
-                 before.describe(), count)
+        if slicemap.grid is before:
+            log.info("%s (%s) -> %s (%s): %s, %d voxels set", source, read_as, written, wrote_as,
+                     before.describe(), count)
+        else:
+            log.info("%s (%s) -> %s (%s): resampled to %s, %d voxels set (%d in %s)", source, read_as,
+                     written, wrote_as, slicemap.grid.describe(), slicemap.count(), count, source)
     if as_json:
         options.emit_json({
             "input": source,
@@ -135,6 +141,28 @@ def convert(
         })
 
 
+def _write(slicemap: Slicemap, target: str, fmt: str | None, ours_out: str | None, foreign_out: str | None,
+           opts: exchange.Options) -> tuple[Any, str, Any, int, Slicemap]:
+    """Write OUT; returns (path written, format name, IN's grid, IN's count, what was written)."""
+    from .. import exchange, formats
+    from ..exchange.grids import prepare
+
+    before, count = slicemap.grid, slicemap.count()
+    if ours_out is not None:
+        slicemap = prepare(slicemap, opts, target)
+        written = formats.write(slicemap, target, format=fmt)
+        wrote_as = ours_out
+    else:
+        assert foreign_out is not None
+        write_opts = opts
+        if opts.resample:  # resampled once, here, so that the summary can count what the file holds
+            slicemap = prepare(slicemap, opts, target)
+            write_opts = replace(opts, resample=False, voxel_size=None)
+        written = exchange.write(slicemap, target, format=foreign_out, options=write_opts)
+        wrote_as = foreign_out
+    return written, wrote_as, before, count, slicemap
+
+
 def _output_format(target: str, fmt: str | None, mesh: str | None) -> tuple[str | None, str | None]:
     """(our format name, None) or (None, exchange name) for OUT; FormatError when unknown."""
     from .. import exchange, formats
@@ -142,6 +170,10 @@ def _output_format(target: str, fmt: str | None, mesh: str | None) -> tuple[str 
     if fmt is not None:
         name = fmt.lower().lstrip(".")
         if name in formats.registry:
+            if target == "-" and formats.registry[name].write_bytes is None:
+                streams = ", ".join(f.extension for f in formats.registry.values() if f.write_bytes is not None)
+                raise click.UsageError(f"OUT '-' (stdout): .{name} cannot be streamed, its grid lives in a "
+                                       f"sidecar file; streams: {streams} and every foreign format")
             return name, None
         foreign = exchange.name_for(target, fmt, mesh=mesh)
         if foreign is not None and foreign in exchange.writers:
@@ -163,7 +195,8 @@ def _output_format(target: str, fmt: str | None, mesh: str | None) -> tuple[str 
     )
 
 
-def _read(source: str, from_fmt: str | None, opts: exchange.Options) -> tuple[Slicemap, str]:
+def _read(source: str, from_fmt: str | None, opts: exchange.Options,
+          target_name: str = "OUT") -> tuple[Slicemap, str]:
     """Read IN through our formats or the exchange registry; returns (slicemap, format name)."""
     from .. import exchange, formats
 
@@ -179,6 +212,12 @@ def _read(source: str, from_fmt: str | None, opts: exchange.Options) -> tuple[Sl
         slicemap = formats.read(source)
         return slicemap, "stdin"
     suffix = Path(source).suffix.lower()
+    from ..scene import EXTENSIONS as SCENE_EXTENSIONS
+
+    if suffix in SCENE_EXTENSIONS and exchange.name_for(source) not in exchange.readers:
+        raise FormatError(
+            f"{source}: is a scene ({suffix}); convert reads voxel files. Voxelize it straight into "
+            f"{target_name}: slicemap voxelize {source} -o {target_name}")
     if suffix[1:] in formats.registry:
         return formats.read(source), suffix[1:]
     foreign = exchange.name_for(source)

@@ -119,11 +119,80 @@ def image_size(ctx: click.Context, param: click.Parameter, value: Any) -> Any:
     return value
 
 
-def png_path(ctx: click.Context, param: click.Parameter, value: Any) -> Any:
+# -- file names: one rule for every command's inputs and outputs ------------------------------
+#    '-' works for every output that can stream and is refused by name for the others; binary
+#    never goes to a terminal and '-' is never read from one, unless --force-tty.
+
+
+def _label(param: click.Parameter) -> str:
+    """How a message names a parameter: '-o' for an option, 'OUT' for an argument."""
+    if isinstance(param, click.Argument):
+        return param.human_readable_name
+    return param.opts[0]
+
+
+def claim_stdout(ctx: click.Context, who: str) -> None:
+    """Record that ``who`` ('--json', '-o -') writes to stdout; a second claimant is a usage error."""
+    first = ctx.meta.setdefault("slicemap.stdout", who)
+    if first != who:
+        raise click.UsageError(f"{first} and {who} both write to stdout; pick one")
+
+
+def _set_force_tty(ctx: click.Context, param: click.Parameter, value: Any) -> Any:
+    from ..io.registry import allow_terminal
+
+    allow_terminal(bool(value))
+    return value
+
+
+def force_tty_option(f: F) -> F:
+    """--force-tty: the one flag that lets binary output reach a terminal and '-' be read from one."""
+    from ..io.registry import FORCE_TTY_FLAG
+
+    return click.option(FORCE_TTY_FLAG, is_flag=True, is_eager=True, expose_value=False,
+                        callback=_set_force_tty,
+                        help="Write binary data to stdout even on a terminal, and read '-' from a terminal.")(f)
+
+
+def stdout_output(ctx: click.Context, param: click.Parameter, value: Any) -> Any:
+    """An output that can stream: '-' is stdout, refused at once on a terminal."""
+    if value == "-":
+        from ..io.registry import check_stdout
+
+        check_stdout()
+        claim_stdout(ctx, f"{_label(param)} -")
+    return value
+
+
+def stdin_input(ctx: click.Context, param: click.Parameter, value: Any) -> Any:
+    """An input that can be '-' (stdin): refused at once when stdin is a terminal."""
+    if value == "-":
+        from ..io.registry import check_stdin
+
+        check_stdin()
+    return value
+
+
+def file_only(ctx: click.Context, param: click.Parameter, value: Any) -> Any:
+    """An output that cannot stream: '-' is refused by name instead of making a file called '-'."""
+    if value == "-":
+        raise click.BadParameter("writes a file; '-' (stdout) is not supported here, give a file name")
+    return value
+
+
+def picture_path(ctx: click.Context, param: click.Parameter, value: Any) -> Any:
+    """A picture: .png or .jpg/.jpeg by its extension, or '-' for a PNG on stdout."""
     from pathlib import Path
 
-    if value is not None and Path(value).suffix.lower() != ".png":
-        raise click.BadParameter(f"writes PNG; give a .png file name, not {value!r}")
+    from ..io.png import PICTURE_SUFFIXES
+
+    if value is None:
+        return value
+    if value == "-":
+        return stdout_output(ctx, param, value)
+    if Path(value).suffix.lower() not in PICTURE_SUFFIXES:
+        raise click.BadParameter(f"writes a picture: give a {', '.join(PICTURE_SUFFIXES)} file name, or '-' "
+                                 f"for PNG on stdout, not {value!r}")
     return value
 
 
@@ -132,6 +201,7 @@ def volume_mesh_path(ctx: click.Context, param: click.Parameter, value: Any) -> 
 
     from ..effects.cull import VOLUME_FORMATS
 
+    file_only(ctx, param, value)
     if value is not None and Path(value).suffix.lower() not in VOLUME_FORMATS:
         raise click.BadParameter(f"give a .ply or .obj file name, not {value!r}")
     return value
@@ -303,6 +373,60 @@ def one_light(light_dir: Any, light_pos: Any, positional: str) -> None:
         raise click.UsageError(f"give --light-dir (directional) or --light-pos ({positional}), not both")
 
 
+#: Our formats that keep the grid in a ``<file>.json`` sidecar beside the data file.
+_SIDECAR_SUFFIXES = (".npy", ".u32")
+
+
+def _side_files(label: str, path: Any, reading: bool) -> list[tuple[str, Any]]:
+    """``(label, path)`` and the files that travel with it: a slicemap's JSON sidecar, a
+    .gltf's external buffers and images (read from its JSON; cheap, and skipped when the JSON
+    cannot be read: the scene loader reports that)."""
+    import os
+    from pathlib import Path
+
+    if path is None or path == "-":
+        return []
+    named: list[tuple[str, Any]] = [(label, path)]
+    suffix = Path(path).suffix.lower()
+    if suffix in _SIDECAR_SUFFIXES:
+        sidecar = Path(path).with_name(Path(path).name + ".json")
+        if not reading or sidecar.exists():
+            named.append((f"{label}'s sidecar", str(sidecar)))
+    if reading and suffix == ".gltf":
+        from urllib.parse import unquote
+
+        try:
+            if os.path.getsize(path) < 64 * 2**20:
+                doc = json.loads(Path(path).read_text(encoding="utf-8"))
+                for entry in list(doc.get("buffers", [])) + list(doc.get("images", [])):
+                    uri = entry.get("uri") if isinstance(entry, dict) else None
+                    if isinstance(uri, str) and uri and ":" not in uri.split("/")[0]:
+                        named.append((f"{label}'s buffer", str(Path(path).parent / unquote(uri))))
+        except (OSError, ValueError, AttributeError, TypeError):
+            pass
+    return named
+
+
+def no_overwrite(inputs: dict[str, Any], outputs: dict[str, Any]) -> None:
+    """Refuse, before any work, a command line whose outputs include one of its inputs.
+
+    ``inputs`` and ``outputs`` map what names a file on the command line (``"SCENE"``,
+    ``"--slicemap"``, ``"-o"``) to its path, or to a list of paths, or None when not given.
+    Side files come along (a slicemap's .json sidecar, a .gltf's buffers). Every command calls
+    this once; the rule itself is ``io.paths.refuse_overwrite``.
+    """
+    from ..io.paths import refuse_overwrite
+
+    def expand(table: dict[str, Any], reading: bool) -> list[tuple[str, Any]]:
+        named: list[tuple[str, Any]] = []
+        for label, value in table.items():
+            for path in (value if isinstance(value, (list, tuple)) else [value]):
+                named += _side_files(label, path, reading)
+        return named
+
+    refuse_overwrite(expand(inputs, True), expand(outputs, False))
+
+
 def report_bytes(obj: Any) -> bytes:
     """A report written to a file: indented JSON, one trailing newline."""
     from ..io.jsonvalues import json_default
@@ -325,8 +449,15 @@ def allow_external_uris_option(f: F) -> F:
     )(f)
 
 
+def _json_to_stdout(ctx: click.Context, param: click.Parameter, value: Any) -> Any:
+    if value:
+        claim_stdout(ctx, "--json")
+    return value
+
+
 def json_option(f: F) -> F:
-    return click.option("--json", "as_json", is_flag=True, help="Print one JSON object on stdout.")(f)
+    return click.option("--json", "as_json", is_flag=True, callback=_json_to_stdout,
+                        help="Print one JSON object on stdout.")(f)
 
 
 def format_option(f: F) -> F:
@@ -339,6 +470,54 @@ def emit_json(obj: Any) -> None:
     from ..io.jsonvalues import json_default
 
     click.echo(json.dumps(obj, indent=None, sort_keys=False, default=json_default))
+
+
+class _ClearBarLine(logging.Filter):
+    """On the handlers of our loggers while a bar is drawn: a record about to be written first
+    clears the bar's line, so the log line starts at column 0 (the bar redraws at its next step)."""
+
+    def __init__(self, bar: "TerminalBar") -> None:
+        super().__init__()
+        self.bar = bar
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        self.bar.clear()
+        return True
+
+
+class TerminalBar:
+    """A click progress bar on stderr that gives its line back: log lines written while it is
+    drawn start on a clean line, and ``close`` erases the bar instead of leaving a finished one
+    for the next line to be appended to."""
+
+    _LOGGERS = ("slicemap", "slicemap_cli")
+
+    def __init__(self, length: int, label: str, **kwargs: Any) -> None:
+        self.file = sys.stderr
+        self.bar = click.progressbar(length=length, label=label, file=self.file, **kwargs)
+        self.bar.__enter__()
+        self._filter = _ClearBarLine(self)
+        self._handlers = [h for name in self._LOGGERS for h in logging.getLogger(name).handlers]
+        for handler in self._handlers:
+            handler.addFilter(self._filter)
+
+    def update(self, steps: int, item: Any = None) -> None:
+        if item is None:
+            self.bar.update(steps)
+        else:
+            self.bar.update(steps, item)
+
+    def clear(self) -> None:
+        """Erase the bar's line; the bar draws itself again at its next update."""
+        self.file.write("\r\x1b[K")
+        self.file.flush()
+        self.bar._last_line = None  # click skips a redraw of an unchanged line
+
+    def close(self) -> None:
+        for handler in self._handlers:
+            handler.removeFilter(self._filter)
+        self.file.write("\r\x1b[K\x1b[?25h")  # erase the bar, show the cursor click hid
+        self.file.flush()
 
 
 @contextmanager
@@ -355,8 +534,7 @@ def progress_bar(label: str, enabled: bool = True) -> Iterator[Callable[[int, in
         if "bar" not in state:
             if total <= 1:
                 return
-            state["bar"] = click.progressbar(length=total, label=label, file=sys.stderr)
-            state["bar"].__enter__()
+            state["bar"] = TerminalBar(total, label)
             state["shown"] = 0
         state["bar"].update(done - state["shown"])
         state["shown"] = done
@@ -365,7 +543,7 @@ def progress_bar(label: str, enabled: bool = True) -> Iterator[Callable[[int, in
         yield update
     finally:
         if "bar" in state:
-            state["bar"].__exit__(None, None, None)
+            state["bar"].close()
 
 
 class StageTimer(Stages):
@@ -384,9 +562,7 @@ class StageTimer(Stages):
         ctx = click.get_current_context(silent=True)
         quiet = bool(ctx and ctx.find_root().obj and ctx.find_root().obj.get("quiet"))
         if not quiet and sys.stderr.isatty():
-            self._bar = click.progressbar(length=stages, label=label, file=sys.stderr,
-                                          item_show_func=lambda stage: stage)
-            self._bar.__enter__()
+            self._bar = TerminalBar(stages, label, item_show_func=lambda stage: stage)
 
     def step(self, stage: str) -> None:
         if self._bar is not None:
@@ -395,4 +571,4 @@ class StageTimer(Stages):
     def close(self) -> None:
         if self._bar is not None:
             bar, self._bar = self._bar, None
-            bar.__exit__(None, None, None)
+            bar.close()

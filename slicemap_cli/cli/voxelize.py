@@ -9,7 +9,7 @@ from typing import Any
 
 import click
 
-from ..errors import SlicemapError
+from ..errors import FormatError, SlicemapError
 from ..timings import Timings
 from . import options
 
@@ -23,8 +23,8 @@ BAND_MEMORY_MIB = 512
 
 @click.command(short_help="Voxelize scenes into slicemap files.")
 @click.argument("scenes", nargs=-1, required=True, metavar="SCENE...")
-@click.option("-o", "--output", default=None, metavar="PATH",
-              help="Output file (.exr, .npy, .u32; '-' for stdout with --format), or a folder "
+@click.option("-o", "--output", default=None, metavar="PATH", callback=options.stdout_output,
+              help="Output file (.exr, .npy, .u32; '-' for stdout, .exr unless --format says), or a folder (made when missing) "
                    "when several scenes are given. Default: SCENE's name with .exr, here.")
 @click.option("--mode", type=click.Choice(["surface", "solid", "conservative"]), default="surface",
               show_default=True,
@@ -42,7 +42,10 @@ BAND_MEMORY_MIB = 512
                    "on a GPU and run a compute-shader scan on llvmpipe (SLICEMAP_GL_SCAN=raster|compute "
                    "forces one). cpu: the same rules in numba. auto: gl on a hardware driver, cpu where "
                    "GL is a software rasterizer (llvmpipe) or missing.")
-@options.format_option
+@click.option("-f", "--format", "fmt", default=None, metavar="NAME",
+              help="Output format when the extension does not say: exr, npy, u32 (slicemaps); binvox, "
+                   "vox, dense (bool .npy), npz, ply (voxel centres), obj, glb (box meshes), as convert "
+                   "writes them.")
 @click.option("--stream", "stream", is_flag=True,
               help="Voxelize in row bands and write each band to the file as it is done, so "
                    "memory holds one band, not the grid (automatic above 512 MiB of bits).")
@@ -52,6 +55,7 @@ BAND_MEMORY_MIB = 512
 @click.option("-j", "--jobs", type=click.IntRange(1, 64), default=1, show_default=True,
               help="With several scenes: worker processes, each with its own GL context.")
 @options.json_option
+@options.force_tty_option
 @click.pass_context
 def voxelize(
     ctx: click.Context,
@@ -73,7 +77,8 @@ def voxelize(
     as_json: bool,
     **view: Any,
 ) -> None:
-    """Voxelize SCENE (glTF .gltf/.glb, .obj, .ply) into a slicemap.
+    """Voxelize SCENE (glTF .gltf/.glb, .obj, .ply) into a slicemap, or straight into any
+    format convert writes (.binvox, .vox, .npz, .ply points, .obj/.glb box meshes, -f dense).
 
     The grid looks along --axis at the scene's bounds (or --bounds), with --resolution voxels
     on the longest side; --view-dir looks along any direction, --eye/--look-at makes a
@@ -88,17 +93,17 @@ def voxelize(
       slicemap voxelize tree.glb --view-dir -0.4 -1 -0.3 -r 512 -o light.exr
       slicemap voxelize creature.obj --grid fitted --mode solid -r 256 -o creature.exr
       slicemap voxelize room.gltf --eye 2 3 1 --look-at 0 0 0 --fov 70 -o spot.exr
-      slicemap voxelize a.glb b.obj c.gltf -o outdir/
+      slicemap voxelize a.glb b.obj c.gltf -o outdir/   (made when missing)
       slicemap voxelize assets/*.glb -o outdir/ --jobs 2 --json
-      slicemap voxelize tree.glb -f exr -o - | slicemap info -
+      slicemap voxelize tree.glb -o - | slicemap info -
+      slicemap voxelize creature.obj -o creature.binvox   (also .vox, .npz, .ply, .obj, .glb)
       slicemap voxelize dragon.ply --size 4096 4096 4096 -o dragon.npy   (streamed)
     """
     if robust and mode != "solid":
         raise click.UsageError("--robust applies to --mode solid")
-    if output == "-" and as_json:
-        raise click.UsageError("--json and -o - both write to stdout; pick one")
-    if output == "-" and not fmt:
-        raise click.UsageError("writing to stdout ('-o -') needs --format (exr or npy)")
+    if output == "-":
+        fmt = fmt or "exr"  # the one slicemap format that is a single stream
+        _refuse_unstreamable(fmt)
     if stream and output == "-":
         raise click.UsageError("--stream writes a file band by band; it cannot write to stdout ('-o -')")
     if stream and robust:
@@ -110,14 +115,23 @@ def voxelize(
     batch = len(scenes) > 1
     if batch and output == "-":
         raise click.UsageError("several scenes cannot all go to stdout; give -o FOLDER")
-    if batch and output is not None and not Path(output).is_dir():
-        raise click.UsageError(f"with several scenes, -o must be an existing folder: {output}")
+    into_folder = output is not None and output != "-" and (batch or output.endswith("/") or Path(output).is_dir())
+    if into_folder and Path(output).exists() and not Path(output).is_dir():
+        raise click.UsageError(f"-o {output}: with several scenes (or a name ending in /) -o is a folder; "
+                               f"this is a file")
     quiet = ctx.find_root().obj.get("quiet", False)
 
     grid_opts = dict(view, robust=robust, axis=axis, resolution=resolution, size=size, voxel_size=voxel_size,
                      bounds=bounds, stream=stream, band_memory=band_memory,
                      allow_external_uris=allow_external_uris)
     work = [(scene_path, _output_for(scene_path, output, fmt, batch)) for scene_path in scenes]
+    kinds = {writer_for(target, fmt)[0] for _, target in work}  # an unknown format fails here, before work
+    if stream and "foreign" in kinds:
+        raise click.UsageError("--stream writes slicemap files (.exr, .npy, .u32) band by band; other formats "
+                               "need the whole grid")
+    options.no_overwrite({"SCENE": list(scenes)}, {"-o" if output else "output": [t for _, t in work]})
+    if into_folder:
+        _make_folder(output)
     if batch and jobs > 1:
         results = _run_parallel(work, mode, grid_opts, backend, fmt, jobs)
     else:
@@ -271,14 +285,58 @@ def peak_rss_mib() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
+def writer_for(target: str, fmt: str | None) -> tuple[str, str]:
+    """('ours', 'exr') for a slicemap format, ('foreign', 'binvox') for one of convert's; a
+    ``FormatError`` naming both lists when the name or extension is neither."""
+    from .. import exchange, formats
+
+    if fmt is not None:
+        name = fmt.lower().lstrip(".")
+        if name in formats.registry:
+            return "ours", name
+    elif target != "-":
+        suffix = Path(target).suffix.lower()[1:]
+        if suffix in formats.registry:
+            return "ours", suffix
+    foreign = exchange.name_for(target, fmt)
+    if foreign is not None and foreign in exchange.writers:
+        return "foreign", foreign
+    asked = f"format {fmt!r}" if fmt is not None else (
+        f"extension '{Path(target).suffix}'" if Path(target).suffix else "name (no extension)")
+    raise FormatError(
+        f"{target}: unknown output {asked}: slicemaps are {', '.join(formats.known())}; other tools' "
+        f"formats .binvox, .vox, .npz, .ply, .obj, .glb and --format dense (bool .npy); pass --format")
+
+
 def _output_for(scene_path: str, output: str | None, fmt: str | None, batch: bool) -> str:
-    ext = "." + (fmt or "exr").lstrip(".")
+    name = (fmt or "exr").lower().lstrip(".")
+    ext = ".npy" if name == "dense" else "." + name
     stem = Path(scene_path).stem
     if output is None:
         return stem + ext
-    if batch or Path(output).is_dir():
+    if batch or output.endswith("/") or Path(output).is_dir():
         return str(Path(output) / (stem + ext))
     return output
+
+
+def _refuse_unstreamable(fmt: str) -> None:
+    """-o -: a usage error naming the format when it cannot be one stream (a sidecar format)."""
+    from .. import formats
+
+    name = fmt.lower().lstrip(".")
+    known = formats.registry.get(name)
+    if known is not None and known.write_bytes is None:
+        streams = ", ".join(f.extension for f in formats.registry.values() if f.write_bytes is not None)
+        raise click.UsageError(f"-o - (stdout): {known.extension} cannot be streamed, its grid lives in a "
+                               f"sidecar file; streams: {streams}")
+
+
+def _make_folder(folder: str) -> None:
+    """-o FOLDER: created with its parents when missing, like ``mkdir -p``."""
+    try:
+        Path(folder).mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise SlicemapError(f"{folder}: cannot create the output folder ({exc.strerror or exc})") from None
 
 
 def _one(scene_path: str, target: str, mode: str, grid_opts: dict[str, Any], backend: str,
@@ -299,8 +357,9 @@ def _one(scene_path: str, target: str, mode: str, grid_opts: dict[str, Any], bac
     grid = _grid_for(scene_path, scene, mode, grid_opts, timings)
     robust = grid_opts.get("robust", False)
     report, streamed = None, None
-    use_stream = grid_opts.get("stream", False) or (
-        not robust and str(target) != "-" and streaming.should_stream(grid) and streaming.can_stream(grid))
+    kind, name = writer_for(target, fmt)
+    use_stream = kind == "ours" and (grid_opts.get("stream", False) or (
+        not robust and str(target) != "-" and streaming.should_stream(grid) and streaming.can_stream(grid)))
     with options.progress_bar(f"voxelizing {Path(scene_path).name}", enabled=not quiet) as progress:
         if use_stream:
             band_bytes = grid_opts.get("band_memory", streaming.DEFAULT_BAND_BYTES // 2**20) * 2**20
@@ -322,7 +381,12 @@ def _one(scene_path: str, target: str, mode: str, grid_opts: dict[str, Any], bac
         written, count = streamed.path, streamed.voxels_set
     else:
         with timings.timed("write"):
-            written = formats.write(slicemap, target, format=fmt)
+            if kind == "ours":
+                written = formats.write(slicemap, target, format=fmt)
+            else:
+                from .. import exchange
+
+                written = exchange.write(slicemap, target, format=name, options=exchange.Options())
         count = slicemap.count()
     total = time.perf_counter() - start
     voxels = grid.width * grid.height * grid.depth
