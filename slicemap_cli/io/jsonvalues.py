@@ -7,17 +7,17 @@ report) passes ``default=json_default`` so they all store the same plain values.
 from __future__ import annotations
 
 import os
+import sys
 from typing import Any
-
-import numpy as np
 
 
 def json_default(value: Any) -> Any:
     """``json.dumps``'s ``default=``: numpy scalars -> Python numbers, arrays -> lists,
     paths -> strings; anything else raises ``TypeError`` ('X is not JSON serialisable')."""
-    if isinstance(value, np.generic):
+    np = sys.modules.get("numpy")  # a numpy value exists only once numpy is loaded: never import it here
+    if np is not None and isinstance(value, np.generic):
         return value.item()
-    if isinstance(value, np.ndarray):
+    if np is not None and isinstance(value, np.ndarray):
         return value.tolist()
     if isinstance(value, os.PathLike):
         return os.fspath(value)

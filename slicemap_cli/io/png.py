@@ -10,11 +10,13 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
-
-import numpy as np
+from typing import TYPE_CHECKING
 
 from .atomic import write_atomically
 from .registry import fail, is_stdio, write_stdout
+
+if TYPE_CHECKING:
+    import numpy as np
 
 #: Picture extension -> Pillow format and save options (JPEG at quality 95, no chroma
 #: subsampling: the pictures have hard edges).
@@ -40,6 +42,7 @@ def picture_format(path: str | os.PathLike[str]) -> str:
 def write_picture(path: str | os.PathLike[str], image: np.ndarray) -> Path:
     """Write an (H, W, 3) uint8 RGB image as the picture ``path``'s extension names (PNG or
     JPEG), atomically; ``-`` writes a PNG to stdout. Returns the path."""
+    import numpy as np  # here, not at import: io sits under commands that must start fast
     from PIL import Image
 
     if image.dtype != np.uint8:
@@ -62,6 +65,7 @@ def write_png(path: str | os.PathLike[str], image: np.ndarray) -> Path:
     Float pictures are converted by their owner first (``RefractResult.to_uint8``): a
     ``TypeError`` here for any other dtype, rather than a silent cast.
     """
+    import numpy as np  # here, not at import: io sits under commands that must start fast
     from PIL import Image
 
     if image.dtype != np.uint8:
