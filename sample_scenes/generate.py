@@ -558,17 +558,18 @@ def build_room() -> GltfBuilder:
     g.node("crate_3", crate_mesh, parent=crates, translation=(0.3, 0.3, 1.6),
            rotation=quat_axis_angle((0, 1, 0), math.radians(-15.0)), scale=(1.6, 0.6, 1.0))
 
-    # casters that shadow no receiver: a balloon high above and beside the room, and a
-    # satellite tens of metres away (placed by a matrix, the other glTF way to give a transform)
+    # casters that shadow no receiver: a balloon high above and beside the room, and a model
+    # satellite hung above and behind it (placed by a matrix, the other glTF way to give a
+    # transform). Both stay within a few metres, so that the scene's box is the room's.
     ball_v, ball_f = icosphere(2)
     g.node("balloon", closed_mesh("balloon", (ball_v * 0.6, ball_f), m_balloon),
-           translation=(9.0, 8.0, 7.0))
+           translation=(6.0, 5.8, -1.5))
     sat_mesh = merge(box((1.0, 1.0, 1.6)), box((4.0, 0.04, 1.0), (-2.6, 0.0, 0.0)),
                      box((4.0, 0.04, 1.0), (2.6, 0.0, 0.0)))
     rot = quat_matrix(quat_axis_angle((1.0, 2.0, 0.5), math.radians(35.0)))
     matrix = np.eye(4)
-    matrix[:3, :3] = rot * 1.5
-    matrix[:3, 3] = (40.0, 60.0, -90.0)
+    matrix[:3, :3] = rot * 0.4
+    matrix[:3, 3] = (-4.5, 6.0, -6.0)
     g.node("satellite", closed_mesh("satellite", sat_mesh, m_sat), matrix=matrix)
     return g
 

@@ -398,9 +398,13 @@ def test_room_has_far_casters_to_cull(room):
     assert balloon[0, 1] > top + 2.0  # high above everything
     outside_x = balloon[0, 0] > floor[1, 0] or balloon[1, 0] < floor[0, 0]
     outside_z = balloon[0, 2] > floor[1, 2] or balloon[1, 2] < floor[0, 2]
-    assert outside_x and outside_z  # and not over the room's footprint
-    satellite = meshes["satellite"].bounds.mean(axis=0)
-    assert np.linalg.norm(satellite - floor.mean(axis=0)) > 50.0
+    assert outside_x or outside_z  # and not over the room's footprint
+    satellite = meshes["satellite"].bounds
+    assert satellite[0, 1] > top + 2.0
+    assert satellite[1, 0] < floor[0, 0] and satellite[1, 2] < floor[0, 2]  # behind the room's corner
+    # yet both stay near: the scene's box is the room's, a few metres across (issue 15, item 7)
+    everything = np.array([m.bounds for m in meshes.values()])
+    assert (everything[:, 1].max(axis=0) - everything[:, 0].min(axis=0)).max() < 15.0
     # while the furniture stands on the floor, inside its footprint
     for name in ["table", "chair", "crate_0"]:
         b = meshes[name].bounds

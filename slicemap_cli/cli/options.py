@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import math
 import logging
 import sys
 from contextlib import contextmanager
@@ -75,6 +76,8 @@ def box_bounds(ctx: click.Context, param: click.Parameter, value: Any) -> Any:
     lo, hi = value[:3], value[3:]
     if any(h < l for l, h in zip(lo, hi)):
         raise click.BadParameter("needs XMIN YMIN ZMIN XMAX YMAX ZMAX with each max >= its min")
+    if any(h == l for l, h in zip(lo, hi)):
+        raise click.BadParameter("is an empty box (zero extent on an axis): each max must be greater than its min")
     return (lo, hi)
 
 
@@ -389,3 +392,16 @@ class StageTimer(Stages):
         if self._bar is not None:
             bar, self._bar = self._bar, None
             bar.__exit__(None, None, None)
+
+
+def samples_option(default: int, cost: str) -> Callable[[F], F]:
+    """``--samples N``: rays per pixel on an s x s grid (``effects.supersample``)."""
+    def check(ctx: click.Context, param: click.Parameter, value: Any) -> Any:
+        root = math.isqrt(value) if value >= 1 else 0
+        if root * root != value:
+            raise click.BadParameter(f"must be a square number of samples per pixel (1, 4, 9, 16 ...), got {value}")
+        return value
+
+    return click.option("--samples", type=int, default=default, show_default=True, callback=check, metavar="N",
+                        help="Samples per pixel, on an s x s grid in each pixel and averaged: smooth "
+                             f"edges (1: one ray per pixel). {cost}")

@@ -47,6 +47,7 @@ log = logging.getLogger("slicemap")
                    "exit normals where they match); 0: voxel normals everywhere.")
 @click.option("--fresnel/--no-fresnel", default=True, show_default=True,
               help="Schlick reflection of the background at the entry.")
+@options.samples_option(4, "The render's time grows with N.")
 @options.format_option
 @options.json_option
 @click.pass_context
@@ -72,6 +73,7 @@ def refract(
     smoothing: float,
     layers: int,
     fresnel: bool,
+    samples: int,
     fmt: str | None,
     as_json: bool,
 ) -> None:
@@ -96,7 +98,7 @@ def refract(
             scene_path, output, slicemap_path=slicemap_path, resolution=resolution, grid_kind=grid_kind,
             backend=backend, patterns=patterns, ior=ior, absorb=absorb, eye=eye, look_at=look_at, up=up, fov=fov,
             size=size, background=background, checks=checks, thickness_path=thickness_path, smoothing=smoothing,
-            layers=layers, fresnel=fresnel, fmt=fmt, stages=options.StageTimer("refract", 4))
+            layers=layers, fresnel=fresnel, fmt=fmt, samples=samples, stages=options.StageTimer("refract", 4))
     except rf.MissingFolderError as exc:
         raise click.FileError(exc.path, hint="its folder does not exist") from None
     log.debug("%s: %s", scene_path, run.timings.summary())

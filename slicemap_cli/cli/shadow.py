@@ -45,8 +45,8 @@ _LIGHT_FLAGS = {"light_dir": "--light-dir", "light_pos": "--light-pos", "light_t
                    "(no self-shadowing on surfaces steep to the light), or from its own depth.")
 @click.option("--ambient", type=float, default=0.25, show_default=True, callback=options.unit_interval, metavar="A",
               help="Light reaching every surface, shadowed or not.")
-@options.camera_options('above-front, the whole scene in view',
-                        "the centre of the scene's bounds", fov=40.0, size_help='Image size in pixels.')
+@options.camera_options('above-front, the casters and their shadows in view (not all of a large flat ground)',
+                        "the centre of the casters and their shadows", fov=40.0, size_help='Image size in pixels.')
 @click.option("--maps", "maps_path", default=None, metavar="EXR",
               help="Also write T, the blocker count n and the view depth per pixel (FLOAT channels).")
 @click.option("--slicemap", "slicemap_path", default=None, metavar="FILE",
@@ -54,6 +54,7 @@ _LIGHT_FLAGS = {"light_dir": "--light-dir", "light_pos": "--light-pos", "light_t
                    "of this scene) instead of voxelizing.")
 @click.option("--save-slicemap", "save_path", default=None, metavar="FILE",
               help="Write the light slicemaps: FILE, FILE's name + .layer1, .layer2 ... per opacity class.")
+@options.samples_option(4, "A second render of the picture alone; --maps and --json stay one sample per pixel.")
 @options.json_option
 @click.pass_context
 def shadow(
@@ -80,6 +81,7 @@ def shadow(
     maps_path: str | None,
     slicemap_path: str | None,
     save_path: str | None,
+    samples: int,
     as_json: bool,
 ) -> None:
     """Render SCENE (.glb, .gltf, .obj, .ply) lit by a directional light (--light-dir) or a spot
@@ -122,7 +124,8 @@ def shadow(
         light_fov=light_fov, light_resolution=light_resolution, slices=slices, light_fit=light_fit,
         opacity=opacity, opacity_for=opacity_for, bias=bias, receiver_plane=receiver_plane, ambient=ambient,
         eye=eye, look_at=look_at, up=up, fov=fov, size=size, maps_path=maps_path, slicemap_path=slicemap_path,
-        save_path=save_path, stages=options.StageTimer("shadow", 4 if save_path is None else 5))
+        save_path=save_path, samples=samples,
+        stages=options.StageTimer("shadow", (4 if save_path is None else 5) + (samples > 1)))
     fractions = run.render.fractions()
     log.info("%s -> %s: %dx%d, %.1f%% full / %.1f%% partial / %.1f%% no shadow in %.2f s", scene_path, output,
              run.camera.width, run.camera.height, 100 * fractions["full_shadow"], 100 * fractions["partial_shadow"],

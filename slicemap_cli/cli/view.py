@@ -16,8 +16,8 @@ log = logging.getLogger("slicemap")
 @click.command(short_help="Picture of a slicemap (shaded voxels or a montage of slices) or of a scene.")
 @click.argument("path", metavar="IN")
 @click.option("-o", "--output", required=True, callback=options.png_path, metavar="PNG", help="The picture (8-bit RGB PNG).")
-@options.camera_options("in front, above right, the whole grid's box in view",
-                        "the centre of the grid's box or the scene's bounds", fov=40.0, size_help='Image size in pixels (renders; a montage sizes itself).')
+@options.camera_options("in front, above right, every set voxel (or the scene) in view",
+                        "the centre of the set voxels' box or the scene's bounds", fov=40.0, size_help='Image size in pixels (renders; a montage sizes itself).')
 @click.option("--color-by", type=click.Choice(["depth", "fixed"]), default=None,
               help="Voxel colour: a ramp by distance from the camera (default), or one colour (--color).")
 @click.option("--color", type=float, nargs=3, default=None, callback=options.rgb_color, metavar="R G B",
@@ -31,6 +31,7 @@ log = logging.getLogger("slicemap")
               help="With --montage: longest side of a tile; slices are enlarged or reduced by whole factors.")
 @click.option("--columns", type=int, default=None, callback=options.positive_int, metavar="N",
               help="With --montage: tiles per row [default: a near 4:3 picture].")
+@options.samples_option(4, "Renders only.")
 @options.format_option
 @options.allow_external_uris_option
 @options.json_option
@@ -50,6 +51,7 @@ def view(
     slices: str | None,
     tile: int,
     columns: int | None,
+    samples: int,
     fmt: str | None,
     allow_external_uris: bool,
     as_json: bool,
@@ -82,7 +84,7 @@ def view(
     if color is not None and color_by == "depth":
         raise click.UsageError("--color is the colour of --color-by fixed, not of depth")
     if montage:
-        for name in ("eye", "look_at", "up", "fov", "size", "color_by", "color"):
+        for name in ("eye", "look_at", "up", "fov", "size", "color_by", "color", "samples"):
             if ctx.get_parameter_source(name) == click.core.ParameterSource.COMMANDLINE:
                 raise click.UsageError(f"--{name.replace('_', '-')} applies to renders, not to --montage")
     else:
@@ -96,7 +98,8 @@ def view(
     run = effect.run_view(
         path, output, is_scene=is_scene, eye=eye, look_at=look_at, up=up, fov=fov, size=size, color_by=color_by,
         color=color, as_montage=montage, slices=slices, tile=tile, columns=columns, fmt=fmt,
-        allow_external_uris=allow_external_uris, stages=options.StageTimer("view", 3))
+        allow_external_uris=allow_external_uris, samples=1 if montage else samples,
+        stages=options.StageTimer("view", 3))
     image = run.image
     log.info("%s -> %s: %dx%d, %s in %.2f s", path, output, image.shape[1], image.shape[0], run.summary(),
              run.seconds["total"])

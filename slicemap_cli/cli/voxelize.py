@@ -324,6 +324,9 @@ def _one(scene_path: str, target: str, mode: str, grid_opts: dict[str, Any], bac
     # 'compute' or 'raster': how the context's voxelizer reached the pixel centres
     gl_path = GLVoxelizer.of(gl_ctx).last_path if backend == "gl" and gl_ctx is not None else None
     log.debug("%s: %s%s", scene_path, timings.summary(), f" (GL path: {gl_path})" if gl_path else "")
+    if count == 0:
+        log.warning("%s: 0 voxels set: the scene does not cross the grid%s", scene_path,
+                    " (check --bounds)" if grid_opts.get("bounds") is not None else "")
     if str(target) != "-":
         log.info("%s -> %s: %s, %d voxels set (%.3g%%) in %.2f s", scene_path, written,
                  grid.describe(), count, 100.0 * count / voxels, total)
@@ -345,7 +348,8 @@ def _grid_for(scene_path: str, scene: Any, mode: str, grid_opts: dict[str, Any],
         if open_objects:
             shown = ", ".join(open_objects[:5]) + (" ..." if len(open_objects) > 5 else "")
             log.warning("%s: not watertight (%s); solid voxels may be wrong in columns that "
-                        "cross an open surface", scene_path, shown)
+                        "cross an open surface (--robust votes over three axes to fix them)",
+                        scene_path, shown)
     if grid_opts.get("grid_kind") == "fitted":
         with timings.timed("fit"):
             grid = fit_grid(scene, grid, mode)

@@ -114,14 +114,33 @@ class Camera:
         the box towards the eye), just far enough that the box's eight corners fit the view with
         ``margin`` to spare: a closer fit than ``framing``'s bounding sphere."""
         box = np.asarray(bounds, dtype=np.float64).reshape(2, 3)
+        corners = np.array([[box[i, 0], box[j, 1], box[k, 2]] for i in (0, 1) for j in (0, 1) for k in (0, 1)])
+        return cls.framing_points(corners, width, height, fov=fov, direction=direction, up=up, margin=margin)
+
+    @classmethod
+    def framing_points(
+        cls,
+        points: np.ndarray,
+        width: int = 800,
+        height: int = 600,
+        fov: float = 40.0,
+        direction: Sequence[float] = DEFAULT_VIEW_DIRECTION,
+        up: Sequence[float] = (0.0, 1.0, 0.0),
+        margin: float = 1.1,
+    ) -> "Camera":
+        """A camera looking at the centre of the box around ``points`` (N, 3) from ``direction``,
+        just far enough that every point fits the view with ``margin`` to spare."""
+        pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        if len(pts) == 0:
+            raise SlicemapError("cannot frame a camera on no points")
+        box = np.stack([pts.min(axis=0), pts.max(axis=0)])
         centre = box.mean(axis=0)
         towards_eye = vector3(direction, "view direction")
         towards_eye = towards_eye / np.linalg.norm(towards_eye)
         # the camera's axes do not depend on its distance: take them from one at unit distance
         probe = cls(centre + towards_eye, centre, up, fov, width, height)
         right, true_up, forward = probe.frame()
-        corners = np.array([[box[i, 0], box[j, 1], box[k, 2]] for i in (0, 1) for j in (0, 1) for k in (0, 1)])
-        rel = corners - centre
+        rel = pts - centre
         tan_v = probe.tan_half_fov
         tan_h = tan_v * probe.aspect
         # a corner at depth (distance + rel.forward) fits when |rel.right| <= tan_h * depth / margin

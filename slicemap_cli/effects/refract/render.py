@@ -16,6 +16,7 @@ from ...slicemap import Slicemap
 from ...timings import Timings
 from .. import fullscreen
 from ..camera import Camera
+from ..supersample import block_mean, block_nanmean, sample_camera, samples_side
 from ..volume import require_solid
 from .backdrop import Backdrop
 
@@ -410,6 +411,7 @@ def render_refraction(
     layers: int = DEFAULT_LAYERS,
     ctx: Any = None,
     timings: Timings | None = None,
+    samples: int = 1,
 ) -> RefractResult:
     """Render ``scene`` as a refracting solid through its solid slicemap.
 
@@ -445,7 +447,18 @@ def render_refraction(
         Made and released here when not given.
     timings : Timings, optional
         Receives upload, gbuffer, march and readback seconds.
+    samples : int
+        Rays per pixel, a square s x s (``effects.supersample``): the picture and the thickness
+        are their means, the other planes the mean (or for ``mask`` the majority, ``thin`` any,
+        ``exits`` the most) of the samples on the object.
     """
+    side = samples_side(samples)
+    if side > 1:
+        fine = render_refraction(scene, slicemap, sample_camera(camera, side), ior=ior, absorb=absorb,
+                                 backdrop=backdrop, thickness=thickness, fresnel=fresnel,
+                                 kernel_radius=kernel_radius, refine_steps=refine_steps, max_exits=max_exits,
+                                 layers=layers, ctx=ctx, timings=timings)
+        return _downsampled(fine, side)
     kwargs = dict(ior=ior, absorb=absorb, backdrop=backdrop, thickness=thickness, fresnel=fresnel,
                   kernel_radius=kernel_radius, refine_steps=refine_steps, max_exits=max_exits,
                   layers=layers, timings=timings)
@@ -457,6 +470,26 @@ def render_refraction(
             renderer.release()
     with gl.context() as own:
         return RefractRenderer(own).render(slicemap, camera, scene, **kwargs)
+
+
+def _downsampled(fine: RefractResult, side: int) -> RefractResult:
+    """A supersampled ``RefractResult`` brought back to one value per pixel."""
+    def f32(a: np.ndarray) -> np.ndarray:
+        return np.ascontiguousarray(a, dtype=np.float32)
+
+    mask = block_mean(fine.mask, side) >= 0.5
+    return RefractResult(
+        image=f32(block_mean(fine.image, side)),
+        mask=mask,
+        thickness=None if fine.thickness is None else f32(block_mean(fine.thickness, side)),
+        exit_points=f32(np.where(mask[..., None], block_nanmean(fine.exit_points, side), np.nan)),
+        path_length=f32(np.where(mask, block_nanmean(fine.path_length, side), np.nan)),
+        exits=np.where(mask, fine.exits.reshape(mask.shape[0], side, mask.shape[1], side).max(axis=(1, 3)),
+                       0).astype(np.int32),
+        thin=mask & (block_mean(fine.thin, side) > 0),
+        matched=f32(np.where(mask, block_nanmean(fine.matched, side), np.nan)),
+        timings=fine.timings,
+    )
 
 
 def thickness_map(slicemap: Slicemap, camera: Camera, ctx: Any = None, timings: Timings | None = None) -> np.ndarray:

@@ -84,6 +84,7 @@ def run_refract(
     fresnel: bool = True,
     fmt: str | None = None,
     stages: Stages | None = None,
+    samples: int = 1,
 ) -> RefractRun:
     """Render the objects of ``scene_path`` (those matching ``patterns``; default all) as glass
     into the PNG ``output``.
@@ -93,8 +94,8 @@ def run_refract(
     fitted, on ``backend``. The camera defaults to ``default_camera`` of the object's bounds, a
     given ``look_at`` keeping its direction and distance. ``background`` is 'checker' (squares:
     ``checks``) or an image file. ``thickness_path`` also writes the thickness map. ``ior``,
-    ``absorb``, ``smoothing`` (kernel radius), ``layers`` and ``fresnel`` go to
-    ``render_refraction``. ``MissingFolderError`` when an output's folder does not exist (after
+    ``absorb``, ``smoothing`` (kernel radius), ``layers``, ``fresnel`` and ``samples`` (rays per
+    pixel) go to ``render_refraction``. ``MissingFolderError`` when an output's folder does not exist (after
     the object is loaded, before any GL work). ``stages`` shows progress.
     """
     start = time.perf_counter()
@@ -125,7 +126,7 @@ def run_refract(
         result = bar("render", lambda: render_refraction(
             scene, solid, camera, ior=ior, absorb=absorb, backdrop=backdrop,
             thickness=thickness_path is not None, fresnel=fresnel, kernel_radius=smoothing,
-            layers=layers, ctx=gl_ctx, timings=timings,
+            layers=layers, ctx=gl_ctx, timings=timings, samples=samples,
         ))
     except BaseException:
         bar.close()

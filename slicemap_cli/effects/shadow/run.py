@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import logging
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -14,7 +14,9 @@ from ...scene import Scene, load_scene
 from ...timings import Stages, Timings, stages_or_default
 from ..camera import Camera
 from ..light import Light
+from ..supersample import block_gamma_mean, sample_camera, samples_side
 from .build import DEFAULT_LIGHT_DIRECTION, build_light_maps
+from .framing import framed_points
 from .files import load_light_maps, save_light_maps, write_maps_exr
 from .layers import META_KEY, LightMaps, opacity_classes
 from .render import ShadowRender, render_shadows
@@ -92,6 +94,7 @@ def run_shadow(
     slicemap_path: str | None = None,
     save_path: str | None = None,
     stages: Stages | None = None,
+    samples: int = 1,
 ) -> ShadowRun:
     """Render the scene at ``scene_path`` with transmittance shadows into the PNG ``output``.
 
@@ -99,8 +102,10 @@ def run_shadow(
     built from the light the ``light_*`` arguments describe (``shadow_light``) on a grid of
     ``light_resolution`` columns (``slices``, ``light_fit``: see ``build_light_maps``).
     ``opacity``/``opacity_for`` override the scene's opacities; ``bias``, ``receiver_plane``
-    and ``ambient`` go to ``render_shadows``; the camera frames the scene (``Camera.framing``)
-    where ``eye``/``look_at`` are not given. ``maps_path`` also writes T, n and depth (EXR),
+    and ``ambient`` go to ``render_shadows``; the camera frames what casts and receives
+    (``framing.framed_points``) where neither ``eye`` nor ``look_at`` is given. ``samples``
+    per pixel (a square) smooth the picture's edges: a second render on a camera with s x s the
+    pixels, averaged (the other planes and ``maps_path`` stay one sample at each pixel centre). ``maps_path`` also writes T, n and depth (EXR),
     ``save_path`` the light slicemaps. ``stages`` times the stages (and shows progress).
     """
     start = time.perf_counter()
@@ -109,6 +114,9 @@ def run_shadow(
     scene = timed("load", lambda: load_scene(scene_path))
     for warning in scene.warnings:
         log.warning("%s: %s", scene_path, warning)
+    if opacity is not None and opacity_for == "transparent" and all(o.opacity >= 1.0 for o in scene.objects):
+        log.warning("%s: every object is opaque, so --opacity %g changes nothing; --opacity-for all "
+                    "applies it to every object", scene_path, opacity)
 
     gl_ctx = gl.create_context()
     try:
@@ -126,11 +134,21 @@ def run_shadow(
         saved: list[Path] = []
         if save_path is not None:
             saved = timed("save_slicemap", lambda: save_light_maps(maps, save_path))
-        camera = Camera.framing(scene.used_vertices(), width=size[0], height=size[1],
-                                fov=fov, up=up, eye=eye, look_at=look_at)
+        if eye is None and look_at is None:
+            camera = Camera.framing_points(framed_points(scene, maps.light), width=size[0], height=size[1],
+                                           fov=fov, up=up)
+        else:
+            camera = Camera.framing(scene.used_vertices(), width=size[0], height=size[1],
+                                    fov=fov, up=up, eye=eye, look_at=look_at)
+        side = samples_side(samples)
         result = timed("render", lambda: render_shadows(
             scene, maps, camera, bias=bias, ambient=ambient, receiver_plane=receiver_plane, ctx=gl_ctx,
             timings=render_timings))
+        if side > 1:
+            fine = timed("supersample", lambda: render_shadows(
+                scene, maps, sample_camera(camera, side), bias=bias, ambient=ambient,
+                receiver_plane=receiver_plane, ctx=gl_ctx))
+            result = replace(result, image=block_gamma_mean(fine.image, side))
     finally:
         gl.release_context(gl_ctx)
 

@@ -50,15 +50,52 @@ def default_camera(
     look_at: Sequence[float] | None = None,
     up: Sequence[float] = (0.0, 1.0, 0.0),
     direction: Sequence[float] = DEFAULT_VIEW_DIRECTION,
+    points: np.ndarray | None = None,
 ) -> Camera:
-    """A camera that frames ``grid``'s world box (its eight corners; a fitted grid's base box).
+    """A camera that frames ``grid``.
 
-    ``look_at`` defaults to the box's centre, ``eye`` to a point along ``direction`` (from the
-    box towards the camera) far enough for the box's bounding sphere to fit; see
-    ``Camera.framing``.
+    With neither ``eye`` nor ``look_at``, it looks at the centre of the box around ``points``
+    (N, 3; ``view`` passes ``occupied_points_world``; default or empty: the grid's eight corners,
+    a fitted grid's base box) from ``direction``, just far enough that every point fits
+    (``Camera.framing_points``). Otherwise ``look_at`` defaults to the centre of the grid's world
+    box, ``eye`` to a point along ``direction`` far enough for the box's bounding sphere to fit;
+    see ``Camera.framing``.
     """
+    if eye is None and look_at is None:
+        # the points themselves fit the view: closer than the bounding sphere of ``framing``
+        framed = grid.corners_world() if points is None or len(points) == 0 else points
+        return Camera.framing_points(framed, width=width, height=height, fov=fov, direction=direction, up=up)
     return Camera.framing(grid.corners_world(), width=width, height=height, fov=fov, direction=direction,
                           up=up, eye=eye, look_at=look_at)
+
+
+def occupied_points_world(slicemap: Slicemap) -> np.ndarray | None:
+    """(2N, 3) float64 world points around what is set: for each of the N columns holding a set
+    voxel, its centre line at the front of its first set voxel and at the back of its last.
+    None when no voxel is set. What ``view``'s default camera frames, so that empty parts of
+    the grid (a flat ground edge-on to the slices, padding, far outliers cut away) do not
+    shrink the picture."""
+    words = slicemap.words
+    nonzero = words != 0  # (Q, H, W)
+    columns = nonzero.any(axis=0)
+    if not columns.any():
+        return None
+    rows, cols = np.nonzero(columns)
+    q = words.shape[0]
+    first_word = np.argmax(nonzero, axis=0)[rows, cols]
+    last_word = q - 1 - np.argmax(nonzero[::-1], axis=0)[rows, cols]
+    first = words[first_word, rows, cols].astype(np.int64)
+    last = words[last_word, rows, cols].astype(np.int64)
+    lowest = np.log2((first & -first).astype(np.float64)).astype(np.int64)  # a power of two: exact
+    highest = np.frexp(last.astype(np.float64))[1] - 1  # the exponent of the top bit: exact
+    near = first_word * 32 + lowest
+    far = last_word * 32 + highest + 1
+    u, v = cols + 0.5, rows + 0.5
+    uvw = np.concatenate([np.stack([u, v, near], axis=1), np.stack([u, v, far], axis=1)]).astype(np.float64)
+    if slicemap.grid.is_fitted:  # w of a fitted column is closed on its far face
+        uvw[:, 2] = np.minimum(uvw[:, 2], slicemap.grid.depth)
+    points = slicemap.grid.to_world(uvw)
+    return points[np.isfinite(points).all(axis=1)]
 
 
 def camera_frame(camera: Camera) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

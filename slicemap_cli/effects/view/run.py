@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import logging
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any, Sequence
 
 import numpy as np
@@ -14,8 +14,9 @@ from ...grid import Grid
 from ...io.png import write_png
 from ...timings import Stages, Timings, stages_or_default
 from ..camera import Camera
+from ..supersample import block_gamma_mean, sample_camera, samples_side
 from .montage import Montage, montage, parse_slices
-from .render import default_camera, render_scene, render_slicemap
+from .render import default_camera, occupied_points_world, render_scene, render_slicemap
 
 
 log = logging.getLogger(__name__)
@@ -73,22 +74,26 @@ def run_view(
     fmt: str | None = None,
     allow_external_uris: bool = False,
     stages: Stages | None = None,
+    samples: int = 1,
 ) -> ViewRun:
     """Draw ``path`` into the PNG ``output``: a scene (``is_scene``) rasterized from a camera
     framing it, or a slicemap file ('-': stdin; ``fmt`` when the extension does not say) as its
     shaded voxels (``color_by`` 'depth' or 'fixed', ``color``) or, ``as_montage``, as a montage
     of ``slices`` (a ``parse_slices`` spec; default: the slices holding voxels) in tiles of
     ``tile`` pixels, ``columns`` to a row. ``eye``, ``look_at``, ``up``, ``fov``, ``size``: the
-    camera of renders. ``stages`` shows progress.
+    camera of renders. ``samples`` per pixel (a square) smooth a render's edges: a second
+    render on a camera with s x s the pixels, averaged (coverage and the other planes stay one
+    sample at each pixel centre). ``stages`` shows progress.
     """
+    side = samples_side(samples)
     start = time.perf_counter()
     bar = stages_or_default(stages)
     seconds: dict[str, float] = {}
     if is_scene:
-        run = _view_scene(path, output, eye, look_at, up, fov, size, allow_external_uris, seconds, bar)
+        run = _view_scene(path, output, eye, look_at, up, fov, size, allow_external_uris, seconds, bar, side)
     else:
         run = _view_slicemap(path, output, eye, look_at, up, fov, size, color_by, color, as_montage, slices,
-                             tile, columns, fmt, seconds, bar)
+                             tile, columns, fmt, seconds, bar, side)
     bar.step("draw")
     begin = time.perf_counter()
     bar("write", lambda: write_png(output, run.image))
@@ -99,7 +104,8 @@ def run_view(
 
 
 def _view_scene(path: str, output: str, eye: Vector | None, look_at: Vector | None, up: Vector, fov: float,
-                size: tuple[int, int], allow_external_uris: bool, seconds: dict[str, float], bar: Stages) -> ViewRun:
+                size: tuple[int, int], allow_external_uris: bool, seconds: dict[str, float], bar: Stages,
+                side: int = 1) -> ViewRun:
     from ...scene import load_scene
 
     begin = time.perf_counter()
@@ -108,10 +114,16 @@ def _view_scene(path: str, output: str, eye: Vector | None, look_at: Vector | No
     bar.step("load")
     for warning in scene.warnings:
         log.warning("%s: %s", path, warning)
-    camera = Camera.framing(scene.used_vertices(), width=size[0], height=size[1], fov=fov, up=up,
-                            eye=eye, look_at=look_at)
+    if eye is None and look_at is None:
+        camera = Camera.framing_points(scene.used_vertices(), width=size[0], height=size[1], fov=fov, up=up)
+    else:
+        camera = Camera.framing(scene.used_vertices(), width=size[0], height=size[1], fov=fov, up=up,
+                                eye=eye, look_at=look_at)
     timings = Timings()
     result = render_scene(scene, camera, timings=timings)
+    if side > 1:
+        fine = render_scene(scene, sample_camera(camera, side))
+        result = replace(result, image=block_gamma_mean(fine.image, side))
     return ViewRun(path, output, "scene", result.image, seconds, timings, camera=camera,
                    coverage=result.coverage(), triangles=scene.triangle_count)
 
@@ -119,13 +131,15 @@ def _view_scene(path: str, output: str, eye: Vector | None, look_at: Vector | No
 def _view_slicemap(path: str, output: str, eye: Vector | None, look_at: Vector | None, up: Vector, fov: float,
                    size: tuple[int, int], color_by: str | None, color: Vector | None, as_montage: bool,
                    slices: str | None, tile: int, columns: int | None, fmt: str | None,
-                   seconds: dict[str, float], bar: Stages) -> ViewRun:
+                   seconds: dict[str, float], bar: Stages, side: int = 1) -> ViewRun:
     begin = time.perf_counter()
     slicemap = formats.read(path, format=fmt)
     seconds["read"] = time.perf_counter() - begin
     bar.step("read")
     grid = slicemap.grid
     count = slicemap.count()
+    if count == 0:
+        log.warning("%s: no voxel is set; the picture is blank", path)
     timings = Timings()
     if as_montage:
         chosen = None if slices is None else parse_slices(slices, grid.depth)
@@ -134,9 +148,13 @@ def _view_slicemap(path: str, output: str, eye: Vector | None, look_at: Vector |
         seconds["montage"] = time.perf_counter() - begin
         return ViewRun(path, output, "montage", tiles.image, seconds, timings, grid=grid, voxels_set=count,
                        tiles=tiles)
-    camera = default_camera(grid, size[0], size[1], fov=fov, eye=eye, look_at=look_at, up=up)
+    camera = default_camera(grid, size[0], size[1], fov=fov, eye=eye, look_at=look_at, up=up,
+                            points=occupied_points_world(slicemap))
     mode = color_by or ("fixed" if color is not None else "depth")
     result = render_slicemap(slicemap, camera, color_by=mode, color=color, timings=timings)
+    if side > 1:
+        fine = render_slicemap(slicemap, sample_camera(camera, side), color_by=mode, color=color)
+        result = replace(result, image=block_gamma_mean(fine.image, side))
     return ViewRun(path, output, "render", result.image, seconds, timings, camera=camera,
                    coverage=result.coverage(), grid=grid, voxels_set=count, color_by=mode)
 
