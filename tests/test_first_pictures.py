@@ -179,3 +179,24 @@ def test_view_and_shadow_samples_smooth_edges_and_keep_the_numbers(invoke, sampl
             reports[n]["colours"] = distinct(out)
         assert reports[4]["colours"] > 1.3 * reports[1]["colours"]  # blended edge pixels
         assert reports[4]["pixels"]["covered"] == reports[1]["pixels"]["covered"]
+
+
+# -- 17: the README's montage example ----------------------------------------------------------
+
+
+@pytest.mark.gl
+def test_readme_montage_example_shows_the_whole_creature(sample_scenes, tmp_path, gl_ctx):
+    import re
+    from pathlib import Path
+
+    from slicemap_cli.effects.view.montage import parse_slices
+    from slicemap_cli.voxelize import voxelize
+
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    spec = re.search(r"slicemap view creature\.exr --montage --slices (\S+)", readme).group(1)
+    scene = load_scene(sample_scenes / "creature.obj")
+    for resolution in (128, 256, 512):  # README's creature.exr: the default 256, or -r 512
+        slicemap = voxelize(scene, Grid.for_bounds(scene.bounds(), axis="z", resolution=resolution), ctx=gl_ctx)
+        occupied = np.flatnonzero(slicemap.to_dense().any(axis=(1, 2)))
+        shown = parse_slices(spec, slicemap.grid.depth)
+        assert min(shown) <= occupied[0] + 2 and max(shown) >= occupied[-1] - 2, (resolution, spec)
