@@ -1,12 +1,17 @@
 """Exceptions raised by the slicemap library.
 
 The library never imports click; ``slicemap_cli.cli.main`` turns every ``SlicemapError`` into a
-one-line message on stderr and exit status 1.
+one-line message on stderr and exit status 1 (an ``OptionError``: exit status 2, a usage error).
 """
 
 
 class SlicemapError(Exception):
     """Base class: a failure the user can act on, reported without a traceback."""
+
+
+class OptionError(SlicemapError):
+    """An option that does not fit the input it is used with, found only once the input is read
+    (a name pattern that matches no object): a usage error."""
 
 
 class SceneError(SlicemapError):

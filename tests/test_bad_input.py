@@ -209,7 +209,7 @@ def test_non_utf8_obj_name_loads_with_a_readable_name(invoke, tmp_path):
     (["--size", "4", "4", "1000000000"], 1, "exceeds the limit of 65536"),
     (["-r", "1000000000"], 1, "exceeds the limit of 65536"),
     (["--voxel-size", "1e-9"], 1, "over the limit of 65536"),
-    (["--eye", "2", "2", "2", "--look-at", "0", "0", "0", "--fov", "0"], 1, "between 0 and 179"),
+    (["--eye", "2", "2", "2", "--look-at", "0", "0", "0", "--fov", "0"], 2, "between 0 and 179"),
     (["--eye", "2", "2", "2", "--look-at", "0", "0", "0", "--near", "-1"], 2, "must be a positive number"),
     (["-r", "60000", "-o", "OUT.npy"], 1, "GiB available"),
 ])

@@ -394,6 +394,6 @@ def test_cli_usage_errors(invoke, sample_scenes: Path, tmp_path: Path, args: lis
 
 def test_cli_unknown_receivers_and_missing_folder(invoke, sample_scenes: Path, tmp_path: Path) -> None:
     result = invoke("cull", sample_scenes / "room.gltf", "--receivers", "ceiling*")
-    assert result.exit_code == 1 and "no object matches --receivers ceiling*" in result.stderr
+    assert result.exit_code == 2 and "no object matches --receivers ceiling*" in result.stderr
     result = invoke("cull", sample_scenes / "room.gltf", "--report", tmp_path / "missing" / "r.json")
     assert result.exit_code == 1 and "does not exist" in result.stderr

@@ -6,12 +6,13 @@ import logging
 import signal
 import sys
 import threading
+import warnings
 from typing import Any
 
 import click
 
 from .. import __version__
-from ..errors import SlicemapError
+from ..errors import OptionError, SlicemapError
 
 #: Subcommand name -> ("module:function", its one-line help). The command's module is imported
 #: only when it runs or shows its own --help; ``slicemap --help`` lists the lines below instead
@@ -63,16 +64,72 @@ class _SigtermAsInterrupt:
 class _StderrFormatter(logging.Formatter):
     def format(self, record: logging.LogRecord) -> str:
         prefix = {logging.WARNING: "warning: ", logging.ERROR: "error: "}.get(record.levelno, "")
-        return f"slicemap: {prefix}{record.getMessage()}"
+        text = f"slicemap: {prefix}{record.getMessage()}"
+        if record.exc_info:
+            text += "\n" + self.formatException(record.exc_info)
+        return text
 
 
 class OneLineUsageError(click.UsageError):
     """A usage error shown as one line, ``Error: ... (see 'slicemap voxelize --help')``,
-    instead of click's usage block; still exit status 2."""
+    instead of click's usage block; still exit status 2. ``command_path`` names the command
+    for the hint where no context is at hand."""
+
+    def __init__(self, message: str, ctx: click.Context | None = None, command_path: str | None = None) -> None:
+        super().__init__(message, ctx)
+        self.command_path = command_path or (ctx.command_path if ctx is not None else None)
 
     def show(self, file: Any = None) -> None:
-        hint = f" (see '{self.ctx.command_path} --help')" if self.ctx is not None else ""
+        hint = f" (see '{self.command_path} --help')" if self.command_path else ""
         click.echo(f"Error: {self.format_message()}{hint}", file=file, err=file is None)
+
+
+def configure_output(ctx: click.Context, verbose: int = 0, quiet: bool = False) -> None:
+    """Log levels from -v (count) and -q, added to what the root context has already: the group's
+    options and the same options given after the subcommand both end here."""
+    root = ctx.find_root()
+    obj = root.obj if isinstance(root.obj, dict) else {}
+    verbose = obj.get("verbose", 0) + verbose
+    quiet = obj.get("quiet", False) or quiet
+    level = logging.ERROR if quiet else (logging.DEBUG if verbose else logging.INFO)
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(_StderrFormatter())
+    for name in ("slicemap", "slicemap_cli"):
+        logger = logging.getLogger(name)
+        logger.handlers[:] = [handler]
+        logger.setLevel(level)
+        logger.propagate = False
+    obj.update({"verbosity": -1 if quiet else verbose, "verbose": verbose, "quiet": quiet})
+    root.obj = obj
+
+
+def _verbosity_after_subcommand(ctx: click.Context, param: click.Parameter, value: Any) -> None:
+    if value:
+        configure_output(ctx, verbose=value if param.name == "verbose" else 0, quiet=param.name == "quiet")
+
+
+#: -v and -q as each subcommand takes them too (``slicemap voxelize x.obj -o y.exr -v``); hidden
+#: from the subcommand's help, which the group's help covers.
+SUBCOMMAND_OUTPUT_OPTIONS = (
+    ("verbose", ("-v", "--verbose"), {"count": True}),
+    ("quiet", ("-q", "--quiet"), {"is_flag": True}),
+)
+
+
+def _add_output_options(command: click.Command) -> click.Command:
+    have = {p.name for p in command.params}
+    for name, decls, kind in SUBCOMMAND_OUTPUT_OPTIONS:
+        if name not in have:
+            command.params.append(click.Option([name, *decls], hidden=True, expose_value=False,
+                                               callback=_verbosity_after_subcommand, **kind))
+    return command
+
+
+def _library_warning(message: Any, category: type, filename: str, lineno: int, file: Any = None,
+                     line: str | None = None) -> None:
+    """``warnings.showwarning`` while a command runs: a library's warning (NumPy's RuntimeWarning
+    on overflow, ...) is a debug log line, shown with -v only; the command says what went wrong."""
+    logging.getLogger("slicemap").debug("%s (%s:%d: %s)", message, filename, lineno, category.__name__)
 
 
 class LazyGroup(click.Group):
@@ -86,7 +143,7 @@ class LazyGroup(click.Group):
         if entry is None:
             return None
         module, attr = entry[0].split(":")
-        return getattr(importlib.import_module(module), attr)
+        return _add_output_options(getattr(importlib.import_module(module), attr))
 
     def format_commands(self, ctx: click.Context, formatter: click.HelpFormatter) -> None:
         """The command list from COMMANDS, as click would print it, without importing them."""
@@ -96,10 +153,15 @@ class LazyGroup(click.Group):
 
     def invoke(self, ctx: click.Context) -> Any:
         try:
-            with _SigtermAsInterrupt():
+            with _SigtermAsInterrupt(), warnings.catch_warnings():
+                warnings.showwarning = _library_warning
                 return super().invoke(ctx)
+        except OptionError as exc:
+            path = f"{ctx.command_path} {ctx.invoked_subcommand}" if ctx.invoked_subcommand else ctx.command_path
+            raise OneLineUsageError(str(exc), command_path=path) from None
         except SlicemapError as exc:
-            logging.getLogger("slicemap").debug("details", exc_info=True)
+            if (ctx.obj or {}).get("verbosity", 0) > 1:  # -vv: where the error was raised
+                logging.getLogger("slicemap").debug("the error below was raised here:", exc_info=True)
             raise click.ClickException(str(exc)) from None
         except KeyboardInterrupt as exc:
             terminated = isinstance(exc, Terminated)
@@ -140,19 +202,8 @@ def cli(ctx: click.Context, verbose: int, quiet: bool) -> None:
       slicemap voxelize statue.obj --mode solid --resolution 512 -o statue.exr
       slicemap info scene.exr --json
     """
-    level = logging.ERROR if quiet else (logging.DEBUG if verbose else logging.INFO)
-    logger = logging.getLogger("slicemap")
-    logger.handlers[:] = []
-    handler = logging.StreamHandler(sys.stderr)
-    handler.setFormatter(_StderrFormatter())
-    logger.addHandler(handler)
-    logger.setLevel(level)
-    logger.propagate = False
-    lib_logger = logging.getLogger("slicemap_cli")
-    lib_logger.handlers[:] = [handler]
-    lib_logger.setLevel(level)
-    lib_logger.propagate = False
-    ctx.obj = {"verbosity": -1 if quiet else verbose, "quiet": quiet}
+    ctx.obj = {}
+    configure_output(ctx, verbose, quiet)
 
 
 def main() -> None:  # pragma: no cover - console entry point

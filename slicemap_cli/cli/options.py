@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 import sys
 from contextlib import contextmanager
 from typing import Any, Callable, Iterator
@@ -63,6 +64,21 @@ def nonzero_direction(ctx: click.Context, param: click.Parameter, value: Any) ->
     return value
 
 
+def view_direction(ctx: click.Context, param: click.Parameter, value: Any) -> Any:
+    if value is not None and (not all(math.isfinite(c) for c in value) or not any(value)):
+        raise click.BadParameter(f"needs three finite numbers, not all zero, got {' '.join(map(str, value))}")
+    return value
+
+
+def distinct_eye_and_look_at(ctx: click.Context, param: click.Parameter, value: Any) -> Any:
+    """On both --eye and --look-at: whichever comes second refuses the first's point."""
+    other = ctx.params.get("look_at" if param.name == "eye" else "eye")
+    if value is not None and other is not None and tuple(map(float, value)) == tuple(map(float, other)):
+        raise click.UsageError(f"--eye and --look-at must be two different points, got {' '.join(map(str, value))} "
+                               "for both")
+    return value
+
+
 def grid_size(ctx: click.Context, param: click.Parameter, value: Any) -> Any:
     if value is not None and min(value) < 1:
         raise click.BadParameter(f"W H D must be positive integers, got {' '.join(map(str, value))}")
@@ -95,6 +111,16 @@ def spot_fov(ctx: click.Context, param: click.Parameter, value: Any) -> Any:
 
     if value is not None and not 0.0 < value <= MAX_SPOT_FOV:
         raise click.BadParameter(f"must be between 0 and {MAX_SPOT_FOV:g} degrees, got {value}")
+    return value
+
+
+#: A perspective grid's --fov must be under this (degrees); a camera's under 180.
+MAX_GRID_FOV = 179.0
+
+
+def grid_fov(ctx: click.Context, param: click.Parameter, value: Any) -> Any:
+    if value is not None and not 0.0 < value < MAX_GRID_FOV:
+        raise click.BadParameter(f"must be between 0 and {MAX_GRID_FOV:g} degrees, got {value}")
     return value
 
 
@@ -174,15 +200,15 @@ def view_options(f: F) -> F:
     """--view-dir/--up (orthographic, any direction) and --eye/--look-at/--fov/--near/--far
     /--slice-spacing (perspective)."""
     decorators = [
-        click.option("--view-dir", type=float, nargs=3, default=None, metavar="DX DY DZ",
+        click.option("--view-dir", type=float, nargs=3, default=None, callback=view_direction, metavar="DX DY DZ",
                      help="Orthographic view along this direction, fitted to the scene (instead of --axis)."),
         click.option("--up", type=float, nargs=3, default=None, metavar="UX UY UZ",
                      help="Up direction of a --view-dir or --eye view (default +z, or +y when looking along z)."),
-        click.option("--eye", type=float, nargs=3, default=None, metavar="X Y Z",
+        click.option("--eye", type=float, nargs=3, default=None, callback=distinct_eye_and_look_at, metavar="X Y Z",
                      help="Perspective grid from this point (a spot or point light); needs --look-at."),
-        click.option("--look-at", type=float, nargs=3, default=None, metavar="X Y Z",
-                     help="Point the perspective grid looks at."),
-        click.option("--fov", type=float, default=60.0, show_default=True, metavar="DEG",
+        click.option("--look-at", type=float, nargs=3, default=None, callback=distinct_eye_and_look_at,
+                     metavar="X Y Z", help="Point the perspective grid looks at."),
+        click.option("--fov", type=float, default=60.0, show_default=True, callback=grid_fov, metavar="DEG",
                      help="Vertical field of view of a perspective grid."),
         click.option("--near", type=float, default=None, callback=positive_float,
                      help="Near distance of a perspective grid (default: fitted to the scene)."),
@@ -245,9 +271,10 @@ def camera_options(eye_default: str, look_at_default: str, fov: float = 40.0,
 
     def decorate(f: F) -> F:
         decorators = [
-            click.option("--eye", type=float, nargs=3, default=None, metavar="X Y Z",
-                         help=f"Camera position (default: {eye_default})."),
-            click.option("--look-at", type=float, nargs=3, default=None, metavar="X Y Z",
+            click.option("--eye", type=float, nargs=3, default=None, callback=distinct_eye_and_look_at,
+                         metavar="X Y Z", help=f"Camera position (default: {eye_default})."),
+            click.option("--look-at", type=float, nargs=3, default=None, callback=distinct_eye_and_look_at,
+                         metavar="X Y Z",
                          help=f"Point the camera looks at (default: {look_at_default})."),
             click.option("--up", type=float, nargs=3, default=(0.0, 1.0, 0.0), show_default=True, metavar="X Y Z",
                          help="Camera up direction."),

@@ -6,7 +6,7 @@ from typing import Iterable, Sequence
 
 import numpy as np
 
-from ...errors import SlicemapError
+from ...errors import OptionError
 from ...scene import Scene, SceneObject
 
 
@@ -24,11 +24,11 @@ def object_faces(scene: Scene, obj: SceneObject) -> np.ndarray:
 
 
 def select_objects(scene: Scene, patterns: Sequence[str] | None, what: str) -> list[SceneObject]:
-    """Objects whose name matches any glob (all when ``patterns`` is None); SlicemapError if none."""
+    """Objects whose name matches any glob (all when ``patterns`` is None); OptionError (a usage error) if none."""
     if not patterns:
         return list(scene.objects)
     chosen = [o for o in scene.objects if any(fnmatch.fnmatchcase(o.name, p) for p in patterns)]
     if not chosen:
         names = ", ".join(scene.object_names()[:20])
-        raise SlicemapError(f"no object matches --{what} {','.join(patterns)} (objects: {names})")
+        raise OptionError(f"no object matches --{what} {','.join(patterns)} (objects: {names})")
     return chosen
