@@ -324,14 +324,18 @@ def test_points_and_lines_are_skipped_with_a_warning(tmp_path):
         [dict(positions=TRI, indices=[0, 1, 2])],
         [dict(positions=TRI, mode=0)],  # POINTS
         [dict(positions=TRI, indices=[0, 1, 1, 2], mode=1)],  # LINES
-        [dict(positions=TRI, mode=6)],  # TRIANGLE_FAN: trimesh drops it
+        [dict(positions=TRI, mode=6)],  # TRIANGLE_FAN: read (one triangle)
+        [dict(positions=TRI, indices=[0, 1], mode=6)],  # a fan of 2 vertices: no triangle
+        [dict(positions=TRI, indices=[0, 1, 2], mode=2)],  # LINE_LOOP: skipped
     ]
-    nodes = [{"name": f"n{i}", "mesh": i} for i in range(4)]
+    nodes = [{"name": f"n{i}", "mesh": i} for i in range(6)]
     header, blob = gltf_parts(meshes, nodes)
     scene = load_scene(write_glb(tmp_path / "mixed.glb", header, blob))
-    assert scene.object_names() == ["n0"]
+    assert scene.object_names() == ["n0", "n3"]
     text = " | ".join(scene.warnings)
-    assert "point cloud" in text and "line set" in text and "TRIANGLE_FAN" in text
+    assert "point cloud" in text and "line set" in text
+    assert "skipped 1 TRIANGLE_FAN primitive of fewer than 3 vertices (no triangle)" in text
+    assert "skipped 1 LINE_LOOP primitive (only triangles, strips and fans are read)" in text
 
 
 def test_zero_area_triangles_are_kept_and_counted(tmp_path):

@@ -307,7 +307,7 @@ def _quantized() -> tuple[dict, bytes]:
 
 
 def _primitives() -> tuple[dict, bytes]:
-    """Several primitives per mesh (a fan among them, which trimesh skips), materials, a root
+    """Several primitives per mesh (a fan among them, which trimesh skips and both readers fan), materials, a root
     multi-primitive node whose matrix is within 1e-8 of the identity, a node without mesh."""
     g = Gltf()
     materials = [{"pbrMetallicRoughness": {"baseColorFactor": [1, 0, 0, 0.3]}, "alphaMode": "BLEND"},
@@ -421,8 +421,8 @@ def test_generated_cases_reach_what_they_are_for(monkeypatch, tmp_path):
     names = [o.name for o in load_scene(_write(tmp_path / "s.glb", *_scenes())).objects]
     assert names == ["in second", "child"]
     parts = load_scene(_write(tmp_path / "p.glb", *_primitives()))
-    assert [o.name for o in parts.objects][:4] == ["near", "near#2", "near#3", "parts"]
-    assert parts.objects[0].alpha_mode == "BLEND" and parts.warnings[0].startswith("skipped 2 TRIANGLE_FAN")
+    assert [o.name for o in parts.objects][:5] == ["near", "near#2", "near#3", "near#4", "parts"]  # fans read
+    assert parts.objects[0].alpha_mode == "BLEND" and not any("TRIANGLE_FAN" in w for w in parts.warnings)
 
 
 def test_no_scenes_places_nothing_either_way(monkeypatch, tmp_path):
@@ -567,3 +567,50 @@ def test_matrix_pieces_equal_trimesh_functions():
         repaired += fixed is not got
         _assert_array_same(fixed, want)
     assert repaired > 10
+
+
+# -- TRIANGLE_FAN (mode 6): trimesh skips fans, both readers here fan them ----------------------
+
+#: A pentagon fan around vertex 4: five vertices, listed out of order by the indices.
+FAN_V = np.array([[0, 0, 0], [2, 0, 0], [3, 2, 0], [1, 3, 0], [-1, 2, 0]], dtype=np.float64)
+FAN_INDICES = [4, 0, 1, 2, 3]
+#: By hand, glTF 2.0 spec 3.7.2.1: triangle i is (v[i+1], v[i+2], v[0]) over the index list.
+FAN_FACES = [[0, 1, 4], [1, 2, 4], [2, 3, 4]]
+#: Without indices the fan runs over the vertices in order: (1, 2, 0), (2, 3, 0), (3, 4, 0).
+FAN_FACES_ARRAYS = [[1, 2, 0], [2, 3, 0], [3, 4, 0]]
+
+
+def _fans(colors: bool = False) -> tuple[dict, bytes]:
+    g = Gltf()
+    indexed = {"attributes": {"POSITION": g.accessor(FAN_V, "<f4", "VEC3")},
+               "indices": g.accessor(FAN_INDICES, "<u1", "SCALAR"), "mode": 6}
+    arrays = {"attributes": {"POSITION": g.accessor(FAN_V, "<f4", "VEC3")}, "mode": 6}
+    if colors:  # COLOR_0 sends the file down the trimesh path
+        indexed["attributes"]["COLOR_0"] = g.accessor(np.ones((5, 4)), "<f4", "VEC4")
+    g.node(name="indexed", mesh=g.mesh(indexed))
+    g.node(name="arrays", mesh=g.mesh(arrays), translation=[0, 0, 5])
+    return g.header()
+
+
+def test_fan_faces_by_hand():
+    assert gltf_direct.fan_faces(np.array(FAN_INDICES)).tolist() == FAN_FACES
+    assert gltf_direct.fan_faces(np.arange(5)).tolist() == FAN_FACES_ARRAYS
+    assert gltf_direct.fan_faces(np.array([0, 1])).shape == (0, 3)
+
+
+@pytest.mark.parametrize("form", ["glb", "gltf", "bin"])
+def test_the_direct_reader_fans_triangle_fans(monkeypatch, tmp_path, form):
+    path = _write(tmp_path / f"fan.{'glb' if form == 'glb' else 'gltf'}", *_fans(), form)
+    scene, instances = _check(monkeypatch, path, direct=True)  # and the trimesh path agrees
+    assert [i.name for i in instances] == ["indexed", "arrays"]
+    assert instances[0].faces.tolist() == FAN_FACES and instances[1].faces.tolist() == FAN_FACES_ARRAYS
+    assert scene.triangle_count == 6 and not scene.warnings
+    # every triangle of the pentagon faces +z, as the fan's winding says
+    tri = scene.vertices[scene.faces]
+    assert np.all(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])[:, 2] > 0)
+
+
+def test_the_trimesh_path_fans_them_too(monkeypatch, tmp_path):
+    scene, instances = _check(monkeypatch, _write(tmp_path / "fan.glb", *_fans(colors=True)), direct=False)
+    assert instances[0].faces.tolist() == FAN_FACES and instances[1].faces.tolist() == FAN_FACES_ARRAYS
+    assert not any("TRIANGLE_FAN" in w for w in scene.warnings)

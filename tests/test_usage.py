@@ -6,6 +6,7 @@ library's warning text reaches stderr unless -v.
 from __future__ import annotations
 
 import json
+import os
 import struct
 import subprocess
 import sys
@@ -91,3 +92,48 @@ def test_verbose_adds_no_line_before_an_error(invoke, tmp_path, where):
     assert "details" not in result.stderr
     traced = invoke("-vv", *args[1:] if where == "before" else args[:-1])  # -vv: where it was raised
     assert "Traceback" in traced.stderr and traced.stderr.rstrip().splitlines()[-1].startswith("Error: ")
+
+
+# -- item 15: no library warning text on stderr unless -v ------------------------------------------
+
+
+def _glb_with_an_infinite_vertex(path: Path) -> Path:
+    """One triangle with an infinite x under a rotated node: NumPy warns ('invalid value
+    encountered in matmul') while the vertices are placed, before the load refuses them."""
+    pos = np.array([[0, 0, 0], [np.inf, 0, 0], [0, 1, 0]], "<f4")
+    idx = np.array([0, 1, 2], "<u4")
+    blob = pos.tobytes() + idx.tobytes()
+    header = {
+        "asset": {"version": "2.0"}, "scene": 0, "scenes": [{"nodes": [0]}],
+        "nodes": [{"mesh": 0, "rotation": [0, 0, 0.38268343, 0.92387953]}],
+        "meshes": [{"primitives": [{"attributes": {"POSITION": 0}, "indices": 1}]}],
+        "accessors": [{"bufferView": 0, "componentType": 5126, "count": 3, "type": "VEC3"},
+                      {"bufferView": 1, "componentType": 5125, "count": 3, "type": "SCALAR"}],
+        "bufferViews": [{"buffer": 0, "byteOffset": 0, "byteLength": pos.nbytes},
+                        {"buffer": 0, "byteOffset": pos.nbytes, "byteLength": idx.nbytes}],
+        "buffers": [{"byteLength": len(blob)}],
+    }
+    raw = json.dumps(header).encode()
+    raw += b" " * (-len(raw) % 4)
+    body = struct.pack("<II", len(raw), 0x4E4F534A) + raw + struct.pack("<II", len(blob), 0x004E4942) + blob
+    path.write_bytes(struct.pack("<4sII", b"glTF", 2, 12 + len(body)) + body)
+    return path
+
+
+def _slicemap(*args: str, cwd: Path) -> subprocess.CompletedProcess:
+    env = {"PYTHONPATH": str(REPO), "PATH": "/usr/bin:/bin", "SLICEMAP_MEMORY_MIB": "8192"}
+    env.update({k: v for k, v in os.environ.items() if k.startswith(("NUMBA_", "HOME"))})
+    return subprocess.run([sys.executable, "-m", "slicemap_cli.cli.main", *args], capture_output=True,
+                          text=True, cwd=cwd, env=env, timeout=300)
+
+
+def test_no_library_warning_reaches_stderr_unless_verbose(tmp_path):
+    glb = _glb_with_an_infinite_vertex(tmp_path / "inf.glb")
+    plain = _slicemap("voxelize", "inf.glb", "--backend", "cpu", "-o", "o.exr", cwd=tmp_path)
+    assert plain.returncode == 1
+    assert plain.stderr == "Error: inf.glb: 1 vertices are not finite (NaN or inf)\n"
+    assert not (tmp_path / "o.exr").exists()
+    verbose = _slicemap("voxelize", glb.name, "--backend", "cpu", "-o", "o.exr", "-v", cwd=tmp_path)
+    assert "RuntimeWarning" in verbose.stderr  # -v: a debug line naming it, not Python's two lines
+    assert "v = v @" not in verbose.stderr
+    assert verbose.stderr.rstrip().splitlines()[-1] == "Error: inf.glb: 1 vertices are not finite (NaN or inf)"

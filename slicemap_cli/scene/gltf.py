@@ -6,7 +6,10 @@ accessors, primitives, nodes, compression extensions: ``_check_gltf``). The comm
 read straight into numpy by ``gltf_direct`` (no trimesh import, bitwise what trimesh gives);
 anything that reader leaves alone goes to trimesh, which builds the geometry, and its frames and
 geometries are matched back to glTF nodes and primitives by trimesh's own naming rule. Either
-way names and materials come from the JSON.
+way names and materials come from the JSON, and TRIANGLE_FAN primitives (which trimesh skips)
+are fanned into triangles: the direct reader fans them itself, the trimesh path hands trimesh a
+copy of the JSON where each fan is a TRIANGLES primitive over the fanned indices
+(``_fans_as_triangles``).
 """
 from __future__ import annotations
 
@@ -21,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import SceneError
-from .gltf_direct import Placement, direct_placements
+from .gltf_direct import Placement, direct_placements, fan_indices, fan_vertex_count
 from .messages import fail, quote_uri, short_error
 from .model import Instance
 from .sandbox import mesh_nodes, trimesh_scene, uri_paths
@@ -29,8 +32,11 @@ from .sandbox import mesh_nodes, trimesh_scene, uri_paths
 #: glTF componentType -> bytes, and accessor type -> components.
 _COMPONENT_BYTES = {5120: 1, 5121: 1, 5122: 2, 5123: 2, 5125: 4, 5126: 4}
 _TYPE_COMPONENTS = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4, "MAT2": 4, "MAT3": 9, "MAT4": 16}
-#: Primitive modes trimesh turns into geometry (points, lines, triangles, strips); the rest it drops.
-_GLTF_MODES_READ = {0, 1, 4, 5}
+#: Primitive modes read into geometry: points and lines (dropped later with a warning), triangles,
+#: strips, and fans (of 3 or more vertices); the rest are skipped.
+_GLTF_MODES_READ = {0, 1, 4, 5, 6}
+_FAN = 6
+_SHORT_FAN = "short TRIANGLE_FAN"
 _GLTF_MODE_NAMES = {2: "LINE_LOOP", 3: "LINE_STRIP", 6: "TRIANGLE_FAN"}
 #: An accessor without a bufferView is allocated as zeros: refuse absurd ones before numpy tries.
 _MAX_ZERO_ACCESSOR_BYTES = 1 << 30
@@ -261,6 +267,8 @@ def _check_meshes(path: Path, header: dict, accessors: list, sparse: set[int]) -
                 skipped_modes[name] = skipped_modes.get(name, 0) + 1
                 continue
             _check_primitive_accessors(path, m, p, prim, accessors, sparse)
+            if mode == _FAN and fan_vertex_count(header, prim) < 3:
+                skipped_modes[_SHORT_FAN] = skipped_modes.get(_SHORT_FAN, 0) + 1
     return meshes, skipped_modes
 
 
@@ -364,7 +372,8 @@ def _gltf_primitives(header: dict) -> dict[str, tuple[int, int]]:
     for m, mesh in enumerate(header.get("meshes", [])):
         for p, prim in enumerate(mesh.get("primitives", [])):
             name = unique_name(mesh.get("name", "GLTF"), added, counts=counts)
-            if prim.get("mode", 4) in _GLTF_MODES_READ:
+            mode = prim.get("mode", 4)
+            if mode in _GLTF_MODES_READ and mode != _FAN:  # trimesh skips the fans it is handed
                 added[name] = (m, p)
     return added
 
@@ -390,6 +399,50 @@ def _placed_instance(header: dict, placed: Placement) -> Instance:
     return Instance(name, placed.transform, vertices, placed.faces, material)
 
 
+def _fans_as_triangles(
+    header: dict, binary: bytes | None, allowed: dict[str, list[str]], data: bytes, glb: bool, warnings: list[str]
+) -> tuple[dict, bytes]:
+    """(header, file bytes) for trimesh, with every TRIANGLE_FAN of 3 or more vertices made a
+    TRIANGLES primitive over its fanned indices (uint32, in a data: URI buffer appended to the
+    copy), so that trimesh reads what the direct reader reads. The file itself is unchanged
+    where it has no fan; a fan whose indices cannot be read stays a fan, which trimesh skips
+    (with a warning)."""
+    fans = [prim for mesh in header.get("meshes", []) for prim in mesh.get("primitives", [])
+            if prim.get("mode") == _FAN and fan_vertex_count(header, prim) >= 3]
+    if not fans:
+        return header, data
+    header = json.loads(json.dumps(header))
+    unread = 0
+    for mesh in header["meshes"]:
+        for prim in mesh["primitives"]:
+            if prim.get("mode") != _FAN or fan_vertex_count(header, prim) < 3:
+                continue
+            indices = fan_indices(header, binary, allowed, prim)
+            if indices is None:
+                unread += 1
+                continue
+            blob = indices.astype("<u4").tobytes()
+            header.setdefault("buffers", []).append(
+                {"byteLength": len(blob), "uri": "data:application/octet-stream;base64," + base64.b64encode(blob).decode()})
+            header.setdefault("bufferViews", []).append({"buffer": len(header["buffers"]) - 1, "byteLength": len(blob)})
+            header.setdefault("accessors", []).append(
+                {"bufferView": len(header["bufferViews"]) - 1, "componentType": 5125, "count": len(indices),
+                 "type": "SCALAR"})
+            prim["indices"], prim["mode"] = len(header["accessors"]) - 1, 4
+    if unread:
+        warnings.append(f"skipped {unread} TRIANGLE_FAN primitive{'s' if unread > 1 else ''} (indices unreadable)")
+    text = json.dumps(header).encode("utf-8")
+    if _json_starts_with_bom(data, glb):
+        text = b"\xef\xbb\xbf" + text
+    if not glb:
+        return header, text
+    text += b" " * (-len(text) % 4)
+    chunks = struct.pack("<II", len(text), _GLB_JSON) + text
+    if binary is not None:
+        chunks += struct.pack("<II", len(binary), _GLB_BIN) + binary
+    return header, struct.pack("<4sII", _GLB_MAGIC, 2, 12 + len(chunks)) + chunks
+
+
 def gltf_instances(
     path: Path, data: bytes, ext: str, allow_external: bool, warnings: list[str]
 ) -> list[Instance]:
@@ -405,7 +458,11 @@ def gltf_instances(
     except Exception as exc:  # a field of the wrong type (a number where a list belongs ...)
         raise fail(path, f"malformed glTF ({short_error(exc)})") from None
     for mode, n in skipped_modes.items():
-        warnings.append(f"skipped {n} {mode} primitive{'s' if n > 1 else ''} (not triangles or lines)")
+        plural = "s" if n > 1 else ""
+        if mode == _SHORT_FAN:
+            warnings.append(f"skipped {n} TRIANGLE_FAN primitive{plural} of fewer than 3 vertices (no triangle)")
+        else:
+            warnings.append(f"skipped {n} {mode} primitive{plural} (only triangles, strips and fans are read)")
     if "EXT_mesh_gpu_instancing" in header.get("extensionsUsed", []):
         warnings.append("EXT_mesh_gpu_instancing ignored: each instanced mesh is placed once, at its node")
 
@@ -416,6 +473,7 @@ def gltf_instances(
         except Exception as exc:  # as the trimesh path words it
             raise fail(path, f"malformed glTF ({short_error(exc)})") from None
 
+    header, data = _fans_as_triangles(header, binary, allowed, data, glb, warnings)
     # materials come from the JSON, so trimesh need not build them (nor decode any texture)
     tscene = trimesh_scene(path, data, allowed, skip_materials=True)
     try:

@@ -4,7 +4,8 @@
 model, so the common glTF goes around it: ``direct_placements`` walks the scene graph, builds
 each node's matrix and decodes the POSITION and indices accessors itself, and returns what the
 trimesh path in ``gltf`` would have made of the file, bitwise: the same instances in the same
-order, the same float64 vertices and int64 faces, the same world matrices.
+order, the same float64 vertices and int64 faces, the same world matrices. TRIANGLE_FAN
+primitives, which trimesh skips, are fanned here (``fan_faces``) and on the trimesh path alike.
 
 Bitwise, because this repeats trimesh's own arithmetic (trimesh 4.x/5.x, ``exchange/gltf`` and
 ``scene/transforms``), not just the glTF spec:
@@ -44,6 +45,9 @@ import numpy as np
 _DTYPES = {5120: "<i1", 5121: "<u1", 5122: "<i2", 5123: "<u2", 5125: "<u4", 5126: "<f4"}
 _SHAPES = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4, "MAT2": (2, 2), "MAT3": (3, 3), "MAT4": (4, 4)}
 _TRIANGLES = 4
+#: TRIANGLE_FAN: trimesh skips fans; both readers here fan them into triangles (``fan_faces``),
+#: the trimesh path by handing trimesh the fanned indices as a TRIANGLES primitive.
+_FAN = 6
 #: Modes trimesh turns into points, lines or (strips) triangles of its own: left to trimesh.
 _CONVERTED_MODES = {0, 1, 5}
 _INDEX_TYPES = {5121, 5123, 5125}
@@ -150,6 +154,21 @@ def _require_supported(header: dict) -> None:
             raise _Fallback
 
 
+def fan_faces(indices: np.ndarray) -> np.ndarray:
+    """(n - 2, 3) int64 triangles of a TRIANGLE_FAN over ``indices`` (n,): triangle i is
+    (v[i + 1], v[i + 2], v[0]), glTF 2.0 spec 3.7.2.1 (the same winding as (v0, v[i+1], v[i+2]))."""
+    flat = np.asarray(indices, dtype=np.int64).reshape(-1)
+    if len(flat) < 3:
+        return np.zeros((0, 3), dtype=np.int64)
+    return np.stack([flat[1:-1], flat[2:], np.full(len(flat) - 2, flat[0])], axis=1)
+
+
+def fan_vertex_count(header: dict, prim: dict) -> int:
+    """How many vertices a primitive's fan runs through (its indices, else its POSITIONs)."""
+    accessor = prim["indices"] if "indices" in prim else prim["attributes"]["POSITION"]
+    return int(header["accessors"][accessor]["count"])
+
+
 def _is_index(value: object, length: int) -> bool:
     return isinstance(value, int) and not isinstance(value, bool) and 0 <= value < length
 
@@ -176,8 +195,10 @@ def _triangle_primitives(header: dict) -> list[list[int]]:
             mode = prim.get("mode", _TRIANGLES)
             if prim.get("extensions") or "attributes" not in prim or mode in _CONVERTED_MODES:
                 raise _Fallback
-            if mode != _TRIANGLES:
-                continue  # fans, loops, strips of lines, unknown modes: trimesh skips them
+            if mode == _FAN and fan_vertex_count(header, prim) < 3:
+                continue  # no triangle
+            if mode not in (_TRIANGLES, _FAN):
+                continue  # loops, strips of lines, unknown modes: trimesh skips them
             attributes = prim["attributes"]
             if "COLOR_0" in attributes or any(k.startswith("_") for k in attributes):
                 raise _Fallback
@@ -186,11 +207,12 @@ def _triangle_primitives(header: dict) -> list[list[int]]:
             count = accessors[attributes["POSITION"]]["count"]
             if count == 0:
                 raise _Fallback
+            per_triangle = 3 if mode == _TRIANGLES else 1  # a fan takes any count from 3
             if "indices" in prim:
                 indices = accessors[prim["indices"]]
-                if indices["componentType"] not in _INDEX_TYPES or indices["count"] % 3:
+                if indices["componentType"] not in _INDEX_TYPES or indices["count"] % per_triangle:
                     raise _Fallback
-            elif count % 3:
+            elif count % per_triangle:
                 raise _Fallback
             kept.append(p)
         out.append(kept)
@@ -449,9 +471,25 @@ def _accessor(header: dict, views: list[memoryview], index: int) -> np.ndarray:
     return np.frombuffer(data[start : start + length], dtype=dtype).reshape(shape)
 
 
+def fan_indices(header: dict, binary: bytes | None, allowed: dict[str, list[str]], prim: dict) -> np.ndarray | None:
+    """The TRIANGLES index list (3 per triangle) of a TRIANGLE_FAN primitive, read as this reader
+    reads accessors; None where it cannot read them (the caller then skips the fan)."""
+    try:
+        flat = np.arange(fan_vertex_count(header, prim))
+        if "indices" in prim:
+            flat = _accessor(header, _buffer_views(header, binary, allowed), prim["indices"])
+        return fan_faces(flat).reshape(-1)
+    except Exception:
+        return None
+
+
 def _primitive_arrays(header: dict, views: list[memoryview], prim: dict) -> tuple[np.ndarray, np.ndarray]:
-    """(float64 vertices, int64 faces) of a TRIANGLES primitive, as trimesh's Trimesh holds them."""
+    """(float64 vertices, int64 faces) of a TRIANGLES primitive, as trimesh's Trimesh holds them
+    (a TRIANGLE_FAN's faces are ``fan_faces`` of its indices)."""
     vertices = np.asarray(_accessor(header, views, prim["attributes"]["POSITION"]), order="C", dtype=np.float64)
+    if prim.get("mode") == _FAN:
+        flat = _accessor(header, views, prim["indices"]) if "indices" in prim else np.arange(len(vertices))
+        return vertices, fan_faces(flat)
     if "indices" in prim:
         faces = _accessor(header, views, prim["indices"]).reshape((-1, 3))
     else:  # drawArrays: consecutive vertex triples
