@@ -445,7 +445,7 @@ def test_marching_cubes_without_scikit_image_says_what_to_install(tmp_path, monk
     sm = random_slicemap(dyadic_grid(), seed=18)
     result = run("convert", save(sm, tmp_path / "a.npy"), tmp_path / "a.obj", "--mesh", "marching-cubes")
     assert result.exit_code == 1
-    assert "scikit-image" in result.stderr and "slicemap[mesh]" in result.stderr
+    assert "scikit-image" in result.stderr and ".venv/bin/pip install -e '.[mesh]'" in result.stderr
 
 
 # -- the command itself ------------------------------------------------------------------------

@@ -495,7 +495,7 @@ def test_ply(tmp_path):
 def test_missing_directory_and_unknown_extension(tmp_path):
     raises(tmp_path / "nope.glb", "not found")
     (tmp_path / "folder.glb").mkdir()
-    raises(tmp_path / "folder.glb", "is a directory")
+    raises(tmp_path / "folder.glb", "is a folder, not a scene file")
     (tmp_path / "mesh.xyz").write_text("1 2 3\n")
     raises(tmp_path / "mesh.xyz", "unknown scene format '.xyz' (known: .glb, .gltf, .obj, .ply)")
 

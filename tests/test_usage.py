@@ -137,3 +137,57 @@ def test_no_library_warning_reaches_stderr_unless_verbose(tmp_path):
     assert "RuntimeWarning" in verbose.stderr  # -v: a debug line naming it, not Python's two lines
     assert "v = v @" not in verbose.stderr
     assert verbose.stderr.rstrip().splitlines()[-1] == "Error: inf.glb: 1 vertices are not finite (NaN or inf)"
+
+
+# -- item 13: messages that say what is wrong, in the words of the command line -------------------
+
+
+@pytest.mark.parametrize("command, phrase", [
+    (["info"], "is a folder, not a slicemap or scene file"),
+    (["view", "-o", "OUT/v.png"], "is a folder, not a slicemap file"),
+    (["volume"], "is a folder, not a slicemap file"),
+])
+def test_a_folder_is_called_a_folder(invoke, tmp_path, command, phrase):
+    folder = tmp_path / "adir"
+    folder.mkdir()
+    args = [command[0], folder, *[a.replace("OUT", str(tmp_path)) for a in command[1:]]]
+    result = invoke(*args)
+    assert result.exit_code == 1
+    one_error_line(result.stderr, phrase)
+
+
+def test_info_of_an_unknown_type_lists_scenes_too(invoke, tmp_path):
+    (tmp_path / "fake.txt").write_text("hello")
+    result = invoke("info", tmp_path / "fake.txt")
+    assert result.exit_code == 1
+    line = one_error_line(result.stderr, "unknown file type '.txt'")
+    assert "slicemaps: .exr, .npy, .u32" in line and "scenes: .glb, .gltf, .obj, .ply" in line
+
+
+def test_an_outside_buffer_uri_names_the_option(invoke, tmp_path):
+    folder = tmp_path / "scene"
+    folder.mkdir()
+    header = {"asset": {"version": "2.0"}, "buffers": [{"uri": "../outside.bin", "byteLength": 4}]}
+    (folder / "x.gltf").write_text(json.dumps(header))
+    result = invoke("info", folder / "x.gltf")
+    assert result.exit_code == 1
+    line = one_error_line(result.stderr, "resolves outside the scene's folder (--allow-external-uris allows it)")
+    assert "allow_external_uris" not in line
+
+
+def test_light_resolution_over_the_limit_blames_light_resolution(invoke, sample_scenes, tmp_path):
+    for command in ("shadow", "cull"):
+        result = invoke(command, sample_scenes / "tree.glb", "--light-resolution", "100000",
+                        *(["-o", tmp_path / "s.png"] if command == "shadow" else []))
+        assert result.exit_code == 2, result.output
+        line = one_error_line(result.stderr, "'--light-resolution': 100000 exceeds the limit of 65536")
+        assert "--resolution " not in line
+
+
+def test_refract_words_a_missing_folder_like_every_output(invoke, tmp_path):
+    box = write_box_obj(tmp_path / "box.obj")
+    result = invoke("refract", box, "--backend", "cpu", "-o", tmp_path / "r.png", "--thickness",
+                    tmp_path / "nodir" / "t.exr")
+    assert result.exit_code == 1
+    one_error_line(result.stderr, f"t.exr: cannot write: folder '{tmp_path / 'nodir'}' does not exist")
+    assert not (tmp_path / "r.png").exists()

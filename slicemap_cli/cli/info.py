@@ -35,6 +35,8 @@ def info(path: str, fmt: str | None, allow_external_uris: bool, as_json: bool) -
       slicemap info room.gltf --json
       slicemap voxelize tree.glb -f exr -o - | slicemap info -
     """
+    if path != "-" and fmt is None:
+        _readable_kind(path)
     if path != "-" and Path(path).suffix.lower() in EXTENSIONS and fmt is None:
         report = scene_report(load_scene(path, allow_external_uris=allow_external_uris))
     else:
@@ -44,6 +46,21 @@ def info(path: str, fmt: str | None, allow_external_uris: bool, as_json: bool) -
         options.emit_json(report)
     else:
         click.echo(render_text(report))
+
+
+def _readable_kind(path: str) -> None:
+    """Refuse a directory, or a name whose extension is neither a slicemap's nor a scene's."""
+    from ..errors import SlicemapError
+
+    if os.path.isdir(path):
+        raise SlicemapError(f"{path}: is a folder, not a slicemap or scene file")
+    suffix = Path(path).suffix.lower()
+    if suffix in EXTENSIONS or suffix[1:] in formats.registry:
+        return
+    known = (f"slicemaps: {', '.join('.' + name for name in formats.registry)}; "
+             f"scenes: {', '.join(sorted(EXTENSIONS))}")
+    what = f"unknown file type '{suffix}'" if suffix else "no file extension to tell what it is"
+    raise SlicemapError(f"{path}: {what} ({known}); pass --format for a slicemap")
 
 
 def slicemap_report(slicemap: Slicemap, path: str) -> dict[str, Any]:

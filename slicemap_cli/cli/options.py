@@ -28,6 +28,16 @@ def positive_int(ctx: click.Context, param: click.Parameter, value: Any) -> Any:
     return value
 
 
+def grid_columns(ctx: click.Context, param: click.Parameter, value: Any) -> Any:
+    """A positive number of grid columns, at most the grid's limit per axis."""
+    from ..grid import MAX_DIMENSION
+
+    positive_int(ctx, param, value)
+    if value is not None and value > MAX_DIMENSION:
+        raise click.BadParameter(f"{value} exceeds the limit of {MAX_DIMENSION}")
+    return value
+
+
 def positive_float(ctx: click.Context, param: click.Parameter, value: Any) -> Any:
     if value is not None and not value > 0:
         raise click.BadParameter(f"must be a positive number, got {value}")
@@ -317,7 +327,7 @@ def light_options(direction_help: str, position_help: str, spot: bool = False) -
 
 def light_resolution_option(default: int, help: str) -> Callable[[F], F]:
     """--light-resolution N: the light grid's columns (each command says how they are laid out)."""
-    return click.option("--light-resolution", type=int, default=default, show_default=True, callback=positive_int,
+    return click.option("--light-resolution", type=int, default=default, show_default=True, callback=grid_columns,
                         metavar="N", help=help)
 
 

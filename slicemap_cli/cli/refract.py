@@ -91,14 +91,11 @@ def refract(
       slicemap refract statue.obj --slicemap solid.exr -o statue.png --thickness t.exr
       slicemap refract statue.obj -o out.png --background photo.jpg --size 1024 1024 --eye 0 1 3
     """
-    try:
-        run = rf.run_refract(
-            scene_path, output, slicemap_path=slicemap_path, resolution=resolution, grid_kind=grid_kind,
-            backend=backend, patterns=patterns, ior=ior, absorb=absorb, eye=eye, look_at=look_at, up=up, fov=fov,
-            size=size, background=background, checks=checks, thickness_path=thickness_path, smoothing=smoothing,
-            layers=layers, fresnel=fresnel, fmt=fmt, stages=options.StageTimer("refract", 4))
-    except rf.MissingFolderError as exc:
-        raise click.FileError(exc.path, hint="its folder does not exist") from None
+    run = rf.run_refract(
+        scene_path, output, slicemap_path=slicemap_path, resolution=resolution, grid_kind=grid_kind,
+        backend=backend, patterns=patterns, ior=ior, absorb=absorb, eye=eye, look_at=look_at, up=up, fov=fov,
+        size=size, background=background, checks=checks, thickness_path=thickness_path, smoothing=smoothing,
+        layers=layers, fresnel=fresnel, fmt=fmt, stages=options.StageTimer("refract", 4))
     log.debug("%s: %s", scene_path, run.timings.summary())
     log.info("%s -> %s: %d x %d, %d object pixels, grid %s, in %.2f s", scene_path, output,
              run.camera.width, run.camera.height, run.object_pixels, run.solid.grid.describe(), run.total)

@@ -15,7 +15,7 @@ four-face edge; ``trimesh.load(..., process=False)`` keeps the mesh as written.
 
 ``marching-cubes``: a smooth surface through the voxel centres at level 0.5, by scikit-image's
 marching cubes (Lorensen's table) on the occupancy padded with one empty voxel all round, so
-that it is closed. Needs the optional ``scikit-image`` (``pip install 'slicemap[mesh]'``).
+that it is closed. Needs the optional ``scikit-image`` (``make bootstrap-dev``, or ``.venv/bin/pip install -e '.[mesh]'``).
 
 Files: .obj (text, 17 significant digits), .glb (glTF 2.0 binary, float32 positions, via trimesh; glTF
 readers assume y is up, and the coordinates are the slicemap's world coordinates as they are),
@@ -178,7 +178,7 @@ def marching_cubes(occupied: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     if not has_marching_cubes():
         raise SlicemapError(
             "--mesh marching-cubes needs scikit-image, which is not installed "
-            "(pip install 'slicemap[mesh]'); --mesh boxes needs nothing more"
+            "(in a checkout: make bootstrap-dev, or .venv/bin/pip install -e '.[mesh]'); --mesh boxes needs nothing more"
         )
     from skimage import measure
 

@@ -77,6 +77,11 @@ def _stream_format(fmt: Format, where: str) -> Format:
     return fmt
 
 
+def _not_a_directory(path: str | os.PathLike[str]) -> None:
+    if os.path.isdir(path):
+        raise fail(path, "is a folder, not a slicemap file")
+
+
 def read(path: str | os.PathLike[str], format: str | None = None) -> Slicemap:
     """Read a slicemap file.
 
@@ -112,6 +117,7 @@ def read(path: str | os.PathLike[str], format: str | None = None) -> Slicemap:
             return fmt.read_bytes(data, "<stdin>")
         except MemoryError:
             raise fail("<stdin>", "not enough memory to hold its words") from None
+    _not_a_directory(path)
     fmt = format_for(path, format)
     try:
         return fmt.read(Path(path))
@@ -127,6 +133,7 @@ def read_metadata(path: str | os.PathLike[str], format: str | None = None) -> di
     """
     if is_stdio(path):
         raise fail("<stdin>", "read_metadata needs a file, not '-'")
+    _not_a_directory(path)
     return format_for(path, format).read_metadata(Path(path))
 
 

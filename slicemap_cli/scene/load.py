@@ -93,7 +93,7 @@ def _read_source(path: Path) -> bytes:
         if not path.exists():
             raise fail(path, "file not found")
         if path.is_dir():
-            raise fail(path, "is a directory, not a scene file")
+            raise fail(path, "is a folder, not a scene file")
     except OSError as exc:  # e.g. a parent folder without search permission
         raise fail(path, f"cannot access ({exc.strerror or exc})") from None
     ext = path.suffix.lower()

@@ -63,12 +63,12 @@ def uri_paths(uri: object, folder: str, allow_external: bool) -> list[str]:
             raise ValueError("is a network path")
         if text.startswith(("/", "\\")) or os.path.isabs(text):
             if not allow_external:
-                raise ValueError("is an absolute path (pass allow_external_uris=True to allow it)")
+                raise ValueError("is an absolute path (--allow-external-uris allows it)")
         # glTF URIs use '/', but Windows exporters write '\': treat both as separators
         target = os.path.normpath(os.path.join(folder, text.replace("\\", "/")))
         if not allow_external and not is_inside(target, folder):
             raise ValueError(
-                "resolves outside the scene's folder (pass allow_external_uris=True to allow it)"
+                "resolves outside the scene's folder (--allow-external-uris allows it)"
             )
         paths.append(target)
     return paths

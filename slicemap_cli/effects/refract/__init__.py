@@ -51,12 +51,12 @@ from .render import (
     DEFAULT_KERNEL_RADIUS, DEFAULT_LAYERS, DENSITY_RADIUS, MATCH_PLANE_VOXELS, MATCH_RADIUS_VOXELS, MAX_LAYERS,
     SKIP_CELLS, RefractRenderer, RefractResult, render_refraction, thickness_map, vertex_normals,
 )
-from .run import MissingFolderError, RefractRun, check_match, refract_camera, report, run_refract
+from .run import RefractRun, check_match, refract_camera, report, run_refract
 
 __all__ = [
     "DEFAULT_FOV", "DEFAULT_KERNEL_RADIUS", "DEFAULT_LAYERS", "DEFAULT_VIEW_DIRECTION", "DENSITY_RADIUS",
     "FRAMING_MARGIN", "MATCH_PLANE_VOXELS", "MATCH_RADIUS_VOXELS", "MAX_LAYERS", "SKIP_CELLS", "Backdrop",
-    "MissingFolderError", "RefractRenderer", "RefractResult", "RefractRun", "check_match", "default_camera",
+    "RefractRenderer", "RefractResult", "RefractRun", "check_match", "default_camera",
     "load_background", "refract_camera", "render_refraction", "report", "run_refract", "thickness_map",
     "vertex_normals", "write_thickness_exr",
 ]

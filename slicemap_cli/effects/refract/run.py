@@ -11,8 +11,8 @@ from typing import Any, Sequence
 import numpy as np
 
 from ... import formats, gl
-from ...errors import SlicemapError
 from ...grid import Grid, fitted_summary
+from ...io.atomic import check_target
 from ...io.png import write_png
 from ...scene import Scene, load_scene
 from ...slicemap import Slicemap
@@ -28,14 +28,6 @@ from .render import DEFAULT_KERNEL_RADIUS, DEFAULT_LAYERS, RefractResult, render
 log = logging.getLogger(__name__)
 
 Vector = Sequence[float]
-
-
-class MissingFolderError(SlicemapError):
-    """An output's folder does not exist (found before any GL work)."""
-
-    def __init__(self, path: str) -> None:
-        super().__init__(f"{path}: its folder does not exist")
-        self.path = path
 
 
 @dataclass(eq=False)
@@ -94,8 +86,8 @@ def run_refract(
     given ``look_at`` keeping its direction and distance. ``background`` is 'checker' (squares:
     ``checks``) or an image file. ``thickness_path`` also writes the thickness map. ``ior``,
     ``absorb``, ``smoothing`` (kernel radius), ``layers`` and ``fresnel`` go to
-    ``render_refraction``. ``MissingFolderError`` when an output's folder does not exist (after
-    the object is loaded, before any GL work). ``stages`` shows progress.
+    ``render_refraction``. An output that cannot be written (its folder missing) is refused
+    (``check_target``) after the object is loaded, before any GL work. ``stages`` shows progress.
     """
     start = time.perf_counter()
     timings = Timings()
@@ -113,8 +105,8 @@ def run_refract(
     backdrop_image = None if background == "checker" else load_background(background)
     # Fail on unwritable outputs before any work (the writes themselves are atomic).
     for target in (output, thickness_path):
-        if target is not None and not Path(target).resolve().parent.is_dir():
-            raise MissingFolderError(target)
+        if target is not None:
+            check_target(Path(target))
 
     gl_ctx = gl.create_context()
     try:
