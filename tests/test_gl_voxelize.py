@@ -177,13 +177,71 @@ def hard_triangles(draw):
     return Scene.from_arrays(tris.reshape(-1, 3), np.arange(3 * n).reshape(-1, 3))
 
 
+#: How far outside a voxel's box a triangle may pass and still have the GL path set the voxel, in
+#: voxels. The conservative shaders (conservative.common.glsl) widen the column's square by
+#: MARGIN * max(|i|, |j|, 1) and the triangle's depth range by MARGIN * max(|w|, 1), MARGIN =
+#: 1e-5, so that float32 rounding never drops an exact contact. On the 16 x 16 x 32 grid below
+#: (triangles up to 24 voxels out) that widening moves a separating plane by at most
+#: 1e-5 * (24 * sqrt(2) + 32) < 7e-4 voxels: a voxel the exact rule leaves out and GL sets is a
+#: near tie, within this of a triangle. A ratio bound (precision >= 0.9) is not the geometry: one
+#: tie beside a sub-voxel triangle that touches 2 voxels is a precision of 2/3.
+TIE_DISTANCE = 1e-3
+
+
+def _separation(tri: np.ndarray, voxel: np.ndarray) -> float:
+    """The largest gap between the unit box at ``voxel`` (i, j, k) and triangle ``tri`` (3, 3) over
+    the 13 separating axes (unit length), in voxels; <= 0 when they touch."""
+    v = tri - (voxel + 0.5)
+    edges = [v[1] - v[0], v[2] - v[1], v[0] - v[2]]
+    axes = [*np.eye(3), np.cross(edges[0], edges[1]), *(np.cross(a, e) for a in np.eye(3) for e in edges)]
+    gap = -np.inf
+    for axis in axes:
+        length = np.linalg.norm(axis)
+        if length == 0:
+            continue
+        axis = axis / length
+        p, r = v @ axis, 0.5 * np.abs(axis).sum()
+        gap = max(gap, p.min() - r, -p.max() - r)
+    return gap
+
+
+def _gl_extra_voxels_are_ties(scene: Scene, grid: Grid, gl_ctx) -> int:
+    """Asserts GL sets every voxel the exact rule sets, and only near ties besides; returns the
+    number of ties."""
+    from slicemap_cli.slicemap import Slicemap
+    from slicemap_cli.voxelize.conservative_cpu import conservative_cpu
+
+    gl_map = vox.voxelize(scene, grid, mode="conservative", ctx=gl_ctx)
+    vertices, faces = vox.grid_triangles(scene, grid)
+    tris = vertices.astype(np.float64)[faces]
+    exact = conservative_cpu(tris, grid.width, grid.height, grid.depth)
+    assert not np.any(exact & ~gl_map.words), "GL missed a voxel the exact rule sets"
+    extra = np.argwhere(Slicemap(gl_map.words & ~exact, grid, "conservative", {}).to_dense())[:, ::-1]
+    for voxel in extra:  # (i, j, k)
+        gap = min(_separation(t, voxel) for t in tris)
+        assert gap <= TIE_DISTANCE, f"GL set voxel {voxel.tolist()}, {gap:.3g} voxels from every triangle"
+    return len(extra)
+
+
 @settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(scene=hard_triangles())
 def test_conservative_gl_recall_on_hard_triangles(gl_ctx, scene):
     grid = Grid.for_bounds([[0, 0, 0], [16, 16, 32]], size=(16, 16, 32))
+    _gl_extra_voxels_are_ties(scene, grid, gl_ctx)
+
+
+@pytest.mark.parametrize("seed, exact_voxels", [(1246, 2), (1647, 3)])
+def test_conservative_gl_ties_beside_a_tiny_triangle(gl_ctx, seed, exact_voxels):
+    """Two sub-voxel triangles ('tiny' of hard_triangles, found by a search over seeds) that the
+    old precision >= 0.9 bound failed: GL adds one voxel to the 2 or 3 the exact rule sets, the
+    triangle passing within 5e-5 voxels of it (a tie), so precision is 2/3 or 3/4 by geometry."""
+    rng = np.random.default_rng(seed)
+    tris = rng.uniform(0, 16, (1, 1, 3)) + rng.uniform(-0.2, 0.2, (1, 3, 3))
+    scene = Scene.from_arrays(tris.reshape(-1, 3), np.arange(3).reshape(-1, 3))
+    grid = Grid.for_bounds([[0, 0, 0], [16, 16, 32]], size=(16, 16, 32))
     recall, precision = _recall_precision(scene, grid, gl_ctx)
-    assert recall == 1.0
-    assert precision >= 0.9
+    assert recall == 1.0 and precision == exact_voxels / (exact_voxels + 1)
+    assert _gl_extra_voxels_are_ties(scene, grid, gl_ctx) == 1
 
 
 # -- robust solid ---------------------------------------------------------------------------
