@@ -7,9 +7,9 @@
 #                                   .venv-cudavox (cuda_voxelizer's CudaVox wheel, numpy 1.x)
 #
 # Idempotent: pip runs only when pyproject.toml or this script changed (stamp
-# files .venv/.stamp-<kind>-<hash>); a run with nothing to do takes well under
-# a second, most of it the EGL check, which is repeated each time because system
-# packages can change under a venv.
+# files .venv/.stamp-<kind>-<hash>), the numba kernels compile only into an empty
+# cache; a run with nothing to do takes well under a second, most of it the EGL
+# check, which is repeated each time because system packages can change under a venv.
 #
 # System packages (EGL driver, exrheader, libusb for open3d) are installed with
 # apt-get only when running as root on Debian/Ubuntu; elsewhere one line says
@@ -136,6 +136,22 @@ if ((bench)); then
             say "CudaVox (cuda_voxelizer) has wheels for Python 3.10 and 3.11 only, not $("$PYTHON" -V 2>&1); the bench skips cuda_voxelizer"
         fi
     fi
+fi
+
+# ---------------------------------------------------------------- numba kernels
+# The CPU kernels (--backend cpu, and the oracle `slicemap check` compares against) compile on
+# first use, ~20 s; numba caches them in NUMBA_CACHE_DIR (the Makefile keeps it in the venv).
+# Compile them here, once per empty cache, so that the first `make demo` does not stall.
+export NUMBA_CACHE_DIR=${NUMBA_CACHE_DIR:-$PWD/$VENV/numba-cache}
+if [[ -z $(ls -A "$NUMBA_CACHE_DIR" 2>/dev/null) ]]; then
+    say "compiling the numba CPU kernels once (~20 s; cached in $NUMBA_CACHE_DIR)"
+    warm_dir=$(mktemp -d)
+    for mode in surface solid conservative; do
+        "$VENV/bin/python" -m slicemap_cli.cli.main -q voxelize sample_scenes/creature.obj --backend cpu \
+            --mode "$mode" -r 8 -o "$warm_dir/warm.npy" ||
+            say "numba warm-up ($mode) failed; the kernels will compile on first use instead"
+    done
+    rm -rf "$warm_dir"
 fi
 
 # ---------------------------------------------------------------- 3./4. system libraries

@@ -45,6 +45,7 @@ voxelize "$SCENES/creature.obj" solid
 
 # The paper's surface mode leaves holes; conservative mode does not, and check proves it.
 voxelize "$SCENES/tree.glb" conservative
+echo "# check runs the numba CPU oracle: compiled by the bootstrap, else on this first use (~20 s, then cached)"
 run "$SLICEMAP" check "$SCENES/creature.obj" --mode conservative -r 128
 
 # Volume of the closed creature from its solid slicemap (trimesh's exact volume: 0.215756).
