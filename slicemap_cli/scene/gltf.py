@@ -417,7 +417,8 @@ def _fans_as_triangles(
         for prim in mesh["primitives"]:
             if prim.get("mode") != _FAN or fan_vertex_count(header, prim) < 3:
                 continue
-            indices = fan_indices(header, binary, allowed, prim)
+            # compressed (Draco) geometry: the accessors hold no data of their own
+            indices = None if prim.get("extensions") else fan_indices(header, binary, allowed, prim)
             if indices is None:
                 unread += 1
                 continue
@@ -430,7 +431,7 @@ def _fans_as_triangles(
                  "type": "SCALAR"})
             prim["indices"], prim["mode"] = len(header["accessors"]) - 1, 4
     if unread:
-        warnings.append(f"skipped {unread} TRIANGLE_FAN primitive{'s' if unread > 1 else ''} (indices unreadable)")
+        warnings.append(f"skipped {unread} TRIANGLE_FAN primitive{'s' if unread > 1 else ''} (indices unreadable or compressed)")
     text = json.dumps(header).encode("utf-8")
     if _json_starts_with_bom(data, glb):
         text = b"\xef\xbb\xbf" + text
