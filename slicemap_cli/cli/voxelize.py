@@ -288,7 +288,7 @@ def peak_rss_mib() -> float:
 def writer_for(target: str, fmt: str | None) -> tuple[str, str]:
     """('ours', 'exr') for a slicemap format, ('foreign', 'binvox') for one of convert's; a
     ``FormatError`` naming both lists when the name or extension is neither."""
-    from .. import exchange, formats
+    from .. import formats
 
     if fmt is not None:
         name = fmt.lower().lstrip(".")
@@ -298,6 +298,8 @@ def writer_for(target: str, fmt: str | None) -> tuple[str, str]:
         suffix = Path(target).suffix.lower()[1:]
         if suffix in formats.registry:
             return "ours", suffix
+    from .. import exchange  # only for other tools' formats: its writers cost start-up time
+
     foreign = exchange.name_for(target, fmt)
     if foreign is not None and foreign in exchange.writers:
         return "foreign", foreign
