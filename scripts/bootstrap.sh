@@ -103,7 +103,9 @@ if ((dev)); then kind=dev; spec='.[dev]'; else kind=base; spec='.'; fi
 # A dev install is a superset of a base install.
 if ! [[ -f $VENV/.stamp-$kind-$stamp_hash || ($kind == base && -f $VENV/.stamp-dev-$stamp_hash) ]]; then
     say "installing slicemap${spec#.} into $VENV (editable; pip output in $VENV/pip-install.log)"
-    pip_install "$VENV" -e "$spec"
+    # compat: the editable install is one path line in a .pth file; the default finder hook
+    # imports pathlib, inspect and more at every interpreter start (~20 ms of each command).
+    pip_install "$VENV" -e "$spec" --config-settings editable_mode=compat
     rm -f "$VENV"/.stamp-*
     touch "$VENV/.stamp-$kind-$stamp_hash"
 fi

@@ -121,3 +121,22 @@ def test_numba_cache_goes_to_the_user_cache_when_the_package_is_read_only(tmp_pa
         assert not list(mounted.rglob("*.nbi"))
     finally:
         subprocess.run(["umount", str(mounted)], capture_output=True)
+
+
+def test_installed_version_answers_without_click():
+    """The installed program (cli/entry.py) prints the version line before importing click, and
+    the line is the one click's --version prints."""
+    from click.testing import CliRunner
+
+    from slicemap_cli.cli.entry import VERSION_LINE
+
+    code = (
+        "import sys\n"
+        "sys.argv = ['slicemap', '--version']\n"
+        "from slicemap_cli.cli.entry import main\n"
+        "main()\n"
+        "print('loaded:', *(m for m in ('click',) + " + repr(HEAVY) + " if m in sys.modules))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.splitlines() == [VERSION_LINE, "loaded:"]
+    assert CliRunner().invoke(cli, ["--version"], prog_name="slicemap").output == VERSION_LINE + "\n"

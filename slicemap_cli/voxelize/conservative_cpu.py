@@ -49,11 +49,10 @@ from __future__ import annotations
 
 import math
 
-import numba
 import numpy as np
-from numba import njit, prange
 
 from ..grid import WORD_BITS
+from ..jit import njit, numba, prange
 from .cpu import check_triangles, column_ranges
 
 #: Axes per triangle besides the 3 box axes: 3 x_w x e_m, the normal, 3 x_u x e_m, 3 x_v x e_m.

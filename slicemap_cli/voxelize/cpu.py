@@ -69,10 +69,10 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit, prange
 
 from ..errors import GridError
 from ..grid import MAX_DIMENSION, WORD_BITS, Grid, check_column_range
+from ..jit import njit, prange
 
 #: Modes this backend rasterizes.
 MODES = ("surface", "solid")

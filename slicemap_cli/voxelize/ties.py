@@ -42,9 +42,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
 
 from ..grid import WORD_BITS
+from ..jit import njit
 from .cpu import check_triangles, covers, eye_linear, fitted_depth, kernel_ranges, pixel_range, triangle_setup
 
 #: Default coverage tie radius, in pixels (a GPU's 8 subpixel bits are 1/256).

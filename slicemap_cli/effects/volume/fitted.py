@@ -31,9 +31,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
 
 from ...grid import WORD_BITS
+from ...jit import njit
 
 
 @njit(cache=True)
