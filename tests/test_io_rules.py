@@ -127,6 +127,20 @@ def test_gltf_buffers_count_as_inputs(invoke, tmp_path: Path, monkeypatch, sampl
     assert Path("room.bin").read_bytes() == before
 
 
+def test_obj_material_library_and_textures_count_as_inputs(invoke, tmp_path: Path, monkeypatch, sample_scenes) -> None:
+    monkeypatch.chdir(tmp_path)
+    for name in ("creature.obj", "creature.mtl"):
+        shutil.copy(sample_scenes / name, name)
+    with open("creature.mtl", "a") as mtl:
+        mtl.write("map_Kd -s 1 1 1 skin.png\n")
+    Path("skin.png").write_bytes(b"a texture")
+    before = Path("creature.mtl").read_bytes()
+    assert_refused(invoke("voxelize", "creature.obj", "-o", "creature.mtl", "-f", "exr"), "creature.mtl", "material library")
+    assert Path("creature.mtl").read_bytes() == before
+    assert_refused(invoke("voxelize", "creature.obj", "-o", "skin.png", "-f", "exr"), "skin.png", "texture")
+    assert Path("skin.png").read_bytes() == b"a texture"
+
+
 # -- item 4: -o FOLDER is made like mkdir -p ---------------------------------------------------
 
 

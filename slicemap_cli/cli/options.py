@@ -443,6 +443,39 @@ def _side_files(label: str, path: Any, reading: bool) -> list[tuple[str, Any]]:
                         named.append((f"{label}'s buffer", str(Path(path).parent / unquote(uri))))
         except (OSError, ValueError, AttributeError, TypeError):
             pass
+    if reading and suffix == ".obj":
+        named += _obj_side_files(label, Path(path))
+    return named
+
+
+#: Statements of a .mtl file that name an image beside it (the file name is the last word).
+_MTL_MAPS = (b"map_", b"bump", b"disp", b"decal", b"refl", b"norm")
+
+
+def _obj_side_files(label: str, path: Any) -> list[tuple[str, Any]]:
+    """An .obj's material libraries (``mtllib``) and the images they name, beside it. Read only
+    from files under 64 MiB (the first MiB of larger ones), and skipped when unreadable."""
+    named: list[tuple[str, Any]] = []
+    try:
+        with open(path, "rb") as handle:
+            text = handle.read() if path.stat().st_size < 64 * 2**20 else handle.read(2**20)
+    except OSError:
+        return named
+    for line in text.splitlines():
+        if not line.startswith(b"mtllib"):
+            continue
+        for name in line.split()[1:]:
+            library = path.parent / name.decode("utf-8", "replace")
+            named.append((f"{label}'s material library", str(library)))
+            try:
+                if library.stat().st_size >= 4 * 2**20:
+                    continue
+                for statement in library.read_bytes().splitlines():
+                    words = statement.split()
+                    if len(words) > 1 and words[0].lower().startswith(_MTL_MAPS):
+                        named.append((f"{label}'s texture", str(library.parent / words[-1].decode("utf-8", "replace"))))
+            except OSError:
+                pass
     return named
 
 
