@@ -44,12 +44,16 @@ demo: bootstrap
 docs: bootstrap
 	$(MAKE) -B -C sample_scenes docs SLICEMAP='$(CURDIR)/$(SLICEMAP)'
 
+# -n: pytest-xdist, one worker per core (most tests are one busy thread: 2 cores halve the time);
+# PYTEST_WORKERS=0 runs them in this process.
+PYTEST_WORKERS ?= auto
+
 test: bootstrap-dev
-	$(VENV)/bin/python -m pytest -q $(PYTEST_ARGS)
+	$(VENV)/bin/python -m pytest -q -n $(PYTEST_WORKERS) $(PYTEST_ARGS)
 
 # The same suite without the tests marked slow (tests/conftest.py says which and why).
 test-fast: bootstrap-dev
-	$(VENV)/bin/python -m pytest -q -m "not slow" $(PYTEST_ARGS)
+	$(VENV)/bin/python -m pytest -q -n $(PYTEST_WORKERS) -m "not slow" $(PYTEST_ARGS)
 
 # The peers (open3d, vtk, matplotlib) live in their own venv so that the test
 # environment stays the one users get from `pip install slicemap[dev]`; CudaVox
