@@ -19,6 +19,7 @@ import importlib.util
 import json
 import os
 import struct
+from typing import Any
 from pathlib import Path
 
 import numpy as np
@@ -520,3 +521,20 @@ def gltf_instances(
         raise fail(path, f"malformed glTF ({short_error(exc)})") from None
     found.sort(key=lambda item: item[0])
     return [inst for _, inst in found]
+
+
+def gltf_document(path: Path, data: bytes, allow_external: bool) -> tuple[dict, Any, list[str]]:
+    """(header, accessor reader, warnings) of a glTF file after the same checks as
+    ``gltf_instances``: for the animated scenes (``rig``), which read more than triangles.
+    ``reader(index) -> (values, componentType)`` decodes an accessor (sparse ones included)."""
+    from .accessors import accessor_reader
+
+    glb = path.suffix.lower() == ".glb"
+    header, binary = _parse_glb(path, data) if glb else (_parse_json(path, data), None)
+    try:
+        allowed, _ = _check_gltf(path, header, binary, glb, allow_external)
+    except SceneError:
+        raise
+    except Exception as exc:
+        raise fail(path, f"malformed glTF ({short_error(exc)})") from None
+    return header, accessor_reader(path, header, binary, allowed), []

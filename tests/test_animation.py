@@ -1,0 +1,116 @@
+"""Animated glTF (issue 17): poses against the reference evaluator in anim_reference.py (numpy,
+from the spec, no slicemap code), vertex for vertex at sampled times, on the shared animated
+scenes (all LINEAR) and on generated STEP / CUBICSPLINE / skin / morph scenes; bad input."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from anim_reference import posed
+from anim_scenes import add_accessor, animated_gltf
+
+_REPO = Path(__file__).resolve().parents[1]
+# ../shared beside the checkout (or beside the folder of worktrees it sits in)
+ANIMATED = next((p for p in (_REPO.parent / "shared" / "scenes" / "animated",
+                             _REPO.parent.parent / "shared" / "scenes" / "animated") if p.is_dir()),
+                _REPO.parent / "shared" / "scenes" / "animated")
+SHARED_FILES = sorted(str(p.relative_to(ANIMATED)) for p in ANIMATED.rglob("*.gl*")) if ANIMATED.is_dir() else []
+
+
+def _times(anim, n=6):
+    if anim is None:
+        return [0.0]
+    span = anim.end - anim.start
+    return list(np.linspace(anim.start, anim.end, n)) + [anim.start + 0.37 * span, anim.end + 0.5, anim.start - 0.5]
+
+
+def _compare(path, animation):
+    from slicemap_cli.scene.rig import load_rig
+
+    rig = load_rig(path)
+    anim = rig.animations[animation] if animation is not None else None
+    for t in _times(anim):
+        expected, faces = posed(path, t, animation)
+        got = rig.posed_vertices(rig.pose(t, animation))
+        assert np.array_equal(faces, rig.faces)
+        scale = max(1.0, float(np.abs(expected).max()))
+        assert np.abs(got - expected).max() <= 1e-9 * scale, (path, t)
+
+
+@pytest.mark.skipif(not SHARED_FILES, reason="../shared/scenes/animated is not present")
+@pytest.mark.parametrize("name", SHARED_FILES)
+def test_poses_match_the_reference_on_shared_scenes(name):
+    from slicemap_cli.scene.rig import load_rig
+
+    path = ANIMATED / name
+    rig = load_rig(path)
+    for animation in range(len(rig.animations)) or [None]:
+        _compare(path, animation)
+
+
+@pytest.mark.parametrize("animation", [0, 1])
+def test_step_and_cubicspline_match_the_reference(tmp_path, animation):
+    _compare(animated_gltf(tmp_path / "gen.gltf"), animation)
+
+
+def test_generated_scene_moves_and_skinned_node_transform_is_ignored(tmp_path):
+    from slicemap_cli.scene.rig import load_rig
+
+    rig = load_rig(animated_gltf(tmp_path / "gen.gltf"))
+    assert [a.name for a in rig.animations] == ["wobble", "spin"]
+    a = rig.posed_vertices(rig.pose(0.3))
+    b = rig.posed_vertices(rig.pose(1.0))
+    assert np.abs(a - b).max() > 0.05
+    tube = rig.objects[1]
+    rows = np.unique(rig.faces[tube.first_face:tube.first_face + tube.face_count])
+    assert np.abs(a[rows]).max() < 3.0  # the tube node's translation (9, 9, 9) plays no part
+    # STEP: constant between keyframes
+    t1 = rig.pose(0.6).node_world[0][:3, 3]
+    t2 = rig.pose(1.2).node_world[0][:3, 3]
+    assert np.array_equal(t1, t2) and np.allclose(t1, [-1.5, 0.4, 0])
+
+
+def _tube_attribute(name, array, ctype):
+    def edit(doc):
+        doc["meshes"][1]["primitives"][0]["attributes"][name] = add_accessor(doc, array, ctype, "VEC4")
+    return edit
+
+
+def _sampler_input(values):
+    def edit(doc):
+        doc["animations"][0]["samplers"][0]["input"] = add_accessor(doc, np.asarray(values, float))
+    return edit
+
+
+_TUBE = 50  # vertices of anim_scenes.column()
+_ZERO = np.tile([1.0, 0, 0, 0], (_TUBE, 1))
+_ZERO[7] = 0
+_NAN = np.tile([1.0, 0, 0, 0], (_TUBE, 1))
+_NAN[3, 1] = np.nan
+_PAST = np.tile([0, 1, 0, 0], (_TUBE, 1))
+_PAST[45, 1] = 7  # a vertex of the top ring, weighted to joint 1
+BAD = {
+    "missing node": (lambda d: d["animations"][0]["channels"][0]["target"].update(node=42), "targets node 42, which does not exist"),
+    "not increasing": (_sampler_input([0.0, 0.5, 0.5, 2.0]), "not strictly increasing"),
+    "count mismatch": (_sampler_input([0.0, 0.5, 1.0]), "output has 12 values, 3 keyframes"),
+    "morph count": (lambda d: d["meshes"][2].update(weights=[0.1, 0.2, 0.3]), "morph target count mismatch"),
+    "node morph count": (lambda d: d["nodes"][4].update(weights=[0.1]), "morph target count mismatch"),
+    "weights sum to zero": (_tube_attribute("WEIGHTS_0", _ZERO, 5126), "vertex 7's joint weights sum to 0"),
+    "NaN weight": (_tube_attribute("WEIGHTS_0", _NAN, 5126), "vertex 3 has a NaN"),
+    "joint past the skin": (_tube_attribute("JOINTS_0", _PAST, 5123), "joint index 7 is past the skin's 2 joints"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(BAD))
+def test_bad_animation_input_is_one_line(tmp_path, case):
+    from slicemap_cli.errors import SceneError
+    from slicemap_cli.scene.rig import load_rig
+
+    edit, message = BAD[case]
+    path = animated_gltf(tmp_path / "bad.gltf", edit)
+    with pytest.raises(SceneError, match=message) as info:
+        load_rig(path)
+    assert "\n" not in str(info.value) and str(path) in str(info.value)
