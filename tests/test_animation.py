@@ -114,3 +114,62 @@ def test_bad_animation_input_is_one_line(tmp_path, case):
     with pytest.raises(SceneError, match=message) as info:
         load_rig(path)
     assert "\n" not in str(info.value) and str(path) in str(info.value)
+
+
+def _static_reference(vertices, faces, grid, mode):
+    """CPU rules and tie mask of the reference-posed mesh voxelized as a static scene."""
+    from slicemap_cli.scene import Scene
+    from slicemap_cli.voxelize import grid_triangles
+    from slicemap_cli.voxelize.cpu import voxelize_cpu
+    from slicemap_cli.voxelize.ties import ambiguous_cpu
+
+    v, f = grid_triangles(Scene.from_arrays(vertices, faces), grid)
+    tris = v.astype(np.float64)[f]
+    return voxelize_cpu(tris, grid.width, grid.height, grid.depth, mode), ambiguous_cpu(
+        tris, grid.width, grid.height, grid.depth, mode)
+
+
+def _frames_case(path, times, backend, mode, gl_ctx, scan=None):
+    from slicemap_cli.effects.sequence import FrameTime, sequence_bounds
+    from slicemap_cli.grid import Grid
+    from slicemap_cli.scene.rig import load_rig
+    from slicemap_cli.voxelize import GLVoxelizer
+    from slicemap_cli.voxelize.sequence import FrameVoxelizer
+
+    rig = load_rig(path)
+    frames = [FrameTime(k, t) for k, t in enumerate(times)]
+    union, extents = sequence_bounds(rig, 0, frames)
+    grid = Grid.for_bounds(union, resolution=48)
+    voxelizer = FrameVoxelizer(rig, grid, mode, backend, gl_ctx if backend == "gl" else None)
+    gl_voxelizer = GLVoxelizer.of(gl_ctx)
+    saved = gl_voxelizer.scan
+    if scan:
+        gl_voxelizer.scan = scan
+    try:
+        for f, extent in zip(frames, extents):
+            got = voxelizer.frame(rig.pose(f.time), extent).words
+            expected, ties = _static_reference(*posed(path, f.time), grid, mode)
+            assert expected.any()
+            assert not ((got ^ expected) & ~ties).any(), (path, f.time, backend, mode)
+        if backend == "gl":
+            assert gl_voxelizer.last_path == (scan or saved)
+    finally:
+        gl_voxelizer.scan = saved
+        voxelizer.release()
+    assert voxelizer.resident_frames == len(frames)
+    return voxelizer
+
+
+@pytest.mark.parametrize("backend,scan", [("gl", None), ("gl", "raster"), ("cpu", None)])
+@pytest.mark.parametrize("mode", ["surface", "solid"])
+def test_frames_equal_the_posed_mesh_voxelized_statically(tmp_path, gl_ctx, backend, scan, mode):
+    path = animated_gltf(tmp_path / "gen.gltf")
+    voxelizer = _frames_case(path, [0.2, 0.9, 1.7], backend, mode, gl_ctx, scan)
+    if backend == "gl":  # per frame only the matrix table (3 rows of 4 float32) and the morph weights
+        assert voxelizer.bytes_per_frame == 48 * len(voxelizer.rig.slots) + 4 * voxelizer.rig.morph_target_count
+
+
+@pytest.mark.skipif(not SHARED_FILES, reason="../shared/scenes/animated is not present")
+@pytest.mark.parametrize("backend", ["gl", "cpu"])
+def test_skinned_walk_frames_equal_static_voxelization(gl_ctx, backend):
+    _frames_case(ANIMATED / "khronos" / "CesiumMan.glb", [0.3, 1.1], backend, "surface", gl_ctx)

@@ -11,7 +11,7 @@ import click
 
 from ..errors import FormatError, SlicemapError
 from ..timings import Timings
-from . import options
+from . import animated, options
 
 log = logging.getLogger("slicemap")
 
@@ -54,6 +54,7 @@ BAND_MEMORY_MIB = 512
 @options.allow_external_uris_option
 @click.option("-j", "--jobs", type=click.IntRange(1, 64), default=1, show_default=True,
               help="With several scenes: worker processes, each with its own GL context.")
+@animated.time_options
 @options.json_option
 @options.force_tty_option
 @click.pass_context
@@ -98,7 +99,10 @@ def voxelize(
       slicemap voxelize tree.glb -o - | slicemap info -
       slicemap voxelize creature.obj -o creature.binvox   (also .vox, .npz, .ply, .obj, .glb)
       slicemap voxelize dragon.ply --size 4096 4096 4096 -o dragon.npy   (streamed)
+      slicemap voxelize walk.glb --time 0.5 -o pose.exr   (an animated glTF at 0.5 s)
+      slicemap voxelize walk.glb --frames 0:2:0.1 -o 'walk_{frame:04d}.exr'   (+ walk.json)
     """
+    time_opts = {k: view.pop(k) for k in ("at_time", "frames_spec", "fps", "animation")}
     if robust and mode != "solid":
         raise click.UsageError("--robust applies to --mode solid")
     if output == "-":
@@ -124,6 +128,9 @@ def voxelize(
     grid_opts = dict(view, robust=robust, axis=axis, resolution=resolution, size=size, voxel_size=voxel_size,
                      bounds=bounds, stream=stream, band_memory=band_memory,
                      allow_external_uris=allow_external_uris)
+    if animated.animated(time_opts):
+        _run_animated(scenes, output, mode, grid_opts, backend, fmt, time_opts, quiet, as_json)
+        return
     work = [(scene_path, _output_for(scene_path, output, fmt, batch)) for scene_path in scenes]
     kinds = {writer_for(target, fmt)[0] for _, target in work}  # an unknown format fails here, before work
     if stream and "foreign" in kinds:
@@ -146,6 +153,65 @@ def voxelize(
                  f", {failures} failed" if failures else "")
         if failures:
             ctx.exit(1)
+
+
+def _run_animated(scenes: tuple[str, ...], output: str | None, mode: str, grid_opts: dict[str, Any], backend: str,
+                  fmt: str | None, time_opts: dict[str, Any], quiet: bool, as_json: bool) -> None:
+    """--time / --frames: one animated glTF posed per frame on one grid (the union of the frames'
+    bounds, or --bounds), each frame written to -o's pattern, plus the sequence manifest."""
+    from .. import formats
+    from ..effects.sequence import report, run_sequence, sequence_bounds
+    from ..formats.manifest import manifest_path
+
+    if len(scenes) > 1:
+        raise click.UsageError("--time/--frames take one animated scene")
+    if grid_opts.get("robust") or grid_opts.get("stream") or grid_opts.get("grid_kind") == "fitted":
+        raise click.UsageError("--time/--frames use one regular grid for every frame: not with --robust, "
+                               "--stream or --grid fitted")
+    rig, index, frames = animated.prepare(scenes[0], time_opts, grid_opts.get("allow_external_uris", False))
+    pattern = animated.output_pattern(output, scenes[0], fmt, len(frames))
+    kind, name = writer_for(pattern.format(frame=frames[0].frame), fmt)
+    sequence = time_opts.get("frames_spec") is not None
+    outputs = [pattern.format(frame=f.frame) for f in frames] + ([str(manifest_path(pattern))] if sequence else [])
+    options.no_overwrite({"SCENE": list(scenes)}, {"-o": outputs})
+    union, extents = sequence_bounds(rig, index, frames)
+    bounds = grid_opts.get("bounds")
+    corners = [[x, y, z] for x in union[:, 0] for y in union[:, 1] for z in union[:, 2]]
+    grid = options.build_grid(corners, union if bounds is None else bounds, grid_opts)
+
+    def write(slicemap: Any, target: str) -> Any:
+        if kind == "ours":
+            return formats.write(slicemap, target, format=fmt)
+        from .. import exchange
+
+        return exchange.write(slicemap, target, format=name, options=exchange.Options())
+
+    gl_ctx = None
+    try:
+        if backend == "auto":
+            backend, gl_ctx = _resolve_auto()
+        elif backend == "gl":
+            from .. import gl
+
+            gl_ctx = gl.create_context()
+        with options.progress_bar(f"voxelizing {len(frames)} frames", enabled=not quiet) as progress:
+            run = run_sequence(rig, index, frames, grid, mode, backend, pattern, write, ctx=gl_ctx, extents=extents,
+                               fps=time_opts.get("fps") or 24.0, progress=progress,
+                               manifest=manifest_path(pattern) if sequence else None)
+    finally:
+        if gl_ctx is not None:
+            from .. import gl
+
+            gl.release_context(gl_ctx)
+    result = report(run)
+    if not sequence:
+        result.pop("manifest")
+    seconds = result["seconds_per_frame"]["mean"]
+    log.info("%s: %d frame%s of %s, %.3f s per frame, %d bytes uploaded per frame%s", scenes[0], len(frames),
+             "s" if len(frames) > 1 else "", grid.describe(), seconds, run.bytes_per_frame,
+             f" -> {run.manifest}" if sequence else f" -> {pattern}")
+    if as_json:
+        options.emit_json(result)
 
 
 def _run_serial(work: list[tuple[str, str]], mode: str, grid_opts: dict[str, Any], backend: str,

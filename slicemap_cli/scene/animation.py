@@ -170,7 +170,8 @@ def _read_animation(a: int, anim: dict, nodes: list, accessor, morph_counts: dic
     samplers = [_read_sampler(label, s, raw, accessor, widths[s]) if s in widths else None
                 for s, raw in enumerate(raw_samplers)]
     used = [samplers[ch.sampler] for ch in channels]
-    start = min((float(s.times[0]) for s in used), default=0.0)
+    # the clip starts at 0 (or at an earlier first keyframe): before its first keyframe a channel holds it
+    start = min([0.0] + [float(s.times[0]) for s in used])
     end = max((float(s.times[-1]) for s in used), default=0.0)
     return Animation(name or f"animation{a}", channels, samplers, start, end, paths)
 

@@ -49,9 +49,12 @@ class ComputePath:
         footprint: Footprint,
         span: tuple[int, int],
         timings: Timings,
+        resident: tuple[Any, Any] | None = None,
     ) -> bool:
         """Voxels of words [span[0], span[1]) through compute shaders into ``words``; False
-        (``words`` all zero) where the rasterizer path is to be used instead."""
+        (``words`` all zero) where the rasterizer path is to be used instead. ``resident``:
+        (vertex buffer, index buffer) already on the GPU (an animated frame posed there), used
+        instead of uploading ``vertices`` and ``faces``, which then only give the sizes."""
         layers = span[1] - span[0]
         size = (footprint[2] - footprint[0], footprint[3] - footprint[1])
         if min(size) <= 0:
@@ -69,11 +72,15 @@ class ComputePath:
                 for program in programs:
                     program["u_range"].value = RANGE_UNIT
             with timings.timed("upload"):
-                vbo = ctx.buffer(np.ascontiguousarray(vertices, dtype=np.float32))
-                ibo = ctx.buffer(faces)
+                if resident is None:
+                    vbo = ctx.buffer(np.ascontiguousarray(vertices, dtype=np.float32))
+                    ibo = ctx.buffer(faces)
+                    resources += [vbo, ibo]
+                else:
+                    vbo, ibo = resident
                 queue = ctx.buffer(reserve=4 * (2 + len(faces)))
                 image = ctx.texture_array((size[0], band, layers), 1, dtype="u4")
-                resources += [vbo, ibo, queue, image]
+                resources += [queue, image]
             block = None
             for v0 in range(footprint[1], footprint[3], band):
                 rows = min(band, footprint[3] - v0)

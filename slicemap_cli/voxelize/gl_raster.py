@@ -189,13 +189,18 @@ class RasterPath:
 
     @contextlib.contextmanager
     def buffers(self, vertices: np.ndarray, faces: np.ndarray, mode: str,
-                timings: Timings) -> Iterator[tuple[Any, Any, Any]]:
+                timings: Timings, resident: tuple[Any, Any] | None = None) -> Iterator[tuple[Any, Any, Any]]:
         """(vertex buffer, index buffer, corner texture or None) for ``render``, released on exit.
 
         The corner texture is for conservative mode's point pass, which reads each triangle's
-        corners from it by index; None when there is no point pass."""
+        corners from it by index; None when there is no point pass. ``resident``: (vertex
+        buffer, index buffer) already on the GPU (an animated frame posed there; surface and
+        solid only), kept on exit."""
         ctx = self.ctx
         vbo = ibo = points = None
+        if resident is not None:
+            yield resident[0], resident[1], None
+            return
         try:
             with timings.timed("upload"):
                 vbo = ctx.buffer(np.ascontiguousarray(vertices, dtype=np.float32))

@@ -138,6 +138,37 @@ class GLVoxelizer:
                 self._render(words, buffers, grid, mode, self.raster_path.passes(grid), footprint, timings, progress)
         return words
 
+    def run_resident(self, buffers: tuple[Any, Any], counts: tuple[int, int], extent: np.ndarray, grid: Grid,
+                     mode: str, timings: Timings) -> np.ndarray | None:
+        """``run`` on geometry already on the GPU: ``buffers`` (vertex buffer of float32 grid
+        coordinates, index buffer of uint32 triangles), ``counts`` (vertices, faces) and
+        ``extent`` (2, 3) grid-space bounds that hold every vertex (for the footprint and the
+        words). Regular grids, surface and solid (and conservative through compute); None where
+        it cannot run so (the caller then uploads the vertices and calls ``run``)."""
+        if grid.column_range is not None or (mode == "conservative" and not self.compute):
+            return None
+        words = np.zeros((grid.words, grid.height, grid.width), dtype=np.uint32)
+        if counts[1] == 0:
+            return words
+        sizes = (np.empty((counts[0], 3), np.float32), np.empty((counts[1], 3), np.uint32))
+        box = self.footprint(extent, grid)
+        if self.uses_compute(mode):
+            span = self.depth_words(extent, grid) or (0, grid.words)
+            if self.compute_path.run(words, sizes[0], sizes[1], grid, mode, box, span, timings, buffers):
+                self.last_path = "compute"
+                return words
+            if mode == "conservative":
+                return None
+        self.last_path = "raster"
+        passes = self.word_span(extent, grid, mode)
+        with self.raster_path.buffers(sizes[0], sizes[1], mode, timings, buffers) as bound:
+            if passes is not None and not self._render(words, bound, grid, mode, passes, box, timings, None):
+                words[:] = 0
+                passes = None
+            if passes is None:
+                self._render(words, bound, grid, mode, self.raster_path.passes(grid), box, timings, None)
+        return words
+
     def _render(self, words: np.ndarray, buffers: tuple[Any, Any, Any], grid: Grid, mode: str, passes: list[Pass],
                 footprint: Footprint, timings: Timings, progress: Progress | None) -> bool:
         """The rasterizer path (``RasterPath.render``); False when the overflow flag is set."""

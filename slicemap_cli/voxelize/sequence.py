@@ -1,0 +1,134 @@
+"""Animated frames voxelized one after another on one grid, the geometry resident.
+
+``FrameVoxelizer(rig, grid, mode, backend, ctx)`` keeps a rig's rest geometry where its backend
+works: on GL, storage buffers uploaded once (rest positions and joint weights, joint indices
+and morph ranges, morph deltas, the faces) and a pose compute shader (``pose.comp.glsl``) that
+writes each frame's grid coordinates into the vertex buffer both GL paths read; on the CPU, the
+numba posing kernel (``scene.posing``). Per frame only the matrix table (each entry already
+multiplied by the grid's world -> grid matrix, float32 3x4 rows) and the morph weights go to
+the GPU: ``bytes_per_frame`` says how many.
+
+A frame whose geometry reaches outside the grid's columns (``inside`` False: it must be
+clipped), and grids the resident path does not cover (fitted, perspective), take the static
+route instead: the posed ``Scene`` through ``voxelize``. Results equal voxelizing the posed
+mesh as a static scene (outside the tie mask: float32 posing on the GPU).
+"""
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from ..grid import Grid
+from ..scene.rig import Pose, Rig
+from ..slicemap import Slicemap
+from ..timings import Timings
+from .api import check_request, voxelize
+from .gl_common import shader
+from .gl_voxelizer import GLVoxelizer
+from .prepare import CLIP_MARGIN
+
+
+class FrameVoxelizer:
+    """Frames of one rig on one grid (see the module doc)."""
+
+    def __init__(self, rig: Rig, grid: Grid, mode: str, backend: str, ctx: Any = None,
+                 timings: Timings | None = None) -> None:
+        check_request(grid, mode, backend)
+        self.rig, self.grid, self.mode, self.backend, self.ctx = rig, grid, mode, backend, ctx
+        self.timings = timings if timings is not None else Timings()
+        self.resident = grid.is_affine and grid.column_range is None
+        self.bytes_once = 0
+        self.bytes_per_frame = 0
+        self.resident_frames = 0
+        self._gl: dict[str, Any] = {}
+        if backend == "gl" and self.resident and ctx is not None and ctx.version_code >= 430:
+            self._upload()
+
+    def _upload(self) -> None:
+        rig, ctx = self.rig, self.ctx
+        n = len(rig.rest)
+        floats = np.empty((n, 11), dtype=np.float32)
+        floats[:, :3], floats[:, 3:] = rig.rest, rig.influence
+        ints = np.empty((n, 11), dtype=np.int32)
+        ints[:, :8], ints[:, 8:] = rig.joints, rig.morph
+        deltas = rig.deltas.astype(np.float32) if len(rig.deltas) else np.zeros((1, 3), np.float32)
+        faces = np.ascontiguousarray(rig.faces, dtype=np.uint32)
+        with self.timings.timed("upload"):
+            self._gl = {
+                "posed": ctx.buffer(reserve=max(12 * n, 12)),
+                "floats": ctx.buffer(floats), "ints": ctx.buffer(ints), "deltas": ctx.buffer(deltas),
+                "faces": ctx.buffer(faces),
+                "matrices": ctx.buffer(reserve=max(48 * len(rig.slots), 48)),
+                "weights": ctx.buffer(reserve=max(4 * rig.morph_target_count, 4)),
+                "program": ctx.compute_shader(shader("pose.comp.glsl")),
+            }
+        self.bytes_once = floats.nbytes + ints.nbytes + deltas.nbytes + faces.nbytes
+
+    def release(self) -> None:
+        for value in self._gl.values():
+            value.release()
+        self._gl = {}
+
+    def grid_matrices(self, pose: Pose) -> np.ndarray:
+        """(M, 4, 4) float64: the pose's matrix table followed by world -> grid."""
+        return np.einsum("ij,mjk->mik", self.grid.world_to_grid, pose.matrices)
+
+    def frame(self, pose: Pose, extent: np.ndarray | None) -> Slicemap:
+        """The voxels of ``pose``; ``extent`` (2, 3) its world bounds (None: unknown, so the
+        static route)."""
+        words = None
+        box = self._grid_extent(extent) if extent is not None and self.resident else None
+        if box is not None:
+            words = self._gl_frame(pose, box) if self._gl else (
+                self._cpu_frame(pose) if self.backend == "cpu" else None)
+        if words is None:
+            return voxelize(self.rig.scene_at(pose), self.grid, self.mode, self.backend, self.ctx, self.timings)
+        self.resident_frames += 1
+        meta = {"source": self.rig.source.rsplit("/", 1)[-1], "source_sha256": self.rig.sha256,
+                "objects": [o.name for o in self.rig.objects], "backend": self.backend, "time": pose.time}
+        return Slicemap(words, self.grid, self.mode, meta)
+
+    def _grid_extent(self, extent: np.ndarray) -> np.ndarray | None:
+        """Grid-space bounds (2, 3) of the world box ``extent``; None when it reaches outside
+        the columns' clip margin (that frame must be clipped: the static route)."""
+        lo, hi = np.asarray(extent, dtype=np.float64)
+        corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+        uvw = self.grid.to_grid(corners)
+        low, high = uvw.min(axis=0), uvw.max(axis=0)
+        margin = CLIP_MARGIN * 0.5
+        if (low[:2] < -margin).any() or high[0] > self.grid.width + margin or high[1] > self.grid.height + margin:
+            return None
+        return np.stack([low, high]).astype(np.float32)
+
+    def _gl_frame(self, pose: Pose, box: np.ndarray) -> np.ndarray | None:
+        gl_state, ctx = self._gl, self.ctx
+        table = self.grid_matrices(pose)[:, :3, :].astype(np.float32)
+        weights = pose.weights.astype(np.float32)
+        with self.timings.timed("upload"):
+            gl_state["matrices"].write(table.tobytes())
+            if len(weights):
+                gl_state["weights"].write(weights.tobytes())
+        self.bytes_per_frame = table.nbytes + weights.nbytes
+        n = len(self.rig.rest)
+        program = gl_state["program"]
+        for binding, key in enumerate(("posed", "floats", "ints", "deltas", "matrices", "weights")):
+            gl_state[key].bind_to_storage_buffer(binding)
+        program["u_count"].value = n
+        groups = -(-n // 64)
+        with self.timings.gpu_timed(ctx, "pose"):
+            program.run(min(groups, 65535), -(-groups // 65535))
+        ctx.memory_barrier()
+        voxelizer = GLVoxelizer.of(ctx)
+        return voxelizer.run_resident((gl_state["posed"], gl_state["faces"]), (n, len(self.rig.faces)), box,
+                                      self.grid, self.mode, self.timings)
+
+    def _cpu_frame(self, pose: Pose) -> np.ndarray:
+        from ..scene.posing import pose_vertices
+        from .api import _run_cpu
+
+        with self.timings.timed("pose"):
+            vertices = pose_vertices(self.rig, self.grid_matrices(pose), pose.weights).astype(np.float32)
+        faces = np.ascontiguousarray(self.rig.faces, dtype=np.uint32)
+        self.bytes_per_frame = 0
+        return _run_cpu(vertices, faces, self.grid, self.mode, None, self.timings, None)
