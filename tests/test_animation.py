@@ -173,3 +173,78 @@ def test_frames_equal_the_posed_mesh_voxelized_statically(tmp_path, gl_ctx, back
 @pytest.mark.parametrize("backend", ["gl", "cpu"])
 def test_skinned_walk_frames_equal_static_voxelization(gl_ctx, backend):
     _frames_case(ANIMATED / "khronos" / "CesiumMan.glb", [0.3, 1.1], backend, "surface", gl_ctx)
+
+
+def test_cli_sequence_manifest_info_convert_view(tmp_path, invoke, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    scene = animated_gltf(tmp_path / "gen.gltf")
+    result = invoke("voxelize", scene, "--frames", "0:12:6f", "-r", "32", "-o", "gen_{frame:03d}.exr", "--json")
+    assert result.exit_code == 0, result.output
+    doc = json.loads((tmp_path / "gen.json").read_text())
+    assert doc["complete"] and [f["frame"] for f in doc["frames"]] == [0, 6, 12]
+    assert [f["time"] for f in doc["frames"]] == [0.0, 0.25, 0.5]
+    from slicemap_cli import formats
+
+    grids = [formats.read(tmp_path / f["file"]).grid for f in doc["frames"]]
+    assert all(g.same_as(grids[0]) for g in grids)  # one grid for the sequence
+    counts = [formats.read(tmp_path / f["file"]).count() for f in doc["frames"]]
+    assert counts == [f["voxels"] for f in doc["frames"]] and len(set(counts)) > 1
+    info = invoke("info", "gen.json", "--json")
+    assert info.exit_code == 0 and json.loads(info.output)["frames"][2]["exists"]
+    scene_info = invoke("info", scene)
+    assert "'wobble'" in scene_info.output and "skin:        0: 2 joints" in scene_info.output
+    converted = invoke("convert", "gen.json", "out_{frame}.binvox")
+    assert converted.exit_code == 0 and sorted(p.name for p in tmp_path.glob("out_*")) == [
+        "out_0.binvox", "out_12.binvox", "out_6.binvox"]
+    viewed = invoke("view", "gen.json", "-o", "gen.png", "--size", "64", "48", "--samples", "1")
+    assert viewed.exit_code == 0, viewed.output
+    from PIL import Image
+
+    assert Image.open(tmp_path / "gen.png").n_frames == 3 and (tmp_path / "gen_0012.png").is_file()
+
+
+def test_cli_time_clamps_with_a_warning_and_bad_input_is_one_line(tmp_path, invoke, monkeypatch, caplog):
+    monkeypatch.chdir(tmp_path)
+    scene = animated_gltf(tmp_path / "gen.gltf")
+    result = invoke("voxelize", scene, "--time", "9", "-r", "32", "-o", "late.exr", "--backend", "cpu")
+    assert result.exit_code == 0 and "clamped" in result.output + caplog.text
+    from slicemap_cli import formats
+
+    end = invoke("voxelize", scene, "--time", "2", "-r", "32", "-o", "end.exr", "--backend", "cpu")
+    assert end.exit_code == 0
+    assert np.array_equal(formats.read("late.exr").words, formats.read("end.exr").words)
+    bad = animated_gltf(tmp_path / "bad.gltf", BAD["missing node"][0])
+    failed = invoke("voxelize", bad, "--time", "1", "-o", "x.exr")
+    assert failed.exit_code == 1 and "targets node 42" in failed.output and "Traceback" not in failed.output
+    usage = invoke("voxelize", scene, "--frames", "0:1:0.5", "-o", "one.exr")
+    assert usage.exit_code == 2 and "{frame}" in usage.output
+    missing = invoke("voxelize", scene, "--time", "1", "--animation", "nope", "-o", "x.exr")
+    assert missing.exit_code == 1 and "no animation 'nope'" in missing.output
+
+
+def test_interrupted_sequence_leaves_whole_frames_and_a_truthful_manifest(tmp_path, monkeypatch):
+    from slicemap_cli import formats
+    from slicemap_cli.effects.sequence import FrameTime, run_sequence, sequence_bounds
+    from slicemap_cli.formats.manifest import read_manifest
+    from slicemap_cli.grid import Grid
+    from slicemap_cli.scene.rig import load_rig
+
+    rig = load_rig(animated_gltf(tmp_path / "gen.gltf"))
+    frames = [FrameTime(k, 0.3 * k) for k in range(4)]
+    union, extents = sequence_bounds(rig, 0, frames)
+    grid = Grid.for_bounds(union, resolution=32)
+    written = []
+
+    def write(slicemap, name):
+        if len(written) == 2:
+            raise KeyboardInterrupt
+        written.append(formats.write(slicemap, name))
+
+    with pytest.raises(KeyboardInterrupt):
+        run_sequence(rig, 0, frames, grid, "surface", "cpu", str(tmp_path / "f_{frame}.exr"), write,
+                     extents=extents, manifest=tmp_path / "f.json")
+    seq = read_manifest(tmp_path / "f.json")
+    assert not seq.doc["complete"] and seq.doc["planned"] == 4
+    assert [f["frame"] for f in seq.frames] == [0, 1]
+    assert all(formats.read(seq.frame_path(f)).count() == f["voxels"] for f in seq.frames)
+    assert not list(tmp_path.glob(".*.tmp"))

@@ -23,7 +23,7 @@ def time_options(f: F) -> F:
                      help="Frames per second for frame numbers in --frames ('...f').")(f)
     f = click.option("--frames", "frames_spec", default=None, metavar="START:END:STEP",
                      help="A sequence: times from START to END (inclusive) every STEP seconds, or frame numbers "
-                          "with 'f' (0:47:1f at --fps); parts left out are the clip's start, end and one frame. "
+                          "with 'f' on any part (0:47:1f at --fps); parts left out are the clip's start, end and one frame. "
                           "-o names a pattern with {frame} (walk_{frame:04d}.exr); a manifest walk.json lists them.")(f)
     f = click.option("--time", "at_time", type=float, default=None, metavar="SECONDS",
                      help="Pose an animated glTF at this time (clamped into the clip, with a warning).")(f)
@@ -53,10 +53,8 @@ def frame_times(at_time: float | None, spec: str | None, fps: float, clip: tuple
     parts = spec.split(":")
     if len(parts) not in (2, 3):
         raise click.UsageError(f"--frames {spec!r}: expected START:END[:STEP]")
-    framed = [p.strip().lower().endswith("f") for p in parts if p.strip()]
-    if framed and any(framed) != all(framed):
-        raise click.UsageError(f"--frames {spec!r}: give every part in seconds or every part in frames ('f')")
-    in_frames = bool(framed) and all(framed)
+    # an 'f' on any part makes every part a frame number (0:47:1f, 0f:47f:1f alike)
+    in_frames = any(p.strip().lower().endswith("f") for p in parts)
     try:
         values = [float(p.strip().rstrip("fF")) if p.strip() else None for p in parts] + [None] * (3 - len(parts))
     except ValueError:

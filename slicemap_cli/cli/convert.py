@@ -99,12 +99,18 @@ def convert(
       slicemap convert statue.exr statue_dense.npy -f dense
       slicemap convert chair.binvox chair.exr
       slicemap convert statue.exr - -f ply | other-tool
+      slicemap convert walk.json 'walk_{frame:04d}.vox'   (every frame of a sequence manifest)
     """
     from .. import exchange
 
     if voxel_size is not None and not resample:
         raise click.UsageError("--voxel-size sets the --resample grid; give --resample too")
     opts = exchange.Options(resample=resample, voxel_size=voxel_size, mesh=mesh, split=not no_split, axis=axis)
+    from ..formats.manifest import looks_like_manifest
+
+    if source != "-" and from_fmt is None and looks_like_manifest(source):
+        _convert_sequence(source, target, fmt, mesh, opts, as_json)
+        return
 
     ours_out, foreign_out = _output_format(target, fmt, mesh)
     if mesh is not None and foreign_out not in ("obj", "glb", "ply-mesh"):
@@ -229,3 +235,31 @@ def _read(source: str, from_fmt: str | None, opts: exchange.Options,
         f"{', '.join('.' + n for n in formats.registry)}, .binvox, .vox, .npz; --from dense "
         f"for a bool .npy); pass --from"
     )
+
+
+def _convert_sequence(source: str, target: str, fmt: str | None, mesh: str | None, opts: Any, as_json: bool) -> None:
+    """IN a sequence manifest (voxelize --frames): every frame converted to OUT's {frame} pattern."""
+    from ..errors import OptionError
+    from ..formats.manifest import read_manifest
+
+    seq = read_manifest(source)
+    if "{frame" not in target:
+        raise OptionError(f"OUT {target}: a sequence converts to one file per frame; name a pattern with "
+                          f"{{frame}}, e.g. out_{{frame:04d}}{Path(target).suffix or '.exr'}")
+    try:
+        targets = [target.format(frame=f["frame"]) for f in seq.frames]
+    except (KeyError, IndexError, ValueError) as exc:
+        raise OptionError(f"OUT {target}: not a pattern with only {{frame}} in it ({exc})") from None
+    frames = [str(seq.frame_path(f)) for f in seq.frames]
+    options.no_overwrite({"IN": [source] + frames}, {"OUT": targets})
+    results = []
+    with options.progress_bar(f"converting {len(frames)} frames") as progress:
+        for k, (frame, out) in enumerate(zip(frames, targets)):
+            ours_out, foreign_out = _output_format(out, fmt, mesh)
+            slicemap, read_as = _read(frame, None, opts, out)
+            written, wrote_as, _, count, _ = _write(slicemap, out, fmt, ours_out, foreign_out, opts)
+            results.append({"input": frame, "output": str(written), "output_format": wrote_as, "voxels_set": count})
+            progress(k + 1, len(frames))
+    log.info("%s: %d frames -> %s", source, len(results), target)
+    if as_json:
+        options.emit_json({"input": source, "frames": results})

@@ -25,24 +25,32 @@ def info(path: str, fmt: str | None, allow_external_uris: bool, as_json: bool) -
     """Describe FILE: a slicemap (.exr, .npy, .u32, or '-' for stdin) or a scene (.glb, .gltf,
     .obj, .ply).
 
-    For a slicemap: W x H x D, voxel size, world bounds, mode, occupied voxels and their
+    For a sequence manifest (voxelize --frames): the grid, the animation and each frame's
+    time, file and voxels. For a slicemap: W x H x D, voxel size, world bounds, mode, occupied voxels and their
     fraction, bytes; for a fitted grid (voxelize --grid fitted) also the empty columns and the
     mean depth resolution gain over the regular grid. For a scene: triangles, objects with their triangle counts, bounds and
-    whether each object is watertight.
+    whether each object is watertight; for an animated glTF its animations (duration, channels),
+    skins and morph targets.
 
     \b
     Examples:
       slicemap info tree.exr
       slicemap info room.gltf --json
+      slicemap info walk.json   (a sequence manifest)
       slicemap voxelize tree.glb -o - | slicemap info -
     """
     from .. import formats
     from ..scene import EXTENSIONS, load_scene
 
-    if path != "-" and fmt is None:
-        _readable_kind(path)
-    if path != "-" and Path(path).suffix.lower() in EXTENSIONS and fmt is None:
+    from ..formats.manifest import looks_like_manifest
+
+    if path != "-" and fmt is None and looks_like_manifest(path):
+        report = sequence_report(path)
+    elif path != "-" and fmt is None and _readable_kind(path) is None and Path(path).suffix.lower() in EXTENSIONS:
         report = scene_report(load_scene(path, allow_external_uris=allow_external_uris))
+        animation = animation_report(path, allow_external_uris) if Path(path).suffix.lower() in (".gltf", ".glb") else None
+        if animation is not None:
+            report["animation"] = animation
     else:
         slicemap = formats.read(path, format=fmt)
         report = slicemap_report(slicemap, path)
@@ -67,6 +75,74 @@ def _readable_kind(path: str) -> None:
              f"scenes: {', '.join(sorted(EXTENSIONS))}")
     what = f"unknown file type '{suffix}'" if suffix else "no file extension to tell what it is"
     raise SlicemapError(f"{path}: {what} ({known}); pass --format for a slicemap")
+
+
+def animation_report(path: str, allow_external_uris: bool) -> dict[str, Any] | None:
+    """Animations (name, start, end, duration, channels per path), skins (joints) and morph
+    targets of a glTF file; an 'error' entry when its animation data cannot be used; None for a
+    file without any of them."""
+    from ..errors import SlicemapError
+    from ..scene.rig import has_animation_data, load_rig
+
+    if not has_animation_data(path):
+        return None
+    try:
+        rig = load_rig(path, allow_external_uris=allow_external_uris)
+    except SlicemapError as exc:
+        return {"error": str(exc)}
+    skins = rig.header.get("skins", [])
+    return {
+        "animations": [{"index": i, "name": a.name, "start": a.start, "end": a.end, "duration": a.duration,
+                        "channels": len(a.channels), "paths": a.paths} for i, a in enumerate(rig.animations)],
+        "skins": [{"index": i, "joints": len(s.get("joints", []))} for i, s in enumerate(skins)],
+        "morph_targets": rig.morph_target_count,
+    }
+
+
+def sequence_report(path: str) -> dict[str, Any]:
+    from ..formats.manifest import read_manifest
+
+    seq = read_manifest(path)
+    grid = seq.grid()
+    frames = seq.frames
+    return {
+        "kind": "sequence", "file": path, "mode": seq.doc.get("mode"), "source": seq.doc.get("source", ""),
+        "animation": seq.doc.get("animation"), "grid": grid.describe(),
+        "width": grid.width, "height": grid.height, "slices": grid.depth,
+        "world_bounds": grid.world_bounds().tolist(),
+        "planned": seq.doc.get("planned"), "complete": bool(seq.doc.get("complete")),
+        "frames": [dict(f, exists=seq.frame_path(f).is_file()) for f in frames],
+    }
+
+
+def _sequence_text(report: dict[str, Any]) -> str:
+    anim = report["animation"] or {}
+    lines = [
+        f"file:        {report['file']} (sequence manifest)",
+        f"grid:        {report['grid']} ({report['mode']})",
+        f"world box:   {_vec(report['world_bounds'][0])} .. {_vec(report['world_bounds'][1])}",
+        f"source:      {report['source']}, animation '{anim.get('name', '')}' ({anim.get('start', 0):g} to {anim.get('end', 0):g} s)",
+        f"frames:      {len(report['frames'])} of {report['planned']}" + ("" if report["complete"] else " (incomplete)"),
+    ]
+    for f in report["frames"]:
+        missing = "" if f["exists"] else "  (missing)"
+        lines.append(f"  {f['frame']:>6}  {f['time']:>9.4f} s  {f['file']}  {f['voxels']} voxels{missing}")
+    return "\n".join(lines)
+
+
+def _animation_text(anim: dict[str, Any]) -> list[str]:
+    if "error" in anim:
+        return [f"animation:   not usable ({anim['error']})"]
+    lines = []
+    for a in anim["animations"]:
+        paths = ", ".join(f"{n} {p}" for p, n in a["paths"].items())
+        lines.append(f"animation:   {a['index']}: '{a['name']}' {a['duration']:.4g} s ({a['start']:g} to "
+                     f"{a['end']:g}), {a['channels']} channels ({paths})")
+    for skin in anim["skins"]:
+        lines.append(f"skin:        {skin['index']}: {skin['joints']} joints")
+    if anim["morph_targets"]:
+        lines.append(f"morph:       {anim['morph_targets']} morph target weights")
+    return lines
 
 
 def slicemap_report(slicemap: Slicemap, path: str) -> dict[str, Any]:
@@ -122,6 +198,8 @@ def _vec(values: Any) -> str:
 
 
 def render_text(report: dict[str, Any]) -> str:
+    if report["kind"] == "sequence":
+        return _sequence_text(report)
     if report["kind"] == "slicemap":
         size = report["voxel_size"]
         if size is None:
@@ -162,6 +240,7 @@ def render_text(report: dict[str, Any]) -> str:
             flags.append(f"opacity {o['opacity']:.3g}")
         lines.append(f"  {o['id']:>4}  {o['name']:<{width}}  {o['triangles']:>9} triangles"
                      + (f"  ({', '.join(flags)})" if flags else ""))
+    lines += _animation_text(report["animation"]) if report.get("animation") else []
     for warning in report["warnings"]:
         lines.append(f"warning:     {warning}")
     return "\n".join(lines)

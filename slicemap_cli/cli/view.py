@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import logging
 from pathlib import Path
+from typing import Any
 
 import click
 
@@ -75,6 +76,7 @@ def view(
       slicemap view creature.exr --montage --slices 0..255:8 -o slices.png
       slicemap voxelize tree.glb -f exr -o - | slicemap view - -o tree.png
       slicemap view room.gltf -o room.png --json
+      slicemap view walk.json -o walk.png   (a sequence: walk_0000.png ... and walk.png animated)
     """
     from ..io.atomic import check_target
     from ..scene import EXTENSIONS
@@ -94,6 +96,11 @@ def view(
         for name in ("tile", "columns"):
             if ctx.get_parameter_source(name) == click.core.ParameterSource.COMMANDLINE:
                 raise click.UsageError(f"--{name} goes with --montage")
+    from ..formats.manifest import looks_like_manifest
+
+    if path != "-" and fmt is None and looks_like_manifest(path):
+        _view_sequence(path, output, eye, look_at, up, fov, size, color_by, color, samples, as_json)
+        return
     options.no_overwrite({"IN": path}, {"-o": output})
     check_target(Path(output))
 
@@ -111,3 +118,21 @@ def view(
         log.debug("view: %s", run.timings.summary())
     if as_json:
         options.emit_json(effect.report(run))
+
+
+def _view_sequence(path: str, output: str, eye: Any, look_at: Any, up: Any, fov: float, size: Any,
+                   color_by: Any, color: Any, samples: int, as_json: bool) -> None:
+    """IN a sequence manifest: every frame drawn on one camera, numbered PNGs + an animated -o."""
+    from ..effects.sequence.pictures import frame_pictures, view_sequence
+    from ..formats.manifest import read_manifest
+
+    if Path(output).suffix.lower() not in (".png", ".gif"):
+        raise click.UsageError(f"-o {output}: a sequence's animated picture is .png (APNG) or .gif")
+    seq = read_manifest(path)
+    names = frame_pictures(output, [f["frame"] for f in seq.frames])
+    options.no_overwrite({"IN": [path] + [str(seq.frame_path(f)) for f in seq.frames]}, {"-o": [output] + names})
+    result = view_sequence(path, output, eye=eye, look_at=look_at, up=up, fov=fov, size=size, color_by=color_by,
+                           color=color, samples=samples)
+    log.info("%s -> %s (%d frames at %.3g fps) and %s ...", path, output, len(names), result["fps"], names[0])
+    if as_json:
+        options.emit_json(result)

@@ -72,3 +72,16 @@ def write_png(path: str | os.PathLike[str], image: np.ndarray) -> Path:
         raise TypeError(f"write_png needs a uint8 image, got {image.dtype}")
     picture = Image.fromarray(np.ascontiguousarray(image), mode="RGB")
     return write_atomically(Path(path), lambda fp: picture.save(fp, format="PNG"))
+
+
+def write_animation(path: str | os.PathLike[str], images: list, fps: float) -> Path:
+    """Write (H, W, 3) uint8 frames as one animated picture, atomically: APNG for .png, GIF for
+    .gif (Pillow), looping, 1/fps seconds a frame."""
+    from PIL import Image
+
+    target = Path(path)
+    name = "GIF" if target.suffix.lower() == ".gif" else "PNG"
+    pictures = [Image.fromarray(image, mode="RGB") for image in images]
+    duration = max(1, int(round(1000.0 / fps)))
+    return write_atomically(target, lambda fp: pictures[0].save(
+        fp, format=name, save_all=True, append_images=pictures[1:], duration=duration, loop=0))

@@ -155,6 +155,23 @@ def quaternion_matrix(q: np.ndarray) -> np.ndarray:
     ])
 
 
+def has_animation_data(path: str | Path) -> bool:
+    """Does a glTF file (already readable as a scene) declare animations, skins or morph targets?"""
+    from .gltf import _parse_glb, _parse_json
+
+    path = Path(path)
+    try:
+        data = path.read_bytes()
+        header = _parse_glb(path, data)[0] if path.suffix.lower() == ".glb" else _parse_json(path, data)
+    except Exception:
+        return False
+    meshes = header.get("meshes", [])
+    targets = isinstance(meshes, list) and any(
+        isinstance(m, dict) and any(isinstance(p, dict) and p.get("targets") for p in m.get("primitives", []) or [])
+        for m in meshes)
+    return bool(header.get("animations") or header.get("skins") or targets)
+
+
 def load_rig(path: str | Path, *, allow_external_uris: bool = False) -> Rig:
     """Read an animated (or static) glTF file into a ``Rig``; SceneError (one line) on bad input."""
     import hashlib
