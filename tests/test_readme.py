@@ -37,6 +37,7 @@ EXIT_CODES: dict[str, int] = {}
 #: ("copy", sample scene) or ("run", slicemap arguments that write it).
 PLACEHOLDERS = {
     "tree.glb": ("copy", "tree.glb"),
+    "walk.gltf": ("anim", None),
     "room.gltf": ("copy", "room.gltf"),
     "room.bin": ("copy", "room.bin"),
     "a.glb": ("copy", "tree.glb"),
@@ -100,6 +101,10 @@ def _folder(tmp: Path) -> dict[str, str]:
     for name, (kind, what) in PLACEHOLDERS.items():  # in order: statue.exr before chair.binvox
         if kind == "copy":
             shutil.copy(scenes / what, tmp / name)
+        elif kind == "anim":  # a generated animated glTF (STEP/CUBICSPLINE, a skin, morph targets)
+            from anim_scenes import animated_gltf
+
+            animated_gltf(tmp / name)
         elif kind == "run":
             subprocess.run(["slicemap", "-q", *what], cwd=tmp, env=env, check=True, capture_output=True)
         else:
