@@ -1051,6 +1051,11 @@ def main() -> None:
             results["startup"] = startup.measure(5)
         if "extras" in parts:
             results["extras"] = extras(args.quick, tmp)
+        if "anim" in parts:  # issue 17: skinned dragon sequence vs OBJ-per-frame and static (bench/anim.py)
+            import anim
+
+            say("bench: animated dragon ...")
+            results["anim"] = anim.measure(8 if args.quick else 120)
 
     results["machine"]["load_average_end"] = load_average()
     results["bench_seconds"] = time.perf_counter() - began

@@ -1,0 +1,175 @@
+"""Animated scenes (issue 17): the dragon skinned to a few generated joints, a walk-like cycle.
+
+    .venv/bin/python bench/anim.py --frames 120        # the issue's setting; --frames 8 is quick
+
+Rows: per-frame voxelize time of a sequence at 256^3 (geometry resident, per frame matrices
+only) against (a) exporting each posed frame as an OBJ and running ``slicemap voxelize`` on it,
+the way a user scripts it today (a few frames timed, per frame), and (b) one static
+voxelization of the same pose in-process; the dragon rigidly animated at 512^3; bytes uploaded
+per frame. Nothing here is asserted.
+"""
+from __future__ import annotations
+
+import argparse
+import base64
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+DRAGON = next(p for p in (REPO.parent / "shared/scenes/classic/dragon_vrip.ply",
+                          REPO.parent.parent / "shared/scenes/classic/dragon_vrip.ply") if p.exists())
+
+
+def skinned_dragon(path: Path, joints: int = 4, rigid: bool = False) -> Path:
+    """The dragon bound to ``joints`` joints along x (weights by distance), each swinging about z."""
+    from slicemap_cli.scene import load_scene
+
+    scene = load_scene(DRAGON, compute_watertight=False)
+    v, f = scene.vertices.astype(np.float32), scene.faces.astype(np.uint32)
+    lo, hi = v.min(0), v.max(0)
+    centres = np.linspace(lo[0], hi[0], joints)
+    d = np.abs(v[:, 0:1] - centres[None, :]) / ((hi[0] - lo[0]) / (joints - 1))
+    w = np.clip(1 - d, 0, 1)
+    order = np.argsort(-w, axis=1)[:, :4]
+    wj = np.take_along_axis(w, order, 1)
+    wj /= wj.sum(1, keepdims=True)
+    blobs, views, accs = [], [], []
+
+    def add(a, ctype, kind):
+        data = np.ascontiguousarray(a).tobytes()
+        off = sum(len(b) for b in blobs)
+        blobs.append(data + b"\0" * (-len(data) % 4))
+        views.append({"buffer": 0, "byteOffset": off, "byteLength": len(data)})
+        accs.append({"bufferView": len(views) - 1, "componentType": ctype, "count": len(a), "type": kind})
+        return len(accs) - 1
+
+    pos = add(v, 5126, "VEC3")
+    idx = add(f.ravel(), 5125, "SCALAR")
+    times = np.linspace(0, 2, 9).astype(np.float32)
+    t_acc = add(times, 5126, "SCALAR")
+    nodes = [{"mesh": 0, "name": "dragon"}]
+    channels, samplers = [], []
+    if rigid:
+        rot = np.array([[0, np.sin(a / 2), 0, np.cos(a / 2)] for a in np.linspace(0, np.pi, 9)], np.float32)
+        samplers.append({"input": t_acc, "output": add(rot, 5126, "VEC4")})
+        channels.append({"sampler": 0, "target": {"node": 0, "path": "rotation"}})
+        prim = {"attributes": {"POSITION": pos}, "indices": idx}
+    else:
+        prim = {"attributes": {"POSITION": pos, "JOINTS_0": add(order.astype(np.uint16), 5123, "VEC4"),
+                               "WEIGHTS_0": add(wj.astype(np.float32), 5126, "VEC4")}, "indices": idx}
+        nodes[0]["skin"] = 0
+        ibm = []
+        for k, c in enumerate(centres):
+            m = np.eye(4)
+            m[0, 3] = -c
+            ibm.append(m.T.ravel())
+            nodes.append({"name": f"joint{k}", "translation": [float(c), 0, 0]})
+            phase = k * np.pi / 2
+            rot = np.array([[0, 0, np.sin(0.15 * np.sin(2 * np.pi * t / 2 + phase)),
+                             np.cos(0.15 * np.sin(2 * np.pi * t / 2 + phase))] for t in times], np.float32)
+            samplers.append({"input": t_acc, "output": add(rot, 5126, "VEC4")})
+            channels.append({"sampler": k, "target": {"node": k + 1, "path": "rotation"}})
+        ibm_acc = add(np.array(ibm, np.float32), 5126, "MAT4")
+    blob = b"".join(blobs)
+    doc = {"asset": {"version": "2.0"}, "scene": 0, "scenes": [{"nodes": list(range(len(nodes)))}],
+           "nodes": nodes, "meshes": [{"primitives": [prim]}], "accessors": accs, "bufferViews": views,
+           "animations": [{"name": "walk", "channels": channels, "samplers": samplers}],
+           "buffers": [{"byteLength": len(blob), "uri": "data:application/octet-stream;base64," + base64.b64encode(blob).decode()}]}
+    if not rigid:
+        doc["skins"] = [{"joints": list(range(1, joints + 1)), "inverseBindMatrices": ibm_acc}]
+    path.write_text(json.dumps(doc))
+    return path
+
+
+def sequence_seconds(path: Path, resolution: int, frames: int, ctx) -> dict:
+    from slicemap_cli.effects.sequence import FrameTime, sequence_bounds
+    from slicemap_cli.grid import Grid
+    from slicemap_cli.scene.rig import load_rig
+    from slicemap_cli.voxelize import voxelize
+    from slicemap_cli.voxelize.sequence import FrameVoxelizer
+
+    rig = load_rig(path)
+    times = [FrameTime(k, 2.0 * k / frames) for k in range(frames)]
+    union, extents = sequence_bounds(rig, 0, times)
+    grid = Grid.for_bounds(union, resolution=resolution)
+    vox = FrameVoxelizer(rig, grid, "surface", "gl", ctx)
+    per = []
+    for f, e in zip(times, extents):
+        start = time.perf_counter()
+        vox.frame(rig.pose(f.time), e)
+        per.append(time.perf_counter() - start)
+    scene = rig.scene_at(rig.pose(times[frames // 2].time))
+    static = []
+    for _ in range(3):
+        start = time.perf_counter()
+        voxelize(scene, grid, "surface", "gl", ctx)
+        static.append(time.perf_counter() - start)
+    result = {"per_frame_s": float(np.median(per[1:] or per)), "static_s": float(min(static)),
+              "bytes_per_frame": vox.bytes_per_frame, "bytes_once": vox.bytes_once, "resident": vox.resident_frames}
+    vox.release()
+    return result, rig, times
+
+
+def obj_per_frame(rig, times, resolution: int, count: int = 3) -> float:
+    import trimesh
+
+    per = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for f in times[:count]:
+            start = time.perf_counter()
+            v = rig.posed_vertices(rig.pose(f.time))
+            obj = Path(tmp) / f"f{f.frame}.obj"
+            trimesh.Trimesh(v, rig.faces, process=False).export(obj)
+            subprocess.run(["slicemap", "-q", "voxelize", str(obj), "-r", str(resolution), "-o", str(obj.with_suffix(".exr"))],
+                           check=True, env=dict(os.environ, PYTHONPATH=str(REPO)))
+            per.append(time.perf_counter() - start)
+    return float(np.median(per))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--frames", type=int, default=120)
+    parser.add_argument("--json", default=None)
+    args = parser.parse_args()
+    from slicemap_cli import gl
+
+    ctx = gl.create_context()
+    out = {"machine": gl.renderer(ctx)}
+    with tempfile.TemporaryDirectory() as tmp:
+        skinned = skinned_dragon(Path(tmp) / "dragon_skinned.gltf")
+        seq, rig, times = sequence_seconds(skinned, 256, args.frames, ctx)
+        seq["obj_per_frame_s"] = obj_per_frame(rig, times, 256)
+        out["skinned_256"] = seq
+        rigid = skinned_dragon(Path(tmp) / "dragon_rigid.gltf", rigid=True)
+        out["rigid_512"], _, _ = sequence_seconds(rigid, 512, max(4, args.frames // 10), ctx)
+    s = out["skinned_256"]
+    print(f"skinned dragon 256^3, {args.frames} frames: {s['per_frame_s']:.3f} s/frame; OBJ + slicemap voxelize "
+          f"{s['obj_per_frame_s']:.2f} s/frame ({s['obj_per_frame_s'] / s['per_frame_s']:.1f}x, target >= 20x); "
+          f"static {s['static_s']:.3f} s ({s['per_frame_s'] / s['static_s']:.2f}x of it, target <= 1.5x); "
+          f"{s['bytes_per_frame']} bytes uploaded per frame ({s['bytes_once']} once)")
+    r = out["rigid_512"]
+    print(f"rigid dragon 512^3: {r['per_frame_s']:.3f} s/frame, static {r['static_s']:.3f} s, "
+          f"{r['bytes_per_frame']} bytes per frame")
+    if args.json:
+        Path(args.json).write_text(json.dumps(out, indent=1))
+
+
+def measure(frames: int = 120) -> dict:
+    """bench/run.py's part 'anim': prints the rows and returns them."""
+    with tempfile.TemporaryDirectory() as tmp:
+        target = Path(tmp) / "anim.json"
+        sys.argv = [sys.argv[0], "--frames", str(frames), "--json", str(target)]
+        main()
+        return json.loads(target.read_text())
+
+
+if __name__ == "__main__":
+    main()
