@@ -9,7 +9,8 @@ gives grid coordinates. One pass over the vertices, no Python per vertex.
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+
+from ..jit import njit
 
 
 @njit(cache=True)
