@@ -42,12 +42,15 @@ class Slicemap:
     meta : dict
         Provenance carried through files: ``source`` (file name), ``source_sha256``,
         ``objects`` (names voxelized), anything a command adds.
+    attributes : VoxelAttributes or None
+        Colour / material / normal per set voxel (``voxelize --attributes``); None for bits only.
     """
 
     words: np.ndarray
     grid: Grid
     mode: str = "surface"
     meta: dict[str, Any] = field(default_factory=dict)
+    attributes: "VoxelAttributes | None" = None
 
     def __post_init__(self) -> None:
         expected = (self.grid.words, self.grid.height, self.grid.width)
@@ -58,6 +61,8 @@ class Slicemap:
             )
         if self.mode not in MODES:
             raise FormatError(f"unknown slicemap mode {self.mode!r} (known: {', '.join(MODES)})")
+        if self.attributes is not None and self.attributes.count != self.count():
+            raise FormatError(f"slicemap attributes hold {self.attributes.count} records for {self.count()} set voxels")
 
     # -- construction ----------------------------------------------------------------------
 
@@ -137,3 +142,61 @@ class Slicemap:
         from . import formats
 
         return formats.write(self, path, format=format)
+
+
+#: ``VoxelAttributes.material`` of a voxel that no surface sample reached (a solid's interior).
+NO_MATERIAL = 0xFFFFFFFF
+#: The attributes ``voxelize --attributes`` computes, in record field order after ``coverage``.
+ATTRIBUTE_NAMES = ("color", "normal", "material")
+
+
+@dataclass(eq=False)
+class VoxelAttributes:
+    """What the surface looked like in each set voxel: one record per set voxel, in voxel order
+    (rows j, then columns i, then slices k ascending; see docs/FORMAT.md, "Attributes").
+
+    Attributes
+    ----------
+    coverage : (N,) uint32
+        Surface samples (covered pixel centres) averaged into the record; 0: none reached it.
+    color : (N, 4) uint8 or None
+        sRGB R, G, B and linear alpha, 8 bits each (the mean was taken in linear light).
+    normal : (N, 3) float32 or None
+        Mean geometric unit normal (world space); 0 where coverage is 0.
+    material : (N,) uint32 or None
+        Index into ``materials`` of the most frequent material, ties to the lower index;
+        ``NO_MATERIAL`` where coverage is 0.
+    materials : list of str
+        Material names by index (the voxel's label).
+    """
+
+    coverage: np.ndarray
+    color: np.ndarray | None = None
+    normal: np.ndarray | None = None
+    material: np.ndarray | None = None
+    materials: list[str] = field(default_factory=list)
+
+    @property
+    def count(self) -> int:
+        return int(len(self.coverage))
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        """The attributes present, in ``ATTRIBUTE_NAMES`` order."""
+        return tuple(n for n in ATTRIBUTE_NAMES if getattr(self, n) is not None)
+
+
+def column_offsets(words: np.ndarray) -> np.ndarray:
+    """(H, W) int64: the set voxels of all columns before (j, i) in row-major order (the first
+    record of column (j, i)); with ``offsets[-1, -1] + count(column)`` the total."""
+    counts = popcount(words).sum(axis=0, dtype=np.int64)
+    return (np.cumsum(counts.ravel()) - counts.ravel()).reshape(counts.shape)
+
+
+def record_voxels(words: np.ndarray) -> np.ndarray:
+    """(N, 3) int64 (i, j, k) of every set voxel, in record order (j, then i, then k)."""
+    q, h, w = words.shape
+    as_bytes = np.ascontiguousarray(words.astype("<u4")).view(np.uint8).reshape(q, h, w, 4)
+    bits = np.unpackbits(as_bytes, axis=-1, bitorder="little")  # (Q, H, W, 32)
+    j, i, qq, b = np.nonzero(bits.transpose(1, 2, 0, 3))
+    return np.stack([i, j, qq * WORD_BITS + b], axis=1).astype(np.int64)

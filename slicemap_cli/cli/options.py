@@ -431,6 +431,9 @@ def _side_files(label: str, path: Any, reading: bool) -> list[tuple[str, Any]]:
         sidecar = Path(path).with_name(Path(path).name + ".json")
         if not reading or sidecar.exists():
             named.append((f"{label}'s sidecar", str(sidecar)))
+        attrs = Path(path).with_name(Path(path).name + ".attrs")  # voxelize --attributes
+        if not reading or attrs.exists():
+            named.append((f"{label}'s attributes", str(attrs)))
     if reading and suffix == ".gltf":
         from urllib.parse import unquote
 

@@ -52,6 +52,18 @@ BAND_MEMORY_MIB = 512
 @click.option("--band-memory", type=int, default=BAND_MEMORY_MIB, show_default=True,
               callback=options.positive_int, metavar="MIB", help="Memory for one band when streaming.")
 @options.allow_external_uris_option
+@click.option("--attributes", "attributes", default=None, metavar="LIST",
+              help="Also record per set voxel what the surface looked like: any of color, material, normal "
+                   "(comma-separated). color: glTF baseColorFactor x baseColorTexture x COLOR_0, OBJ Kd x map_Kd, "
+                   "averaged in linear light, stored as 8-bit sRGB + alpha; material: the majority material "
+                   "(index and name); normal: the mean geometric normal. Stored in .exr/.npy/.u32 and used "
+                   "by .vox, .ply, .obj, .glb, .npz and view. Surface and solid modes.")
+@click.option("--fill-attributes", is_flag=True,
+              help="With --mode solid --attributes: interior voxels take the attributes of the nearest "
+                   "surface voxel (else they have none: coverage 0).")
+@click.option("--strict", is_flag=True,
+              help="With --attributes color: a missing or undecodable texture is an error (default: a "
+                   "warning, and the material's factor colour).")
 @click.option("-j", "--jobs", type=click.IntRange(1, 64), default=1, show_default=True,
               help="With several scenes: worker processes, each with its own GL context.")
 @options.json_option
@@ -98,7 +110,9 @@ def voxelize(
       slicemap voxelize tree.glb -o - | slicemap info -
       slicemap voxelize creature.obj -o creature.binvox   (also .vox, .npz, .ply, .obj, .glb)
       slicemap voxelize dragon.ply --size 4096 4096 4096 -o dragon.npy   (streamed)
+      slicemap voxelize Duck.glb --attributes color,material -o duck.vox   (coloured voxels)
     """
+    _check_attribute_options(view, mode, robust, stream)
     if robust and mode != "solid":
         raise click.UsageError("--robust applies to --mode solid")
     if output == "-":
@@ -146,6 +160,28 @@ def voxelize(
                  f", {failures} failed" if failures else "")
         if failures:
             ctx.exit(1)
+
+
+def _check_attribute_options(view: dict[str, Any], mode: str, robust: bool, stream: bool) -> None:
+    """--attributes: parsed in place (a usage error names an unknown attribute); what it cannot
+    be combined with is refused before any work."""
+    text = view.get("attributes")
+    if text is None:
+        if view.get("fill_attributes"):
+            raise click.UsageError("--fill-attributes needs --attributes")
+        return
+    from ..voxelize.attributes import parse_attributes
+
+    try:
+        view["attributes"] = parse_attributes(text)
+    except SlicemapError as exc:
+        raise click.UsageError(f"--attributes: {exc}") from None
+    if mode == "conservative":
+        raise click.UsageError("--attributes supports --mode surface and solid (not conservative)")
+    if robust or stream:
+        raise click.UsageError(f"--attributes cannot be combined with {'--robust' if robust else '--stream'}")
+    if view.get("fill_attributes") and mode != "solid":
+        raise click.UsageError("--fill-attributes applies to --mode solid")
 
 
 def _run_serial(work: list[tuple[str, str]], mode: str, grid_opts: dict[str, Any], backend: str,
@@ -353,7 +389,8 @@ def _one(scene_path: str, target: str, mode: str, grid_opts: dict[str, Any], bac
     with timings.timed("load"):
         # Watertightness only matters for the solid warning (0.25 s of a 1M-triangle load).
         scene = load_scene(scene_path, allow_external_uris=grid_opts.get("allow_external_uris", False),
-                           compute_watertight=mode == "solid" and not grid_opts.get("robust", False))
+                           compute_watertight=mode == "solid" and not grid_opts.get("robust", False),
+                           attributes=bool(grid_opts.get("attributes")))
     for warning in scene.warnings:
         log.warning("%s: %s", scene_path, warning)
     grid = _grid_for(scene_path, scene, mode, grid_opts, timings)
@@ -379,6 +416,8 @@ def _one(scene_path: str, target: str, mode: str, grid_opts: dict[str, Any], bac
         else:
             slicemap = run_voxelize(scene, grid, mode=mode, backend=backend, ctx=gl_ctx,
                                     timings=timings, progress=progress)
+            if grid_opts.get("attributes"):
+                _add_attributes(scene_path, scene, slicemap, grid_opts, timings)
     if streamed is not None:
         written, count = streamed.path, streamed.voxels_set
     else:
@@ -402,6 +441,23 @@ def _one(scene_path: str, target: str, mode: str, grid_opts: dict[str, Any], bac
         log.info("%s -> %s: %s, %d voxels set (%.3g%%) in %.2f s", scene_path, written,
                  grid.describe(), count, 100.0 * count / voxels, total)
     return _record(scene_path, written, mode, backend, gl_path, grid, count, scene, report, streamed, timings, total)
+
+
+def _add_attributes(scene_path: str, scene: Any, slicemap: Any, grid_opts: dict[str, Any], timings: Timings) -> None:
+    """--attributes: the records of the set voxels, onto ``slicemap`` (warnings logged)."""
+    from ..voxelize.attributes import fill_interior, voxel_attributes
+
+    warnings: list[str] = []
+    slicemap.attributes = voxel_attributes(scene, slicemap, grid_opts["attributes"], strict=grid_opts.get("strict", False),
+                                           timings=timings, warnings=warnings)
+    for warning in warnings:
+        log.warning("%s: %s", scene_path, warning)
+    if grid_opts.get("fill_attributes"):
+        with timings.timed("fill"):
+            slicemap.attributes = fill_interior(slicemap)
+    covered = int((slicemap.attributes.coverage > 0).sum())
+    log.info("attributes %s: %d of %d voxels sampled", ", ".join(slicemap.attributes.names), covered,
+             slicemap.attributes.count)
 
 
 def _grid_for(scene_path: str, scene: Any, mode: str, grid_opts: dict[str, Any], timings: Timings) -> Any:

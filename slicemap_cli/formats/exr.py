@@ -158,7 +158,12 @@ def encode(slicemap: Slicemap, fp: BinaryIO, where: str) -> None:
         for plane, name in enumerate(RANGE_CHANNELS):
             channels[name] = np.ascontiguousarray(column_range[plane, ::-1], dtype=np.float32)
     try:
-        OpenEXR.File(header, channels).write(fp)
+        if slicemap.attributes is not None:  # a second part holds them (exr_parts)
+            from .exr_parts import write_parts
+
+            write_parts(OpenEXR, header, channels, slicemap, fp)
+        else:
+            OpenEXR.File(header, channels).write(fp)
     except Exception as exc:  # noqa: BLE001 - OpenEXR raises RuntimeError/ValueError/TypeError
         raise fail(where, f"OpenEXR could not write the image ({exc})") from None
 
@@ -181,6 +186,10 @@ def write_bytes(slicemap: Slicemap) -> bytes:
 
 class _Short(Exception):
     """The buffer ended inside the header: read more, or the file is truncated."""
+
+
+class _MultiPart(Exception):
+    """A multi-part file: a slicemap with attributes is one (``exr_parts``), nothing else is."""
 
 
 @dataclass
@@ -264,7 +273,7 @@ def parse_header(buf: bytes, where: str) -> ExrHeader:
         raise fail(where, f"unsupported OpenEXR file version {version & 0xFF}")
     flags = version & ~0xFF
     if flags & _MULTIPART:
-        raise fail(where, "multi-part EXR files are not slicemaps (a slicemap is one scanline part)")
+        raise _MultiPart()
     if flags & _NON_IMAGE:
         raise fail(where, "deep EXR files are not slicemaps")
     if flags & _TILED:
@@ -538,6 +547,10 @@ def decode(buf: bytes, where: str) -> Slicemap:
         header = parse_header(buf, where)
     except _Short:
         raise fail(where, "truncated: the file ends inside the EXR header") from None
+    except _MultiPart:
+        from .exr_parts import decode as decode_parts
+
+        return decode_parts(buf, where)
     md = metadata_from_header(header, where)
     grid = check_metadata(md, where)
     names = _check_image(header, md, where)
@@ -557,7 +570,10 @@ def decode(buf: bytes, where: str) -> Slicemap:
 def read(path: Path) -> Slicemap:
     """Read a slicemap EXR file."""
     path = Path(path)
-    header, fp = _header_from_file(path)  # header first: a foreign file is refused unread
+    try:
+        header, fp = _header_from_file(path)  # header first: a foreign file is refused unread
+    except _MultiPart:
+        return decode(_whole(path), str(path))
     with fp:
         md = metadata_from_header(header, str(path))
         check_metadata(md, str(path))
@@ -570,6 +586,13 @@ def read(path: Path) -> Slicemap:
     return decode(buf, str(path))
 
 
+def _whole(path: Path) -> bytes:
+    try:
+        return path.read_bytes()
+    except OSError as exc:
+        raise read_failure(path, exc) from None
+
+
 def read_bytes(buf: bytes, where: str) -> Slicemap:
     """Read a slicemap EXR from bytes (stdin)."""
     return decode(buf, where)
@@ -578,7 +601,12 @@ def read_bytes(buf: bytes, where: str) -> Slicemap:
 def read_metadata(path: Path) -> dict[str, Any]:
     """The metadata dict from the header alone; the pixels are not read."""
     path = Path(path)
-    header, fp = _header_from_file(path)
+    try:
+        header, fp = _header_from_file(path)
+    except _MultiPart:
+        from .exr_parts import read_metadata as parts_metadata
+
+        return parts_metadata(_whole(path), str(path))
     fp.close()
     md = metadata_from_header(header, str(path))
     check_metadata(md, str(path))

@@ -56,6 +56,10 @@ def sidecar_json(slicemap: Slicemap, data_path: Path) -> bytes:
     md = metadata_of(slicemap, str(data_path))
     if "column_range" in md:
         md["column_range"] = {"data": range_path(data_path).name, **md["column_range"]}
+    if slicemap.attributes is not None:  # voxelize --attributes: the records beside the data
+        from .attrs import attrs_path, descriptor
+
+        md["attributes"] = descriptor(slicemap, attrs_path(data_path).name)
     md["data"] = data_path.name
     md["layout"] = LAYOUT
     # One top-level field per line, each value compact, so the matrix reads as four rows.
@@ -121,7 +125,12 @@ def read_with_sidecar(path: Path, read_words: WordReader) -> Slicemap:
         raise fail(path, f"decoded words have shape {words.shape}, metadata says {expected_shape(md)}")
     if "column_range" in md:
         grid = read_range(path, md, grid)
-    return slicemap_of(md, grid, words, str(path))
+    slicemap = slicemap_of(md, grid, words, str(path))
+    if "attributes" in md:
+        from .attrs import decode_file
+
+        slicemap.attributes = decode_file(path, md["attributes"], slicemap.words, str(sidecar_path(path)))
+    return slicemap
 
 
 def metadata_with_sidecar(path: Path) -> dict[str, Any]:
@@ -173,6 +182,11 @@ def write_with_sidecar(slicemap: Slicemap, path: Path, fill_data: Callable[[Bina
     if column_range is not None:
         ranges = np.ascontiguousarray(column_range, dtype=RANGE_DTYPE)
         targets.append((range_path(path), lambda fp: fp.write(memoryview(ranges).cast("B"))))
+    if slicemap.attributes is not None:
+        from .attrs import attrs_path, encode_file
+
+        records = encode_file(slicemap)
+        targets.append((attrs_path(path), lambda fp: fp.write(records)))
     targets.append((sidecar_path(path), lambda fp: fp.write(payload)))
     replace_atomically(targets)
     return path

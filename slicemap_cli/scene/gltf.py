@@ -396,7 +396,7 @@ def _placed_instance(header: dict, placed: Placement) -> Instance:
     if position.get("normalized"):  # KHR_mesh_quantization
         vertices = _denormalise(vertices, position["componentType"])
     material = _gltf_material(header, placed.mesh, placed.primitive)
-    return Instance(name, placed.transform, vertices, placed.faces, material)
+    return Instance(name, placed.transform, vertices, placed.faces, material, source=(placed.mesh, placed.primitive))
 
 
 def _fans_as_triangles(
@@ -445,9 +445,12 @@ def _fans_as_triangles(
 
 
 def gltf_instances(
-    path: Path, data: bytes, ext: str, allow_external: bool, warnings: list[str]
+    path: Path, data: bytes, ext: str, allow_external: bool, warnings: list[str], attributes: bool = False
 ) -> list[Instance]:
-    """One Instance per (node, triangle primitive), sorted by node index then primitive."""
+    """One Instance per (node, triangle primitive), sorted by node index then primitive.
+
+    ``attributes``: also read each primitive's UVs, COLOR_0 and material index (``gltf_attrs``),
+    the same way whichever path read the geometry."""
     glb = ext == ".glb"
     header, binary = _parse_glb(path, data) if glb else (_parse_json(path, data), None)
     try:
@@ -470,9 +473,14 @@ def gltf_instances(
     placements = direct_placements(header, binary, allowed, _json_starts_with_bom(data, glb))
     if placements is not None:
         try:
-            return [_placed_instance(header, placed) for placed in placements]
+            instances = [_placed_instance(header, placed) for placed in placements]
         except Exception as exc:  # as the trimesh path words it
             raise fail(path, f"malformed glTF ({short_error(exc)})") from None
+        if attributes:
+            from .gltf_attrs import add_gltf_attributes
+
+            add_gltf_attributes(path, header, binary, allowed, instances, allow_external, warnings)
+        return instances
 
     header, data = _fans_as_triangles(header, binary, allowed, data, glb, warnings)
     # materials come from the JSON, so trimesh need not build them (nor decode any texture)
@@ -513,10 +521,16 @@ def gltf_instances(
                     mesh_name = meshes[mesh_index].get("name") if mesh_index is not None else None
                     name = mesh_name if isinstance(mesh_name, str) and mesh_name else f"node{node}"
             key = (node if node is not None else len(nodes), order)
-            found.append((key, Instance(name or str(geom_name), transform, vertices, geom.faces, material)))
+            found.append((key, Instance(name or str(geom_name), transform, vertices, geom.faces, material,
+                                        source=mesh_prim)))
     except SceneError:
         raise
     except Exception as exc:
         raise fail(path, f"malformed glTF ({short_error(exc)})") from None
     found.sort(key=lambda item: item[0])
-    return [inst for _, inst in found]
+    instances = [inst for _, inst in found]
+    if attributes:  # from the file's own JSON (the fanned copy only adds index accessors)
+        from .gltf_attrs import add_gltf_attributes
+
+        add_gltf_attributes(path, header, binary, allowed, instances, allow_external, warnings)
+    return instances

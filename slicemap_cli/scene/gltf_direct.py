@@ -495,3 +495,8 @@ def _primitive_arrays(header: dict, views: list[memoryview], prim: dict) -> tupl
     else:  # drawArrays: consecutive vertex triples
         faces = np.arange(len(vertices), dtype=np.int64).reshape((-1, 3))
     return vertices, np.asarray(faces, dtype=np.int64)
+
+
+#: For ``gltf_attrs``: the same accessor reads for the TEXCOORD and COLOR_0 attributes.
+buffer_views = _buffer_views
+accessor_values = _accessor

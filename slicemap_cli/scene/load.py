@@ -23,6 +23,7 @@ def load_scene(
     *,
     allow_external_uris: bool = False,
     compute_watertight: bool = True,
+    attributes: bool = False,
 ) -> Scene:
     """Read a scene file into world-space arrays.
 
@@ -40,6 +41,10 @@ def load_scene(
         Fill ``SceneObject.watertight`` (every edge shared by exactly two triangles once
         coincident vertices are merged, as trimesh's ``is_watertight``). About 0.1 s per
         million triangles; False leaves every object ``watertight=False``.
+    attributes : bool
+        Also read what the surface looks like into ``Scene.surface`` (``SurfaceAttributes``:
+        materials, UVs, vertex colours; ``scene.materials``). Textures are referenced, not
+        decoded. False (the default) reads geometry only, as before.
 
     Returns
     -------
@@ -75,16 +80,20 @@ def load_scene(
     if ext in (".glb", ".gltf"):
         from .gltf import gltf_instances
 
-        instances = gltf_instances(path, data, ext, allow_external_uris, warnings)
+        instances = gltf_instances(path, data, ext, allow_external_uris, warnings, attributes=attributes)
     elif ext == ".obj":
         from .obj import obj_instances
 
-        instances = obj_instances(path, data, allow_external_uris, warnings)
+        instances = obj_instances(path, data, allow_external_uris, warnings, attributes=attributes)
     else:
         from .ply import ply_instances
 
         instances = ply_instances(path, data, warnings)
     scene = _assemble(path, instances, warnings, compute_watertight)
+    if attributes:
+        from .surface import surface_of
+
+        scene.surface = surface_of(instances, scene, ext)
     scene.source = str(path)
     scene.sha256 = hashlib.sha256(data).hexdigest()
     return scene
@@ -160,6 +169,7 @@ def _assemble(path: Path, instances: list[Instance], warnings: list[str], comput
             if np.linalg.det(t[:3, :3]) < 0:  # a mirror: keep front faces front
                 f = f[:, [0, 2, 1]]
         kept.append((inst, v, f))
+        inst.faces = f  # as joined (a mirror reverses the winding): what Scene.surface follows
     if not kept:
         skipped = [w for w in warnings if w.startswith(("skipped", "object"))]
         detail = "; ".join(skipped) if skipped else "the file holds no faces"

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import fnmatch
 from dataclasses import dataclass, field
-from typing import Sequence
+from typing import Any, Sequence
 
 import numpy as np
 
@@ -56,6 +56,9 @@ class Scene:
         Hex digest of the file's bytes ('' for generated scenes).
     warnings : list of str
         What was skipped or repaired while loading (points, lines, degenerate faces).
+    surface : SurfaceAttributes or None
+        Materials, UVs and vertex colours per face (``scene.materials``), only when
+        ``load_scene(..., attributes=True)`` asked for them.
     """
 
     vertices: np.ndarray
@@ -65,6 +68,7 @@ class Scene:
     source: str = ""
     sha256: str = ""
     warnings: list[str] = field(default_factory=list)
+    surface: Any = None
 
     @classmethod
     def from_arrays(cls, vertices: np.ndarray, faces: np.ndarray, name: str = "mesh") -> "Scene":
@@ -114,7 +118,9 @@ class Scene:
         for o in keep:
             objects.append(SceneObject(o.id, o.name, start, o.face_count, o.base_color, o.opacity, o.alpha_mode, o.watertight))
             start += o.face_count
-        return Scene(self.vertices, self.faces[rows], self.face_object[rows], objects, self.source, self.sha256, list(self.warnings))
+        surface = self.surface.select(rows) if self.surface is not None else None
+        return Scene(self.vertices, self.faces[rows], self.face_object[rows], objects, self.source, self.sha256,
+                     list(self.warnings), surface)
 
 
 @dataclass
@@ -126,3 +132,9 @@ class Instance:
     vertices: np.ndarray  # (V, 3) local
     faces: np.ndarray  # (F, 3)
     material: tuple  # (base_color, opacity, alpha_mode)
+    # Only with load_scene(attributes=True): where the mesh came from ((mesh, primitive) of a
+    # glTF; an OBJ material name), and its UVs (V, 2), linear vertex colours (V, 4), Material.
+    source: object = None
+    uv: np.ndarray | None = None
+    color: np.ndarray | None = None
+    surface_material: object = None

@@ -44,6 +44,8 @@ def _parse_mtl(text: str) -> dict[str, dict[str, object]]:
                 current["d"] = float(parts[1])
             elif key == "tr":
                 current["Tr"] = float(parts[1])
+            elif key == "map_kd":
+                current["map_Kd"] = parts[-1]  # options (-s, -o ...) come before the file name
         except ValueError:
             continue  # a malformed number: keep the defaults, as renderers do
     return materials
@@ -89,8 +91,12 @@ def _normalise_color(value: object) -> tuple[float, ...]:
     return tuple(float(c) for c in arr[:4])
 
 
-def obj_instances(path: Path, data: bytes, allow_external: bool, warnings: list[str]) -> list[Instance]:
-    """One Instance per (object, group, material) piece trimesh splits the OBJ into, file order."""
+def obj_instances(path: Path, data: bytes, allow_external: bool, warnings: list[str],
+                  attributes: bool = False) -> list[Instance]:
+    """One Instance per (object, group, material) piece trimesh splits the OBJ into, file order.
+
+    ``attributes``: also give each its UVs (``vt``, flipped to glTF's top-left origin) and its
+    ``Material`` (``Kd``, ``d``, ``map_Kd`` resolved beside the .mtl by the sandbox rules)."""
     try:
         text = data.decode("utf-8-sig")
     except UnicodeDecodeError:  # exporters on Windows write latin-1 names and comments
@@ -132,6 +138,7 @@ def obj_instances(path: Path, data: bytes, allow_external: bool, warnings: list[
             continue
         allowed[lib] = paths
         for name, entry in parsed.items():
+            entry["_folder"] = os.path.dirname(found[0])
             mtl.setdefault(name, entry)
         if lib == first_name:
             first_count = len(parsed)
@@ -163,12 +170,47 @@ def obj_instances(path: Path, data: bytes, allow_external: bool, warnings: list[
             if name in ("", path.name):
                 name = path.stem
             entry = mtl.get(mname) if mname else None
-            instances.append(
-                Instance(name, transform, geom.vertices, geom.faces,
-                         _obj_material(entry, material if (mname and entry is None) else None))
-            )
+            inst = Instance(name, transform, geom.vertices, geom.faces,
+                            _obj_material(entry, material if (mname and entry is None) else None))
+            if attributes:
+                _add_obj_attributes(inst, geom, mname, entry, folder, allow_external, warnings)
+            instances.append(inst)
     except SceneError:
         raise
     except Exception as exc:
         raise fail(path, f"malformed OBJ ({short_error(exc)})") from None
     return instances
+
+
+def _add_obj_attributes(inst: Instance, geom: object, mname: str | None, entry: dict | None, folder: str,
+                        allow_external: bool, warnings: list[str]) -> None:
+    """UVs and the Material of one OBJ piece (``voxelize --attributes``)."""
+    from .materials import Material, TextureRef
+
+    inst.source = mname
+    uv = getattr(getattr(geom, "visual", None), "uv", None)
+    if uv is not None and len(uv) == len(inst.vertices):
+        uv = np.asarray(uv, dtype=np.float64).reshape(-1, 2)
+        inst.uv = np.stack([uv[:, 0], 1.0 - uv[:, 1]], axis=1)  # OBJ's v points up the image
+    if mname is None:
+        return
+    color, _opacity, _mode = inst.material
+    texture = None
+    image = entry.get("map_Kd") if entry else None
+    if image:
+        try:
+            paths = uri_paths(image, entry.get("_folder", folder), allow_external)
+        except ValueError as exc:
+            warnings.append(f"texture {quote_uri(image)} of material '{mname}' ignored: it {exc}")
+            paths = []
+
+        def load(paths: list[str] = paths, image: str = image) -> bytes:
+            for candidate in paths:
+                if os.path.isfile(candidate):
+                    with open(candidate, "rb") as f:
+                        return f.read()
+            raise FileNotFoundError(f"{quote_uri(image)} not found")
+
+        if paths:
+            texture = TextureRef(f"map_Kd {quote_uri(image)}", load, key=paths[0])
+    inst.surface_material = Material(mname, tuple(color), texture)

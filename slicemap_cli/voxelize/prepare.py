@@ -25,7 +25,7 @@ log = logging.getLogger(__name__)
 CLIP_MARGIN = 2.0
 
 
-def grid_triangles(scene: Scene, grid: Grid) -> tuple[np.ndarray, np.ndarray]:
+def grid_triangles(scene: Scene, grid: Grid, carry: np.ndarray | None = None) -> tuple[np.ndarray, ...]:
     """Scene triangles in grid coordinates: ((V, 3) float32 vertices, (F, 3) uint32 faces).
 
     The third coordinate is the one ``grid_to_world`` takes (projective depth for perspective
@@ -40,7 +40,8 @@ def grid_triangles(scene: Scene, grid: Grid) -> tuple[np.ndarray, np.ndarray]:
     if grid.is_affine:
         inside = _affine_inside(grid, scene.vertices)
         if inside is not None:
-            return inside, np.ascontiguousarray(scene.faces, dtype=np.uint32)
+            faces = np.ascontiguousarray(scene.faces, dtype=np.uint32)
+            return (inside, faces) if carry is None else (inside, faces, carry)
     homogeneous = _transform(grid.world_to_grid, scene.vertices)
     q_min = 1.0
     if not grid.is_affine:
@@ -58,8 +59,12 @@ def grid_triangles(scene: Scene, grid: Grid) -> tuple[np.ndarray, np.ndarray]:
     # cores (3-5x slower on a loaded 2-core machine) and gains nothing.
     outside = np.stack([_dot4(homogeneous, plane) < offset for plane, offset in zip(planes, offsets)], axis=1)
     if grid.is_affine and not outside.any():
-        return homogeneous[:, :3].astype(np.float32), np.ascontiguousarray(scene.faces, dtype=np.uint32)
+        faces = np.ascontiguousarray(scene.faces, dtype=np.uint32)
+        vertices = homogeneous[:, :3].astype(np.float32)
+        return (vertices, faces) if carry is None else (vertices, faces, carry)
     corners = homogeneous[scene.faces]
+    if carry is not None:  # as homogeneous coordinates (times q), so that they interpolate in world space
+        corners = np.concatenate([corners, carry * corners[:, :, 3:4]], axis=2)
     if not grid.is_affine:
         near_eye = outside[scene.faces][:, :, 0] & (corners[:, :, 3] > 0)
         if near_eye.any():
@@ -69,7 +74,10 @@ def grid_triangles(scene: Scene, grid: Grid) -> tuple[np.ndarray, np.ndarray]:
         corners = clip_triangles(corners, plane, offset)
     divided = corners[..., :3] / corners[..., 3:4]
     vertices = divided.reshape(-1, 3).astype(np.float32)
-    return vertices, np.arange(len(vertices), dtype=np.uint32).reshape(-1, 3)
+    faces = np.arange(len(vertices), dtype=np.uint32).reshape(-1, 3)
+    if carry is None:
+        return vertices, faces
+    return vertices, faces, corners[..., 4:] / corners[..., 3:4]
 
 
 #: Vertices per block of ``_affine_inside``: its float64 temporaries stay a few MB, which the

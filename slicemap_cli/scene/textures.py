@@ -1,0 +1,101 @@
+"""Decode the base-colour textures of a scene, for ``voxelize --attributes color`` only.
+
+Images come from strangers, so the size an image header claims is checked before a pixel is
+decoded: more than ``MAX_TEXTURE_PIXELS`` in one image, or ``MAX_TOTAL_BYTES`` of RGBA8 in all
+of them, is refused with a SceneError naming the image and the numbers (a 50k x 50k PNG of a few
+kilobytes, a decompression bomb). A texture that is missing or cannot be decoded is a warning and
+the material's factor colour is used instead; ``strict=True`` makes it an error.
+
+Pillow is imported here only (it is a dependency through trimesh already).
+"""
+from __future__ import annotations
+
+import io
+import warnings as pywarnings
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import SceneError
+from .materials import Material
+
+#: Pixels one texture may decode to (8192 x 8192), and RGBA8 bytes all of a scene's may take.
+MAX_TEXTURE_PIXELS = 8192 * 8192
+MAX_TOTAL_BYTES = 1 << 30
+
+
+@dataclass
+class Texture:
+    """A decoded texture: (H, W, 4) uint8 sRGB RGBA, row 0 at the image's top (glTF v = 0)."""
+
+    pixels: np.ndarray
+    wrap_s: int
+    wrap_t: int
+    nearest: bool
+
+
+def decode_textures(materials: list[Material], source: str, strict: bool = False,
+                    warnings: list[str] | None = None) -> list[Texture | None]:
+    """One ``Texture`` (or None: untextured, or unreadable with a warning) per material."""
+    from PIL import Image
+
+    warnings = warnings if warnings is not None else []
+    decoded: dict[str, np.ndarray | None] = {}
+    total = 0
+    out: list[Texture | None] = []
+    for material in materials:
+        ref = material.texture
+        if ref is None:
+            out.append(None)
+            continue
+        key = ref.key or ref.name
+        if key not in decoded:
+            pixels = _decode(Image, ref, material.name, source, strict, warnings)
+            if pixels is not None:
+                total += pixels.nbytes
+                if total > MAX_TOTAL_BYTES:
+                    raise SceneError(f"{source}: textures decode to more than {MAX_TOTAL_BYTES >> 20} MiB "
+                                     f"(at {ref.name}); refused")
+            decoded[key] = pixels
+        pixels = decoded[key]
+        out.append(None if pixels is None else Texture(pixels, ref.wrap_s, ref.wrap_t, ref.nearest))
+    return out
+
+
+def _decode(Image, ref, material: str, source: str, strict: bool, warnings: list[str]) -> np.ndarray | None:
+    """The RGBA8 pixels of one texture, or None after a warning (SceneError with ``strict``)."""
+    where = f"texture {ref.name} of material '{material}'"
+    try:
+        data = ref.load()
+    except (OSError, ValueError) as exc:
+        return _unusable(f"{where} cannot be read ({exc})", source, strict, warnings)
+    try:
+        with pywarnings.catch_warnings():
+            pywarnings.simplefilter("ignore")  # Pillow's DecompressionBombWarning: checked here
+            image = Image.open(io.BytesIO(data))  # reads the header only
+            width, height = image.size
+            if width * height > MAX_TEXTURE_PIXELS:
+                raise SceneError(
+                    f"{source}: {where} is {width} x {height} pixels, over the limit of {MAX_TEXTURE_PIXELS} "
+                    f"({int(MAX_TEXTURE_PIXELS ** 0.5)}^2) for a decoded texture; refused")
+            limit = Image.MAX_IMAGE_PIXELS
+            Image.MAX_IMAGE_PIXELS = MAX_TEXTURE_PIXELS
+            try:
+                pixels = np.asarray(image.convert("RGBA"), dtype=np.uint8)
+            finally:
+                Image.MAX_IMAGE_PIXELS = limit
+    except SceneError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - Pillow: UnidentifiedImageError, OSError, SyntaxError ...
+        return _unusable(f"{where} cannot be decoded ({type(exc).__name__}: {' '.join(str(exc).split())[:120]})",
+                         source, strict, warnings)
+    if pixels.ndim != 3 or pixels.shape[2] != 4 or pixels.size == 0:
+        return _unusable(f"{where} decoded to an empty image", source, strict, warnings)
+    return np.ascontiguousarray(pixels)
+
+
+def _unusable(message: str, source: str, strict: bool, warnings: list[str]) -> None:
+    if strict:
+        raise SceneError(f"{source}: {message} (--strict)")
+    warnings.append(f"{message}; its material's factor colour is used")
+    return None

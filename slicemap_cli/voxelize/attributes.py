@@ -1,0 +1,193 @@
+"""``voxelize --attributes``: colour, material and normal of every set voxel of a Slicemap.
+
+``voxel_attributes(scene, slicemap, names)`` samples the scene's surface with the voxel rules of
+the slicemap's mode (the CPU kernels of ``attributes_cpu``; see there for the sampling and the
+averaging rules) and returns a ``VoxelAttributes``: one record per set voxel, in voxel order.
+The scene must be loaded with ``load_scene(..., attributes=True)``; its textures are decoded
+here, and only when colour is asked for.
+"""
+from __future__ import annotations
+
+from typing import Iterable
+
+import numpy as np
+
+from ..errors import SlicemapError
+from ..scene import Scene
+from ..slicemap import ATTRIBUTE_NAMES, NO_MATERIAL, Slicemap, VoxelAttributes
+from ..timings import Timings
+from .prepare import grid_triangles
+
+#: Triangles per kernel call (bounds the float64 copies of the clipped triangles).
+BLOCK = 1 << 18
+
+
+def parse_attributes(text: str | Iterable[str]) -> tuple[str, ...]:
+    """'color,material' -> ('color', 'material') in ``ATTRIBUTE_NAMES`` order; SlicemapError on
+    an unknown name."""
+    names = [n.strip().lower() for n in (text.split(",") if isinstance(text, str) else text) if n.strip()]
+    names = ["color" if n == "colour" else n for n in names]
+    unknown = [n for n in names if n not in ATTRIBUTE_NAMES]
+    if unknown or not names:
+        raise SlicemapError(f"unknown attribute {', '.join(unknown) or repr(text)} (known: {', '.join(ATTRIBUTE_NAMES)})")
+    return tuple(n for n in ATTRIBUTE_NAMES if n in names)
+
+
+def _face_normals(scene: Scene) -> np.ndarray:
+    tri = scene.vertices[scene.faces]
+    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    length = np.linalg.norm(n, axis=1, keepdims=True)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(length > 0, n / length, 0.0)
+
+
+def _texture_tables(textures: list) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(per-material texture index or -1, all texels as one uint8 array, (T, 6) int64 rows of
+    offset, width, height, wrap_s, wrap_t, nearest)."""
+    tex_of = np.full(max(len(textures), 1), -1, np.int64)
+    chunks, info, offset = [], [], 0
+    seen: dict[int, int] = {}
+    for m, tex in enumerate(textures):
+        if tex is None:
+            continue
+        key = id(tex.pixels)
+        if key not in seen:
+            seen[key] = len(info)
+            h, w = tex.pixels.shape[:2]
+            info.append((offset, w, h, tex.wrap_s, tex.wrap_t, int(tex.nearest)))
+            chunks.append(tex.pixels.reshape(-1))
+            offset += tex.pixels.size
+        tex_of[m] = seen[key]
+    data = np.concatenate(chunks) if chunks else np.zeros(4, np.uint8)
+    return tex_of, data, np.array(info, np.int64).reshape(-1, 6) if info else np.zeros((1, 6), np.int64)
+
+
+def voxel_attributes(scene: Scene, slicemap: Slicemap, names: Iterable[str], strict: bool = False,
+                     timings: Timings | None = None, warnings: list[str] | None = None) -> VoxelAttributes:
+    """The records of ``slicemap``'s set voxels (surface or solid mode, any grid).
+
+    ``names``: some of 'color', 'normal', 'material'. ``strict``: a texture that cannot be read
+    is an error rather than a warning (its material's factor colour is used otherwise).
+    """
+    from ..scene.textures import decode_textures
+    from . import attributes_cpu as kernels
+
+    names = parse_attributes(names)
+    if scene.surface is None:
+        raise SlicemapError("the scene was loaded without attributes (load_scene(..., attributes=True))")
+    if slicemap.mode not in ("surface", "solid"):
+        raise SlicemapError(f"--attributes supports --mode surface and solid, not {slicemap.mode}")
+    timings = timings if timings is not None else Timings()
+    warnings = warnings if warnings is not None else []
+    surface = scene.surface
+    grid = slicemap.grid
+    want_color = "color" in names
+    with timings.timed("textures"):
+        textures = decode_textures(surface.materials, scene.source or "scene", strict, warnings) if want_color \
+            else [None] * len(surface.materials)
+    tex_of, tex_data, tex_info = _texture_tables(textures)
+    factors = np.array([m.factor for m in surface.materials], np.float64).reshape(-1, 4)
+    with timings.timed("attributes"):
+        carry = np.zeros((len(scene.faces), 3, 4))
+        carry[:, [0, 1, 2], [0, 1, 2]] = 1.0
+        carry[:, :, 3] = np.arange(len(scene.faces))[:, None]
+        vertices, faces, carried = grid_triangles(scene, grid, carry)
+        words = np.ascontiguousarray(slicemap.words)
+        rank, _offsets, total = kernels.record_ranks(words)
+        color_sum = np.zeros((total, 4))
+        normal_sum = np.zeros((total, 3))
+        weight = np.zeros(total)
+        fitted = grid.column_range is not None
+        ranges = np.ascontiguousarray(grid.column_range, np.float64) if fitted else np.zeros((2, 1, 1))
+        face_normal = _face_normals(scene)
+        capacity = max(4 * total, 1 << 16) if "material" in names else 0
+        frag_rec, frag_mat = np.zeros(capacity, np.int64), np.zeros(capacity, np.int32)
+        used = 0
+        corners = vertices.astype(np.float64)
+        for start in range(0, len(faces), BLOCK):
+            tris = corners[faces[start:start + BLOCK]]
+            block = np.ascontiguousarray(carried[start:start + BLOCK])
+            saved = (color_sum.copy(), normal_sum.copy(), weight.copy()) if capacity else None
+            while True:
+                n = kernels.accumulate(
+                    tris, block, grid.width, grid.height, grid.depth, slicemap.mode == "solid",
+                    float(grid.eye_linear_ratio), fitted, ranges, words, rank, surface.face_material,
+                    surface.corner_uv, surface.corner_color, face_normal, factors, tex_of, tex_data, tex_info,
+                    kernels.SRGB_LUT, want_color, color_sum, normal_sum, weight,
+                    frag_rec[used:], frag_mat[used:])
+                if not capacity or used + n <= capacity:
+                    break
+                capacity = 2 * (used + n)  # the material list overflowed: grow, redo the block
+                frag_rec = np.concatenate([frag_rec[:used], np.zeros(capacity - used, np.int64)])
+                frag_mat = np.concatenate([frag_mat[:used], np.zeros(capacity - used, np.int32)])
+                color_sum[...], normal_sum[...], weight[...] = saved
+            if capacity:
+                used += n
+        result = resolve(names, color_sum, normal_sum, weight, frag_rec[:used], frag_mat[:used],
+                         [m.name for m in surface.materials])
+    return result
+
+
+def resolve(names: tuple[str, ...], color_sum: np.ndarray, normal_sum: np.ndarray, weight: np.ndarray,
+            frag_rec: np.ndarray, frag_mat: np.ndarray, materials: list[str]) -> VoxelAttributes:
+    """Sums per record -> the stored values (means, sRGB8, unit normals, majority material)."""
+    from .attributes_cpu import linear_to_srgb8
+
+    total = len(weight)
+    has = weight > 0
+    coverage = np.minimum(weight, 2**32 - 1).astype(np.uint32)
+    color = normal = material = None
+    if "color" in names:
+        mean = np.zeros((total, 4))
+        mean[has] = color_sum[has] / weight[has, None]
+        color = np.zeros((total, 4), np.uint8)
+        color[:, :3] = linear_to_srgb8(mean[:, :3])
+        color[:, 3] = np.round(np.clip(mean[:, 3], 0.0, 1.0) * 255.0).astype(np.uint8)
+        color[~has] = 0
+    if "normal" in names:
+        length = np.linalg.norm(normal_sum, axis=1, keepdims=True)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            normal = np.where(length > 0, normal_sum / length, 0.0).astype(np.float32)
+    if "material" in names:
+        material = majority(frag_rec, frag_mat, total)
+    return VoxelAttributes(coverage, color, normal, material, list(materials))
+
+
+def majority(frag_rec: np.ndarray, frag_mat: np.ndarray, total: int) -> np.ndarray:
+    """Per record the most frequent material of its samples, ties to the lower index."""
+    out = np.full(total, NO_MATERIAL, np.uint32)
+    if len(frag_rec) == 0:
+        return out
+    span = int(frag_mat.max()) + 1
+    keys, counts = np.unique(frag_rec * span + frag_mat, return_counts=True)
+    rec, mat = keys // span, keys % span
+    order = np.lexsort((mat, -counts, rec))  # by record, then most samples, then lower index
+    first = np.ones(len(order), bool)
+    first[1:] = rec[order][1:] != rec[order][:-1]
+    chosen = order[first]
+    out[rec[chosen]] = mat[chosen].astype(np.uint32)
+    return out
+
+
+def fill_interior(slicemap: Slicemap) -> VoxelAttributes:
+    """``--fill-attributes``: every record no sample reached (coverage 0, a solid's interior)
+    takes the values of the nearest sampled record (Euclidean distance between voxel indices;
+    scipy's KD-tree breaks ties). Coverage stays 0, so filled records remain recognisable."""
+    from scipy.spatial import cKDTree
+
+    from ..slicemap import record_voxels
+
+    attrs = slicemap.attributes
+    assert attrs is not None
+    sampled = attrs.coverage > 0
+    if sampled.all() or not sampled.any():
+        return attrs
+    ijk = record_voxels(slicemap.words)
+    _, nearest = cKDTree(ijk[sampled]).query(ijk[~sampled], k=1)
+    source = np.nonzero(sampled)[0][nearest]
+    out = VoxelAttributes(attrs.coverage.copy(), None, None, None, list(attrs.materials))
+    for name in attrs.names:
+        values = getattr(attrs, name).copy()
+        values[~sampled] = values[source]
+        setattr(out, name, values)
+    return out

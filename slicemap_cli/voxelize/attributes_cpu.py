@@ -1,0 +1,243 @@
+"""Colour, material and normal per set voxel on the CPU (numba): the oracle of the GL path.
+
+Each fragment of the voxel rules in ``cpu`` (a covered pixel centre of a triangle, with its
+depth) is one *sample* of what the surface looks like there, of weight one pixel of projected
+coverage. The sample lands in the voxel the fragment set (surface), or, in solid mode, in each
+set voxel of the two slices whose centres straddle the crossing (the surface voxels of the
+solid). At the sample:
+
+- barycentrics of the pixel centre in the (clipped, grid-space) triangle give the point of the
+  source face (``prepare.grid_triangles`` carries the face index and its barycentrics through
+  the clipping);
+- colour = material factor x texture x vertex colour, all linear. The texture is sampled at the
+  interpolated UV with one tap (no mipmaps): bilinear between the four nearest texel centres,
+  or the nearest texel when the sampler's magFilter is NEAREST; wrap per glTF sampler (REPEAT,
+  CLAMP_TO_EDGE, MIRRORED_REPEAT); texels are decoded from sRGB to linear before filtering,
+  as an sRGB texture on a GPU is; alpha is linear;
+- normal = the source face's geometric unit normal (world space, glTF winding);
+- material = the face's material index.
+
+Per voxel: colour and normal are the coverage-weighted means (here: the mean over its samples;
+the normal then renormalised), the material the most frequent, ties to the lower index.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from .cpu import _SPAN_MIN_WIDTH, _row_span, covers, eye_linear, fitted_depth, pixel_range, triangle_setup
+
+REPEAT, CLAMP_TO_EDGE, MIRRORED_REPEAT = 10497, 33071, 33648
+
+
+def srgb_to_linear(c: np.ndarray) -> np.ndarray:
+    """IEC 61966-2-1 decoding of values in [0, 1] (glTF's transfer function)."""
+    c = np.asarray(c, dtype=np.float64)
+    return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
+
+
+def linear_to_srgb8(c: np.ndarray) -> np.ndarray:
+    """Linear [0, 1] -> 8-bit sRGB (rounded to nearest)."""
+    c = np.clip(np.asarray(c, dtype=np.float64), 0.0, 1.0)
+    s = np.where(c <= 0.0031308, c * 12.92, 1.055 * c ** (1.0 / 2.4) - 0.055)
+    return np.round(s * 255.0).astype(np.uint8)
+
+
+#: sRGB byte -> linear, for the kernels.
+SRGB_LUT = srgb_to_linear(np.arange(256) / 255.0)
+
+
+@njit(cache=True)
+def _wrap(i, n, mode):
+    if mode == CLAMP_TO_EDGE:
+        return min(max(i, 0), n - 1)
+    if mode == MIRRORED_REPEAT:
+        m = i % (2 * n)
+        if m < 0:
+            m += 2 * n
+        return 2 * n - 1 - m if m >= n else m
+    m = i % n
+    return m + n if m < 0 else m
+
+
+@njit(cache=True)
+def _texel(data, offset, w, x, y, c, lut):
+    v = data[offset + (y * w + x) * 4 + c]
+    return lut[v] if c < 3 else v / 255.0
+
+
+@njit(cache=True)
+def sample_texture(data, offset, w, h, wrap_s, wrap_t, nearest, u, v, lut, out):
+    """Linear RGBA of one texture at (u, v) into ``out`` (4,)."""
+    if nearest:
+        x = _wrap(int(math.floor(u * w)), w, wrap_s)
+        y = _wrap(int(math.floor(v * h)), h, wrap_t)
+        for c in range(4):
+            out[c] = _texel(data, offset, w, x, y, c, lut)
+        return
+    fx = u * w - 0.5
+    fy = v * h - 0.5
+    x0 = math.floor(fx)
+    y0 = math.floor(fy)
+    ax = fx - x0
+    ay = fy - y0
+    xa = _wrap(int(x0), w, wrap_s)
+    xb = _wrap(int(x0) + 1, w, wrap_s)
+    ya = _wrap(int(y0), h, wrap_t)
+    yb = _wrap(int(y0) + 1, h, wrap_t)
+    for c in range(4):
+        top = (1.0 - ax) * _texel(data, offset, w, xa, ya, c, lut) + ax * _texel(data, offset, w, xb, ya, c, lut)
+        bottom = (1.0 - ax) * _texel(data, offset, w, xa, yb, c, lut) + ax * _texel(data, offset, w, xb, yb, c, lut)
+        out[c] = (1.0 - ay) * top + ay * bottom
+
+
+@njit(cache=True)
+def _popcount(x):
+    x = np.uint64(x)
+    count = 0
+    while x:
+        x &= x - np.uint64(1)
+        count += 1
+    return count
+
+
+@njit(cache=True)
+def _record(words, rank, k, j, i):
+    """Record index of voxel (i, j, k), or -1 when it is not set."""
+    q = k >> 5
+    b = k & 31
+    word = np.uint64(words[q, j, i])
+    if not (word >> np.uint64(b)) & np.uint64(1):
+        return -1
+    return rank[q, j, i] + _popcount(word & ((np.uint64(1) << np.uint64(b)) - np.uint64(1)))
+
+
+@njit(cache=True)
+def _add(r, color, normal, mat, color_sum, normal_sum, weight, frag_rec, frag_mat, n):
+    for c in range(4):
+        color_sum[r, c] += color[c]
+    for c in range(3):
+        normal_sum[r, c] += normal[c]
+    weight[r] += 1.0
+    if n < len(frag_rec):
+        frag_rec[n] = r
+        frag_mat[n] = mat
+    return n + 1
+
+
+@njit(cache=True)
+def accumulate(tris, carried, width, height, depth, solid, ratio, fitted, ranges, words, rank,
+               face_material, corner_uv, corner_color, face_normal, factors, tex_of, tex_data, tex_info,
+               lut, want_color, color_sum, normal_sum, weight, frag_rec, frag_mat):
+    """Add every fragment's sample into the per-record sums; returns the fragment count (the
+    material list ``frag_rec``/``frag_mat`` holds the first len(frag_rec) of them)."""
+    edges = np.zeros((3, 5))
+    color = np.ones(4)
+    tex = np.ones(4)
+    normal = np.zeros(3)
+    n = 0
+    for t in range(tris.shape[0]):
+        ok, u0, u1, v0, v1, au, av, aw, gu, gv, wmin, wmax = triangle_setup(tris, t, edges)
+        if not ok:
+            continue
+        i0, i1 = pixel_range(u0, u1, width)
+        j0, j1 = pixel_range(v0, v1, height)
+        if i0 > i1 or j0 > j1:
+            continue
+        bu = tris[t, 1, 0] - au
+        bv = tris[t, 1, 1] - av
+        cu = tris[t, 2, 0] - au
+        cv = tris[t, 2, 1] - av
+        area = bu * cv - bv * cu
+        f = int(carried[t, 0, 3] + 0.5)
+        mat = face_material[f]
+        for c in range(3):
+            normal[c] = face_normal[f, c]
+        wide = u1 - u0 > _SPAN_MIN_WIDTH
+        for j in range(j0, j1 + 1):
+            y = j + 0.5
+            a, b = i0, i1
+            if wide:
+                a, b = _row_span(edges, y, i0, i1)
+            for i in range(a, b + 1):
+                x = i + 0.5
+                if not covers(edges, x, y):
+                    continue
+                w = eye_linear(aw + gu * (x - au) + gv * (y - av), depth, ratio)
+                if fitted:
+                    near = ranges[0, j, i]
+                    far = ranges[1, j, i]
+                    if not (far > near) or w != w:
+                        continue
+                    if not solid and not (w >= 0.0 and w <= depth):
+                        continue
+                    w = fitted_depth(w, near, far, depth)
+                if solid:
+                    ks = min(max(np.floor(w - 0.5) + 1.0, 0.0), float(depth))
+                    if not (ks == ks):
+                        continue
+                    k_lo = int(ks) - 1
+                    k_hi = int(ks)
+                else:
+                    if not (w >= 0.0 and w <= depth):
+                        continue
+                    k_lo = min(int(np.floor(w)), depth - 1)
+                    k_hi = k_lo
+                if want_color:
+                    l1 = ((x - au) * cv - (y - av) * cu) / area
+                    l2 = (bu * (y - av) - bv * (x - au)) / area
+                    l0 = 1.0 - l1 - l2
+                    uu = 0.0
+                    vv = 0.0
+                    for c in range(4):
+                        color[c] = factors[mat, c]
+                    for m in range(3):
+                        bm = l0 * carried[t, 0, m] + l1 * carried[t, 1, m] + l2 * carried[t, 2, m]
+                        uu += bm * corner_uv[f, m, 0]
+                        vv += bm * corner_uv[f, m, 1]
+                    vc0 = 0.0
+                    vc1 = 0.0
+                    vc2 = 0.0
+                    vc3 = 0.0
+                    for m in range(3):
+                        bm = l0 * carried[t, 0, m] + l1 * carried[t, 1, m] + l2 * carried[t, 2, m]
+                        vc0 += bm * corner_color[f, m, 0]
+                        vc1 += bm * corner_color[f, m, 1]
+                        vc2 += bm * corner_color[f, m, 2]
+                        vc3 += bm * corner_color[f, m, 3]
+                    color[0] *= vc0
+                    color[1] *= vc1
+                    color[2] *= vc2
+                    color[3] *= vc3
+                    ti = tex_of[mat]
+                    if ti >= 0:
+                        sample_texture(tex_data, tex_info[ti, 0], tex_info[ti, 1], tex_info[ti, 2], tex_info[ti, 3],
+                                       tex_info[ti, 4], tex_info[ti, 5] != 0, uu, vv, lut, tex)
+                        for c in range(4):
+                            color[c] *= tex[c]
+                for k in range(k_lo, k_hi + 1):
+                    if k < 0 or k >= depth:
+                        continue
+                    r = _record(words, rank, k, j, i)
+                    if r >= 0:
+                        n = _add(r, color, normal, mat, color_sum, normal_sum, weight, frag_rec, frag_mat, n)
+    return n
+
+
+@njit(cache=True)
+def record_ranks(words):
+    """(Q, H, W) int64: records before word q of column (j, i), records in voxel order (rows j,
+    then columns i, then slices k); and the (H, W) int64 prefix count of set voxels per column."""
+    nq, h, w = words.shape
+    rank = np.zeros((nq, h, w), np.int64)
+    offsets = np.zeros((h, w), np.int64)
+    total = 0
+    for j in range(h):
+        for i in range(w):
+            offsets[j, i] = total
+            for q in range(nq):
+                rank[q, j, i] = total
+                total += _popcount(words[q, j, i])
+    return rank, offsets, total
