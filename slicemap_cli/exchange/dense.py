@@ -89,6 +89,8 @@ def encode_npz(slicemap: Slicemap, where: str, options: Options) -> bytes:
         "grid_to_world": np.asarray(slicemap.grid.grid_to_world, dtype="<f8"),
         "metadata": np.array(metadata),
     }
+    if slicemap.attributes is not None:
+        members.update(_attribute_members(slicemap))
     buffer = io.BytesIO()
     with zipfile.ZipFile(buffer, "w", compression=zipfile.ZIP_DEFLATED) as archive:
         for name, array in members.items():
@@ -97,6 +99,29 @@ def encode_npz(slicemap: Slicemap, where: str, options: Options) -> bytes:
             info.external_attr = 0o644 << 16
             archive.writestr(info, _npy_bytes(array))
     return buffer.getvalue()
+
+
+def _attribute_members(slicemap: Slicemap) -> dict[str, np.ndarray]:
+    """``voxelize --attributes``: dense (W, H, D) arrays beside ``occupancy``: ``rgba`` uint8
+    (sRGB + alpha, 0 where unset), ``labels`` int32 (material index, -1 where unset or none)
+    with ``materials`` (names), ``normals`` float32 (W, H, D, 3)."""
+    from .colors import attribute_arrays
+
+    values = attribute_arrays(slicemap)
+    i, j, k = values["ijk"].T
+    shape = (slicemap.grid.width, slicemap.grid.height, slicemap.grid.depth)
+    out: dict[str, np.ndarray] = {}
+    if "color" in values:
+        out["rgba"] = np.zeros(shape + (4,), np.uint8)
+        out["rgba"][i, j, k] = values["color"]
+    if "material" in values:
+        out["labels"] = np.full(shape, -1, np.int32)
+        out["labels"][i, j, k] = values["material"]
+        out["materials"] = np.array(values["materials"], dtype=str)
+    if "normal" in values:
+        out["normals"] = np.zeros(shape + (3,), np.float32)
+        out["normals"][i, j, k] = values["normal"]
+    return out
 
 
 def _load_npy(data: bytes, where: str) -> np.ndarray:

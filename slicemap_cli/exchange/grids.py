@@ -230,13 +230,24 @@ def world_dense(slicemap: Slicemap) -> tuple[np.ndarray, np.ndarray, np.ndarray]
     found = alignment(grid)
     if found is None:
         raise ValueError("world_dense needs an axis-aligned grid")
-    ijk = slicemap.to_dense().transpose(2, 1, 0)  # [i, j, k]
+    grid_axis_of_world = np.argsort(found.world_axis)
+    xyz = world_array(slicemap, slicemap.to_dense())
+    return xyz, grid.world_bounds()[0], found.edge[grid_axis_of_world]
+
+
+def world_array(slicemap: Slicemap, dense: np.ndarray) -> np.ndarray:
+    """Any (D, H, W) array of an axis-aligned slicemap (``to_dense`` order) on world axes
+    [x, y, z], as ``world_dense`` puts the voxels."""
+    found = alignment(slicemap.grid)
+    if found is None:
+        raise ValueError("world_array needs an axis-aligned grid")
+    ijk = dense.transpose(2, 1, 0)  # [i, j, k]
     grid_axis_of_world = np.argsort(found.world_axis)
     xyz = ijk.transpose(grid_axis_of_world)
     for world in range(3):
         if found.sign[grid_axis_of_world[world]] < 0:
             xyz = np.flip(xyz, axis=world)
-    return np.ascontiguousarray(xyz), grid.world_bounds()[0], found.edge[grid_axis_of_world]
+    return np.ascontiguousarray(xyz)
 
 
 def from_world_dense(

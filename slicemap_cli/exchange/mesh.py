@@ -222,6 +222,35 @@ def mesh_of(slicemap: Slicemap, kind: str = "boxes") -> tuple[np.ndarray, np.nda
     return world, np.ascontiguousarray(faces)
 
 
+def colored_boxes(slicemap: Slicemap) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``voxelize --attributes color``: the world-space quads of the set voxels' cubes that face
+    an unset voxel, each with its own four vertices in its voxel's colour (so colours do not
+    bleed): (V, 3) float64, (F, 3) int64 outward, (V, 4) uint8 sRGB + alpha."""
+    from .colors import record_dense, rgba
+
+    dense = record_dense(slicemap).transpose(2, 1, 0)  # [i, j, k] -> record
+    corners, cells = _boundary_faces(np.pad(dense >= 0, 1))
+    colors = rgba(slicemap)[dense[cells[:, 0], cells[:, 1], cells[:, 2]]]
+    vertices = slicemap.grid.to_world(corners.reshape(-1, 3).astype(np.float64))
+    base = 4 * np.arange(len(corners))[:, None]
+    faces = np.concatenate([base + [0, 1, 2], base + [0, 2, 3]], axis=1).reshape(-1, 3)
+    if len(faces) and _signed_volume(vertices, faces) < 0:
+        faces = faces[:, ::-1]
+    return vertices, np.ascontiguousarray(faces), np.repeat(colors, 4, axis=0)
+
+
+def _colored(slicemap: Slicemap, options: Options, where: str) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """The coloured box mesh when the slicemap has colours and boxes are asked for (regular
+    grids; a fitted grid's boxes stay uncoloured, with a warning), else None."""
+    attrs = slicemap.attributes
+    if attrs is None or attrs.color is None or (options.mesh or "boxes") != "boxes" or options.resample:
+        return None
+    if slicemap.grid.is_fitted:
+        log.warning("%s: the boxes of a fitted grid are written without their colours", where)
+        return None
+    return colored_boxes(slicemap)
+
+
 def _signed_volume(vertices: np.ndarray, faces: np.ndarray) -> float:
     a, b, c = (vertices[faces[:, q]] for q in range(3))
     return float(np.einsum("ij,ij->", a, np.cross(b, c)) / 6.0)
@@ -241,6 +270,9 @@ def meshable(slicemap: Slicemap, options: Options, where: str) -> Slicemap:
 def _trimesh(slicemap: Slicemap, where: str, options: Options) -> Any:
     import trimesh
 
+    colored = _colored(slicemap, options, where)
+    if colored is not None:
+        return trimesh.Trimesh(colored[0], colored[1], vertex_colors=colored[2], process=False)
     vertices, faces = mesh_of(meshable(slicemap, options, where), options.mesh or "boxes")
     return trimesh.Trimesh(vertices, faces, process=False)
 
@@ -249,6 +281,16 @@ def encode_obj(slicemap: Slicemap, where: str, options: Options) -> bytes:
     """Wavefront OBJ text: ``v x y z`` lines (17 significant digits: the doubles exactly), then
     ``f a b c`` triangles (1-based), no normals or materials."""
     kind = options.mesh or "boxes"
+    colored = _colored(slicemap, options, where)
+    if colored is not None:  # 'v x y z r g b': the common vertex-colour extension, 0..1
+        vertices, faces, colors = colored
+        rows = np.hstack([vertices, colors[:, :3] / 255.0])
+        lines = [f"# slicemap {kind} mesh with voxel colours (v x y z r g b), world coordinates\n"]
+        if len(vertices):
+            lines.append(("v %.17g %.17g %.17g %.6g %.6g %.6g\n" * len(vertices)) % tuple(rows.ravel().tolist()))
+        if len(faces):
+            lines.append(("f %d %d %d\n" * len(faces)) % tuple((faces + 1).ravel().tolist()))
+        return "".join(lines).encode("ascii")
     vertices, faces = mesh_of(meshable(slicemap, options, where), kind)
     # %-formatting one joined template per block: several times faster than trimesh's writer
     lines = [f"# slicemap {kind} mesh, world coordinates\n"]

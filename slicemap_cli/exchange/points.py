@@ -27,18 +27,56 @@ def encode(slicemap: Slicemap, where: str, options: Options) -> bytes:
     slicemap = prepare(slicemap, options, where)
     points = np.ascontiguousarray(centres(slicemap), dtype="<f8")
     grid = slicemap.grid
+    extra, properties = _attribute_columns(slicemap)
     header = (
         "ply\n"
         "format binary_little_endian 1.0\n"
         "comment slicemap voxel centres, world coordinates\n"
         f"comment grid {grid.width}x{grid.height}x{grid.depth} ({slicemap.mode})\n"
-        f"element vertex {len(points)}\n"
+        + "".join(f"comment material {i} {name}\n" for i, name in enumerate(_materials(slicemap)))
+        + f"element vertex {len(points)}\n"
         "property double x\n"
         "property double y\n"
         "property double z\n"
-        "end_header\n"
+        + properties
+        + "end_header\n"
     )
-    return header.encode("ascii") + points.tobytes()
+    if not extra:
+        return header.encode("ascii") + points.tobytes()
+    fields = [("xyz", "<f8", (3,))] + [(name, values.dtype.str, values.shape[1:]) for name, values in extra]
+    records = np.zeros(len(points), dtype=fields)
+    records["xyz"] = points
+    for name, values in extra:
+        records[name] = values
+    return header.encode("ascii") + records.tobytes()
+
+
+def _materials(slicemap: Slicemap) -> list[str]:
+    attrs = slicemap.attributes
+    return list(attrs.materials) if attrs is not None and attrs.material is not None else []
+
+
+def _attribute_columns(slicemap: Slicemap) -> tuple[list[tuple[str, np.ndarray]], str]:
+    """``voxelize --attributes``: per point (slice order) red, green, blue, alpha (uchar), nx, ny,
+    nz (float) and material (int, -1: none; names in ``comment material`` lines)."""
+    from .colors import attribute_arrays, record_dense
+
+    values = attribute_arrays(slicemap)
+    if not values:
+        return [], ""
+    k, j, i = np.nonzero(slicemap.to_dense())
+    order = record_dense(slicemap)[k, j, i]  # slice order -> record
+    extra, props = [], ""
+    if "color" in values:
+        extra.append(("rgba", values["color"][order].astype("u1")))
+        props += "property uchar red\nproperty uchar green\nproperty uchar blue\nproperty uchar alpha\n"
+    if "normal" in values:
+        extra.append(("normal", values["normal"][order].astype("<f4")))
+        props += "property float nx\nproperty float ny\nproperty float nz\n"
+    if "material" in values:
+        extra.append(("material", values["material"][order].astype("<i4")))
+        props += "property int material\n"
+    return extra, props
 
 
 writers = {"ply": encode}

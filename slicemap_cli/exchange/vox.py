@@ -6,7 +6,8 @@ then an RGBA palette. Every chunk is ``id, content bytes, children bytes, conten
 little-endian int32s. MagicaVoxel's z is up.
 
 Writing: world x, y, z become .vox x, y, z (so y-up scenes lie on their back in the editor), each
-set voxel gets palette index 1 (one grey colour), and only the bounding box of the set voxels is
+set voxel gets palette index 1 (one grey colour; with ``voxelize --attributes color`` its entry of
+a palette of at most 255 colours, ``colors.palette``), and only the bounding box of the set voxels is
 kept: a .vox has no world frame and no voxel size. A box over 256 voxels on some axis is split
 into models of up to 256^3; several models are placed with the scene graph of MagicaVoxel 0.99
 (nTRN -> nGRP -> nTRN -> nSHP per model, translations ``_t``). A model's voxel v lands at
@@ -33,7 +34,8 @@ from ..grid import MAX_DIMENSION
 from ..io.registry import fail
 from ..slicemap import Slicemap
 from .base import Options
-from .grids import from_world_dense, prepare, world_dense
+from .colors import record_dense, vox_palette
+from .grids import from_world_dense, prepare, world_array, world_dense
 
 log = logging.getLogger(__name__)
 
@@ -66,7 +68,11 @@ def encode(slicemap: Slicemap, where: str, options: Options) -> bytes:
     """The .vox bytes of an axis-aligned, cubic-voxel slicemap (see the module docstring)."""
     slicemap = prepare(slicemap, options, where, target=".vox")
     xyz, _, _ = world_dense(slicemap)
+    colored = vox_palette(slicemap, where) if slicemap.attributes is not None else None
+    if colored is not None:  # --attributes color: each voxel its palette entry (exchange.colors)
+        records = world_array(slicemap, record_dense(slicemap))
     occupied = np.argwhere(xyz)
+    low = np.zeros(3, np.int64)
     if len(occupied):
         low, high = occupied.min(axis=0), occupied.max(axis=0) + 1
         box = xyz[low[0]:high[0], low[1]:high[1], low[2]:high[2]]
@@ -78,10 +84,15 @@ def encode(slicemap: Slicemap, where: str, options: Options) -> bytes:
         raise fail(where, _too_big(slicemap, shape, limit, options.split))
     tiles = list(_tiles(box))
     chunks = []
-    for _, model in tiles:
+    for offset, model in tiles:
         chunks.append(_chunk(b"SIZE", struct.pack("<3i", *model.shape)))
-        voxels = np.argwhere(model).astype(np.uint8)
-        xyzi = np.concatenate([voxels, np.full((len(voxels), 1), COLOR_INDEX, np.uint8)], axis=1)
+        found = np.argwhere(model)
+        voxels = found.astype(np.uint8)
+        index = np.full((len(voxels), 1), COLOR_INDEX, np.uint8)
+        if colored is not None:
+            at = found + low + offset
+            index[:, 0] = colored[0][records[at[:, 0], at[:, 1], at[:, 2]]]
+        xyzi = np.concatenate([voxels, index], axis=1)
         chunks.append(_chunk(b"XYZI", struct.pack("<i", len(xyzi)) + xyzi.tobytes()))
     if len(tiles) > 1:
         # Scene position of box voxel (0, 0, 0): the box centred on the ground in x and y.
@@ -89,7 +100,7 @@ def encode(slicemap: Slicemap, where: str, options: Options) -> bytes:
         chunks.extend(_scene_graph([base + offset + np.array(model.shape) // 2 for offset, model in tiles]))
         log.info("%s: %dx%dx%d voxels split into %d models of at most %d per axis",
                  where, *shape, len(tiles), MODEL_MAX)
-    chunks.append(_chunk(b"RGBA", bytes(_GREY) * 256))
+    chunks.append(_chunk(b"RGBA", bytes(_GREY) * 256 if colored is None else colored[1]))
     return MAGIC + struct.pack("<i", VERSION) + _chunk(b"MAIN", b"", b"".join(chunks))
 
 
