@@ -69,26 +69,26 @@ def _decode(Image, ref, material: str, source: str, strict: bool, warnings: list
         data = ref.load()
     except (OSError, ValueError) as exc:
         return _unusable(f"{where} cannot be read ({exc})", source, strict, warnings)
+    limit = Image.MAX_IMAGE_PIXELS
     try:
         with pywarnings.catch_warnings():
             pywarnings.simplefilter("ignore")  # Pillow's DecompressionBombWarning: checked here
+            Image.MAX_IMAGE_PIXELS = None  # the size is checked here, with our own message
             image = Image.open(io.BytesIO(data))  # reads the header only
             width, height = image.size
             if width * height > MAX_TEXTURE_PIXELS:
                 raise SceneError(
                     f"{source}: {where} is {width} x {height} pixels, over the limit of {MAX_TEXTURE_PIXELS} "
                     f"({int(MAX_TEXTURE_PIXELS ** 0.5)}^2) for a decoded texture; refused")
-            limit = Image.MAX_IMAGE_PIXELS
             Image.MAX_IMAGE_PIXELS = MAX_TEXTURE_PIXELS
-            try:
-                pixels = np.asarray(image.convert("RGBA"), dtype=np.uint8)
-            finally:
-                Image.MAX_IMAGE_PIXELS = limit
+            pixels = np.asarray(image.convert("RGBA"), dtype=np.uint8)
     except SceneError:
         raise
     except Exception as exc:  # noqa: BLE001 - Pillow: UnidentifiedImageError, OSError, SyntaxError ...
         return _unusable(f"{where} cannot be decoded ({type(exc).__name__}: {' '.join(str(exc).split())[:120]})",
                          source, strict, warnings)
+    finally:
+        Image.MAX_IMAGE_PIXELS = limit
     if pixels.ndim != 3 or pixels.shape[2] != 4 or pixels.size == 0:
         return _unusable(f"{where} decoded to an empty image", source, strict, warnings)
     return np.ascontiguousarray(pixels)
