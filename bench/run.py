@@ -1051,6 +1051,12 @@ def main() -> None:
             results["startup"] = startup.measure(5)
         if "extras" in parts:
             results["extras"] = extras(args.quick, tmp)
+        if "attributes" in parts:  # issue 19: voxelize --attributes (bench/attributes.py)
+            import attributes
+
+            say("bench: voxelize --attributes ...")
+            results["attributes"] = attributes.measure(256 if args.quick else 512, 128 if args.quick else 256,
+                                                       args.repeats)
 
     results["machine"]["load_average_end"] = load_average()
     results["bench_seconds"] = time.perf_counter() - began
@@ -1090,6 +1096,10 @@ def main() -> None:
                 print("\nbench/scale.py (slicemap voxelize --size N N N, process wall, file written):\n" + item["text"])
             else:
                 print(f"\nbench/cull.py: {item.get('scene')}: " + ", ".join(f"{k.strip()} {v} ms" for k, v in item.get("ms", {}).items()))
+    if "attributes" in parts:
+        import attributes
+
+        print("\n" + "\n".join(attributes.report(results["attributes"])))
     if parts & {"side", "e2e", "scaling", "startup"}:
         results["targets"] = targets(rows, meshes, e2e, results.get("scaling"))
         if "startup" in parts:

@@ -29,7 +29,8 @@ BENCH_VENV=${BENCH_VENV:-.venv-bench}
 # of the 400 MB CUDA build, and the comparisons run on the CPU anyway.
 # vtk: vtkPolyDataToImageStencil, the solid-voxelization peer; matplotlib: bench/scaling.png;
 # embreex: Embree for trimesh's ray module, the shadow bench's CPU ray-casting peer.
-BENCH_PACKAGES=${BENCH_PACKAGES:-open3d-cpu>=0.19 vtk>=9.3 matplotlib>=3.7 embreex>=4.3}
+# rtree: trimesh.proximity.closest_point, the nearest-face colour lookup of bench/attributes.py (issue 19)
+BENCH_PACKAGES=${BENCH_PACKAGES:-open3d-cpu>=0.19 vtk>=9.3 matplotlib>=3.7 embreex>=4.3 rtree>=1.0}
 # cuda_voxelizer's CPU path ships as the CudaVox wheel (cp310/cp311 only), built against
 # numpy 1.x: it gets its own venv, without its declared dependencies (meshio, pandas, cmake,
 # ...), which the bench does not use: the bench only calls CudaVox.run on numpy arrays.

@@ -384,3 +384,20 @@ def test_solid_fill_gives_every_voxel_a_colour(tmp_path, invoke):
     assert inner.any() and np.all(plain.attributes.material[inner] == 0xFFFFFFFF)
     assert np.all(filled.attributes.material != 0xFFFFFFFF)
     assert np.all(filled.attributes.color[:, 3] == 255)
+
+
+def test_material_list_path_equals_the_dense_tally(monkeypatch):
+    """Scenes with too many (records x materials) for a dense tally take the sample list: same
+    result (here forced on the truck: 4 materials + default)."""
+    if SHARED is None:
+        pytest.skip("../shared/scenes is not present")
+    from slicemap_cli.grid import Grid
+    from slicemap_cli.scene import load_scene
+    from slicemap_cli.voxelize import attributes, voxelize
+
+    scene = load_scene(SHARED / "gltf" / "CesiumMilkTruck.glb", attributes=True)
+    sm = voxelize(scene, Grid.for_bounds(scene.bounds(), resolution=48), "surface", "cpu")
+    dense = attributes.voxel_attributes(scene, sm, ["material"])
+    monkeypatch.setattr(attributes, "TALLY_ENTRIES", 0)
+    listed = attributes.voxel_attributes(scene, sm, ["material"])
+    assert np.array_equal(dense.material, listed.material) and len(set(dense.material.tolist())) >= 3

@@ -20,6 +20,9 @@ from .prepare import grid_triangles
 
 #: Triangles per kernel call (bounds the float64 copies of the clipped triangles).
 BLOCK = 1 << 18
+#: The material majority is tallied in a dense (records x materials) int32 array up to this
+#: many entries (256 MiB); beyond, from a list of (record, material) samples (``majority``).
+TALLY_ENTRIES = 1 << 26
 
 
 def parse_attributes(text: str | Iterable[str]) -> tuple[str, ...]:
@@ -100,57 +103,43 @@ def voxel_attributes(scene: Scene, slicemap: Slicemap, names: Iterable[str], str
         fitted = grid.column_range is not None
         ranges = np.ascontiguousarray(grid.column_range, np.float64) if fitted else np.zeros((2, 1, 1))
         face_normal = _face_normals(scene)
-        capacity = max(4 * total, 1 << 16) if "material" in names else 0
+        materials = len(surface.materials)
+        dense_tally = "material" in names and total * materials <= TALLY_ENTRIES
+        tally = np.zeros((total, materials) if dense_tally else (1, 0), np.int32)
+        capacity = max(4 * total, 1 << 16) if "material" in names and not dense_tally else 0
         frag_rec, frag_mat = np.zeros(capacity, np.int64), np.zeros(capacity, np.int32)
         used = 0
         corners = vertices.astype(np.float64)
         for start in range(0, len(faces), BLOCK):
             tris = corners[faces[start:start + BLOCK]]
             block = np.ascontiguousarray(carried[start:start + BLOCK])
-            saved = (color_sum.copy(), normal_sum.copy(), weight.copy()) if capacity else None
+            saved = (color_sum.copy(), normal_sum.copy(), weight.copy(), tally.copy()) if capacity else None
             while True:
                 n = kernels.accumulate(
                     tris, block, grid.width, grid.height, grid.depth, slicemap.mode == "solid",
                     float(grid.eye_linear_ratio), fitted, ranges, words, rank, surface.face_material,
                     surface.corner_uv, surface.corner_color, face_normal, factors, tex_of, tex_data, tex_info,
-                    kernels.SRGB_LUT, want_color, color_sum, normal_sum, weight,
+                    kernels.SRGB_LUT, want_color, color_sum, normal_sum, weight, tally,
                     frag_rec[used:], frag_mat[used:])
                 if not capacity or used + n <= capacity:
                     break
                 capacity = 2 * (used + n)  # the material list overflowed: grow, redo the block
                 frag_rec = np.concatenate([frag_rec[:used], np.zeros(capacity - used, np.int64)])
                 frag_mat = np.concatenate([frag_mat[:used], np.zeros(capacity - used, np.int32)])
-                color_sum[...], normal_sum[...], weight[...] = saved
+                color_sum[...], normal_sum[...], weight[...], tally[...] = saved
             if capacity:
                 used += n
-        result = resolve(names, color_sum, normal_sum, weight, frag_rec[:used], frag_mat[:used],
-                         [m.name for m in surface.materials])
-    return result
-
-
-def resolve(names: tuple[str, ...], color_sum: np.ndarray, normal_sum: np.ndarray, weight: np.ndarray,
-            frag_rec: np.ndarray, frag_mat: np.ndarray, materials: list[str]) -> VoxelAttributes:
-    """Sums per record -> the stored values (means, sRGB8, unit normals, majority material)."""
-    from .attributes_cpu import linear_to_srgb8
-
-    total = len(weight)
-    has = weight > 0
-    coverage = np.minimum(weight, 2**32 - 1).astype(np.uint32)
-    color = normal = material = None
-    if "color" in names:
-        mean = np.zeros((total, 4))
-        mean[has] = color_sum[has] / weight[has, None]
         color = np.zeros((total, 4), np.uint8)
-        color[:, :3] = linear_to_srgb8(mean[:, :3])
-        color[:, 3] = np.round(np.clip(mean[:, 3], 0.0, 1.0) * 255.0).astype(np.uint8)
-        color[~has] = 0
-    if "normal" in names:
-        length = np.linalg.norm(normal_sum, axis=1, keepdims=True)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            normal = np.where(length > 0, normal_sum / length, 0.0).astype(np.float32)
-    if "material" in names:
-        material = majority(frag_rec, frag_mat, total)
-    return VoxelAttributes(coverage, color, normal, material, list(materials))
+        normal = np.zeros((total, 3), np.float32)
+        kernels.finish(color_sum, normal_sum, weight, color, normal)
+        material = None
+        if dense_tally:
+            material = np.where(tally.any(axis=1), np.argmax(tally, axis=1), NO_MATERIAL).astype(np.uint32)
+        elif "material" in names:
+            material = majority(frag_rec[:used], frag_mat[:used], total)
+    coverage = np.minimum(weight, 2**32 - 1).astype(np.uint32)
+    return VoxelAttributes(coverage, color if want_color else None, normal if "normal" in names else None,
+                           material, [m.name for m in surface.materials])
 
 
 def majority(frag_rec: np.ndarray, frag_mat: np.ndarray, total: int) -> np.ndarray:

@@ -95,12 +95,12 @@ def sample_texture(data, offset, w, h, wrap_s, wrap_t, nearest, u, v, lut, out):
 
 @njit(cache=True)
 def _popcount(x):
-    x = np.uint64(x)
-    count = 0
-    while x:
-        x &= x - np.uint64(1)
-        count += 1
-    return count
+    """Set bits of a 32-bit value (SWAR)."""
+    x = np.uint64(x) & np.uint64(0xFFFFFFFF)
+    x = x - ((x >> np.uint64(1)) & np.uint64(0x55555555))
+    x = (x & np.uint64(0x33333333)) + ((x >> np.uint64(2)) & np.uint64(0x33333333))
+    x = (x + (x >> np.uint64(4))) & np.uint64(0x0F0F0F0F)
+    return int(((x * np.uint64(0x01010101)) & np.uint64(0xFFFFFFFF)) >> np.uint64(24))
 
 
 @njit(cache=True)
@@ -115,22 +115,42 @@ def _record(words, rank, k, j, i):
 
 
 @njit(cache=True)
-def _add(r, color, normal, mat, color_sum, normal_sum, weight, frag_rec, frag_mat, n):
+def _add(r, color, normal, mat, color_sum, normal_sum, weight, tally, frag_rec, frag_mat, n):
     for c in range(4):
         color_sum[r, c] += color[c]
     for c in range(3):
         normal_sum[r, c] += normal[c]
     weight[r] += 1.0
-    if n < len(frag_rec):
+    if mat < tally.shape[1]:  # a dense (N, M) material tally
+        tally[r, mat] += 1
+    elif n < len(frag_rec):  # else the list of (record, material), reduced by ``majority``
         frag_rec[n] = r
         frag_mat[n] = mat
     return n + 1
 
 
 @njit(cache=True)
+def finish(color_sum, normal_sum, weight, color_out, normal_out):
+    """Means -> 8-bit sRGB + alpha, and unit normals (zeros where no sample landed)."""
+    for r in range(len(weight)):
+        w = weight[r]
+        if w <= 0.0:
+            continue
+        for c in range(4):
+            x = min(max(color_sum[r, c] / w, 0.0), 1.0)
+            if c < 3:
+                x = x * 12.92 if x <= 0.0031308 else 1.055 * x ** (1.0 / 2.4) - 0.055
+            color_out[r, c] = np.uint8(math.floor(x * 255.0 + 0.5))
+        length = math.sqrt(normal_sum[r, 0] ** 2 + normal_sum[r, 1] ** 2 + normal_sum[r, 2] ** 2)
+        if length > 0.0:
+            for c in range(3):
+                normal_out[r, c] = normal_sum[r, c] / length
+
+
+@njit(cache=True)
 def accumulate(tris, carried, width, height, depth, solid, ratio, fitted, ranges, words, rank,
                face_material, corner_uv, corner_color, face_normal, factors, tex_of, tex_data, tex_info,
-               lut, want_color, color_sum, normal_sum, weight, frag_rec, frag_mat):
+               lut, want_color, color_sum, normal_sum, weight, tally, frag_rec, frag_mat):
     """Add every fragment's sample into the per-record sums; returns the fragment count (the
     material list ``frag_rec``/``frag_mat`` holds the first len(frag_rec) of them)."""
     edges = np.zeros((3, 5))
@@ -222,7 +242,7 @@ def accumulate(tris, carried, width, height, depth, solid, ratio, fitted, ranges
                         continue
                     r = _record(words, rank, k, j, i)
                     if r >= 0:
-                        n = _add(r, color, normal, mat, color_sum, normal_sum, weight, frag_rec, frag_mat, n)
+                        n = _add(r, color, normal, mat, color_sum, normal_sum, weight, tally, frag_rec, frag_mat, n)
     return n
 
 

@@ -1,0 +1,134 @@
+"""voxelize --attributes (issue 19): surface + colour against surface only, and against trimesh.
+
+    .venv-bench/bin/python bench/attributes.py             # CesiumMilkTruck and Duck at 512^3
+    .venv-bench/bin/python bench/attributes.py --quick     # at 256^3, trimesh peer at 128^3
+    (bench/run.py --parts attributes runs the same and writes results.json)
+
+In-process, best of --repeats, numba kernels compiled before timing:
+
+* surface only: ``voxelize(scene, grid, 'surface', 'cpu')`` (what ``--backend auto`` runs on
+  llvmpipe), the scene already loaded;
+* surface + colour: the same plus ``voxel_attributes(color, material, normal)``, textures
+  decoded inside the timing; the target is <= 2x surface only;
+* the usual way today: trimesh ``mesh.voxelized(pitch)`` (surface voxels), then
+  ``visual.to_color()`` (trimesh samples the texture at each vertex's UV) and, per voxel centre,
+  the colour of the nearest face (``trimesh.proximity.closest_point``, face colour = mean of its
+  vertex colours), at the same voxel size. Slower than linear: run at --peer-resolution.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+REPO = HERE.parent
+sys.path.insert(0, str(REPO))
+SCENES = next((p / "shared" / "scenes" for p in REPO.parents if (p / "shared" / "scenes").is_dir()),
+              REPO.parent / "shared" / "scenes")
+ASSETS = ("CesiumMilkTruck.glb", "Duck.glb")
+
+
+def _best(fn, repeats: int) -> tuple[float, object]:
+    best, out = float("inf"), None
+    for _ in range(repeats):
+        t = time.perf_counter()
+        out = fn()
+        best = min(best, time.perf_counter() - t)
+    return best, out
+
+
+def ours(path: Path, resolution: int, repeats: int) -> dict:
+    from slicemap_cli.grid import Grid
+    from slicemap_cli.scene import load_scene
+    from slicemap_cli.voxelize import voxelize
+    from slicemap_cli.voxelize.attributes import voxel_attributes
+
+    scene = load_scene(path, attributes=True)
+    grid = Grid.for_bounds(scene.bounds(), axis="z", resolution=resolution)
+    voxelize(scene, grid, "surface", "cpu")  # compile / warm
+    surface, sm = _best(lambda: voxelize(scene, grid, "surface", "cpu"), repeats)
+    names = ("color", "material", "normal")
+    voxel_attributes(scene, sm, names)
+
+    def both():
+        out = voxelize(scene, grid, "surface", "cpu")
+        out.attributes = voxel_attributes(scene, out, names)
+        return out
+
+    colour, out = _best(both, repeats)
+    return {"triangles": scene.triangle_count, "grid": f"{grid.width}x{grid.height}x{grid.depth}",
+            "voxels": out.count(), "surface_s": surface, "surface_colour_s": colour,
+            "ratio": colour / surface, "pitch": float(grid.voxel_size[0])}
+
+
+def trimesh_peer(path: Path, pitch: float) -> dict:
+    import numpy as np
+    import trimesh
+
+    t = time.perf_counter()
+    mesh = trimesh.load(path, force="mesh")
+    voxels = mesh.voxelized(pitch)
+    centres = voxels.points
+    colors = mesh.visual.to_color().vertex_colors
+    face_color = colors[mesh.faces].mean(axis=1)
+    _, _, face = trimesh.proximity.closest_point(mesh, centres)
+    rgba = face_color[face].astype(np.uint8)
+    return {"seconds": time.perf_counter() - t, "voxels": int(len(rgba)), "pitch": pitch}
+
+
+def measure(resolution: int = 512, peer_resolution: int = 256, repeats: int = 3) -> dict:
+    out = {"resolution": resolution, "peer_resolution": peer_resolution, "scenes": {}}
+    for name in ASSETS:
+        path = SCENES / "gltf" / name
+        if not path.exists():
+            out["scenes"][name] = {"skipped": f"{path} not found"}
+            continue
+        row = ours(path, resolution, repeats)
+        coarse = ours(path, peer_resolution, 1)
+        try:
+            peer = trimesh_peer(path, coarse["pitch"])
+            peer["ours_surface_colour_s"] = coarse["surface_colour_s"]
+            peer["ratio_trimesh_over_ours"] = peer["seconds"] / coarse["surface_colour_s"]
+        except Exception as exc:  # noqa: BLE001 - a peer that fails is reported, not fatal
+            peer = {"skipped": f"{type(exc).__name__}: {exc}"}
+        row["trimesh"] = peer
+        out["scenes"][name] = row
+    return out
+
+
+def report(result: dict) -> list[str]:
+    lines = [f"voxelize --attributes color,material,normal (CPU backend), {result['resolution']} on the longest side:"]
+    for name, row in result["scenes"].items():
+        if "skipped" in row:
+            lines.append(f"  {name}: skipped ({row['skipped']})")
+            continue
+        lines.append(f"  {name} ({row['triangles']} triangles, {row['grid']}, {row['voxels']} voxels): surface "
+                     f"{row['surface_s']:.3f} s, surface + colour {row['surface_colour_s']:.3f} s = "
+                     f"{row['ratio']:.2f}x (target <= 2x: {'PASS' if row['ratio'] <= 2 else 'FAIL'})")
+        peer = row["trimesh"]
+        if "skipped" in peer:
+            lines.append(f"    trimesh: skipped ({peer['skipped']})")
+        else:
+            lines.append(f"    at {result['peer_resolution']}: trimesh voxelized + nearest-face colour "
+                         f"{peer['seconds']:.2f} s ({peer['voxels']} voxels) vs ours {peer['ours_surface_colour_s']:.3f} s"
+                         f" = {peer['ratio_trimesh_over_ours']:.0f}x")
+    return lines
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true")
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--json", default=None)
+    args = parser.parse_args()
+    result = measure(256 if args.quick else 512, 128 if args.quick else 256, args.repeats)
+    print("\n".join(report(result)))
+    if args.json:
+        Path(args.json).write_text(json.dumps(result, indent=1))
+
+
+if __name__ == "__main__":
+    main()
