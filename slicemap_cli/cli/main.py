@@ -30,6 +30,8 @@ COMMANDS = {
              "Cull and clamp shadow volumes with a receiver slicemap; measure the fill saved."),
     "view": ("slicemap_cli.cli.view:view",
              "Picture of a slicemap (shaded voxels or a montage of slices) or of a scene."),
+    "scatter": ("slicemap_cli.cli.scatter:scatter",
+                "Render a closed object as a scattering medium (wax, jade, milk)."),
 }
 
 EXIT_CODES = """\b

@@ -151,6 +151,20 @@ def refractive_index(ctx: click.Context, param: click.Parameter, value: float) -
     return value
 
 
+def medium_coefficients(ctx: click.Context, param: click.Parameter, value: Any) -> Any:
+    """Three finite numbers >= 0 (R G B per world unit), or None."""
+    if value is not None and not all(math.isfinite(v) and v >= 0 for v in value):
+        raise click.BadParameter(f"needs three finite numbers >= 0 (R G B), got {' '.join(map(str, value))}")
+    return value
+
+
+def phase_asymmetry(ctx: click.Context, param: click.Parameter, value: Any) -> Any:
+    """A Henyey-Greenstein g in -0.99..0.99 (|g| = 1 is a delta), or None."""
+    if value is not None and not (math.isfinite(value) and abs(value) <= 0.99):
+        raise click.BadParameter(f"must be between -0.99 and 0.99, got {value}")
+    return value
+
+
 def image_size(ctx: click.Context, param: click.Parameter, value: Any) -> Any:
     if min(value) < 1 or max(value) > 16384:
         raise click.BadParameter(f"W H must be integers in 1..16384, got {' '.join(map(str, value))}")

@@ -46,17 +46,17 @@ fullscreen vertex shader is ``effects.fullscreen``'s.
 from __future__ import annotations
 
 from .backdrop import DEFAULT_FOV, DEFAULT_VIEW_DIRECTION, FRAMING_MARGIN, Backdrop, default_camera, load_background
-from .files import write_thickness_exr
+from .files import write_channels_exr, write_thickness_exr
 from .render import (
     DEFAULT_KERNEL_RADIUS, DEFAULT_LAYERS, DENSITY_RADIUS, MATCH_PLANE_VOXELS, MATCH_RADIUS_VOXELS, MAX_LAYERS,
     SKIP_CELLS, RefractRenderer, RefractResult, render_refraction, thickness_map, vertex_normals,
 )
-from .run import RefractRun, check_match, refract_camera, report, run_refract
+from .run import RefractRun, check_match, object_solid, refract_camera, report, run_refract
 
 __all__ = [
     "DEFAULT_FOV", "DEFAULT_KERNEL_RADIUS", "DEFAULT_LAYERS", "DEFAULT_VIEW_DIRECTION", "DENSITY_RADIUS",
     "FRAMING_MARGIN", "MATCH_PLANE_VOXELS", "MATCH_RADIUS_VOXELS", "MAX_LAYERS", "SKIP_CELLS", "Backdrop",
     "RefractRenderer", "RefractResult", "RefractRun", "check_match", "default_camera",
-    "load_background", "refract_camera", "render_refraction", "report", "run_refract", "thickness_map",
-    "vertex_normals", "write_thickness_exr",
+    "load_background", "object_solid", "refract_camera", "render_refraction", "report", "run_refract", "thickness_map",
+    "vertex_normals", "write_channels_exr", "write_thickness_exr",
 ]

@@ -15,15 +15,21 @@ def write_thickness_exr(path: str | Path, thickness: np.ndarray, meta: dict[str,
 
     ``meta`` (strings) goes into the header, e.g. the camera and the world unit.
     """
+    return write_channels_exr(path, {"thickness": thickness}, meta)
+
+
+def write_channels_exr(path: str | Path, channels: dict[str, np.ndarray], meta: dict[str, Any] | None = None) -> Path:
+    """Named (H, W) arrays -> FLOAT channels of one OpenEXR file (ZIP, scanlines, row 0 at the
+    top), written atomically; ``meta`` values go into the header as strings."""
     import OpenEXR
 
-    data = np.ascontiguousarray(thickness, dtype=np.float32)
+    data = {name: np.ascontiguousarray(values, dtype=np.float32) for name, values in channels.items()}
     header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
     for key, value in (meta or {}).items():
         header[key] = str(value)
 
     def fill(fp: BinaryIO) -> None:
-        with OpenEXR.File(header, {"thickness": data}) as exr:
+        with OpenEXR.File(header, data) as exr:
             exr.write(fp)
 
     return write_atomically(Path(path), fill)

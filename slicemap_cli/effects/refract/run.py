@@ -112,7 +112,7 @@ def run_refract(
 
     gl_ctx = gl.create_context()
     try:
-        solid = _solid(scene, slicemap_path, fmt, resolution, grid_kind, backend, gl_ctx, timings)
+        solid = object_solid(scene, slicemap_path, fmt, resolution, grid_kind, backend, gl_ctx, timings)
         bar.step("voxels")
         camera = refract_camera(bounds, size, fov, up, eye, look_at)
         backdrop = Backdrop.behind(camera, bounds, checks=checks, image=backdrop_image)
@@ -151,9 +151,11 @@ def refract_camera(bounds: np.ndarray, size: tuple[int, int], fov: float, up: Ve
     return Camera(camera_eye, target_point, up, fov, size[0], size[1])
 
 
-def _solid(scene: Scene, slicemap_path: str | None, fmt: str | None, resolution: int, grid_kind: str,
+def object_solid(scene: Scene, slicemap_path: str | None, fmt: str | None, resolution: int, grid_kind: str,
            backend: str, gl_ctx: Any, timings: Timings) -> Slicemap:
-    """The object's solid slicemap: read from ``slicemap_path`` (checked), or voxelized here."""
+    """The object's solid slicemap: read from ``slicemap_path`` (``fmt``; checked against the
+    scene), or voxelized here on ``grid_kind`` (regular or fitted) with ``resolution`` voxels on
+    the longest side. ``slicemap scatter`` marches the same one."""
     if slicemap_path is not None:
         with timings.timed("read"):
             solid = formats.read(slicemap_path, format=fmt)

@@ -42,7 +42,10 @@ scene.
 
 Modules: ``layers`` (opacity classes and the light maps), ``build`` (the light grid and the
 voxelization of each layer), ``lookup`` (the rule on the CPU), ``render`` (the GL render),
-``files`` (the PNG, the maps EXR and the light slicemap files), ``run`` (the command as one call). Lights are ``effects.light.Light``
+``files`` (the PNG, the maps EXR and the light slicemap files), ``run`` (the command as one call).
+A ``SolidLayer`` (a closed object's solid slicemap from the light, ``shadow.solid.glsl``) adds
+the coloured shadow of an absorbing object: exp(-sigma * d_light), d_light its inside length
+along the light ray (``solid_depth_at`` on the CPU); ``slicemap scatter`` uses it. Lights are ``effects.light.Light``
 (directional or spot here).
 """
 from __future__ import annotations
@@ -52,9 +55,14 @@ from .build import (
     focused_grid, light_grid, shadow_columns,
 )
 from .files import check_belongs, layer_paths, load_light_maps, save_light_maps, write_maps_exr
-from .layers import META_KEY, OPACITY_SCOPES, SHADOW_LIGHTS, Layer, LightMaps, opacity_classes, sub_scene
-from .lookup import RECEIVER_PLANE_MAX_SLICES, receiver_depth, transmittance_at
-from .render import BACKGROUND, FULL_SHADOW_T, NO_SHADOW_T, ShadowRender, render_shadows, spot_frustum
+from .layers import (
+    META_KEY, OPACITY_SCOPES, SHADOW_LIGHTS, Layer, LightMaps, SolidLayer, check_solid_light_grid, opacity_classes,
+    sub_scene,
+)
+from .lookup import RECEIVER_PLANE_MAX_SLICES, receiver_depth, solid_depth_at, solid_slice_length, transmittance_at
+from .render import (
+    BACKGROUND, FULL_SHADOW_T, NO_SHADOW_T, ShadowRender, render_shadows, solid_texture, solid_uniforms, spot_frustum,
+)
 from .run import ShadowRun, describe_layers, report, run_shadow, shadow_light
 
 __all__ = [
@@ -62,5 +70,6 @@ __all__ = [
     "META_KEY", "NO_SHADOW_T", "OPACITY_SCOPES", "RECEIVER_PLANE_MAX_SLICES", "SHADOW_LIGHTS", "Layer",
     "LightMaps", "ShadowRender", "ShadowRun", "build_light_maps", "check_belongs", "fit_light_grid", "focused_grid",
     "describe_layers", "layer_paths", "light_grid", "load_light_maps", "opacity_classes", "receiver_depth", "render_shadows", "report", "run_shadow",
-    "save_light_maps", "shadow_columns", "shadow_light", "spot_frustum", "sub_scene", "transmittance_at", "write_maps_exr",
+    "save_light_maps", "SolidLayer", "check_solid_light_grid", "solid_depth_at", "solid_slice_length",
+    "solid_texture", "solid_uniforms", "shadow_columns", "shadow_light", "spot_frustum", "sub_scene", "transmittance_at", "write_maps_exr",
 ]

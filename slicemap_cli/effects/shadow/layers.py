@@ -133,3 +133,39 @@ def sub_scene(scene: Scene, objects: Iterable[SceneObject]) -> Scene:
         start += o.face_count
     return Scene(scene.vertices, faces, face_object, renumbered, scene.source, scene.sha256, list(scene.warnings))
 
+
+
+@dataclass
+class SolidLayer:
+    """A closed object that absorbs light by its optical depth instead of casting an opacity
+    layer's shadow (``slicemap scatter``): T = exp(-sigma * d_light) per colour channel, d_light
+    the inside length of the light ray (``lookup.solid_depth_at``, ``shadow.solid.glsl``).
+
+    Attributes
+    ----------
+    slicemap : Slicemap
+        ``mode='solid'`` voxels of the object on a light grid of the same light as the
+        ``LightMaps`` it goes with (its own grid: orthographic along a directional light, or a
+        spot's eye-linear frustum; not fitted).
+    sigma : (3,) float
+        Extinction (scattering + absorption) per world unit, R G B.
+    """
+
+    slicemap: Slicemap
+    sigma: tuple[float, float, float]
+
+    def __post_init__(self) -> None:
+        check_solid_light_grid(self.slicemap.grid)
+        sigma = np.asarray(self.sigma, dtype=np.float64).reshape(-1)
+        if sigma.shape != (3,) or not np.all(np.isfinite(sigma)) or np.any(sigma < 0):
+            raise SlicemapError(f"extinction needs three non-negative numbers (R G B), got {list(self.sigma)}")
+        self.sigma = (float(sigma[0]), float(sigma[1]), float(sigma[2]))
+
+
+def check_solid_light_grid(grid: Grid) -> None:
+    """Refuse a grid the solid light lookup cannot read: fitted, or perspective without
+    eye-linear slices."""
+    if grid.is_fitted:
+        raise SlicemapError("a light-space solid slicemap must be on a regular grid, not a fitted one")
+    if not grid.is_affine and grid.slice_mapping != "eye_linear":
+        raise SlicemapError("a perspective light slicemap needs slices uniform in depth (--slice-spacing linear)")

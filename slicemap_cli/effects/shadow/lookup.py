@@ -8,8 +8,8 @@ import numpy as np
 
 from ...errors import SlicemapError
 from ...grid import WORD_BITS, Grid
-from ...slicemap import popcount
-from .layers import LightMaps
+from ...slicemap import Slicemap, popcount
+from .layers import LightMaps, check_solid_light_grid
 
 #: Most slices the receiver-plane correction may move a receiver towards the light: beyond it a
 #: surface is so steep to the light (grazing, N.L near 0) that it is barely lit anyway.
@@ -107,3 +107,53 @@ def check_bias(bias: float) -> None:
     if not (math.isfinite(bias) and bias >= 0):
         raise SlicemapError(f"bias must be a number of slices >= 0, got {bias}")
 
+
+
+def solid_slice_length(grid: Grid) -> float:
+    """World length of one slice along a light grid's depth axis: the w axis of an orthographic
+    grid, (far - near) / D along a perspective grid's view axis."""
+    if grid.is_affine:
+        return float(np.linalg.norm(grid.grid_to_world[:3, 2]))
+    return (float(grid.view["far"]) - float(grid.view["near"])) / grid.depth
+
+
+def solid_depth_at(slicemap: Slicemap, points: np.ndarray) -> np.ndarray:
+    """(N,) float64 d_light: the inside length, world units, of the light ray reaching each
+    point through a light-space solid slicemap (the rule of ``shadow.solid.glsl``, on the CPU).
+
+    For a point with light-grid coordinates (u, v, w) in column (floor(u), floor(v)): the set
+    slices k < floor(w) of that column, plus w - floor(w) when the point's own voxel is set,
+    times the length of a slice along the ray (``solid_slice_length``, over the cosine to a
+    spot's axis). 0 outside the columns or behind a spot's eye; w is clamped to [0, D].
+    """
+    grid = slicemap.grid
+    check_solid_light_grid(grid)
+    pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    out = np.zeros(len(pts), dtype=np.float64)
+    front = pts @ grid.world_to_grid[3, :3] + grid.world_to_grid[3, 3] > 0
+    with np.errstate(invalid="ignore", divide="ignore"):
+        uvw = grid.to_grid(pts)
+        inside = front & (uvw[:, 0] >= 0) & (uvw[:, 1] >= 0) & (uvw[:, 0] < grid.width) & (uvw[:, 1] < grid.height)
+    sel = np.nonzero(inside & np.all(np.isfinite(uvw), axis=1))[0]
+    if not len(sel):
+        return out
+    w = np.clip(uvw[sel, 2], 0.0, grid.depth)
+    own = np.floor(w).astype(np.int64)
+    i = np.floor(uvw[sel, 0]).astype(np.int64)
+    j = np.floor(uvw[sel, 1]).astype(np.int64)
+    words = slicemap.words[:, j, i]  # (Q, n)
+    first = np.arange(grid.words)[:, None] * WORD_BITS
+    keep = np.clip(own[None, :] - first, 0, WORD_BITS).astype(np.uint64)
+    masks = ((np.uint64(1) << keep) - np.uint64(1)).astype(np.uint32)
+    count = popcount(words & masks).sum(axis=0).astype(np.float64)
+    q = np.minimum(own // WORD_BITS, grid.words - 1)
+    own_set = (own < grid.depth) & (((words[q, np.arange(len(sel))] >> (own % WORD_BITS).astype(np.uint32)) & 1) == 1)
+    count += np.where(own_set, w - own, 0.0)
+    along = np.full(len(sel), solid_slice_length(grid))
+    if not grid.is_affine:
+        eye = np.asarray(grid.view["eye"], dtype=np.float64)
+        axis = np.asarray(grid.view["target"], dtype=np.float64) - eye
+        ray = pts[sel] - eye
+        along *= np.linalg.norm(ray, axis=1) / np.maximum(ray @ (axis / np.linalg.norm(axis)), 1e-30)
+    out[sel] = count * along
+    return out

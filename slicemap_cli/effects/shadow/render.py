@@ -20,8 +20,8 @@ from ...timings import Timings
 from .. import scene_pass
 from ..camera import Camera
 from ..light import Light
-from .layers import LightMaps
-from .lookup import RECEIVER_PLANE_MAX_SLICES, check_bias
+from .layers import LightMaps, SolidLayer
+from .lookup import RECEIVER_PLANE_MAX_SLICES, check_bias, solid_slice_length
 
 #: Shadow classes of ``ShadowRender.fractions``: T at most this is "full" shadow (black in 8 bits).
 FULL_SHADOW_T = 1.0 / 255.0
@@ -119,6 +119,7 @@ def render_shadows(
     receiver_plane: bool = True,
     ctx: Any = None,
     timings: Timings | None = None,
+    solid: SolidLayer | None = None,
 ) -> ShadowRender:
     """Render ``scene`` from ``camera`` with transmittance shadows from ``maps``, on GL.
 
@@ -137,6 +138,9 @@ def render_shadows(
         module docstring); False counts from the receiver's own depth only.
     ctx : moderngl context, optional
         Made (and released) here when not given.
+    solid : SolidLayer, optional
+        A closed object (not in ``scene``) that absorbs the light through it: the lit term is
+        also multiplied by exp(-sigma * d_light) per channel, its coloured shadow.
     """
     check_bias(bias)
     if not 0.0 <= ambient <= 1.0:
@@ -146,12 +150,12 @@ def render_shadows(
     timings = timings if timings is not None else Timings()
     if ctx is None:
         with gl.context() as own:
-            return _render(own, scene, maps, camera, bias, ambient, receiver_plane, timings)
-    return _render(ctx, scene, maps, camera, bias, ambient, receiver_plane, timings)
+            return _render(own, scene, maps, camera, bias, ambient, receiver_plane, timings, solid)
+    return _render(ctx, scene, maps, camera, bias, ambient, receiver_plane, timings, solid)
 
 
 def _render(ctx: Any, scene: Scene, maps: LightMaps, camera: Camera, bias: float, ambient: float,
-            receiver_plane: bool, timings: Timings) -> ShadowRender:
+            receiver_plane: bool, timings: Timings, solid: SolidLayer | None = None) -> ShadowRender:
     grid = maps.grid
     with timings.timed("prepare"):
         attributes, origin = scene_pass.corner_attributes(scene)
@@ -163,19 +167,25 @@ def _render(ctx: Any, scene: Scene, maps: LightMaps, camera: Camera, bias: float
         local_to_grid = grid.world_to_grid @ shift
         _check_limits(ctx, maps)
         texture_data, texels = _texels(maps)
+    defines = {"N_LAYERS": len(maps.layers), "WORDS": grid.words, "TEXELS": texels, "FITTED": int(grid.is_fitted)}
+    if solid is not None:
+        defines["SOLID"] = 1
     with timings.timed("compile"):
         program = ctx.program(
             vertex_shader=scene_pass.vertex_shader(),
-            fragment_shader=gl.shader_source(
-                Path(__file__).parent, "shadow.render.frag.glsl",
-                {"N_LAYERS": len(maps.layers), "WORDS": grid.words, "TEXELS": texels, "FITTED": int(grid.is_fitted)},
-            ),
+            fragment_shader=gl.shader_source(Path(__file__).parent, "shadow.render.frag.glsl", defines),
         )
     resources: list[Any] = [program]
     try:
         with timings.timed("upload"):
             vao, bits, range_tex, fbo = _upload(ctx, program, attributes, texture_data, maps, camera, resources)
         _set_uniforms(program, maps, camera, clip, local_to_grid, shift, origin, bias, ambient, receiver_plane)
+        if solid is not None:
+            solid_bits = solid_texture(ctx, solid.slicemap, resources)
+            for name, value in solid_uniforms(solid.slicemap, shift).items():
+                _set(program, name, value)
+            _set(program, "u_solid_bits", 2)
+            _set(program, "u_solid_sigma", solid.sigma)
         w, h = camera.width, camera.height
         with timings.timed("render"):
             fbo.use()
@@ -186,6 +196,8 @@ def _render(ctx: Any, scene: Scene, maps: LightMaps, camera: Camera, bias: float
             fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
             bits.use(location=0)
             range_tex.use(location=1)
+            if solid is not None:
+                solid_bits.use(location=2)
             vao.render(ctx.TRIANGLES)
             ctx.finish()
             ctx.disable(ctx.DEPTH_TEST)
@@ -283,6 +295,39 @@ def _assemble(rgba: np.ndarray, maps_px: np.ndarray, pos_px: np.ndarray, normal_
         channels.append(channel)
     return ShadowRender(image, channels[0], channels[1], channels[2], covered,
                         pos_px[::-1, :, :3], normal_px[::-1, :, :3], np.asarray(origin, dtype=np.float64))
+
+
+def solid_texture(ctx: Any, slicemap: Any, resources: list[Any]) -> Any:
+    """A light-space solid slicemap's words as an RGBA32UI array texture (``shadow.solid.glsl``'s
+    ``u_solid_bits``), also appended to ``resources``."""
+    data, layers = gl.word_texture_data(slicemap.words)
+    grid = slicemap.grid
+    texture = ctx.texture_array((grid.width, grid.height, layers), 4, np.ascontiguousarray(data), dtype="u4")
+    texture.filter = (ctx.NEAREST, ctx.NEAREST)  # integer textures are incomplete with a linear filter
+    resources.append(texture)
+    return texture
+
+
+def solid_uniforms(slicemap: Any, shift: np.ndarray) -> dict[str, Any]:
+    """``shadow.solid.glsl``'s uniforms for a light-space solid slicemap, its points given in
+    coordinates that ``shift`` (4, 4) takes to the world (the identity for world points)."""
+    grid = slicemap.grid
+    values: dict[str, Any] = {
+        "u_solid_grid": (grid.width, grid.height, grid.depth),
+        "u_solid_to_grid": grid.world_to_grid @ shift,
+        "u_solid_ratio": float(grid.eye_linear_ratio),
+        "u_solid_slice": solid_slice_length(grid),
+        "u_solid_spot": int(not grid.is_affine),
+        "u_solid_light": (0.0, 0.0, 0.0),
+        "u_solid_axis": (0.0, 0.0, 1.0),
+    }
+    if not grid.is_affine:
+        eye = np.asarray(grid.view["eye"], dtype=np.float64)
+        axis = np.asarray(grid.view["target"], dtype=np.float64) - eye
+        local_eye = np.linalg.solve(shift, np.r_[eye, 1.0])[:3]
+        values["u_solid_light"] = tuple(float(x) for x in local_eye)
+        values["u_solid_axis"] = tuple(float(x) for x in axis / np.linalg.norm(axis))
+    return values
 
 
 def _set(program: Any, name: str, value: Any) -> None:

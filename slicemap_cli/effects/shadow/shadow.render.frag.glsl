@@ -12,6 +12,7 @@
 // p's depth and its plane's depth are both taken into the column's slices before the rule.
 // Injected: N_LAYERS (opacity layers, >= 0), WORDS (uint32 words per column), TEXELS (array
 // layers of 4 words per opacity layer: ceil(WORDS / 4)), FITTED (0/1).
+// SOLID (defined or not): also the coloured shadow of a closed absorbing object (shadow.solid.glsl).
 in vec3 v_local;
 flat in vec3 v_normal;
 flat in vec3 v_color;
@@ -33,6 +34,11 @@ uniform vec3 u_forward;           // camera viewing direction, unit
 uniform float u_ambient;
 #if N_LAYERS > 0
 uniform float u_alpha[N_LAYERS];
+#endif
+#ifdef SOLID
+// A closed object that absorbs (slicemap scatter): T_solid = exp(-sigma * d_light) per channel.
+uniform vec3 u_solid_sigma;           // extinction per world unit, R G B
+#include "shadow.solid.glsl"
 #endif
 
 layout(location = 0) out vec4 f_color;      // shaded, gamma-encoded
@@ -128,7 +134,12 @@ void main() {
         lit = f.w > 0.0 && all(greaterThanEqual(f.xy, vec2(0.0))) && all(lessThanEqual(f.xy, vec2(f.w)));
     }
     float lambert = lit ? max(dot(normal, to_light), 0.0) : 0.0;
+#ifdef SOLID
+    vec3 solid = exp(-u_solid_sigma * solid_light_depth(v_local));
+    vec3 linear = v_color * (u_ambient + (1.0 - u_ambient) * transmittance * solid * lambert);
+#else
     vec3 linear = v_color * (u_ambient + (1.0 - u_ambient) * transmittance * lambert);
+#endif
     f_color = vec4(pow(clamp(linear, 0.0, 1.0), vec3(1.0 / 2.2)), 1.0);
     f_maps = vec4(transmittance, blockers, dot(v_local - u_eye, u_forward), 1.0);
     f_position = vec4(v_local, 1.0);
