@@ -21,7 +21,7 @@ settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
 
 REPO = Path(__file__).resolve().parents[1]
 SAMPLE_SCENES = REPO / "sample_scenes"
-SHARED_SCENES = REPO.parent / "shared" / "scenes"
+SHARED_SCENES = Path(os.environ.get("SLICEMAP_SHARED_SCENES") or REPO.parent / "shared" / "scenes")
 
 
 @pytest.fixture(scope="session")

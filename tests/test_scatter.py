@@ -1,0 +1,309 @@
+"""slicemap scatter: the optical depths it marches and counts, against exact ray casting.
+
+The oracles share no code with the library: a closed-form sphere, and the tests' brute-force ray
+caster (``raycast.cast``) against the mesh. ``--maps`` gives, per pixel whose view ray enters
+the object, the exit point q of the voxel march, ``d_cam`` (inside length of the view ray from
+the exact entry to q) and ``d_light`` (inside length of the light ray reaching q, from the
+solid slicemap seen from the light). The EXR is read with OpenEXR; the camera and light come
+from its header, the light grid from the saved light slicemap's header (docs/FORMAT.md).
+
+The bounds, with h the voxel edge of the grid concerned:
+
+* ``d_light`` (popcount of q's light column): exactly the inside length along the column's
+  centre line, up to h/2 at each crossing of that line before q (voxels are set where their
+  centres are inside) and h/2 for q's own voxel. So, per point, |d_light - L(q')| <=
+  h (crossings(q') + 1) / 2, q' = q moved to its column's centre line at the same depth and L
+  the exact inside length from q' towards the light. Against L(q) itself the difference also
+  holds the surface's depth change across half a column.
+* ``d_cam`` (march from the exact entry): the first crossing is exact; every later one lies in
+  the band of half a voxel diagonal about the surface, so at most (sqrt(3)/2) h / |cos| away
+  along the ray (|cos| the ray's angle to the surface normal). Checked on rays whose crossings
+  all have |cos| >= COS_MIN.
+"""
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from raycast import cast
+
+OpenEXR = pytest.importorskip("OpenEXR")
+
+COS_MIN = 0.3
+SIZE = ("96", "72")
+LIGHT = (-0.4, -1.0, -0.3)
+
+
+def read_exr(path: Path) -> tuple[dict[str, np.ndarray], dict]:
+    with OpenEXR.File(str(path)) as exr:
+        header = dict(exr.header())
+        channels = {name: np.array(ch.pixels) for name, ch in exr.channels().items()}
+    return channels, header
+
+
+def pixel_rays(camera: dict) -> np.ndarray:
+    """(H, W, 3) unit directions through pixel centres, row 0 at the top (the documented camera)."""
+    eye, target, up = (np.array(camera[k], dtype=np.float64) for k in ("eye", "look_at", "up"))
+    w, h = camera["width"], camera["height"]
+    f = (target - eye) / np.linalg.norm(target - eye)
+    r = np.cross(f, up)
+    r /= np.linalg.norm(r)
+    u = np.cross(r, f)
+    t = math.tan(math.radians(camera["fov"]) / 2)
+    sx = (2 * (np.arange(w) + 0.5) / w - 1) * t * w / h
+    sy = (1 - 2 * (np.arange(h) + 0.5) / h) * t
+    d = f + sx[None, :, None] * r + sy[:, None, None] * u
+    return d / np.linalg.norm(d, axis=2, keepdims=True)
+
+
+def inside_length(hits: np.ndarray, counts: np.ndarray) -> np.ndarray:
+    """Inside length from each ray's origin on, from its sorted hit distances (N, K) (inf
+    padded): inside at the origin when the count is odd."""
+    total = np.zeros(len(hits))
+    for n, (t, c) in enumerate(zip(hits, counts)):
+        t = t[:c]
+        if c % 2:
+            t = np.r_[0.0, t]
+        total[n] = float(np.sum(t[1::2] - t[0::2]))
+    return total
+
+
+def sphere_hits(origins: np.ndarray, dirs: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(t (N, 2), counts, |cos| (N, 2)) of rays against the sphere at the origin, t > 0."""
+    b = np.sum(origins * dirs, axis=1)
+    c = np.sum(origins * origins, axis=1) - radius * radius
+    disc = b * b - c
+    root = np.sqrt(np.maximum(disc, 0))
+    t = np.stack([-b - root, -b + root], axis=1)
+    t = np.where((disc[:, None] > 0) & (t > 1e-9), t, np.inf)
+    t.sort(axis=1)
+    points = origins[:, None, :] + t[..., None] * dirs[:, None, :]
+    cos = np.abs(np.sum(np.nan_to_num(points) * dirs[:, None, :], axis=2)) / radius
+    return t, np.isfinite(t).sum(axis=1), np.where(np.isfinite(t), cos, 1.0)
+
+
+class MeshOracle:
+    def __init__(self, vertices: np.ndarray, faces: np.ndarray) -> None:
+        self.tris = np.asarray(vertices, dtype=np.float64)[np.asarray(faces)]
+        n = np.cross(self.tris[:, 1] - self.tris[:, 0], self.tris[:, 2] - self.tris[:, 0])
+        self.normals = n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
+
+    def hits(self, origins: np.ndarray, dirs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        t, f, counts = cast(self.tris, origins, dirs, 1e-9, max_hits=64)
+        cos = np.where(f >= 0, np.abs(np.sum(self.normals[np.maximum(f, 0)] * dirs[:, None, :], axis=2)), 1.0)
+        return t, counts, cos
+
+
+def light_grid_of(path: Path) -> tuple[np.ndarray, int, int]:
+    """(grid_to_world (4, 4), W, H) from a slicemap EXR's header (docs/FORMAT.md)."""
+    _, header = read_exr(path)
+    matrix = np.array(header["slicemapGridToWorld"], dtype=np.float64).reshape(4, 4)
+    return matrix, int(header["slicemapWidth"]), int(header["slicemapHeight"])
+
+
+def render_maps(invoke, tmp_path: Path, scene: Path, resolution: int, extra: tuple[str, ...] = ()):
+    """Run the command; (maps channels, their metadata, the light grid, the object grid's voxel
+    edge, the light grid's slice length)."""
+    maps, light, solid = tmp_path / "maps.exr", tmp_path / "light.exr", tmp_path / "solid.exr"
+    result = invoke("scatter", str(scene), "-o", str(tmp_path / "s.png"), "--maps", str(maps), "-r", str(resolution),
+                    "--light-resolution", str(resolution), "--size", *SIZE, "--no-floor",
+                    "--light-dir", *map(str, LIGHT), "--save-light-slicemap", str(light),
+                    "--save-slicemap", str(solid), *extra)
+    assert result.exit_code == 0, result.output
+    channels, header = read_exr(maps)
+    meta = json.loads(header["slicemapScatter"])
+    grid = light_grid_of(light)
+    object_matrix = light_grid_of(solid)[0]
+    voxel = float(np.max(np.linalg.norm(object_matrix[:3, :3], axis=0)))
+    return channels, meta, grid, voxel, float(np.linalg.norm(grid[0][:3, 2]))
+
+
+#: Points this close to a column edge (in columns) may fall in either column: GL maps them in
+#: float32, the oracle in float64 from float32 exit points.
+COLUMN_TIE = 2e-3
+
+
+def centre_line(points: np.ndarray, grid: tuple[np.ndarray, int, int]) -> tuple[np.ndarray, np.ndarray]:
+    """``points`` moved to their light column's centre line (orthographic grid), same depth;
+    and which of them lie off a column edge (not a tie)."""
+    matrix = grid[0]
+    uvw = np.c_[points, np.ones(len(points))] @ np.linalg.inv(matrix).T
+    frac = uvw[:, :2] - np.floor(uvw[:, :2])
+    clear = np.all((frac > COLUMN_TIE) & (frac < 1 - COLUMN_TIE), axis=1)
+    uvw[:, :2] = np.floor(uvw[:, :2]) + 0.5
+    return (uvw @ matrix.T)[:, :3], clear
+
+
+def interval_error(estimate: np.ndarray, exact: np.ndarray, span: list) -> np.ndarray:
+    """|estimate - exact|, or its distance to the interval ``span[0]`` = (lo, hi) when the oracle
+    brackets the exact length instead."""
+    if not span:
+        return np.abs(estimate - exact)
+    lo, hi = span[0]
+    return np.maximum(np.maximum(lo - estimate, estimate - hi), 0.0)
+
+
+def check(channels, meta, grid, hits_of, voxel: float, light_voxel: float, rng_seed: int = 0,
+          max_bad_fraction: float = 0.0) -> dict[str, float]:
+    """Compare d_cam and d_light with the oracle on sampled object pixels; returns the measured
+    errors in voxels."""
+    d_cam, d_light = channels["d_cam"], channels["d_light"]
+    exit_points = np.stack([channels["exit.x"], channels["exit.y"], channels["exit.z"]], axis=-1)
+    on = np.isfinite(d_cam) & (d_cam > 0)
+    assert on.sum() > 300, "too few object pixels"
+    rows, cols = np.nonzero(on)
+    pick = np.random.default_rng(rng_seed).choice(len(rows), size=min(400, len(rows)), replace=False)
+    rows, cols = rows[pick], cols[pick]
+    rays = pixel_rays(meta["camera"])[rows, cols]
+    eye = np.broadcast_to(np.array(meta["camera"]["eye"], dtype=np.float64), rays.shape)
+    t, counts, cos, *span = hits_of(np.ascontiguousarray(eye), np.ascontiguousarray(rays))
+    true_cam = inside_length(t, counts)
+    steep = np.all(cos >= COS_MIN, axis=1)
+    cam_bound = (math.sqrt(3) / 2) * voxel * np.sum(np.where(np.isfinite(t), 1 / np.maximum(cos, COS_MIN), 0),
+                                                    axis=1)
+    cam_error = interval_error(d_cam[rows, cols], true_cam, span)
+    assert steep.sum() > 100
+    bad_cam = (cam_error > cam_bound + 1e-4)[steep]
+
+    to_light = -np.array(meta["light"]["direction"], dtype=np.float64)
+    q = exit_points[rows, cols].astype(np.float64)
+    qc, clear = centre_line(q, grid)
+    dirs = np.ascontiguousarray(np.broadcast_to(to_light, q.shape))
+    t_c, counts_c, _, *span_c = hits_of(np.ascontiguousarray(qc), dirs)
+    t_q, counts_q, _, *span_q = hits_of(np.ascontiguousarray(q), dirs)
+    light_error_c = interval_error(d_light[rows, cols], inside_length(t_c, counts_c), span_c)
+    light_bound = 0.5 * light_voxel * (counts_c + 1) + 1e-4
+    bad_light = (light_error_c > light_bound)[clear]
+    light_error_q = interval_error(d_light[rows, cols], inside_length(t_q, counts_q), span_q)
+    assert bad_light.mean() <= max_bad_fraction, (bad_light.mean(), light_error_c[clear][bad_light][:10] / light_voxel)
+    assert bad_cam.mean() <= max_bad_fraction, (bad_cam.mean(), cam_error[steep][bad_cam][:10] / voxel)
+    return {"cam_median": float(np.median(cam_error[steep]) / voxel),
+            "cam_p99": float(np.percentile(cam_error[steep], 99) / voxel),
+            "light_centre_max": float(light_error_c.max() / light_voxel),
+            "light_median": float(np.median(light_error_q) / light_voxel),
+            "light_p95": float(np.percentile(light_error_q, 95) / light_voxel),
+            "over_bound": (float(bad_cam.mean()), float(bad_light.mean()))}
+
+
+def write_sphere(path: Path, radius: float) -> float:
+    """Write an icosphere of ``radius``; returns the radius of the sphere inscribed in it (its
+    faces' least distance from the centre): the mesh lies between the two spheres."""
+    import trimesh
+
+    mesh = trimesh.creation.icosphere(subdivisions=5, radius=radius)
+    mesh.export(path)
+    tris = mesh.vertices[mesh.faces]
+    n = np.cross(tris[:, 1] - tris[:, 0], tris[:, 2] - tris[:, 0])
+    return float(np.min(np.abs(np.sum(n / np.linalg.norm(n, axis=1, keepdims=True) * tris[:, 0], axis=1))))
+
+
+def between_spheres(inner: float, outer: float):
+    """An oracle for a mesh that lies between two concentric spheres: hit distances and |cos|
+    of the outer sphere, and the inside lengths of both (the mesh's lies between them)."""
+    def hits(origins: np.ndarray, dirs: np.ndarray):
+        t, counts, cos = sphere_hits(origins, dirs, outer)
+        t_in, counts_in, _ = sphere_hits(origins, dirs, inner)
+        return t, counts, cos, (inside_length(t_in, counts_in), inside_length(t, counts))
+    return hits
+
+
+@pytest.mark.parametrize("resolution", [128, pytest.param(256, marks=pytest.mark.slow)])
+def test_sphere_depths_match_the_closed_form(invoke, tmp_path: Path, resolution: int) -> None:
+    radius = 1.0
+    scene = tmp_path / "sphere.obj"
+    inner = write_sphere(scene, radius)
+    channels, meta, grid, voxel, light_voxel = render_maps(invoke, tmp_path, scene, resolution)
+    errors = check(channels, meta, grid, between_spheres(inner, radius), voxel, light_voxel)
+    print("sphere", resolution, errors)
+    # measured (voxels): see docs/scatter.md; the median shows the estimate is not biased
+    assert errors["cam_median"] < 0.5 and errors["light_median"] < 1.0, errors
+
+
+def mesh_oracle(path: Path) -> MeshOracle:
+    import trimesh
+
+    mesh = trimesh.load(path, force="mesh", process=False)
+    return MeshOracle(mesh.vertices, mesh.faces)
+
+
+#: Sampled rays whose estimate may exceed the bound on a detailed mesh: where the mesh has parts
+#: thinner than a voxel (ears, nostrils, the tail), voxels are missing or extra and the
+#: per-crossing bound does not apply. Measured: see docs/scatter.md.
+MESH_BAD_FRACTION = 0.03
+
+
+@pytest.mark.parametrize("resolution", [128, pytest.param(256, marks=pytest.mark.slow)])
+def test_creature_depths_match_ray_casting(invoke, tmp_path: Path, sample_scenes: Path, resolution: int) -> None:
+    scene = sample_scenes / "creature.obj"
+    channels, meta, grid, voxel, light_voxel = render_maps(invoke, tmp_path, scene, resolution)
+    errors = check(channels, meta, grid, mesh_oracle(scene).hits, voxel, light_voxel,
+                   max_bad_fraction=MESH_BAD_FRACTION)
+    print("creature", resolution, errors)
+    assert errors["cam_median"] < 0.5 and errors["light_median"] < 1.0, errors
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("resolution", [128, 256])
+def test_igea_depths_match_ray_casting(invoke, tmp_path: Path, shared_scenes: Path, resolution: int) -> None:
+    scene = shared_scenes / "classic" / "igea_tris.ply"
+    channels, meta, grid, voxel, light_voxel = render_maps(invoke, tmp_path, scene, resolution)
+    errors = check(channels, meta, grid, mesh_oracle(scene).hits, voxel, light_voxel,
+                   max_bad_fraction=MESH_BAD_FRACTION)
+    print("igea", resolution, errors)
+    assert errors["cam_median"] < 0.5 and errors["light_median"] < 1.0, errors
+
+
+def test_slicemaps_from_files_give_the_same_picture(invoke, tmp_path: Path, sample_scenes: Path) -> None:
+    scene = sample_scenes / "creature.obj"
+    first = tmp_path / "a.png"
+    common = ("--size", "80", "60", "-r", "48", "--medium", "jade")
+    result = invoke("scatter", str(scene), "-o", str(first), "--light-resolution", "48", "--save-slicemap",
+                    str(tmp_path / "solid.exr"), "--save-light-slicemap", str(tmp_path / "light.exr"), *common)
+    assert result.exit_code == 0, result.output
+    again = tmp_path / "b.png"
+    result = invoke("scatter", str(scene), "-o", str(again), "--slicemap", str(tmp_path / "solid.exr"),
+                    "--light-slicemap", str(tmp_path / "light.exr"), *common)
+    assert result.exit_code == 0, result.output
+    assert first.read_bytes() == again.read_bytes()
+
+
+@pytest.mark.parametrize("args, code, phrase", [
+    (("--sigma-s", "-1", "1", "1"), 2, "finite numbers >= 0"),
+    (("--sigma-a", "1", "nan", "1"), 2, "finite numbers >= 0"),
+    (("--g", "1"), 2, "between -0.99 and 0.99"),
+    (("--intensity", "-2"), 2, ">= 0"),
+    (("--maps", "m.png"), 2, "OpenEXR"),
+    (("--light-slicemap", "x.exr", "--light-dir", "0", "-1", "0"), 2, "cannot be combined"),
+    (("--light-target", "0", "0", "0"), 2, "need --light-pos"),
+    (("--object", "nothing*"), 1, "no object matches"),
+])
+def test_bad_options_are_one_line(invoke, tmp_path: Path, sample_scenes: Path, args, code, phrase) -> None:
+    result = invoke("scatter", str(sample_scenes / "creature.obj"), "-o", str(tmp_path / "x.png"), *args)
+    assert result.exit_code == code, result.output
+    assert phrase in result.stderr and "Traceback" not in result.output
+
+
+def test_open_meshes_and_wrong_slicemaps_are_refused(invoke, tmp_path: Path, sample_scenes: Path) -> None:
+    result = invoke("scatter", str(sample_scenes / "tree.glb"), "-o", str(tmp_path / "t.png"))
+    assert result.exit_code == 1 and "not closed" in result.stderr, result.output
+    assert len(result.stderr.strip().splitlines()) == 1
+    surface = tmp_path / "surface.exr"
+    assert invoke("voxelize", str(sample_scenes / "creature.obj"), "-r", "32", "-o", str(surface)).exit_code == 0
+    for option in ("--slicemap", "--light-slicemap"):
+        result = invoke("scatter", str(sample_scenes / "creature.obj"), "-o", str(tmp_path / "c.png"), option,
+                        str(surface), "--size", "40", "30")
+        assert result.exit_code == 1 and "solid" in result.stderr, result.output
+    other = tmp_path / "other.exr"
+    box = tmp_path / "box.obj"
+    import trimesh
+
+    trimesh.creation.box().export(box)
+    assert invoke("voxelize", str(box), "--mode", "solid", "-r", "32", "--view-dir", "0", "-1", "0",
+                  "-o", str(other)).exit_code == 0
+    result = invoke("scatter", str(sample_scenes / "creature.obj"), "-o", str(tmp_path / "c.png"),
+                    "--light-slicemap", str(other), "--size", "40", "30")
+    assert result.exit_code == 1 and "box.obj" in result.stderr, result.output
