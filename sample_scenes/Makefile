@@ -101,7 +101,7 @@ $(BUILD)/%.montage.png: $(BUILD)/%.exr $(TOOL)
 # -- the README pictures -------------------------------------------------------------------------
 
 DOC_PICTURES = $(addprefix $(DOCS)/,shadow_tree.png refract_creature.png cull_room.png \
-	view_creature.png view_montage.png)
+	view_creature.png view_montage.png scatter_creature.png)
 
 docs: $(DOC_PICTURES)
 
@@ -110,6 +110,10 @@ $(DOCS)/shadow_tree.png: tree.glb $(TOOL)
 
 $(DOCS)/refract_creature.png: creature.obj creature.mtl $(TOOL)
 	$(SLICEMAP) refract creature.obj -o $@ --size 960 720 -r 512 --absorb 0.6 0.25 0.08
+
+# Jade: the object's two solid slicemaps at 256, a floor for its shadow, 4 samples per pixel.
+$(DOCS)/scatter_creature.png: creature.obj creature.mtl $(TOOL)
+	$(SLICEMAP) scatter creature.obj -o $@ --medium jade --size 960 720 --samples 4 --ambient 0.15 --intensity 4
 
 $(DOCS)/cull_room.png: room.gltf room.bin $(TOOL)
 	$(SLICEMAP) cull room.gltf --receivers 'floor,wall_*' \

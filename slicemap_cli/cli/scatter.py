@@ -87,7 +87,7 @@ def scatter(ctx: click.Context, scene_path: str, output: str | None, medium: str
     \b
     Examples:
       slicemap scatter statue.obj -o statue.png --medium jade
-      slicemap scatter statue.obj -o milk.png --sigma-s 9 9.4 10 --sigma-a 0.01 0.02 0.06 --g 0.1
+      slicemap scatter statue.obj -o milk.png --sigma-s 60 62 66 --sigma-a 0.1 0.2 0.6 --g 0.1
       slicemap scatter statue.obj --maps depths.exr --json -o s.png
       slicemap scatter statue.obj --save-light-slicemap light.exr --save-slicemap solid.exr -o a.png
       slicemap scatter statue.obj --light-slicemap light.exr --slicemap solid.exr --eye 2 1 3 -o b.png

@@ -17,9 +17,9 @@ MAX_ABS_G = 0.99
 #: a metre across) and g. Wax scatters forward and absorbs blue, jade absorbs red and blue,
 #: milk scatters almost without absorbing.
 PRESETS: dict[str, tuple[tuple[float, float, float], tuple[float, float, float], float]] = {
-    "wax": ((5.0, 4.2, 3.0), (0.05, 0.25, 0.9), 0.5),
-    "jade": ((3.0, 4.5, 3.2), (1.2, 0.12, 0.8), 0.3),
-    "milk": ((9.0, 9.4, 10.0), (0.01, 0.02, 0.06), 0.1),
+    "wax": ((40.0, 34.0, 25.0), (0.5, 4.0, 16.0), 0.5),
+    "jade": ((20.0, 34.0, 22.0), (12.0, 1.5, 9.0), 0.3),
+    "milk": ((60.0, 62.0, 66.0), (0.1, 0.2, 0.6), 0.1),
 }
 
 
