@@ -5,35 +5,14 @@ from __future__ import annotations
 import logging
 import math
 from pathlib import Path
-from typing import Any, Callable, TypeVar
+from typing import Any
 
 import click
 
 from ..errors import OptionError
+from .options import time_options  # noqa: F401  (the options live in options.py)
 
 log = logging.getLogger("slicemap")
-F = TypeVar("F", bound=Callable[..., Any])
-
-
-def time_options(f: F) -> F:
-    """--time, --frames, --fps, --animation."""
-    f = click.option("--animation", default=None, metavar="NAME|INDEX",
-                     help="Which glTF animation --time/--frames play (default: the first; info SCENE lists them).")(f)
-    f = click.option("--fps", type=float, default=24.0, show_default=True, callback=_positive,
-                     help="Frames per second for frame numbers in --frames ('...f').")(f)
-    f = click.option("--frames", "frames_spec", default=None, metavar="START:END:STEP",
-                     help="A sequence: times from START to END (inclusive) every STEP seconds, or frame numbers "
-                          "with 'f' on any part (0:47:1f at --fps); parts left out are the clip's start, end and one frame. "
-                          "-o names a pattern with {frame} (walk_{frame:04d}.exr); a manifest walk.json lists them.")(f)
-    f = click.option("--time", "at_time", type=float, default=None, metavar="SECONDS",
-                     help="Pose an animated glTF at this time (clamped into the clip, with a warning).")(f)
-    return f
-
-
-def _positive(ctx: click.Context, param: click.Parameter, value: Any) -> Any:
-    if value is not None and not value > 0:
-        raise click.BadParameter("must be > 0")
-    return value
 
 
 def animated(opts: dict[str, Any]) -> bool:
@@ -105,3 +84,89 @@ def prepare(scene_path: str, opts: dict[str, Any], allow_external: bool) -> tupl
     anim = rig.animations[index]
     frames = frame_times(opts.get("at_time"), opts.get("frames_spec"), opts.get("fps") or 24.0, (anim.start, anim.end))
     return rig, index, clamp_times(rig, index, frames)
+
+
+#: run_shadow's options among shadow's parameters (the rest are the CLI's own).
+_SHADOW_ARGS = ("light_dir", "light_pos", "light_target", "light_fov", "light_resolution", "slices", "light_fit",
+                "opacity", "opacity_for", "bias", "receiver_plane", "ambient", "eye", "look_at", "up", "fov", "size",
+                "maps_path", "slicemap_path", "save_path", "samples")
+_REFRACT_ARGS = ("slicemap_path", "resolution", "grid_kind", "backend", "patterns", "ior", "absorb", "eye", "look_at",
+                 "up", "fov", "size", "background", "checks", "thickness_path", "smoothing", "layers", "fresnel",
+                 "fmt", "samples")
+#: Files a run writes beside its picture: one pose only (a sequence would need a pattern for each).
+_ONE_POSE = {"slicemap_path": "--slicemap", "save_path": "--save-slicemap", "maps_path": "--maps",
+             "thickness_path": "--thickness"}
+
+
+def _picture_sequence_checks(ctx: click.Context, output: str, sequence: bool) -> None:
+    if not sequence:
+        return
+    for name, flag in _ONE_POSE.items():
+        if ctx.params.get(name) is not None:
+            raise click.UsageError(f"{flag} goes with one pose (--time), not with --frames")
+    if Path(output).suffix.lower() != ".png":
+        raise click.UsageError(f"-o {output}: a sequence's animated picture is an animated PNG: give a .png name")
+
+
+def run_shadow_frames(ctx: click.Context, scene_path: str, output: str, time_opts: dict[str, Any],
+                      as_json: bool) -> None:
+    """``shadow`` with --time/--frames: the posed scene rendered as a static one (one pose), or
+    every frame on one light grid and camera, numbered PNGs + the animated -o (a sequence)."""
+    from ..effects import shadow as effect
+    from ..effects.sequence.effects import names_written, scene_light, shadow_frames
+    from . import options
+
+    sequence = time_opts.get("frames_spec") is not None
+    _picture_sequence_checks(ctx, output, sequence)
+    light_fit = ctx.params["light_fit"]
+    if sequence and ctx.get_parameter_source("light_fit") == click.core.ParameterSource.COMMANDLINE \
+            and light_fit != "scene":
+        raise click.UsageError("--frames uses one light grid over every frame's box: --light-fit scene only")
+    rig, index, frames = prepare(scene_path, time_opts, False)
+    options.no_overwrite({"SCENE": scene_path}, {"-o": names_written(output, frames, sequence)})
+    args = {k: ctx.params[k] for k in _SHADOW_ARGS}
+    from_scene = ctx.params.get("light_from_scene", False)
+    if not sequence:
+        pose = rig.pose(frames[0].time, index)
+        scene = rig.scene_at(pose)
+        scene.warnings = []  # said when the rig was loaded
+        light = scene_light(rig, pose, scene.used_vertices()) if from_scene else None
+        run = effect.run_shadow(scene_path, output, scene=scene, light=light,
+                                stages=options.StageTimer("shadow", 4 + (args["samples"] > 1)), **args)
+        log.info("%s at %g s -> %s", scene_path, frames[0].time, output)
+        if as_json:
+            options.emit_json(dict(effect.report(run), time=frames[0].time))
+        return
+    for name in ("maps_path", "slicemap_path", "save_path"):
+        args.pop(name)
+    with options.progress_bar(f"shadows of {len(frames)} frames") as progress:
+        result = shadow_frames(rig, index, frames, output, sequence=True, fps=time_opts.get("fps") or 24.0,
+                               light_from_scene=from_scene, progress=progress, **args)
+    log.info("%s -> %s (%d frames at %.3g fps) and %s ...", scene_path, output, len(frames), result.fps,
+             result.frames[0]["file"])
+    if as_json:
+        options.emit_json(result.report(effect.report))
+
+
+def run_refract_frames(ctx: click.Context, scene_path: str, output: str, time_opts: dict[str, Any],
+                       as_json: bool) -> None:
+    """``refract`` with --time/--frames: rigid motion, one grid, camera and backdrop for every
+    frame (the union of their bounds); numbered PNGs + the animated -o for a sequence."""
+    from ..effects import refract as rf
+    from ..effects.sequence.effects import names_written, refract_frames
+    from . import options
+
+    sequence = time_opts.get("frames_spec") is not None
+    _picture_sequence_checks(ctx, output, sequence)
+    if ctx.params.get("slicemap_path") is not None:
+        raise click.UsageError("--time/--frames voxelize each frame's pose: not with --slicemap")
+    rig, index, frames = prepare(scene_path, time_opts, False)
+    options.no_overwrite({"SCENE": scene_path}, {"-o": names_written(output, frames, sequence),
+                                                 "--thickness": ctx.params.get("thickness_path")})
+    args = {k: ctx.params[k] for k in _REFRACT_ARGS}
+    with options.progress_bar(f"refraction of {len(frames)} frames", enabled=sequence) as progress:
+        result = refract_frames(rig, index, frames, output, sequence=sequence, fps=time_opts.get("fps") or 24.0,
+                                progress=progress, **args)
+    log.info("%s -> %s (%d frame%s)", scene_path, output, len(frames), "s" if len(frames) > 1 else "")
+    if as_json:
+        options.emit_json(result.report(rf.report))

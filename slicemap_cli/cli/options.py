@@ -591,3 +591,19 @@ def samples_option(default: int, cost: str) -> Callable[[F], F]:
     return click.option("--samples", type=int, default=default, show_default=True, callback=check, metavar="N",
                         help="Samples per pixel, on an s x s grid in each pixel and averaged: smooth "
                              f"edges (1: one ray per pixel). {cost}")
+
+
+def time_options(f: F) -> F:
+    """--time, --frames, --fps, --animation."""
+    f = click.option("--animation", default=None, metavar="NAME|INDEX",
+                     help="Which glTF animation --time/--frames play (default: the first; info SCENE lists them).")(f)
+    f = click.option("--fps", type=float, default=24.0, show_default=True, callback=positive_float,
+                     help="Frames per second for frame numbers in --frames ('...f').")(f)
+    f = click.option("--frames", "frames_spec", default=None, metavar="START:END:STEP",
+                     help="A sequence: times from START to END (inclusive) every STEP seconds, or frame numbers "
+                          "with 'f' on any part (0:47:1f at --fps); parts left out are the clip's start, end and one frame. "
+                          "-o names a pattern with {frame} (walk_{frame:04d}.exr); a manifest walk.json lists them.")(f)
+    f = click.option("--time", "at_time", type=float, default=None, metavar="SECONDS",
+                     help="Pose an animated glTF at this time (clamped into the clip, with a warning).")(f)
+    return f
+

@@ -7,7 +7,7 @@ from typing import Any
 import click
 
 from ..effects import defaults
-from . import options
+from . import animated, options
 
 log = logging.getLogger("slicemap")
 
@@ -50,6 +50,7 @@ log = logging.getLogger("slicemap")
               help="Schlick reflection of the background at the entry.")
 @options.samples_option(4, "The render's time grows with N.")
 @options.format_option
+@options.time_options
 @options.json_option
 @options.force_tty_option
 @click.pass_context
@@ -77,6 +78,10 @@ def refract(
     fresnel: bool,
     samples: int,
     fmt: str | None,
+    at_time: float | None,
+    frames_spec: str | None,
+    fps: float,
+    animation: str | None,
     as_json: bool,
 ) -> None:
     """Render OBJECT (a closed mesh: .glb, .gltf, .obj, .ply) as refracting glass, on GL.
@@ -94,7 +99,16 @@ def refract(
       slicemap voxelize statue.obj --mode solid -r 512 -o solid.exr
       slicemap refract statue.obj --slicemap solid.exr -o statue.png --thickness t.exr
       slicemap refract statue.obj -o out.png --background photo.jpg --size 1024 1024 --eye 0 1 3
+      slicemap refract spin.gltf --frames 0:2:0.5 -r 64 -o spin.png   (spin_0000.png ... and spin.png animated)
+
+    An animated glTF moving rigidly (node transforms; no skins or morph targets) is posed at
+    each frame's time (--time, --frames; see voxelize) and rendered as a static scene would be;
+    the frames of a sequence share one grid, camera and backdrop made for every frame's box.
     """
+    time_opts = {"at_time": at_time, "frames_spec": frames_spec, "fps": fps, "animation": animation}
+    if animated.animated(time_opts):
+        animated.run_refract_frames(ctx, scene_path, output, time_opts, as_json)
+        return
     from ..effects import refract as rf
 
     options.no_overwrite({"OBJECT": scene_path, "--slicemap": slicemap_path,

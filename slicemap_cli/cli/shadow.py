@@ -7,14 +7,14 @@ from pathlib import Path
 import click
 
 from ..effects import defaults
-from . import options
+from . import animated, options
 
 log = logging.getLogger("slicemap")
 
 #: Options that make a light; with --slicemap the light comes from the file instead.
 _LIGHT_FLAGS = {"light_dir": "--light-dir", "light_pos": "--light-pos", "light_target": "--light-target",
                 "light_fov": "--light-fov", "light_resolution": "--light-resolution", "slices": "--slices",
-                "light_fit": "--light-fit", "save_path": "--save-slicemap"}
+                "light_fit": "--light-fit", "save_path": "--save-slicemap", "light_from_scene": "--light-from-scene"}
 
 
 @click.command(short_help="Render a scene with transmittance shadows (layered, semi-transparent).")
@@ -55,6 +55,11 @@ _LIGHT_FLAGS = {"light_dir": "--light-dir", "light_pos": "--light-pos", "light_t
 @click.option("--save-slicemap", "save_path", default=None, metavar="FILE", callback=options.file_only,
               help="Write the light slicemaps: FILE, FILE's name + .layer1, .layer2 ... per opacity class.")
 @options.samples_option(4, "A second render of the picture alone; --maps and --json stay one sample per pixel.")
+@click.option("--light-from-scene", is_flag=True,
+              help="Light the scene with its glTF's first KHR_lights_punctual light (directional; spot: "
+                   "the square frustum round its outer cone; point: a spot aimed at the scene), placed by "
+                   "its node; with --time/--frames, where that node is at each frame's time.")
+@options.time_options
 @options.json_option
 @options.force_tty_option
 @click.pass_context
@@ -83,6 +88,11 @@ def shadow(
     slicemap_path: str | None,
     save_path: str | None,
     samples: int,
+    light_from_scene: bool,
+    at_time: float | None,
+    frames_spec: str | None,
+    fps: float,
+    animation: str | None,
     as_json: bool,
 ) -> None:
     """Render SCENE (.glb, .gltf, .obj, .ply) lit by a directional light (--light-dir) or a spot
@@ -103,6 +113,13 @@ def shadow(
       slicemap shadow tree.glb --light-pos 3 7 2 --eye -4.5 4.2 6 -o spot.png
       slicemap shadow tree.glb --save-slicemap light.exr -o a.png
       slicemap shadow tree.glb --slicemap light.exr --eye 6 3 6 -o b.png
+      slicemap shadow walk.gltf --frames 0:1:0.25 -o walk.png   (walk_0000.png ... and walk.png animated)
+      slicemap shadow walk.gltf --time 0.5 --light-from-scene -o lit.png
+
+    An animated glTF (--time, --frames; see voxelize) is posed at each frame's time and rendered
+    as a static scene would be; the frames of a sequence share one light grid over every frame's
+    box (--light-fit scene) and one camera, and a sequence writes -o's STEM_0000.png ... plus -o
+    itself as an animated PNG.
     """
     from ..effects import shadow as effect
     from ..io.atomic import check_target
@@ -113,12 +130,18 @@ def shadow(
         if given:
             flags = ", ".join(given)
             raise click.UsageError(f"{flags} cannot be combined with --slicemap: the light comes from the slicemap")
+    if light_from_scene and (light_dir is not None or light_pos is not None):
+        raise click.UsageError("--light-from-scene takes the light from the scene: drop --light-dir/--light-pos")
     options.one_light(light_dir, light_pos, "spot")
     if light_pos is None and (light_target is not None or light_fov is not None):
         raise click.UsageError("--light-target and --light-fov need --light-pos")
     if maps_path is not None and Path(maps_path).suffix.lower() != ".exr":
         raise click.BadParameter(f"writes OpenEXR; give a .exr name, not {maps_path!r}", param_hint="--maps")
     output = output if output is not None else Path(scene_path).stem + "_shadow.png"
+    time_opts = {"at_time": at_time, "frames_spec": frames_spec, "fps": fps, "animation": animation}
+    if animated.animated(time_opts):
+        animated.run_shadow_frames(ctx, scene_path, output, time_opts, as_json)
+        return
     options.no_overwrite({"SCENE": scene_path, "--slicemap": slicemap_path},
                          {"-o": output, "--maps": maps_path, "--save-slicemap": save_path})
     for target in (output, maps_path, save_path):
@@ -130,7 +153,7 @@ def shadow(
         light_fov=light_fov, light_resolution=light_resolution, slices=slices, light_fit=light_fit,
         opacity=opacity, opacity_for=opacity_for, bias=bias, receiver_plane=receiver_plane, ambient=ambient,
         eye=eye, look_at=look_at, up=up, fov=fov, size=size, maps_path=maps_path, slicemap_path=slicemap_path,
-        save_path=save_path, samples=samples,
+        save_path=save_path, samples=samples, light=_scene_light(scene_path) if light_from_scene else None,
         stages=options.StageTimer("shadow", (4 if save_path is None else 5) + (samples > 1)))
     fractions = run.render.fractions()
     log.info("%s -> %s: %dx%d, %.1f%% full / %.1f%% partial / %.1f%% no shadow in %.2f s", scene_path, output,
@@ -139,3 +162,13 @@ def shadow(
     log.debug("light maps: %s; render: %s", run.light_timings.summary(), run.render_timings.summary())
     if as_json:
         options.emit_json(effect.report(run))
+
+
+def _scene_light(scene_path: str):
+    """--light-from-scene on a static scene: a function of the loaded scene giving its first
+    punctual light where its node rests."""
+    from ..effects.sequence.effects import scene_light
+    from ..scene.rig import load_rig
+
+    rig = load_rig(scene_path)
+    return lambda scene: scene_light(rig, rig.pose(0.0, None), scene.used_vertices())

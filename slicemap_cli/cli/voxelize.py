@@ -54,7 +54,7 @@ BAND_MEMORY_MIB = 512
 @options.allow_external_uris_option
 @click.option("-j", "--jobs", type=click.IntRange(1, 64), default=1, show_default=True,
               help="With several scenes: worker processes, each with its own GL context.")
-@animated.time_options
+@options.time_options
 @options.json_option
 @options.force_tty_option
 @click.pass_context

@@ -141,6 +141,19 @@ class Light:
         return cls(axis, "spot", eye, aim, float(fov))
 
     @classmethod
+    def from_punctual(cls, light: Any, points: np.ndarray | None = None) -> "Light":
+        """A glTF punctual light (``scene.lights.PunctualLight``) as a Light: directional as it
+        is; a spot along its axis with the square frustum round its outer cone (fov = 2 x
+        outerConeAngle); a point light as a spot at its position aimed at ``points`` and opened
+        to hold them (the only light that reaches the scene)."""
+        if light.kind == "directional":
+            return cls(light.direction)
+        if light.kind == "spot":
+            fov = min(2 * math.degrees(light.outer_cone), MAX_SPOT_FOV)
+            return cls.spot(light.position, light.position + light.direction, fov)
+        return cls.spot(light.position, None, None, points=points)
+
+    @classmethod
     def from_metadata(cls, meta: dict[str, Any], kinds: Sequence[str] = LIGHT_KINDS) -> "Light":
         """The light ``to_metadata`` describes; a kind outside ``kinds`` (what the reading effect
         takes) is refused as unknown."""

@@ -77,6 +77,8 @@ def run_refract(
     fmt: str | None = None,
     stages: Stages | None = None,
     samples: int = 1,
+    scene: Scene | None = None,
+    bounds: np.ndarray | None = None,
 ) -> RefractRun:
     """Render the objects of ``scene_path`` (those matching ``patterns``; default all) as glass
     into the PNG ``output``.
@@ -90,12 +92,17 @@ def run_refract(
     pixel) go to ``render_refraction``. An output that cannot be written (its folder missing) is
     refused (``check_target``) after the object is loaded, before any GL work. ``stages`` shows
     progress.
+
+    For an animated frame (``effects.sequence.effects``): ``scene`` is the posed scene (not read
+    from ``scene_path``, which names it) and ``bounds`` (2, 3) the box the grid, the default
+    camera and the backdrop are made for instead of the object's own (every frame's box, so the
+    frames of a sequence share them).
     """
     start = time.perf_counter()
     timings = Timings()
     bar = stages_or_default(stages)
     with timings.timed("load"):
-        scene = load_scene(scene_path).select(list(patterns) or None)
+        scene = (load_scene(scene_path) if scene is None else scene).select(list(patterns) or None)
     bar.step("load")
     for warning in scene.warnings:
         log.warning("%s: %s", scene_path, warning)
@@ -103,7 +110,7 @@ def run_refract(
     if open_objects:
         log.warning("%s: not watertight (%s); the inside of the voxels may be wrong", scene_path,
                     ", ".join(open_objects[:5]) + (" ..." if len(open_objects) > 5 else ""))
-    bounds = scene.bounds()
+    bounds = scene.bounds() if bounds is None else np.asarray(bounds, dtype=np.float64).reshape(2, 3)
     backdrop_image = None if background == "checker" else load_background(background)
     # Fail on unwritable outputs before any work (the writes themselves are atomic).
     for target in (output, thickness_path):
@@ -112,7 +119,7 @@ def run_refract(
 
     gl_ctx = gl.create_context()
     try:
-        solid = _solid(scene, slicemap_path, fmt, resolution, grid_kind, backend, gl_ctx, timings)
+        solid = _solid(scene, slicemap_path, fmt, resolution, grid_kind, backend, gl_ctx, timings, bounds)
         bar.step("voxels")
         camera = refract_camera(bounds, size, fov, up, eye, look_at)
         backdrop = Backdrop.behind(camera, bounds, checks=checks, image=backdrop_image)
@@ -152,7 +159,7 @@ def refract_camera(bounds: np.ndarray, size: tuple[int, int], fov: float, up: Ve
 
 
 def _solid(scene: Scene, slicemap_path: str | None, fmt: str | None, resolution: int, grid_kind: str,
-           backend: str, gl_ctx: Any, timings: Timings) -> Slicemap:
+           backend: str, gl_ctx: Any, timings: Timings, bounds: np.ndarray | None = None) -> Slicemap:
     """The object's solid slicemap: read from ``slicemap_path`` (checked), or voxelized here."""
     if slicemap_path is not None:
         with timings.timed("read"):
@@ -160,7 +167,7 @@ def _solid(scene: Scene, slicemap_path: str | None, fmt: str | None, resolution:
         require_solid(solid, what=slicemap_path)
         check_match(solid, scene, slicemap_path)
         return solid
-    grid = Grid.for_bounds(scene.bounds(), axis="z", resolution=resolution)
+    grid = Grid.for_bounds(scene.bounds() if bounds is None else bounds, axis="z", resolution=resolution)
     with timings.timed("voxelize"):
         if grid_kind == "fitted":
             grid = fit_grid(scene, grid, "solid")

@@ -19,6 +19,14 @@ def frame_pictures(output: str, frames: list[int]) -> list[str]:
     return [str(path.with_name(f"{path.stem}_{n:04d}.png")) for n in frames]
 
 
+def sequence_fps(times: list[float], fps: float) -> float:
+    """The animated picture's rate: the frames' own spacing in time (``fps`` for one frame, or
+    frames all at one time)."""
+    if len(times) > 1 and times[-1] > times[0]:
+        return (len(times) - 1) / (times[-1] - times[0])
+    return fps
+
+
 def view_sequence(manifest: str, output: str, *, eye: Any = None, look_at: Any = None, **view: Any) -> dict[str, Any]:
     from ..view import run_view
 
@@ -35,9 +43,6 @@ def view_sequence(manifest: str, output: str, *, eye: Any = None, look_at: Any =
             camera = run.camera  # the first frame's framing holds for the rest
             eye, look_at = camera.eye.tolist(), camera.look_at.tolist()
         images.append(run.image)
-    fps = float(seq.doc.get("fps") or 24.0)
-    if len(seq.frames) > 1:
-        times = [f["time"] for f in seq.frames]
-        fps = (len(times) - 1) / (times[-1] - times[0]) if times[-1] > times[0] else fps
+    fps = sequence_fps([f["time"] for f in seq.frames], float(seq.doc.get("fps") or 24.0))
     write_animation(output, images, fps)
     return {"input": manifest, "output": output, "frames": names, "fps": fps}

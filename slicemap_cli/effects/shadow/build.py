@@ -28,9 +28,10 @@ DEFAULT_LIGHT_DIRECTION = (-0.4, -1.0, -0.3)
 
 
 def light_grid(
-    scene: Scene, light: Light, resolution: int = 512, slices: int | None = None
+    scene: Scene, light: Light, resolution: int = 512, slices: int | None = None, points: np.ndarray | None = None
 ) -> Grid:
-    """The light grid, fitted to the scene's vertices.
+    """The light grid, fitted to the scene's vertices (or to ``points`` (N, 3) where given: the
+    one grid of an animated sequence covers every frame's box).
 
     Directional: orthographic along ``light.direction``, ``resolution`` voxels on the longest
     side (cubic voxels); ``slices`` overrides the depth, stretching the voxels along the light.
@@ -38,7 +39,10 @@ def light_grid(
     (or ``slices``), uniform in distance along the axis between the nearest and farthest vertex.
     """
     light.require(SHADOW_LIGHTS, "a transmittance shadow")
-    used = scene.used_vertices() if len(scene.faces) else scene.vertices
+    if points is not None:
+        used = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    else:
+        used = scene.used_vertices() if len(scene.faces) else scene.vertices
     if slices is not None and (int(slices) != slices or slices < WORD_BITS or slices % WORD_BITS):
         raise GridError(f"--slices must be a positive multiple of {WORD_BITS}, got {slices}")
     if light.kind == "spot":
@@ -115,6 +119,7 @@ def fit_light_grid(
     backend: str = "gl",
     ctx: Any = None,
     timings: Timings | None = None,
+    points: np.ndarray | None = None,
 ) -> Grid:
     """The light grid for ``build_light_maps``: ``light_grid``, focused where shadows can fall.
 
@@ -126,17 +131,17 @@ def fit_light_grid(
     gets columns several times finer under its casters at the same cost, and every shadow the
     scene grid holds is still inside.
     """
-    return _fit_light_grid(scene, light, resolution, slices, fit, opacity, scope, backend, ctx, timings)[0]
+    return _fit_light_grid(scene, light, resolution, slices, fit, opacity, scope, backend, ctx, timings, points)[0]
 
 
 def _fit_light_grid(scene: Scene, light: Light, resolution: int, slices: int | None, fit: str,
                     opacity: float | None, scope: str, backend: str, ctx: Any,
-                    timings: Timings | None) -> tuple[Grid, Slicemap | None]:
+                    timings: Timings | None, points: np.ndarray | None = None) -> tuple[Grid, Slicemap | None]:
     """``fit_light_grid``, and its first voxelization when the grid is the one it was made on
     (so that a single opacity layer need not be voxelized again), else None."""
     if fit not in LIGHT_FITS:
         raise SlicemapError(f"unknown light grid fit {fit!r} (known: {', '.join(LIGHT_FITS)})")
-    base = light_grid(scene, light, resolution, slices)
+    base = light_grid(scene, light, resolution, slices, points)
     if fit == "scene":
         return base, None
     blocking = [o for alpha, objects in opacity_classes(scene, opacity, scope) for o in objects]
@@ -149,7 +154,7 @@ def _fit_light_grid(scene: Scene, light: Light, resolution: int, slices: int | N
     lo, hi = box
     if float(np.max(hi - lo)) * FOCUS_MIN_GAIN > max(base.width, base.height):
         return base, probe
-    used = scene.used_vertices()
+    used = scene.used_vertices() if points is None else np.asarray(points, dtype=np.float64).reshape(-1, 3)
     return focused_grid(base, light, lo, hi, resolution, used), None
 
 
@@ -165,6 +170,7 @@ def build_light_maps(
     ctx: Any = None,
     timings: Timings | None = None,
     fit: str = "shadows",
+    points: np.ndarray | None = None,
 ) -> LightMaps:
     """Voxelize each opacity class of ``scene`` from ``light`` into its own layer.
 
@@ -178,10 +184,13 @@ def build_light_maps(
         Passed to ``slicemap_cli.voxelize.voxelize`` ('surface' mode).
     fit : {'shadows', 'scene'}
         See ``fit_light_grid``.
+    points : (N, 3) array, optional
+        What the light grid covers instead of the scene's vertices (``light_grid``).
     """
     probe = None
     if grid is None:
-        grid, probe = _fit_light_grid(scene, light, resolution, slices, fit, opacity, scope, backend, ctx, timings)
+        grid, probe = _fit_light_grid(scene, light, resolution, slices, fit, opacity, scope, backend, ctx, timings,
+                                      points)
     if grid.is_affine != (light.kind == "directional"):
         raise GridError("a directional light needs an orthographic grid, a spot light a perspective one")
     classes = opacity_classes(scene, opacity, scope)

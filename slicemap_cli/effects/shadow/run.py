@@ -6,7 +6,7 @@ import logging
 import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Callable, Sequence
 
 from ... import gl
 from ...io.png import write_picture
@@ -54,12 +54,14 @@ class ShadowRun:
 
 
 def shadow_light(scene: Scene, light_dir: Vector | None = None, light_pos: Vector | None = None,
-                 light_target: Vector | None = None, light_fov: float | None = None) -> Light:
+                 light_target: Vector | None = None, light_fov: float | None = None,
+                 points: Any = None) -> Light:
     """The light the shadow options describe: a spot at ``light_pos`` (aimed and opened to fit
-    the scene where not given), else directional along ``light_dir`` (default
+    the scene, or ``points``, where not given), else directional along ``light_dir`` (default
     ``DEFAULT_LIGHT_DIRECTION``)."""
     if light_pos is not None:
-        return Light.spot(light_pos, light_target, light_fov, points=scene.used_vertices())
+        return Light.spot(light_pos, light_target, light_fov,
+                          points=scene.used_vertices() if points is None else points)
     return Light(light_dir if light_dir is not None else DEFAULT_LIGHT_DIRECTION)
 
 
@@ -96,6 +98,9 @@ def run_shadow(
     save_path: str | None = None,
     stages: Stages | None = None,
     samples: int = 1,
+    scene: Scene | None = None,
+    light: Light | Callable[[Scene], Light] | None = None,
+    cover: Any = None,
 ) -> ShadowRun:
     """Render the scene at ``scene_path`` with transmittance shadows into the PNG ``output``.
 
@@ -108,11 +113,16 @@ def run_shadow(
     per pixel (a square) smooth the picture's edges: a second render on a camera with s x s the
     pixels, averaged (the other planes and ``maps_path`` stay one sample at each pixel centre). ``maps_path`` also writes T, n and depth (EXR),
     ``save_path`` the light slicemaps. ``stages`` times the stages (and shows progress).
+
+    For an animated frame (``effects.shadow.sequence``): ``scene`` is the posed scene (not read
+    from ``scene_path``, which names it), ``light`` the light (instead of the ``light_*``
+    arguments; or a function of the loaded scene giving it) and ``cover`` (N, 3) the points the light grid covers instead of the scene's
+    vertices, so every frame of a sequence shares one light grid.
     """
     start = time.perf_counter()
     timed = stages_or_default(stages)
     light_timings, render_timings = Timings(), Timings()
-    scene = timed("load", lambda: load_scene(scene_path))
+    scene = timed("load", lambda: load_scene(scene_path)) if scene is None else scene
     for warning in scene.warnings:
         log.warning("%s: %s", scene_path, warning)
     if opacity is not None and opacity_for == "transparent" and all(o.opacity >= 1.0 for o in scene.objects):
@@ -129,10 +139,13 @@ def run_shadow(
             _warn_single_layer(maps, scene, slicemap_path, opacity, opacity_for)
             log.info("%s: light maps read from %s, not voxelized", scene_path, ", ".join(map(str, read)))
         else:
-            light = shadow_light(scene, light_dir, light_pos, light_target, light_fov)
+            if light is None:
+                light = shadow_light(scene, light_dir, light_pos, light_target, light_fov, cover)
+            elif callable(light):
+                light = light(scene)
             maps = timed("light_maps", lambda: build_light_maps(
                 scene, light, resolution=light_resolution, slices=slices, opacity=opacity,
-                scope=opacity_for, ctx=gl_ctx, timings=light_timings, fit=light_fit))
+                scope=opacity_for, ctx=gl_ctx, timings=light_timings, fit=light_fit, points=cover))
         log.info("%s: %s, light grid %s, %s", scene_path, maps.light.describe(), maps.grid.describe(),
                  describe_layers(maps))
         saved: list[Path] = []

@@ -1,0 +1,162 @@
+"""Animated effects: ``shadow`` and ``refract`` of an animated glTF, one picture per frame.
+
+``shadow_frames`` and ``refract_frames`` pose the rig at every frame's time (``Rig.scene_at``)
+and run the static effect on that posed scene (``run_shadow`` / ``run_refract`` with ``scene=``),
+so each frame's picture is the picture of its posed mesh rendered as a static scene with the
+same framing. What the frames share is fixed once for the sequence, from the union of the
+frames' bounds (``sequence_bounds``):
+
+- shadow: the light grid covers that box (``cover``: its 8 corners; ``--light-fit scene``, one
+  grid for every frame of a fixed light), the camera frames every frame's casters and shadows
+  (the box round each frame's ``framed_points``); with ``light_from_scene`` the glTF's first
+  ``KHR_lights_punctual`` light at its node's world transform at each frame's time;
+- refract (rigid motion only: node TRS, no skins or morph targets): the solid grid, the default
+  camera and the backdrop are made for that box.
+
+A sequence writes ``STEM_{frame:04d}.png`` beside ``output`` and the animated picture (APNG for
+.png, GIF for .gif) to ``output`` itself, as ``view`` does for a manifest; one pose (``--time``)
+writes ``output`` alone.
+"""
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field, replace
+from typing import Any, Callable
+
+import numpy as np
+
+from ...errors import SceneError
+from ...io.png import write_animation
+from ...scene.rig import Pose, Rig
+from .pictures import frame_pictures, sequence_fps
+from .run import FrameTime, sequence_bounds
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class PictureSequence:
+    """What ``shadow_frames`` / ``refract_frames`` wrote: ``output`` (the animated picture of a
+    sequence, or the one picture of a pose), each frame's picture, the union ``bounds`` and the
+    per-frame effect runs."""
+
+    output: str
+    frames: list[dict[str, Any]]
+    bounds: np.ndarray
+    fps: float
+    sequence: bool
+    runs: list[Any] = field(default_factory=list)
+
+    def report(self, frame_report: Callable[[Any], dict[str, Any]]) -> dict[str, Any]:
+        return {"output": self.output, "animated": self.sequence, "fps": self.fps,
+                "bounds": self.bounds.tolist(), "frames": [
+                    dict(f, **{"run": frame_report(run)}) for f, run in zip(self.frames, self.runs)]}
+
+
+def box_corners(bounds: np.ndarray) -> np.ndarray:
+    lo, hi = np.asarray(bounds, dtype=np.float64).reshape(2, 3)
+    return np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+
+
+def scene_light(rig: Rig, pose: Pose, points: np.ndarray):
+    """The rig's first punctual light at ``pose`` as an effects ``Light`` (one-line SceneError
+    naming the file when there is none)."""
+    from ...scene.lights import first_light
+    from ..light import Light
+
+    try:
+        return Light.from_punctual(first_light(rig.header, pose.node_world), points)
+    except SceneError as exc:
+        raise SceneError(f"{rig.source}: {exc}") from None
+
+
+def _render(rig: Rig, animation: int, frames: list[FrameTime], output: str, sequence: bool,
+            fps: float, draw: Callable[[Any, Pose, str], Any], progress: Any) -> tuple[list[Any], list[dict]]:
+    names = frame_pictures(output, [f.frame for f in frames]) if sequence else [output]
+    runs, written = [], []
+    for k, (f, name) in enumerate(zip(frames, names)):
+        pose = rig.pose(f.time, animation)
+        scene = rig.scene_at(pose)
+        scene.warnings = []  # said once, when the rig was loaded
+        runs.append(draw(scene, pose, name))
+        written.append({"frame": f.frame, "time": f.time, "file": name})
+        if progress:
+            progress(k + 1, len(frames))
+    return runs, written
+
+
+def _finish(output: str, frames: list[FrameTime], runs: list[Any], written: list[dict], bounds: np.ndarray,
+            sequence: bool, fps: float, image: Callable[[Any], np.ndarray]) -> PictureSequence:
+    rate = sequence_fps([f.time for f in frames], fps)
+    if sequence:
+        write_animation(output, [image(run) for run in runs], rate)
+    return PictureSequence(output, written, bounds, rate, sequence, runs)
+
+
+def shadow_frames(rig: Rig, animation: int, frames: list[FrameTime], output: str, *, sequence: bool,
+                  fps: float = 24.0, light_from_scene: bool = False, progress: Any = None,
+                  **shadow: Any) -> PictureSequence:
+    """``run_shadow`` of every frame (see the module doc); ``shadow`` holds its other options."""
+    from ..camera import Camera
+    from ..shadow import run_shadow, shadow_light
+    from ..shadow.framing import framed_points
+
+    union, _ = sequence_bounds(rig, animation, frames)
+    cover = box_corners(union)
+    light_args = {k: shadow.pop(k, None) for k in ("light_dir", "light_pos", "light_target", "light_fov")}
+    shadow["light_fit"] = "scene"
+
+    def light_at(scene: Any, pose: Pose):
+        if light_from_scene:
+            return scene_light(rig, pose, cover)
+        return shadow_light(scene, points=cover, **light_args)
+
+    eye, look_at = shadow.pop("eye", None), shadow.pop("look_at", None)
+    if eye is None and look_at is None:  # frame what casts and receives in every frame
+        lo, hi = np.full(3, np.inf), np.full(3, -np.inf)
+        for f in frames:
+            pose = rig.pose(f.time, animation)
+            scene = rig.scene_at(pose)
+            points = framed_points(scene, light_at(scene, pose))
+            lo, hi = np.minimum(lo, points.min(axis=0)), np.maximum(hi, points.max(axis=0))
+        size = shadow.get("size", (800, 600))
+        camera = Camera.framing_points(box_corners(np.stack([lo, hi])), width=size[0], height=size[1],
+                                       fov=shadow.get("fov", 40.0), up=shadow.get("up", (0.0, 1.0, 0.0)))
+        eye, look_at = camera.eye.tolist(), camera.look_at.tolist()
+
+    def draw(scene: Any, pose: Pose, name: str) -> Any:
+        return run_shadow(rig.source, name, scene=scene, light=light_at(scene, pose), cover=cover, eye=eye,
+                          look_at=look_at, **shadow)
+
+    runs, written = _render(rig, animation, frames, output, sequence, fps, draw, progress)
+    return _finish(output, frames, runs, written, union, sequence, fps, lambda run: run.render.image)
+
+
+def refract_frames(rig: Rig, animation: int, frames: list[FrameTime], output: str, *, sequence: bool,
+                   fps: float = 24.0, progress: Any = None, **refract: Any) -> PictureSequence:
+    """``run_refract`` of every frame (see the module doc); rigid motion only."""
+    from ...scene.checks import is_watertight
+    from ..refract import run_refract
+
+    if rig.skins or rig.morph_target_count:
+        raise SceneError(f"{rig.source}: refract takes rigid motion only (node transforms); this scene "
+                         f"has {'skins' if rig.skins else 'morph targets'}")
+    union, _ = sequence_bounds(rig, animation, frames)
+    # Rigid motion keeps a closed object closed: test it once, on the first frame's pose.
+    first = rig.scene_at(rig.pose(frames[0].time, animation))
+    objects = [replace(o, watertight=is_watertight(first.vertices, first.faces[o.first_face:o.first_face + o.face_count]))
+               for o in rig.objects]
+    rig = replace(rig, objects=objects)
+
+    def draw(scene: Any, pose: Pose, name: str) -> Any:
+        return run_refract(rig.source, name, scene=scene, bounds=union, **refract)
+
+    runs, written = _render(rig, animation, frames, output, sequence, fps, draw, progress)
+    return _finish(output, frames, runs, written, union, sequence, fps, lambda run: run.result.to_uint8())
+
+
+def names_written(output: str, frames: list[FrameTime], sequence: bool) -> list[str]:
+    """Every picture a run writes (for the overwrite check before any work)."""
+    return ([output] + frame_pictures(output, [f.frame for f in frames])) if sequence else [output]
+
+
