@@ -165,8 +165,8 @@ def _frames_case(path, times, backend, mode, gl_ctx, scan=None):
 def test_frames_equal_the_posed_mesh_voxelized_statically(tmp_path, gl_ctx, backend, scan, mode):
     path = animated_gltf(tmp_path / "gen.gltf")
     voxelizer = _frames_case(path, [0.2, 0.9, 1.7], backend, mode, gl_ctx, scan)
-    if backend == "gl":  # per frame only the matrix table (3 rows of 4 float32) and the morph weights
-        assert voxelizer.bytes_per_frame == 48 * len(voxelizer.rig.slots) + 4 * voxelizer.rig.morph_target_count
+    if backend == "gl":  # per frame only the matrix table (3 rows of 4 float32), the morph weights, the box reset
+        assert voxelizer.bytes_per_frame == 48 * len(voxelizer.rig.slots) + 4 * voxelizer.rig.morph_target_count + 24
 
 
 @pytest.mark.skipif(not SHARED_FILES, reason="../shared/scenes/animated is not present")

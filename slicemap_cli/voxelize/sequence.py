@@ -6,7 +6,9 @@ and morph ranges, morph deltas, the faces) and a pose compute shader (``pose.com
 writes each frame's grid coordinates into the vertex buffer both GL paths read; on the CPU, the
 numba posing kernel (``scene.posing``). Per frame only the matrix table (each entry already
 multiplied by the grid's world -> grid matrix, float32 3x4 rows) and the morph weights go to
-the GPU: ``bytes_per_frame`` says how many.
+the GPU, and 24 bytes reset the frame's box, which the pose pass reduces on the GPU (min and
+max grid coordinates, read back before the voxelizers run: their footprint and word span, so
+no vertex is posed on the CPU per frame): ``bytes_per_frame`` says how many.
 
 A frame whose geometry reaches outside the grid's columns (``inside`` False: it must be
 clipped), and grids the resident path does not cover (fitted, perspective), take the static
@@ -27,6 +29,16 @@ from .api import check_request, voxelize
 from .gl_common import shader
 from .gl_voxelizer import GLVoxelizer
 from .prepare import CLIP_MARGIN
+
+
+_EMPTY_BOUNDS = np.array([0xFFFFFFFF] * 3 + [0] * 3, dtype=np.uint32).tobytes()
+
+
+def _from_ordered(values: np.ndarray) -> np.ndarray:
+    """The floats whose order-preserving uint images (``ordered`` in pose.comp.glsl) these are."""
+    values = np.asarray(values, dtype=np.uint32)
+    bits = np.where(values & 0x80000000, values & 0x7FFFFFFF, ~values)
+    return bits.astype(np.uint32).view(np.float32).astype(np.float64)
 
 
 class FrameVoxelizer:
@@ -61,8 +73,11 @@ class FrameVoxelizer:
                 "faces": ctx.buffer(faces),
                 "matrices": ctx.buffer(reserve=max(48 * len(rig.slots), 48)),
                 "weights": ctx.buffer(reserve=max(4 * rig.morph_target_count, 4)),
+                "bounds": ctx.buffer(reserve=24),
                 "program": ctx.compute_shader(shader("pose.comp.glsl")),
             }
+        used = np.flatnonzero((rig.influence != 0).any(axis=0))
+        self._influences = int(used[-1]) + 1 if len(used) else 1
         self.bytes_once = floats.nbytes + ints.nbytes + deltas.nbytes + faces.nbytes
 
     def release(self) -> None:
@@ -74,14 +89,15 @@ class FrameVoxelizer:
         """(M, 4, 4) float64: the pose's matrix table followed by world -> grid."""
         return np.einsum("ij,mjk->mik", self.grid.world_to_grid, pose.matrices)
 
-    def frame(self, pose: Pose, extent: np.ndarray | None) -> Slicemap:
-        """The voxels of ``pose``; ``extent`` (2, 3) its world bounds (None: unknown, so the
-        static route)."""
+    def frame(self, pose: Pose, extent: np.ndarray | None = None) -> Slicemap:
+        """The voxels of ``pose``. On GL the frame's box comes from the pose pass itself; the
+        CPU backend needs ``extent`` (2, 3), its world bounds (None: unknown, so the static
+        route)."""
         words = None
-        box = self._grid_extent(extent) if extent is not None and self.resident else None
-        if box is not None:
-            words = self._gl_frame(pose, box) if self._gl else (
-                self._cpu_frame(pose) if self.backend == "cpu" else None)
+        if self._gl and np.isfinite(pose.matrices).all() and np.isfinite(pose.weights).all():
+            words = self._gl_frame(pose)
+        elif self.backend == "cpu" and self.resident and extent is not None and self._grid_extent(extent) is not None:
+            words = self._cpu_frame(pose)
         if words is None:
             return voxelize(self.rig.scene_at(pose), self.grid, self.mode, self.backend, self.ctx, self.timings)
         self.resident_frames += 1
@@ -95,13 +111,19 @@ class FrameVoxelizer:
         lo, hi = np.asarray(extent, dtype=np.float64)
         corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
         uvw = self.grid.to_grid(corners)
-        low, high = uvw.min(axis=0), uvw.max(axis=0)
+        return self._inside(uvw.min(axis=0), uvw.max(axis=0))
+
+    def _inside(self, low: np.ndarray, high: np.ndarray) -> np.ndarray | None:
+        """(2, 3) float32 grid-space box, or None when it is not finite or reaches outside the
+        columns' clip margin."""
+        if not (np.isfinite(low).all() and np.isfinite(high).all()):
+            return None
         margin = CLIP_MARGIN * 0.5
         if (low[:2] < -margin).any() or high[0] > self.grid.width + margin or high[1] > self.grid.height + margin:
             return None
         return np.stack([low, high]).astype(np.float32)
 
-    def _gl_frame(self, pose: Pose, box: np.ndarray) -> np.ndarray | None:
+    def _gl_frame(self, pose: Pose) -> np.ndarray | None:
         gl_state, ctx = self._gl, self.ctx
         table = self.grid_matrices(pose)[:, :3, :].astype(np.float32)
         weights = pose.weights.astype(np.float32)
@@ -109,16 +131,24 @@ class FrameVoxelizer:
             gl_state["matrices"].write(table.tobytes())
             if len(weights):
                 gl_state["weights"].write(weights.tobytes())
-        self.bytes_per_frame = table.nbytes + weights.nbytes
+        self.bytes_per_frame = table.nbytes + weights.nbytes + len(_EMPTY_BOUNDS)  # + the box's reset
         n = len(self.rig.rest)
         program = gl_state["program"]
         for binding, key in enumerate(("posed", "floats", "ints", "deltas", "matrices", "weights")):
             gl_state[key].bind_to_storage_buffer(binding)
+        gl_state["bounds"].write(_EMPTY_BOUNDS)
+        gl_state["bounds"].bind_to_storage_buffer(6)
         program["u_count"].value = n
+        program["u_influences"].value = self._influences
         groups = -(-n // 64)
         with self.timings.gpu_timed(ctx, "pose"):
             program.run(min(groups, 65535), -(-groups // 65535))
         ctx.memory_barrier()
+        with self.timings.timed("bounds"):
+            ordered = np.frombuffer(gl_state["bounds"].read(), dtype=np.uint32)
+        box = self._inside(*_from_ordered(ordered).reshape(2, 3))
+        if box is None:
+            return None
         voxelizer = GLVoxelizer.of(ctx)
         return voxelizer.run_resident((gl_state["posed"], gl_state["faces"]), (n, len(self.rig.faces)), box,
                                       self.grid, self.mode, self.timings)

@@ -4,7 +4,11 @@
 // entries (joint matrices of a skin, or its node's world matrix), each already multiplied by the
 // grid's world -> grid matrix, and writes the grid coordinates the voxelizers read (x, y, z per
 // vertex, as prepare.grid_triangles gives them). The rig's buffers are uploaded once; per frame
-// only u_matrices (3 rows of vec4 per entry) and u_weights change.
+// only u_matrices (3 rows of vec4 per entry) and u_weights change. u_influences: the matrix-table
+// entries a vertex uses at most (8; 1 for rigid meshes). The frame's grid-space box is reduced
+// here too (atomics on order-preserving uint images of
+// the floats in Bounds: min x, y, z, max x, y, z; an atomic only where a vertex may widen the
+// box), so the voxelizers get a tight footprint and word span without posing on the CPU.
 layout(local_size_x = 64) in;
 layout(std430, binding = 0) writeonly buffer Posed { float posed[]; };        // x, y, z per vertex
 layout(std430, binding = 1) readonly buffer Floats { float rest_influence[]; }; // x, y, z, 8 weights
@@ -12,11 +16,16 @@ layout(std430, binding = 2) readonly buffer Ints { int joints_morph[]; };      /
 layout(std430, binding = 3) readonly buffer Deltas { float deltas[]; };        // x, y, z per row
 layout(std430, binding = 4) readonly buffer Matrices { vec4 matrices[]; };     // 3 rows per entry
 layout(std430, binding = 5) readonly buffer Weights { float weights[]; };
+layout(std430, binding = 6) coherent buffer Bounds { uint bounds[6]; };
 uniform uint u_count;
+uniform uint u_influences;
 
-void main() {
-    uint v = gl_GlobalInvocationID.x + gl_GlobalInvocationID.y * gl_NumWorkGroups.x * 64u;
-    if (v >= u_count) return;
+uint ordered(float x) {  // a uint that sorts as the float does
+    uint b = floatBitsToUint(x);
+    return (b & 0x80000000u) != 0u ? ~b : b | 0x80000000u;
+}
+
+vec3 posed_at(uint v) {
     uint f = v * 11u, i = v * 11u;
     vec4 p = vec4(rest_influence[f], rest_influence[f + 1u], rest_influence[f + 2u], 1.0);
     int first = joints_morph[i + 8u], wfirst = joints_morph[i + 9u], count = joints_morph[i + 10u];
@@ -28,7 +37,7 @@ void main() {
         }
     }
     vec3 out_p = vec3(0.0);
-    for (uint j = 0u; j < 8u; ++j) {
+    for (uint j = 0u; j < u_influences; ++j) {
         float w = rest_influence[f + 3u + j];
         if (w == 0.0) continue;
         int m = joints_morph[i + j] * 3;
@@ -37,4 +46,17 @@ void main() {
     posed[v * 3u] = out_p.x;
     posed[v * 3u + 1u] = out_p.y;
     posed[v * 3u + 2u] = out_p.z;
+    return out_p;
+}
+
+void main() {
+    uint v = gl_GlobalInvocationID.x + gl_GlobalInvocationID.y * gl_NumWorkGroups.x * 64u;
+    if (v >= u_count) return;
+    vec3 p = posed_at(v);
+    // an atomic only where this vertex may widen the box (after the first few, hardly ever)
+    for (int c = 0; c < 3; ++c) {
+        uint key = ordered(p[c]);
+        if (key < bounds[c]) atomicMin(bounds[c], key);
+        if (key > bounds[3 + c]) atomicMax(bounds[3 + c], key);
+    }
 }
