@@ -100,6 +100,7 @@ def _corners(bounds):
     return np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
 
 
+@pytest.mark.slow
 def test_shadow_frames_equal_the_posed_mesh_rendered_statically(tmp_path, invoke, monkeypatch):
     from PIL import Image
 
