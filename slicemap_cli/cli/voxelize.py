@@ -66,7 +66,7 @@ BAND_MEMORY_MIB = 512
                    "warning, and the material's factor colour).")
 @click.option("-j", "--jobs", type=click.IntRange(1, 64), default=1, show_default=True,
               help="With several scenes: worker processes, each with its own GL context.")
-@animated.time_options
+@options.time_options
 @options.json_option
 @options.force_tty_option
 @click.pass_context
