@@ -15,7 +15,7 @@ import logging
 import os
 import weakref
 from contextlib import contextmanager
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterable, Iterator
 
@@ -115,6 +115,8 @@ class Session:
     targets: Any = None
     #: the GL_TIME_ELAPSED query ``Timings.gpu_timed`` reuses (moderngl gives queries no release)
     timer: Any = None
+    #: the programs of ``voxelize --attributes`` on GL, by key (``voxelize.attributes_gl``)
+    attribute_programs: dict = field(default_factory=dict)
 
 
 #: Sessions by context. The keys are weak, so this table alone keeps no context alive; but a

@@ -481,7 +481,7 @@ def _one(scene_path: str, target: str, mode: str, grid_opts: dict[str, Any], bac
             slicemap = run_voxelize(scene, grid, mode=mode, backend=backend, ctx=gl_ctx,
                                     timings=timings, progress=progress)
             if grid_opts.get("attributes"):
-                _add_attributes(scene_path, scene, slicemap, grid_opts, timings)
+                _add_attributes(scene_path, scene, slicemap, grid_opts, timings, backend, gl_ctx)
     if streamed is not None:
         written, count = streamed.path, streamed.voxels_set
     else:
@@ -507,13 +507,15 @@ def _one(scene_path: str, target: str, mode: str, grid_opts: dict[str, Any], bac
     return _record(scene_path, written, mode, backend, gl_path, grid, count, scene, report, streamed, timings, total)
 
 
-def _add_attributes(scene_path: str, scene: Any, slicemap: Any, grid_opts: dict[str, Any], timings: Timings) -> None:
-    """--attributes: the records of the set voxels, onto ``slicemap`` (warnings logged)."""
+def _add_attributes(scene_path: str, scene: Any, slicemap: Any, grid_opts: dict[str, Any], timings: Timings,
+                    backend: str, gl_ctx: Any) -> None:
+    """--attributes: the records of the set voxels, onto ``slicemap`` (warnings logged), sampled
+    on the backend that made the words."""
     from ..voxelize.attributes import fill_interior, voxel_attributes
 
     warnings: list[str] = []
     slicemap.attributes = voxel_attributes(scene, slicemap, grid_opts["attributes"], strict=grid_opts.get("strict", False),
-                                           timings=timings, warnings=warnings)
+                                           timings=timings, warnings=warnings, backend=backend, ctx=gl_ctx)
     for warning in warnings:
         log.warning("%s: %s", scene_path, warning)
     if grid_opts.get("fill_attributes"):

@@ -3,12 +3,14 @@
 ``voxel_attributes(scene, slicemap, names)`` samples the scene's surface with the voxel rules of
 the slicemap's mode (the CPU kernels of ``attributes_cpu``; see there for the sampling and the
 averaging rules) and returns a ``VoxelAttributes``: one record per set voxel, in voxel order.
+On the GL backend the same rules run on the GPU through the path that made the words
+(``attributes_gl``; the CPU kernels are its oracle and take over where the context cannot).
 The scene must be loaded with ``load_scene(..., attributes=True)``; its textures are decoded
 here, and only when colour is asked for.
 """
 from __future__ import annotations
 
-from typing import Iterable
+from typing import Any, Iterable
 
 import numpy as np
 
@@ -66,11 +68,14 @@ def _texture_tables(textures: list) -> tuple[np.ndarray, np.ndarray, np.ndarray]
 
 
 def voxel_attributes(scene: Scene, slicemap: Slicemap, names: Iterable[str], strict: bool = False,
-                     timings: Timings | None = None, warnings: list[str] | None = None) -> VoxelAttributes:
+                     timings: Timings | None = None, warnings: list[str] | None = None,
+                     backend: str = "cpu", ctx: Any = None) -> VoxelAttributes:
     """The records of ``slicemap``'s set voxels (surface or solid mode, any grid).
 
     ``names``: some of 'color', 'normal', 'material'. ``strict``: a texture that cannot be read
     is an error rather than a warning (its material's factor colour is used otherwise).
+    ``backend``: 'gl' samples on ``ctx`` through the GL path that made the words (``attributes_gl``;
+    the CPU kernels where that context cannot), 'cpu' in numba.
     """
     from ..scene.textures import decode_textures
     from . import attributes_cpu as kernels
@@ -89,7 +94,10 @@ def voxel_attributes(scene: Scene, slicemap: Slicemap, names: Iterable[str], str
         textures = decode_textures(surface.materials, scene.source or "scene", strict, warnings) if want_color \
             else [None] * len(surface.materials)
     tex_of, tex_data, tex_info = _texture_tables(textures)
-    factors = np.array([m.factor for m in surface.materials], np.float64).reshape(-1, 4)
+    inputs = {"factors": np.array([m.factor for m in surface.materials], np.float64).reshape(-1, 4),
+              "tex_of": tex_of, "tex_data": tex_data, "tex_info": tex_info, "lut": kernels.SRGB_LUT,
+              "face_material": surface.face_material, "corner_uv": surface.corner_uv,
+              "corner_color": surface.corner_color, "face_normal": _face_normals(scene)}
     with timings.timed("attributes"):
         carry = np.zeros((len(scene.faces), 3, 4))
         carry[:, [0, 1, 2], [0, 1, 2]] = 1.0
@@ -97,49 +105,72 @@ def voxel_attributes(scene: Scene, slicemap: Slicemap, names: Iterable[str], str
         vertices, faces, carried = grid_triangles(scene, grid, carry)
         words = np.ascontiguousarray(slicemap.words)
         rank, _offsets, total = kernels.record_ranks(words)
-        color_sum = np.zeros((total, 4))
-        normal_sum = np.zeros((total, 3))
-        weight = np.zeros(total)
-        fitted = grid.column_range is not None
-        ranges = np.ascontiguousarray(grid.column_range, np.float64) if fitted else np.zeros((2, 1, 1))
-        face_normal = _face_normals(scene)
-        materials = len(surface.materials)
-        dense_tally = "material" in names and total * materials <= TALLY_ENTRIES
-        tally = np.zeros((total, materials) if dense_tally else (1, 0), np.int32)
-        capacity = max(4 * total, 1 << 16) if "material" in names and not dense_tally else 0
-        frag_rec, frag_mat = np.zeros(capacity, np.int64), np.zeros(capacity, np.int32)
-        used = 0
-        corners = vertices.astype(np.float64)
-        for start in range(0, len(faces), BLOCK):
-            tris = corners[faces[start:start + BLOCK]]
-            block = np.ascontiguousarray(carried[start:start + BLOCK])
-            saved = (color_sum.copy(), normal_sum.copy(), weight.copy(), tally.copy()) if capacity else None
-            while True:
-                n = kernels.accumulate(
-                    tris, block, grid.width, grid.height, grid.depth, slicemap.mode == "solid",
-                    float(grid.eye_linear_ratio), fitted, ranges, words, rank, surface.face_material,
-                    surface.corner_uv, surface.corner_color, face_normal, factors, tex_of, tex_data, tex_info,
-                    kernels.SRGB_LUT, want_color, color_sum, normal_sum, weight, tally,
-                    frag_rec[used:], frag_mat[used:])
-                if not capacity or used + n <= capacity:
-                    break
-                capacity = 2 * (used + n)  # the material list overflowed: grow, redo the block
-                frag_rec = np.concatenate([frag_rec[:used], np.zeros(capacity - used, np.int64)])
-                frag_mat = np.concatenate([frag_mat[:used], np.zeros(capacity - used, np.int32)])
-                color_sum[...], normal_sum[...], weight[...], tally[...] = saved
-            if capacity:
-                used += n
-        color = np.zeros((total, 4), np.uint8)
-        normal = np.zeros((total, 3), np.float32)
-        kernels.finish(color_sum, normal_sum, weight, color, normal)
-        material = None
-        if dense_tally:
-            material = np.where(tally.any(axis=1), np.argmax(tally, axis=1), NO_MATERIAL).astype(np.uint32)
-        elif "material" in names:
-            material = majority(frag_rec[:used], frag_mat[:used], total)
+    materials = len(surface.materials)
+    found = None
+    if backend == "gl" and ctx is not None:
+        from .attributes_gl import gl_records
+        from .gl_voxelizer import GLVoxelizer
+
+        voxelizer = GLVoxelizer.of(ctx)
+        path = voxelizer.last_path or ("compute" if voxelizer.uses_compute(slicemap.mode) else "raster")
+        found = gl_records(ctx, path, vertices, faces, carried, grid, slicemap.mode, words, rank, total, inputs,
+                           want_color, materials if "material" in names else 0, timings)
+    if found is None:
+        with timings.timed("attributes"):
+            found = _cpu_records(vertices, faces, carried, grid, slicemap, words, rank, total, inputs,
+                                 want_color, "material" in names)
+    weight, color, normal, material = found
     coverage = np.minimum(weight, 2**32 - 1).astype(np.uint32)
     return VoxelAttributes(coverage, color if want_color else None, normal if "normal" in names else None,
-                           material, [m.name for m in surface.materials])
+                           material if "material" in names else None, [m.name for m in surface.materials])
+
+
+def _cpu_records(vertices: np.ndarray, faces: np.ndarray, carried: np.ndarray, grid: Any, slicemap: Slicemap,
+                 words: np.ndarray, rank: np.ndarray, total: int, inputs: dict[str, np.ndarray], want_color: bool,
+                 want_material: bool) -> tuple[np.ndarray, ...]:
+    """(sample count, colour, normal, material or None) of every record, by the numba kernels."""
+    from . import attributes_cpu as kernels
+
+    color_sum = np.zeros((total, 4))
+    normal_sum = np.zeros((total, 3))
+    weight = np.zeros(total)
+    fitted = grid.column_range is not None
+    ranges = np.ascontiguousarray(grid.column_range, np.float64) if fitted else np.zeros((2, 1, 1))
+    materials = len(inputs["factors"])
+    dense_tally = want_material and total * materials <= TALLY_ENTRIES
+    tally = np.zeros((total, materials) if dense_tally else (1, 0), np.int32)
+    capacity = max(4 * total, 1 << 16) if want_material and not dense_tally else 0
+    frag_rec, frag_mat = np.zeros(capacity, np.int64), np.zeros(capacity, np.int32)
+    used = 0
+    corners = vertices.astype(np.float64)
+    for start in range(0, len(faces), BLOCK):
+        tris = corners[faces[start:start + BLOCK]]
+        block = np.ascontiguousarray(carried[start:start + BLOCK])
+        saved = (color_sum.copy(), normal_sum.copy(), weight.copy(), tally.copy()) if capacity else None
+        while True:
+            n = kernels.accumulate(
+                tris, block, grid.width, grid.height, grid.depth, slicemap.mode == "solid",
+                float(grid.eye_linear_ratio), fitted, ranges, words, rank, inputs["face_material"],
+                inputs["corner_uv"], inputs["corner_color"], inputs["face_normal"], inputs["factors"],
+                inputs["tex_of"], inputs["tex_data"], inputs["tex_info"], inputs["lut"], want_color,
+                color_sum, normal_sum, weight, tally, frag_rec[used:], frag_mat[used:])
+            if not capacity or used + n <= capacity:
+                break
+            capacity = 2 * (used + n)  # the material list overflowed: grow, redo the block
+            frag_rec = np.concatenate([frag_rec[:used], np.zeros(capacity - used, np.int64)])
+            frag_mat = np.concatenate([frag_mat[:used], np.zeros(capacity - used, np.int32)])
+            color_sum[...], normal_sum[...], weight[...], tally[...] = saved
+        if capacity:
+            used += n
+    color = np.zeros((total, 4), np.uint8)
+    normal = np.zeros((total, 3), np.float32)
+    kernels.finish(color_sum, normal_sum, weight, color, normal)
+    material = None
+    if dense_tally:
+        material = np.where(tally.any(axis=1), np.argmax(tally, axis=1), NO_MATERIAL).astype(np.uint32)
+    elif want_material:
+        material = majority(frag_rec[:used], frag_mat[:used], total)
+    return weight, color, normal, material
 
 
 def majority(frag_rec: np.ndarray, frag_mat: np.ndarray, total: int) -> np.ndarray:

@@ -14,13 +14,22 @@
 // u_eye_ratio != 1 (eye-linear slices) and FITTED == 1 (each column's own (near, far) from
 // u_range, the whole grid's; empty columns (0, -1)) remap w in voxelize_depth.common.glsl,
 // the steps voxelize.frag.glsl takes too.
-// Injected: SOLID, LARGE, FITTED.
+// ATTRS == 1: voxelize --attributes instead of the words: each covered centre is one sample
+// (attributes.common.glsl) in the set voxels of the words made before (surface: its slice; solid:
+// the two slices whose centres straddle the crossing); the image is not written.
+// Injected: SOLID, LARGE, FITTED, ATTRS (and, with ATTRS, WANT_COLOR and TALLY).
+#ifndef ATTRS
+#define ATTRS 0
+#endif
 #include "compute.common.glsl"
 uniform float u_eye_ratio;   // near / far when slices are uniform in eye depth, else 1
 #if FITTED
 uniform sampler2D u_range;   // RG32F (near, far), texel (i, j) = column (i, j)
 #endif
 #include "depth.common.glsl"
+#if ATTRS
+#include "attributes.common.glsl"
+#endif
 
 // Edge p -> q in canonical order (lexicographically smaller (u, v) first): origin, direction,
 // and the sign that makes sign * E(point) > 0 mean "on the inner side".
@@ -54,7 +63,7 @@ void set_bit(ivec2 column, int slice) {
 }
 
 // Centre (i + 0.5, j + 0.5) against the triangle: its bit when covered.
-void test_centre(ivec2 column, Edge e0, Edge e1, Edge e2, vec3 a, vec2 gradient) {
+void test_centre(uint t, ivec2 column, Edge e0, Edge e1, Edge e2, vec3 a, vec2 gradient) {
     vec2 centre = vec2(column) + 0.5;
     if (!inside(e0, centre) || !inside(e1, centre) || !inside(e2, centre)) return;
     float w = a.z + gradient.x * (centre.x - a.x) + gradient.y * (centre.y - a.y);
@@ -64,7 +73,14 @@ void test_centre(ivec2 column, Edge e0, Edge e1, Edge e2, vec3 a, vec2 gradient)
     vec2 range = vec2(0.0);
 #endif
     if (!slice_depth(w, range)) return;
-#if SOLID
+#if ATTRS && SOLID
+    int ks = clamp(int(floor(w - 0.5)) + 1, 0, u_depth);
+    add_sample(t, column, ks - 1, ks, u_depth);
+#elif ATTRS
+    if (w < 0.0 || w > float(u_depth)) return;
+    int k = min(int(floor(w)), u_depth - 1);
+    add_sample(t, column, k, k, u_depth);
+#elif SOLID
     int kstart = clamp(int(floor(w - 0.5)) + 1, 0, u_depth);   // first slice whose centre is beyond w
     if (kstart < u_depth) set_bit(column, kstart);
 #else
@@ -91,7 +107,7 @@ void main() {
 #if LARGE
     uint width = uint(size.x), n = uint(size.x) * uint(size.y);
     for (uint p = gl_LocalInvocationID.x; p < n; p += 64u) {
-        test_centre(first + ivec2(int(p % width), int(p / width)), e0, e1, e2, a, gradient);
+        test_centre(t, first + ivec2(int(p % width), int(p / width)), e0, e1, e2, a, gradient);
     }
 #else
     if (float(size.x) * float(size.y) > LARGE_PIXELS) {
@@ -100,7 +116,7 @@ void main() {
     }
     for (int y = 0; y < size.y; ++y) {
         for (int x = 0; x < size.x; ++x) {
-            test_centre(first + ivec2(x, y), e0, e1, e2, a, gradient);
+            test_centre(t, first + ivec2(x, y), e0, e1, e2, a, gradient);
         }
     }
 #endif

@@ -1,0 +1,199 @@
+"""``voxelize --attributes`` on GL (4.3+: storage buffers and their atomics), both GL paths.
+
+The words come first, from the voxelizer's own pass. Then the same triangles go through the
+path that made them once more, with a stage that turns each fragment into a sample
+(``shaders/attributes.common.glsl``, the rules of ``attributes_cpu``, the oracle, in float32):
+
+- rasterizer path: ``raster.vert.glsl`` and ``attributes.frag.glsl``, tile by tile as the words
+  pass drew them, so the rasterizer makes the same fragments (the triangle is ``gl_PrimitiveID``);
+- compute path: ``scan.comp.glsl`` with ``ATTRS`` (the same centre tests and depth arithmetic).
+
+A sample adds, with ``atomicAdd`` on one storage buffer, its linear colour and its normal as
+fixed point (1/65536) to its record's sums, 1 to its count and 1 to its material's tally
+(records are found from the words and a per-word rank, so the store is in voxel order). Then
+``attributes_resolve.comp.glsl`` turns each record's sums into the record. The fixed point
+rounds each sample by at most 2^-17, so a colour channel may differ from the CPU backend's by
+one 8-bit step where the mean lies at a rounding boundary; counts and materials are exact.
+
+``gl_records`` returns None (the caller then runs the CPU kernels) where a buffer would exceed
+the context's storage block size or the context is older than GL 4.3.
+"""
+from __future__ import annotations
+
+import logging
+from typing import Any
+
+import numpy as np
+
+from .. import gl
+from ..grid import Grid
+from ..timings import Timings
+from .gl_common import RANGE_UNIT, range_texture, shader
+
+log = logging.getLogger(__name__)
+
+#: Words per record ahead of the material tally (colour 4, normal 3, count 1).
+HEAD = 8
+#: Words per resolved record (colour, normal 3, material, count).
+RESOLVED = 6
+#: Materials tallied on the GPU at most (one word each per record).
+MAX_TALLY = 64
+
+
+def _bits(a: np.ndarray) -> np.ndarray:
+    return np.ascontiguousarray(a, dtype=np.float32).view(np.uint32)
+
+
+def _tables(factors: np.ndarray, tex_of: np.ndarray, tex_data: np.ndarray, tex_info: np.ndarray,
+            lut: np.ndarray) -> tuple[np.ndarray, int, int, int]:
+    """The tables buffer (see attributes.common.glsl) and its (tex, lut, texel) bases."""
+    materials = np.zeros((len(factors), 5), np.uint32)
+    materials[:, :4] = _bits(factors).reshape(-1, 4)
+    materials[:, 4] = tex_of[: len(factors)].astype(np.int64).astype(np.uint32)
+    info = np.array(tex_info, np.int64).reshape(-1, 6).copy()
+    info[:, 0] //= 4  # byte offset -> texel offset
+    texels = tex_data.view(np.uint32) if tex_data.size % 4 == 0 else np.zeros(1, np.uint32)
+    parts = [materials.reshape(-1), info.astype(np.uint32).reshape(-1), _bits(lut), texels]
+    bases = np.cumsum([0] + [len(p) for p in parts])
+    return np.concatenate(parts), int(bases[1]), int(bases[2]), int(bases[3])
+
+
+def _face_table(face_material: np.ndarray, corner_uv: np.ndarray, corner_color: np.ndarray,
+                face_normal: np.ndarray) -> np.ndarray:
+    out = np.zeros((len(face_material), 22), np.uint32)
+    out[:, 0] = face_material
+    out[:, 1:7] = _bits(corner_uv).reshape(-1, 6)
+    out[:, 7:19] = _bits(corner_color).reshape(-1, 12)
+    out[:, 19:22] = _bits(face_normal).reshape(-1, 3)
+    return out
+
+
+def gl_records(ctx: Any, path: str, vertices: np.ndarray, faces: np.ndarray, carried: np.ndarray, grid: Grid,
+               mode: str, words: np.ndarray, rank: np.ndarray, total: int, inputs: dict[str, np.ndarray],
+               want_color: bool, tally: int, timings: Timings) -> tuple[np.ndarray, ...] | None:
+    """(count, colour (N, 4) uint8, normal (N, 3) float32, material (N,) uint32) of the
+    ``total`` records of ``words``, sampled through ``path`` ('raster' or 'compute'); None where
+    this context cannot hold it. ``inputs``: the arrays of ``attributes._kernel_inputs``."""
+    if ctx.version_code < 430 or total == 0 or tally > MAX_TALLY:
+        return None
+    stride = HEAD + tally
+    carry = np.zeros((len(faces), 10), np.uint32)
+    carry[:, :9] = _bits(carried[:, :, :3]).reshape(-1, 9)
+    carry[:, 9] = np.rint(carried[:, 0, 3]).astype(np.uint32)
+    tables, tex_base, lut_base, texel_base = _tables(inputs["factors"], inputs["tex_of"], inputs["tex_data"],
+                                                     inputs["tex_info"], inputs["lut"])
+    face_table = _face_table(inputs["face_material"], inputs["corner_uv"], inputs["corner_color"],
+                             inputs["face_normal"])
+    arrays = {0: np.ascontiguousarray(vertices, np.float32), 1: np.ascontiguousarray(faces, np.uint32), 3: carry,
+              4: face_table, 5: tables, 6: np.ascontiguousarray(words, np.uint32),
+              8: np.ascontiguousarray(rank, np.uint32)}
+    limit = int(ctx.info.get("GL_MAX_SHADER_STORAGE_BLOCK_SIZE", 0))
+    if max([a.nbytes for a in arrays.values()] + [total * stride * 4, total * RESOLVED * 4]) > limit:
+        log.debug("attributes: a buffer exceeds this GL's storage block size; using the CPU kernels")
+        return None
+    defines = {"SOLID": int(mode == "solid"), "FITTED": int(grid.column_range is not None),
+               "WANT_COLOR": int(want_color), "TALLY": tally}
+    uniforms = {"u_columns": (grid.width, grid.height), "u_tex_base": tex_base, "u_lut_base": lut_base,
+                "u_texel_base": texel_base, "u_stride": stride, "u_depth": grid.depth,
+                "u_eye_ratio": float(grid.eye_linear_ratio)}
+    resources: list[Any] = []
+    try:
+        with timings.timed("upload"):
+            for binding, array in arrays.items():
+                buffer = ctx.buffer(array)
+                buffer.bind_to_storage_buffer(binding)
+                resources.append(buffer)
+            accum = ctx.buffer(reserve=total * stride * 4)
+            accum.clear()
+            accum.bind_to_storage_buffer(7)
+            resources.append(accum)
+            if grid.column_range is not None:
+                resources.append(range_texture(ctx, grid, RANGE_UNIT))
+                uniforms["u_range"] = RANGE_UNIT
+        with timings.timed("attributes"):
+            if path == "compute":
+                _compute_pass(ctx, resources, faces, grid, defines, uniforms, timings)
+            else:
+                _raster_pass(ctx, resources, grid, defines, uniforms, len(faces), timings)
+            ctx.memory_barrier()
+            out = ctx.buffer(reserve=total * RESOLVED * 4)
+            resources.append(out)
+            out.bind_to_storage_buffer(3)
+            resolve = _program(ctx, ("resolve", tally), lambda: ctx.compute_shader(
+                shader("attributes_resolve.comp.glsl", {"TALLY": tally})))
+            resolve["u_records"].value = total
+            resolve["u_stride"].value = stride
+            groups = -(-total // 64)
+            resolve.run(min(groups, 65535), -(-groups // 65535))
+            ctx.memory_barrier()
+        with timings.timed("readback"):
+            records = np.frombuffer(out.read(), dtype=np.uint32).reshape(total, RESOLVED)
+    finally:
+        gl.release(ctx, resources)
+    color = np.ascontiguousarray(records[:, 0]).view(np.uint8).reshape(total, 4)
+    normal = np.ascontiguousarray(records[:, 1:4]).view(np.float32)
+    return records[:, 5].copy(), color, normal, records[:, 4].copy()
+
+
+def _program(ctx: Any, key: tuple, make: Any) -> Any:
+    """A program kept with the context (``gl.session(ctx).attribute_programs``), made on first use."""
+    programs = gl.session(ctx).attribute_programs
+    if key not in programs:
+        programs[key] = make()
+    return programs[key]
+
+
+def _set(program: Any, uniforms: dict[str, Any]) -> None:
+    for name, value in uniforms.items():
+        if name in program:
+            program[name].value = value
+
+
+def _compute_pass(ctx: Any, resources: list[Any], faces: np.ndarray, grid: Grid, defines: dict[str, int],
+                  uniforms: dict[str, Any], timings: Timings) -> None:
+    """scan.comp.glsl with ATTRS over every column: the small triangles, then the queued large ones."""
+    queue = ctx.buffer(np.zeros(2 + len(faces), np.uint32))
+    resources.append(queue)
+    queue.bind_to_storage_buffer(2)
+    programs = [_program(ctx, ("scan", large, tuple(defines.items())), lambda large=large: ctx.compute_shader(
+        shader("scan.comp.glsl", {**defines, "LARGE": large, "ATTRS": 1}))) for large in (0, 1)]
+    for program in programs:
+        _set(program, {**uniforms, "u_origin": (0, 0), "u_size": (grid.width, grid.height),
+                       "u_grid": (float(grid.width), float(grid.height)), "u_count": len(faces)})
+    groups = -(-len(faces) // 64)
+    with timings.gpu_timed(ctx, "attributes compute"):
+        programs[0].run(min(groups, 65535), -(-groups // 65535))
+    ctx.memory_barrier()
+    large = int(np.frombuffer(queue.read(size=8), dtype=np.uint32)[1])
+    if large:
+        with timings.gpu_timed(ctx, f"attributes compute, {large} large triangles"):
+            programs[1].run(min(large, 65535), -(-large // 65535))
+
+
+def _raster_pass(ctx: Any, resources: list[Any], grid: Grid, defines: dict[str, int], uniforms: dict[str, Any],
+                 count: int, timings: Timings) -> None:
+    """raster.vert.glsl + attributes.frag.glsl, tile by tile as ``RasterPath`` draws the words."""
+    from .gl_voxelizer import GLVoxelizer
+
+    raster = GLVoxelizer.of(ctx).raster_path
+    program = _program(ctx, ("raster", tuple(defines.items())), lambda: ctx.program(
+        vertex_shader=shader("raster.vert.glsl"), fragment_shader=shader("attributes.frag.glsl", defines)))
+    _set(program, uniforms)
+    tiles = list(raster.tiles(grid))
+    size = (max(t[2] for t in tiles), max(t[3] for t in tiles))
+    target = ctx.texture(size, 1, dtype="u1")
+    gl.bind_default_framebuffer(ctx)
+    fbo = ctx.framebuffer(color_attachments=[target])
+    vao = ctx.vertex_array(program, [(resources[0], "3f", "in_grid")], index_buffer=resources[1],
+                           index_element_size=4)
+    resources += [vao, fbo, target]
+    fbo.use()
+    ctx.disable(ctx.DEPTH_TEST | ctx.CULL_FACE | ctx.BLEND)
+    raster.logic.depth_clamp(True)
+    for u0, v0, tw, th in tiles:
+        ctx.viewport = (0, 0, tw, th)
+        program["u_tile"].value = (float(u0), float(v0), float(tw), float(th))
+        program["u_origin"].value = (u0, v0)
+        with timings.gpu_timed(ctx, f"attributes raster tile {u0},{v0}"):
+            vao.render(ctx.TRIANGLES, vertices=3 * count)
+    ctx.finish()

@@ -1,0 +1,120 @@
+// One sample of what the surface looks like, for voxelize --attributes on GL: the rules of
+// attributes_cpu.accumulate (the oracle), in float32. Included by attributes.frag.glsl (the
+// rasterizer path) and by scan.comp.glsl with ATTRS == 1 (the compute path), after the triangle
+// buffers (binding 0: x, y, z per vertex; binding 1: 3 indices per triangle; vertex(v)).
+// Buffers (uint words; floats as their bits):
+//   3 carry: per triangle 10: the barycentrics (in the source face) of its 3 corners, then the
+//     source face index (prepare.grid_triangles clips and carries them);
+//   4 faces: per source face 22: material, 3 corner UVs (u, v), 3 corner RGBA colours, normal;
+//   5 tables: per material 5 (factor RGBA, texture index or -1) from 0, per texture 6 (first
+//     texel, width, height, wrap_s, wrap_t, nearest) from u_tex_base, the sRGB byte -> linear
+//     table (256 floats) from u_lut_base, the texels (RGBA8, r in the low byte) from u_texel_base;
+//   6 words and 8 rank: the slicemap's words (D/32, H, W) and the records before each word;
+//   7 accum: per record u_stride words: colour sums (4, fixed point COLOR_ONE), normal sums (3,
+//     two's complement, fixed point COLOR_ONE), the sample count, then TALLY material counts.
+// Injected: WANT_COLOR, TALLY (materials tallied; 0: none).
+layout(std430, binding = 3) readonly buffer Carry { uint carry_data[]; };
+layout(std430, binding = 4) readonly buffer FaceAttrs { uint face_attr[]; };
+layout(std430, binding = 5) readonly buffer Tables { uint table[]; };
+layout(std430, binding = 6) readonly buffer Words { uint words_data[]; };
+layout(std430, binding = 8) readonly buffer Rank { uint rank_data[]; };
+layout(std430, binding = 7) buffer Accum { uint accum[]; };
+uniform ivec2 u_columns;   // grid width, height
+uniform int u_tex_base;
+uniform int u_lut_base;
+uniform int u_texel_base;
+uniform int u_stride;
+
+const float COLOR_ONE = 65536.0;
+const int CLAMP_TO_EDGE = 33071;
+const int MIRRORED_REPEAT = 33648;
+
+float tablef(int i) { return uintBitsToFloat(table[i]); }
+
+int wrap_index(int i, int n, int mode) {
+    if (mode == CLAMP_TO_EDGE) return clamp(i, 0, n - 1);
+    if (mode == MIRRORED_REPEAT) {
+        int m = i % (2 * n);
+        if (m < 0) m += 2 * n;
+        return m >= n ? 2 * n - 1 - m : m;
+    }
+    int m = i % n;
+    return m < 0 ? m + n : m;
+}
+
+vec4 texel(int first, int w, int x, int y) {
+    uint p = table[u_texel_base + first + y * w + x];
+    return vec4(tablef(u_lut_base + int(p & 255u)), tablef(u_lut_base + int((p >> 8) & 255u)),
+                tablef(u_lut_base + int((p >> 16) & 255u)), float(p >> 24) / 255.0);
+}
+
+vec4 sample_texture(int ti, vec2 uv) {
+    int at = u_tex_base + 6 * ti;
+    int first = int(table[at]), w = int(table[at + 1]), h = int(table[at + 2]);
+    int wrap_s = int(table[at + 3]), wrap_t = int(table[at + 4]);
+    if (table[at + 5] != 0u) {
+        return texel(first, w, wrap_index(int(floor(uv.x * float(w))), w, wrap_s),
+                     wrap_index(int(floor(uv.y * float(h))), h, wrap_t));
+    }
+    float fx = uv.x * float(w) - 0.5, fy = uv.y * float(h) - 0.5;
+    float x0 = floor(fx), y0 = floor(fy);
+    float ax = fx - x0, ay = fy - y0;
+    int xa = wrap_index(int(x0), w, wrap_s), xb = wrap_index(int(x0) + 1, w, wrap_s);
+    int ya = wrap_index(int(y0), h, wrap_t), yb = wrap_index(int(y0) + 1, h, wrap_t);
+    vec4 top = (1.0 - ax) * texel(first, w, xa, ya) + ax * texel(first, w, xb, ya);
+    vec4 bottom = (1.0 - ax) * texel(first, w, xa, yb) + ax * texel(first, w, xb, yb);
+    return (1.0 - ay) * top + ay * bottom;
+}
+
+// Record of voxel (column, k), or -1 when it is not set.
+int record_of(ivec2 column, int k) {
+    int at = ((k >> 5) * u_columns.y + column.y) * u_columns.x + column.x;
+    uint word = words_data[at];
+    uint bit = uint(k & 31);
+    if (((word >> bit) & 1u) == 0u) return -1;
+    return int(rank_data[at] + uint(bitCount(word & ((1u << bit) - 1u))));
+}
+
+// The sample of triangle t at pixel centre (x, y) into the set voxels among slices k_lo..k_hi.
+void add_sample(uint t, ivec2 column, int k_lo, int k_hi, int depth) {
+    vec3 a = vertex(face_data[3u * t]), b = vertex(face_data[3u * t + 1u]), c = vertex(face_data[3u * t + 2u]);
+    uint f = carry_data[10u * t + 9u];
+    uint base = 22u * f;
+    int mat = int(face_attr[base]);
+    vec4 color = vec4(1.0);
+#if WANT_COLOR
+    vec2 centre = vec2(column) + 0.5;
+    float bu = b.x - a.x, bv = b.y - a.y, cu = c.x - a.x, cv = c.y - a.y;
+    float area = bu * cv - bv * cu;
+    float l1 = ((centre.x - a.x) * cv - (centre.y - a.y) * cu) / area;
+    float l2 = (bu * (centre.y - a.y) - bv * (centre.x - a.x)) / area;
+    float l0 = 1.0 - l1 - l2;
+    vec2 uv = vec2(0.0);
+    vec4 vc = vec4(0.0);
+    for (uint m = 0u; m < 3u; ++m) {
+        float bm = l0 * uintBitsToFloat(carry_data[10u * t + m]) + l1 * uintBitsToFloat(carry_data[10u * t + 3u + m])
+                 + l2 * uintBitsToFloat(carry_data[10u * t + 6u + m]);
+        uv += bm * vec2(uintBitsToFloat(face_attr[base + 1u + 2u * m]), uintBitsToFloat(face_attr[base + 2u + 2u * m]));
+        for (uint ch = 0u; ch < 4u; ++ch) vc[ch] += bm * uintBitsToFloat(face_attr[base + 7u + 4u * m + ch]);
+    }
+    color = vec4(tablef(5 * mat), tablef(5 * mat + 1), tablef(5 * mat + 2), tablef(5 * mat + 3)) * vc;
+    int ti = int(table[5 * mat + 4]);
+    if (ti >= 0) color *= sample_texture(ti, uv);
+    color = clamp(color, 0.0, 1.0);
+#endif
+    vec3 normal = vec3(uintBitsToFloat(face_attr[base + 19u]), uintBitsToFloat(face_attr[base + 20u]),
+                       uintBitsToFloat(face_attr[base + 21u]));
+    for (int k = max(k_lo, 0); k <= min(k_hi, depth - 1); ++k) {
+        int r = record_of(column, k);
+        if (r < 0) continue;
+        uint at = uint(r) * uint(u_stride);
+#if WANT_COLOR
+        for (uint ch = 0u; ch < 4u; ++ch) atomicAdd(accum[at + ch], uint(color[ch] * COLOR_ONE + 0.5));
+#endif
+        for (uint ch = 0u; ch < 3u; ++ch) atomicAdd(accum[at + 4u + ch], uint(int(round(normal[ch] * COLOR_ONE))));
+        atomicAdd(accum[at + 7u], 1u);
+#if TALLY
+        if (mat < TALLY) atomicAdd(accum[at + 8u + uint(mat)], 1u);
+#endif
+    }
+}
