@@ -193,6 +193,31 @@ def column_offsets(words: np.ndarray) -> np.ndarray:
     return (np.cumsum(counts.ravel()) - counts.ravel()).reshape(counts.shape)
 
 
+def srgb_to_linear(c: np.ndarray) -> np.ndarray:
+    """IEC 61966-2-1 decoding of values in [0, 1] (glTF's transfer function)."""
+    c = np.asarray(c, dtype=np.float64)
+    return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
+
+
+def linear_to_srgb8(c: np.ndarray) -> np.ndarray:
+    """Linear [0, 1] -> 8-bit sRGB (rounded to nearest)."""
+    c = np.clip(np.asarray(c, dtype=np.float64), 0.0, 1.0)
+    s = np.where(c <= 0.0031308, c * 12.92, 1.055 * c ** (1.0 / 2.4) - 0.055)
+    return np.round(s * 255.0).astype(np.uint8)
+
+
+def record_index(words: np.ndarray, ijk: np.ndarray) -> np.ndarray:
+    """(N,) int64 record of each voxel (i, j, k) of ``ijk`` (N, 3), which must be set."""
+    ijk = np.asarray(ijk, dtype=np.int64).reshape(-1, 3)
+    i, j, k = ijk[:, 0], ijk[:, 1], ijk[:, 2]
+    columns = np.asarray(words)[:, j, i].T.astype(np.uint64)  # (N, Q)
+    q = k >> 5
+    below = np.where(np.arange(columns.shape[1])[None, :] < q[:, None], columns, 0)
+    partial = columns[np.arange(len(ijk)), q] & ((np.uint64(1) << (k & 31).astype(np.uint64)) - np.uint64(1))
+    counts = popcount(below.astype(np.uint32)).sum(axis=1, dtype=np.int64) + popcount(partial.astype(np.uint32))
+    return column_offsets(words)[j, i] + counts
+
+
 def record_voxels(words: np.ndarray) -> np.ndarray:
     """(N, 3) int64 (i, j, k) of every set voxel, in record order (j, then i, then k)."""
     q, h, w = words.shape

@@ -118,3 +118,38 @@ def test_cli_gl_attributes_follow_the_scan_path(tmp_path, invoke, monkeypatch, p
     colours = {tuple(c) for c in attrs.color[attrs.coverage > 0].tolist()}
     assert colours <= {(255, 0, 0, 255), (0, 0, 255, 255)} | {c for c in colours if c[1] == 0 and c[3] == 255}
     assert (255, 0, 0, 255) in colours and (0, 0, 255, 255) in colours
+
+
+def test_view_paints_voxels_in_their_colours(gl_ctx, tmp_path, invoke):
+    """A box of one known colour: every pixel of its picture is that colour under the shading,
+    i.e. the white render of the same voxels times the colour (gamma 2.2, as view encodes)."""
+    from PIL import Image
+
+    from test_attributes import srgb8
+
+    linear = np.array([0.8, 0.2, 0.05])
+    box = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0], [0, 0, 1], [1, 0, 1], [1, 1, 1], [0, 1, 1]], float)
+    quads = [(0, 3, 2, 1), (4, 5, 6, 7), (0, 1, 5, 4), (2, 3, 7, 6), (1, 2, 6, 5), (0, 4, 7, 3)]
+    tris = np.array([box[[a, b, c]] for a, b, c, d in quads] + [box[[a, c, d]] for a, b, c, d in quads])
+    scene = write_gltf(tmp_path, tris.reshape(-1, 3) * 0.9 + 0.05, factor=(*linear, 1.0))
+    slicemap = tmp_path / "box.npy"
+    result = invoke("voxelize", scene, "-o", slicemap, "--backend", "cpu", "-r", "24", "--attributes", "color")
+    assert result.exit_code == 0, result.output
+    pictures = {}
+    for name, extra in (("voxel", ()), ("white", ("--color-by", "fixed", "--color", "1", "1", "1"))):
+        out = tmp_path / f"{name}.png"
+        result = invoke("view", slicemap, "-o", out, "--size", "96", "72", "--samples", "1", *extra, "--json")
+        assert result.exit_code == 0, result.output
+        pictures[name] = np.asarray(Image.open(out).convert("RGB")).astype(float)
+        chosen = json.loads(result.output.strip().splitlines()[-1])["color_by"]
+        assert chosen == ("voxel" if name == "voxel" else "fixed")  # colours are view's default
+    shade = pictures["white"]
+    background = shade[0, 0]
+    covered = np.abs(shade - background).max(axis=2) > 0
+    assert covered.mean() > 0.1
+    stored = srgb8(linear) / 255.0  # the voxel's stored colour, back to linear, then gamma 2.2
+    base = np.where(stored <= 0.04045, stored / 12.92, ((stored + 0.055) / 1.055) ** 2.4) ** (1 / 2.2)
+    expected = shade[covered] * base
+    assert np.abs(pictures["voxel"][covered] - expected).max() <= 1.5
+    # three different shades on the box's visible faces, each in the box's hue
+    assert len(np.unique(shade[covered][:, 0])) >= 3

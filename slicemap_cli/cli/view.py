@@ -18,8 +18,9 @@ log = logging.getLogger("slicemap")
               help="The picture: .png, .jpg or .jpeg by its extension, or '-' for PNG on stdout.")
 @options.camera_options("in front, above right, every set voxel (or the scene) in view",
                         "the centre of the set voxels' box or the scene's bounds", fov=40.0, size_help='Image size in pixels (renders; a montage sizes itself).')
-@click.option("--color-by", type=click.Choice(["depth", "fixed"]), default=None,
-              help="Voxel colour: a ramp by distance from the camera (default), or one colour (--color).")
+@click.option("--color-by", type=click.Choice(["depth", "fixed", "voxel"]), default=None,
+              help="Voxel colour: a ramp by distance from the camera, one colour (--color), or each voxel's "
+                   "own (voxelize --attributes color; the default when the slicemap has colours, else depth).")
 @click.option("--color", type=float, nargs=3, default=None, callback=options.rgb_color, metavar="R G B",
               help="The colour of --color-by fixed, linear RGB in 0..1 [default: 0.8 0.8 0.8]; "
                    "implies --color-by fixed.")
@@ -74,6 +75,7 @@ def view(
       slicemap view creature.exr -o creature.png
       slicemap view creature.exr -o side.png --eye 3 1 0 --size 640 480 --color-by fixed
       slicemap view creature.exr --montage --slices 0..255:8 -o slices.png
+      slicemap view duck.exr -o duck.png   (voxelize --attributes color: voxels in their colours)
       slicemap voxelize tree.glb -f exr -o - | slicemap view - -o tree.png
       slicemap view room.gltf -o room.png --json
       slicemap view walk.json -o walk.png   (a sequence: walk_0000.png ... and walk.png animated)

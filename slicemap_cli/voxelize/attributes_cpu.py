@@ -27,22 +27,10 @@ import math
 import numpy as np
 
 from ..jit import njit
+from ..slicemap import linear_to_srgb8, srgb_to_linear  # noqa: F401 - re-exported
 from .cpu import _SPAN_MIN_WIDTH, _row_span, covers, eye_linear, fitted_depth, pixel_range, triangle_setup
 
 REPEAT, CLAMP_TO_EDGE, MIRRORED_REPEAT = 10497, 33071, 33648
-
-
-def srgb_to_linear(c: np.ndarray) -> np.ndarray:
-    """IEC 61966-2-1 decoding of values in [0, 1] (glTF's transfer function)."""
-    c = np.asarray(c, dtype=np.float64)
-    return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
-
-
-def linear_to_srgb8(c: np.ndarray) -> np.ndarray:
-    """Linear [0, 1] -> 8-bit sRGB (rounded to nearest)."""
-    c = np.clip(np.asarray(c, dtype=np.float64), 0.0, 1.0)
-    s = np.where(c <= 0.0031308, c * 12.92, 1.055 * c ** (1.0 / 2.4) - 0.055)
-    return np.round(s * 255.0).astype(np.uint8)
 
 
 #: sRGB byte -> linear, for the kernels.

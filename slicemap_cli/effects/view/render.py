@@ -35,7 +35,8 @@ DEPTH_COLORS = ((0.95, 0.62, 0.25), (0.25, 0.45, 0.85))
 #: ``color_by='fixed'``: the default colour.
 FIXED_COLOR = (0.8, 0.8, 0.8)
 
-COLOR_MODES = ("depth", "fixed")
+#: ``color_by='voxel'``: each voxel in its own colour (``voxelize --attributes color``).
+COLOR_MODES = ("depth", "fixed", "voxel")
 
 
 # -- cameras -----------------------------------------------------------------------------------
@@ -240,9 +241,10 @@ def render_slicemap(
 
     Parameters
     ----------
-    color_by : {'depth', 'fixed'}
+    color_by : {'depth', 'fixed', 'voxel'}
         A colour ramp (``DEPTH_COLORS``) by the hit's distance from the eye over the set voxels'
-        box, or one colour for every voxel.
+        box, one colour for every voxel, or each voxel's own colour attribute (under the same
+        shading: the march shades white, and each pixel is scaled by its voxel's colour).
     color : (3,) float, optional
         Linear RGB in 0..1 for ``'fixed'`` (default ``FIXED_COLOR``).
     ambient : float
@@ -262,6 +264,10 @@ def render_slicemap(
     if not 0.0 <= ambient <= 1.0:
         raise SlicemapError(f"ambient must be in 0..1, got {ambient}")
     rgb = _color(color if color is not None else FIXED_COLOR)
+    if color_by == "voxel":
+        if slicemap.attributes is None or slicemap.attributes.color is None:
+            raise SlicemapError("--color-by voxel needs a slicemap with colours (voxelize --attributes color)")
+        rgb = (1.0, 1.0, 1.0)
     timings = timings if timings is not None else Timings()
     box = occupied_box(slicemap)
     if box is None:
@@ -368,7 +374,20 @@ def _render_slicemap(ctx: Any, slicemap: Slicemap, camera: Camera, box: tuple[np
         normal = np.where(covered[..., None], hits[..., 1:], np.nan).astype(np.float32)
         voxel_ijk = np.where(covered[..., None], cells[..., :3], -1).astype(np.int32)
         face = np.where(covered, cells[..., 3], -1).astype(np.int8)
+        if color_by == "voxel":
+            _paint_voxels(image, slicemap, covered, voxel_ijk)
     return ViewRender(image, covered, depth, normal, voxel_ijk, face, camera, timings)
+
+
+def _paint_voxels(image: np.ndarray, slicemap: Slicemap, covered: np.ndarray, voxel_ijk: np.ndarray) -> None:
+    """Scale each covered pixel of a white render by its voxel's colour: the march's output is
+    (linear shade)^(1/2.2), so this is (linear colour x shade)^(1/2.2), as a 'fixed' render of
+    that colour would be."""
+    from ...slicemap import record_index, srgb_to_linear
+
+    records = record_index(slicemap.words, voxel_ijk[covered])
+    base = srgb_to_linear(slicemap.attributes.color[records, :3] / 255.0) ** (1 / 2.2)
+    image[covered] = np.clip(np.round(image[covered] * base), 0, 255).astype(np.uint8)
 
 
 def _set_march_uniforms(program: Any, grid: Grid, camera: Camera, lo: np.ndarray, hi: np.ndarray,

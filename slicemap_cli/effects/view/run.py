@@ -150,13 +150,18 @@ def _view_slicemap(path: str, output: str, eye: Vector | None, look_at: Vector |
                        tiles=tiles)
     camera = default_camera(grid, size[0], size[1], fov=fov, eye=eye, look_at=look_at, up=up,
                             points=occupied_points_world(slicemap))
-    mode = color_by or ("fixed" if color is not None else "depth")
+    mode = color_by or ("fixed" if color is not None else "voxel" if _has_colors(slicemap) else "depth")
     result = render_slicemap(slicemap, camera, color_by=mode, color=color, timings=timings)
     if side > 1:
         fine = render_slicemap(slicemap, sample_camera(camera, side), color_by=mode, color=color)
         result = replace(result, image=block_gamma_mean(fine.image, side))
     return ViewRun(path, output, "render", result.image, seconds, timings, camera=camera,
                    coverage=result.coverage(), grid=grid, voxels_set=count, color_by=mode)
+
+
+def _has_colors(slicemap: Any) -> bool:
+    """True when the slicemap holds colour attributes: ``view`` then shows them by default."""
+    return slicemap.attributes is not None and slicemap.attributes.color is not None
 
 
 def report(run: ViewRun) -> dict[str, Any]:
