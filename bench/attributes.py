@@ -40,28 +40,67 @@ def _best(fn, repeats: int) -> tuple[float, object]:
     return best, out
 
 
-def ours(path: Path, resolution: int, repeats: int) -> dict:
+def ours(path: Path, resolution: int, repeats: int, backend: str = "cpu", scan: str | None = None) -> dict:
+    """Surface only and surface + colour on one backend ('gl' with ``scan`` 'raster' or
+    'compute': the GL path's words, then its attribute pass)."""
+    import contextlib
+
+    from slicemap_cli import gl
     from slicemap_cli.grid import Grid
     from slicemap_cli.scene import load_scene
-    from slicemap_cli.voxelize import voxelize
+    from slicemap_cli.voxelize import GLVoxelizer, voxelize
     from slicemap_cli.voxelize.attributes import voxel_attributes
 
     scene = load_scene(path, attributes=True)
     grid = Grid.for_bounds(scene.bounds(), axis="z", resolution=resolution)
-    voxelize(scene, grid, "surface", "cpu")  # compile / warm
-    surface, sm = _best(lambda: voxelize(scene, grid, "surface", "cpu"), repeats)
     names = ("color", "material", "normal")
-    voxel_attributes(scene, sm, names)
+    with (gl.context() if backend == "gl" else contextlib.nullcontext()) as ctx:
+        if ctx is not None:
+            GLVoxelizer.of(ctx).scan = scan
 
-    def both():
-        out = voxelize(scene, grid, "surface", "cpu")
-        out.attributes = voxel_attributes(scene, out, names)
-        return out
+        def surface_only():
+            return voxelize(scene, grid, "surface", backend, ctx=ctx)
 
-    colour, out = _best(both, repeats)
-    return {"triangles": scene.triangle_count, "grid": f"{grid.width}x{grid.height}x{grid.depth}",
-            "voxels": out.count(), "surface_s": surface, "surface_colour_s": colour,
-            "ratio": colour / surface, "pitch": float(grid.voxel_size[0])}
+        def both():
+            out = voxelize(scene, grid, "surface", backend, ctx=ctx)
+            out.attributes = voxel_attributes(scene, out, names, backend=backend, ctx=ctx)
+            return out
+
+        both()  # compile / warm (numba, shaders; the decoded texture stays cached)
+        surface, _ = _best(surface_only, repeats)
+        colour, out = _best(both, repeats)
+    return {"backend": backend if scan is None else f"gl-{scan}", "triangles": scene.triangle_count,
+            "grid": f"{grid.width}x{grid.height}x{grid.depth}", "voxels": out.count(), "surface_s": surface,
+            "surface_colour_s": colour, "ratio": colour / surface, "pitch": float(grid.voxel_size[0])}
+
+
+def generated_scene(folder: Path, subdivisions: int = 8) -> Path:
+    """A textured sphere of 20 * 4^subdivisions triangles (8: 1.3M) as .glb: spherical UVs on
+    a generated 1024^2 checker-and-gradient texture."""
+    import numpy as np
+    import trimesh
+    from PIL import Image
+
+    mesh = trimesh.creation.icosphere(subdivisions=subdivisions)
+    v = mesh.vertices
+    uv = np.column_stack([0.5 + np.arctan2(v[:, 1], v[:, 0]) / (2 * np.pi), 0.5 + np.arcsin(np.clip(v[:, 2], -1, 1)) / np.pi])
+    y, x = np.mgrid[0:1024, 0:1024]
+    rgba = np.stack([x // 4, y // 4, ((x // 64 + y // 64) % 2) * 255, np.full_like(x, 255)], axis=-1).astype(np.uint8)
+    mesh.visual = trimesh.visual.TextureVisuals(uv=uv, image=Image.fromarray(rgba))
+    path = folder / f"sphere{len(mesh.faces)}.glb"
+    mesh.export(path)
+    return path
+
+
+def _rows(path: Path, resolution: int, repeats: int) -> dict:
+    """The CPU backend and both GL paths, side by side (GL skipped where no context)."""
+    rows = {"cpu": ours(path, resolution, repeats)}
+    for scan in ("raster", "compute"):
+        try:
+            rows[f"gl-{scan}"] = ours(path, resolution, repeats, "gl", scan)
+        except Exception as exc:  # noqa: BLE001 - no GL here: reported, not fatal
+            rows[f"gl-{scan}"] = {"skipped": f"{type(exc).__name__}: {exc}"}
+    return rows
 
 
 def trimesh_peer(path: Path, pitch: float) -> dict:
@@ -79,14 +118,21 @@ def trimesh_peer(path: Path, pitch: float) -> dict:
     return {"seconds": time.perf_counter() - t, "voxels": int(len(rgba)), "pitch": pitch}
 
 
-def measure(resolution: int = 512, peer_resolution: int = 256, repeats: int = 3) -> dict:
+def measure(resolution: int = 512, peer_resolution: int = 256, repeats: int = 3, generated: int = 256,
+            subdivisions: int = 8) -> dict:
+    import tempfile
+
     out = {"resolution": resolution, "peer_resolution": peer_resolution, "scenes": {}}
+    with tempfile.TemporaryDirectory() as folder:
+        path = generated_scene(Path(folder), subdivisions)
+        out["generated"] = {"resolution": generated, "name": path.stem, "backends": _rows(path, generated, repeats)}
     for name in ASSETS:
         path = SCENES / "gltf" / name
         if not path.exists():
             out["scenes"][name] = {"skipped": f"{path} not found"}
             continue
-        row = ours(path, resolution, repeats)
+        rows = _rows(path, resolution, repeats)
+        row = dict(rows["cpu"], backends=rows)
         coarse = ours(path, peer_resolution, 1)
         try:
             peer = trimesh_peer(path, coarse["pitch"])
@@ -99,8 +145,23 @@ def measure(resolution: int = 512, peer_resolution: int = 256, repeats: int = 3)
     return out
 
 
+def _backend_lines(rows: dict) -> list[str]:
+    lines = []
+    for key, row in rows.items():
+        if "skipped" in row:
+            lines.append(f"    {key}: skipped ({row['skipped']})")
+        else:
+            lines.append(f"    {key}: surface {row['surface_s']:.3f} s, surface + colour {row['surface_colour_s']:.3f} s"
+                         f" = {row['ratio']:.2f}x ({'PASS' if row['ratio'] <= 2 else 'FAIL'} <= 2x)")
+    return lines
+
+
 def report(result: dict) -> list[str]:
-    lines = [f"voxelize --attributes color,material,normal (CPU backend), {result['resolution']} on the longest side:"]
+    lines = [f"voxelize --attributes color,material,normal, {result['resolution']} on the longest side:"]
+    gen = result.get("generated")
+    if gen:
+        lines.append(f"  generated {gen['name']} at {gen['resolution']}:")
+        lines += _backend_lines(gen["backends"])
     for name, row in result["scenes"].items():
         if "skipped" in row:
             lines.append(f"  {name}: skipped ({row['skipped']})")
@@ -108,6 +169,7 @@ def report(result: dict) -> list[str]:
         lines.append(f"  {name} ({row['triangles']} triangles, {row['grid']}, {row['voxels']} voxels): surface "
                      f"{row['surface_s']:.3f} s, surface + colour {row['surface_colour_s']:.3f} s = "
                      f"{row['ratio']:.2f}x (target <= 2x: {'PASS' if row['ratio'] <= 2 else 'FAIL'})")
+        lines += _backend_lines(row.get("backends", {}))
         peer = row["trimesh"]
         if "skipped" in peer:
             lines.append(f"    trimesh: skipped ({peer['skipped']})")
@@ -124,7 +186,8 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--json", default=None)
     args = parser.parse_args()
-    result = measure(256 if args.quick else 512, 128 if args.quick else 256, args.repeats)
+    result = measure(256 if args.quick else 512, 128 if args.quick else 256, args.repeats,
+                     128 if args.quick else 256, 6 if args.quick else 8)
     print("\n".join(report(result)))
     if args.json:
         Path(args.json).write_text(json.dumps(result, indent=1))

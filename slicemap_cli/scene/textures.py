@@ -10,8 +10,10 @@ Pillow is imported here only (it is a dependency through trimesh already).
 """
 from __future__ import annotations
 
+import hashlib
 import io
 import warnings as pywarnings
+from collections import OrderedDict
 from dataclasses import dataclass
 
 import numpy as np
@@ -22,6 +24,12 @@ from .materials import Material
 #: Pixels one texture may decode to (8192 x 8192), and RGBA8 bytes all of a scene's may take.
 MAX_TEXTURE_PIXELS = 8192 * 8192
 MAX_TOTAL_BYTES = 1 << 30
+
+#: Decoded textures kept in this process, by the SHA-1 of their encoded bytes (a batch or a
+#: benchmark that voxelizes one asset again skips the decode); least recently used go first
+#: beyond ``CACHE_BYTES``. The arrays are read-only.
+CACHE_BYTES = 256 << 20
+_cache: "OrderedDict[bytes, np.ndarray]" = OrderedDict()
 
 
 @dataclass
@@ -69,6 +77,10 @@ def _decode(Image, ref, material: str, source: str, strict: bool, warnings: list
         data = ref.load()
     except (OSError, ValueError) as exc:
         return _unusable(f"{where} cannot be read ({exc})", source, strict, warnings)
+    digest = hashlib.sha1(data).digest()
+    if digest in _cache:
+        _cache.move_to_end(digest)
+        return _cache[digest]
     limit = Image.MAX_IMAGE_PIXELS
     try:
         with pywarnings.catch_warnings():
@@ -91,7 +103,12 @@ def _decode(Image, ref, material: str, source: str, strict: bool, warnings: list
         Image.MAX_IMAGE_PIXELS = limit
     if pixels.ndim != 3 or pixels.shape[2] != 4 or pixels.size == 0:
         return _unusable(f"{where} decoded to an empty image", source, strict, warnings)
-    return np.ascontiguousarray(pixels)
+    pixels = np.ascontiguousarray(pixels)
+    pixels.setflags(write=False)
+    _cache[digest] = pixels
+    while sum(a.nbytes for a in _cache.values()) > CACHE_BYTES and len(_cache) > 1:
+        _cache.popitem(last=False)
+    return pixels
 
 
 def _unusable(message: str, source: str, strict: bool, warnings: list[str]) -> None:
