@@ -168,6 +168,8 @@ check_egl() {
 }
 check_exrheader() { command -v exrheader >/dev/null 2>&1; }
 check_open3d() { "$BENCH_VENV/bin/python" -c 'import open3d' >/dev/null 2>&1; }
+# OpenVDB's own Python bindings (system python3): the independent reader of our .vdb files.
+check_pyopenvdb() { [[ -x /usr/bin/python3 ]] && /usr/bin/python3 -c 'import pyopenvdb' >/dev/null 2>&1; }
 
 check_egl
 if ((egl_rc != 0)); then
@@ -175,6 +177,9 @@ if ((egl_rc != 0)); then
 fi
 if ((dev)) && ! check_exrheader; then
     apt_wanted+=(openexr)
+fi
+if ((dev)) && ! check_pyopenvdb; then
+    apt_wanted+=(python3-openvdb)
 fi
 # open3d's pybind module links libusb-1.0 (for RealSense/Kinect capture) even
 # in the CPU build; Debian's python image does not ship it.
@@ -214,6 +219,10 @@ if ((dev)) && ! check_exrheader; then
     else
         say "exrheader not found (the format tests use it as a third-party EXR reader); install your distribution's OpenEXR tools package"
     fi
+fi
+
+if ((dev)) && ! check_pyopenvdb; then
+    say "pyopenvdb not found for /usr/bin/python3 (tests/test_vdb.py reads our .vdb files with it); install it with: sudo apt-get install python3-openvdb"
 fi
 
 if ((bench)) && ! check_open3d; then

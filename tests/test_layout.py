@@ -15,7 +15,7 @@ PACKAGE = Path(__file__).resolve().parents[1] / "slicemap_cli"
 LAYERS = {
     "errors": 0, "io": 0, "timings": 0, "gl": 0,
     "grid": 1, "slicemap": 1, "scene": 1,
-    "voxelize": 2, "formats": 2, "exchange": 2,
+    "voxelize": 2, "formats": 2, "exchange": 2, "sdf": 2,
     "effects": 3,
     "cli": 4,
 }

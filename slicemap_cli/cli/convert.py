@@ -41,10 +41,10 @@ def _all_readers() -> list[str]:
 @click.argument("target", metavar="OUT", callback=options.stdout_output)
 @click.option("-f", "--format", "fmt", default=None, metavar="NAME",
               help="OUT's format when its extension does not say it (or to override it): exr, npy, "
-                   "u32 (ours); binvox, vox, dense (bool .npy), npz, ply, obj, glb.")
+                   "u32 (ours); binvox, vox, dense (bool .npy), npz, ply, obj, glb, vdb, nvdb.")
 @click.option("--from", "from_fmt", default=None, metavar="NAME",
               help="IN's format when its extension does not say it: exr, npy, u32, binvox, vox, "
-                   "dense, npz.")
+                   "dense, npz, vdb.")
 @click.option("--mesh", type=click.Choice(list(MESH_KINDS)), default=None,
               help="Mesh outputs (.obj, .glb; makes .ply a mesh instead of points): boxes, the "
                    "voxel cubes' outer faces (default); marching-cubes, a smooth surface "
@@ -62,6 +62,11 @@ def _all_readers() -> list[str]:
 @click.option("--no-split", is_flag=True,
               help=".vox: refuse grids over 256 voxels per axis instead of splitting them into "
                    "several models.")
+@click.option("--vdb", "vdb_kind", type=click.Choice(["fog", "level-set"]), default="fog", show_default=True,
+              help=".vdb / .nvdb: fog, a 'density' grid of 1 in set voxels; level-set, a narrow-band "
+                   "'surface' grid of the signed distance (the distance transform of the voxels).")
+@click.option("--band", type=float, default=3.0, show_default=True, callback=options.positive_float,
+              metavar="VOXELS", help="--vdb level-set: half-width of the narrow band in voxels.")
 @options.json_option
 @options.force_tty_option
 def convert(
@@ -74,6 +79,8 @@ def convert(
     voxel_size: float | None,
     axis: str,
     no_split: bool,
+    vdb_kind: str,
+    band: float,
     as_json: bool,
 ) -> None:
     """Convert IN to OUT, each format told by its extension (or --from / --format).
@@ -82,7 +89,8 @@ def convert(
     Ours:    .exr, .npy (uint32 words + .json sidecar), .u32 (+ sidecar)
     Foreign: .binvox (read and write), .vox MagicaVoxel (read and write),
              --format dense (bool .npy, W x H x D; read and write), .npz (read and write),
-             .ply voxel centres in world coordinates, .obj / .glb meshes (write)
+             .ply voxel centres in world coordinates, .obj / .glb meshes (write),
+             .vdb OpenVDB fog or level set (read and write), .nvdb NanoVDB (write)
 
     .binvox and .vox hold axis-aligned grids of cubic voxels only: other grids are refused
     unless --resample is given. Fitted slicemaps (--grid fitted) go to .ply points and .obj /
@@ -98,13 +106,15 @@ def convert(
       slicemap convert statue.exr statue_voxels.obj --mesh boxes
       slicemap convert statue.exr statue_dense.npy -f dense
       slicemap convert chair.binvox chair.exr
+      slicemap convert statue.exr statue.vdb --vdb level-set
       slicemap convert statue.exr - -f ply | other-tool
     """
     from .. import exchange
 
     if voxel_size is not None and not resample:
         raise click.UsageError("--voxel-size sets the --resample grid; give --resample too")
-    opts = exchange.Options(resample=resample, voxel_size=voxel_size, mesh=mesh, split=not no_split, axis=axis)
+    opts = exchange.Options(resample=resample, voxel_size=voxel_size, mesh=mesh, split=not no_split, axis=axis,
+                            vdb=vdb_kind, band=band)
 
     ours_out, foreign_out = _output_format(target, fmt, mesh)
     if mesh is not None and foreign_out not in ("obj", "glb", "ply-mesh"):
@@ -190,7 +200,7 @@ def _output_format(target: str, fmt: str | None, mesh: str | None) -> tuple[str 
     shown = f"'{suffix}'" if suffix else "(no extension)"
     raise FormatError(
         f"{target}: unknown output format {shown} (known: "
-        f"{', '.join('.' + n for n in formats.registry)}, .binvox, .vox, .npz, .ply, .obj, .glb; "
+        f"{', '.join('.' + n for n in formats.registry)}, .binvox, .vox, .npz, .ply, .obj, .glb, .vdb, .nvdb; "
         f"--format dense for a bool .npy); pass --format"
     )
 
@@ -226,6 +236,6 @@ def _read(source: str, from_fmt: str | None, opts: exchange.Options,
     shown = f"'{suffix}'" if suffix else "(no extension)"
     raise FormatError(
         f"{source}: unknown input format {shown} (known: "
-        f"{', '.join('.' + n for n in formats.registry)}, .binvox, .vox, .npz; --from dense "
+        f"{', '.join('.' + n for n in formats.registry)}, .binvox, .vox, .npz, .vdb; --from dense "
         f"for a bool .npy); pass --from"
     )

@@ -30,6 +30,7 @@ COMMANDS = {
              "Cull and clamp shadow volumes with a receiver slicemap; measure the fill saved."),
     "view": ("slicemap_cli.cli.view:view",
              "Picture of a slicemap (shaded voxels or a montage of slices) or of a scene."),
+    "sdf": ("slicemap_cli.cli.sdf:sdf", "Signed distance field of a scene (exact) or of a slicemap's voxels."),
 }
 
 EXIT_CODES = """\b

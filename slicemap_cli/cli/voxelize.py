@@ -51,6 +51,11 @@ BAND_MEMORY_MIB = 512
                    "memory holds one band, not the grid (automatic above 512 MiB of bits).")
 @click.option("--band-memory", type=int, default=BAND_MEMORY_MIB, show_default=True,
               callback=options.positive_int, metavar="MIB", help="Memory for one band when streaming.")
+@click.option("--vdb", "vdb_kind", type=click.Choice(["fog", "level-set"]), default="fog", show_default=True,
+              help=".vdb / .nvdb output: fog (density 1 in set voxels) or level-set (the exact narrow-band "
+                   "signed distance of the triangles, as slicemap sdf makes it).")
+@click.option("--vdb-band", type=float, default=3.0, show_default=True, callback=options.positive_float,
+              metavar="VOXELS", help="--vdb level-set: half-width of the narrow band in voxels.")
 @options.allow_external_uris_option
 @click.option("-j", "--jobs", type=click.IntRange(1, 64), default=1, show_default=True,
               help="With several scenes: worker processes, each with its own GL context.")
@@ -388,7 +393,8 @@ def _one(scene_path: str, target: str, mode: str, grid_opts: dict[str, Any], bac
             else:
                 from .. import exchange
 
-                written = exchange.write(slicemap, target, format=name, options=exchange.Options())
+                written = exchange.write(slicemap, target, format=name,
+                                         options=_exchange_options(scene, grid, name, grid_opts, backend, gl_ctx))
         count = slicemap.count()
     total = time.perf_counter() - start
     voxels = grid.width * grid.height * grid.depth
@@ -402,6 +408,20 @@ def _one(scene_path: str, target: str, mode: str, grid_opts: dict[str, Any], bac
         log.info("%s -> %s: %s, %d voxels set (%.3g%%) in %.2f s", scene_path, written,
                  grid.describe(), count, 100.0 * count / voxels, total)
     return _record(scene_path, written, mode, backend, gl_path, grid, count, scene, report, streamed, timings, total)
+
+
+def _exchange_options(scene: Any, grid: Any, name: str, grid_opts: dict[str, Any], backend: str, gl_ctx: Any) -> Any:
+    """Options of a foreign output; a --vdb level-set gets the scene's exact distance field."""
+    from .. import exchange
+
+    kind, band = grid_opts.get("vdb_kind", "fog"), grid_opts.get("vdb_band", 3.0)
+    if name not in ("vdb", "nvdb") or kind != "level-set":
+        return exchange.Options()
+    from ..sdf import signed_distance
+
+    field = signed_distance(scene, grid, band=band, backend=backend if backend in ("gl", "cpu") else "cpu",
+                            ctx=gl_ctx)
+    return exchange.Options(vdb=kind, band=band, distance=field)
 
 
 def _grid_for(scene_path: str, scene: Any, mode: str, grid_opts: dict[str, Any], timings: Timings) -> Any:

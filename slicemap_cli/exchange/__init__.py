@@ -20,12 +20,12 @@ from pathlib import Path
 from ..io.atomic import write_atomically
 from ..io.registry import display, fail, is_stdio, merge, read_failure, read_stdin, write_stdout
 from ..slicemap import Slicemap
-from . import binvox, dense, mesh, points, vox
-from .base import MESH_KINDS, Decoder, Encoder, Options
+from . import binvox, dense, mesh, points, vdb, vox
+from .base import MESH_KINDS, VDB_KINDS, Decoder, Encoder, Options
 from .grids import resample
 
 __all__ = [
-    "MESH_KINDS", "Options", "known_readers", "known_writers", "read", "reader_for", "resample",
+    "MESH_KINDS", "Options", "VDB_KINDS", "known_readers", "known_writers", "read", "reader_for", "resample",
     "write", "writer_for", "writers", "readers",
 ]
 
@@ -39,6 +39,8 @@ EXTENSIONS = {
     ".ply": "ply",
     ".obj": "obj",
     ".glb": "glb",
+    ".vdb": "vdb",
+    ".nvdb": "nvdb",
 }
 
 #: One line per format, for --help and errors.
@@ -51,14 +53,18 @@ DESCRIPTIONS = {
     "ply-mesh": ".ply mesh (what --mesh makes of a .ply output)",
     "obj": ".obj mesh (--mesh boxes or marching-cubes)",
     "glb": ".glb glTF binary mesh (--mesh boxes or marching-cubes)",
+    "vdb": ".vdb OpenVDB fog volume or level set (--vdb; Blender, Houdini, renderers)",
+    "nvdb": ".nvdb NanoVDB grid (--vdb; needs slicemap[vdb])",
 }
 
 
 #: Format name -> encode(slicemap, where, options) -> bytes.
-writers: dict[str, Encoder] = merge("exchange", binvox.writers, vox.writers, dense.writers, points.writers, mesh.writers)
+writers: dict[str, Encoder] = merge("exchange", binvox.writers, vox.writers, dense.writers, points.writers, mesh.writers,
+                                    vdb.writers)
 
 #: Format name -> decode(data, where, options) -> Slicemap.
-readers: dict[str, Decoder] = merge("exchange", binvox.readers, vox.readers, dense.readers, points.readers, mesh.readers)
+readers: dict[str, Decoder] = merge("exchange", binvox.readers, vox.readers, dense.readers, points.readers, mesh.readers,
+                                    vdb.readers)
 
 
 def known_writers() -> list[str]:

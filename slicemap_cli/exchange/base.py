@@ -11,8 +11,8 @@ atomically or send it to stdout, and so that a failure never leaves half a file.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import Callable, Optional
+from dataclasses import dataclass, field
+from typing import Any, Callable, Optional
 
 from ..errors import FormatError
 from ..grid import AXIS_FRAMES
@@ -20,6 +20,9 @@ from ..slicemap import Slicemap
 
 #: Mesh kinds for ``Options.mesh``.
 MESH_KINDS = ("boxes", "marching-cubes")
+
+#: What a .vdb / .nvdb holds (``Options.vdb``).
+VDB_KINDS = ("fog", "level-set")
 
 
 @dataclass(frozen=True)
@@ -41,6 +44,13 @@ class Options:
     axis : str
         View axis ('x', 'y', 'z') of the grid that files without one of ours (.binvox, .vox,
         dense arrays) are read into, and of a resampled grid.
+    vdb : str
+        .vdb / .nvdb: 'fog' (density 1 in set voxels) or 'level-set' (narrow-band signed distance).
+    band : float
+        Level set: half-width of the narrow band in voxels.
+    distance : sdf.DistanceField, optional
+        Level set: the field to write (exact, from the scene); None: the distance transform of
+        the slicemap's bits.
     """
 
     resample: bool = False
@@ -48,10 +58,15 @@ class Options:
     mesh: Optional[str] = None
     split: bool = True
     axis: str = "z"
+    vdb: str = "fog"
+    band: float = 3.0
+    distance: Optional[Any] = field(default=None, compare=False, repr=False)
 
     def __post_init__(self) -> None:
         if self.mesh is not None and self.mesh not in MESH_KINDS:
             raise FormatError(f"unknown mesh kind {self.mesh!r} (known: {', '.join(MESH_KINDS)})")
+        if self.vdb not in VDB_KINDS:
+            raise FormatError(f"unknown vdb kind {self.vdb!r} (known: {', '.join(VDB_KINDS)})")
         if self.axis not in AXIS_FRAMES:
             raise FormatError(f"unknown axis {self.axis!r} (known: x, y, z)")
         if self.voxel_size is not None and not self.voxel_size > 0:
