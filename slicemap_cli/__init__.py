@@ -16,9 +16,15 @@ a command needs it.
 from __future__ import annotations
 
 import importlib
+import os
 from typing import Any
 
 __version__ = "0.1.0"
+
+# numba's parallel kernels prefer OpenMP over TBB: numba would otherwise pick a system libtbb.so.12
+# (Debian's python3-openvdb brings one) and load it process-wide, after which lagrange.volume
+# (the [vdb] extra, which bundles a newer libtbb.so.12 of the same name) no longer imports.
+os.environ.setdefault("NUMBA_THREADING_LAYER_PRIORITY", "omp workqueue tbb")
 
 #: public name -> the module that defines it
 _EXPORTS = {

@@ -52,8 +52,8 @@ FOG_NAME, LEVEL_SET_NAME = "density", "surface"
 def lagrange_volume(where: str) -> Any:
     try:
         import lagrange.volume as volume  # noqa: PLC0415
-    except ImportError:
-        raise fail(where, f".nvdb files and reading .vdb need lagrange.volume: {VDB_EXTRA}") from None
+    except ImportError as exc:
+        raise fail(where, f".nvdb files and reading .vdb need lagrange.volume: {VDB_EXTRA} ({exc})") from None
     return volume
 
 
