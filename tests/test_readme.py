@@ -50,6 +50,7 @@ PLACEHOLDERS = {
     "creature.solid.exr": ("run", ["voxelize", "sample_scenes/creature.obj", "--mode", "solid", "-r", "64",
                                    "-o", "creature.solid.exr"]),
     "chair.binvox": ("run", ["convert", "statue.exr", "chair.binvox"]),
+    "statue.vdb": ("run", ["convert", "statue.exr", "statue.vdb"]),
     "photo.png": ("picture", None),
 }
 
