@@ -2,7 +2,7 @@
 
     .venv-bench/bin/python bench/run.py            # everything (10-11 min on 2 shared cores)
     BENCH_QUICK=1 .venv-bench/bin/python bench/run.py   # dragon only, no trimesh, fewer points (~2.5 min)
-    .venv-bench/bin/python bench/run.py --parts side,e2e     # a subset (side, scaling, e2e, startup, extras)
+    .venv-bench/bin/python bench/run.py --parts side,e2e     # a subset (side, scaling, e2e, startup, extras, sdf)
 
 What it measures (see bench/README.md for the caveats):
 
@@ -997,7 +997,7 @@ def main() -> None:
     parser.add_argument("--worker", metavar="SPEC", help=argparse.SUPPRESS)
     parser.add_argument("--quick", action="store_true", default=os.environ.get("BENCH_QUICK", "") not in ("", "0"),
                         help="shorter run: the dragon only, no trimesh, fewer scaling points (also BENCH_QUICK=1)")
-    parser.add_argument("--parts", default="side,scaling,e2e,startup,extras")
+    parser.add_argument("--parts", default="side,scaling,e2e,startup,extras,sdf")
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--output", default=str(HERE / "results.json"))
     parser.add_argument("--plot", default=str(HERE / "scaling.png"))
@@ -1051,6 +1051,11 @@ def main() -> None:
             results["startup"] = startup.measure(5)
         if "extras" in parts:
             results["extras"] = extras(args.quick, tmp)
+        if "sdf" in parts:
+            import sdf as sdf_bench  # bench/sdf.py (issue 20)
+
+            say("bench: signed distance fields and fog .vdb (bench/sdf.py) ...")
+            results["sdf"] = sdf_bench.measure(args.quick)
 
     results["machine"]["load_average_end"] = load_average()
     results["bench_seconds"] = time.perf_counter() - began
@@ -1090,6 +1095,10 @@ def main() -> None:
                 print("\nbench/scale.py (slicemap voxelize --size N N N, process wall, file written):\n" + item["text"])
             else:
                 print(f"\nbench/cull.py: {item.get('scene')}: " + ", ".join(f"{k.strip()} {v} ms" for k, v in item.get("ms", {}).items()))
+    if "sdf" in parts:
+        import sdf as sdf_bench
+
+        print("\n" + sdf_bench.render(results["sdf"]))
     if parts & {"side", "e2e", "scaling", "startup"}:
         results["targets"] = targets(rows, meshes, e2e, results.get("scaling"))
         if "startup" in parts:

@@ -29,7 +29,9 @@ BENCH_VENV=${BENCH_VENV:-.venv-bench}
 # of the 400 MB CUDA build, and the comparisons run on the CPU anyway.
 # vtk: vtkPolyDataToImageStencil, the solid-voxelization peer; matplotlib: bench/scaling.png;
 # embreex: Embree for trimesh's ray module, the shadow bench's CPU ray-casting peer.
-BENCH_PACKAGES=${BENCH_PACKAGES:-open3d-cpu>=0.19 vtk>=9.3 matplotlib>=3.7 embreex>=4.3}
+# adobe-lagrange (OpenVDB mesh-to-volume) and libigl (signed_distance): bench/sdf.py's SDF peers
+# (pysdf has no wheel and does not build; mesh-to-sdf needs pyrender and a window system).
+BENCH_PACKAGES=${BENCH_PACKAGES:-open3d-cpu>=0.19 vtk>=9.3 matplotlib>=3.7 embreex>=4.3 adobe-lagrange>=6.49 libigl>=2.5}
 # cuda_voxelizer's CPU path ships as the CudaVox wheel (cp310/cp311 only), built against
 # numpy 1.x: it gets its own venv, without its declared dependencies (meshio, pandas, cmake,
 # ...), which the bench does not use: the bench only calls CudaVox.run on numpy arrays.

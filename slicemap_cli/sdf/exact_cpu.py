@@ -13,7 +13,7 @@ import numpy as np
 from numba import njit, prange
 
 #: Slices per parallel slab.
-SLAB = 4
+SLAB = 16
 
 
 @njit(cache=True, fastmath=False, inline="always")
