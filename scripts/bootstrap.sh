@@ -30,7 +30,9 @@ BENCH_VENV=${BENCH_VENV:-.venv-bench}
 # vtk: vtkPolyDataToImageStencil, the solid-voxelization peer; matplotlib: bench/scaling.png;
 # embreex: Embree for trimesh's ray module, the shadow bench's CPU ray-casting peer.
 # rtree: trimesh.proximity.closest_point, the nearest-face colour lookup of bench/attributes.py (issue 19)
-BENCH_PACKAGES=${BENCH_PACKAGES:-open3d-cpu>=0.19 vtk>=9.3 matplotlib>=3.7 embreex>=4.3 rtree>=1.0}
+# adobe-lagrange (OpenVDB mesh-to-volume) and libigl (signed_distance): bench/sdf.py's SDF peers
+# (pysdf has no wheel and does not build; mesh-to-sdf needs pyrender and a window system).
+BENCH_PACKAGES=${BENCH_PACKAGES:-open3d-cpu>=0.19 vtk>=9.3 matplotlib>=3.7 embreex>=4.3 rtree>=1.0 adobe-lagrange>=6.49 libigl>=2.5}
 # cuda_voxelizer's CPU path ships as the CudaVox wheel (cp310/cp311 only), built against
 # numpy 1.x: it gets its own venv, without its declared dependencies (meshio, pandas, cmake,
 # ...), which the bench does not use: the bench only calls CudaVox.run on numpy arrays.
@@ -171,6 +173,8 @@ check_egl() {
 }
 check_exrheader() { command -v exrheader >/dev/null 2>&1; }
 check_open3d() { "$BENCH_VENV/bin/python" -c 'import open3d' >/dev/null 2>&1; }
+# OpenVDB's own Python bindings (system python3): the independent reader of our .vdb files.
+check_pyopenvdb() { [[ -x /usr/bin/python3 ]] && /usr/bin/python3 -c 'import pyopenvdb' >/dev/null 2>&1; }
 
 check_egl
 if ((egl_rc != 0)); then
@@ -178,6 +182,9 @@ if ((egl_rc != 0)); then
 fi
 if ((dev)) && ! check_exrheader; then
     apt_wanted+=(openexr)
+fi
+if ((dev)) && ! check_pyopenvdb; then
+    apt_wanted+=(python3-openvdb)
 fi
 # open3d's pybind module links libusb-1.0 (for RealSense/Kinect capture) even
 # in the CPU build; Debian's python image does not ship it.
@@ -217,6 +224,10 @@ if ((dev)) && ! check_exrheader; then
     else
         say "exrheader not found (the format tests use it as a third-party EXR reader); install your distribution's OpenEXR tools package"
     fi
+fi
+
+if ((dev)) && ! check_pyopenvdb; then
+    say "pyopenvdb not found for /usr/bin/python3 (tests/test_vdb.py reads our .vdb files with it); install it with: sudo apt-get install python3-openvdb"
 fi
 
 if ((bench)) && ! check_open3d; then

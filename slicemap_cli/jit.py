@@ -8,6 +8,7 @@ nothing more). SciPy imports normally afterwards, for trimesh and anything else.
 """
 from __future__ import annotations
 
+import os
 import sys
 from importlib.abc import MetaPathFinder
 from typing import Any
@@ -21,6 +22,10 @@ class _NoScipyWhileNumbaImports(MetaPathFinder):
 
 
 def _import_numba() -> Any:
+    # Parallel kernels prefer OpenMP over TBB: numba would otherwise pick a system libtbb.so.12
+    # (Debian's python3-openvdb brings one) and load it process-wide, after which lagrange.volume
+    # (the [vdb] extra, which bundles a newer libtbb.so.12 of the same name) no longer imports.
+    os.environ.setdefault("NUMBA_THREADING_LAYER_PRIORITY", "omp workqueue tbb")
     if "numba" in sys.modules or "scipy" in sys.modules:
         import numba
 

@@ -12,6 +12,8 @@ from hypothesis import settings
 # The memory checks read the kernel's MemAvailable, which moves with whatever else the machine
 # runs: the tests give them a fixed budget instead (tests of a refusal set their own).
 os.environ["SLICEMAP_MEMORY_MIB"] = "8192"
+# as slicemap_cli/jit.py sets it, for the tests that import numba themselves (tests/raycast.py)
+os.environ.setdefault("NUMBA_THREADING_LAYER_PRIORITY", "omp workqueue tbb")
 
 # Property tests draw the same examples on every run (the suite passes on every run, not on
 # most), and keep no example database between runs. HYPOTHESIS_PROFILE=explore draws new ones.

@@ -32,6 +32,7 @@ COMMANDS = {
              "Picture of a slicemap (shaded voxels or a montage of slices) or of a scene."),
     "scatter": ("slicemap_cli.cli.scatter:scatter",
                 "Render a closed object as a scattering medium (wax, jade, milk)."),
+    "sdf": ("slicemap_cli.cli.sdf:sdf", "Signed distance field of a scene (exact) or of a slicemap's voxels."),
 }
 
 EXIT_CODES = """\b
