@@ -594,7 +594,13 @@ def transform_points(matrix: np.ndarray, points: np.ndarray) -> np.ndarray:
     """Points (N, 3) through a 4x4 matrix -> (N, 3) float64, divided by the homogeneous
     coordinate unless the matrix is affine there (every last coordinate exactly 1)."""
     pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-    homo = pts @ matrix[:3, :3].T + matrix[:3, 3]
+    linear = matrix[:3, :3]
+    if not np.any(linear[~np.eye(3, dtype=bool)] != 0) and np.isfinite(pts).all():
+        # Axis-aligned (the common case): the zero products add nothing, so this equals the
+        # matrix product bit for bit (+0.0 turns a -0.0 into the +0.0 the sum gives), ~10x faster.
+        homo = (pts * np.diagonal(linear) + 0.0) + matrix[:3, 3]
+    else:
+        homo = pts @ linear.T + matrix[:3, 3]
     last = pts @ matrix[3, :3] + matrix[3, 3]
     if np.all(last == 1.0):
         return homo

@@ -117,17 +117,16 @@ def convert(
         raise click.UsageError(f"--mesh applies to .obj, .glb and .ply outputs, not {foreign_out or ours_out}")
 
     options.no_overwrite({"IN": source}, {"OUT": target})
-    # A bar on a terminal: big .obj / .vox / .ply outputs take tens of seconds to encode.
-    bar = options.StageTimer(f"converting {Path(source).name}", 2)
-    try:
+    # A bar on a terminal (not with -q), shown from the start and driven by the encoder's own
+    # progress: big .obj / .vox / .ply outputs take tens of seconds to encode. Closing it erases it.
+    with options.progress_bar(f"converting {Path(source).name}") as progress:
+        total = exchange.base.Meter.TOTAL
+        progress(0, total)
         slicemap, read_as = _read(source, from_fmt, opts, target)
         refuse_recorded_source("OUT", target, str(slicemap.meta.get("source") or ""),
                                str(slicemap.meta.get("source_sha256") or ""), f"IN {source!r}")
-        bar.step(f"read; writing {ours_out or foreign_out}")
-        summary = _write(slicemap, target, fmt, ours_out, foreign_out, opts)
-        bar.step("written")
-    finally:
-        bar.close()
+        summary = _write(slicemap, target, fmt, ours_out, foreign_out, replace(opts, progress=progress))
+        progress(total, total)
     written, wrote_as, before, count, slicemap = summary
     if target != "-":
         if slicemap.grid is before:

@@ -491,7 +491,8 @@ def _one(scene_path: str, target: str, mode: str, grid_opts: dict[str, Any], bac
             else:
                 from .. import exchange
 
-                written = exchange.write(slicemap, target, format=name, options=exchange.Options())
+                with options.progress_bar(f"writing {Path(target).name}", enabled=not quiet) as progress:
+                    written = exchange.write(slicemap, target, format=name, options=exchange.Options(progress=progress))
         count = slicemap.count()
     total = time.perf_counter() - start
     voxels = grid.width * grid.height * grid.depth

@@ -7,16 +7,19 @@ exchange/ style):
     readers = {"binvox": decode}    # decode(data, where, options) -> Slicemap
 
 Writers return the whole file as bytes, so that ``exchange.write`` can put it in place
-atomically or send it to stdout, and so that a failure never leaves half a file.
+atomically or send it to stdout, and so that a failure never leaves half a file. Long writers
+build those bytes in blocks (``blocks``) and report each one to ``Options.progress`` through a
+``Meter``; the blocks, joined, are the bytes of one single-shot pass.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import Callable, Optional
+from dataclasses import dataclass, field
+from typing import Callable, Iterator, Optional
 
 from ..errors import FormatError
 from ..grid import AXIS_FRAMES
 from ..slicemap import Slicemap
+from ..timings import Progress
 
 #: Mesh kinds for ``Options.mesh``.
 MESH_KINDS = ("boxes", "marching-cubes")
@@ -41,6 +44,9 @@ class Options:
     axis : str
         View axis ('x', 'y', 'z') of the grid that files without one of ours (.binvox, .vox,
         dense arrays) are read into, and of a resampled grid.
+    progress : Progress, optional
+        ``progress(done, total)``, called by the writers as their work goes (``Meter``): done
+        rises to ``total`` (``Meter.TOTAL``), reached when the bytes are made. Not compared.
     """
 
     resample: bool = False
@@ -48,6 +54,7 @@ class Options:
     mesh: Optional[str] = None
     split: bool = True
     axis: str = "z"
+    progress: Optional[Progress] = field(default=None, compare=False, repr=False)
 
     def __post_init__(self) -> None:
         if self.mesh is not None and self.mesh not in MESH_KINDS:
@@ -63,3 +70,49 @@ Encoder = Callable[[Slicemap, str, Options], bytes]
 
 #: decode(data, where, options) -> Slicemap; ``where`` names the file in errors.
 Decoder = Callable[[bytes, str, Options], Slicemap]
+
+
+#: Values (points, vertices, faces, voxels) per block of a writer's work: a few MB of output.
+BLOCK = 1 << 20
+
+
+def blocks(count: int, size: int = BLOCK) -> Iterator[tuple[int, int]]:
+    """(start, stop) of consecutive blocks of at most ``size`` covering range(count)."""
+    for start in range(0, count, size):
+        yield start, min(count, start + size)
+
+
+class Meter:
+    """One writer's progress as ``progress(done, TOTAL)``, over phases of given weights.
+
+    ``meter(phase, fraction)`` says that ``fraction`` (0..1) of phase ``phase`` (an index into
+    ``weights``) is done; ``meter.done()`` says that all is. Reports only rise, and only when
+    they change, so the callback sees a monotonic sequence ending at (TOTAL, TOTAL). Without a
+    callback it does nothing.
+    """
+
+    TOTAL = 1000
+
+    def __init__(self, progress: Optional[Progress], *weights: float) -> None:
+        self.progress = progress
+        whole = float(sum(weights)) or 1.0
+        self.starts, at = [], 0.0
+        for w in weights:
+            self.starts.append(at)
+            at += w / whole
+        self.weights = [w / whole for w in weights]
+        self.shown = -1
+
+    def __call__(self, phase: int, fraction: float = 1.0) -> None:
+        if self.progress is None:
+            return
+        fraction = min(1.0, max(0.0, fraction))
+        done = int(self.TOTAL * (self.starts[phase] + self.weights[phase] * fraction))
+        if done > self.shown:
+            self.shown = min(done, self.TOTAL)
+            self.progress(self.shown, self.TOTAL)
+
+    def done(self) -> None:
+        if self.progress is not None and self.shown < self.TOTAL:
+            self.shown = self.TOTAL
+            self.progress(self.TOTAL, self.TOTAL)

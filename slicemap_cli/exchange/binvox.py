@@ -24,7 +24,7 @@ import numpy as np
 
 from ..io.registry import fail
 from ..slicemap import Slicemap
-from .base import Options
+from .base import Meter, Options
 from .grids import from_world_dense, prepare, world_dense
 
 log = logging.getLogger(__name__)
@@ -42,8 +42,10 @@ def probe(head: bytes) -> bool:
 
 def encode(slicemap: Slicemap, where: str, options: Options) -> bytes:
     """The .binvox bytes of an axis-aligned, cubic-voxel slicemap (see ``grids.prepare``)."""
+    meter = Meter(options.progress, 2, 1, 2)
     slicemap = prepare(slicemap, options, where, target=".binvox")
     xyz, origin, edge = world_dense(slicemap)
+    meter(0)
     size = max(xyz.shape)
     if xyz.shape != (size, size, size):
         cube = np.zeros((size, size, size), dtype=bool)
@@ -59,7 +61,11 @@ def encode(slicemap: Slicemap, where: str, options: Options) -> bytes:
         f"#binvox 1\ndim {size} {size} {size}\ntranslate {tx} {ty} {tz}\n"
         f"scale {float(edge[0]) * size!r}\ndata\n"
     ).encode("ascii")
-    return header + _run_lengths(xyz.transpose(0, 2, 1).ravel())
+    flat = xyz.transpose(0, 2, 1).ravel()
+    meter(1)
+    data = header + _run_lengths(flat)
+    meter.done()
+    return data
 
 
 def _run_lengths(flat: np.ndarray) -> bytes:

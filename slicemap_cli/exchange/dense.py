@@ -38,7 +38,7 @@ from ..grid import Grid, round_up_depth
 from ..io.jsonvalues import json_default
 from ..io.registry import fail
 from ..slicemap import Slicemap
-from .base import Options
+from .base import Meter, Options
 from .grids import describe_misfit, from_world_dense, one_lattice
 
 log = logging.getLogger(__name__)
@@ -65,17 +65,23 @@ def _npy_bytes(array: np.ndarray) -> bytes:
 def encode_dense(slicemap: Slicemap, where: str, options: Options) -> bytes:
     """A bool .npy of shape (W, H, D). It keeps no frame: a grid that is not axis-aligned cubes
     (perspective, rotated, stretched) is said to lose it, since it reads back as unit cubes."""
+    meter = Meter(options.progress, 1, 1)
     slicemap = one_lattice(slicemap, options, where, "a dense .npy")
     misfit = describe_misfit(slicemap.grid)
     if misfit is not None:
         log.warning("%s: a dense .npy keeps no frame, and this grid is %s: its voxels read back as "
                     "axis-aligned unit cubes. .npz keeps the grid (or --resample for a world grid)",
                     where, misfit)
-    return _npy_bytes(occupancy(slicemap))
+    dense = occupancy(slicemap)
+    meter(0)
+    data = _npy_bytes(dense)
+    meter.done()
+    return data
 
 
 def encode_npz(slicemap: Slicemap, where: str, options: Options) -> bytes:
     """A .npz with occupancy, grid_to_world and metadata (see the module docstring)."""
+    meter = Meter(options.progress, 1, 4)
     slicemap = one_lattice(slicemap, options, where, ".npz")
     try:
         metadata = json.dumps(
@@ -91,14 +97,18 @@ def encode_npz(slicemap: Slicemap, where: str, options: Options) -> bytes:
     }
     if slicemap.attributes is not None:
         members.update(_attribute_members(slicemap))
+    meter(0)
     buffer = io.BytesIO()
     with zipfile.ZipFile(buffer, "w", compression=zipfile.ZIP_DEFLATED) as archive:
-        for name, array in members.items():
+        for n, (name, array) in enumerate(members.items()):
             info = zipfile.ZipInfo(name + ".npy", date_time=_ZIP_TIME)
             info.compress_type = zipfile.ZIP_DEFLATED
             info.external_attr = 0o644 << 16
             archive.writestr(info, _npy_bytes(array))
-    return buffer.getvalue()
+            meter(1, (n + 1) / len(members))
+    data = buffer.getvalue()
+    meter.done()
+    return data
 
 
 def _attribute_members(slicemap: Slicemap) -> dict[str, np.ndarray]:

@@ -25,26 +25,28 @@ from __future__ import annotations
 
 import importlib.util
 import logging
-from typing import Any
+from typing import Any, Callable, Optional
 
 import numpy as np
 
 from ..errors import SlicemapError
 from ..slicemap import Slicemap
-from .base import Decoder, Options
+from .base import Decoder, Meter, Options, blocks
 from .dense import occupancy
 from .grids import natural_edge, prepare, resample
 
 log = logging.getLogger(__name__)
 
 
-def boxes(occupied: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def boxes(occupied: np.ndarray, step: Optional[Callable[[float], None]] = None) -> tuple[np.ndarray, np.ndarray]:
     """The union of the set voxels' cubes, interior faces removed.
 
     Parameters
     ----------
     occupied : (W, H, D) bool
         ``occupied[i, j, k]`` is voxel (i, j, k), the cube [i, i+1] x [j, j+1] x [k, k+1].
+    step : callable, optional
+        ``step(fraction)``, called as the work goes (fraction rising to 1).
 
     Returns
     -------
@@ -53,13 +55,16 @@ def boxes(occupied: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     faces : (F, 3) int64
         Triangles, counter-clockwise seen from outside (right-handed grid coordinates).
     """
+    step = step or (lambda fraction: None)
     occupied = np.asarray(occupied, dtype=bool)
     if occupied.ndim != 3:
         raise ValueError(f"occupancy must be 3-D, got shape {occupied.shape}")
     padded = np.pad(occupied, 1)
     pinched = _pinched_edges(padded)
-    corners, cells = _boundary_faces(padded)  # (F, 4, 3) lattice points, (F, 3) set voxel
+    step(0.15)
+    corners, cells = _boundary_faces(padded, lambda f: step(0.15 + 0.45 * f))  # (F, 4, 3), (F, 3)
     if len(corners) == 0:
+        step(1.0)
         return np.zeros((0, 3)), np.zeros((0, 3), dtype=np.int64)
 
     # Each quad edge q runs corners[:, q] -> corners[:, q + 1].
@@ -78,6 +83,7 @@ def boxes(occupied: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     unique, corner_ids = np.unique(linear.ravel(), return_inverse=True)
     corner_ids = corner_ids.reshape(linear.shape)
     lattice = np.stack([unique % shape[0], (unique // shape[0]) % shape[1], unique // (shape[0] * shape[1])], axis=1)
+    step(0.8)
     vertices = [lattice.astype(np.float64)]
     count = len(lattice)
 
@@ -117,6 +123,7 @@ def boxes(occupied: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         triangles.append(np.stack([centre[~cut], a[~cut], b[~cut]], axis=1))
         triangles.append(np.stack([centre[cut], a[cut], mid[cut]], axis=1))
         triangles.append(np.stack([centre[cut], mid[cut], b[cut]], axis=1))
+    step(1.0)
     return np.concatenate(vertices), np.concatenate(triangles).astype(np.int64)
 
 
@@ -125,20 +132,23 @@ def _pinched_edges(padded: np.ndarray) -> list[np.ndarray]:
     next two axes, one where exactly two diagonally opposite voxels of its four are set."""
     found = []
     for e in range(3):
-        cells = np.moveaxis(padded, (e, (e + 1) % 3, (e + 2) % 3), (0, 1, 2))[1:-1]
+        # contiguous first: the same values, and the slicing below runs several times faster
+        cells = np.ascontiguousarray(np.moveaxis(padded, (e, (e + 1) % 3, (e + 2) % 3), (0, 1, 2))[1:-1])
         a, b = cells[:, :-1, :-1], cells[:, 1:, :-1]
         c, d = cells[:, :-1, 1:], cells[:, 1:, 1:]
         found.append((a & d & ~b & ~c) | (b & c & ~a & ~d))
     return found
 
 
-def _boundary_faces(padded: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _boundary_faces(padded: np.ndarray, step: Callable[[float], None] = lambda fraction: None
+                    ) -> tuple[np.ndarray, np.ndarray]:
     """Quads between a set and an empty voxel: corners (F, 4, 3), wound outward, and the set
     voxel (F, 3), in unpadded lattice / voxel coordinates."""
     all_corners, all_cells = [], []
     for a in range(3):
         b, c = (a + 1) % 3, (a + 2) % 3
-        cells = np.moveaxis(padded, (a, b, c), (0, 1, 2))[:, 1:-1, 1:-1]
+        # contiguous: np.nonzero walks it in order (the same indices, several times faster)
+        cells = np.ascontiguousarray(np.moveaxis(padded, (a, b, c), (0, 1, 2))[:, 1:-1, 1:-1])
         below, above = cells[:-1], cells[1:]  # voxels p - 1 and p on either side of plane p
         for mask, outward in ((below & ~above, 1), (above & ~below, -1)):
             p, jb, jc = np.nonzero(mask)
@@ -156,6 +166,7 @@ def _boundary_faces(padded: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
             cell[:, [a, b, c]] = np.stack([p - 1 if outward > 0 else p, jb, jc], axis=1)
             all_corners.append(corners)
             all_cells.append(cell)
+        step((a + 1) / 3)
     return np.concatenate(all_corners).astype(np.int64), np.concatenate(all_cells)
 
 
@@ -193,8 +204,10 @@ def marching_cubes(occupied: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return vertices.astype(np.float64) - 0.5, faces.astype(np.int64)
 
 
-def mesh_of(slicemap: Slicemap, kind: str = "boxes") -> tuple[np.ndarray, np.ndarray]:
-    """World-space mesh of a slicemap: vertices (V, 3) float64, faces (F, 3) int64, outward.
+def mesh_of(slicemap: Slicemap, kind: str = "boxes", step: Optional[Callable[[float], None]] = None
+            ) -> tuple[np.ndarray, np.ndarray]:
+    """World-space mesh of a slicemap: vertices (V, 3) float64, faces (F, 3) int64, outward;
+    ``step(fraction)`` is told how far it is (box meshes of regular grids in several steps).
 
     On a fitted grid ``boxes`` is the union of the fitted voxel boxes (``fitted_mesh``);
     ``marching-cubes`` needs one regular lattice (see ``meshable``).
@@ -211,7 +224,7 @@ def mesh_of(slicemap: Slicemap, kind: str = "boxes") -> tuple[np.ndarray, np.nda
         return world, np.ascontiguousarray(faces)
     occupied = occupancy(slicemap)
     if kind == "boxes":
-        vertices, faces = boxes(occupied)
+        vertices, faces = boxes(occupied, None if step is None else (lambda f: step(0.1 + 0.8 * f)))
     elif kind == "marching-cubes":
         vertices, faces = marching_cubes(occupied)
     else:
@@ -267,13 +280,14 @@ def meshable(slicemap: Slicemap, options: Options, where: str) -> Slicemap:
     return prepare(slicemap, options, where)
 
 
-def _trimesh(slicemap: Slicemap, where: str, options: Options) -> Any:
+def _trimesh(slicemap: Slicemap, where: str, options: Options,
+             step: Optional[Callable[[float], None]] = None) -> Any:
     import trimesh
 
     colored = _colored(slicemap, options, where)
     if colored is not None:
         return trimesh.Trimesh(colored[0], colored[1], vertex_colors=colored[2], process=False)
-    vertices, faces = mesh_of(meshable(slicemap, options, where), options.mesh or "boxes")
+    vertices, faces = mesh_of(meshable(slicemap, options, where), options.mesh or "boxes", step)
     return trimesh.Trimesh(vertices, faces, process=False)
 
 
@@ -281,46 +295,65 @@ def encode_obj(slicemap: Slicemap, where: str, options: Options) -> bytes:
     """Wavefront OBJ text: ``v x y z`` lines (17 significant digits: the doubles exactly), then
     ``f a b c`` triangles (1-based), no normals or materials."""
     kind = options.mesh or "boxes"
+    meter = Meter(options.progress, 4, 3, 2)
     colored = _colored(slicemap, options, where)
     if colored is not None:  # 'v x y z r g b': the common vertex-colour extension, 0..1
         vertices, faces, colors = colored
         rows = np.hstack([vertices, colors[:, :3] / 255.0])
-        lines = [f"# slicemap {kind} mesh with voxel colours (v x y z r g b), world coordinates\n"]
-        if len(vertices):
-            lines.append(("v %.17g %.17g %.17g %.6g %.6g %.6g\n" * len(vertices)) % tuple(rows.ravel().tolist()))
-        if len(faces):
-            lines.append(("f %d %d %d\n" * len(faces)) % tuple((faces + 1).ravel().tolist()))
-        return "".join(lines).encode("ascii")
-    vertices, faces = mesh_of(meshable(slicemap, options, where), kind)
+        title = f"# slicemap {kind} mesh with voxel colours (v x y z r g b), world coordinates\n"
+        vertex_line = "v %.17g %.17g %.17g %.6g %.6g %.6g\n"
+    else:
+        vertices, faces = mesh_of(meshable(slicemap, options, where), kind, lambda f: meter(0, f))
+        rows, title, vertex_line = vertices, f"# slicemap {kind} mesh, world coordinates\n", "v %.17g %.17g %.17g\n"
+    meter(0)
     # %-formatting one joined template per block: several times faster than trimesh's writer
-    lines = [f"# slicemap {kind} mesh, world coordinates\n"]
-    if len(vertices):
-        lines.append(("v %.17g %.17g %.17g\n" * len(vertices)) % tuple(vertices.ravel().tolist()))
-    if len(faces):
-        lines.append(("f %d %d %d\n" * len(faces)) % tuple((faces + 1).ravel().tolist()))
-    return "".join(lines).encode("ascii")
+    pieces = [title.encode("ascii")]
+    pieces.extend(_text_lines(vertex_line, rows, lambda f: meter(1, f)))
+    pieces.extend(_text_lines("f %d %d %d\n", faces + 1, lambda f: meter(2, f)))
+    data = b"".join(pieces)
+    meter.done()
+    return data
+
+
+def _text_lines(line: str, rows: np.ndarray, step: Callable[[float], None]) -> list[bytes]:
+    """``line % row`` for every row, as ASCII, a block of rows at a time."""
+    out = []
+    for start, stop in blocks(len(rows), 1 << 18):
+        out.append(((line * (stop - start)) % tuple(rows[start:stop].ravel().tolist())).encode("ascii"))
+        step(stop / len(rows))
+    return out
 
 
 def encode_glb(slicemap: Slicemap, where: str, options: Options) -> bytes:
     """glTF 2.0 binary with one mesh (trimesh's exporter)."""
     from trimesh.exchange.gltf import export_glb
 
-    return bytes(export_glb(_trimesh(slicemap, where, options)))
+    meter = Meter(options.progress, 4, 3)
+    data = bytes(export_glb(_trimesh(slicemap, where, options, lambda f: meter(0, f))))
+    meter.done()
+    return data
 
 
 def encode_ply(slicemap: Slicemap, where: str, options: Options) -> bytes:
     """Binary little-endian PLY mesh with float64 vertices."""
-    vertices, faces = mesh_of(meshable(slicemap, options, where), options.mesh or "boxes")
+    meter = Meter(options.progress, 4, 1)
+    vertices, faces = mesh_of(meshable(slicemap, options, where), options.mesh or "boxes", lambda f: meter(0, f))
     header = (
         "ply\nformat binary_little_endian 1.0\n"
         f"comment slicemap {options.mesh or 'boxes'} mesh, world coordinates\n"
         f"element vertex {len(vertices)}\nproperty double x\nproperty double y\nproperty double z\n"
         f"element face {len(faces)}\nproperty list uchar int vertex_indices\nend_header\n"
     )
-    records = np.zeros(len(faces), dtype=[("n", "u1"), ("v", "<i4", (3,))])
-    records["n"] = 3
-    records["v"] = faces
-    return header.encode("ascii") + np.ascontiguousarray(vertices, dtype="<f8").tobytes() + records.tobytes()
+    pieces = [header.encode("ascii"), np.ascontiguousarray(vertices, dtype="<f8").tobytes()]
+    for start, stop in blocks(len(faces)):
+        records = np.zeros(stop - start, dtype=[("n", "u1"), ("v", "<i4", (3,))])
+        records["n"] = 3
+        records["v"] = faces[start:stop]
+        pieces.append(records.tobytes())
+        meter(1, stop / len(faces))
+    data = b"".join(pieces)
+    meter.done()
+    return data
 
 
 writers = {"obj": encode_obj, "glb": encode_glb, "ply-mesh": encode_ply}

@@ -11,44 +11,59 @@ from __future__ import annotations
 import numpy as np
 
 from ..slicemap import Slicemap
-from .base import Decoder, Options
+from .base import Decoder, Meter, Options, blocks
 from .grids import prepare
 
 
 def centres(slicemap: Slicemap) -> np.ndarray:
     """(N, 3) float64 world centres of the set voxels, k slowest then j then i."""
     k, j, i = np.nonzero(slicemap.to_dense())
+    return _centres_of(slicemap, i, j, k)
+
+
+def _centres_of(slicemap: Slicemap, i: np.ndarray, j: np.ndarray, k: np.ndarray) -> np.ndarray:
     uvw = np.stack([i, j, k], axis=1).astype(np.float64) + 0.5
     return slicemap.grid.to_world(uvw)
 
 
 def encode(slicemap: Slicemap, where: str, options: Options) -> bytes:
-    """Binary PLY of the voxel centres."""
+    """Binary PLY of the voxel centres, made a block of points at a time."""
+    meter = Meter(options.progress, 1, 1, 4)
     slicemap = prepare(slicemap, options, where)
-    points = np.ascontiguousarray(centres(slicemap), dtype="<f8")
+    meter(0)
+    k, j, i = np.nonzero(slicemap.to_dense())
+    meter(1)
     grid = slicemap.grid
-    extra, properties = _attribute_columns(slicemap)
+    extra, properties = _attribute_columns(slicemap, (k, j, i))
     header = (
         "ply\n"
         "format binary_little_endian 1.0\n"
         "comment slicemap voxel centres, world coordinates\n"
         f"comment grid {grid.width}x{grid.height}x{grid.depth} ({slicemap.mode})\n"
         + "".join(f"comment material {i} {name}\n" for i, name in enumerate(_materials(slicemap)))
-        + f"element vertex {len(points)}\n"
+        + f"element vertex {len(k)}\n"
         "property double x\n"
         "property double y\n"
         "property double z\n"
         + properties
         + "end_header\n"
     )
-    if not extra:
-        return header.encode("ascii") + points.tobytes()
     fields = [("xyz", "<f8", (3,))] + [(name, values.dtype.str, values.shape[1:]) for name, values in extra]
-    records = np.zeros(len(points), dtype=fields)
-    records["xyz"] = points
-    for name, values in extra:
-        records[name] = values
-    return header.encode("ascii") + records.tobytes()
+    pieces = [header.encode("ascii")]
+    for start, stop in blocks(len(k)):
+        points = np.ascontiguousarray(_centres_of(slicemap, i[start:stop], j[start:stop], k[start:stop]), dtype="<f8")
+        if not extra:
+            pieces.append(points.tobytes())
+        else:
+            records = np.zeros(len(points), dtype=fields)
+            records["xyz"] = points
+            for name, values in extra:
+                records[name] = values[start:stop]
+            pieces.append(records.tobytes())
+        meter(2, stop / len(k))
+    data = b"".join(pieces)
+    meter.done()
+    return data
 
 
 def _materials(slicemap: Slicemap) -> list[str]:
@@ -56,7 +71,8 @@ def _materials(slicemap: Slicemap) -> list[str]:
     return list(attrs.materials) if attrs is not None and attrs.material is not None else []
 
 
-def _attribute_columns(slicemap: Slicemap) -> tuple[list[tuple[str, np.ndarray]], str]:
+def _attribute_columns(slicemap: Slicemap, kji: tuple[np.ndarray, np.ndarray, np.ndarray]
+                       ) -> tuple[list[tuple[str, np.ndarray]], str]:
     """``voxelize --attributes``: per point (slice order) red, green, blue, alpha (uchar), nx, ny,
     nz (float) and material (int, -1: none; names in ``comment material`` lines)."""
     from .colors import attribute_arrays, record_dense
@@ -64,8 +80,7 @@ def _attribute_columns(slicemap: Slicemap) -> tuple[list[tuple[str, np.ndarray]]
     values = attribute_arrays(slicemap)
     if not values:
         return [], ""
-    k, j, i = np.nonzero(slicemap.to_dense())
-    order = record_dense(slicemap)[k, j, i]  # slice order -> record
+    order = record_dense(slicemap)[kji]  # slice order -> record
     extra, props = [], ""
     if "color" in values:
         extra.append(("rgba", values["color"][order].astype("u1")))

@@ -33,7 +33,7 @@ import numpy as np
 from ..grid import MAX_DIMENSION
 from ..io.registry import fail
 from ..slicemap import Slicemap
-from .base import Options
+from .base import Meter, Options
 from .colors import record_dense, vox_palette
 from .grids import from_world_dense, prepare, world_array, world_dense
 
@@ -66,15 +66,17 @@ def probe(head: bytes) -> bool:
 
 def encode(slicemap: Slicemap, where: str, options: Options) -> bytes:
     """The .vox bytes of an axis-aligned, cubic-voxel slicemap (see the module docstring)."""
+    meter = Meter(options.progress, 2, 1, 6)
     slicemap = prepare(slicemap, options, where, target=".vox")
     xyz, _, _ = world_dense(slicemap)
+    meter(0)
     colored = vox_palette(slicemap, where) if slicemap.attributes is not None else None
     if colored is not None:  # --attributes color: each voxel its palette entry (exchange.colors)
         records = world_array(slicemap, record_dense(slicemap))
-    occupied = np.argwhere(xyz)
     low = np.zeros(3, np.int64)
-    if len(occupied):
-        low, high = occupied.min(axis=0), occupied.max(axis=0) + 1
+    if xyz.any():  # the box of the set voxels, from their projections on each axis
+        spans = [np.flatnonzero(xyz.any(axis=tuple(b for b in range(3) if b != a))) for a in range(3)]
+        low, high = np.array([v[0] for v in spans]), np.array([v[-1] for v in spans]) + 1
         box = xyz[low[0]:high[0], low[1]:high[1], low[2]:high[2]]
     else:  # an empty slicemap: one empty 1^3 model, which MagicaVoxel opens as an empty scene
         box = np.zeros((1, 1, 1), dtype=bool)
@@ -83,10 +85,11 @@ def encode(slicemap: Slicemap, where: str, options: Options) -> bytes:
     if np.any(shape > limit):
         raise fail(where, _too_big(slicemap, shape, limit, options.split))
     tiles = list(_tiles(box))
+    meter(1)
     chunks = []
-    for offset, model in tiles:
+    for n, (offset, model) in enumerate(tiles):
         chunks.append(_chunk(b"SIZE", struct.pack("<3i", *model.shape)))
-        found = np.argwhere(model)
+        found = np.argwhere(np.ascontiguousarray(model))  # contiguous: the same order, faster
         voxels = found.astype(np.uint8)
         index = np.full((len(voxels), 1), COLOR_INDEX, np.uint8)
         if colored is not None:
@@ -94,6 +97,7 @@ def encode(slicemap: Slicemap, where: str, options: Options) -> bytes:
             index[:, 0] = colored[0][records[at[:, 0], at[:, 1], at[:, 2]]]
         xyzi = np.concatenate([voxels, index], axis=1)
         chunks.append(_chunk(b"XYZI", struct.pack("<i", len(xyzi)) + xyzi.tobytes()))
+        meter(2, (n + 1) / len(tiles))
     if len(tiles) > 1:
         # Scene position of box voxel (0, 0, 0): the box centred on the ground in x and y.
         base = np.array([-(shape[0] // 2), -(shape[1] // 2), 0])
@@ -101,7 +105,9 @@ def encode(slicemap: Slicemap, where: str, options: Options) -> bytes:
         log.info("%s: %dx%dx%d voxels split into %d models of at most %d per axis",
                  where, *shape, len(tiles), MODEL_MAX)
     chunks.append(_chunk(b"RGBA", bytes(_GREY) * 256 if colored is None else colored[1]))
-    return MAGIC + struct.pack("<i", VERSION) + _chunk(b"MAIN", b"", b"".join(chunks))
+    data = MAGIC + struct.pack("<i", VERSION) + _chunk(b"MAIN", b"", b"".join(chunks))
+    meter.done()
+    return data
 
 
 def _tiles(box: np.ndarray) -> Iterator[tuple[np.ndarray, np.ndarray]]:
