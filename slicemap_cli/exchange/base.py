@@ -76,8 +76,9 @@ Decoder = Callable[[bytes, str, Options], Slicemap]
 BLOCK = 1 << 20
 
 
-def blocks(count: int, size: int = BLOCK) -> Iterator[tuple[int, int]]:
-    """(start, stop) of consecutive blocks of at most ``size`` covering range(count)."""
+def blocks(count: int, divide: int = 1) -> Iterator[tuple[int, int]]:
+    """(start, stop) of consecutive blocks of at most ``BLOCK // divide`` covering range(count)."""
+    size = max(1, BLOCK // divide)  # read at each call, so that tests can shrink it
     for start in range(0, count, size):
         yield start, min(count, start + size)
 

@@ -318,7 +318,7 @@ def encode_obj(slicemap: Slicemap, where: str, options: Options) -> bytes:
 def _text_lines(line: str, rows: np.ndarray, step: Callable[[float], None]) -> list[bytes]:
     """``line % row`` for every row, as ASCII, a block of rows at a time."""
     out = []
-    for start, stop in blocks(len(rows), 1 << 18):
+    for start, stop in blocks(len(rows), 4):  # text: 4x the bytes per value
         out.append(((line * (stop - start)) % tuple(rows[start:stop].ravel().tolist())).encode("ascii"))
         step(stop / len(rows))
     return out

@@ -28,10 +28,13 @@ def _centres_of(slicemap: Slicemap, i: np.ndarray, j: np.ndarray, k: np.ndarray)
 
 def encode(slicemap: Slicemap, where: str, options: Options) -> bytes:
     """Binary PLY of the voxel centres, made a block of points at a time."""
-    meter = Meter(options.progress, 1, 1, 4)
+    meter = Meter(options.progress, 1, 2, 1)
     slicemap = prepare(slicemap, options, where)
     meter(0)
     k, j, i = np.nonzero(slicemap.to_dense())
+    # world centres in one product: a matrix product's rows can round differently when it is
+    # split into blocks (rotated grids), and the bytes must not depend on the block size
+    centres = _centres_of(slicemap, i, j, k)
     meter(1)
     grid = slicemap.grid
     extra, properties = _attribute_columns(slicemap, (k, j, i))
@@ -41,7 +44,7 @@ def encode(slicemap: Slicemap, where: str, options: Options) -> bytes:
         "comment slicemap voxel centres, world coordinates\n"
         f"comment grid {grid.width}x{grid.height}x{grid.depth} ({slicemap.mode})\n"
         + "".join(f"comment material {i} {name}\n" for i, name in enumerate(_materials(slicemap)))
-        + f"element vertex {len(k)}\n"
+        + f"element vertex {len(centres)}\n"
         "property double x\n"
         "property double y\n"
         "property double z\n"
@@ -50,8 +53,8 @@ def encode(slicemap: Slicemap, where: str, options: Options) -> bytes:
     )
     fields = [("xyz", "<f8", (3,))] + [(name, values.dtype.str, values.shape[1:]) for name, values in extra]
     pieces = [header.encode("ascii")]
-    for start, stop in blocks(len(k)):
-        points = np.ascontiguousarray(_centres_of(slicemap, i[start:stop], j[start:stop], k[start:stop]), dtype="<f8")
+    for start, stop in blocks(len(centres)):
+        points = np.ascontiguousarray(centres[start:stop], dtype="<f8")
         if not extra:
             pieces.append(points.tobytes())
         else:
@@ -60,7 +63,7 @@ def encode(slicemap: Slicemap, where: str, options: Options) -> bytes:
             for name, values in extra:
                 records[name] = values[start:stop]
             pieces.append(records.tobytes())
-        meter(2, stop / len(k))
+        meter(2, stop / len(centres))
     data = b"".join(pieces)
     meter.done()
     return data
