@@ -496,8 +496,9 @@ def _one(scene_path: str, target: str, mode: str, grid_opts: dict[str, Any], bac
             else:
                 from .. import exchange
 
-                written = exchange.write(slicemap, target, format=name,
-                                         options=_exchange_options(scene, grid, name, grid_opts, backend, gl_ctx))
+                with options.progress_bar(f"writing {Path(target).name}", enabled=not quiet) as progress:
+                    written = exchange.write(slicemap, target, format=name, options=_exchange_options(
+                        scene, grid, name, grid_opts, backend, gl_ctx, progress))
         count = slicemap.count()
     total = time.perf_counter() - start
     voxels = grid.width * grid.height * grid.depth
@@ -532,18 +533,20 @@ def _add_attributes(scene_path: str, scene: Any, slicemap: Any, grid_opts: dict[
              slicemap.attributes.count)
 
 
-def _exchange_options(scene: Any, grid: Any, name: str, grid_opts: dict[str, Any], backend: str, gl_ctx: Any) -> Any:
-    """Options of a foreign output; a --vdb level-set gets the scene's exact distance field."""
+def _exchange_options(scene: Any, grid: Any, name: str, grid_opts: dict[str, Any], backend: str, gl_ctx: Any,
+                      progress: Any = None) -> Any:
+    """Options of a foreign output (``progress``: the writer's bar); a --vdb level-set gets the
+    scene's exact distance field."""
     from .. import exchange
 
     kind, band = grid_opts.get("vdb_kind", "fog"), grid_opts.get("vdb_band", 3.0)
     if name not in ("vdb", "nvdb") or kind != "level-set":
-        return exchange.Options()
+        return exchange.Options(progress=progress)
     from ..sdf import signed_distance
 
     field = signed_distance(scene, grid, band=band, backend=backend if backend in ("gl", "cpu") else "cpu",
                             ctx=gl_ctx)
-    return exchange.Options(vdb=kind, band=band, distance=field)
+    return exchange.Options(vdb=kind, band=band, distance=field, progress=progress)
 
 
 def _grid_for(scene_path: str, scene: Any, mode: str, grid_opts: dict[str, Any], timings: Timings) -> Any:
