@@ -8,7 +8,8 @@
 //           SKIP_CELLS (clear cells allowed before the march must find the solid),
 //           N_LAYERS (1..8 depth-peeled layers of the exact surface; layer 0 is the entry),
 //           MATCH_EXITS (0/1: take exit points and normals from the layers where they match),
-//           FITTED (0/1: each column has its own depth range, from u_range).
+//           FITTED (0/1: each column has its own depth range, from u_range),
+//           FLAGGED (0/1: march only the pixels set in u_flags; the others return at once).
 //
 // Grid coordinates: voxel (i, j, k) is the box [i, i+1] x [j, j+1] x [k, k+1]; bit k % 32 of
 // word k / 32 of column (i, j); the words sit 4 to a texel, texel layer = k / 128.
@@ -22,6 +23,8 @@
 uniform mat3 u_normal_to_world;      // transpose(mat3(world_to_grid)): grid gradient -> world
 
 uniform vec2 u_size;                 // image W, H
+uniform vec2 u_jitter;               // pixels: every ray passes this far off its pixel's centre
+uniform sampler2D u_flags;           // FLAGGED: r > 0.5 where the pixel is marched
 uniform vec3 u_eye;
 uniform vec3 u_right;                // camera frame, unit
 uniform vec3 u_up;
@@ -240,8 +243,9 @@ vec4 layer_texel(int l, ivec2 px) {
     return vec4(0.0);
 }
 
+// The ray through window point frag, moved by u_jitter (the layers were drawn with it too).
 vec3 pixel_direction(vec2 frag) {
-    vec2 ndc = 2.0 * frag / u_size - 1.0;
+    vec2 ndc = 2.0 * (frag + u_jitter) / u_size - 1.0;
     return normalize(u_forward + ndc.x * u_half_extent.x * u_right + ndc.y * u_half_extent.y * u_up);
 }
 
@@ -279,7 +283,7 @@ vec4 match_exit(vec3 p, vec3 d, inout vec3 q) {
     float z = dot(v, u_forward);
     if (z <= 0.0) return vec4(0.0);
     vec2 ndc = vec2(dot(v, u_right), dot(v, u_up)) / (z * u_half_extent);
-    vec2 frag = (ndc * 0.5 + 0.5) * u_size - 0.5;   // in pixel-centre units
+    vec2 frag = (ndc * 0.5 + 0.5) * u_size - 0.5 - u_jitter;   // in pixel-centre units
     ivec2 px0 = ivec2(floor(frag));
     vec2 f = frag - vec2(px0);
     vec3 point = vec3(0.0), normal = vec3(0.0);
@@ -327,6 +331,14 @@ vec3 background(vec3 o, vec3 d) {
 
 void main() {
     ivec2 px = ivec2(gl_FragCoord.xy);
+#if FLAGGED
+    if (texelFetch(u_flags, px, 0).r < 0.5) {
+        out_colour = vec4(0.0);
+        out_exit = vec4(0.0, 0.0, 0.0, -1.0);
+        out_extra = vec4(0.0);
+        return;
+    }
+#endif
     vec3 d0 = pixel_direction(gl_FragCoord.xy);
 
     float thickness = 0.0;

@@ -3,6 +3,7 @@ refracts, marches the solid voxels, finds exits and shades (``refract.march.frag
 the package docstring for the steps."""
 from __future__ import annotations
 
+from contextlib import nullcontext
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Sequence
@@ -99,8 +100,10 @@ def _check_grid(slicemap: Slicemap) -> None:
         raise GridError("refraction marches orthographic (affine) grids only; this one is projective")
 
 
-#: Texture unit of the range texture: after the voxels (0), the background (1) and the layers.
+#: Texture units of the range texture (after the voxels (0), the background (1) and the layers)
+#: and of the pixel flags of a refining pass.
 RANGE_UNIT = 2 + MAX_LAYERS
+FLAGS_UNIT = RANGE_UNIT + 1
 
 
 def _check_arguments(slicemap: Slicemap, ior: float, absorb: Sequence[float], kernel_radius: float,
@@ -133,6 +136,7 @@ class _Textures:
     vbo: Any
     width: int
     height: int
+    flags: Any = None
 
 
 def _result(planes: list[np.ndarray], thickness: bool, timings: Timings) -> RefractResult:
@@ -195,8 +199,15 @@ class RefractRenderer:
         max_exits: int = 4,
         layers: int = DEFAULT_LAYERS,
         timings: Timings | None = None,
+        jitter: tuple[float, float] = (0.0, 0.0),
+        flags: np.ndarray | None = None,
     ) -> RefractResult:
-        """Render; see ``render_refraction``. ``scene=None`` renders the thickness map only."""
+        """Render; see ``render_refraction``. ``scene=None`` renders the thickness map only.
+
+        ``jitter`` (pixels, x right and y up) moves every ray off its pixel's centre, the layers'
+        too. ``flags`` (H, W) bool, row 0 at the top: march only those pixels (the others come
+        back as background-less zeros: a refining pass reads the flagged pixels alone).
+        """
         sigma = _check_arguments(slicemap, ior, absorb, kernel_radius, layers, max_exits)
         timings = timings if timings is not None else Timings()
         ctx, grid = self.ctx, slicemap.grid
@@ -215,8 +226,10 @@ class RefractRenderer:
         try:
             with timings.timed("upload"):
                 textures = self._upload(slicemap, backdrop, drawn, w, h, peeled, resources)
+                if flags is not None:
+                    textures.flags = self._flags_texture(flags, resources)
             with timings.timed("gbuffer"):
-                self._gbuffer(textures, drawn, camera, resources)
+                self._gbuffer(textures, drawn, camera, resources, jitter)
             with timings.timed("march"):
                 defines = {
                     "REFRACT": int(refract), "THICKNESS": int(thickness),
@@ -224,10 +237,12 @@ class RefractRenderer:
                     "KERNEL_RADIUS": f"{float(kernel_radius):.6f}", "REFINE_STEPS": int(refine_steps),
                     "DENSITY_RADIUS": f"{DENSITY_RADIUS:.6f}", "SKIP_CELLS": SKIP_CELLS,
                     "N_LAYERS": peeled, "MATCH_EXITS": int(layers > 0),
-                    "FITTED": int(grid.is_fitted),
+                    "FITTED": int(grid.is_fitted), "FLAGGED": int(flags is not None),
                 }
                 program = self._program(fullscreen.vertex_shader(), "refract.march.frag.glsl", defines)
                 self._set_uniforms(program, slicemap, camera, backdrop, ior, sigma, fresnel)
+                if "u_jitter" in program:
+                    program["u_jitter"].value = tuple(float(j) for j in jitter)
                 fbo = self._march(program, textures, w, h, resources)
             with timings.timed("readback"):
                 planes = []
@@ -275,8 +290,18 @@ class RefractRenderer:
             resources.append(vbo)
         return _Textures(bits, range_tex, bg_tex, surfaces, vbo, w, h)
 
-    def _gbuffer(self, textures: _Textures, scene: Scene | None, camera: Camera, resources: list[Any]) -> None:
-        """Depth-peel ``scene``'s triangles into the surface layers (cleared when there is none)."""
+    def _flags_texture(self, flags: np.ndarray, resources: list[Any]) -> Any:
+        """(H, W) bool, row 0 at the top, as a one-channel float texture (GL rows bottom first)."""
+        data = np.ascontiguousarray(np.asarray(flags, dtype=np.float32)[::-1])
+        tex = self.ctx.texture((data.shape[1], data.shape[0]), 1, data.tobytes(), dtype="f4")
+        resources.append(tex)
+        tex.filter = (self.ctx.NEAREST, self.ctx.NEAREST)
+        return tex
+
+    def _gbuffer(self, textures: _Textures, scene: Scene | None, camera: Camera, resources: list[Any],
+                 jitter: tuple[float, float] = (0.0, 0.0)) -> None:
+        """Depth-peel ``scene``'s triangles into the surface layers (cleared when there is none),
+        the projection moved by ``jitter`` pixels."""
         ctx, surfaces, w, h = self.ctx, textures.surfaces, textures.width, textures.height
         depth = ctx.depth_renderbuffer((w, h))
         resources.append(depth)
@@ -291,8 +316,10 @@ class RefractRenderer:
             near, far = _near_far(camera, scene_bounds)
             program = self._program(gl.shader_source(Path(__file__).parent, "refract.gbuffer.vert.glsl"),
                                     "refract.gbuffer.frag.glsl", {})
+            shift = np.eye(4)
+            shift[0, 3], shift[1, 3] = -2.0 * jitter[0] / w, -2.0 * jitter[1] / h
             program["u_view_projection"].write(
-                camera.view_projection(near, far).T.astype(np.float32).tobytes())
+                (shift @ camera.view_projection(near, far)).T.astype(np.float32).tobytes())
             program["u_eye"].value = tuple(camera.eye)
             # surfaces closer than this along a pixel ray are one (float32 distances)
             program["u_epsilon"].value = 1e-5 * float(np.linalg.norm(scene_bounds[1] - scene_bounds[0]) + far)
@@ -326,6 +353,9 @@ class RefractRenderer:
         textures.ranges.use(RANGE_UNIT)
         if "u_range" in program:
             program["u_range"].value = RANGE_UNIT
+        if textures.flags is not None:
+            textures.flags.use(FLAGS_UNIT)
+            program["u_flags"].value = FLAGS_UNIT
         for n, tex in enumerate(textures.surfaces):
             tex.use(2 + n)
             if f"u_layer{n}" in program:
@@ -406,6 +436,7 @@ def render_refraction(
     ctx: Any = None,
     timings: Timings | None = None,
     samples: int = 1,
+    refine: bool = True,
 ) -> RefractResult:
     """Render ``scene`` as a refracting solid through its solid slicemap.
 
@@ -445,25 +476,62 @@ def render_refraction(
         Rays per pixel, a square s x s (``effects.supersample``): the picture and the thickness
         are their means, the other planes the mean (or for ``mask`` the majority, ``thin`` any,
         ``exits`` the most) of the samples on the object.
+    refine : bool
+        With ``samples`` > 1: pixels whose samples disagree (``REFINE_CONTRAST``) take the mean
+        of 4 s^2 rays instead (``REFINE_OFFSETS``: four more passes over those pixels alone).
+        The other planes stay those of the s x s samples.
     """
     side = samples_side(samples)
-    if side > 1:
-        fine = render_refraction(scene, slicemap, sample_camera(camera, side), ior=ior, absorb=absorb,
-                                 backdrop=backdrop, thickness=thickness, fresnel=fresnel,
-                                 kernel_radius=kernel_radius, refine_steps=refine_steps, max_exits=max_exits,
-                                 layers=layers, ctx=ctx, timings=timings)
-        return _downsampled(fine, side)
     kwargs = dict(ior=ior, absorb=absorb, backdrop=backdrop, thickness=thickness, fresnel=fresnel,
                   kernel_radius=kernel_radius, refine_steps=refine_steps, max_exits=max_exits,
                   layers=layers, timings=timings)
-    if ctx is not None:
-        renderer = RefractRenderer(ctx)
-        try:
+
+    def run(renderer: RefractRenderer) -> RefractResult:
+        if side == 1:
             return renderer.render(slicemap, camera, scene, **kwargs)
+        fine_camera = sample_camera(camera, side)
+        fine = renderer.render(slicemap, fine_camera, scene, **kwargs)
+        result = _downsampled(fine, side)
+        if refine:
+            result.image = _refined_image(fine, side, lambda jitter, flags: renderer.render(
+                slicemap, fine_camera, scene, jitter=jitter, flags=flags, **kwargs).image)
+        return result
+
+    with gl.context() if ctx is None else nullcontext(ctx) as own:
+        renderer = RefractRenderer(own)
+        try:
+            return run(renderer)
         finally:
             renderer.release()
-    with gl.context() as own:
-        return RefractRenderer(own).render(slicemap, camera, scene, **kwargs)
+
+
+#: A supersampled pixel whose samples' colours spread by more than this (max - min, in any
+#: channel, linear [0, 1]) is refined: a silhouette, an edge of the backdrop seen through the
+#: object, or (most of them) the chaotic paths of internal reflections and near-critical exits,
+#: where neighbouring rays leave in very different directions.
+REFINE_CONTRAST = 0.1
+
+#: The refining passes: the supersampled camera with its rays moved a quarter of a sample
+#: apart (in sample units), which puts 2s x 2s rays on a regular grid inside each pixel.
+REFINE_OFFSETS = ((-0.25, -0.25), (0.25, -0.25), (-0.25, 0.25), (0.25, 0.25))
+
+
+def _refined_image(fine: RefractResult, side: int, render_pass: Any) -> np.ndarray:
+    """The (H, W, 3) picture of the supersampled render ``fine``: the mean of each pixel's
+    samples, or where they disagree (``REFINE_CONTRAST``) the mean of ``REFINE_OFFSETS`` passes
+    ``render_pass(jitter, flags) -> (H*s, W*s, 3)`` that march the flagged pixels only."""
+    image = block_mean(fine.image, side)
+    h, w = image.shape[:2]
+    blocks = fine.image.reshape(h, side, w, side, 3)
+    spread = (blocks.max(axis=(1, 3)) - blocks.min(axis=(1, 3))).max(axis=-1)
+    flagged = spread > REFINE_CONTRAST
+    if flagged.any():
+        fine_flags = np.repeat(np.repeat(flagged, side, axis=0), side, axis=1)
+        total = np.zeros(fine.image.shape, dtype=np.float64)
+        for jitter in REFINE_OFFSETS:
+            total += render_pass(jitter, fine_flags)
+        image[flagged] = block_mean(total / len(REFINE_OFFSETS), side)[flagged]
+    return np.ascontiguousarray(image, dtype=np.float32)
 
 
 def _downsampled(fine: RefractResult, side: int) -> RefractResult:
