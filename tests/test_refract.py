@@ -529,3 +529,45 @@ def test_cli_refract_a_fitted_slicemap(gl_ctx, invoke, sample_scenes, tmp_path):
         report = json.loads(result.stdout)
         assert report["grid"]["fitted"]["mean_depth_gain"] > 1 and report["object_pixels"] > 50
         assert Image.open(out).size == (32, 24) and read_thickness_exr(thick).max() > 0
+
+
+def speckle_fraction(image: np.ndarray, mask: np.ndarray, jump: float = 0.15) -> float:
+    """Fraction of the object's inner pixels (one pixel in from its outline) whose colour differs
+    from the median of their 3 x 3 neighbourhood (per channel) by more than ``jump`` in any
+    channel: isolated specks count, straight edges between two colours do not."""
+    h, w = mask.shape
+    pad = np.pad(np.clip(image, 0, 1), ((1, 1), (1, 1), (0, 0)), mode="edge")
+    stack = np.stack([pad[dy:dy + h, dx:dx + w] for dy in range(3) for dx in range(3)])
+    median = np.median(stack, axis=0)
+    padded = np.pad(mask, 1)
+    inner = np.all(np.stack([padded[dy:dy + h, dx:dx + w] for dy in range(3) for dx in range(3)]), axis=0)
+    return float((np.abs(np.clip(image, 0, 1) - median).max(axis=-1)[inner] > jump).mean())
+
+
+@pytest.mark.slow
+def test_refined_supersampling_removes_the_speckle(gl_ctx, creature):
+    """The default 4 samples with refinement: the pixels whose samples disagree take 16 rays on
+    the 4 x 4 grid of ``samples=16`` (the same ray positions: refined pixels match that render,
+    the others the plain 4-sample one), and the speckle of the chaotic internal reflections
+    drops below what 4 plain samples leave (measured: 0.224 plain, 0.158 refined, 0.136 at 16
+    samples)."""
+    scene = Scene.from_arrays(creature.vertices, creature.faces)
+    solid = voxelize(scene, Grid.for_bounds(scene.bounds(), axis="z", resolution=128), mode="solid", ctx=gl_ctx)
+    camera = rf.default_camera(scene.bounds(), 160, 120)
+    kwargs = dict(absorb=(0.6, 0.25, 0.08), ctx=gl_ctx)
+    plain = rf.render_refraction(scene, solid, camera, samples=4, refine=False, **kwargs)
+    refined = rf.render_refraction(scene, solid, camera, samples=4, **kwargs)
+    sixteen = rf.render_refraction(scene, solid, camera, samples=16, refine=False, **kwargs)
+    assert np.array_equal(plain.mask, refined.mask)
+    changed = np.abs(refined.image - plain.image).max(axis=-1) > 0
+    assert 0.05 * refined.mask.sum() < changed.sum() < 0.6 * refined.mask.sum()
+    # refined pixels: the rays of samples=16 (the jittered G-buffer rasterizes a little
+    # differently, which moves a few chaotic paths)
+    apart = np.abs(refined.image - sixteen.image).max(axis=-1)
+    assert np.median(apart[changed]) < 1e-3 and (apart[changed] <= 0.06).mean() >= 0.6
+    speckle = {name: speckle_fraction(r.image, r.mask) for name, r in
+               (("plain", plain), ("refined", refined), ("sixteen", sixteen))}
+    print("speckle", speckle)
+    assert speckle["plain"] > 0.19, speckle      # what the plain 4 samples leave
+    assert speckle["refined"] <= 0.18, speckle
+    assert speckle["sixteen"] <= speckle["refined"] + 0.01, speckle
