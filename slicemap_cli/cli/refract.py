@@ -48,7 +48,8 @@ log = logging.getLogger("slicemap")
                    "exit normals where they match); 0: voxel normals everywhere.")
 @click.option("--fresnel/--no-fresnel", default=True, show_default=True,
               help="Schlick reflection of the background at the entry.")
-@options.samples_option(4, "The render's time grows with N.")
+@options.samples_option(4, "Pixels whose N samples disagree (internal reflections, edges) get 4N rays "
+                         "instead, in four more passes. The render's time grows with N.")
 @options.format_option
 @options.time_options
 @options.json_option
