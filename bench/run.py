@@ -997,7 +997,7 @@ def main() -> None:
     parser.add_argument("--worker", metavar="SPEC", help=argparse.SUPPRESS)
     parser.add_argument("--quick", action="store_true", default=os.environ.get("BENCH_QUICK", "") not in ("", "0"),
                         help="shorter run: the dragon only, no trimesh, fewer scaling points (also BENCH_QUICK=1)")
-    .venv-bench/bin/python bench/run.py --parts side,e2e     # a subset (side, scaling, e2e, startup, extras, anim, attributes, scatter, sdf)
+    parser.add_argument("--parts", default="side,scaling,e2e,startup,extras,anim,attributes,scatter,sdf")
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--output", default=str(HERE / "results.json"))
     parser.add_argument("--plot", default=str(HERE / "scaling.png"))
@@ -1051,7 +1051,27 @@ def main() -> None:
             results["startup"] = startup.measure(5)
         if "extras" in parts:
             results["extras"] = extras(args.quick, tmp)
-    .venv-bench/bin/python bench/run.py --parts side,e2e     # a subset (side, scaling, e2e, startup, extras, anim, attributes, scatter, sdf)
+        if "anim" in parts:  # issue 17: skinned dragon sequence vs OBJ-per-frame and static (bench/anim.py)
+            import anim
+
+            say("bench: animated dragon ...")
+            results["anim"] = anim.measure(8 if args.quick else 120)
+        if "attributes" in parts:  # issue 19: voxelize --attributes (bench/attributes.py)
+            import attributes
+
+            say("bench: voxelize --attributes ...")
+            results["attributes"] = attributes.measure(256 if args.quick else 512, 128 if args.quick else 256,
+                                                       args.repeats)
+        if "scatter" in parts:
+            import scatter
+
+            say("bench: scatter (igea 800x600 at 256^3, against the exact reference) ...")
+            results["scatter"] = scatter.measure(args.quick)
+        if "sdf" in parts:
+            import sdf as sdf_bench  # bench/sdf.py (issue 20)
+
+            say("bench: signed distance fields and fog .vdb (bench/sdf.py) ...")
+            results["sdf"] = sdf_bench.measure(args.quick)
 
     results["machine"]["load_average_end"] = load_average()
     results["bench_seconds"] = time.perf_counter() - began
@@ -1091,7 +1111,18 @@ def main() -> None:
                 print("\nbench/scale.py (slicemap voxelize --size N N N, process wall, file written):\n" + item["text"])
             else:
                 print(f"\nbench/cull.py: {item.get('scene')}: " + ", ".join(f"{k.strip()} {v} ms" for k, v in item.get("ms", {}).items()))
-    .venv-bench/bin/python bench/run.py --parts side,e2e     # a subset (side, scaling, e2e, startup, extras, anim, attributes, scatter, sdf)
+    if "attributes" in parts:
+        import attributes
+
+        print("\n" + "\n".join(attributes.report(results["attributes"])))
+    if "scatter" in parts:
+        import scatter
+
+        print("\n" + "\n".join(scatter.report(results["scatter"])))
+    if "sdf" in parts:
+        import sdf as sdf_bench
+
+        print("\n" + sdf_bench.render(results["sdf"]))
     if parts & {"side", "e2e", "scaling", "startup"}:
         results["targets"] = targets(rows, meshes, e2e, results.get("scaling"))
         if "startup" in parts:

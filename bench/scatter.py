@@ -129,11 +129,11 @@ def measure(quick: bool = False) -> dict:
     finally:
         gl.release_context(ctx)
     ys, xs = np.nonzero(result.mask)
-    count = 300 if quick else 1500
+    count = 40 if quick else 150  # the reference costs ~1-2 s a pixel here: a sample, scaled to the frame
     pick = np.random.default_rng(0).choice(len(xs), size=min(count, len(xs)), replace=False)
     pixels = np.c_[xs[pick], ys[pick]]
     mesh = trimesh.Trimesh(scene.vertices, scene.faces, process=False)
-    samples = 32 if quick else 64
+    samples = 32
     start = time.perf_counter()
     background = np.asarray(BACKGROUND) ** 1.0
     colour, _ = reference(mesh, camera, light.direction, medium, background, pixels.astype(np.float64), samples)
