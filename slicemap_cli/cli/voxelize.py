@@ -207,12 +207,7 @@ def _run_animated(scenes: tuple[str, ...], output: str | None, mode: str, grid_o
 
     gl_ctx = None
     try:
-        if backend == "auto":
-            backend, gl_ctx = _resolve_auto()
-        elif backend == "gl":
-            from .. import gl
-
-            gl_ctx = gl.create_context()
+        backend, gl_ctx = open_backend(backend)
         with options.progress_bar(f"voxelizing {len(frames)} frames", enabled=not quiet) as progress:
             run = run_sequence(rig, index, frames, grid, mode, backend, pattern, write, ctx=gl_ctx, extents=extents,
                                fps=time_opts.get("fps") or 24.0, progress=progress,
@@ -259,12 +254,7 @@ def _run_serial(work: list[tuple[str, str]], mode: str, grid_opts: dict[str, Any
     results: list[dict[str, Any]] = []
     gl_ctx = None
     try:
-        if backend == "auto":
-            backend, gl_ctx = _resolve_auto()
-        elif backend == "gl":
-            from .. import gl
-
-            gl_ctx = gl.create_context()
+        backend, gl_ctx = open_backend(backend)
         # A batch gets one bar over its scenes (on a terminal) instead of one per scene.
         with options.progress_bar(f"voxelizing {len(work)} scenes", enabled=batch and not quiet) as overall:
             for done, (scene_path, target) in enumerate(work, start=1):
@@ -278,8 +268,21 @@ def _run_serial(work: list[tuple[str, str]], mode: str, grid_opts: dict[str, Any
                 overall(done, len(work))
     finally:
         if gl_ctx is not None:
+            from .. import gl
+
             gl.release_context(gl_ctx)
     return results
+
+
+def open_backend(backend: str) -> tuple[str, Any]:
+    """(backend, GL context or None) for a --backend value: 'auto' resolved, 'gl' with a new context."""
+    if backend == "auto":
+        return _resolve_auto()
+    if backend == "gl":
+        from .. import gl
+
+        return "gl", gl.create_context()
+    return backend, None
 
 
 def _resolve_auto() -> tuple[str, Any]:
