@@ -5,4 +5,4 @@ It imports nothing, so a command that only asks "is this path a scene?" does not
 """
 
 #: Extension -> human name; the formats ``load_scene`` reads.
-EXTENSIONS = {".glb": "glTF binary", ".gltf": "glTF", ".obj": "OBJ", ".ply": "PLY"}
+EXTENSIONS = {".glb": "glTF binary", ".gltf": "glTF", ".obj": "OBJ", ".ply": "PLY", ".stl": "STL", ".off": "OFF"}

@@ -29,7 +29,8 @@ def load_scene(
     Parameters
     ----------
     path : str or Path
-        A ``.glb``, ``.gltf``, ``.obj`` (its ``.mtl`` is read for materials) or ``.ply`` file.
+        A ``.glb``, ``.gltf``, ``.obj`` (its ``.mtl`` is read for materials), ``.ply``, ``.stl``
+        (binary or ASCII) or ``.off`` file.
     allow_external_uris : bool
         By default every glTF buffer/image ``uri`` must be a ``data:`` URI or a relative file
         name inside the scene's folder (else SceneError, before any side file is read), and an
@@ -45,7 +46,8 @@ def load_scene(
     -------
     Scene
         One ``SceneObject`` per mesh instance, in a stable order: glTF by node index (then
-        primitive), OBJ in file order, PLY one object named after the file.
+        primitive), OBJ in file order, PLY, binary STL and OFF one object named after the file, ASCII STL
+        one per ``solid``.
 
     Raises
     ------
@@ -80,6 +82,14 @@ def load_scene(
         from .obj import obj_instances
 
         instances = obj_instances(path, data, allow_external_uris, warnings)
+    elif ext == ".stl":
+        from .stl import stl_instances
+
+        instances = stl_instances(path, data)
+    elif ext == ".off":
+        from .off import off_instances
+
+        instances = off_instances(path, data)
     else:
         from .ply import ply_instances
 
