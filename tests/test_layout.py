@@ -16,7 +16,7 @@ LAYERS = {
     "errors": 0, "io": 0, "timings": 0, "gl": 0,
     "grid": 1, "slicemap": 1, "scene": 1,
     "voxelize": 2, "formats": 2, "exchange": 2,
-    "effects": 3,
+    "effects": 3, "batch": 3,
     "cli": 4,
 }
 

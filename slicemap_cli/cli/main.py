@@ -30,6 +30,8 @@ COMMANDS = {
              "Cull and clamp shadow volumes with a receiver slicemap; measure the fill saved."),
     "view": ("slicemap_cli.cli.view:view",
              "Picture of a slicemap (shaded voxels or a montage of slices) or of a scene."),
+    "batch": ("slicemap_cli.cli.batch:batch",
+              "Voxelize asset libraries on Dask: a results table, resume, retries."),
 }
 
 EXIT_CODES = """\b

@@ -310,9 +310,14 @@ def writer_for(target: str, fmt: str | None) -> tuple[str, str]:
         f"formats .binvox, .vox, .npz, .ply, .obj, .glb and --format dense (bool .npy); pass --format")
 
 
-def _output_for(scene_path: str, output: str | None, fmt: str | None, batch: bool) -> str:
+def extension_for(fmt: str | None) -> str:
+    """The file extension voxelize gives an output of format ``fmt`` (default .exr)."""
     name = (fmt or "exr").lower().lstrip(".")
-    ext = ".npy" if name == "dense" else "." + name
+    return ".npy" if name == "dense" else "." + name
+
+
+def _output_for(scene_path: str, output: str | None, fmt: str | None, batch: bool) -> str:
+    ext = extension_for(fmt)
     stem = Path(scene_path).stem
     if output is None:
         return stem + ext
@@ -342,7 +347,10 @@ def _make_folder(folder: str) -> None:
 
 
 def _one(scene_path: str, target: str, mode: str, grid_opts: dict[str, Any], backend: str,
-         fmt: str | None, gl_ctx: Any, quiet: bool) -> dict[str, Any]:
+         fmt: str | None, gl_ctx: Any, quiet: bool, watertight: bool = False,
+         keep: dict[str, Any] | None = None) -> dict[str, Any]:
+    """Voxelize one scene into ``target``; its ``--json`` record. ``watertight`` adds whether
+    every object is closed; ``keep`` (a dict) receives the slicemap when it was not streamed."""
     from .. import formats
     from ..scene import load_scene
     from ..voxelize import GLVoxelizer, voxelize as run_voxelize, voxelize_robust
@@ -353,7 +361,7 @@ def _one(scene_path: str, target: str, mode: str, grid_opts: dict[str, Any], bac
     with timings.timed("load"):
         # Watertightness only matters for the solid warning (0.25 s of a 1M-triangle load).
         scene = load_scene(scene_path, allow_external_uris=grid_opts.get("allow_external_uris", False),
-                           compute_watertight=mode == "solid" and not grid_opts.get("robust", False))
+                           compute_watertight=watertight or (mode == "solid" and not grid_opts.get("robust", False)))
     for warning in scene.warnings:
         log.warning("%s: %s", scene_path, warning)
     grid = _grid_for(scene_path, scene, mode, grid_opts, timings)
@@ -401,7 +409,12 @@ def _one(scene_path: str, target: str, mode: str, grid_opts: dict[str, Any], bac
     if str(target) != "-":
         log.info("%s -> %s: %s, %d voxels set (%.3g%%) in %.2f s", scene_path, written,
                  grid.describe(), count, 100.0 * count / voxels, total)
-    return _record(scene_path, written, mode, backend, gl_path, grid, count, scene, report, streamed, timings, total)
+    record = _record(scene_path, written, mode, backend, gl_path, grid, count, scene, report, streamed, timings, total)
+    if watertight:
+        record["watertight"] = all(o.watertight for o in scene.objects)
+    if keep is not None and streamed is None:
+        keep["slicemap"] = slicemap
+    return record
 
 
 def _grid_for(scene_path: str, scene: Any, mode: str, grid_opts: dict[str, Any], timings: Timings) -> Any:
