@@ -53,13 +53,18 @@ def cluster_config() -> dict[str, Any]:
         "distributed.scheduler.allowed-failures": 1,
         "distributed.worker.daemon": False,
         "distributed.logging.distributed": "error",
+        "distributed.worker.multiprocessing-method": "forkserver",
     }
 
 
 def connect(scheduler: str | None, workers: int | None, verbose: bool) -> tuple[Any, Any]:
     """(client, cluster or None): an embedded LocalCluster on loopback, or the given scheduler."""
-    import dask
-    from distributed import Client, LocalCluster
+    try:
+        import dask
+        from distributed import Client, LocalCluster
+    except ImportError as exc:
+        raise SlicemapError(f"slicemap batch needs Dask distributed ({exc}); install it with: "
+                            "pip install 'dask[distributed]'") from None
 
     for name in ("distributed", "tornado", "bokeh"):
         logging.getLogger(name).setLevel(logging.WARNING if verbose else logging.CRITICAL)
@@ -68,13 +73,33 @@ def connect(scheduler: str | None, workers: int | None, verbose: bool) -> tuple[
             return Client(scheduler, timeout="10s"), None
         except (OSError, TimeoutError) as exc:
             raise SlicemapError(f"--scheduler {scheduler}: cannot connect ({exc})") from None
+    begin = time.perf_counter()
     with dask.config.set(cluster_config()):
+        _preload_workers()
         cluster = LocalCluster(
             n_workers=workers or os.cpu_count() or 1, threads_per_worker=1, processes=True, host="127.0.0.1",
-            dashboard_address=None, worker_dashboard_address=None,
+            dashboard_address="127.0.0.1:0", worker_dashboard_address="127.0.0.1:0",
             silence_logs=logging.WARNING if verbose else logging.CRITICAL,
             env={"NUMBA_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"})
-        return Client(cluster), cluster
+        client = Client(cluster)
+    log.debug("embedded Dask cluster: %d workers on %s in %.2f s", len(cluster.workers), cluster.scheduler_address,
+              time.perf_counter() - begin)
+    return client, cluster
+
+
+#: What the embedded cluster's fork server imports once, so that every worker it forks starts
+#: with them (instead of each worker importing them again: ~1 s each for trimesh and Dask).
+WORKER_PRELOAD = ["distributed", "numpy", "trimesh", "slicemap_cli.cli.batch", "slicemap_cli.cli.voxelize",
+                  "slicemap_cli.scene.load", "slicemap_cli.voxelize", "slicemap_cli.exchange", "slicemap_cli.gl"]
+
+
+def _preload_workers() -> None:
+    """Workers come from a fork server (a clean process that imported ``WORKER_PRELOAD`` once)
+    rather than each being spawned and importing everything itself, nor forked from this
+    process and its threads."""
+    from distributed.utils import get_mp_context
+
+    get_mp_context().set_forkserver_preload(WORKER_PRELOAD)
 
 
 def run(client: Any, jobs: list[dict[str, Any]], task: Callable[[dict[str, Any]], Row], *,
