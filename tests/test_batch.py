@@ -279,3 +279,52 @@ def test_usage_errors(tmp_path, invoke) -> None:
         result = invoke("batch", *args, "-o", tmp_path / "out")
         assert result.exit_code in (1, 2) and phrase in result.output, result.output
     assert not (tmp_path / "out").exists()
+
+
+def test_refuse_overwrite_names_the_first_clash_of_the_pairwise_rule(tmp_path) -> None:
+    """The overwrite rule resolves each path once (a batch names thousands); the clash it names
+    is the first one of the plain pairwise check, on links, hard links and dot paths."""
+    from hypothesis import given, settings
+    from hypothesis import strategies as st
+
+    from slicemap_cli.io.paths import OverwriteError, refuse_overwrite
+
+    (tmp_path / "d").mkdir()
+    for name in ("a", "b"):
+        (tmp_path / name).write_text(name)
+    os.link(tmp_path / "a", tmp_path / "hard")
+    os.symlink(tmp_path / "b", tmp_path / "soft")
+    names = ["a", "b", "hard", "soft", "d/../a", "new", "d/../new", "other"]
+
+    def pairwise(ins: list[str], outs: list[str]) -> str | None:
+        def same(x: str, y: str) -> bool:
+            if os.path.realpath(x) == os.path.realpath(y):
+                return True
+            try:
+                return os.path.samefile(x, y)
+            except OSError:
+                return False
+        for i, out in enumerate(outs):
+            for j, source in enumerate(ins):
+                if same(out, source):
+                    return f"OUT{i} '{out}' is the input IN{j} '{source}'"
+        for i, x in enumerate(outs):
+            for j in range(i + 1, len(outs)):
+                if same(x, outs[j]):
+                    return f"OUT{i} '{x}' and OUT{j} '{outs[j]}'"
+        return None
+
+    @settings(max_examples=80, deadline=None)
+    @given(st.lists(st.sampled_from(names), max_size=3), st.lists(st.sampled_from(names), max_size=4))
+    def check(ins: list[str], outs: list[str]) -> None:
+        ins = [str(tmp_path / n) for n in ins]
+        outs = [str(tmp_path / n) for n in outs]
+        want = pairwise(ins, outs)
+        try:
+            refuse_overwrite([(f"IN{j}", p) for j, p in enumerate(ins)], [(f"OUT{i}", p) for i, p in enumerate(outs)])
+        except OverwriteError as exc:
+            assert want is not None and str(exc).startswith(want), (str(exc), want)
+        else:
+            assert want is None
+
+    check()

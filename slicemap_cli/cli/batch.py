@@ -173,9 +173,11 @@ def _execute(jobs: list[dict[str, Any]], out: Path, redo: tuple[bool, bool], tim
                 tally.add(row)
         summary: dict[str, Any] = {"workers": 0, "scheduler": scheduler or "embedded LocalCluster"}
         if todo:
+            begin = time.perf_counter()
             client, cluster = engine.connect(scheduler, workers, verbose)
             try:
                 summary["workers"] = sum(client.nthreads().values())
+                summary["startup_seconds"] = round(time.perf_counter() - begin, 3)
                 engine.run(client, todo, run_asset, timeout=timeout,
                            on_done=lambda outcome: _finish(outcome, manifest, tally),
                            on_abandon=_abandon)

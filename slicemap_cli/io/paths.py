@@ -29,38 +29,68 @@ class OverwriteError(SlicemapError):
     """An output of a command is one of its inputs, or two outputs are the same file."""
 
 
-def _same(a: str, b: str) -> bool:
-    if os.path.realpath(a) == os.path.realpath(b):
-        return True
-    try:
-        return os.path.samefile(a, b)  # hard links, bind mounts, case-folding file systems
-    except OSError:
-        return False  # one of them does not exist yet: realpath already decided
-
-
 def _given(named: Iterable[Named]) -> list[tuple[str, str]]:
     return [(label, os.fspath(path)) for label, path in named
             if path is not None and os.fspath(path) != "" and not is_stdio(path)]
+
+
+def _keys(path: str) -> tuple[str, Optional[tuple[int, int]]]:
+    """What makes two paths one file: the resolved path, and (device, inode) when it exists
+    (hard links, bind mounts, case-folding file systems, through ``os.stat`` as
+    ``os.path.samefile`` does)."""
+    try:
+        st = os.stat(path)
+        inode: Optional[tuple[int, int]] = (st.st_dev, st.st_ino)
+    except (OSError, ValueError):
+        inode = None
+    return os.path.realpath(path), inode
+
+
+def _first_matches(keys: list[tuple[str, Optional[tuple[int, int]]]],
+                   among: list[tuple[str, Optional[tuple[int, int]]]] | None) -> list[Optional[int]]:
+    """For each key, the index of the first entry of ``among`` (or of ``keys`` before it, when
+    ``among`` is None) that is the same file; one pass, each path resolved once."""
+    by_path: dict[str, int] = {}
+    by_inode: dict[tuple[int, int], int] = {}
+
+    def add(i: int, key: tuple[str, Optional[tuple[int, int]]]) -> None:
+        by_path.setdefault(key[0], i)
+        if key[1] is not None:
+            by_inode.setdefault(key[1], i)
+
+    for i, key in enumerate(among or []):
+        add(i, key)
+    found: list[Optional[int]] = []
+    for j, key in enumerate(keys):
+        hits = [h for h in (by_path.get(key[0]), by_inode.get(key[1]) if key[1] is not None else None)
+                if h is not None]
+        found.append(min(hits) if hits else None)
+        if among is None:
+            add(j, key)
+    return found
 
 
 def refuse_overwrite(inputs: Iterable[Named], outputs: Iterable[Named]) -> None:
     """Raise ``OverwriteError`` when an output is an input or two outputs are one file.
 
     The message names both sides, ``OUT 'statue.obj' is the input IN 'statue.obj'``, so a
-    link or a ``..`` path that reaches the input is recognisable.
+    link or a ``..`` path that reaches the input is recognisable. The first clash in command-line
+    order is the one named (each path is resolved once: a batch of thousands stays linear).
     """
     ins, outs = _given(inputs), _given(outputs)
-    for out_label, out in outs:
-        for in_label, source in ins:
-            if _same(out, source):
-                raise OverwriteError(
-                    f"{out_label} {out!r} is the input {in_label} {source!r}: a command never "
-                    f"writes over its own input; choose another output name")
-    for k, (label_a, a) in enumerate(outs):
-        for label_b, b in outs[k + 1:]:
-            if _same(a, b):
-                raise OverwriteError(
-                    f"{label_a} {a!r} and {label_b} {b!r} are the same file; give each output its own name")
+    out_keys = [_keys(out) for _, out in outs]
+    for (out_label, out), hit in zip(outs, _first_matches(out_keys, [_keys(p) for _, p in ins])):
+        if hit is not None:
+            in_label, source = ins[hit]
+            raise OverwriteError(
+                f"{out_label} {out!r} is the input {in_label} {source!r}: a command never "
+                f"writes over its own input; choose another output name")
+    pairs = [(hit, j) for j, hit in enumerate(_first_matches(out_keys, None)) if hit is not None]
+    if pairs:
+        i, j = min(pairs)
+        (label_a, a), (label_b, b) = outs[i], outs[j]
+        raise OverwriteError(
+            f"{label_a} {a!r} and {label_b} {b!r} are the same file; give each output its own name")
 
 
 def refuse_recorded_source(out_label: str, out: Optional[PathLike], made_from: str, sha256: str,
