@@ -15,14 +15,16 @@ import numpy as np
 
 from .messages import fail
 from .model import DEFAULT_MATERIAL, Instance
+from .stl import numbers
 
 _KEYWORDS = {b"OFF", b"COFF", b"NOFF", b"CNOFF", b"STOFF", b"STCOFF", b"STNOFF"}
 
 
 def off_instances(path: Path, data: bytes) -> list[Instance]:
     """The OFF's mesh, named after the file."""
-    lines = [line.split(b"#", 1)[0].strip() for line in data.splitlines()]
-    lines = [line for line in lines if line]
+    if b"#" in data:
+        data = b"\n".join(line.split(b"#", 1)[0] for line in data.splitlines())
+    lines = [line for line in data.splitlines() if not line.isspace() and line]
     if not lines:
         raise fail(path, "malformed OFF: the file is empty")
     head = lines[0].split()
@@ -44,25 +46,22 @@ def off_instances(path: Path, data: bytes) -> list[Instance]:
 
 
 def _vertices(path: Path, lines: list[bytes]) -> np.ndarray:
-    try:
-        rows = [line.split()[:3] for line in lines]
-        if any(len(r) != 3 for r in rows):
-            raise ValueError
-        return np.array(rows, dtype=np.float64).reshape(-1, 3)
-    except ValueError:
-        bad = next((i for i, line in enumerate(lines) if not _numbers(line.split()[:3], 3, float)), 0)
-        raise fail(path, f"malformed OFF: vertex {bad} is not three numbers") from None
+    words = b" ".join(lines).split()
+    values = numbers(words, float) if len(words) == 3 * len(lines) else None
+    if values is not None:  # x y z on every line, the common case: numpy's parser
+        return values.reshape(-1, 3)
+    for i, line in enumerate(lines):  # extra columns (COFF, NOFF), or a bad line to name
+        if not _numbers(line.split()[:3], 3, float):
+            raise fail(path, f"malformed OFF: vertex {i} is not three numbers")
+    return np.array([line.split()[:3] for line in lines], dtype=np.float64).reshape(-1, 3)
 
 
 def _faces(path: Path, lines: list[bytes], n_vertices: int) -> np.ndarray:
+    words = b" ".join(lines).split()
+    table = numbers(words, int) if len(words) == 4 * len(lines) else None
+    if table is not None and np.all(table[::4] == 3):  # '3 i j k' on every line: vectorised
+        return np.ascontiguousarray(table.reshape(-1, 4)[:, 1:])
     tokens = [line.split() for line in lines]
-    if all(len(t) >= 4 and t[0] == b"3" for t in tokens):  # triangles, the common case
-        try:
-            faces = np.array([t[1:4] for t in tokens], dtype=np.int64).reshape(-1, 3)
-        except ValueError:
-            faces = None
-        if faces is not None:
-            return faces
     out: list[list[int]] = []
     for i, t in enumerate(tokens):
         if not _numbers(t[:1], 1, int) or int(t[0]) < 0 or not _numbers(t[1:1 + int(t[0])], int(t[0]), int):

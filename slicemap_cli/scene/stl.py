@@ -23,7 +23,6 @@ from .model import DEFAULT_MATERIAL, Instance
 
 _BINARY_ROW = np.dtype([("normal", "<f4", (3,)), ("corners", "<f4", (3, 3)), ("attribute", "<u2")])
 _SOLID = re.compile(rb"^[ \t]*solid[ \t]*([^\r\n]*)$", re.M)
-_VERTEX = re.compile(rb"vertex[ \t]+(\S+)[ \t]+(\S+)[ \t]+(\S+)")
 
 
 def stl_instances(path: Path, data: bytes) -> list[Instance]:
@@ -43,34 +42,37 @@ def stl_instances(path: Path, data: bytes) -> list[Instance]:
 
 
 def _ascii(path: Path, data: bytes) -> list[Instance]:
-    starts = [m for m in _SOLID.finditer(data)] or [None]
+    starts = [m for m in _SOLID.finditer(data)] if data.count(b"endsolid") > 1 else [_SOLID.search(data)]
     instances = []
     for i, match in enumerate(starts):
         begin = match.end() if match is not None else 0
         end = starts[i + 1].start() if i + 1 < len(starts) else len(data)
         block = data[begin:end]
         name = match.group(1).strip().decode("utf-8", "replace") if match is not None else ""
-        corners = _VERTEX.findall(block)
-        facets = len(re.findall(rb"\bendloop\b", block))
+        # what follows each 'vertex' up to the end of its line: three numbers
+        corners = [piece.split(b"\n", 1)[0] for piece in block.split(b"vertex")[1:]]
+        facets = block.count(b"endloop")
         if len(corners) != 3 * facets:
             raise fail(path, f"malformed STL: solid '{name or path.stem}' has {facets} facet loops but "
                              f"{len(corners)} vertices (3 per facet)")
-        try:
-            points = np.array(corners, dtype=np.float64).reshape(-1, 3) if corners else np.zeros((0, 3))
-        except ValueError:
-            bad = next(c for c in corners if not _is_number_triple(c))
-            shown = b" ".join(bad).decode("ascii", "replace")[:60]
-            raise fail(path, f"malformed STL: vertex '{shown}' is not three numbers") from None
-        instances.append(_instance(name or path.stem, points))
+        words = b" ".join(corners).split()
+        points = numbers(words, float) if len(words) == 3 * len(corners) else None
+        if points is None:
+            bad = next(c for c in corners if len(c.split()) != 3 or numbers(c.split(), float) is None)
+            shown = bad.strip().decode("ascii", "replace")[:60]
+            raise fail(path, f"malformed STL: vertex '{shown}' is not three numbers")
+        instances.append(_instance(name or path.stem, points.reshape(-1, 3)))
     return instances
 
 
-def _is_number_triple(corner: tuple[bytes, ...]) -> bool:
-    try:
-        [float(x) for x in corner]
-    except ValueError:
-        return False
-    return True
+def numbers(words: list[bytes], kind: type) -> np.ndarray | None:
+    """``words`` as float64 (``kind`` float) or int64 (int) numbers, or None when one is not."""
+    if not words:
+        return np.zeros(0, dtype=np.float64 if kind is float else np.int64)
+    try:  # numpy's own conversion of a bytes array: several times faster than float() per word
+        return np.array(words).astype(np.float64 if kind is float else np.int64)
+    except (ValueError, OverflowError):
+        return None
 
 
 def _instance(name: str, corners: np.ndarray) -> Instance:
