@@ -54,6 +54,12 @@ def cluster_config() -> dict[str, Any]:
         "distributed.worker.daemon": False,
         "distributed.logging.distributed": "error",
         "distributed.worker.multiprocessing-method": "forkserver",
+        # A worker's own threads hold the GIL against the asset being voxelized: the statistical
+        # profiler samples every thread each 10 ms, the event loop ticks each 20 ms. Off, and slower.
+        "distributed.worker.profile.enabled": False,
+        "distributed.admin.tick.interval": "500ms",
+        "distributed.worker.memory.monitor-interval": "1s",
+        "distributed.admin.system-monitor.interval": "2s",
     }
 
 
@@ -111,9 +117,10 @@ def run(client: Any, jobs: list[dict[str, Any]], task: Callable[[dict[str, Any]]
     pending = collections.deque(jobs)
     running: dict[Any, tuple[dict[str, Any], float]] = {}
     token = uuid.uuid4().hex[:8]
+    workers = Workers(client)
     try:
         while pending or running:
-            capacity = max(1, sum(client.nthreads().values())) * (1 if timeout else 2)
+            capacity = max(1, workers.threads()) * (1 if timeout else 2)
             while pending and len(running) < capacity:
                 job = pending.popleft()
                 key = f"slicemap-{job['index']}-{token}"
@@ -123,7 +130,8 @@ def run(client: Any, jobs: list[dict[str, Any]], task: Callable[[dict[str, Any]]
             except TimeoutError:
                 done = set()
             if done:
-                retried = _retried(client, [f.key for f in done])
+                # the scheduler's count of deaths under each task, asked only once a worker has left
+                retried = _retried(client, [f.key for f in done]) if workers.changed() else {}
                 for future in done:
                     job, _ = running.pop(future)
                     on_done(_outcome(future, job, retried.get(future.key, 0)))
@@ -134,6 +142,26 @@ def run(client: Any, jobs: list[dict[str, Any]], task: Callable[[dict[str, Any]]
             future.cancel()
             on_abandon(job)
         raise
+
+
+class Workers:
+    """The cluster's worker threads, asked at most once a second (each ask is a round trip), and
+    whether any worker has left (or been replaced) since the run began."""
+
+    def __init__(self, client: Any) -> None:
+        self.client = client
+        self.first = dict(client.nthreads())
+        self.last, self.when, self.left = self.first, time.monotonic(), False
+
+    def threads(self) -> int:
+        if time.monotonic() - self.when > 1.0:
+            self.last, self.when = dict(self.client.nthreads()), time.monotonic()
+            self.left = self.left or bool(set(self.first) - set(self.last))
+        return sum(self.last.values())
+
+    def changed(self) -> bool:
+        self.threads()
+        return self.left
 
 
 def _outcome(future: Any, job: dict[str, Any], suspicious: int) -> Outcome:
