@@ -2,7 +2,7 @@
 
     .venv-bench/bin/python bench/run.py            # everything (10-11 min on 2 shared cores)
     BENCH_QUICK=1 .venv-bench/bin/python bench/run.py   # dragon only, no trimesh, fewer points (~2.5 min)
-    .venv-bench/bin/python bench/run.py --parts side,e2e     # a subset (side, scaling, e2e, startup, extras)
+    .venv-bench/bin/python bench/run.py --parts side,e2e     # a subset (side, scaling, e2e, startup, extras, batch)
 
 What it measures (see bench/README.md for the caveats):
 
@@ -26,6 +26,9 @@ What it measures (see bench/README.md for the caveats):
   glTF on both backends, the dragon solid and conservative beside VTK's and Open3D's own whole
   processes (their reader, their voxelizer, a numpy write), the dragon's load, numba's compile
   time on a first run; each ratio printed beside the kernel-only ratio of the side part.
+* batch: whole libraries (bench/batch.py): 405 generated assets in every scene format at 64^3 and
+  128^3 to .binvox, one process per asset against voxelize --jobs 2 and slicemap batch on a Dask
+  LocalCluster of 1 and 2 workers.
 * extras, when their scripts are here and import: bench/volume_refract.py, bench/scale.py,
   bench/cull.py.
 
@@ -997,7 +1000,7 @@ def main() -> None:
     parser.add_argument("--worker", metavar="SPEC", help=argparse.SUPPRESS)
     parser.add_argument("--quick", action="store_true", default=os.environ.get("BENCH_QUICK", "") not in ("", "0"),
                         help="shorter run: the dragon only, no trimesh, fewer scaling points (also BENCH_QUICK=1)")
-    parser.add_argument("--parts", default="side,scaling,e2e,startup,extras")
+    parser.add_argument("--parts", default="side,scaling,e2e,startup,extras,batch")
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--output", default=str(HERE / "results.json"))
     parser.add_argument("--plot", default=str(HERE / "scaling.png"))
@@ -1051,6 +1054,11 @@ def main() -> None:
             results["startup"] = startup.measure(5)
         if "extras" in parts:
             results["extras"] = extras(args.quick, tmp)
+        if "batch" in parts:
+            import batch
+
+            say("bench: whole libraries (batch) ...")
+            results["batch"] = batch.measure(args.quick)
 
     results["machine"]["load_average_end"] = load_average()
     results["bench_seconds"] = time.perf_counter() - began
@@ -1090,6 +1098,14 @@ def main() -> None:
                 print("\nbench/scale.py (slicemap voxelize --size N N N, process wall, file written):\n" + item["text"])
             else:
                 print(f"\nbench/cull.py: {item.get('scene')}: " + ", ".join(f"{k.strip()} {v} ms" for k, v in item.get("ms", {}).items()))
+    if "batch" in parts:
+        import batch
+
+        print("\n" + "\n".join(batch.report(results["batch"])))
+        results["batch_targets"] = [{"target": f"{name} (issue 18)", "pass": passed, "detail": detail}
+                                    for name, passed, detail in batch.verdicts(results["batch"])]
+        for t in results["batch_targets"]:
+            print(f"{'PASS' if t['pass'] else 'FAIL'}  {t['target']}: {t['detail']}")
     if parts & {"side", "e2e", "scaling", "startup"}:
         results["targets"] = targets(rows, meshes, e2e, results.get("scaling"))
         if "startup" in parts:

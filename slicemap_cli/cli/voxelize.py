@@ -53,7 +53,8 @@ BAND_MEMORY_MIB = 512
               callback=options.positive_int, metavar="MIB", help="Memory for one band when streaming.")
 @options.allow_external_uris_option
 @click.option("-j", "--jobs", type=click.IntRange(1, 64), default=1, show_default=True,
-              help="With several scenes: worker processes, each with its own GL context.")
+              help="With several scenes: worker processes, each with its own GL context (a plain "
+                   "process pool; for whole libraries, with resume and retries: slicemap batch).")
 @options.json_option
 @options.force_tty_option
 @click.pass_context
@@ -77,7 +78,7 @@ def voxelize(
     as_json: bool,
     **view: Any,
 ) -> None:
-    """Voxelize SCENE (glTF .gltf/.glb, .obj, .ply) into a slicemap, or straight into any
+    """Voxelize SCENE (glTF .gltf/.glb, .obj, .ply, .stl, .off) into a slicemap, or straight into any
     format convert writes (.binvox, .vox, .npz, .ply points, .obj/.glb box meshes, -f dense).
 
     The grid looks along --axis at the scene's bounds (or --bounds), with --resolution voxels
