@@ -60,6 +60,9 @@ def cluster_config() -> dict[str, Any]:
         "distributed.admin.tick.interval": "500ms",
         "distributed.worker.memory.monitor-interval": "1s",
         "distributed.admin.system-monitor.interval": "2s",
+        # at most two assets per worker thread are in flight: nothing to steal, and stealing's
+        # periodic bookkeeping costs the scheduler (in this process) CPU the workers need
+        "distributed.scheduler.work-stealing": False,
     }
 
 

@@ -187,8 +187,9 @@ def _execute(jobs: list[dict[str, Any]], out: Path, redo: tuple[bool, bool], tim
         if bar is not None:
             bar.close()
         rows = manifest.close()
+    ours = set(manifest.order)
     return tally.summary(time.perf_counter() - start) | summary | {
-        "manifest": str(out / table.MANIFEST), "rows": [r for r in rows if r["output"] in set(manifest.order)]}
+        "manifest": str(out / table.MANIFEST), "rows": [r for r in rows if r["output"] in ours]}
 
 
 def _check_input(job: dict[str, Any], previous: dict[str, Any] | None, redo: tuple[bool, bool],
