@@ -128,8 +128,11 @@ def run(client: Any, jobs: list[dict[str, Any]], task: Callable[[dict[str, Any]]
                 job = pending.popleft()
                 key = f"slicemap-{job['index']}-{token}"
                 running[client.submit(task, job, key=key, pure=False, retries=0)] = (job, time.monotonic())
+            patience = 0.5  # seconds; with a timeout, no longer than until the first job's deadline
+            if timeout:
+                patience = min(patience, max(0.001, min(t for _, t in running.values()) + timeout - time.monotonic()))
             try:
-                done = wait(list(running), timeout=0.5, return_when="FIRST_COMPLETED").done
+                done = wait(list(running), timeout=patience, return_when="FIRST_COMPLETED").done
             except TimeoutError:
                 done = set()
             if done:
