@@ -497,7 +497,7 @@ def test_missing_directory_and_unknown_extension(tmp_path):
     (tmp_path / "folder.glb").mkdir()
     raises(tmp_path / "folder.glb", "is a folder, not a scene file")
     (tmp_path / "mesh.xyz").write_text("1 2 3\n")
-    raises(tmp_path / "mesh.xyz", "unknown scene format '.xyz' (known: .glb, .gltf, .obj, .ply)")
+    raises(tmp_path / "mesh.xyz", "unknown scene format '.xyz' (known: .glb, .gltf, .obj, .off, .ply, .stl)")
 
 
 def test_unreadable_file(tmp_path, monkeypatch):

@@ -161,7 +161,7 @@ def test_info_of_an_unknown_type_lists_scenes_too(invoke, tmp_path):
     result = invoke("info", tmp_path / "fake.txt")
     assert result.exit_code == 1
     line = one_error_line(result.stderr, "unknown file type '.txt'")
-    assert "slicemaps: .exr, .npy, .u32" in line and "scenes: .glb, .gltf, .obj, .ply" in line
+    assert "slicemaps: .exr, .npy, .u32" in line and "scenes: .glb, .gltf, .obj, .off, .ply, .stl" in line
 
 
 def test_an_outside_buffer_uri_names_the_option(invoke, tmp_path):
