@@ -269,7 +269,7 @@ def verdicts(results: dict) -> list[tuple[str, bool, str]]:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true")
-    parser.add_argument("--json", default=str(HERE / "results_batch.json"))
+    parser.add_argument("--json", default=str(REPO / "out" / "bench_batch.json"))
     args = parser.parse_args()
     results = measure(args.quick)
     print("\n".join(report(results)))
