@@ -135,7 +135,7 @@ def dask_cluster(tmp_path) -> Iterator[dict[str, Any]]:
     port = free_port()
     address = f"tcp://127.0.0.1:{port}"
     log = open(tmp_path / "dask.log", "w")
-    env = dict(ENV, DASK_DISTRIBUTED__SCHEDULER__ALLOWED_FAILURES="1")
+    env = dict(ENV, DASK_DISTRIBUTED__SCHEDULER__ALLOWED_FAILURES="1", DASK_DISTRIBUTED__SCHEDULER__WORKER_SATURATION="1.0")
     procs = [subprocess.Popen([DASK, "scheduler", "--host", "127.0.0.1", "--port", str(port),
                                "--dashboard-address", "127.0.0.1:0"],
                               env=env, stdout=log, stderr=log)]
@@ -328,3 +328,38 @@ def test_refuse_overwrite_names_the_first_clash_of_the_pairwise_rule(tmp_path) -
             assert want is None
 
     check()
+
+
+@pytest.mark.slow
+def test_a_worker_that_dies_is_retried_once_then_the_asset_fails(tmp_path) -> None:
+    """engine.run with a task that kills its own worker process (as a driver crash would): once
+    for one job (it succeeds on its second worker), every time for another (failed after two)."""
+    from slicemap_cli.batch import engine
+
+    marker = str(tmp_path / "crashed-once")
+
+    def task(job: dict) -> dict:  # a closure: Dask sends it by value
+        import os as _os
+        import time as _time
+
+        if job["name"] == "always" or (job["name"] == "once" and not _os.path.exists(marker)):
+            if job["name"] == "once":
+                open(marker, "w").close()
+            _time.sleep(0.05)
+            _os.kill(_os.getpid(), 9)
+        return {"name": job["name"], "pid": _os.getpid()}
+
+    jobs = [{"index": i, "name": name} for i, name in enumerate(["fine", "once", "always", "fine2"])]
+    outcomes: dict[str, Any] = {}
+    client, cluster = engine.connect(None, 2, False)
+    try:
+        engine.run(client, jobs, task, timeout=None, on_done=lambda o: outcomes.__setitem__(o.job["name"], o),
+                   on_abandon=lambda job: None)
+    finally:
+        client.close()
+        cluster.close()
+    assert set(outcomes) == {"fine", "once", "always", "fine2"}
+    assert outcomes["fine"].status == outcomes["fine2"].status == "ok"
+    assert outcomes["once"].status == "ok" and outcomes["once"].row["name"] == "once"
+    assert outcomes["always"].status == "failed" and outcomes["always"].attempts == 2
+    assert "died on both tries" in outcomes["always"].error

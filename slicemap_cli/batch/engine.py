@@ -5,13 +5,14 @@
   restarts it if it dies. ``scheduler='tcp://HOST:8786'`` uses an existing cluster (``dask
   scheduler`` / ``dask worker`` on many machines, dask-jobqueue ...), which must see the same
   files at the same paths.
-* **Jobs.** ``task(job)`` runs on a worker and returns the job's row. At most one job per worker
-  thread is in flight (two without ``timeout``, so a worker never waits for the client), so a
-  job's time since submission is its running time.
+* **Jobs.** ``task(job)`` runs on a worker and returns the job's row. With ``timeout`` at most
+  one job per worker thread is submitted, so a job's time since submission is its running time;
+  without, two (the second waits at the scheduler, ready for the first free worker).
 * **Faults.** A job whose worker dies (killed, or a crash in a driver) is retried once on another
   worker by the scheduler (``distributed.scheduler.allowed-failures`` = 1 on the embedded
-  cluster; an external scheduler uses its own setting, see docs/batch.md), then becomes a failed
-  row; every other job of that worker is rescheduled unharmed. A job past ``timeout`` seconds is
+  cluster, and ``worker-saturation`` = 1.0 so that a worker holds only the job it runs: a death
+  is blamed on that job alone; an external scheduler uses its own settings, see docs/batch.md),
+  then becomes a failed row. A job past ``timeout`` seconds is
   cancelled, its worker restarted (when it has a nanny) and its row marked ``timeout``. Ctrl-C
   cancels what is in flight and closes the cluster: ``on_abandon(job)`` is called for each job
   that did not finish, so the caller can remove its temporary files.
@@ -51,6 +52,9 @@ def cluster_config() -> dict[str, Any]:
     """The Dask settings of an embedded cluster: one retry after a worker dies, quiet logs."""
     return {
         "distributed.scheduler.allowed-failures": 1,
+        # a worker holds only the asset it runs (the rest wait at the scheduler): when it dies,
+        # the scheduler blames that asset alone, not the ones queued behind it on the worker
+        "distributed.scheduler.worker-saturation": 1.0,
         "distributed.worker.daemon": False,
         "distributed.logging.distributed": "error",
         "distributed.worker.multiprocessing-method": "forkserver",
