@@ -209,7 +209,7 @@ def test_external_cluster_option_change_and_a_killed_worker(library, dask_cluste
 
 
 @pytest.mark.slow
-def test_ctrl_c_leaves_whole_outputs_and_a_truthful_manifest_then_timeouts(library, tmp_path) -> None:
+def test_ctrl_c_leaves_whole_outputs_and_a_truthful_manifest(library, tmp_path) -> None:
     out = tmp_path / "out"
     run = subprocess.Popen([sys.executable, "-m", "slicemap_cli.cli.main", "batch", str(library["root"]), "-o",
                             str(out), *RES, "--workers", "2"], env=ENV, stderr=subprocess.PIPE, text=True)
@@ -223,6 +223,7 @@ def test_ctrl_c_leaves_whole_outputs_and_a_truthful_manifest_then_timeouts(libra
     assert run.returncode == 130, stderr
     table = rows(out)
     assert table and all(r["status"] == "ok" for r in table.values())
+    assert len(table) < len(library["assets"])  # it was stopped mid-batch
     made = {p.relative_to(out).as_posix() for p in out.rglob("*.binvox")}
     assert set(table) <= made  # every row it claims is there, whole
     for name in made:  # and whatever else was finished is whole too
@@ -231,13 +232,6 @@ def test_ctrl_c_leaves_whole_outputs_and_a_truthful_manifest_then_timeouts(libra
     time.sleep(0.5)
     assert no_temporaries(out)
 
-    late = tmp_path / "late"
-    done = slicemap("batch", library["assets"][0], library["assets"][1], "-o", late, *RES, "--workers", "1",
-                    "--timeout", "0.01", "--json")
-    assert done.returncode == 1
-    statuses = {r["status"] for r in rows(late).values()}
-    assert statuses == {"timeout"} and "took longer than --timeout" in done.stderr
-    assert no_temporaries(late)
 
 
 def test_sources_folders_globs_and_manifests(tmp_path) -> None:
@@ -331,9 +325,10 @@ def test_refuse_overwrite_names_the_first_clash_of_the_pairwise_rule(tmp_path) -
 
 
 @pytest.mark.slow
-def test_a_worker_that_dies_is_retried_once_then_the_asset_fails(tmp_path) -> None:
+def test_a_worker_that_dies_is_retried_once_then_the_asset_fails_and_timeouts(tmp_path) -> None:
     """engine.run with a task that kills its own worker process (as a driver crash would): once
-    for one job (it succeeds on its second worker), every time for another (failed after two)."""
+    for one job (it succeeds on its second worker), every time for another (failed after two);
+    then a job past its timeout."""
     from slicemap_cli.batch import engine
 
     marker = str(tmp_path / "crashed-once")
@@ -349,16 +344,27 @@ def test_a_worker_that_dies_is_retried_once_then_the_asset_fails(tmp_path) -> No
             _os.kill(_os.getpid(), 9)
         return {"name": job["name"], "pid": _os.getpid()}
 
+    def slow(job: dict) -> dict:
+        import time as _time
+
+        _time.sleep(job["sleep"])
+        return {"name": job["name"]}
+
     jobs = [{"index": i, "name": name} for i, name in enumerate(["fine", "once", "always", "fine2"])]
     outcomes: dict[str, Any] = {}
+    record = lambda o: outcomes.__setitem__(o.job["name"], o)  # noqa: E731
     client, cluster = engine.connect(None, 2, False)
     try:
-        engine.run(client, jobs, task, timeout=None, on_done=lambda o: outcomes.__setitem__(o.job["name"], o),
-                   on_abandon=lambda job: None)
+        engine.run(client, jobs, task, timeout=None, on_done=record, on_abandon=lambda job: None)
+        # --timeout: the slow job is stopped at its deadline (its worker restarted), the quick one is not
+        engine.run(client, [{"index": 9, "name": "slow", "sleep": 30}, {"index": 10, "name": "quick", "sleep": 0}],
+                   slow, timeout=1.0, on_done=record, on_abandon=lambda job: None)
     finally:
         client.close()
         cluster.close()
-    assert set(outcomes) == {"fine", "once", "always", "fine2"}
+    assert set(outcomes) == {"fine", "once", "always", "fine2", "slow", "quick"}
+    assert outcomes["slow"].status == "timeout" and "took longer than --timeout 1 s" in outcomes["slow"].error
+    assert outcomes["quick"].status == "ok"
     assert outcomes["fine"].status == outcomes["fine2"].status == "ok"
     assert outcomes["once"].status == "ok" and outcomes["once"].row["name"] == "once"
     assert outcomes["always"].status == "failed" and outcomes["always"].attempts == 2
