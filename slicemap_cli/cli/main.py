@@ -33,6 +33,8 @@ COMMANDS = {
     "scatter": ("slicemap_cli.cli.scatter:scatter",
                 "Render a closed object as a scattering medium (wax, jade, milk)."),
     "sdf": ("slicemap_cli.cli.sdf:sdf", "Signed distance field of a scene (exact) or of a slicemap's voxels."),
+    "batch": ("slicemap_cli.cli.batch:batch",
+              "Voxelize asset libraries on Dask: a results table, resume, retries."),
 }
 
 EXIT_CODES = """\b

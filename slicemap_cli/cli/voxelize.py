@@ -70,7 +70,8 @@ BAND_MEMORY_MIB = 512
               help="With --attributes color: a missing or undecodable texture is an error (default: a "
                    "warning, and the material's factor colour).")
 @click.option("-j", "--jobs", type=click.IntRange(1, 64), default=1, show_default=True,
-              help="With several scenes: worker processes, each with its own GL context.")
+              help="With several scenes: worker processes, each with its own GL context (a plain "
+                   "process pool; for whole libraries, with resume and retries: slicemap batch).")
 @options.time_options
 @options.json_option
 @options.force_tty_option
@@ -95,7 +96,7 @@ def voxelize(
     as_json: bool,
     **view: Any,
 ) -> None:
-    """Voxelize SCENE (glTF .gltf/.glb, .obj, .ply) into a slicemap, or straight into any
+    """Voxelize SCENE (glTF .gltf/.glb, .obj, .ply, .stl, .off) into a slicemap, or straight into any
     format convert writes (.binvox, .vox, .npz, .ply points, .obj/.glb box meshes, -f dense).
 
     The grid looks along --axis at the scene's bounds (or --bounds), with --resolution voxels
@@ -418,9 +419,14 @@ def writer_for(target: str, fmt: str | None) -> tuple[str, str]:
         f"formats .binvox, .vox, .npz, .ply, .obj, .glb and --format dense (bool .npy); pass --format")
 
 
-def _output_for(scene_path: str, output: str | None, fmt: str | None, batch: bool) -> str:
+def extension_for(fmt: str | None) -> str:
+    """The file extension voxelize gives an output of format ``fmt`` (default .exr)."""
     name = (fmt or "exr").lower().lstrip(".")
-    ext = ".npy" if name == "dense" else "." + name
+    return ".npy" if name == "dense" else "." + name
+
+
+def _output_for(scene_path: str, output: str | None, fmt: str | None, batch: bool) -> str:
+    ext = extension_for(fmt)
     stem = Path(scene_path).stem
     if output is None:
         return stem + ext
@@ -450,7 +456,10 @@ def _make_folder(folder: str) -> None:
 
 
 def _one(scene_path: str, target: str, mode: str, grid_opts: dict[str, Any], backend: str,
-         fmt: str | None, gl_ctx: Any, quiet: bool) -> dict[str, Any]:
+         fmt: str | None, gl_ctx: Any, quiet: bool, watertight: bool = False,
+         keep: dict[str, Any] | None = None) -> dict[str, Any]:
+    """Voxelize one scene into ``target``; its ``--json`` record. ``watertight`` adds whether
+    every object is closed; ``keep`` (a dict) receives the slicemap when it was not streamed."""
     from .. import formats
     from ..scene import load_scene
     from ..voxelize import GLVoxelizer, voxelize as run_voxelize, voxelize_robust
@@ -461,7 +470,7 @@ def _one(scene_path: str, target: str, mode: str, grid_opts: dict[str, Any], bac
     with timings.timed("load"):
         # Watertightness only matters for the solid warning (0.25 s of a 1M-triangle load).
         scene = load_scene(scene_path, allow_external_uris=grid_opts.get("allow_external_uris", False),
-                           compute_watertight=mode == "solid" and not grid_opts.get("robust", False),
+                           compute_watertight=watertight or (mode == "solid" and not grid_opts.get("robust", False)),
                            attributes=bool(grid_opts.get("attributes")))
     for warning in scene.warnings:
         log.warning("%s: %s", scene_path, warning)
@@ -514,7 +523,12 @@ def _one(scene_path: str, target: str, mode: str, grid_opts: dict[str, Any], bac
     if str(target) != "-":
         log.info("%s -> %s: %s, %d voxels set (%.3g%%) in %.2f s", scene_path, written,
                  grid.describe(), count, 100.0 * count / voxels, total)
-    return _record(scene_path, written, mode, backend, gl_path, grid, count, scene, report, streamed, timings, total)
+    record = _record(scene_path, written, mode, backend, gl_path, grid, count, scene, report, streamed, timings, total)
+    if watertight:
+        record["watertight"] = all(o.watertight for o in scene.objects)
+    if keep is not None and streamed is None:
+        keep["slicemap"] = slicemap
+    return record
 
 
 def _add_attributes(scene_path: str, scene: Any, slicemap: Any, grid_opts: dict[str, Any], timings: Timings,
