@@ -465,6 +465,6 @@ def test_bar_is_erased_before_log_lines(monkeypatch) -> None:
 def test_convert_shows_progress_on_a_terminal_and_leaves_none(tmp_path: Path) -> None:
     small_slicemap().write(str(tmp_path / "c.exr"))
     raw = on_terminal(["convert", "c.exr", "c.obj"], tmp_path)
-    assert b"converting c.exr" in raw and b"writing obj" in raw
+    assert b"converting c.exr" in raw and b"100%" in raw  # the writer reports as it goes (exchange.base.Meter)
     shown = visible_lines(raw)
     assert len(shown) == 1 and shown[0].startswith("slicemap: c.exr (exr) -> c.obj (obj)"), shown

@@ -183,6 +183,7 @@ def _execute(jobs: list[dict[str, Any]], out: Path, redo: tuple[bool, bool], tim
                            on_abandon=_abandon)
             finally:
                 _close(client, cluster)
+                _remove_stale_temporaries(todo)
     finally:
         if bar is not None:
             bar.close()
@@ -235,6 +236,21 @@ def _abandon(job: dict[str, Any]) -> None:
     vox._remove_temporaries(job["target"])
     if job["preview"]:
         vox._remove_temporaries(str(Path(job["target"]).with_suffix(".png")))
+
+
+def _remove_stale_temporaries(jobs: list[dict[str, Any]]) -> None:
+    """Once the cluster is closed no job of this batch is writing: a temporary file beside one of
+    its outputs was left by a worker that died mid-write (its job was retried elsewhere, or
+    failed). One listing per output folder, not per asset."""
+    by_folder: dict[Path, set[str]] = {}
+    for job in jobs:
+        for target in [Path(job["target"])] + ([Path(job["target"]).with_suffix(".png")] if job["preview"] else []):
+            by_folder.setdefault(target.parent, set()).add(target.name)
+    for folder, names in by_folder.items():
+        for temp in folder.glob(".*.tmp"):
+            # io.atomic names them .<name>.<random>.tmp
+            if temp.name[1:].rsplit(".", 2)[0] in names:
+                temp.unlink(missing_ok=True)
 
 
 def _close(client: Any, cluster: Any) -> None:
