@@ -16,7 +16,7 @@ import trimesh
 
 from slicemap_cli.grid import Grid
 from slicemap_cli.scene import Scene
-from slicemap_cli.slicemap import Slicemap
+from slicemap_cli.slicemap import Slicemap, record_voxels
 
 from scenes import icosphere_scene
 
@@ -221,3 +221,42 @@ def test_nvdb_header_names_the_grid_its_transform_and_voxels(tmp_path, invoke):
         np.testing.assert_allclose(head["vec"], index_to_world[:3, 3], atol=1e-12)
         if kind == "fog":
             assert head["voxels"] == sm.count()
+
+
+def _linear(srgb8: np.ndarray) -> np.ndarray:
+    """sRGB 8-bit -> linear, written from IEC 61966-2-1 (no library code)."""
+    c = srgb8 / 255.0
+    return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
+
+
+@needs_openvdb
+def test_colour_grid_holds_the_attribute_colours_in_fog_and_level_set(tmp_path, invoke, shared_scenes):
+    source = tmp_path / "duck.exr"
+    assert invoke("voxelize", shared_scenes / "gltf" / "Duck.glb", "--attributes", "color", "-r", "32",
+                  "--backend", "cpu", "-o", source).exit_code == 0
+    sm = Slicemap.read(source)
+    ijk = record_voxels(sm.words)  # record order, the order of the attribute arrays
+    colours = sm.attributes.color[:, :3]
+    assert len(np.unique(colours, axis=0)) > 4  # a textured duck, not one colour
+    pick = np.r_[np.arange(0, len(ijk), max(1, len(ijk) // 150)), len(ijk) - 1]
+    empty = sample_voxels(sm.grid.shape, 200, seed=3)
+    empty = empty[~sm.to_dense()[empty[:, 2], empty[:, 1], empty[:, 0]]]
+    probe = np.concatenate([ijk[pick], empty])
+    for kind, first in (("fog", "density"), ("level-set", "surface")):
+        out = tmp_path / f"{kind}.vdb"
+        assert invoke("convert", source, out, "--vdb", kind).exit_code == 0
+        grids = {g["name"]: g for g in read_vdb(out, probe)}
+        assert set(grids) == {first, "color"}
+        colour = grids["color"]
+        assert (colour["type"], colour["active"], colour["background"]) == ("vec3s", sm.count(), [0.0, 0.0, 0.0])
+        assert colour["metadata"]["vector_type"] == "invariant"
+        np.testing.assert_allclose(colour["world"], grids[first]["world"], rtol=0, atol=0)
+        got = np.array([v for v, _ in colour["values"]], dtype=np.float32)
+        active = np.array([a for _, a in colour["values"]])
+        assert active[:len(pick)].all() and not active[len(pick):].any()
+        np.testing.assert_allclose(got[:len(pick)], _linear(colours[pick].astype(np.float64)), rtol=0, atol=1e-6)
+        assert not got[len(pick):].any()
+        # the reader (lagrange, one grid per file) still reads the first grid back
+        back = tmp_path / f"{kind}.back.exr"
+        assert invoke("convert", out, back).exit_code == 0
+        assert np.array_equal(Slicemap.read(back).words, sm.words) or kind == "level-set"

@@ -37,7 +37,7 @@ from ..io.registry import fail
 from ..slicemap import Slicemap
 from .base import Options
 from .grids import natural_edge
-from .vdb_tree import GridSpec, fog_blocks, level_set_blocks, write_file
+from .vdb_tree import GridSpec, fog_blocks, level_set_blocks, vector_blocks, write_file
 
 #: The optional dependency and how to get it.
 VDB_EXTRA = "pip install 'slicemap[vdb]' (adobe-lagrange), or make bootstrap-dev"
@@ -46,7 +46,7 @@ VDB_EXTRA = "pip install 'slicemap[vdb]' (adobe-lagrange), or make bootstrap-dev
 _READ_BATCH = 1 << 22
 
 #: Grid names of the classes (and the colour grid of per-voxel attributes, see ``extra_grids``).
-FOG_NAME, LEVEL_SET_NAME = "density", "surface"
+FOG_NAME, LEVEL_SET_NAME, COLOR_NAME = "density", "surface", "color"
 
 
 def lagrange_volume(where: str) -> Any:
@@ -82,10 +82,27 @@ def _description(slicemap: Slicemap, extra: dict[str, Any] | None = None) -> dic
     return {"slicemap": json.dumps(described, sort_keys=True, allow_nan=False, default=json_default)}
 
 
+def srgb_to_linear(rgb8: np.ndarray) -> np.ndarray:
+    """(N, 3) uint8 sRGB -> float32 linear RGB (IEC 61966-2-1), what Blender, Houdini and
+    renderers expect in a volume's colour grid (they shade in linear light)."""
+    c = rgb8.astype(np.float64) / 255.0
+    return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4).astype(np.float32)
+
+
 def extra_grids(slicemap: Slicemap) -> list[GridSpec]:
-    """Further grids of the same file. The seam for per-voxel attributes (issue 19): a slicemap
-    that carries a colour per set voxel adds its ``Cd`` Vec3SGrid here; none do yet."""
-    return []
+    """Further grids of the same file: with colour attributes (``voxelize --attributes color``),
+    a Vec3SGrid ``color`` (class 'unknown', ``vector_type`` 'invariant'), linear RGB, on the
+    same transform, active exactly at the set voxels (unsampled ones grey, ``colors.UNSAMPLED``)."""
+    attrs = slicemap.attributes
+    if attrs is None or attrs.color is None:
+        return []
+    from .colors import attribute_arrays
+
+    arrays = attribute_arrays(slicemap)
+    grid = slicemap.grid
+    blocks = vector_blocks(arrays["ijk"], srgb_to_linear(arrays["color"][:, :3]), (grid.width, grid.height, grid.depth))
+    meta = {"vector_type": "invariant", "color_space": "linear sRGB (from sRGB 8-bit attributes)"}
+    return [GridSpec(COLOR_NAME, "unknown", index_to_world(grid), blocks, meta)]
 
 
 def vdb_bytes(slicemap: Slicemap, where: str, options: Options) -> bytes:
@@ -98,26 +115,54 @@ def vdb_bytes(slicemap: Slicemap, where: str, options: Options) -> bytes:
             from ..sdf import distance_from_bits
 
             field = distance_from_bits(slicemap, options.band)
-        return level_set_file(field, _description(slicemap))
+        return level_set_file(field, _description(slicemap), extra_grids(slicemap))
     spec = GridSpec(FOG_NAME, "fog volume", transform, fog_blocks(slicemap.words), _description(slicemap))
     return write_file([spec] + extra_grids(slicemap), {"creator": "slicemap"})
 
 
-def level_set_file(field: Any, description: dict[str, str] | None = None) -> bytes:
-    """The .vdb of a ``sdf.DistanceField`` (band voxels active; the whole grid for band None)."""
+def level_set_file(field: Any, description: dict[str, str] | None = None,
+                   extra: list[GridSpec] | None = None) -> bytes:
+    """The .vdb of a ``sdf.DistanceField`` (band voxels active; the whole grid for band None),
+    then the ``extra`` grids (the colour grid)."""
     width = float(field.band_width) if field.band is not None else float(np.abs(field.values).max()) + field.voxel_edge
     blocks = level_set_blocks(field.values, width)
     meta = dict(description or {})
     meta["slicemap_sdf"] = json.dumps(field.metadata(), sort_keys=True, allow_nan=False, default=json_default)
     spec = GridSpec(LEVEL_SET_NAME, "level set", index_to_world(field.grid), blocks, meta)
-    return write_file([spec], {"creator": "slicemap"})
+    return write_file([spec] + list(extra or []), {"creator": "slicemap"})
+
+
+def first_grid_only(data: bytes) -> bytes:
+    """The .vdb bytes cut to the first grid (lagrange.volume loads one-grid files only): the grid
+    count set to 1 and the file ended at the first grid's end offset, so every offset stays
+    valid. Files that do not parse so are returned unchanged (lagrange then says why)."""
+    try:
+        pos = 8 + 4 + 8 + 1 + 36
+        count, = struct.unpack_from("<i", data, pos)
+        pos += 4
+        for _ in range(count):
+            pos = _skip_meta_item(data, pos)
+        grids, = struct.unpack_from("<i", data, pos)
+        if grids <= 1:
+            return data
+        count_at = pos
+        pos += 4
+        for _ in range(3):  # unique name, type, instance parent
+            size, = struct.unpack_from("<I", data, pos)
+            pos += 4 + size
+        end, = struct.unpack_from("<q", data, pos + 16)
+        if not pos < end <= len(data):
+            return data
+    except (struct.error, ValueError, UnicodeDecodeError):
+        return data
+    return data[:count_at] + struct.pack("<i", 1) + data[count_at + 4:end]
 
 
 def nvdb_from_vdb(data: bytes, where: str) -> bytes:
     """A NanoVDB file (uncompressed, one grid) of the first grid of a .vdb file's bytes."""
     volume = lagrange_volume(where)
     try:
-        return bytes(volume.Grid.load(data).to_buffer("nvdb", volume.Compression.Uncompressed))
+        return bytes(volume.Grid.load(first_grid_only(data)).to_buffer("nvdb", volume.Compression.Uncompressed))
     except (RuntimeError, ValueError) as exc:
         raise fail(where, f"lagrange.volume could not make the NanoVDB grid ({exc})") from None
 
@@ -179,7 +224,7 @@ def decode_vdb(data: bytes, where: str, options: Options) -> Slicemap:
         raise fail(where, "not an OpenVDB file (no ' BDV' magic)")
     volume = lagrange_volume(where)
     try:
-        vdb = volume.Grid.load(data)
+        vdb = volume.Grid.load(first_grid_only(data))
     except (RuntimeError, ValueError) as exc:
         raise fail(where, f"not a readable OpenVDB file ({exc})") from None
     level_set = vdb.grid_class == volume.GridClass.LevelSet

@@ -1,5 +1,5 @@
 """The bytes of an OpenVDB file (format version 224, read by OpenVDB 6 and later): FloatGrids
-of the standard Tree_float_5_4_3 (root -> 32^3 internal -> 16^3 internal -> 8^3 leaves), ZIP
+(and Vec3SGrids, ``Blocks.components == 3``) of the standard Tree_float_5_4_3 / Tree_vec3s_5_4_3 (root -> 32^3 internal -> 16^3 internal -> 8^3 leaves), ZIP
 compressed with active-value masks, built from per-8^3-block arrays.
 
 Written here rather than through a library so that (1) the bytes are deterministic (OpenVDB
@@ -28,6 +28,7 @@ COMPRESSION = 0x1 | 0x2
 #: Per-node metadata bytes of io::writeCompressedValues.
 NO_MASK_OR_INACTIVE_VALS, NO_MASK_AND_MINUS_BG, MASK_AND_TWO_INACTIVE_VALS = 0, 1, 5
 TREE_TYPE = "Tree_float_5_4_3"
+TREE_TYPES = {1: TREE_TYPE, 3: "Tree_vec3s_5_4_3"}
 LEAF, LOWER, UPPER = 3, 4, 5  # log2 of each node's children per axis
 LOWER_SPAN, UPPER_SPAN = 1 << (LEAF + LOWER), 1 << (LEAF + LOWER + UPPER)  # 128, 4096 voxels
 
@@ -45,9 +46,11 @@ class Blocks:
         2: a leaf, row ``leaf_row[bx, by, bz]`` of the leaf arrays.
     leaf_masks : (N, 64) uint8
         Active-voxel masks, byte 8x + y holding bit z.
-    leaf_values : (N, 512) float32 or None
+    leaf_values : (N, 512) float32, (N, 512, 3) float32 (a Vec3SGrid) or None
         Every voxel's value in offset order (x * 64 + y * 8 + z); None: 1.0 where active, the
         background elsewhere (a fog volume).
+    components : 1 (FloatGrid) or 3 (Vec3SGrid: every tile value and the background are
+        ``(v, v, v)`` of the scalar given, 0 for the colour grid).
     """
 
     kind: np.ndarray
@@ -57,6 +60,7 @@ class Blocks:
     tile_value: float
     tile_active: bool
     background: float
+    components: int = 1
 
     @property
     def active_voxels(self) -> int:
@@ -128,6 +132,26 @@ def level_set_blocks(sdf: np.ndarray, band: float) -> Blocks:
     return Blocks(kind, rows, masks, values, -float(band), False, float(band))
 
 
+def vector_blocks(ijk: np.ndarray, values: np.ndarray, size: tuple[int, int, int]) -> Blocks:
+    """Blocks of a Vec3SGrid active exactly at the voxels ``ijk`` (N, 3) (i, j, k) with ``values``
+    (N, 3) float32, background (0, 0, 0), no tiles, in a W x H x D grid ``size``."""
+    kind = np.zeros(tuple(-(-int(s) // 8) for s in size), dtype=np.uint8)
+    rows = np.full(kind.shape, -1, dtype=np.int64)
+    ijk = np.asarray(ijk, dtype=np.int64)
+    block, local = ijk // 8, ijk % 8
+    flat = np.ravel_multi_index(tuple(block.T), kind.shape) if len(ijk) else np.zeros(0, np.int64)
+    unique, row = np.unique(flat, return_inverse=True)
+    kind.flat[unique] = 2
+    rows.flat[unique] = np.arange(len(unique))
+    offset = local[:, 0] * 64 + local[:, 1] * 8 + local[:, 2]
+    leaf_values = np.zeros((len(unique), 512, 3), dtype=np.float32)
+    leaf_values[row, offset] = values
+    active = np.zeros((len(unique), 512), dtype=bool)
+    active[row, offset] = True
+    masks = np.packbits(active.reshape(-1, 64, 8), axis=-1, bitorder="little").reshape(-1, 64)
+    return Blocks(kind, rows, masks, leaf_values, 0.0, False, 0.0, components=3)
+
+
 # -- serialization ---------------------------------------------------------------------------
 
 def _string(text: str) -> bytes:
@@ -163,6 +187,7 @@ def _compressed_values(values: np.ndarray, active: np.ndarray, child: np.ndarray
     inactive values and selection mask where needed, then the active values zipped."""
     inactive = ~active & ~child
     negative = inactive & (values < 0) if background != 0 else np.zeros_like(inactive)
+    assert values.ndim == 1 or background == 0, "vector grids: background 0 only"
     if not negative.any():
         head = bytes([NO_MASK_OR_INACTIVE_VALS])
     elif negative.sum() == inactive.sum():
@@ -199,6 +224,8 @@ class _Writer:
         active = tile & self.b.tile_active
         values = np.where(tile, np.float32(self.b.tile_value), np.float32(self.b.background)).astype(np.float32)
         values[child] = 0.0
+        if self.b.components > 1:
+            values = np.repeat(values[:, None], self.b.components, axis=1)
         out = [_mask_bytes(child), _mask_bytes(active),
                _compressed_values(values, active, child, self.b.background)]
         for flat in np.nonzero(child)[0]:
@@ -256,9 +283,11 @@ def grid_bytes(spec: GridSpec, start: int) -> bytes:
     for at in zip(*np.nonzero(root_kind)):
         origin = tuple(int(a) * UPPER_SPAN for a in at)
         (tiles if root_kind[at] == 1 else children).append(origin)
-    topo = [struct.pack("<i", 1), struct.pack("<f", blocks.background), struct.pack("<II", len(tiles), len(children))]
+    n = blocks.components
+    topo = [struct.pack("<i", 1), struct.pack(f"<{n}f", *[blocks.background] * n),
+            struct.pack("<II", len(tiles), len(children))]
     for origin in tiles:
-        topo.append(struct.pack("<3if?", *origin, blocks.tile_value, blocks.tile_active))
+        topo.append(struct.pack(f"<3i{n}f?", *origin, *[blocks.tile_value] * n, blocks.tile_active))
     for origin in children:
         ux, uy, uz = (o // LOWER_SPAN for o in origin)
         kinds = upper_kind[ux:ux + 32, uy:uy + 32, uz:uz + 32]
@@ -275,7 +304,7 @@ def grid_bytes(spec: GridSpec, start: int) -> bytes:
         "file_voxel_count": ("int64", struct.pack("<q", blocks.active_voxels)),
     }
     meta.update({key: ("string", value.encode()) for key, value in spec.metadata.items()})
-    head = (_string(spec.name) + _string(TREE_TYPE) + _string(""))
+    head = (_string(spec.name) + _string(TREE_TYPES[blocks.components]) + _string(""))
     body_start = start + len(head) + 24
     body = [struct.pack("<I", COMPRESSION), _meta(meta),
             _string("AffineMap"), matrix.T.astype("<f8").tobytes()]  # OpenVDB's Mat4d is row-vector
