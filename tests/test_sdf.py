@@ -103,18 +103,30 @@ def test_exact_band_gl_matches_brute_force(torus, gl_ctx):
     check_field(field, mesh, grid, atol=2e-6 * extent)  # float32 positions relative to the grid
 
 
-def test_band_all_is_an_upper_bound_and_exact_near_the_surface(torus):
-    scene, mesh, grid = torus
+def _band_all_meshes() -> list[tuple[str, trimesh.Trimesh, list[float]]]:
+    torus = trimesh.creation.torus(1.0, 0.4, major_sections=16, minor_sections=8)
+    torus.apply_transform(trimesh.transformations.rotation_matrix(0.5, [1, 1, 0]))
+    box = trimesh.creation.box([1.0, 0.6, 1.4])
+    box.apply_transform(trimesh.transformations.rotation_matrix(0.7, [0.3, 1, 0.2]))
+    pair = trimesh.util.concatenate([trimesh.creation.icosphere(1, 0.5).apply_translation([-0.7, 0, 0]),
+                                     trimesh.creation.capsule(1.0, 0.3, count=[8, 8]).apply_translation([0.6, 0.2, -0.3])])
+    return [("torus", torus, [0.2, -1.0, 0.35]), ("box", box, [0.0, 0.0, 1.0]), ("pair", pair, [1.0, 0.4, -0.2])]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["torus", "box", "pair"])
+def test_band_all_is_exact_at_every_voxel(name):
+    _, mesh, view = next(m for m in _band_all_meshes() if m[0] == name)
+    scene = Scene.from_arrays(mesh.vertices, mesh.faces, name=name)
+    # a grid wider than the mesh, so most voxels lie beyond the 2-voxel seed band
+    grid = Grid.for_view(np.concatenate([mesh.vertices * 1.6]), view, resolution=32)
     field = signed_distance(scene, grid, band=None, backend="cpu")
-    rng = np.random.default_rng(2)
-    kji = np.argwhere(np.ones(field.values.shape, bool))[rng.choice(field.values.size, 300, replace=False)]
+    kji = np.argwhere(np.ones(field.values.shape, bool))
     exact = brute_distance(centres(grid, kji), mesh.vertices[mesh.faces])
-    got = np.abs(field.values[kji[:, 0], kji[:, 1], kji[:, 2]])
-    assert np.all(got >= exact.astype(np.float32) * (1 - 1e-6))
-    edge = float(np.min(grid.voxel_size))
-    near = exact < 2 * edge
-    assert np.all(np.abs(got[near] - exact[near]) <= np.spacing(exact[near].astype(np.float32)))
-    assert np.abs(got - exact).max() < edge  # measured: a small fraction of a voxel
+    got = np.abs(field.values[kji[:, 0], kji[:, 1], kji[:, 2]]).astype(np.float64)
+    far = exact > 2.5 * float(np.min(grid.voxel_size))
+    assert far.mean() > 0.5
+    assert np.all(np.abs(got - exact) <= np.spacing(exact.astype(np.float32))), np.abs(got - exact).max()
 
 
 def test_level_set_zero_crossing_within_half_a_voxel(torus):

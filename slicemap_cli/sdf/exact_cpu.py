@@ -126,3 +126,58 @@ def distance_to_ids_cpu(points, tri, ids, out):
                                            tri[f, 0, 0], tri[f, 0, 1], tri[f, 0, 2],
                                            tri[f, 1, 0], tri[f, 1, 1], tri[f, 1, 2],
                                            tri[f, 2, 0], tri[f, 2, 1], tri[f, 2, 2]))
+
+
+#: Voxels per axis of the blocks that share one candidate-triangle pass in ``refine_far_cpu``.
+REFINE_BLOCK = 8
+
+
+@njit(cache=True, parallel=True)
+def refine_far_cpu(points, bound, starts, tri, lo, hi, out):  # noqa: PLR0913
+    """Exact distance of far voxels, given an upper bound.
+
+    ``points`` (N, 3) world voxel centres grouped by block (``starts`` the CSR of the blocks),
+    ``bound`` (N,) float64 a distance to some triangle (so the nearest is no further), ``tri``
+    (F, 3, 3), ``lo``/``hi`` (F, 3) the triangles' world AABBs; ``out`` (N,) float64 gets the
+    least exact point-triangle distance.
+
+    Candidate set (provable): a triangle T with dist(p, T) <= bound(p) for some p of the block
+    has dist(box, AABB(T)) <= dist(p, AABB(T)) <= dist(p, T) <= max bound, box being the AABB of
+    the block's points; every such T is measured at every point of the block (and per point
+    skipped only when dist(p, AABB(T)) already exceeds the running minimum, which again it
+    cannot be below). So the minimum is taken over a superset of the triangles that can be the
+    nearest: it is the exact one.
+    """
+    blocks = len(starts) - 1
+    for b in prange(blocks):
+        s, e = starts[b], starts[b + 1]
+        bx0, by0, bz0 = points[s, 0], points[s, 1], points[s, 2]
+        bx1, by1, bz1 = bx0, by0, bz0
+        worst = 0.0
+        for n in range(s, e):
+            out[n] = bound[n] * bound[n]
+            bx0, bx1 = min(bx0, points[n, 0]), max(bx1, points[n, 0])
+            by0, by1 = min(by0, points[n, 1]), max(by1, points[n, 1])
+            bz0, bz1 = min(bz0, points[n, 2]), max(bz1, points[n, 2])
+            worst = max(worst, bound[n])
+        worst2 = worst * worst * (1.0 + 1e-9)
+        for f in range(len(tri)):
+            gx = max(lo[f, 0] - bx1, 0.0, bx0 - hi[f, 0])
+            gy = max(lo[f, 1] - by1, 0.0, by0 - hi[f, 1])
+            gz = max(lo[f, 2] - bz1, 0.0, bz0 - hi[f, 2])
+            if gx * gx + gy * gy + gz * gz > worst2:
+                continue
+            for n in range(s, e):
+                px, py, pz = points[n, 0], points[n, 1], points[n, 2]
+                gx = max(lo[f, 0] - px, 0.0, px - hi[f, 0])
+                gy = max(lo[f, 1] - py, 0.0, py - hi[f, 1])
+                gz = max(lo[f, 2] - pz, 0.0, pz - hi[f, 2])
+                if gx * gx + gy * gy + gz * gz > out[n]:
+                    continue
+                d2 = point_triangle_sq(px, py, pz, tri[f, 0, 0], tri[f, 0, 1], tri[f, 0, 2],
+                                       tri[f, 1, 0], tri[f, 1, 1], tri[f, 1, 2],
+                                       tri[f, 2, 0], tri[f, 2, 1], tri[f, 2, 2])
+                if d2 < out[n]:
+                    out[n] = d2
+        for n in range(s, e):
+            out[n] = np.sqrt(out[n])

@@ -5,9 +5,11 @@ surface, the exact Euclidean distance to the nearest triangle (world units, floa
 computation), negative inside. The sign comes from the solid slicemap of the same grid (parity
 at voxel centres, ``--robust``: the three-axis vote). Beyond the band the value is
 ``±band_width`` (the band's edge, as OpenVDB's level-set background), or with ``band=None``
-(``--band all``) the distance to the triangle nearest to the closest band voxel (propagated by
-an exact Euclidean distance transform of the band: an upper bound of the true distance, equal
-to it wherever that triangle is the nearest one).
+(``--band all``) exact everywhere too: beyond a 2-voxel exact band, the distance to the triangle
+of the closest band voxel (an exact Euclidean distance transform of the band) is an upper bound
+U, and every 8^3 block of such voxels is then measured against each triangle whose bounding box
+lies within the block's largest U of the block (a provable superset of the triangles that can be
+nearest; ``exact_cpu.refine_far_cpu``).
 
 ``distance_from_bits(slicemap)`` is for users who only have voxels: the exact Euclidean
 distance transform of the set voxels' centres, d = e - h/2 outside and -(e - h/2) inside, with e
@@ -195,10 +197,11 @@ def signed_distance(
 
 
 def _propagate(dist: np.ndarray, ids: np.ndarray, tri: np.ndarray, grid: Grid) -> np.ndarray:
-    """Every voxel's distance to the triangle of its nearest band voxel (exact EDT indices)."""
+    """Every voxel's exact distance: the band's, and beyond it the distance to the triangle of the
+    nearest band voxel (exact EDT indices) as an upper bound, then refined exactly."""
     from scipy.ndimage import distance_transform_edt
 
-    from .exact_cpu import distance_to_ids_cpu
+    from .exact_cpu import REFINE_BLOCK, distance_to_ids_cpu, refine_far_cpu
 
     seeded = ids >= 0
     if not seeded.any():
@@ -210,8 +213,20 @@ def _propagate(dist: np.ndarray, ids: np.ndarray, tri: np.ndarray, grid: Grid) -
     k, j, i = np.nonzero(far)
     points = grid.to_world(np.stack([i + 0.5, j + 0.5, k + 0.5], axis=1).astype(np.float64))
     out = dist.copy()
-    far_values = np.empty(len(owner), dtype=np.float64)
-    distance_to_ids_cpu(np.ascontiguousarray(points), tri, owner.astype(np.int64), far_values)
+    bound = np.empty(len(owner), dtype=np.float64)
+    distance_to_ids_cpu(np.ascontiguousarray(points), tri, owner.astype(np.int64), bound)
+    # the bound made exact: blocks of far voxels, each measured against every triangle that can
+    # be nearer than the bound (exact_cpu.refine_far_cpu)
+    block = (k // REFINE_BLOCK * (-(-grid.height // REFINE_BLOCK)) + j // REFINE_BLOCK) \
+        * (-(-grid.width // REFINE_BLOCK)) + i // REFINE_BLOCK
+    order = np.argsort(block, kind="stable")
+    starts = np.searchsorted(block[order], np.unique(block), side="left")
+    starts = np.append(starts, len(order)).astype(np.int64)
+    exact = np.empty(len(order), dtype=np.float64)
+    refine_far_cpu(np.ascontiguousarray(points[order]), np.ascontiguousarray(bound[order]), starts, tri,
+                   np.ascontiguousarray(tri.min(axis=1)), np.ascontiguousarray(tri.max(axis=1)), exact)
+    far_values = np.empty(len(order), dtype=np.float64)
+    far_values[order] = exact
     out[far] = far_values.astype(np.float32)
     return out
 
