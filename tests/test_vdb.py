@@ -1,6 +1,7 @@
 """OpenVDB / NanoVDB output and .vdb input, read back by independent code: Debian's
 python3-openvdb (OpenVDB's own bindings, run with the system python3, tests/vdb_reader.py) for
-every .vdb; for .nvdb a header parser written here from NanoVDB's GridData / TreeData layout
+every .vdb; for .nvdb a header and leaf parser written here from NanoVDB's GridData / TreeData /
+LeafData layout
 (Debian's nanovdb_print 10.0 predates the NanoVDB2 file magic lagrange writes and refuses it)."""
 from __future__ import annotations
 
@@ -260,3 +261,58 @@ def test_colour_grid_holds_the_attribute_colours_in_fog_and_level_set(tmp_path, 
         back = tmp_path / f"{kind}.back.exr"
         assert invoke("convert", out, back).exit_code == 0
         assert np.array_equal(Slicemap.read(back).words, sm.words) or kind == "level-set"
+
+
+NANO_LEAF_BYTES = 2144  # LeafData<float>: bbox min (3 int32), bbox dif (3 uint8), flags, mask (64), 4 stats, values
+
+
+def nvdb_leaves(data: bytes) -> dict:
+    """Every leaf of a float NanoVDB grid, from NanoVDB's TreeData / LeafData layout: TreeData
+    (after the 672-byte GridData) holds the byte offsets of the leaf, lower, upper and root
+    arrays (relative to the tree), the node counts and the active tile counts per level; a leaf
+    is its bbox min (the origin & ~7), mask (bit n of uint64 word n // 64, n = x*64 + y*8 + z
+    local) and 512 float32 values at byte 96. Returns the active voxels' (i, j, k), their values,
+    the tile counts and the header's active voxel count."""
+    name_size = struct.unpack_from("<I", data, 16 + 136)[0]
+    tree = 16 + 176 + name_size + 672
+    leaf_at = struct.unpack_from("<Q", data, tree)[0]
+    leaves = struct.unpack_from("<I", data, tree + 32)[0]
+    tiles = struct.unpack_from("<3I", data, tree + 44)
+    voxels = struct.unpack_from("<Q", data, tree + 56)[0]
+    ijk, values = [], []
+    local = np.stack(np.unravel_index(np.arange(512), (8, 8, 8)), axis=1)
+    for n in range(leaves):
+        at = tree + leaf_at + n * NANO_LEAF_BYTES
+        origin = np.array(struct.unpack_from("<3i", data, at)) & ~7
+        bits = np.unpackbits(np.frombuffer(data, np.uint8, 64, at + 16), bitorder="little").astype(bool)
+        ijk.append(origin + local[bits])
+        values.append(np.frombuffer(data, "<f4", 512, at + 96)[bits])
+    return {"ijk": np.concatenate(ijk), "values": np.concatenate(values), "tiles": tiles, "voxels": voxels}
+
+
+@needs_openvdb
+def test_nvdb_leaves_hold_the_voxels_and_values_of_the_vdb(tmp_path, invoke):
+    pytest.importorskip("lagrange.volume")
+    source, sm = rotated_sphere_slicemap(tmp_path, invoke)
+    dense = sm.to_dense()
+    # fog: leaf voxels are set voxels of value 1; the rest of the set voxels are whole 8^3 tiles
+    assert invoke("convert", source, tmp_path / "fog.nvdb").exit_code == 0
+    fog = nvdb_leaves((tmp_path / "fog.nvdb").read_bytes())
+    leaf_ijk = fog["ijk"]
+    assert np.all(fog["values"] == 1.0) and dense[leaf_ijk[:, 2], leaf_ijk[:, 1], leaf_ijk[:, 0]].all()
+    assert fog["tiles"][1:] == (0, 0) and fog["tiles"][0] > 0
+    assert len(leaf_ijk) + 512 * fog["tiles"][0] == fog["voxels"] == sm.count()
+    leaf_blocks = {tuple(b) for b in leaf_ijk // 8}
+    rest = np.argwhere(dense)[:, ::-1]
+    rest = rest[[tuple(b) not in leaf_blocks for b in rest // 8]]
+    assert len(rest) == 512 * fog["tiles"][0]  # they fill whole blocks
+    # level set: the same active voxels and float32 values as OpenVDB reads from the .vdb
+    assert invoke("convert", source, tmp_path / "ls.vdb", "--vdb", "level-set").exit_code == 0
+    assert invoke("convert", source, tmp_path / "ls.nvdb", "--vdb", "level-set").exit_code == 0
+    ls = nvdb_leaves((tmp_path / "ls.nvdb").read_bytes())
+    assert ls["tiles"] == (0, 0, 0)
+    pick = np.arange(0, len(ls["ijk"]), max(1, len(ls["ijk"]) // 300))
+    (read,) = read_vdb(tmp_path / "ls.vdb", ls["ijk"][pick])
+    assert read["active"] == len(ls["ijk"]) == ls["voxels"]
+    assert all(active for _, active in read["values"])
+    assert np.array_equal(np.array([v for v, _ in read["values"]], np.float32), ls["values"][pick])
