@@ -125,6 +125,26 @@ def interpolate(times, out, mode, t, quat):
     return norm((math.sin((1 - s) * th) * q0 + math.sin(s * th) * q1) / math.sin(th))
 
 
+def canonical(faces):
+    """Each triangle rotated to start at its smallest index (the same triangle, the same winding)."""
+    faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+    k = np.argmin(faces, axis=1)
+    return np.stack([faces[np.arange(len(faces)), (k + i) % 3] for i in range(3)], axis=1)
+
+
+def triangles(idx, mode):
+    """(n, 3) triangles of a primitive's index list, spec 3.7.2.1: TRIANGLES, TRIANGLE_STRIP
+    (p_i = v_i, v_{i+(1+i%2)}, v_{i+(2-i%2)}), TRIANGLE_FAN (p_i = v_{i+1}, v_{i+2}, v_0)."""
+    n = len(idx)
+    if mode == 4:
+        return idx[: n // 3 * 3].reshape(-1, 3)
+    if mode == 5:
+        return np.array([[idx[i], idx[i + 1 + i % 2], idx[i + 2 - i % 2]] for i in range(n - 2)], int).reshape(-1, 3)
+    if mode == 6:
+        return np.array([[idx[i + 1], idx[i + 2], idx[0]] for i in range(n - 2)], int).reshape(-1, 3)
+    raise ValueError(f"mode {mode} has no triangles")
+
+
 def posed(path, t: float, animation: int | None = 0):
     doc = Document(path)
     g = doc.json
@@ -160,6 +180,8 @@ def posed(path, t: float, animation: int | None = 0):
             continue
         mesh = g["meshes"][n["mesh"]]
         for prim in mesh["primitives"]:
+            if prim.get("mode", 4) not in (4, 5, 6):
+                continue  # points and lines: no triangles
             pos = doc.read(prim["attributes"]["POSITION"])
             targets = prim.get("targets", [])
             w = local[i]["w"] if local[i]["w"] is not None else mesh.get("weights", [0] * len(targets))
@@ -188,7 +210,10 @@ def posed(path, t: float, animation: int | None = 0):
             else:
                 p = (world(i) @ homog.T).T[:, :3]
             idx = doc.read(prim["indices"]).ravel().astype(int) if "indices" in prim else np.arange(len(pos))
+            tri = triangles(idx, prim.get("mode", 4))
+            if np.linalg.det(world(i)[:3, :3]) < 0:  # spec 3.7.4: a mirror's front faces wind clockwise
+                tri = tri[:, ::-1]
             verts.append(p)
-            faces.append(idx.reshape(-1, 3) + base)
+            faces.append(tri + base)
             base += len(p)
     return np.vstack(verts), np.vstack(faces)

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from anim_reference import posed
+from anim_reference import canonical, posed
 from anim_scenes import add_accessor, animated_gltf
 
 _REPO = Path(__file__).resolve().parents[1]
@@ -34,8 +34,9 @@ def _compare(path, animation):
     anim = rig.animations[animation] if animation is not None else None
     for t in _times(anim):
         expected, faces = posed(path, t, animation)
-        got = rig.posed_vertices(rig.pose(t, animation))
-        assert np.array_equal(faces, rig.faces)
+        pose = rig.pose(t, animation)
+        got = rig.posed_vertices(pose)
+        assert np.array_equal(canonical(faces), canonical(rig.faces_at(pose)))
         scale = max(1.0, float(np.abs(expected).max()))
         assert np.abs(got - expected).max() <= 1e-9 * scale, (path, t)
 

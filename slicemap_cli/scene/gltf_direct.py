@@ -163,6 +163,18 @@ def fan_faces(indices: np.ndarray) -> np.ndarray:
     return np.stack([flat[1:-1], flat[2:], np.full(len(flat) - 2, flat[0])], axis=1)
 
 
+def strip_faces(indices: np.ndarray) -> np.ndarray:
+    """(n - 2, 3) int64 triangles of a TRIANGLE_STRIP over ``indices`` (n,), glTF 2.0 spec
+    3.7.2.1: triangle i is (v[i], v[i+1], v[i+2]) for even i and (v[i+2], v[i+1], v[i]) for odd
+    i (the spec's orientation; the vertex order trimesh gives the static reader's strips)."""
+    flat = np.asarray(indices, dtype=np.int64).reshape(-1)
+    if len(flat) < 3:
+        return np.zeros((0, 3), dtype=np.int64)
+    tri = np.stack([flat[:-2], flat[1:-1], flat[2:]], axis=1)
+    tri[1::2] = tri[1::2, ::-1]
+    return tri
+
+
 def fan_vertex_count(header: dict, prim: dict) -> int:
     """How many vertices a primitive's fan runs through (its indices, else its POSITIONs)."""
     accessor = prim["indices"] if "indices" in prim else prim["attributes"]["POSITION"]

@@ -8,6 +8,9 @@ everything a pose needs (glTF 2.0 spec 3.7.3 skins, 3.7.2.2 morph targets, 3.11 
   a skinned mesh has its ``JOINTS_0/1`` and ``WEIGHTS_0/1`` (normalised to sum 1), whose
   matrices are ``world(joint) @ inverseBindMatrix`` (the skinned node's own transform is
   ignored, as the spec says);
+- a primitive whose node's world matrix mirrors (negative determinant, glTF 2.0 spec 3.7.4)
+  has its triangles' winding reversed in that pose, as the static loader does: per frame, since
+  a scale channel can take the determinant's sign across zero (``Rig.faces_at``);
 - before that, its morph target POSITION deltas are added, weighted by the mesh's default
   ``weights``, overridden by the node's ``weights``, overridden by an animation's weights channel.
 
@@ -29,7 +32,7 @@ from .messages import fail, short_error
 from .model import SceneObject
 
 MAX_INFLUENCES = 8  # JOINTS_0/WEIGHTS_0 and JOINTS_1/WEIGHTS_1
-_TRIANGLES, _FAN = 4, 6
+_TRIANGLES, _STRIP, _FAN = 4, 5, 6
 
 
 @dataclass
@@ -70,6 +73,7 @@ class Rig:
     sha256: str = ""
     warnings: list[str] = field(default_factory=list)
     skins: int = 0
+    object_nodes: list[int] = field(default_factory=list)  # per object: the node whose determinant sets its winding
 
     @property
     def morph_target_count(self) -> int:
@@ -112,6 +116,25 @@ class Rig:
         flat = np.concatenate(weights) if weights else np.zeros(0)
         return Pose(float(t), matrices, np.asarray(flat, dtype=np.float64), world)
 
+    def mirrored(self, pose: Pose) -> np.ndarray:
+        """(objects,) bool: is the object's node world matrix a mirror (determinant < 0) in ``pose``?"""
+        if not self.object_nodes:
+            return np.zeros(len(self.objects), dtype=bool)
+        linear = pose.node_world[np.asarray(self.object_nodes, dtype=np.int64), :3, :3]
+        return np.linalg.det(linear) < 0
+
+    def faces_at(self, pose: Pose) -> np.ndarray:
+        """(F, 3) int64 faces in ``pose``: ``faces`` with each mirrored object's winding reversed."""
+        flips = self.mirrored(pose)
+        if not flips.any():
+            return self.faces
+        faces = self.faces.copy()
+        for obj in np.flatnonzero(flips):
+            o = self.objects[obj]
+            rows = slice(o.first_face, o.first_face + o.face_count)
+            faces[rows] = faces[rows][:, [0, 2, 1]]
+        return faces
+
     def posed_vertices(self, pose: Pose) -> np.ndarray:
         """(V, 3) float64 world positions of every vertex in ``pose`` (numba)."""
         from .posing import pose_vertices
@@ -126,7 +149,7 @@ class Rig:
         bad = int(np.count_nonzero(~np.isfinite(vertices).all(axis=1)))
         if bad:
             raise SceneError(f"{self.source}: {bad} posed vertices are not finite at t={pose.time:g} s")
-        return Scene(vertices, self.faces, self.face_object, self.objects, self.source, self.sha256,
+        return Scene(vertices, self.faces_at(pose), self.face_object, self.objects, self.source, self.sha256,
                      list(self.warnings))
 
 
@@ -246,7 +269,7 @@ def _build(path: Path, header: dict, accessor, warnings: list[str]) -> Rig:
     slots: list[tuple[int, np.ndarray | None]] = []
     skin_base: dict[int, int] = {}
     weight_slots, weight_base = [], {}
-    parts, names, materials, skipped = [], [], [], 0
+    parts, names, materials, part_nodes, skipped = [], [], [], [], 0
     for n in placed:
         node = nodes[n]
         if "mesh" not in node:
@@ -267,7 +290,7 @@ def _build(path: Path, header: dict, accessor, warnings: list[str]) -> Rig:
             weight_slots.append((n, np.asarray(default, dtype=np.float64)))
         for p, prim in enumerate(mesh["primitives"]):
             mode = prim.get("mode", _TRIANGLES)
-            if mode not in (_TRIANGLES, _FAN):
+            if mode not in (_TRIANGLES, _STRIP, _FAN):
                 skipped += 1
                 continue
             part = _primitive(header, accessor, n, m, p, prim, skin, skin_base.get(skin), rigid_slot,
@@ -275,15 +298,16 @@ def _build(path: Path, header: dict, accessor, warnings: list[str]) -> Rig:
             if len(part[1]) == 0:
                 continue
             parts.append(part)
+            part_nodes.append(n)
             name = node.get("name") or mesh.get("name") or f"node{n}"
             names.append(name)
             materials.append(_gltf_material(header, m, p))
     if skipped:
-        warnings.append(f"skipped {skipped} primitives that are not triangles or fans")
+        warnings.append(f"skipped {skipped} primitives that are not triangles, strips or fans (points, lines)")
     if not parts:
         raise SceneError("no triangles")
     return _join(parts, _unique_names(names), materials, animations, slots, weight_slots, header, roots,
-                 warnings, len(skin_base))
+                 warnings, len(skin_base), part_nodes)
 
 
 def _skin_slots(header: dict, s: int, accessor) -> list[tuple[int, np.ndarray]]:
@@ -307,7 +331,7 @@ def _skin_slots(header: dict, s: int, accessor) -> list[tuple[int, np.ndarray]]:
 
 def _primitive(header, accessor, n, m, p, prim, skin, base, rigid_slot, weight_first, k):
     """(rest (V, 3), faces (F, 3), joints (V, 8), influence (V, 8), morph (V, 3), deltas (V*k, 3))."""
-    from .gltf_direct import fan_faces
+    from .gltf_direct import fan_faces, strip_faces
 
     where = f"node {n} mesh {m} primitive {p}"
     attributes = prim["attributes"]
@@ -317,6 +341,8 @@ def _primitive(header, accessor, n, m, p, prim, skin, base, rigid_slot, weight_f
     flat = np.asarray(accessor(prim["indices"])[0], dtype=np.int64).reshape(-1) if "indices" in prim else np.arange(v)
     if prim.get("mode", _TRIANGLES) == _FAN:
         faces = fan_faces(flat)
+    elif prim.get("mode") == _STRIP:
+        faces = strip_faces(flat)
     else:
         faces = flat[: len(flat) // 3 * 3].reshape(-1, 3)
     if len(faces) and (faces.min() < 0 or faces.max() >= v):
@@ -383,7 +409,7 @@ def _skin_influence(header, accessor, attributes, skin, base, v, where):
     return out_j, out_w
 
 
-def _join(parts, names, materials, animations, slots, weight_slots, header, roots, warnings, skins) -> Rig:
+def _join(parts, names, materials, animations, slots, weight_slots, header, roots, warnings, skins, part_nodes) -> Rig:
     offsets = np.cumsum([0] + [len(part[0]) for part in parts])
     delta_offsets = np.cumsum([0] + [len(part[5]) for part in parts])
     morph = []
@@ -407,5 +433,5 @@ def _join(parts, names, materials, animations, slots, weight_slots, header, root
         morph=np.ascontiguousarray(np.concatenate(morph), dtype=np.int32),
         deltas=np.ascontiguousarray(np.concatenate([p[5] for p in parts]).reshape(-1, 3)),
         animations=animations, slots=slots, weight_slots=weight_slots, header=header, roots=roots,
-        warnings=warnings, skins=skins,
+        warnings=warnings, skins=skins, object_nodes=list(part_nodes),
     )

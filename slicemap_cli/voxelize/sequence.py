@@ -8,7 +8,9 @@ numba posing kernel (``scene.posing``). Per frame only the matrix table (each en
 multiplied by the grid's world -> grid matrix, float32 3x4 rows) and the morph weights go to
 the GPU, and 24 bytes reset the frame's box, which the pose pass reduces on the GPU (min and
 max grid coordinates, read back before the voxelizers run: their footprint and word span, so
-no vertex is posed on the CPU per frame): ``bytes_per_frame`` says how many.
+no vertex is posed on the CPU per frame): ``bytes_per_frame`` says how many. A frame where an
+object's node starts or stops mirroring (its determinant changes sign: ``Rig.faces_at``) also
+rewrites that object's faces, winding reversed, in the resident face buffer (counted too).
 
 A frame whose geometry reaches outside the grid's columns (``inside`` False: it must be
 clipped), and grids the resident path does not cover (fitted, perspective), take the static
@@ -54,6 +56,7 @@ class FrameVoxelizer:
         self.bytes_per_frame = 0
         self.resident_frames = 0
         self._gl: dict[str, Any] = {}
+        self._flips = np.zeros(len(rig.objects), dtype=bool)  # the winding the face buffer holds
         if backend == "gl" and self.resident and ctx is not None and ctx.version_code >= 430:
             self._upload()
 
@@ -132,6 +135,7 @@ class FrameVoxelizer:
             if len(weights):
                 gl_state["weights"].write(weights.tobytes())
         self.bytes_per_frame = table.nbytes + weights.nbytes + len(_EMPTY_BOUNDS)  # + the box's reset
+        self.bytes_per_frame += self._sync_winding(pose)
         n = len(self.rig.rest)
         program = gl_state["program"]
         for binding, key in enumerate(("posed", "floats", "ints", "deltas", "matrices", "weights")):
@@ -153,12 +157,26 @@ class FrameVoxelizer:
         return voxelizer.run_resident((gl_state["posed"], gl_state["faces"]), (n, len(self.rig.faces)), box,
                                       self.grid, self.mode, self.timings)
 
+    def _sync_winding(self, pose: Pose) -> int:
+        """Rewrite the resident faces of the objects whose mirroring changed; the bytes written."""
+        flips = self.rig.mirrored(pose)
+        written = 0
+        for obj in np.flatnonzero(flips != self._flips):
+            o = self.rig.objects[obj]
+            faces = self.rig.faces[o.first_face:o.first_face + o.face_count]
+            data = np.ascontiguousarray(faces[:, [0, 2, 1]] if flips[obj] else faces, dtype=np.uint32).tobytes()
+            with self.timings.timed("upload"):
+                self._gl["faces"].write(data, offset=12 * o.first_face)
+            written += len(data)
+        self._flips = flips
+        return written
+
     def _cpu_frame(self, pose: Pose) -> np.ndarray:
         from ..scene.posing import pose_vertices
         from .api import _run_cpu
 
         with self.timings.timed("pose"):
             vertices = pose_vertices(self.rig, self.grid_matrices(pose), pose.weights).astype(np.float32)
-        faces = np.ascontiguousarray(self.rig.faces, dtype=np.uint32)
+        faces = np.ascontiguousarray(self.rig.faces_at(pose), dtype=np.uint32)
         self.bytes_per_frame = 0
         return _run_cpu(vertices, faces, self.grid, self.mode, None, self.timings, None)
