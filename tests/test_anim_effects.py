@@ -250,7 +250,7 @@ def test_animated_effects_bad_input_is_one_line(tmp_path, invoke, monkeypatch):
         (("refract", scene, "--time", "0.5", "-o", "r.png"), 1, "rigid motion only"),
         (("shadow", scene, "--time", "0.5", "--light-from-scene", "-o", "s.png"), 1, "KHR_lights_punctual"),
         (("shadow", scene, "--frames", "0:1:0.5", "--maps", "m.exr", "-o", "s.png"), 2, "--maps goes with one pose"),
-        (("shadow", scene, "--frames", "0:1:0.5", "-o", "s.jpg"), 2, "animated PNG"),
+        (("shadow", scene, "--frames", "0:1:0.5", "-o", "s.jpg"), 2, ".png (APNG) or .gif"),
         (("shadow", scene, "--frames", "0:1:0.5", "--light-fit", "shadows", "-o", "s.png"), 2, "--light-fit scene"),
         (("shadow", scene, "--time", "1", "--light-from-scene", "--light-dir", "0", "-1", "0", "-o", "s.png"), 2,
          "--light-from-scene"),

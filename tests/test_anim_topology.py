@@ -148,3 +148,45 @@ def test_mirrored_frames_voxels_and_resident_faces(tmp_path, gl_ctx, backend, mo
     if backend == "gl":  # the faces (12 bytes each) go up in the frame where the sign changes, only
         base = 48 * len(rig.slots) + 24
         assert sent == [base, base, base + 12 * len(rig.faces), base]
+
+
+def _gif_matches_frames(gif, frames):
+    """The GIF has one frame per numbered PNG, each that PNG up to GIF's palette, looping."""
+    from PIL import Image, ImageSequence
+
+    with Image.open(gif) as animation:
+        assert animation.format == "GIF" and animation.n_frames == len(frames)
+        assert animation.info.get("loop") == 0
+        for picture, name in zip(ImageSequence.Iterator(animation), frames):
+            got = np.asarray(picture.convert("RGB"), dtype=np.int16)
+            with Image.open(name) as png:
+                expected = np.asarray(png.convert("RGB"), dtype=np.int16)
+            assert got.shape == expected.shape and np.abs(got - expected).mean() < 6.0, name
+
+
+def test_sequences_write_gif_and_one_picture_refuses_it(tmp_path, invoke, monkeypatch):
+    from anim_scenes import animated_gltf
+
+    monkeypatch.chdir(tmp_path)
+    scene = animated_gltf(tmp_path / "gen.gltf")
+    small = ("--size", "64", "48", "--samples", "1")
+    shadow = invoke("shadow", scene, "--frames", "0:1:0.5", "--light-resolution", "48", *small, "-o", "walk.gif")
+    assert shadow.exit_code == 0, shadow.output
+    _gif_matches_frames("walk.gif", ["walk_0000.png", "walk_0001.png", "walk_0002.png"])
+    voxels = invoke("voxelize", scene, "--frames", "0:12:6f", "-r", "32", "-o", "gen_{frame:03d}.exr")
+    assert voxels.exit_code == 0, voxels.output
+    viewed = invoke("view", "gen.json", "-o", "seq.gif", *small)
+    assert viewed.exit_code == 0, viewed.output
+    _gif_matches_frames("seq.gif", ["seq_0000.png", "seq_0006.png", "seq_0012.png"])
+    refused = [
+        ("shadow", scene, "--time", "0.5", "-o", "one.gif"),
+        ("refract", scene, "--time", "0.5", "-o", "one.gif"),
+        ("view", "gen_000.exr", "-o", "one.gif"),
+    ]
+    for args in refused:
+        result = invoke(*args)
+        lines = result.output.strip().splitlines()
+        assert result.exit_code == 2 and len(lines) == 1 and ".png" in lines[0] and "one.gif" in lines[0], args
+        assert not (tmp_path / "one.gif").exists()
+    jpeg = invoke("shadow", scene, "--frames", "0:1:0.5", "-o", "walk.jpg")
+    assert jpeg.exit_code == 2 and ".gif" in jpeg.output and not list(tmp_path.glob("walk_*.jpg"))

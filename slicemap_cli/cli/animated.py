@@ -99,13 +99,14 @@ _ONE_POSE = {"slicemap_path": "--slicemap", "save_path": "--save-slicemap", "map
 
 
 def _picture_sequence_checks(ctx: click.Context, output: str, sequence: bool) -> None:
+    from .options import picture_output
+
+    picture_output(output, sequence)
     if not sequence:
         return
     for name, flag in _ONE_POSE.items():
         if ctx.params.get(name) is not None:
             raise click.UsageError(f"{flag} goes with one pose (--time), not with --frames")
-    if Path(output).suffix.lower() != ".png":
-        raise click.UsageError(f"-o {output}: a sequence's animated picture is an animated PNG: give a .png name")
 
 
 def run_shadow_frames(ctx: click.Context, scene_path: str, output: str, time_opts: dict[str, Any],

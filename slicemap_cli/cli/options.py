@@ -248,6 +248,27 @@ def picture_path(ctx: click.Context, param: click.Parameter, value: Any) -> Any:
     return value
 
 
+def sequence_picture_path(ctx: click.Context, param: click.Parameter, value: Any) -> Any:
+    """-o of a command that writes one picture or a sequence's animated one (.gif too): the
+    name is checked by ``picture_output`` once the command knows which."""
+    from pathlib import Path
+
+    from ..io.png import ANIMATION_SUFFIXES
+
+    if value is None or value == "-" or Path(value).suffix.lower() not in ANIMATION_SUFFIXES:
+        return picture_path(ctx, param, value)
+    return value
+
+
+def picture_output(output: str, sequence: bool) -> None:
+    """The one picture-output rule (``io.png.picture_output_problem``) as a usage error."""
+    from ..io.png import picture_output_problem
+
+    problem = picture_output_problem(output, sequence)
+    if problem is not None:
+        raise click.UsageError(problem)
+
+
 def volume_mesh_path(ctx: click.Context, param: click.Parameter, value: Any) -> Any:
     from pathlib import Path
 

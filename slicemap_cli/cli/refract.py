@@ -14,8 +14,9 @@ log = logging.getLogger("slicemap")
 
 @click.command(short_help="Render a closed object as refracting glass.")
 @click.argument("scene_path", metavar="OBJECT")
-@click.option("-o", "--output", required=True, metavar="PICTURE", callback=options.picture_path,
-              help="The render: .png, .jpg or .jpeg, or '-' for PNG on stdout.")
+@click.option("-o", "--output", required=True, metavar="PICTURE", callback=options.sequence_picture_path,
+              help="The render: .png, .jpg or .jpeg, or '-' for PNG on stdout; with --frames the animated "
+                   "picture, .png (APNG) or .gif.")
 @click.option("--slicemap", "slicemap_path", default=None, metavar="PATH",
               help="A solid slicemap of OBJECT (slicemap voxelize --mode solid). Default: "
                    "voxelize it here at --resolution. Regular and fitted (--grid fitted) "
@@ -110,6 +111,7 @@ def refract(
     if animated.animated(time_opts):
         animated.run_refract_frames(ctx, scene_path, output, time_opts, as_json)
         return
+    options.picture_output(output, False)
     from ..effects import refract as rf
 
     options.no_overwrite({"OBJECT": scene_path, "--slicemap": slicemap_path,

@@ -19,9 +19,9 @@ _LIGHT_FLAGS = {"light_dir": "--light-dir", "light_pos": "--light-pos", "light_t
 
 @click.command(short_help="Render a scene with transmittance shadows (layered, semi-transparent).")
 @click.argument("scene_path", metavar="SCENE")
-@click.option("-o", "--output", default=None, metavar="PICTURE", callback=options.picture_path,
+@click.option("-o", "--output", default=None, metavar="PICTURE", callback=options.sequence_picture_path,
               help="The shaded render: .png, .jpg or .jpeg, or '-' for PNG on stdout (default: SCENE's "
-                   "name + _shadow.png, here).")
+                   "name + _shadow.png, here); with --frames the animated picture, .png (APNG) or .gif.")
 @options.light_options(
     direction_help="Directional light: the direction light travels [default: -0.4 -1 -0.3, from above].",
     position_help="Spot light at this point instead (a perspective light grid).", spot=True)
@@ -142,6 +142,7 @@ def shadow(
     if animated.animated(time_opts):
         animated.run_shadow_frames(ctx, scene_path, output, time_opts, as_json)
         return
+    options.picture_output(output, False)
     options.no_overwrite({"SCENE": scene_path, "--slicemap": slicemap_path},
                          {"-o": output, "--maps": maps_path, "--save-slicemap": save_path})
     for target in (output, maps_path, save_path):

@@ -14,8 +14,9 @@ log = logging.getLogger("slicemap")
 
 @click.command(short_help="Picture of a slicemap (shaded voxels or a montage of slices) or of a scene.")
 @click.argument("path", metavar="IN", callback=options.stdin_input)
-@click.option("-o", "--output", required=True, callback=options.picture_path, metavar="PICTURE",
-              help="The picture: .png, .jpg or .jpeg by its extension, or '-' for PNG on stdout.")
+@click.option("-o", "--output", required=True, callback=options.sequence_picture_path, metavar="PICTURE",
+              help="The picture: .png, .jpg or .jpeg by its extension, or '-' for PNG on stdout; for a "
+                   "sequence manifest the animated picture, .png (APNG) or .gif.")
 @options.camera_options("in front, above right, every set voxel (or the scene) in view",
                         "the centre of the set voxels' box or the scene's bounds", fov=40.0, size_help='Image size in pixels (renders; a montage sizes itself).')
 @click.option("--color-by", type=click.Choice(["depth", "fixed", "voxel"]), default=None,
@@ -103,6 +104,7 @@ def view(
     if path != "-" and fmt is None and looks_like_manifest(path):
         _view_sequence(path, output, eye, look_at, up, fov, size, color_by, color, samples, as_json)
         return
+    options.picture_output(output, False)
     options.no_overwrite({"IN": path}, {"-o": output})
     check_target(Path(output))
 
@@ -128,8 +130,7 @@ def _view_sequence(path: str, output: str, eye: Any, look_at: Any, up: Any, fov:
     from ..effects.sequence.pictures import frame_pictures, view_sequence
     from ..formats.manifest import read_manifest
 
-    if Path(output).suffix.lower() not in (".png", ".gif"):
-        raise click.UsageError(f"-o {output}: a sequence's animated picture is .png (APNG) or .gif")
+    options.picture_output(output, True)
     seq = read_manifest(path)
     names = frame_pictures(output, [f["frame"] for f in seq.frames])
     options.no_overwrite({"IN": [path] + [str(seq.frame_path(f)) for f in seq.frames]}, {"-o": [output] + names})

@@ -2,7 +2,9 @@
 the CLI, and ``write_png`` for a PNG whatever the name.
 
 The name's extension decides the format (``PICTURE_SUFFIXES``: .png, .jpg, .jpeg); ``-`` writes
-a PNG to stdout (never to a terminal, see ``registry.check_stdout``).
+a PNG to stdout (never to a terminal, see ``registry.check_stdout``). A sequence's animated
+picture (``write_animation``) is an APNG (.png) or a GIF (.gif, ``ANIMATION_SUFFIXES``);
+``picture_output_problem`` is the one rule for both kinds of -o name.
 
 Pillow is imported when a picture is written, not with the package (start-up time).
 """
@@ -25,6 +27,26 @@ PICTURE_SUFFIXES = {
     ".jpg": ("JPEG", {"quality": 95, "subsampling": 0}),
     ".jpeg": ("JPEG", {"quality": 95, "subsampling": 0}),
 }
+
+#: Animated picture extension -> Pillow format (the animated picture of a sequence).
+ANIMATION_SUFFIXES = {".png": "PNG", ".gif": "GIF"}
+
+
+def picture_output_problem(path: str | os.PathLike[str], sequence: bool) -> str | None:
+    """Why ``path`` cannot be the picture output (one line), or None: a sequence's animated
+    picture is .png (APNG) or .gif and a file; one picture is .png, .jpg, .jpeg or '-'."""
+    suffix = "" if is_stdio(path) else Path(path).suffix.lower()
+    if sequence:
+        if suffix in ANIMATION_SUFFIXES:
+            return None
+        return (f"-o {path}: a sequence's animated picture is .png (APNG) or .gif "
+                f"(the frames are numbered PNGs beside it)")
+    if is_stdio(path) or suffix in PICTURE_SUFFIXES:
+        return None
+    if suffix in ANIMATION_SUFFIXES:
+        return f"-o {path}: .gif is for sequences (--frames, a manifest); one picture is .png, .jpg or .jpeg"
+    shown = f"'{suffix}'" if suffix else "(no extension)"
+    return f"-o {path}: unknown picture format {shown}: pictures are {', '.join(PICTURE_SUFFIXES)}, or '-' for PNG on stdout"
 
 
 def picture_format(path: str | os.PathLike[str]) -> str:
@@ -80,7 +102,7 @@ def write_animation(path: str | os.PathLike[str], images: list, fps: float) -> P
     from PIL import Image
 
     target = Path(path)
-    name = "GIF" if target.suffix.lower() == ".gif" else "PNG"
+    name = ANIMATION_SUFFIXES.get(target.suffix.lower(), "PNG")
     pictures = [Image.fromarray(image, mode="RGB") for image in images]
     duration = max(1, int(round(1000.0 / fps)))
     return write_atomically(target, lambda fp: pictures[0].save(

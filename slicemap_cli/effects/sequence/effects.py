@@ -13,8 +13,8 @@ frames' bounds (``sequence_bounds``):
 - refract (rigid motion only: node TRS, no skins or morph targets): the solid grid, the default
   camera and the backdrop are made for that box.
 
-A sequence writes ``STEM_{frame:04d}.png`` beside ``output`` and the animated picture (an APNG,
-.png) to ``output`` itself, as ``view`` does for a manifest; one pose (``--time``)
+A sequence writes ``STEM_{frame:04d}.png`` beside ``output`` and the animated picture (an APNG
+for .png, a GIF for .gif) to ``output`` itself, as ``view`` does for a manifest; one pose (``--time``)
 writes ``output`` alone.
 """
 from __future__ import annotations
