@@ -190,3 +190,33 @@ def test_sequences_write_gif_and_one_picture_refuses_it(tmp_path, invoke, monkey
         assert not (tmp_path / "one.gif").exists()
     jpeg = invoke("shadow", scene, "--frames", "0:1:0.5", "-o", "walk.jpg")
     assert jpeg.exit_code == 2 and ".gif" in jpeg.output and not list(tmp_path.glob("walk_*.jpg"))
+
+
+def _bounds_scenes(tmp_path):
+    from anim_scenes import animated_gltf
+
+    from test_animation import ANIMATED, SHARED_FILES
+
+    return [ANIMATED / name for name in SHARED_FILES] + [animated_gltf(tmp_path / "gen.gltf"), _scene(tmp_path / "f.gltf")]
+
+
+def test_gpu_sequence_bounds_equal_cpu_posing(tmp_path, gl_ctx):
+    """The union (and each frame's box) from the GPU pose pass equals posing every vertex on the
+    CPU, exactly, so the sequence's grid is the same."""
+    from slicemap_cli.effects.sequence import FrameTime, sequence_bounds
+    from slicemap_cli.grid import Grid
+    from slicemap_cli.scene.rig import load_rig
+    from slicemap_cli.voxelize.sequence import posed_bounds
+
+    for path in _bounds_scenes(tmp_path):
+        rig = load_rig(path)
+        if not rig.animations:
+            continue
+        anim = rig.animations[0]
+        frames = [FrameTime(k, t) for k, t in enumerate(np.linspace(anim.start, anim.end, 7))]
+        cpu_union, cpu_extents = sequence_bounds(rig, 0, frames)
+        gpu_union, gpu_extents = sequence_bounds(rig, 0, frames, gl_ctx)
+        assert posed_bounds(rig, [rig.pose(f.time) for f in frames], gl_ctx) is not None  # not the fallback
+        assert np.array_equal(cpu_union, gpu_union), path
+        assert all(np.array_equal(a, b) for a, b in zip(cpu_extents, gpu_extents)), path
+        assert Grid.for_bounds(gpu_union, resolution=64).same_as(Grid.for_bounds(cpu_union, resolution=64))

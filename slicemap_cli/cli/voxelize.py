@@ -193,10 +193,6 @@ def _run_animated(scenes: tuple[str, ...], output: str | None, mode: str, grid_o
     sequence = time_opts.get("frames_spec") is not None
     outputs = [pattern.format(frame=f.frame) for f in frames] + ([str(manifest_path(pattern))] if sequence else [])
     options.no_overwrite({"SCENE": list(scenes)}, {"-o": outputs})
-    union, extents = sequence_bounds(rig, index, frames)
-    bounds = grid_opts.get("bounds")
-    corners = [[x, y, z] for x in union[:, 0] for y in union[:, 1] for z in union[:, 2]]
-    grid = options.build_grid(corners, union if bounds is None else bounds, grid_opts)
 
     def write(slicemap: Any, target: str) -> Any:
         if kind == "ours":
@@ -208,6 +204,10 @@ def _run_animated(scenes: tuple[str, ...], output: str | None, mode: str, grid_o
     gl_ctx = None
     try:
         backend, gl_ctx = open_backend(backend)
+        union, extents = sequence_bounds(rig, index, frames, gl_ctx)  # on the GPU with GL
+        bounds = grid_opts.get("bounds")
+        corners = [[x, y, z] for x in union[:, 0] for y in union[:, 1] for z in union[:, 2]]
+        grid = options.build_grid(corners, union if bounds is None else bounds, grid_opts)
         with options.progress_bar(f"voxelizing {len(frames)} frames", enabled=not quiet) as progress:
             run = run_sequence(rig, index, frames, grid, mode, backend, pattern, write, ctx=gl_ctx, extents=extents,
                                fps=time_opts.get("fps") or 24.0, progress=progress,

@@ -40,12 +40,16 @@ def _pose(rest, joints, influence, morph, deltas, matrices, weights, out):
         out[v, 2] = oz
 
 
-def pose_vertices(rig, matrices: np.ndarray, weights: np.ndarray) -> np.ndarray:
-    """(V, 3) float64 posed positions (see the module doc)."""
-    out = np.empty((len(rig.rest), 3))
+def pose_vertices(rig, matrices: np.ndarray, weights: np.ndarray, rows: np.ndarray | None = None) -> np.ndarray:
+    """(V, 3) float64 posed positions (see the module doc); ``rows``: only those vertices
+    (the same values, bit for bit, as those rows of the whole pose)."""
+    rest, joints, influence, morph = rig.rest, rig.joints, rig.influence, rig.morph
+    if rows is not None:
+        rest, joints, influence, morph = (np.ascontiguousarray(a[rows]) for a in (rest, joints, influence, morph))
+    out = np.empty((len(rest), 3))
     weights = np.ascontiguousarray(weights, dtype=np.float64).reshape(-1)
     if len(weights) == 0:
         weights = np.zeros(1)
-    _pose(rig.rest, rig.joints, rig.influence, rig.morph, rig.deltas if len(rig.deltas) else np.zeros((1, 3)),
+    _pose(rest, joints, influence, morph, rig.deltas if len(rig.deltas) else np.zeros((1, 3)),
           np.ascontiguousarray(matrices, dtype=np.float64), weights, out)
     return out

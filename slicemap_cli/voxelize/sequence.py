@@ -180,3 +180,88 @@ class FrameVoxelizer:
         faces = np.ascontiguousarray(self.rig.faces_at(pose), dtype=np.uint32)
         self.bytes_per_frame = 0
         return _run_cpu(vertices, faces, self.grid, self.mode, None, self.timings, None)
+
+
+def _error_bound(rig: Rig, pose: Pose, radius: float, delta: float) -> float:
+    """A bound on |float32 pose - float64 pose| of any vertex (generous: 1e-5 ~ 170 float32
+    ulps of the largest term a posed coordinate sums)."""
+    linear = np.abs(pose.matrices[:, :3, :3]).sum(axis=2).max(axis=1)
+    shift = np.abs(pose.matrices[:, :3, 3]).max(axis=1)
+    reach = radius + float(np.abs(pose.weights).sum()) * delta
+    return 1e-5 * float((linear * reach + shift).max()) + 1e-30
+
+
+def posed_bounds(rig: Rig, poses: list[Pose], ctx: Any) -> list[np.ndarray] | None:
+    """Per pose, the exact world bounds (2, 3) float64 of the vertices the faces use, as posing
+    every vertex on the CPU gives them, from the pose pass on the GPU: the rig goes up once (the
+    used vertices only); per pose the matrix table and weights go up, the pass reduces a float32
+    box, a second pass lists the vertices within the float32 error bound of its faces, and only
+    those are posed on the CPU (numba, the same kernel) for the exact min and max. None where
+    the GPU path does not apply (no GL 4.3, a non-finite pose)."""
+    from ..scene.posing import pose_vertices
+
+    if ctx is None or ctx.version_code < 430 or not poses:
+        return None
+    used = np.zeros(len(rig.rest), dtype=bool)
+    used[rig.faces.ravel()] = True
+    rows = np.flatnonzero(used)
+    n = len(rows)
+    floats = np.empty((n, 11), dtype=np.float32)
+    floats[:, :3], floats[:, 3:] = rig.rest[rows], rig.influence[rows]
+    ints = np.empty((n, 11), dtype=np.int32)
+    ints[:, :8], ints[:, 8:] = rig.joints[rows], rig.morph[rows]
+    deltas = rig.deltas.astype(np.float32) if len(rig.deltas) else np.zeros((1, 3), np.float32)
+    radius = float(np.abs(rig.rest).max())
+    delta = float(np.abs(rig.deltas).max()) if len(rig.deltas) else 0.0
+    capacity = max(1024, n // 16)
+    buffers = {"posed": ctx.buffer(reserve=12 * n), "floats": ctx.buffer(floats), "ints": ctx.buffer(ints),
+               "deltas": ctx.buffer(deltas), "matrices": ctx.buffer(reserve=max(48 * len(rig.slots), 48)),
+               "weights": ctx.buffer(reserve=max(4 * rig.morph_target_count, 4)),
+               "bounds": ctx.buffer(reserve=24), "picked": ctx.buffer(reserve=4 * (capacity + 1))}
+    program = ctx.compute_shader(shader("pose.comp.glsl"))
+    try:
+        for binding, key in enumerate(("posed", "floats", "ints", "deltas", "matrices", "weights", "bounds", "picked")):
+            buffers[key].bind_to_storage_buffer(binding)
+        used_influences = np.flatnonzero((rig.influence != 0).any(axis=0))
+        program["u_count"].value = n
+        program["u_influences"].value = int(used_influences[-1]) + 1 if len(used_influences) else 1
+        program["u_capacity"].value = capacity
+        groups = -(-n // 64)
+        out = []
+        for pose in poses:
+            if not (np.isfinite(pose.matrices).all() and np.isfinite(pose.weights).all()):
+                return None
+            buffers["matrices"].write(pose.matrices[:, :3, :].astype(np.float32).tobytes())
+            if len(pose.weights):
+                buffers["weights"].write(pose.weights.astype(np.float32).tobytes())
+            buffers["bounds"].write(_EMPTY_BOUNDS)
+            program["u_pick"].value = 0
+            program.run(min(groups, 65535), -(-groups // 65535))
+            ctx.memory_barrier()
+            low, high = _from_ordered(np.frombuffer(buffers["bounds"].read(), dtype=np.uint32)).reshape(2, 3)
+            if not (np.isfinite(low).all() and np.isfinite(high).all()):
+                return None
+            tol = 2.0 * _error_bound(rig, pose, radius, delta)
+            buffers["picked"].write(np.zeros(1, dtype=np.uint32).tobytes())
+            program["u_pick"].value = 1
+            program["u_low"].value = tuple(float(x) for x in low + tol)
+            program["u_high"].value = tuple(float(x) for x in high - tol)
+            program.run(min(groups, 65535), -(-groups // 65535))
+            ctx.memory_barrier()
+            count = int(np.frombuffer(buffers["picked"].read(4), dtype=np.uint32)[0])
+            if count > capacity:  # too many near the faces: pose them all
+                picked = rows
+            else:
+                picked = rows[np.frombuffer(buffers["picked"].read(4 * count, offset=4), dtype=np.uint32)]
+            v = pose_vertices(rig, pose.matrices, pose.weights, np.sort(picked))
+            if not np.isfinite(v).all() or not len(v):
+                return None
+            exact = np.stack([v.min(axis=0), v.max(axis=0)])
+            if (np.abs(exact - np.stack([low, high])) > tol).any():  # the bound failed: not exact
+                return None
+            out.append(exact)
+        return out
+    finally:
+        for value in buffers.values():
+            value.release()
+        program.release()

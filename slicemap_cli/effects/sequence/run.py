@@ -47,10 +47,18 @@ def clamp_times(rig: Rig, animation: int, frames: list[FrameTime]) -> list[Frame
     return out
 
 
-def sequence_bounds(rig: Rig, animation: int, frames: list[FrameTime]) -> tuple[np.ndarray, list[np.ndarray]]:
-    """(union (2, 3), per-frame (2, 3)) world bounds of the vertices the faces use, posed."""
+def sequence_bounds(rig: Rig, animation: int, frames: list[FrameTime],
+                    ctx: Any = None) -> tuple[np.ndarray, list[np.ndarray]]:
+    """(union (2, 3), per-frame (2, 3)) world bounds of the vertices the faces use, posed.
+    With a GL context (4.3) the pose pass finds them on the GPU (``voxelize.sequence.
+    posed_bounds``: the same values, exactly); else every frame is posed on the CPU."""
     from ...scene.posing import pose_vertices
+    from ...voxelize.sequence import posed_bounds
 
+    extents = posed_bounds(rig, [rig.pose(f.time, animation) for f in frames], ctx) if ctx is not None else None
+    if extents is not None:
+        stacked = np.stack(extents)
+        return np.stack([stacked[:, 0].min(axis=0), stacked[:, 1].max(axis=0)]), extents
     used = np.zeros(len(rig.rest), dtype=bool)
     used[rig.faces.ravel()] = True
     extents = []

@@ -17,8 +17,15 @@ layout(std430, binding = 3) readonly buffer Deltas { float deltas[]; };        /
 layout(std430, binding = 4) readonly buffer Matrices { vec4 matrices[]; };     // 3 rows per entry
 layout(std430, binding = 5) readonly buffer Weights { float weights[]; };
 layout(std430, binding = 6) coherent buffer Bounds { uint bounds[6]; };
+layout(std430, binding = 7) buffer Picked { uint picked_count; uint picked[]; };
 uniform uint u_count;
 uniform uint u_influences;
+// u_pick == 1 (sequence bounds, voxelize/sequence.py posed_bounds): instead of the box, list the
+// vertices with a coordinate <= u_low or >= u_high (those that may hold the exact box's faces).
+uniform int u_pick;
+uniform vec3 u_low;
+uniform vec3 u_high;
+uniform uint u_capacity;
 
 uint ordered(float x) {  // a uint that sorts as the float does
     uint b = floatBitsToUint(x);
@@ -53,6 +60,13 @@ void main() {
     uint v = gl_GlobalInvocationID.x + gl_GlobalInvocationID.y * gl_NumWorkGroups.x * 64u;
     if (v >= u_count) return;
     vec3 p = posed_at(v);
+    if (u_pick == 1) {
+        if (any(lessThanEqual(p, u_low)) || any(greaterThanEqual(p, u_high))) {
+            uint k = atomicAdd(picked_count, 1u);
+            if (k < u_capacity) picked[k] = v;
+        }
+        return;
+    }
     // an atomic only where this vertex may widen the box (after the first few, hardly ever)
     for (int c = 0; c < 3; ++c) {
         uint key = ordered(p[c]);
