@@ -307,3 +307,69 @@ def test_open_meshes_and_wrong_slicemaps_are_refused(invoke, tmp_path: Path, sam
     result = invoke("scatter", str(sample_scenes / "creature.obj"), "-o", str(tmp_path / "c.png"),
                     "--light-slicemap", str(other), "--size", "40", "30")
     assert result.exit_code == 1 and "box.obj" in result.stderr, result.output
+
+
+def box_hit(origins: np.ndarray, direction: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """Whether the rays origins + t direction (t > 0) cross the axis-aligned box [lo, hi] (slabs)."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        a = (lo - origins) / direction
+        b = (hi - origins) / direction
+    near = np.max(np.minimum(a, b), axis=1)
+    far = np.min(np.maximum(a, b), axis=1)
+    return (far >= np.maximum(near, 0.0))
+
+
+def test_an_opaque_box_shadows_the_inside_of_the_medium(invoke, tmp_path: Path) -> None:
+    """A closed sphere lit from above, once alone and once with an opaque box (not scattering:
+    ``--object ball``) between it and the light. The oracle (closed-form sphere, slab test) marks
+    the pixels whose view ray enters the sphere at points whose light rays all cross the box
+    shrunk by a margin (shadowed), and those whose light rays all miss it grown by one (lit),
+    checked at the entry and 0.03, 0.1 further in (where jade's light is scattered)."""
+    import trimesh
+
+    to_light = -np.array(LIGHT) / np.linalg.norm(LIGHT)
+    ball = trimesh.creation.icosphere(subdivisions=4, radius=1.0)
+    half = np.array([0.45, 0.05, 0.45])
+    centre = 2.0 * to_light
+    box = trimesh.creation.box(extents=2 * half)
+    box.apply_translation(centre)
+    alone, both = tmp_path / "ball.obj", tmp_path / "both.obj"
+    ball.export(alone)
+    scene = trimesh.Scene()
+    scene.add_geometry(ball, geom_name="ball")
+    scene.add_geometry(box, geom_name="box")
+    scene.export(both)
+    common = ("--no-floor", "--light-dir", *map(str, LIGHT), "--eye", "0", "0.6", "4.5", "--look-at", "0", "0.3", "0",
+              "--size", *SIZE, "-r", "64", "--light-resolution", "64", "--ambient", "0", "--medium", "jade")
+    radiance = []
+    for name, path, extra in (("a", alone, ()), ("b", both, ("--object", "ball*"))):
+        result = invoke("scatter", str(path), "-o", str(tmp_path / f"{name}.png"), "--maps",
+                        str(tmp_path / f"{name}.exr"), *common, *extra)
+        assert result.exit_code == 0, result.output
+        from PIL import Image
+
+        radiance.append((np.asarray(Image.open(tmp_path / f"{name}.png"), dtype=np.float64) / 255) ** 2.2)
+    channels, header = read_exr(tmp_path / "b.exr")
+    on = np.isfinite(channels["d_cam"]) & np.isfinite(read_exr(tmp_path / "a.exr")[0]["d_cam"])
+    meta = json.loads(header["slicemapScatter"])
+    rays = pixel_rays(meta["camera"])[on]
+    eye = np.broadcast_to(np.array(meta["camera"]["eye"], dtype=np.float64), rays.shape)
+    t, counts, _ = sphere_hits(np.ascontiguousarray(eye), np.ascontiguousarray(rays), 1.0)
+    entered = counts == 2
+    margin = 0.1
+    blocked, missed = np.ones(len(rays), bool), np.ones(len(rays), bool)
+    for depth in (0.0, 0.03, 0.1):
+        x = eye + (np.where(entered, t[:, 0], 0.0) + depth)[:, None] * rays
+        blocked &= box_hit(x, to_light, centre - half + margin, centre + half - margin)
+        missed &= ~box_hit(x, to_light, centre - half - margin, centre + half + margin)
+    shadowed, lit = entered & blocked, entered & missed
+    assert shadowed.sum() > 20 and lit.sum() > 200, (shadowed.sum(), lit.sum())
+    alone_rgb, with_box = radiance[0][on].sum(axis=1), radiance[1][on].sum(axis=1)
+    drop = with_box[shadowed].sum() / alone_rgb[shadowed].sum()
+    kept = with_box[lit].sum() / alone_rgb[lit].sum()
+    print("shadowed", int(shadowed.sum()), "drop", drop, "lit", int(lit.sum()), "kept", kept)
+    # measured (64^3, 96x72): 55 shadowed pixels keep 0.1% of their light (jade scatters within
+    # ~3 cm of the entry), 1263 lit ones all of it (ratio 1.000); without the box's layers in the
+    # march the shadowed ones kept 100%
+    assert drop < 0.15, drop
+    assert abs(kept - 1.0) < 0.02, kept

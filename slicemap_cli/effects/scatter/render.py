@@ -20,7 +20,8 @@ from ..camera import Camera
 from ..light import Light
 from ..refract import SKIP_CELLS
 from ..shadow import (
-    BACKGROUND, LightMaps, SolidLayer, check_solid_light_grid, render_shadows, solid_texture, solid_uniforms, spot_frustum,
+    BACKGROUND, LightMaps, SolidLayer, check_solid_light_grid, layers_defines, layers_texture, layers_uniforms,
+    render_shadows, solid_texture, solid_uniforms, spot_frustum,
 )
 from ..supersample import block_gamma_mean, sample_camera, samples_side
 from ..volume import require_solid
@@ -145,6 +146,8 @@ def _render(camera: Camera, obj: Scene, solid: Slicemap, light_solid: Slicemap, 
         rest_image = np.empty((h, w, 3), dtype=np.uint8)
         rest_image[:] = np.round(255 * np.asarray(BACKGROUND) ** (1 / 2.2)).astype(np.uint8)
         rest_depth = np.full((h, w), FAR_AWAY)
+    if rest is None or rest_maps is None or not rest_maps.layers:
+        rest_maps = None
     max_tex = gl.limits(ctx)["max_texture_size"]
     if max(w, h, solid.grid.width, solid.grid.height, light_solid.grid.width, light_solid.grid.height) > max_tex:
         raise SlicemapError(f"image or grid larger than the GL texture limit of {max_tex} pixels")
@@ -162,20 +165,31 @@ def _render(camera: Camera, obj: Scene, solid: Slicemap, light_solid: Slicemap, 
             range_tex = gl.column_range_texture(ctx, solid.grid.column_range, empty=(0.0, -1.0))
             resources.append(range_tex)
             light_bits = solid_texture(ctx, light_solid, resources)
+            # The rest's opacity layers: what they block of the light reaching the medium.
+            if rest_maps is not None:
+                layer_bits = layers_texture(ctx, rest_maps, resources)
+                layer_range = gl.column_range_texture(ctx, rest_maps.grid.column_range)
+            else:
+                layer_bits = ctx.texture_array((1, 1, 1), 4, np.zeros(4, np.uint32).tobytes(), dtype="u4")
+                layer_bits.filter = (ctx.NEAREST, ctx.NEAREST)
+                resources.append(layer_bits)
+                layer_range = gl.column_range_texture(ctx, None)
+            resources.append(layer_range)
         with timings.timed("entry"):
             entry = _entry(ctx, obj, camera, folder, resources)
         with timings.timed("march"):
             program = ctx.program(
                 vertex_shader=fullscreen.vertex_shader(),
                 fragment_shader=gl.shader_source(folder, "scatter.march.frag.glsl",
-                                                 {"FITTED": int(solid.grid.is_fitted), "SKIP_CELLS": SKIP_CELLS}))
+                                                 {"FITTED": int(solid.grid.is_fitted), "SKIP_CELLS": SKIP_CELLS,
+                                                  **layers_defines(rest_maps)}))
             resources.append(program)
-            _set_uniforms(program, solid, light_solid, light, camera, medium, ambient)
+            _set_uniforms(program, solid, light_solid, light, camera, medium, ambient, rest_maps, bias)
             outputs = [ctx.texture((w, h), 4, dtype="f4") for _ in range(3)]
             resources.extend(outputs)
             fbo = ctx.framebuffer(color_attachments=outputs)
             resources.append(fbo)
-            for unit, texture in enumerate((bits, range_tex, light_bits, entry, rest_tex)):
+            for unit, texture in enumerate((bits, range_tex, light_bits, entry, rest_tex, layer_bits, layer_range)):
                 texture.use(unit)
             quad = ctx.vertex_array(program, [])
             resources.append(quad)
@@ -232,7 +246,7 @@ def _entry(ctx: Any, obj: Scene, camera: Camera, folder: Path, resources: list[A
 
 
 def _set_uniforms(program: Any, solid: Slicemap, light_solid: Slicemap, light: Light, camera: Camera,
-                  medium: Medium, ambient: float) -> None:
+                  medium: Medium, ambient: float, rest_maps: LightMaps | None, bias: float) -> None:
     right, up, forward = camera.frame()
     spot = light.kind == "spot"
     values: dict[str, Any] = {
@@ -248,9 +262,12 @@ def _set_uniforms(program: Any, solid: Slicemap, light_solid: Slicemap, light: L
         "u_spot": int(spot),
         "u_light_position": tuple(float(x) for x in (light.position if spot else (0.0, 0.0, 0.0))),
         "u_spot_frustum": spot_frustum(light) if spot else np.eye(4),
-        "u_bits": 0, "u_range": 1, "u_solid_bits": 2, "u_entry": 3, "u_rest": 4,
+        "u_bits": 0, "u_range": 1, "u_solid_bits": 2, "u_entry": 3, "u_rest": 4, "u_layers_bits": 5,
+        "u_layers_range": 6,
     }
     values.update(solid_uniforms(light_solid, np.eye(4)))
+    if rest_maps is not None:
+        values.update(layers_uniforms(rest_maps, bias))
     for name, value in values.items():
         if name not in program:
             continue

@@ -8,11 +8,15 @@
 // d_cam the inside length walked so far; then what lies behind (u_rest, the rest of the scene
 // drawn as `slicemap shadow` draws it) through exp(-sigma_t d_cam).
 //
-// Injected: FITTED (0/1: the object's slicemap is fitted), SKIP_CELLS (clear cells right after
+// The light reaching x is also what the rest of the scene lets through on its way: its opacity
+// layers from the same light (shadow.layers.glsl, T = prod (1 - alpha)^n at x).
+//
+// Injected: LAYERS_* (shadow.layers.glsl), FITTED (0/1: the object's slicemap is fitted), SKIP_CELLS (clear cells right after
 // the exact entry that count as inside when a set one follows: the voxel-centre boundary lies up
 // to about a voxel inside the exact surface).
 #include "../refract/refract.voxels.glsl"
 #include "../shadow/shadow.solid.glsl"
+#include "../shadow/shadow.layers.glsl"
 
 uniform vec2 u_size;                 // image W, H
 uniform vec3 u_eye;
@@ -50,8 +54,8 @@ float henyey_greenstein(float cos_theta) {
     return (1.0 - g2) / (4.0 * PI * pow(max(1.0 + g2 - 2.0 * u_g * cos_theta, 1e-8), 1.5));
 }
 
-// Light arriving at x before the object absorbs any (spot: inside its frustum only), times the
-// phase for scattering from its direction into -view.
+// Light arriving at x before the object absorbs any (spot: inside its frustum only; through what
+// the rest of the scene lets pass), times the phase for scattering from its direction into -view.
 float incident(vec3 x, vec3 view) {
     vec3 travel = u_light_travel;
     if (u_spot == 1) {
@@ -59,7 +63,7 @@ float incident(vec3 x, vec3 view) {
         if (!(f.w > 0.0 && all(greaterThanEqual(f.xy, vec2(0.0))) && all(lessThanEqual(f.xy, vec2(f.w))))) return 0.0;
         travel = normalize(x - u_light_position);
     }
-    return PI * u_radiance * henyey_greenstein(dot(travel, -view));
+    return PI * u_radiance * layers_transmittance(x) * henyey_greenstein(dot(travel, -view));
 }
 
 // (1 - exp(-sigma ds)) / sigma, without the division where sigma is ~0.

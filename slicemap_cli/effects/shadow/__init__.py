@@ -61,7 +61,8 @@ from .layers import (
 )
 from .lookup import RECEIVER_PLANE_MAX_SLICES, receiver_depth, solid_depth_at, solid_slice_length, transmittance_at
 from .render import (
-    BACKGROUND, FULL_SHADOW_T, NO_SHADOW_T, ShadowRender, render_shadows, solid_texture, solid_uniforms, spot_frustum,
+    BACKGROUND, FULL_SHADOW_T, NO_SHADOW_T, ShadowRender, layers_defines, layers_texture, layers_uniforms, render_shadows,
+    solid_texture, solid_uniforms, spot_frustum,
 )
 from .run import ShadowRun, describe_layers, report, run_shadow, shadow_light
 
@@ -69,7 +70,7 @@ __all__ = [
     "BACKGROUND", "DEFAULT_LIGHT_DIRECTION", "FOCUS_MIN_GAIN", "FOCUS_PAD_COLUMNS", "FULL_SHADOW_T", "LIGHT_FITS",
     "META_KEY", "NO_SHADOW_T", "OPACITY_SCOPES", "RECEIVER_PLANE_MAX_SLICES", "SHADOW_LIGHTS", "Layer",
     "LightMaps", "ShadowRender", "ShadowRun", "build_light_maps", "check_belongs", "fit_light_grid", "focused_grid",
-    "describe_layers", "layer_paths", "light_grid", "load_light_maps", "opacity_classes", "receiver_depth", "render_shadows", "report", "run_shadow",
+    "describe_layers", "layer_paths", "layers_defines", "layers_texture", "layers_uniforms", "light_grid", "load_light_maps", "opacity_classes", "receiver_depth", "render_shadows", "report", "run_shadow",
     "save_light_maps", "SolidLayer", "check_solid_light_grid", "solid_depth_at", "solid_slice_length",
     "solid_texture", "solid_uniforms", "shadow_columns", "shadow_light", "spot_frustum", "sub_scene", "transmittance_at", "write_maps_exr",
 ]

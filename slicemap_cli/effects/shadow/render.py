@@ -343,3 +343,33 @@ def _set(program: Any, name: str, value: Any) -> None:
     else:
         uniform.value = value
 
+
+
+def layers_texture(ctx: Any, maps: LightMaps, resources: list[Any]) -> Any:
+    """Every opacity layer's words as one RGBA32UI array texture (``shadow.layers.glsl``'s
+    ``u_layers_bits``: layer l's texels after layer l - 1's), also appended to ``resources``."""
+    _check_limits(ctx, maps)
+    data, _ = _texels(maps)
+    grid = maps.grid
+    texture = ctx.texture_array((grid.width, grid.height, data.shape[0]), 4, np.ascontiguousarray(data), dtype="u4")
+    texture.filter = (ctx.NEAREST, ctx.NEAREST)  # integer textures are incomplete with a linear filter
+    resources.append(texture)
+    return texture
+
+
+def layers_defines(maps: LightMaps | None) -> dict[str, int]:
+    """``shadow.layers.glsl``'s injected constants for ``maps`` (None: no layers, T = 1)."""
+    if maps is None or not maps.layers:
+        return {"LAYERS_N": 0, "LAYERS_WORDS": 1, "LAYERS_TEXELS": 1, "LAYERS_FITTED": 0}
+    grid = maps.grid
+    return {"LAYERS_N": len(maps.layers), "LAYERS_WORDS": grid.words, "LAYERS_TEXELS": -(-grid.words // 4),
+            "LAYERS_FITTED": int(grid.is_fitted)}
+
+
+def layers_uniforms(maps: LightMaps, bias: float) -> dict[str, Any]:
+    """``shadow.layers.glsl``'s uniforms for ``maps``, for points in world coordinates."""
+    check_bias(bias)
+    grid = maps.grid
+    return {"u_layers_to_grid": grid.world_to_grid, "u_layers_grid": (grid.width, grid.height, grid.depth),
+            "u_layers_ratio": float(grid.eye_linear_ratio), "u_layers_bias": float(bias),
+            "u_layers_alpha": np.asarray(maps.alphas, dtype=np.float32)}
