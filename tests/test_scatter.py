@@ -122,20 +122,21 @@ def render_maps(invoke, tmp_path: Path, scene: Path, resolution: int, extra: tup
     return channels, meta, grid, voxel, float(np.linalg.norm(grid[0][:3, 2]))
 
 
-#: Points this close to a column edge (in columns) may fall in either column: GL maps them in
-#: float32, the oracle in float64 from float32 exit points.
-COLUMN_TIE = 2e-3
-
-
-def centre_line(points: np.ndarray, grid: tuple[np.ndarray, int, int]) -> tuple[np.ndarray, np.ndarray]:
-    """``points`` moved to their light column's centre line (orthographic grid), same depth;
-    and which of them lie off a column edge (not a tie)."""
+def centre_lines(points: np.ndarray, grid: tuple[np.ndarray, int, int]) -> list[tuple[np.ndarray, np.ndarray]]:
+    """``points`` moved to the centre lines of the 4 light columns nearest them (orthographic
+    grid), same depth, each with its bilinear weight (the weights of a point sum to 1)."""
     matrix = grid[0]
     uvw = np.c_[points, np.ones(len(points))] @ np.linalg.inv(matrix).T
-    frac = uvw[:, :2] - np.floor(uvw[:, :2])
-    clear = np.all((frac > COLUMN_TIE) & (frac < 1 - COLUMN_TIE), axis=1)
-    uvw[:, :2] = np.floor(uvw[:, :2]) + 0.5
-    return (uvw @ matrix.T)[:, :3], clear
+    s = uvw[:, :2] - 0.5
+    base = np.floor(s)
+    f = s - base
+    out = []
+    for du, dv in ((0, 0), (1, 0), (0, 1), (1, 1)):
+        moved = uvw.copy()
+        moved[:, :2] = base + [du, dv] + 0.5
+        weight = (f[:, 0] if du else 1 - f[:, 0]) * (f[:, 1] if dv else 1 - f[:, 1])
+        out.append(((moved @ matrix.T)[:, :3], weight))
+    return out
 
 
 def interval_error(estimate: np.ndarray, exact: np.ndarray, span: list) -> np.ndarray:
@@ -171,15 +172,24 @@ def check(channels, meta, grid, hits_of, voxel: float, light_voxel: float, rng_s
 
     to_light = -np.array(meta["light"]["direction"], dtype=np.float64)
     q = exit_points[rows, cols].astype(np.float64)
-    qc, clear = centre_line(q, grid)
     dirs = np.ascontiguousarray(np.broadcast_to(to_light, q.shape))
-    t_c, counts_c, _, *span_c = hits_of(np.ascontiguousarray(qc), dirs)
+    # d_light is interpolated bilinearly between the 4 nearest columns' counts at q's depth: the
+    # exact lengths along those centre lines, weighted alike, and their bounds weighted alike.
+    exact_c, lo_c, hi_c, light_bound = (np.zeros(len(q)) for _ in range(4))
+    for qc, weight in centre_lines(q, grid):
+        t_c, counts_c, _, *span_c = hits_of(np.ascontiguousarray(qc), dirs)
+        exact_c += weight * inside_length(t_c, counts_c)
+        if span_c:
+            lo_c += weight * span_c[0][0]
+            hi_c += weight * span_c[0][1]
+        light_bound += weight * 0.5 * light_voxel * (counts_c + 1)
+    light_bound += 1e-4
+    span_c = [(lo_c, hi_c)] if span_c else []
     t_q, counts_q, _, *span_q = hits_of(np.ascontiguousarray(q), dirs)
-    light_error_c = interval_error(d_light[rows, cols], inside_length(t_c, counts_c), span_c)
-    light_bound = 0.5 * light_voxel * (counts_c + 1) + 1e-4
-    bad_light = (light_error_c > light_bound)[clear]
+    light_error_c = interval_error(d_light[rows, cols], exact_c, span_c)
+    bad_light = light_error_c > light_bound
     light_error_q = interval_error(d_light[rows, cols], inside_length(t_q, counts_q), span_q)
-    assert bad_light.mean() <= max_bad_fraction, (bad_light.mean(), light_error_c[clear][bad_light][:10] / light_voxel)
+    assert bad_light.mean() <= max_bad_fraction, (bad_light.mean(), light_error_c[bad_light][:10] / light_voxel)
     assert bad_cam.mean() <= max_bad_fraction, (bad_cam.mean(), cam_error[steep][bad_cam][:10] / voxel)
     return {"cam_median": float(np.median(cam_error[steep]) / voxel),
             "cam_p99": float(np.percentile(cam_error[steep], 99) / voxel),
@@ -220,7 +230,7 @@ def test_sphere_depths_match_the_closed_form(invoke, tmp_path: Path, resolution:
     errors = check(channels, meta, grid, between_spheres(inner, radius), voxel, light_voxel)
     print("sphere", resolution, errors)
     # measured (voxels): see docs/scatter.md; the median shows the estimate is not biased
-    assert errors["cam_median"] < 0.5 and errors["light_median"] < 1.0, errors
+    assert errors["cam_median"] < 0.5 and errors["light_median"] < 0.5, errors
 
 
 def mesh_oracle(path: Path) -> MeshOracle:
@@ -243,7 +253,7 @@ def test_creature_depths_match_ray_casting(invoke, tmp_path: Path, sample_scenes
     errors = check(channels, meta, grid, mesh_oracle(scene).hits, voxel, light_voxel,
                    max_bad_fraction=MESH_BAD_FRACTION)
     print("creature", resolution, errors)
-    assert errors["cam_median"] < 0.5 and errors["light_median"] < 1.0, errors
+    assert errors["cam_median"] < 0.5 and errors["light_median"] < 0.5, errors
 
 
 @pytest.mark.slow
@@ -254,7 +264,7 @@ def test_igea_depths_match_ray_casting(invoke, tmp_path: Path, shared_scenes: Pa
     errors = check(channels, meta, grid, mesh_oracle(scene).hits, voxel, light_voxel,
                    max_bad_fraction=MESH_BAD_FRACTION)
     print("igea", resolution, errors)
-    assert errors["cam_median"] < 0.5 and errors["light_median"] < 1.0, errors
+    assert errors["cam_median"] < 0.5 and errors["light_median"] < 0.5, errors
 
 
 def test_slicemaps_from_files_give_the_same_picture(invoke, tmp_path: Path, sample_scenes: Path) -> None:
@@ -373,3 +383,35 @@ def test_an_opaque_box_shadows_the_inside_of_the_medium(invoke, tmp_path: Path) 
     # march the shadowed ones kept 100%
     assert drop < 0.15, drop
     assert abs(kept - 1.0) < 0.02, kept
+
+
+def high_frequency(image: np.ndarray, on: np.ndarray) -> float:
+    """RMS of the 5-point Laplacian of the linear luminance over ``on`` pixels at least 3 pixels
+    inside it (no silhouette), over their mean luminance."""
+    y = ((image / 255.0) ** 2.2) @ np.array([0.2126, 0.7152, 0.0722])
+    inner = on.copy()
+    for _ in range(3):
+        inner[1:-1, 1:-1] &= inner[:-2, 1:-1] & inner[2:, 1:-1] & inner[1:-1, :-2] & inner[1:-1, 2:]
+        inner[[0, -1], :] = False
+        inner[:, [0, -1]] = False
+    lap = 4 * y[1:-1, 1:-1] - y[:-2, 1:-1] - y[2:, 1:-1] - y[1:-1, :-2] - y[1:-1, 2:]
+    keep = inner[1:-1, 1:-1]
+    return float(np.sqrt(np.mean(lap[keep] ** 2)) / np.mean(y[1:-1, 1:-1][keep]))
+
+
+def test_d_light_has_no_column_pattern(invoke, tmp_path: Path) -> None:
+    """A sphere of jade lit from above at 128^3: d_light interpolated between the light columns
+    leaves no fine pattern of the columns in the picture. Measured (RMS Laplacian / mean, linear
+    luminance, 240x180): 0.29 with the nearest column's count, 0.105 interpolated."""
+    from PIL import Image
+
+    scene = tmp_path / "sphere.obj"
+    write_sphere(scene, 1.0)
+    result = invoke("scatter", str(scene), "-o", str(tmp_path / "s.png"), "--maps", str(tmp_path / "m.exr"),
+                    "-r", "128", "--light-resolution", "128", "--size", "240", "180", "--medium", "jade",
+                    "--light-dir", *map(str, LIGHT))
+    assert result.exit_code == 0, result.output
+    on = np.isfinite(read_exr(tmp_path / "m.exr")[0]["d_cam"])
+    energy = high_frequency(np.asarray(Image.open(tmp_path / "s.png"), dtype=np.float64), on)
+    print("high frequency", energy)
+    assert energy < 0.17, energy  # between the two

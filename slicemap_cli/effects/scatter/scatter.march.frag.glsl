@@ -106,7 +106,7 @@ void main() {
             if (inside && t_out > t_in) {
                 float ds = t_out - t_in;
                 vec3 x = p1 + view * (0.5 * (t_in + t_out));
-                vec3 lit = incident(x, view) * exp(-u_sigma_t * solid_light_depth(x)) + u_ambient;
+                vec3 lit = incident(x, view) * exp(-u_sigma_t * solid_light_depth_smooth(x)) + u_ambient;
                 radiance += u_sigma_s * lit * exp(-u_sigma_t * d_cam) * segment_weight(ds);
                 d_cam += ds;
                 t_exit = t_out;
@@ -124,6 +124,6 @@ void main() {
     }
     vec3 q = p1 + view * t_exit;
     out_colour = vec4(radiance + exp(-u_sigma_t * d_cam) * rest.rgb, 1.0);
-    out_maps = vec4(solid_light_depth(q), d_cam, segments, 1.0);
+    out_maps = vec4(solid_light_depth_smooth(q), d_cam, segments, 1.0);
     out_exit = vec4(q, 1.0);
 }
