@@ -105,28 +105,31 @@ def light_grid_of(path: Path) -> tuple[np.ndarray, int, int]:
     return matrix, int(header["slicemapWidth"]), int(header["slicemapHeight"])
 
 
-def render_maps(invoke, tmp_path: Path, scene: Path, resolution: int, extra: tuple[str, ...] = ()):
+def render_maps(invoke, tmp_path: Path, scene: Path, resolution: int, extra: tuple[str, ...] = (),
+                light: tuple[str, ...] = ("--light-dir", *map(str, LIGHT))):
     """Run the command; (maps channels, their metadata, the light grid, the object grid's voxel
     edge, the light grid's slice length)."""
-    maps, light, solid = tmp_path / "maps.exr", tmp_path / "light.exr", tmp_path / "solid.exr"
+    maps, light_path, solid = tmp_path / "maps.exr", tmp_path / "light.exr", tmp_path / "solid.exr"
     result = invoke("scatter", str(scene), "-o", str(tmp_path / "s.png"), "--maps", str(maps), "-r", str(resolution),
                     "--light-resolution", str(resolution), "--size", *SIZE, "--no-floor",
-                    "--light-dir", *map(str, LIGHT), "--save-light-slicemap", str(light),
+                    *light, "--save-light-slicemap", str(light_path),
                     "--save-slicemap", str(solid), *extra)
     assert result.exit_code == 0, result.output
     channels, header = read_exr(maps)
     meta = json.loads(header["slicemapScatter"])
-    grid = light_grid_of(light)
+    grid = light_grid_of(light_path)
     object_matrix = light_grid_of(solid)[0]
     voxel = float(np.max(np.linalg.norm(object_matrix[:3, :3], axis=0)))
     return channels, meta, grid, voxel, float(np.linalg.norm(grid[0][:3, 2]))
 
 
 def centre_lines(points: np.ndarray, grid: tuple[np.ndarray, int, int]) -> list[tuple[np.ndarray, np.ndarray]]:
-    """``points`` moved to the centre lines of the 4 light columns nearest them (orthographic
-    grid), same depth, each with its bilinear weight (the weights of a point sum to 1)."""
+    """``points`` moved to the centre lines of the 4 light columns nearest them, same depth
+    (grid coordinate w; a spot's grid is projective: homogeneous, divided), each with its
+    bilinear weight (the weights of a point sum to 1)."""
     matrix = grid[0]
     uvw = np.c_[points, np.ones(len(points))] @ np.linalg.inv(matrix).T
+    uvw = uvw / uvw[:, 3:4]
     s = uvw[:, :2] - 0.5
     base = np.floor(s)
     f = s - base
@@ -135,7 +138,8 @@ def centre_lines(points: np.ndarray, grid: tuple[np.ndarray, int, int]) -> list[
         moved = uvw.copy()
         moved[:, :2] = base + [du, dv] + 0.5
         weight = (f[:, 0] if du else 1 - f[:, 0]) * (f[:, 1] if dv else 1 - f[:, 1])
-        out.append(((moved @ matrix.T)[:, :3], weight))
+        world = moved @ matrix.T
+        out.append((world[:, :3] / world[:, 3:4], weight))
     return out
 
 
@@ -415,3 +419,58 @@ def test_d_light_has_no_column_pattern(invoke, tmp_path: Path) -> None:
     energy = high_frequency(np.asarray(Image.open(tmp_path / "s.png"), dtype=np.float64), on)
     print("high frequency", energy)
     assert energy < 0.17, energy  # between the two
+
+
+def test_spot_light_depths_match_the_closed_form(invoke, tmp_path: Path) -> None:
+    """d_light from a spot's perspective light grid (eye-linear slices), against the exact inside
+    length along the spot's rays (closed-form sphere): the ray from the light through each of the
+    4 nearest columns' centres at the exit point's depth, weighted as the interpolation weights
+    them, within h_c (crossings + 1) / 2 where h_c is the slice's length along that ray (the
+    slice along the axis over the cosine to it)."""
+    radius, position, target = 1.0, np.array([1.5, 3.0, 1.0]), np.zeros(3)
+    scene = tmp_path / "sphere.obj"
+    inner = write_sphere(scene, radius)
+    light = ("--light-pos", *map(str, position), "--light-target", "0", "0", "0", "--light-fov", "50")
+    channels, meta, grid, _, _ = render_maps(invoke, tmp_path, scene, 128, light=light)
+    assert meta["light"]["kind"] == "spot"
+    axis = (target - position) / np.linalg.norm(target - position)
+    d_light = channels["d_light"]
+    q_all = np.stack([channels["exit.x"], channels["exit.y"], channels["exit.z"]], axis=-1)
+    on = np.isfinite(d_light) & (channels["d_cam"] > 0)
+    rows, cols = np.nonzero(on)
+    pick = np.random.default_rng(1).choice(len(rows), size=min(400, len(rows)), replace=False)
+    q = q_all[rows[pick], cols[pick]].astype(np.float64)
+    hits = between_spheres(inner, radius)
+    _, header = read_exr(tmp_path / "light.exr")
+    slice_axis = slice_along_axis(grid, int(header["slicemapSlices"]), axis)
+    exact, lo, hi, bound = (np.zeros(len(q)) for _ in range(4))
+    for qc, weight in centre_lines(q, grid):
+        to_light = position - qc
+        distance = np.linalg.norm(to_light, axis=1)
+        dirs = to_light / distance[:, None]
+        t, counts, _, (lo_c, hi_c) = hits(np.ascontiguousarray(qc), np.ascontiguousarray(dirs))
+        exact += weight * inside_length(t, counts)
+        lo += weight * lo_c
+        hi += weight * hi_c
+        along = slice_axis / np.abs(dirs @ axis)
+        bound += weight * 0.5 * along * (counts + 1)
+    error = interval_error(d_light[rows[pick], cols[pick]], exact, [(lo, hi)])
+    over = error > bound + 1e-4
+    t_q, counts_q, _, (lo_q, hi_q) = hits(np.ascontiguousarray(q), np.ascontiguousarray(
+        (position - q) / np.linalg.norm(position - q, axis=1, keepdims=True)))
+    at_point = interval_error(d_light[rows[pick], cols[pick]], inside_length(t_q, counts_q), [(lo_q, hi_q)])
+    print("spot: centre lines max", float(np.max(error / slice_axis)), "at the point median / p95",
+          float(np.median(at_point) / slice_axis), float(np.percentile(at_point, 95) / slice_axis),
+          "over", float(over.mean()))
+    assert not over.any(), (error[over][:10] / slice_axis, bound[over][:10] / slice_axis)
+    assert np.median(at_point) / slice_axis < 0.5
+
+
+def slice_along_axis(grid: tuple[np.ndarray, int, int], slices: int, axis: np.ndarray) -> float:
+    """World length along the spot's axis of one eye-linear slice: the centre column's ends
+    (w = 0 and w = D, the near and far planes, through the homogeneous grid-to-world matrix)
+    along the axis, over the slice count."""
+    matrix, width, height = grid
+    ends = np.array([[width / 2, height / 2, 0.0, 1.0], [width / 2, height / 2, float(slices), 1.0]]) @ matrix.T
+    ends = ends[:, :3] / ends[:, 3:4]
+    return float((ends[1] - ends[0]) @ axis) / slices
