@@ -105,37 +105,42 @@ def light_grid_of(path: Path) -> tuple[np.ndarray, int, int]:
     return matrix, int(header["slicemapWidth"]), int(header["slicemapHeight"])
 
 
-def render_maps(invoke, tmp_path: Path, scene: Path, resolution: int, extra: tuple[str, ...] = ()):
+def render_maps(invoke, tmp_path: Path, scene: Path, resolution: int, extra: tuple[str, ...] = (),
+                light: tuple[str, ...] = ("--light-dir", *map(str, LIGHT))):
     """Run the command; (maps channels, their metadata, the light grid, the object grid's voxel
     edge, the light grid's slice length)."""
-    maps, light, solid = tmp_path / "maps.exr", tmp_path / "light.exr", tmp_path / "solid.exr"
+    maps, light_path, solid = tmp_path / "maps.exr", tmp_path / "light.exr", tmp_path / "solid.exr"
     result = invoke("scatter", str(scene), "-o", str(tmp_path / "s.png"), "--maps", str(maps), "-r", str(resolution),
                     "--light-resolution", str(resolution), "--size", *SIZE, "--no-floor",
-                    "--light-dir", *map(str, LIGHT), "--save-light-slicemap", str(light),
+                    *light, "--save-light-slicemap", str(light_path),
                     "--save-slicemap", str(solid), *extra)
     assert result.exit_code == 0, result.output
     channels, header = read_exr(maps)
     meta = json.loads(header["slicemapScatter"])
-    grid = light_grid_of(light)
+    grid = light_grid_of(light_path)
     object_matrix = light_grid_of(solid)[0]
     voxel = float(np.max(np.linalg.norm(object_matrix[:3, :3], axis=0)))
     return channels, meta, grid, voxel, float(np.linalg.norm(grid[0][:3, 2]))
 
 
-#: Points this close to a column edge (in columns) may fall in either column: GL maps them in
-#: float32, the oracle in float64 from float32 exit points.
-COLUMN_TIE = 2e-3
-
-
-def centre_line(points: np.ndarray, grid: tuple[np.ndarray, int, int]) -> tuple[np.ndarray, np.ndarray]:
-    """``points`` moved to their light column's centre line (orthographic grid), same depth;
-    and which of them lie off a column edge (not a tie)."""
+def centre_lines(points: np.ndarray, grid: tuple[np.ndarray, int, int]) -> list[tuple[np.ndarray, np.ndarray]]:
+    """``points`` moved to the centre lines of the 4 light columns nearest them, same depth
+    (grid coordinate w; a spot's grid is projective: homogeneous, divided), each with its
+    bilinear weight (the weights of a point sum to 1)."""
     matrix = grid[0]
     uvw = np.c_[points, np.ones(len(points))] @ np.linalg.inv(matrix).T
-    frac = uvw[:, :2] - np.floor(uvw[:, :2])
-    clear = np.all((frac > COLUMN_TIE) & (frac < 1 - COLUMN_TIE), axis=1)
-    uvw[:, :2] = np.floor(uvw[:, :2]) + 0.5
-    return (uvw @ matrix.T)[:, :3], clear
+    uvw = uvw / uvw[:, 3:4]
+    s = uvw[:, :2] - 0.5
+    base = np.floor(s)
+    f = s - base
+    out = []
+    for du, dv in ((0, 0), (1, 0), (0, 1), (1, 1)):
+        moved = uvw.copy()
+        moved[:, :2] = base + [du, dv] + 0.5
+        weight = (f[:, 0] if du else 1 - f[:, 0]) * (f[:, 1] if dv else 1 - f[:, 1])
+        world = moved @ matrix.T
+        out.append((world[:, :3] / world[:, 3:4], weight))
+    return out
 
 
 def interval_error(estimate: np.ndarray, exact: np.ndarray, span: list) -> np.ndarray:
@@ -171,15 +176,24 @@ def check(channels, meta, grid, hits_of, voxel: float, light_voxel: float, rng_s
 
     to_light = -np.array(meta["light"]["direction"], dtype=np.float64)
     q = exit_points[rows, cols].astype(np.float64)
-    qc, clear = centre_line(q, grid)
     dirs = np.ascontiguousarray(np.broadcast_to(to_light, q.shape))
-    t_c, counts_c, _, *span_c = hits_of(np.ascontiguousarray(qc), dirs)
+    # d_light is interpolated bilinearly between the 4 nearest columns' counts at q's depth: the
+    # exact lengths along those centre lines, weighted alike, and their bounds weighted alike.
+    exact_c, lo_c, hi_c, light_bound = (np.zeros(len(q)) for _ in range(4))
+    for qc, weight in centre_lines(q, grid):
+        t_c, counts_c, _, *span_c = hits_of(np.ascontiguousarray(qc), dirs)
+        exact_c += weight * inside_length(t_c, counts_c)
+        if span_c:
+            lo_c += weight * span_c[0][0]
+            hi_c += weight * span_c[0][1]
+        light_bound += weight * 0.5 * light_voxel * (counts_c + 1)
+    light_bound += 1e-4
+    span_c = [(lo_c, hi_c)] if span_c else []
     t_q, counts_q, _, *span_q = hits_of(np.ascontiguousarray(q), dirs)
-    light_error_c = interval_error(d_light[rows, cols], inside_length(t_c, counts_c), span_c)
-    light_bound = 0.5 * light_voxel * (counts_c + 1) + 1e-4
-    bad_light = (light_error_c > light_bound)[clear]
+    light_error_c = interval_error(d_light[rows, cols], exact_c, span_c)
+    bad_light = light_error_c > light_bound
     light_error_q = interval_error(d_light[rows, cols], inside_length(t_q, counts_q), span_q)
-    assert bad_light.mean() <= max_bad_fraction, (bad_light.mean(), light_error_c[clear][bad_light][:10] / light_voxel)
+    assert bad_light.mean() <= max_bad_fraction, (bad_light.mean(), light_error_c[bad_light][:10] / light_voxel)
     assert bad_cam.mean() <= max_bad_fraction, (bad_cam.mean(), cam_error[steep][bad_cam][:10] / voxel)
     return {"cam_median": float(np.median(cam_error[steep]) / voxel),
             "cam_p99": float(np.percentile(cam_error[steep], 99) / voxel),
@@ -220,7 +234,7 @@ def test_sphere_depths_match_the_closed_form(invoke, tmp_path: Path, resolution:
     errors = check(channels, meta, grid, between_spheres(inner, radius), voxel, light_voxel)
     print("sphere", resolution, errors)
     # measured (voxels): see docs/scatter.md; the median shows the estimate is not biased
-    assert errors["cam_median"] < 0.5 and errors["light_median"] < 1.0, errors
+    assert errors["cam_median"] < 0.5 and errors["light_median"] < 0.5, errors
 
 
 def mesh_oracle(path: Path) -> MeshOracle:
@@ -243,7 +257,7 @@ def test_creature_depths_match_ray_casting(invoke, tmp_path: Path, sample_scenes
     errors = check(channels, meta, grid, mesh_oracle(scene).hits, voxel, light_voxel,
                    max_bad_fraction=MESH_BAD_FRACTION)
     print("creature", resolution, errors)
-    assert errors["cam_median"] < 0.5 and errors["light_median"] < 1.0, errors
+    assert errors["cam_median"] < 0.5 and errors["light_median"] < 0.5, errors
 
 
 @pytest.mark.slow
@@ -254,7 +268,7 @@ def test_igea_depths_match_ray_casting(invoke, tmp_path: Path, shared_scenes: Pa
     errors = check(channels, meta, grid, mesh_oracle(scene).hits, voxel, light_voxel,
                    max_bad_fraction=MESH_BAD_FRACTION)
     print("igea", resolution, errors)
-    assert errors["cam_median"] < 0.5 and errors["light_median"] < 1.0, errors
+    assert errors["cam_median"] < 0.5 and errors["light_median"] < 0.5, errors
 
 
 def test_slicemaps_from_files_give_the_same_picture(invoke, tmp_path: Path, sample_scenes: Path) -> None:
@@ -307,3 +321,156 @@ def test_open_meshes_and_wrong_slicemaps_are_refused(invoke, tmp_path: Path, sam
     result = invoke("scatter", str(sample_scenes / "creature.obj"), "-o", str(tmp_path / "c.png"),
                     "--light-slicemap", str(other), "--size", "40", "30")
     assert result.exit_code == 1 and "box.obj" in result.stderr, result.output
+
+
+def box_hit(origins: np.ndarray, direction: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """Whether the rays origins + t direction (t > 0) cross the axis-aligned box [lo, hi] (slabs)."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        a = (lo - origins) / direction
+        b = (hi - origins) / direction
+    near = np.max(np.minimum(a, b), axis=1)
+    far = np.min(np.maximum(a, b), axis=1)
+    return (far >= np.maximum(near, 0.0))
+
+
+def test_an_opaque_box_shadows_the_inside_of_the_medium(invoke, tmp_path: Path) -> None:
+    """A closed sphere lit from above, once alone and once with an opaque box (not scattering:
+    ``--object ball``) between it and the light. The oracle (closed-form sphere, slab test) marks
+    the pixels whose view ray enters the sphere at points whose light rays all cross the box
+    shrunk by a margin (shadowed), and those whose light rays all miss it grown by one (lit),
+    checked at the entry and 0.03, 0.1 further in (where jade's light is scattered)."""
+    import trimesh
+
+    to_light = -np.array(LIGHT) / np.linalg.norm(LIGHT)
+    ball = trimesh.creation.icosphere(subdivisions=4, radius=1.0)
+    half = np.array([0.45, 0.05, 0.45])
+    centre = 2.0 * to_light
+    box = trimesh.creation.box(extents=2 * half)
+    box.apply_translation(centre)
+    alone, both = tmp_path / "ball.obj", tmp_path / "both.obj"
+    ball.export(alone)
+    scene = trimesh.Scene()
+    scene.add_geometry(ball, geom_name="ball")
+    scene.add_geometry(box, geom_name="box")
+    scene.export(both)
+    common = ("--no-floor", "--light-dir", *map(str, LIGHT), "--eye", "0", "0.6", "4.5", "--look-at", "0", "0.3", "0",
+              "--size", *SIZE, "-r", "64", "--light-resolution", "64", "--ambient", "0", "--medium", "jade")
+    radiance = []
+    for name, path, extra in (("a", alone, ()), ("b", both, ("--object", "ball*"))):
+        result = invoke("scatter", str(path), "-o", str(tmp_path / f"{name}.png"), "--maps",
+                        str(tmp_path / f"{name}.exr"), *common, *extra)
+        assert result.exit_code == 0, result.output
+        from PIL import Image
+
+        radiance.append((np.asarray(Image.open(tmp_path / f"{name}.png"), dtype=np.float64) / 255) ** 2.2)
+    channels, header = read_exr(tmp_path / "b.exr")
+    on = np.isfinite(channels["d_cam"]) & np.isfinite(read_exr(tmp_path / "a.exr")[0]["d_cam"])
+    meta = json.loads(header["slicemapScatter"])
+    rays = pixel_rays(meta["camera"])[on]
+    eye = np.broadcast_to(np.array(meta["camera"]["eye"], dtype=np.float64), rays.shape)
+    t, counts, _ = sphere_hits(np.ascontiguousarray(eye), np.ascontiguousarray(rays), 1.0)
+    entered = counts == 2
+    margin = 0.1
+    blocked, missed = np.ones(len(rays), bool), np.ones(len(rays), bool)
+    for depth in (0.0, 0.03, 0.1):
+        x = eye + (np.where(entered, t[:, 0], 0.0) + depth)[:, None] * rays
+        blocked &= box_hit(x, to_light, centre - half + margin, centre + half - margin)
+        missed &= ~box_hit(x, to_light, centre - half - margin, centre + half + margin)
+    shadowed, lit = entered & blocked, entered & missed
+    assert shadowed.sum() > 20 and lit.sum() > 200, (shadowed.sum(), lit.sum())
+    alone_rgb, with_box = radiance[0][on].sum(axis=1), radiance[1][on].sum(axis=1)
+    drop = with_box[shadowed].sum() / alone_rgb[shadowed].sum()
+    kept = with_box[lit].sum() / alone_rgb[lit].sum()
+    print("shadowed", int(shadowed.sum()), "drop", drop, "lit", int(lit.sum()), "kept", kept)
+    # measured (64^3, 96x72): 55 shadowed pixels keep 0.1% of their light (jade scatters within
+    # ~3 cm of the entry), 1263 lit ones all of it (ratio 1.000); without the box's layers in the
+    # march the shadowed ones kept 100%
+    assert drop < 0.15, drop
+    assert abs(kept - 1.0) < 0.02, kept
+
+
+def high_frequency(image: np.ndarray, on: np.ndarray) -> float:
+    """RMS of the 5-point Laplacian of the linear luminance over ``on`` pixels at least 3 pixels
+    inside it (no silhouette), over their mean luminance."""
+    y = ((image / 255.0) ** 2.2) @ np.array([0.2126, 0.7152, 0.0722])
+    inner = on.copy()
+    for _ in range(3):
+        inner[1:-1, 1:-1] &= inner[:-2, 1:-1] & inner[2:, 1:-1] & inner[1:-1, :-2] & inner[1:-1, 2:]
+        inner[[0, -1], :] = False
+        inner[:, [0, -1]] = False
+    lap = 4 * y[1:-1, 1:-1] - y[:-2, 1:-1] - y[2:, 1:-1] - y[1:-1, :-2] - y[1:-1, 2:]
+    keep = inner[1:-1, 1:-1]
+    return float(np.sqrt(np.mean(lap[keep] ** 2)) / np.mean(y[1:-1, 1:-1][keep]))
+
+
+def test_d_light_has_no_column_pattern(invoke, tmp_path: Path) -> None:
+    """A sphere of jade lit from above at 128^3: d_light interpolated between the light columns
+    leaves no fine pattern of the columns in the picture. Measured (RMS Laplacian / mean, linear
+    luminance, 240x180): 0.29 with the nearest column's count, 0.105 interpolated."""
+    from PIL import Image
+
+    scene = tmp_path / "sphere.obj"
+    write_sphere(scene, 1.0)
+    result = invoke("scatter", str(scene), "-o", str(tmp_path / "s.png"), "--maps", str(tmp_path / "m.exr"),
+                    "-r", "128", "--light-resolution", "128", "--size", "240", "180", "--medium", "jade",
+                    "--light-dir", *map(str, LIGHT))
+    assert result.exit_code == 0, result.output
+    on = np.isfinite(read_exr(tmp_path / "m.exr")[0]["d_cam"])
+    energy = high_frequency(np.asarray(Image.open(tmp_path / "s.png"), dtype=np.float64), on)
+    print("high frequency", energy)
+    assert energy < 0.17, energy  # between the two
+
+
+def test_spot_light_depths_match_the_closed_form(invoke, tmp_path: Path) -> None:
+    """d_light from a spot's perspective light grid (eye-linear slices), against the exact inside
+    length along the spot's rays (closed-form sphere): the ray from the light through each of the
+    4 nearest columns' centres at the exit point's depth, weighted as the interpolation weights
+    them, within h_c (crossings + 1) / 2 where h_c is the slice's length along that ray (the
+    slice along the axis over the cosine to it)."""
+    radius, position, target = 1.0, np.array([1.5, 3.0, 1.0]), np.zeros(3)
+    scene = tmp_path / "sphere.obj"
+    inner = write_sphere(scene, radius)
+    light = ("--light-pos", *map(str, position), "--light-target", "0", "0", "0", "--light-fov", "50")
+    channels, meta, grid, _, _ = render_maps(invoke, tmp_path, scene, 128, light=light)
+    assert meta["light"]["kind"] == "spot"
+    axis = (target - position) / np.linalg.norm(target - position)
+    d_light = channels["d_light"]
+    q_all = np.stack([channels["exit.x"], channels["exit.y"], channels["exit.z"]], axis=-1)
+    on = np.isfinite(d_light) & (channels["d_cam"] > 0)
+    rows, cols = np.nonzero(on)
+    pick = np.random.default_rng(1).choice(len(rows), size=min(400, len(rows)), replace=False)
+    q = q_all[rows[pick], cols[pick]].astype(np.float64)
+    hits = between_spheres(inner, radius)
+    _, header = read_exr(tmp_path / "light.exr")
+    slice_axis = slice_along_axis(grid, int(header["slicemapSlices"]), axis)
+    exact, lo, hi, bound = (np.zeros(len(q)) for _ in range(4))
+    for qc, weight in centre_lines(q, grid):
+        to_light = position - qc
+        distance = np.linalg.norm(to_light, axis=1)
+        dirs = to_light / distance[:, None]
+        t, counts, _, (lo_c, hi_c) = hits(np.ascontiguousarray(qc), np.ascontiguousarray(dirs))
+        exact += weight * inside_length(t, counts)
+        lo += weight * lo_c
+        hi += weight * hi_c
+        along = slice_axis / np.abs(dirs @ axis)
+        bound += weight * 0.5 * along * (counts + 1)
+    error = interval_error(d_light[rows[pick], cols[pick]], exact, [(lo, hi)])
+    over = error > bound + 1e-4
+    t_q, counts_q, _, (lo_q, hi_q) = hits(np.ascontiguousarray(q), np.ascontiguousarray(
+        (position - q) / np.linalg.norm(position - q, axis=1, keepdims=True)))
+    at_point = interval_error(d_light[rows[pick], cols[pick]], inside_length(t_q, counts_q), [(lo_q, hi_q)])
+    print("spot: centre lines max", float(np.max(error / slice_axis)), "at the point median / p95",
+          float(np.median(at_point) / slice_axis), float(np.percentile(at_point, 95) / slice_axis),
+          "over", float(over.mean()))
+    assert not over.any(), (error[over][:10] / slice_axis, bound[over][:10] / slice_axis)
+    assert np.median(at_point) / slice_axis < 0.5
+
+
+def slice_along_axis(grid: tuple[np.ndarray, int, int], slices: int, axis: np.ndarray) -> float:
+    """World length along the spot's axis of one eye-linear slice: the centre column's ends
+    (w = 0 and w = D, the near and far planes, through the homogeneous grid-to-world matrix)
+    along the axis, over the slice count."""
+    matrix, width, height = grid
+    ends = np.array([[width / 2, height / 2, 0.0, 1.0], [width / 2, height / 2, float(slices), 1.0]]) @ matrix.T
+    ends = ends[:, :3] / ends[:, 3:4]
+    return float((ends[1] - ends[0]) @ axis) / slices

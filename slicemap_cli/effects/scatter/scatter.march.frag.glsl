@@ -8,11 +8,15 @@
 // d_cam the inside length walked so far; then what lies behind (u_rest, the rest of the scene
 // drawn as `slicemap shadow` draws it) through exp(-sigma_t d_cam).
 //
-// Injected: FITTED (0/1: the object's slicemap is fitted), SKIP_CELLS (clear cells right after
+// The light reaching x is also what the rest of the scene lets through on its way: its opacity
+// layers from the same light (shadow.layers.glsl, T = prod (1 - alpha)^n at x).
+//
+// Injected: LAYERS_* (shadow.layers.glsl), FITTED (0/1: the object's slicemap is fitted), SKIP_CELLS (clear cells right after
 // the exact entry that count as inside when a set one follows: the voxel-centre boundary lies up
 // to about a voxel inside the exact surface).
 #include "../refract/refract.voxels.glsl"
 #include "../shadow/shadow.solid.glsl"
+#include "../shadow/shadow.layers.glsl"
 
 uniform vec2 u_size;                 // image W, H
 uniform vec3 u_eye;
@@ -50,8 +54,8 @@ float henyey_greenstein(float cos_theta) {
     return (1.0 - g2) / (4.0 * PI * pow(max(1.0 + g2 - 2.0 * u_g * cos_theta, 1e-8), 1.5));
 }
 
-// Light arriving at x before the object absorbs any (spot: inside its frustum only), times the
-// phase for scattering from its direction into -view.
+// Light arriving at x before the object absorbs any (spot: inside its frustum only; through what
+// the rest of the scene lets pass), times the phase for scattering from its direction into -view.
 float incident(vec3 x, vec3 view) {
     vec3 travel = u_light_travel;
     if (u_spot == 1) {
@@ -59,7 +63,7 @@ float incident(vec3 x, vec3 view) {
         if (!(f.w > 0.0 && all(greaterThanEqual(f.xy, vec2(0.0))) && all(lessThanEqual(f.xy, vec2(f.w))))) return 0.0;
         travel = normalize(x - u_light_position);
     }
-    return PI * u_radiance * henyey_greenstein(dot(travel, -view));
+    return PI * u_radiance * layers_transmittance(x) * henyey_greenstein(dot(travel, -view));
 }
 
 // (1 - exp(-sigma ds)) / sigma, without the division where sigma is ~0.
@@ -102,7 +106,7 @@ void main() {
             if (inside && t_out > t_in) {
                 float ds = t_out - t_in;
                 vec3 x = p1 + view * (0.5 * (t_in + t_out));
-                vec3 lit = incident(x, view) * exp(-u_sigma_t * solid_light_depth(x)) + u_ambient;
+                vec3 lit = incident(x, view) * exp(-u_sigma_t * solid_light_depth_smooth(x)) + u_ambient;
                 radiance += u_sigma_s * lit * exp(-u_sigma_t * d_cam) * segment_weight(ds);
                 d_cam += ds;
                 t_exit = t_out;
@@ -120,6 +124,6 @@ void main() {
     }
     vec3 q = p1 + view * t_exit;
     out_colour = vec4(radiance + exp(-u_sigma_t * d_cam) * rest.rgb, 1.0);
-    out_maps = vec4(solid_light_depth(q), d_cam, segments, 1.0);
+    out_maps = vec4(solid_light_depth_smooth(q), d_cam, segments, 1.0);
     out_exit = vec4(q, 1.0);
 }
