@@ -459,10 +459,18 @@ def test_unknown_output_extension_is_one_line(tmp_path):
 
 
 def test_unknown_input_extension_is_one_line(tmp_path):
+    (tmp_path / "a.xyz").write_bytes(b"solid")
+    result = run("convert", tmp_path / "a.xyz", tmp_path / "b.binvox")
+    assert result.exit_code in (1, 2)
+    assert len(result.stderr.strip().splitlines()) == 1 and "unknown input format" in result.stderr
+
+
+def test_a_scene_given_to_convert_names_voxelize(tmp_path):
     (tmp_path / "a.stl").write_bytes(b"solid")
     result = run("convert", tmp_path / "a.stl", tmp_path / "b.binvox")
     assert result.exit_code in (1, 2)
-    assert len(result.stderr.strip().splitlines()) == 1 and "unknown input format" in result.stderr
+    assert len(result.stderr.strip().splitlines()) == 1 and "is a scene (.stl)" in result.stderr
+    assert "voxelize" in result.stderr
 
 
 def test_mesh_option_on_a_voxel_format_is_a_usage_error(tmp_path):

@@ -560,7 +560,9 @@ def test_refined_supersampling_removes_the_speckle(gl_ctx, creature):
     sixteen = rf.render_refraction(scene, solid, camera, samples=16, refine=False, **kwargs)
     assert np.array_equal(plain.mask, refined.mask)
     changed = np.abs(refined.image - plain.image).max(axis=-1) > 0
-    assert 0.05 * refined.mask.sum() < changed.sum() < 0.6 * refined.mask.sum()
+    # refined: the disagreeing pixels and their neighbours (render._grown); at 160 x 120 the rim
+    # band is most of the object, so up to 90% of it (34% before the growth; far less at 960 x 720)
+    assert 0.05 * refined.mask.sum() < changed.sum() < 0.9 * refined.mask.sum()
     # refined pixels: the rays of samples=16 (the jittered G-buffer rasterizes a little
     # differently, which moves a few chaotic paths)
     apart = np.abs(refined.image - sixteen.image).max(axis=-1)

@@ -524,7 +524,7 @@ def _refined_image(fine: RefractResult, side: int, render_pass: Any) -> np.ndarr
     h, w = image.shape[:2]
     blocks = fine.image.reshape(h, side, w, side, 3)
     spread = (blocks.max(axis=(1, 3)) - blocks.min(axis=(1, 3))).max(axis=-1)
-    flagged = spread > REFINE_CONTRAST
+    flagged = _grown(spread > REFINE_CONTRAST)
     if flagged.any():
         fine_flags = np.repeat(np.repeat(flagged, side, axis=0), side, axis=1)
         total = np.zeros(fine.image.shape, dtype=np.float64)
@@ -532,6 +532,18 @@ def _refined_image(fine: RefractResult, side: int, render_pass: Any) -> np.ndarr
             total += render_pass(jitter, fine_flags)
         image[flagged] = block_mean(total / len(REFINE_OFFSETS), side)[flagged]
     return np.ascontiguousarray(image, dtype=np.float32)
+
+
+def _grown(flags: np.ndarray) -> np.ndarray:
+    """``flags`` and their 8 neighbours: a refined pixel beside an unrefined one would stand out
+    as a lone dot where the picture is chaotic (the rim band), so the band is refined whole."""
+    grown = flags.copy()
+    grown[1:] |= flags[:-1]
+    grown[:-1] |= flags[1:]
+    rows = grown.copy()
+    grown[:, 1:] |= rows[:, :-1]
+    grown[:, :-1] |= rows[:, 1:]
+    return grown
 
 
 def _downsampled(fine: RefractResult, side: int) -> RefractResult:
