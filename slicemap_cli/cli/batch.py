@@ -231,26 +231,24 @@ def _finish(outcome: Any, manifest: Any, tally: Any) -> None:
     tally.add(row)
 
 
+def _outputs(job: dict[str, Any]) -> list[Path]:
+    return [Path(job["target"])] + ([Path(job["target"]).with_suffix(".png")] if job["preview"] else [])
+
+
 def _abandon(job: dict[str, Any]) -> None:
     """A job that did not finish: no temporary file of it stays behind."""
-    vox._remove_temporaries(job["target"])
-    if job["preview"]:
-        vox._remove_temporaries(str(Path(job["target"]).with_suffix(".png")))
+    from ..io import remove_temporaries
+
+    remove_temporaries(_outputs(job))
 
 
 def _remove_stale_temporaries(jobs: list[dict[str, Any]]) -> None:
     """Once the cluster is closed no job of this batch is writing: a temporary file beside one of
     its outputs was left by a worker that died mid-write (its job was retried elsewhere, or
-    failed). One listing per output folder, not per asset."""
-    by_folder: dict[Path, set[str]] = {}
-    for job in jobs:
-        for target in [Path(job["target"])] + ([Path(job["target"]).with_suffix(".png")] if job["preview"] else []):
-            by_folder.setdefault(target.parent, set()).add(target.name)
-    for folder, names in by_folder.items():
-        for temp in folder.glob(".*.tmp"):
-            # io.atomic names them .<name>.<random>.tmp
-            if temp.name[1:].rsplit(".", 2)[0] in names:
-                temp.unlink(missing_ok=True)
+    failed)."""
+    from ..io import remove_temporaries
+
+    remove_temporaries(target for job in jobs for target in _outputs(job))
 
 
 def _close(client: Any, cluster: Any) -> None:

@@ -361,20 +361,14 @@ def _run_parallel(work: list[tuple[str, str]], mode: str, grid_opts: dict[str, A
                 message = f"{scene_path}: the worker process died"
                 log.error("%s", message)
                 results.append({"input": scene_path, "error": message})
-                _remove_temporaries(target)
+                from ..io import remove_temporaries
+
+                remove_temporaries([target])  # the dead worker could not discard its own
     except BaseException:
         pool.shutdown(wait=True, cancel_futures=True)
         raise
     pool.shutdown(wait=True)
     return results
-
-
-def _remove_temporaries(target: str) -> None:
-    """A killed worker cannot clean up: remove the temporary files it left beside ``target``
-    (io.atomic names them .<name>.<random>.tmp)."""
-    path = Path(target)
-    for temp in path.parent.glob(f".{path.name}.*.tmp"):
-        temp.unlink(missing_ok=True)
 
 
 def peak_rss_mib() -> float:

@@ -280,13 +280,23 @@ def parse_header(buf: bytes, where: str) -> ExrHeader:
         raise fail(where, "tiled EXR files are not supported (slicemap EXRs are scanline images)")
     limit = 255 if flags & _LONG_NAMES else 31
     header = ExrHeader(flags=flags)
-    pos = 8
+    header.end = read_attributes(buf, 8, limit, where, header)
+    for name, kind in (("channels", "chlist"), ("compression", "compression"), ("dataWindow", "box2i")):
+        if header.attributes.get(name, ("",))[0] != kind:
+            raise fail(where, f"malformed EXR header (no {name} attribute of type {kind})")
+    header.channels = header.value("channels")
+    return header
+
+
+def read_attributes(buf: bytes, pos: int, limit: int, where: Any, header: ExrHeader) -> int:
+    """A header's attributes from ``pos`` into ``header.attributes``, up to the zero byte that
+    ends them; the position after it (``_Short`` when ``buf`` ends first). ``limit``: the longest
+    name the file's flags allow. Multi-part files (``exr_parts``) read each part's with it."""
     while True:
         if pos >= len(buf):
             raise _Short()
         if buf[pos] == 0:
-            header.end = pos + 1
-            break
+            return pos + 1
         name, pos = _cstring(buf, pos, limit, where)
         kind, pos = _cstring(buf, pos, limit, where)
         if pos + 4 > len(buf):
@@ -299,11 +309,6 @@ def parse_header(buf: bytes, where: str) -> ExrHeader:
             raise _Short()
         header.attributes[name] = (kind, _decode_attribute(kind, buf[pos:pos + size], name, where))
         pos += size
-    for name, kind in (("channels", "chlist"), ("compression", "compression"), ("dataWindow", "box2i")):
-        if header.attributes.get(name, ("",))[0] != kind:
-            raise fail(where, f"malformed EXR header (no {name} attribute of type {kind})")
-    header.channels = header.value("channels")
-    return header
 
 
 def _header_from_file(path: Path) -> tuple[ExrHeader, BinaryIO]:

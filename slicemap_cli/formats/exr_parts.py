@@ -62,7 +62,7 @@ def write_parts(OpenEXR: Any, header: dict[str, Any], channels: dict[str, np.nda
 
 def parse_headers(buf: bytes, where: str) -> list[Any]:
     """Every part's ``ExrHeader`` of a multi-part file (``exr._Short`` when ``buf`` ends early)."""
-    from .exr import _LONG_NAMES, ExrHeader, _cstring, _decode_attribute, _Short
+    from .exr import _LONG_NAMES, ExrHeader, _Short, read_attributes
 
     flags = struct.unpack_from("<I", buf, 4)[0] & ~0xFF
     limit = 255 if flags & _LONG_NAMES else 31
@@ -73,22 +73,7 @@ def parse_headers(buf: bytes, where: str) -> list[Any]:
         if buf[pos] == 0:  # the empty header that ends the list
             break
         header = ExrHeader(flags=flags)
-        while True:
-            if pos >= len(buf):
-                raise _Short()
-            if buf[pos] == 0:
-                pos += 1
-                break
-            name, pos = _cstring(buf, pos, limit, where)
-            kind, pos = _cstring(buf, pos, limit, where)
-            if pos + 4 > len(buf):
-                raise _Short()
-            size, = struct.unpack_from("<i", buf, pos)
-            pos += 4
-            if size < 0 or pos + size > len(buf):
-                raise _Short() if size >= 0 else fail(where, f"malformed EXR header (attribute {name} has size {size})")
-            header.attributes[name] = (kind, _decode_attribute(kind, buf[pos:pos + size], name, where))
-            pos += size
+        pos = read_attributes(buf, pos, limit, where, header)
         for name, kind in (("channels", "chlist"), ("compression", "compression"), ("dataWindow", "box2i")):
             if header.attributes.get(name, ("",))[0] != kind:
                 raise fail(where, f"malformed EXR header (part {len(headers)} has no {name} of type {kind})")

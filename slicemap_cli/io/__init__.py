@@ -13,7 +13,7 @@
 This package sits at the bottom of the import graph: it imports ``slicemap_cli.errors`` and
 numpy only, never the grid, the slicemap, the scene or the formats.
 """
-from .atomic import TempFile, check_target, new_temp, replace_atomically, write_atomically
+from .atomic import TempFile, check_target, new_temp, remove_temporaries, replace_atomically, write_atomically
 from .jsonvalues import json_default
 from .paths import OverwriteError, refuse_overwrite
 from .png import PICTURE_SUFFIXES, write_picture, write_png
@@ -25,6 +25,6 @@ from .registry import (
 __all__ = [
     "FORCE_TTY_FLAG", "OverwriteError", "PICTURE_SUFFIXES", "STDIO", "TempFile", "allow_terminal",
     "check_stdin", "check_stdout", "check_target", "display", "fail", "is_stdio", "json_default",
-    "merge", "new_temp", "read_failure", "read_stdin", "refuse_overwrite", "replace_atomically",
+    "merge", "new_temp", "read_failure", "read_stdin", "refuse_overwrite", "remove_temporaries", "replace_atomically",
     "write_atomically", "write_picture", "write_png", "write_stdout",
 ]

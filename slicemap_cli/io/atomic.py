@@ -19,7 +19,7 @@ import signal
 import tempfile
 import threading
 from pathlib import Path
-from typing import BinaryIO, Callable, Sequence
+from typing import BinaryIO, Callable, Iterable, Sequence, Union
 
 from .registry import fail
 
@@ -77,6 +77,21 @@ class TempFile:
             os.unlink(self.name)
         except FileNotFoundError:
             pass
+
+
+def remove_temporaries(targets: Iterable[Union[str, Path]]) -> None:
+    """Remove the temporary files (``.<name>.<random>.tmp``) left beside each of ``targets`` by
+    a writer that was killed mid-write and so could not discard them (a worker process of
+    ``voxelize --jobs`` or ``batch``). Call it only when nothing is writing those targets. One
+    listing per folder, however many targets it holds."""
+    by_folder: dict[Path, set[str]] = {}
+    for target in targets:
+        path = Path(target)
+        by_folder.setdefault(path.parent, set()).add(path.name)
+    for folder, names in by_folder.items():
+        for temp in folder.glob(".*.tmp"):
+            if temp.name[1:].rsplit(".", 2)[0] in names:  # mkstemp's random part has no dot
+                temp.unlink(missing_ok=True)
 
 
 def new_temp(target: Path, temps: list[TempFile]) -> TempFile:

@@ -39,7 +39,6 @@ MATCH_RADIUS_VOXELS = 3.0
 MATCH_PLANE_VOXELS = 1.5
 
 
-
 @dataclass
 class RefractResult:
     """What a render produced, (H, W, ...) arrays with row 0 at the top.
