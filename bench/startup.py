@@ -144,9 +144,17 @@ def compile_times(exe: Path, out: Path) -> dict:
     return rows
 
 
+def compile_bytecode(python: Path) -> None:
+    """Write the package's stale .pyc files, as a pip install would (scripts/bootstrap.sh does it
+    too): with PYTHONDONTWRITEBYTECODE set, an edited checkout would otherwise time its own
+    compilation, ~0.1 s of every row."""
+    subprocess.run([str(python), "-m", "compileall", "-q", str(REPO / "slicemap_cli")], capture_output=True)
+
+
 def measure(repeats: int) -> dict:
     exe = slicemap_exe()
     python = exe.parent / "python"
+    compile_bytecode(python)
     rows: dict = {}
     with tempfile.TemporaryDirectory(prefix="slicemap-startup-") as tmp:
         out = Path(tmp)

@@ -143,6 +143,12 @@ if ((bench)); then
     fi
 fi
 
+# ---------------------------------------------------------------- bytecode
+# A plain pip install compiles the package's .pyc files; an editable one does not, and where
+# PYTHONDONTWRITEBYTECODE is set (CI images often set it) every command would compile each
+# module it imports again, ~0.1 s of every run. compileall writes only the stale ones.
+"$VENV/bin/python" -m compileall -q slicemap_cli >/dev/null 2>&1 || say "compiling slicemap_cli's bytecode failed; commands start slower"
+
 # ---------------------------------------------------------------- numba kernels
 # The CPU kernels (--backend cpu, and the oracle `slicemap check` compares against) compile on
 # first use, ~20 s; numba caches them in NUMBA_CACHE_DIR (the Makefile keeps it in the venv).

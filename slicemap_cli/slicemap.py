@@ -22,6 +22,8 @@ _BYTE_POPCOUNT = np.array([bin(b).count("1") for b in range(256)], dtype=np.uint
 
 def popcount(words: np.ndarray) -> np.ndarray:
     """Per-word bit counts of a uint32 array (same shape, uint8)."""
+    if hasattr(np, "bitwise_count"):  # numpy >= 2: one pass, no (..., 4) byte temporary
+        return np.bitwise_count(np.asarray(words, dtype=np.uint32)).astype(np.uint8, copy=False)
     as_bytes = np.ascontiguousarray(words, dtype=np.uint32).view(np.uint8)
     counts = _BYTE_POPCOUNT[as_bytes].reshape(*np.shape(words), 4)
     return counts.sum(axis=-1, dtype=np.uint8)

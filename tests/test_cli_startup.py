@@ -140,3 +140,38 @@ def test_installed_version_answers_without_click():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.splitlines() == [VERSION_LINE, "loaded:"]
     assert CliRunner().invoke(cli, ["--version"], prog_name="slicemap").output == VERSION_LINE + "\n"
+
+
+def _entry(args: list[str], extra: str = "", **kwargs) -> subprocess.CompletedProcess:
+    """The installed program's main() in a fresh interpreter (``extra`` runs before it)."""
+    code = ("import sys\n" + extra + f"sys.argv = ['slicemap'] + {args!r}\n"
+            "from slicemap_cli.cli.entry import main\nmain()\n")
+    return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, **kwargs)
+
+
+def test_installed_program_exits_without_teardown_but_flushes_and_runs_atexit(tmp_path):
+    """entry.main ends the process with os._exit after a command: the exit codes scripts read
+    (0, 1 for bad input, 2 for usage), the whole of stdout, and atexit handlers still run."""
+    marker = tmp_path / "atexit-ran"
+    extra = f"import atexit, pathlib\natexit.register(pathlib.Path({str(marker)!r}).touch)\n"
+    ok = _entry(["--help"], extra)
+    assert ok.returncode == 0 and "Commands:" in ok.stdout and marker.exists()
+    marker.unlink()
+    bad = _entry(["info", str(tmp_path / "missing.npy")], extra)
+    assert bad.returncode == 1 and len(bad.stderr.strip().splitlines()) == 1 and marker.exists()
+    usage = _entry(["voxelize", "--no-such-option"])
+    assert usage.returncode == 2
+    # a long stdout through a pipe arrives whole: the text of the normal exit (cli.main's)
+    listing = _entry(["voxelize", "--help"])
+    normal = subprocess.run([sys.executable, "-m", "slicemap_cli.cli.main", "voxelize", "--help"],
+                            capture_output=True, text=True)
+    assert listing.returncode == 0 and len(normal.stdout) > 2000 and listing.stdout == normal.stdout
+
+
+def test_installed_program_exits_normally_while_threads_run(tmp_path):
+    """With another Python thread alive the interpreter's own exit runs (it waits for it)."""
+    marker = tmp_path / "thread-done"
+    extra = ("import threading, time, pathlib\n"
+             f"threading.Thread(target=lambda: (time.sleep(0.5), pathlib.Path({str(marker)!r}).touch())).start()\n")
+    out = _entry(["--help"], extra)
+    assert out.returncode == 0 and marker.exists()

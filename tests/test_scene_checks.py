@@ -76,3 +76,42 @@ def test_zero_area_count_matches_cross_products():
     expected = int(np.count_nonzero(np.all(cross == 0, axis=1)))
     assert 0 < expected < len(f)
     assert checks.count_zero_area(v, f) == expected
+
+
+@pytest.mark.parametrize("mix_collides", [False, True])
+def test_merged_labels_partition_rows_like_numpy_unique(monkeypatch, mix_collides):
+    """The labels path (few repeated rows among many) against numpy's row-wise unique."""
+    rng = np.random.default_rng(11)
+    keys = rng.integers(-2**40, 2**40, size=(5000, 3))
+    copies = rng.integers(0, len(keys), size=(60, 2))
+    keys[copies[:, 0]] = keys[copies[:, 1]]  # some rows twice or more, chains included
+    if mix_collides:
+        # two different rows whose mixes collide through the 16-bit table and the exact lookup
+        monkeypatch.setattr(checks, "_MIX", (np.uint64(1), np.uint64(0), np.uint64(0)))
+        keys[7] = (keys[9, 0], keys[9, 1] + 1, keys[9, 2])
+    _, expected = np.unique(keys, axis=0, return_inverse=True)
+    expected = _by_first_use(expected.reshape(-1))
+    labels = checks.merged_labels(keys)
+    assert labels is not None
+    np.testing.assert_array_equal(_by_first_use(labels), expected)
+    _, smallest, inverse = np.unique(keys, axis=0, return_index=True, return_inverse=True)
+    np.testing.assert_array_equal(labels, smallest[inverse.reshape(-1)])  # the smallest equal row
+
+
+def test_merged_labels_none_when_rows_are_distinct():
+    keys = np.arange(3000 * 3).reshape(-1, 3)
+    assert checks.merged_labels(keys) is None
+
+
+def test_checks_across_blocks(monkeypatch):
+    """Meshes larger than one block: the same answers as trimesh and the cross products."""
+    monkeypatch.setattr(checks, "BLOCK", 64)
+    sphere = trimesh.creation.icosphere(subdivisions=3)
+    v, f = np.asarray(sphere.vertices), np.asarray(sphere.faces)
+    soup = v[f].reshape(-1, 3)
+    soup_faces = np.arange(len(soup)).reshape(-1, 3)
+    assert checks.is_watertight(v, f) and checks.is_watertight(soup, soup_faces)
+    assert not checks.is_watertight(v, f[:-1])
+    f2 = f.copy()
+    f2[100:110, 2] = f2[100:110, 1]  # ten triangles with a repeated corner
+    assert checks.count_zero_area(v, f2) == 10

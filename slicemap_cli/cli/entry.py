@@ -4,9 +4,17 @@ A shell loop or a build script that checks the tool's version pays the interpret
 and nothing else; every other command line goes to the click group in ``cli.main``, which
 prints the same version line for ``--version`` given with other words (tests/test_cli_startup.py
 keeps the two equal).
+
+When a command is done, the process ends without the interpreter's teardown (freeing every
+module and array one by one, the GL driver's exit handlers): 50-100 ms of a one-file run on the
+dragon, for nothing, since every output is already written and renamed into place. Standard
+streams are flushed and ``atexit`` handlers run first; with other Python threads still alive the
+normal exit runs instead, so that they finish.
 """
 from __future__ import annotations
 
+import atexit
+import os
 import sys
 
 from .. import __version__
@@ -21,4 +29,31 @@ def main() -> None:
         return
     from .main import cli
 
-    cli(prog_name="slicemap")
+    try:
+        cli(prog_name="slicemap")
+    except SystemExit as exc:
+        _exit_now(exc.code)
+        raise
+
+
+def _exit_now(code: object) -> None:
+    """End the process with ``code`` (as ``SystemExit`` reads it) after flushing the streams and
+    running the ``atexit`` handlers; return (for the normal exit) while other threads run."""
+    import threading
+
+    if threading.active_count() > 1:
+        return
+    if code is None:
+        status = 0
+    elif isinstance(code, int):
+        status = code
+    else:
+        print(code, file=sys.stderr)
+        status = 1
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # a closed pipe (``| head``) or stream: nothing more to say
+            pass
+    atexit._run_exitfuncs()
+    os._exit(status & 0xFF)

@@ -16,7 +16,28 @@ MERGE_DIGITS = 8
 _MIX = (np.uint64(0xBF58476D1CE4E5B9), np.uint64(0x94D049BB133111EB), np.uint64(0xD6E8FEB86659FD93))
 
 
-def merged_vertex_ids(keys: np.ndarray) -> np.ndarray:
+#: Rows (vertices or triangles) per block of the checks' arithmetic. Whole-array temporaries
+#: of a million-triangle mesh are fresh pages, and a fresh process pays for its first touch of
+#: every page (about 1 ms per MB on the 2-core test machine: 3x the arithmetic); a block's few
+#: hundred KB are handed back by the allocator to the next block and stay in cache.
+BLOCK = 1 << 14
+
+
+def _mix(keys: np.ndarray) -> np.ndarray:
+    """One 64-bit value per row of (N, 3) int64 ``keys``; equal rows mix alike."""
+    u = np.ascontiguousarray(keys, dtype=np.int64).view(np.uint64)
+    mixed = np.empty(len(u), dtype=np.uint64)
+    with np.errstate(over="ignore"):
+        for start in range(0, len(u), BLOCK):
+            block = u[start:start + BLOCK]
+            part = block[:, 0] * _MIX[0]
+            part ^= block[:, 1] * _MIX[1]
+            part ^= block[:, 2] * _MIX[2]
+            mixed[start:start + BLOCK] = part
+    return mixed
+
+
+def merged_vertex_ids(keys: np.ndarray, mixed: np.ndarray | None = None) -> np.ndarray:
     """For (N, 3) int64 ``keys``, ids 0..K-1 that are equal exactly for equal rows.
 
     One sort of a 64-bit mix of each row stands in for the lexicographic sort of three columns
@@ -24,9 +45,8 @@ def merged_vertex_ids(keys: np.ndarray) -> np.ndarray:
     next to an equal mix are compared in full (few: the duplicates), and should two different
     rows share a mix, the exact three-column sort takes over.
     """
-    u = keys.astype(np.uint64)
-    with np.errstate(over="ignore"):
-        mixed = u[:, 0] * _MIX[0] ^ u[:, 1] * _MIX[1] ^ u[:, 2] * _MIX[2]
+    if mixed is None:
+        mixed = _mix(keys)
     order = np.argsort(mixed)
     ranked = mixed[order]
     new = np.ones(len(keys), dtype=bool)
@@ -41,11 +61,49 @@ def merged_vertex_ids(keys: np.ndarray) -> np.ndarray:
     return ids
 
 
+def merged_labels(keys: np.ndarray, mixed: np.ndarray | None = None) -> np.ndarray | None:
+    """A label per row of (N, 3) int64 ``keys``, equal exactly for equal rows: the row's own
+    index, or for a repeated row the smallest index among its equals. None when no two rows
+    are equal (then the indices themselves are the labels).
+
+    Labels need not be 0..K-1, which spares the argsort of every row that ``merged_vertex_ids``
+    pays: one sort of the mixes finds the values that repeat, and only the rows with those
+    mixes (the duplicates, usually few) are sorted exactly. Many duplicates (a triangle soup)
+    go through ``merged_vertex_ids``.
+    """
+    if mixed is None:
+        mixed = _mix(keys)
+    ranked = np.sort(mixed)
+    same = ranked[1:] == ranked[:-1]
+    if not same.any():
+        return None
+    repeated = np.unique(ranked[1:][same])
+    if len(repeated) * 8 > len(keys):
+        return merged_vertex_ids(keys, mixed)
+    # rows whose mix repeats: a 64 KB table of the mixes' low 16 bits narrows them to a few
+    # (a binary search of every row would cost 4x the sort), which are then looked up exactly
+    table = np.zeros(1 << 16, dtype=bool)
+    table[(repeated & np.uint64(0xFFFF)).astype(np.intp)] = True
+    rows = np.flatnonzero(table[(mixed & np.uint64(0xFFFF)).astype(np.intp)])
+    slot = np.minimum(np.searchsorted(repeated, mixed[rows]), len(repeated) - 1)
+    rows = rows[repeated[slot] == mixed[rows]]  # ascending row indices
+    sub = keys[rows]
+    order = np.lexsort(sub.T[::-1])  # stable: equal rows keep ascending indices
+    ranked_rows = rows[order]
+    ranked_keys = sub[order]
+    first = np.ones(len(rows), dtype=bool)
+    first[1:] = np.any(ranked_keys[1:] != ranked_keys[:-1], axis=1)
+    labels = np.arange(len(keys), dtype=np.int64)
+    labels[ranked_rows] = ranked_rows[np.flatnonzero(first)[np.cumsum(first) - 1]]
+    return labels
+
+
 def every_edge_twice(codes: np.ndarray) -> bool:
-    """True when each value of ``codes`` (edge codes) occurs exactly twice."""
+    """True when each value of ``codes`` (edge codes) occurs exactly twice; sorts ``codes`` in place."""
     if len(codes) % 2:
         return False
-    pairs = np.sort(codes).reshape(-1, 2)
+    codes.sort()
+    pairs = codes.reshape(-1, 2)
     # sorted, every edge exactly twice: equal pairs, and no pair equal to the next one
     return bool(np.all(pairs[:, 0] == pairs[:, 1]) and np.all(pairs[1:, 0] != pairs[:-1, 0]))
 
@@ -64,25 +122,39 @@ def is_watertight(vertices: np.ndarray, faces: np.ndarray) -> bool:
     extent = float(np.abs(vertices).max()) if len(vertices) else 0.0
     if extent * 10.0**digits > 2.0**62:  # keep the rounded keys inside int64
         digits = int(np.floor(np.log10(2.0**62 / extent)))
-    keys = np.round(vertices * 10.0**digits).astype(np.int64)
-    merged = merged_vertex_ids(keys)
-    a = merged[np.ascontiguousarray(faces.T)]  # (3, F): each corner row contiguous
-    b = np.roll(a, -1, axis=0)
-    code = np.minimum(a, b)
-    code *= int(merged.max()) + 1
-    code += np.maximum(a, b)
-    return every_edge_twice(code.reshape(-1))
+    scale = 10.0**digits
+    keys = np.empty((len(vertices), 3), dtype=np.int64)
+    for start in range(0, len(vertices), BLOCK):
+        keys[start:start + BLOCK] = np.round(vertices[start:start + BLOCK] * scale)
+    # vertices that merge share a label; renaming them otherwise does not change which edges
+    # pair up, so labels (not 0..K-1 ids) will do
+    merged = merged_labels(keys)
+    count = len(vertices)
+    # one code per corner's edge to the next corner: min * count + max of the two (merged) ids
+    codes = np.empty(3 * len(faces), dtype=np.int64)
+    for start in range(0, len(faces), BLOCK):
+        block = faces[start:start + BLOCK]
+        a = np.ascontiguousarray((block if merged is None else merged[block]).T, dtype=np.int64)
+        b = a[[1, 2, 0]]
+        low = np.minimum(a, b)
+        low *= count
+        low += np.maximum(a, b)
+        codes[3 * start:3 * start + low.size] = low.reshape(-1)
+    return every_edge_twice(codes)
 
 
 def count_zero_area(vertices: np.ndarray, faces: np.ndarray) -> int:
     """How many triangles have an exactly zero cross product (repeated or collinear corners)."""
-    x, y, z = np.ascontiguousarray(vertices.T)
-    f0, f1, f2 = np.ascontiguousarray(faces.T)
-    ax, ay, az = x[f0], y[f0], z[f0]
-    e1x, e1y, e1z = x[f1] - ax, y[f1] - ay, z[f1] - az
-    e2x, e2y, e2z = x[f2] - ax, y[f2] - ay, z[f2] - az
-    # np.cross is several times slower than writing out the three components
-    nonzero = e1y * e2z != e1z * e2y
-    nonzero |= e1z * e2x != e1x * e2z
-    nonzero |= e1x * e2y != e1y * e2x
-    return int(len(faces) - np.count_nonzero(nonzero))
+    x, y, z = np.ascontiguousarray(vertices.T, dtype=np.float64)
+    nonzero_total = 0
+    for start in range(0, len(faces), BLOCK):
+        f0, f1, f2 = np.ascontiguousarray(faces[start:start + BLOCK].T)
+        ax, ay, az = x[f0], y[f0], z[f0]
+        e1x, e1y, e1z = x[f1] - ax, y[f1] - ay, z[f1] - az
+        e2x, e2y, e2z = x[f2] - ax, y[f2] - ay, z[f2] - az
+        # np.cross is several times slower than writing out the three components
+        nonzero = e1y * e2z != e1z * e2y
+        nonzero |= e1z * e2x != e1x * e2z
+        nonzero |= e1x * e2y != e1y * e2x
+        nonzero_total += int(np.count_nonzero(nonzero))
+    return int(len(faces) - nonzero_total)

@@ -185,11 +185,14 @@ def _assemble(path: Path, instances: list[Instance], warnings: list[str], comput
         detail = "; ".join(skipped) if skipped else "the file holds no faces"
         raise fail(path, f"no triangles ({detail})")
 
-    offsets = np.cumsum([0] + [len(v) for _, v, _ in kept])
-    vertices = np.concatenate([v for _, v, _ in kept])
-    faces = np.concatenate([f + offsets[i] for i, (_, _, f) in enumerate(kept)])
-    bad = int(np.count_nonzero(~np.isfinite(vertices).all(axis=1)))
-    if bad:
+    if len(kept) == 1:  # one mesh (a PLY, STL, OFF, most OBJ): its arrays as they are, no copies
+        vertices, faces = kept[0][1], kept[0][2]
+    else:
+        offsets = np.cumsum([0] + [len(v) for _, v, _ in kept])
+        vertices = np.concatenate([v for _, v, _ in kept])
+        faces = np.concatenate([f + offsets[i] for i, (_, _, f) in enumerate(kept)])
+    if not np.isfinite(vertices).all():
+        bad = int(np.count_nonzero(~np.isfinite(vertices).all(axis=1)))
         raise fail(path, f"{bad} vertices are not finite (NaN or inf)")
 
     degenerate = count_zero_area(vertices, faces)
