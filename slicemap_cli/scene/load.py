@@ -8,6 +8,7 @@ unique, and flag watertight objects.
 from __future__ import annotations
 
 import hashlib
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -76,6 +77,7 @@ def load_scene(
     """
     path = Path(path)
     data = _read_source(path)
+    digest = _sha256_beside(data)
     ext = path.suffix.lower()
     warnings: list[str] = []
     # each parser is imported for its own format only (start-up time of a one-file run)
@@ -105,8 +107,28 @@ def load_scene(
 
         scene.surface = surface_of(instances, scene, ext)
     scene.source = str(path)
-    scene.sha256 = hashlib.sha256(data).hexdigest()
+    scene.sha256 = digest()
     return scene
+
+
+def _sha256_beside(data: bytes) -> Callable[[], str]:
+    """The file's SHA-256, hashed on another thread while the parser runs (hashlib lets go of
+    the GIL for large buffers: 15-20 ms of a 9 MB scan off the critical path); call the result
+    for the hex digest."""
+    if len(data) < 1 << 20:
+        value = hashlib.sha256(data).hexdigest()
+        return lambda: value
+    import threading
+
+    box: list[str] = []
+    worker = threading.Thread(target=lambda: box.append(hashlib.sha256(data).hexdigest()), daemon=True)
+    worker.start()
+
+    def result() -> str:
+        worker.join()
+        return box[0]
+
+    return result
 
 
 

@@ -104,7 +104,9 @@ def read_binary_triangles(data: bytes) -> tuple[np.ndarray, np.ndarray] | None:
         if name == "vertex":
             if vertices is not None or not all(k in row.names for k in "xyz"):
                 return None
-            vertices = np.column_stack([block[k].astype(np.float64) for k in "xyz"])
+            vertices = np.empty((count, 3), dtype=np.float64)  # one array, no per-axis temporaries
+            for axis, k in enumerate("xyz"):
+                vertices[:, axis] = block[k]
         elif name == "face":
             if not lists or np.any(block["n"] != 3):  # polygons: trimesh triangulates them
                 return None

@@ -44,8 +44,8 @@ def _run_gl(vertices: np.ndarray, faces: np.ndarray, grid: Grid, mode: str, ctx:
 
 def _run_cpu(vertices: np.ndarray, faces: np.ndarray, grid: Grid, mode: str, ctx: Any, timings: Timings,
              progress: Progress | None) -> np.ndarray:
-    """The numba kernels: ``cpu`` for surface and solid, ``conservative_cpu`` for conservative
-    (regular or fitted). ``ctx`` is not used."""
+    """The numba kernels: ``cpu`` for surface and solid (small regular jobs: the same rules in
+    ``cpu_numpy``), ``conservative_cpu`` for conservative (regular or fitted). ``ctx`` is not used."""
     with timings.timed("raster"):
         if mode == "conservative" and grid.is_fitted:
             from .conservative_cpu import conservative_fitted_cpu
@@ -57,9 +57,14 @@ def _run_cpu(vertices: np.ndarray, faces: np.ndarray, grid: Grid, mode: str, ctx
 
             words = conservative_cpu(vertices.astype(np.float64)[faces], grid.width, grid.height, grid.depth)
         else:
-            from .cpu import voxelize_cpu_indexed
+            from .cpu_numpy import small_enough, voxelize_numpy
 
-            words = voxelize_cpu_indexed(vertices, faces, grid, mode)
+            # a small job in numpy rather than pay numba's start (~1 s) for milliseconds of work
+            words = voxelize_numpy(vertices, faces, grid, mode) if small_enough(vertices, faces, grid, mode) else None
+            if words is None:
+                from .cpu import voxelize_cpu_indexed
+
+                words = voxelize_cpu_indexed(vertices, faces, grid, mode)
     if progress:
         progress(1, 1)
     return words

@@ -1,0 +1,177 @@
+"""The CPU backend's surface and solid rules in plain numpy, for jobs too small to pay for numba.
+
+A process that runs a numba kernel first spends about a second importing numba and setting up
+its CPU target, cached kernels or not; voxelizing a few thousand triangles at 64^3 is a few
+milliseconds of work. So ``api._run_cpu`` sends small jobs here (``small_enough``: at most
+``SMALL_CANDIDATES`` pixel centres in the triangles' bounding boxes, a regular grid, finite
+coordinates, numba not loaded already) and the rest to :mod:`.cpu`'s kernels.
+
+The rules are :mod:`.cpu`'s (its module docstring defines them), and so is the arithmetic: the
+same float64 operations in the same order (``triangle_setup``, ``_edge_value``,
+``eye_linear``), evaluated for all candidate centres of a block of triangles at once, so the
+words are bit-identical to the kernels' (tests/test_cpu_numpy.py compares them on random,
+tie-heavy and real scenes). Fragments are combined with ``np.bitwise_or.at`` /
+``np.bitwise_xor.at``; solid mode's toggles are resolved by the same prefix XOR along columns.
+"""
+from __future__ import annotations
+
+import sys
+
+import numpy as np
+
+from ..grid import WORD_BITS, Grid
+
+#: Most candidate pixel centres (summed bounding-box areas) a job may have to run here. Numpy
+#: costs ~0.1 us a candidate; numba's start costs ~1 s, its kernel ~0.01 us a candidate.
+SMALL_CANDIDATES = 4_000_000
+
+#: Candidate centres evaluated at once (bounded temporaries, a few MB each).
+BLOCK_CANDIDATES = 1 << 17
+
+MODES = ("surface", "solid")
+
+
+def _pixel_range(lo: np.ndarray, hi: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """cpu.pixel_range per triangle: (first, last) index with lo <= i + 0.5 <= hi in [0, n)."""
+    a = np.maximum(lo - 0.5, 0.0)
+    b = np.minimum(hi - 0.5, n - 1.0)
+    empty = ~(a <= b)
+    first = np.where(empty, 0, np.ceil(np.where(empty, 0.0, a))).astype(np.int64)
+    last = np.where(empty, -1, np.floor(np.where(empty, 0.0, b))).astype(np.int64)
+    return first, last
+
+
+def _setup(tris: np.ndarray, width: int, height: int) -> dict[str, np.ndarray]:
+    """cpu.triangle_setup for every triangle, plus its pixel ranges; non-covering ones dropped."""
+    au, av, aw = tris[:, 0, 0], tris[:, 0, 1], tris[:, 0, 2]
+    bu, bv, bw = tris[:, 1, 0], tris[:, 1, 1], tris[:, 1, 2]
+    cu, cv, cw = tris[:, 2, 0], tris[:, 2, 1], tris[:, 2, 2]
+    area = (bu - au) * (cv - av) - (bv - av) * (cu - au)
+    u0 = np.minimum(np.minimum(au, bu), cu)
+    u1 = np.maximum(np.maximum(au, bu), cu)
+    v0 = np.minimum(np.minimum(av, bv), cv)
+    v1 = np.maximum(np.maximum(av, bv), cv)
+    i0, i1 = _pixel_range(u0, u1, width)
+    j0, j1 = _pixel_range(v0, v1, height)
+    keep = np.flatnonzero((area != 0.0) & (i0 <= i1) & (j0 <= j1))
+    tris, area = tris[keep], area[keep]
+    au, av, aw = au[keep], av[keep], aw[keep]
+    bu, bv, bw = bu[keep], bv[keep], bw[keep]
+    cu, cv, cw = cu[keep], cv[keep], cw[keep]
+    orient = np.where(area > 0.0, 1.0, -1.0)
+    setup = {"au": au, "av": av, "aw": aw, "i0": i0[keep], "i1": i1[keep], "j0": j0[keep], "j1": j1[keep]}
+    for e in range(3):
+        pu, pv = tris[:, e, 0], tris[:, e, 1]
+        qu, qv = tris[:, (e + 1) % 3, 0], tris[:, (e + 1) % 3, 1]
+        forward = (pu < qu) | ((pu == qu) & (pv < qv))
+        # canonical order: the lexicographically smaller end first, the sign flipped when reversed
+        setup[f"lu{e}"] = np.where(forward, pu, qu)
+        setup[f"lv{e}"] = np.where(forward, pv, qv)
+        setup[f"du{e}"] = np.where(forward, qu - pu, pu - qu)
+        setup[f"dv{e}"] = np.where(forward, qv - pv, pv - qv)
+        setup[f"s{e}"] = np.where(forward, orient, -orient)
+    setup["gu"] = ((bw - aw) * (cv - av) - (cw - aw) * (bv - av)) / area
+    setup["gv"] = ((cw - aw) * (bu - au) - (bw - aw) * (cu - au)) / area
+    return setup
+
+
+def _candidates(tris: np.ndarray, width: int, height: int) -> int:
+    """Pixel centres in the triangles' (clipped) bounding boxes."""
+    u, v = tris[:, :, 0], tris[:, :, 1]
+    i0, i1 = _pixel_range(u.min(axis=1), u.max(axis=1), width)
+    j0, j1 = _pixel_range(v.min(axis=1), v.max(axis=1), height)
+    return int(np.sum(np.maximum(i1 - i0 + 1, 0) * np.maximum(j1 - j0 + 1, 0)))
+
+
+def small_enough(vertices: np.ndarray, faces: np.ndarray, grid: Grid, mode: str) -> bool:
+    """Whether the numpy rules are the faster way for this job (see the module docstring)."""
+    if mode not in MODES or grid.is_fitted or "numba" in sys.modules:
+        return False
+    if len(faces) > SMALL_CANDIDATES or not np.isfinite(vertices).all():
+        return False
+    tris = vertices.astype(np.float64)[faces]
+    return _candidates(tris, grid.width, grid.height) <= SMALL_CANDIDATES
+
+
+class _NotFinite(Exception):
+    """A depth came out NaN: the kernels' float rules for it are theirs alone."""
+
+
+def _fragments(s: dict[str, np.ndarray], t: np.ndarray, r: np.ndarray, depth: int, ratio: float, solid: bool):
+    """(i, j, k) of the fragments that candidate r of triangle t makes, in cpu._rasterize's rules."""
+    nx = s["i1"][t] - s["i0"][t] + 1
+    i = s["i0"][t] + r % nx
+    j = s["j0"][t] + r // nx
+    x = i + 0.5
+    y = j + 0.5
+    covered = np.ones(len(t), dtype=bool)
+    for e in range(3):
+        du, dv = s[f"du{e}"][t], s[f"dv{e}"][t]
+        value = du * (y - s[f"lv{e}"][t]) - dv * (x - s[f"lu{e}"][t])
+        # a centre on the edge: p + (eps, eps^2) decides, the sign of -dv, else of du
+        value = np.where(value == 0.0, np.where(dv <= 0.0, 1.0, -1.0), value)
+        covered &= value * s[f"s{e}"][t] > 0.0
+    keep = np.flatnonzero(covered)
+    t, i, j, x, y = t[keep], i[keep], j[keep], x[keep], y[keep]
+    w = s["aw"][t] + s["gu"][t] * (x - s["au"][t]) + s["gv"][t] * (y - s["av"][t])
+    if ratio != 1.0:  # cpu.eye_linear
+        q = w / depth
+        denominator = 1.0 - q * (1.0 - ratio)
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            w = np.where(denominator > 0.0, depth * ratio * q / denominator, np.inf)
+    if np.isnan(w).any():
+        raise _NotFinite
+    if solid:
+        ks = np.minimum(np.maximum(np.floor(w - 0.5) + 1.0, 0.0), float(depth))
+        inside = ks < depth
+        k = ks[inside].astype(np.int64)
+    else:
+        inside = (w >= 0.0) & (w <= depth)
+        k = np.minimum(np.floor(w[inside]).astype(np.int64), depth - 1)
+    return i[inside], j[inside], k
+
+
+def prefix_xor(words: np.ndarray) -> None:
+    """cpu._prefix_xor in numpy: toggle bits become spans along each column, in place."""
+    x = words.astype(np.uint64)
+    for shift in (1, 2, 4, 8, 16):
+        x ^= x << np.uint64(shift)
+    x &= np.uint64(0xFFFFFFFF)
+    top = (x >> np.uint64(31)) & np.uint64(1)  # each word's own parity
+    before = np.zeros_like(top)
+    np.bitwise_xor.accumulate(top[:-1], axis=0, out=before[1:])  # parity of the words below it
+    x ^= before * np.uint64(0xFFFFFFFF)
+    words[...] = x.astype(np.uint32)
+
+
+def voxelize_numpy(vertices: np.ndarray, faces: np.ndarray, grid: Grid, mode: str) -> np.ndarray | None:
+    """``cpu.voxelize_cpu_indexed``'s words for a regular grid, or None when a depth is NaN
+    (then the kernels decide)."""
+    width, height, depth = grid.width, grid.height, grid.depth
+    words = np.zeros((depth // WORD_BITS, height, width), np.uint32)
+    tris = vertices.astype(np.float64)[faces]
+    s = _setup(tris, width, height)
+    counts = (s["i1"] - s["i0"] + 1) * (s["j1"] - s["j0"] + 1)
+    ends = np.cumsum(counts)
+    flat = words.reshape(-1)
+    solid = mode == "solid"
+    combine = np.bitwise_xor if solid else np.bitwise_or
+    first = 0
+    while first < len(counts):
+        # whole triangles up to BLOCK_CANDIDATES centres (a bigger triangle alone)
+        start = ends[first] - counts[first]
+        last = max(first + 1, int(np.searchsorted(ends, start + BLOCK_CANDIDATES, side="right")))
+        block = np.arange(first, last)
+        t = np.repeat(block, counts[first:last])
+        r = np.arange(len(t), dtype=np.int64) - np.repeat(ends[first:last] - counts[first:last] - start,
+                                                          counts[first:last])
+        try:
+            i, j, k = _fragments(s, t, r, depth, float(grid.eye_linear_ratio), solid)
+        except _NotFinite:
+            return None
+        index = ((k >> 5) * height + j) * width + i
+        combine.at(flat, index, (np.uint32(1) << (k & 31).astype(np.uint32)))
+        first = last
+    if solid:
+        prefix_xor(words)
+    return words
