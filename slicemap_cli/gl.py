@@ -150,7 +150,8 @@ def create_context() -> Any:
             f"{EGL_DRIVER}); install one with apt-get install {EGL_PACKAGES}, or use --backend cpu"
         ) from None
     session(ctx).previous = previous  # for release_context
-    log.debug("GL: %s, %s", ctx.info.get("GL_RENDERER"), ctx.info.get("GL_VERSION"))
+    if log.isEnabledFor(logging.DEBUG):  # ctx.info queries ~100 GL values
+        log.debug("GL: %s, %s", ctx.info.get("GL_RENDERER"), ctx.info.get("GL_VERSION"))
     return ctx
 
 

@@ -66,6 +66,7 @@ def test_numpy_rules_in_blocks(monkeypatch):
     monkeypatch.setattr(cpu_numpy, "BLOCK_CANDIDATES", 97)
     tris = _triangles(6, 120, (30, 30, 64), 0.5, 5.0)
     tris[0] = [[-5, -5, 3], [40, -5, 10], [-5, 40, 20]]  # ~900 centres alone
+    monkeypatch.setattr(cpu_numpy, "TRIANGLE_BLOCK", 50)
     vertices = tris.reshape(-1, 3).astype(np.float32)
     faces = np.arange(len(vertices), dtype=np.uint32).reshape(-1, 3)
     for mode in ("surface", "solid"):

@@ -25,8 +25,10 @@ from ..grid import WORD_BITS, Grid
 #: costs ~0.1 us a candidate; numba's start costs ~1 s, its kernel ~0.01 us a candidate.
 SMALL_CANDIDATES = 4_000_000
 
-#: Candidate centres evaluated at once (bounded temporaries, a few MB each).
-BLOCK_CANDIDATES = 1 << 17
+#: Candidate centres evaluated at once, and triangles set up at once: temporaries of a few
+#: hundred KB that the allocator reuses and the cache holds (whole-scene arrays are fresh pages).
+BLOCK_CANDIDATES = 1 << 16
+TRIANGLE_BLOCK = 1 << 15
 
 MODES = ("surface", "solid")
 
@@ -41,25 +43,35 @@ def _pixel_range(lo: np.ndarray, hi: np.ndarray, n: int) -> tuple[np.ndarray, np
     return first, last
 
 
+def _ranges(corners: np.ndarray, width: int, height: int) -> tuple[np.ndarray, ...]:
+    """(i0, i1, j0, j1) pixel ranges of (F, 3, >=2) corners' bounding boxes (elementwise
+    min/max: a reduction over an axis of 3 is several times slower)."""
+    u, v = corners[:, :, 0], corners[:, :, 1]
+    i0, i1 = _pixel_range(np.minimum(np.minimum(u[:, 0], u[:, 1]), u[:, 2]),
+                          np.maximum(np.maximum(u[:, 0], u[:, 1]), u[:, 2]), width)
+    j0, j1 = _pixel_range(np.minimum(np.minimum(v[:, 0], v[:, 1]), v[:, 2]),
+                          np.maximum(np.maximum(v[:, 0], v[:, 1]), v[:, 2]), height)
+    return i0, i1, j0, j1
+
+
 def _setup(tris: np.ndarray, width: int, height: int) -> dict[str, np.ndarray]:
-    """cpu.triangle_setup for every triangle, plus its pixel ranges; non-covering ones dropped."""
+    """cpu.triangle_setup for the triangles that can cover a centre (non-zero area, a pixel
+    range inside the grid), plus their pixel ranges."""
+    i0, i1, j0, j1 = _ranges(tris, width, height)
+    reach = np.flatnonzero((i0 <= i1) & (j0 <= j1))
+    tris = tris[reach]
     au, av, aw = tris[:, 0, 0], tris[:, 0, 1], tris[:, 0, 2]
     bu, bv, bw = tris[:, 1, 0], tris[:, 1, 1], tris[:, 1, 2]
     cu, cv, cw = tris[:, 2, 0], tris[:, 2, 1], tris[:, 2, 2]
     area = (bu - au) * (cv - av) - (bv - av) * (cu - au)
-    u0 = np.minimum(np.minimum(au, bu), cu)
-    u1 = np.maximum(np.maximum(au, bu), cu)
-    v0 = np.minimum(np.minimum(av, bv), cv)
-    v1 = np.maximum(np.maximum(av, bv), cv)
-    i0, i1 = _pixel_range(u0, u1, width)
-    j0, j1 = _pixel_range(v0, v1, height)
-    keep = np.flatnonzero((area != 0.0) & (i0 <= i1) & (j0 <= j1))
+    keep = np.flatnonzero(area != 0.0)
     tris, area = tris[keep], area[keep]
     au, av, aw = au[keep], av[keep], aw[keep]
     bu, bv, bw = bu[keep], bv[keep], bw[keep]
     cu, cv, cw = cu[keep], cv[keep], cw[keep]
+    kept = reach[keep]
     orient = np.where(area > 0.0, 1.0, -1.0)
-    setup = {"au": au, "av": av, "aw": aw, "i0": i0[keep], "i1": i1[keep], "j0": j0[keep], "j1": j1[keep]}
+    setup = {"au": au, "av": av, "aw": aw, "i0": i0[kept], "i1": i1[kept], "j0": j0[kept], "j1": j1[kept]}
     for e in range(3):
         pu, pv = tris[:, e, 0], tris[:, e, 1]
         qu, qv = tris[:, (e + 1) % 3, 0], tris[:, (e + 1) % 3, 1]
@@ -75,12 +87,14 @@ def _setup(tris: np.ndarray, width: int, height: int) -> dict[str, np.ndarray]:
     return setup
 
 
-def _candidates(tris: np.ndarray, width: int, height: int) -> int:
-    """Pixel centres in the triangles' (clipped) bounding boxes."""
-    u, v = tris[:, :, 0], tris[:, :, 1]
-    i0, i1 = _pixel_range(u.min(axis=1), u.max(axis=1), width)
-    j0, j1 = _pixel_range(v.min(axis=1), v.max(axis=1), height)
-    return int(np.sum(np.maximum(i1 - i0 + 1, 0) * np.maximum(j1 - j0 + 1, 0)))
+def _candidates(vertices: np.ndarray, faces: np.ndarray, width: int, height: int) -> int:
+    """Pixel centres in the triangles' (clipped) bounding boxes, block by block."""
+    total = 0
+    uv = vertices[:, :2].astype(np.float64)
+    for start in range(0, len(faces), TRIANGLE_BLOCK):
+        i0, i1, j0, j1 = _ranges(uv[faces[start:start + TRIANGLE_BLOCK]], width, height)
+        total += int(np.sum(np.maximum(i1 - i0 + 1, 0) * np.maximum(j1 - j0 + 1, 0)))
+    return total
 
 
 def small_enough(vertices: np.ndarray, faces: np.ndarray, grid: Grid, mode: str) -> bool:
@@ -89,8 +103,7 @@ def small_enough(vertices: np.ndarray, faces: np.ndarray, grid: Grid, mode: str)
         return False
     if len(faces) > SMALL_CANDIDATES or not np.isfinite(vertices).all():
         return False
-    tris = vertices.astype(np.float64)[faces]
-    return _candidates(tris, grid.width, grid.height) <= SMALL_CANDIDATES
+    return _candidates(vertices, faces, grid.width, grid.height) <= SMALL_CANDIDATES
 
 
 class _NotFinite(Exception):
@@ -149,29 +162,39 @@ def voxelize_numpy(vertices: np.ndarray, faces: np.ndarray, grid: Grid, mode: st
     (then the kernels decide)."""
     width, height, depth = grid.width, grid.height, grid.depth
     words = np.zeros((depth // WORD_BITS, height, width), np.uint32)
-    tris = vertices.astype(np.float64)[faces]
-    s = _setup(tris, width, height)
+    corners = vertices.astype(np.float64)
+    solid = mode == "solid"
+    ratio = float(grid.eye_linear_ratio)
+    for start in range(0, len(faces), TRIANGLE_BLOCK):
+        setup = _setup(corners[faces[start:start + TRIANGLE_BLOCK]], width, height)
+        if not _rasterize(setup, words, ratio, solid):
+            return None
+    if solid:
+        prefix_xor(words)
+    return words
+
+
+def _rasterize(s: dict[str, np.ndarray], words: np.ndarray, ratio: float, solid: bool) -> bool:
+    """OR (surface) or XOR (solid toggles) the fragments of set-up triangles into ``words``;
+    False when a depth is NaN."""
+    depth, height, width = words.shape[0] * WORD_BITS, words.shape[1], words.shape[2]
     counts = (s["i1"] - s["i0"] + 1) * (s["j1"] - s["j0"] + 1)
     ends = np.cumsum(counts)
     flat = words.reshape(-1)
-    solid = mode == "solid"
     combine = np.bitwise_xor if solid else np.bitwise_or
     first = 0
     while first < len(counts):
         # whole triangles up to BLOCK_CANDIDATES centres (a bigger triangle alone)
         start = ends[first] - counts[first]
         last = max(first + 1, int(np.searchsorted(ends, start + BLOCK_CANDIDATES, side="right")))
-        block = np.arange(first, last)
-        t = np.repeat(block, counts[first:last])
+        t = np.repeat(np.arange(first, last), counts[first:last])
         r = np.arange(len(t), dtype=np.int64) - np.repeat(ends[first:last] - counts[first:last] - start,
                                                           counts[first:last])
         try:
-            i, j, k = _fragments(s, t, r, depth, float(grid.eye_linear_ratio), solid)
+            i, j, k = _fragments(s, t, r, depth, ratio, solid)
         except _NotFinite:
-            return None
+            return False
         index = ((k >> 5) * height + j) * width + i
         combine.at(flat, index, (np.uint32(1) << (k & 31).astype(np.uint32)))
         first = last
-    if solid:
-        prefix_xor(words)
-    return words
+    return True
