@@ -83,8 +83,10 @@ def voxel_attributes(scene: Scene, slicemap: Slicemap, names: Iterable[str], str
     names = parse_attributes(names)
     if scene.surface is None:
         raise SlicemapError("the scene was loaded without attributes (load_scene(..., attributes=True))")
-    if slicemap.mode not in ("surface", "solid"):
-        raise SlicemapError(f"--attributes supports --mode surface and solid, not {slicemap.mode}")
+    if slicemap.mode not in ("surface", "solid", "conservative"):
+        raise SlicemapError(f"--attributes supports --mode surface, solid and conservative, not {slicemap.mode}")
+    if slicemap.mode == "conservative" and slicemap.grid.column_range is not None:
+        raise SlicemapError("--attributes with --mode conservative needs a regular grid (not a fitted one)")
     timings = timings if timings is not None else Timings()
     warnings = warnings if warnings is not None else []
     surface = scene.surface
@@ -130,6 +132,7 @@ def _cpu_records(vertices: np.ndarray, faces: np.ndarray, carried: np.ndarray, g
                  want_material: bool) -> tuple[np.ndarray, ...]:
     """(sample count, colour, normal, material or None) of every record, by the numba kernels."""
     from . import attributes_cpu as kernels
+    from .attributes_conservative import accumulate_conservative
 
     color_sum = np.zeros((total, 4))
     normal_sum = np.zeros((total, 3))
@@ -148,12 +151,14 @@ def _cpu_records(vertices: np.ndarray, faces: np.ndarray, carried: np.ndarray, g
         block = np.ascontiguousarray(carried[start:start + BLOCK])
         saved = (color_sum.copy(), normal_sum.copy(), weight.copy(), tally.copy()) if capacity else None
         while True:
-            n = kernels.accumulate(
-                tris, block, grid.width, grid.height, grid.depth, slicemap.mode == "solid",
-                float(grid.eye_linear_ratio), fitted, ranges, words, rank, inputs["face_material"],
-                inputs["corner_uv"], inputs["corner_color"], inputs["face_normal"], inputs["factors"],
-                inputs["tex_of"], inputs["tex_data"], inputs["tex_info"], inputs["lut"], want_color,
-                color_sum, normal_sum, weight, tally, frag_rec[used:], frag_mat[used:])
+            tables = (inputs["face_material"], inputs["corner_uv"], inputs["corner_color"], inputs["face_normal"],
+                      inputs["factors"], inputs["tex_of"], inputs["tex_data"], inputs["tex_info"], inputs["lut"],
+                      want_color, color_sum, normal_sum, weight, tally, frag_rec[used:], frag_mat[used:])
+            if slicemap.mode == "conservative":
+                n = accumulate_conservative(tris, block, grid.width, grid.height, grid.depth, words, rank, *tables)
+            else:
+                n = kernels.accumulate(tris, block, grid.width, grid.height, grid.depth, slicemap.mode == "solid",
+                                       float(grid.eye_linear_ratio), fitted, ranges, words, rank, *tables)
             if not capacity or used + n <= capacity:
                 break
             capacity = 2 * (used + n)  # the material list overflowed: grow, redo the block

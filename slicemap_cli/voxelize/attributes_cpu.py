@@ -136,6 +136,41 @@ def finish(color_sum, normal_sum, weight, color_out, normal_out):
 
 
 @njit(cache=True)
+def sample_color(t, f, mat, l0, l1, l2, carried, corner_uv, corner_color, factors, tex_of, tex_data, tex_info,
+                 lut, color, tex):
+    """Linear RGBA into ``color`` (4,) at barycentrics (l0, l1, l2) of clipped triangle ``t``
+    (source face ``f``, material ``mat``): factor x vertex colour x texture."""
+    uu = 0.0
+    vv = 0.0
+    for c in range(4):
+        color[c] = factors[mat, c]
+    for m in range(3):
+        bm = l0 * carried[t, 0, m] + l1 * carried[t, 1, m] + l2 * carried[t, 2, m]
+        uu += bm * corner_uv[f, m, 0]
+        vv += bm * corner_uv[f, m, 1]
+    vc0 = 0.0
+    vc1 = 0.0
+    vc2 = 0.0
+    vc3 = 0.0
+    for m in range(3):
+        bm = l0 * carried[t, 0, m] + l1 * carried[t, 1, m] + l2 * carried[t, 2, m]
+        vc0 += bm * corner_color[f, m, 0]
+        vc1 += bm * corner_color[f, m, 1]
+        vc2 += bm * corner_color[f, m, 2]
+        vc3 += bm * corner_color[f, m, 3]
+    color[0] *= vc0
+    color[1] *= vc1
+    color[2] *= vc2
+    color[3] *= vc3
+    ti = tex_of[mat]
+    if ti >= 0:
+        sample_texture(tex_data, tex_info[ti, 0], tex_info[ti, 1], tex_info[ti, 2], tex_info[ti, 3],
+                       tex_info[ti, 4], tex_info[ti, 5] != 0, uu, vv, lut, tex)
+        for c in range(4):
+            color[c] *= tex[c]
+
+
+@njit(cache=True)
 def accumulate(tris, carried, width, height, depth, solid, ratio, fitted, ranges, words, rank,
                face_material, corner_uv, corner_color, face_normal, factors, tex_of, tex_data, tex_info,
                lut, want_color, color_sum, normal_sum, weight, tally, frag_rec, frag_mat):
@@ -197,34 +232,8 @@ def accumulate(tris, carried, width, height, depth, solid, ratio, fitted, ranges
                     l1 = ((x - au) * cv - (y - av) * cu) / area
                     l2 = (bu * (y - av) - bv * (x - au)) / area
                     l0 = 1.0 - l1 - l2
-                    uu = 0.0
-                    vv = 0.0
-                    for c in range(4):
-                        color[c] = factors[mat, c]
-                    for m in range(3):
-                        bm = l0 * carried[t, 0, m] + l1 * carried[t, 1, m] + l2 * carried[t, 2, m]
-                        uu += bm * corner_uv[f, m, 0]
-                        vv += bm * corner_uv[f, m, 1]
-                    vc0 = 0.0
-                    vc1 = 0.0
-                    vc2 = 0.0
-                    vc3 = 0.0
-                    for m in range(3):
-                        bm = l0 * carried[t, 0, m] + l1 * carried[t, 1, m] + l2 * carried[t, 2, m]
-                        vc0 += bm * corner_color[f, m, 0]
-                        vc1 += bm * corner_color[f, m, 1]
-                        vc2 += bm * corner_color[f, m, 2]
-                        vc3 += bm * corner_color[f, m, 3]
-                    color[0] *= vc0
-                    color[1] *= vc1
-                    color[2] *= vc2
-                    color[3] *= vc3
-                    ti = tex_of[mat]
-                    if ti >= 0:
-                        sample_texture(tex_data, tex_info[ti, 0], tex_info[ti, 1], tex_info[ti, 2], tex_info[ti, 3],
-                                       tex_info[ti, 4], tex_info[ti, 5] != 0, uu, vv, lut, tex)
-                        for c in range(4):
-                            color[c] *= tex[c]
+                    sample_color(t, f, mat, l0, l1, l2, carried, corner_uv, corner_color, factors, tex_of,
+                                 tex_data, tex_info, lut, color, tex)
                 for k in range(k_lo, k_hi + 1):
                     if k < 0 or k >= depth:
                         continue

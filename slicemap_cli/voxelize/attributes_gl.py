@@ -8,6 +8,11 @@ path that made them once more, with a stage that turns each fragment into a samp
   pass drew them, so the rasterizer makes the same fragments (the triangle is ``gl_PrimitiveID``);
 - compute path: ``scan.comp.glsl`` with ``ATTRS`` (the same centre tests and depth arithmetic).
 
+- conservative mode: ``conservative.vert.glsl``/``conservative.geom.glsl`` (the words pass's
+  rectangles) and ``attributes_conservative.frag.glsl`` on the rasterizer path,
+  ``conservative.comp.glsl`` with ``ATTRS`` on the compute path; each voxel of the run the words
+  pass's test finds is one contact sample (``attributes_conservative``'s rules).
+
 A sample adds, with ``atomicAdd`` on one storage buffer, its linear colour and its normal as
 fixed point (1/65536) to its record's sums, 1 to its count and 1 to its material's tally
 (records are found from the words and a per-word rank, so the store is in voxel order). Then
@@ -92,7 +97,7 @@ def gl_records(ctx: Any, path: str, vertices: np.ndarray, faces: np.ndarray, car
         log.debug("attributes: a buffer exceeds this GL's storage block size; using the CPU kernels")
         return None
     defines = {"SOLID": int(mode == "solid"), "FITTED": int(grid.column_range is not None),
-               "WANT_COLOR": int(want_color), "TALLY": tally}
+               "WANT_COLOR": int(want_color), "TALLY": tally, "CONSERVATIVE": int(mode == "conservative")}
     uniforms = {"u_columns": (grid.width, grid.height), "u_tex_base": tex_base, "u_lut_base": lut_base,
                 "u_texel_base": texel_base, "u_stride": stride, "u_depth": grid.depth,
                 "u_eye_ratio": float(grid.eye_linear_ratio)}
@@ -151,12 +156,14 @@ def _set(program: Any, uniforms: dict[str, Any]) -> None:
 
 def _compute_pass(ctx: Any, resources: list[Any], faces: np.ndarray, grid: Grid, defines: dict[str, int],
                   uniforms: dict[str, Any], timings: Timings) -> None:
-    """scan.comp.glsl with ATTRS over every column: the small triangles, then the queued large ones."""
+    """scan.comp.glsl (conservative: conservative.comp.glsl) with ATTRS over every column: the
+    small triangles, then the queued large ones."""
     queue = ctx.buffer(np.zeros(2 + len(faces), np.uint32))
     resources.append(queue)
     queue.bind_to_storage_buffer(2)
+    source = "conservative.comp.glsl" if defines["CONSERVATIVE"] else "scan.comp.glsl"
     programs = [_program(ctx, ("scan", large, tuple(defines.items())), lambda large=large: ctx.compute_shader(
-        shader("scan.comp.glsl", {**defines, "LARGE": large, "ATTRS": 1}))) for large in (0, 1)]
+        shader(source, {**defines, "LARGE": large, "ATTRS": 1}))) for large in (0, 1)]
     for program in programs:
         _set(program, {**uniforms, "u_origin": (0, 0), "u_size": (grid.width, grid.height),
                        "u_grid": (float(grid.width), float(grid.height)), "u_count": len(faces)})
@@ -176,8 +183,14 @@ def _raster_pass(ctx: Any, resources: list[Any], grid: Grid, defines: dict[str, 
     from .gl_voxelizer import GLVoxelizer
 
     raster = GLVoxelizer.of(ctx).raster_path
-    program = _program(ctx, ("raster", tuple(defines.items())), lambda: ctx.program(
-        vertex_shader=shader("raster.vert.glsl"), fragment_shader=shader("attributes.frag.glsl", defines)))
+    if defines["CONSERVATIVE"]:  # the words pass's rectangles (conservative.geom.glsl), every triangle
+        stages = {"vertex_shader": shader("conservative.vert.glsl"),
+                  "geometry_shader": shader("conservative.geom.glsl", {"CULL_SMALL": 0, "ATTRS": 1}),
+                  "fragment_shader": shader("attributes_conservative.frag.glsl", defines)}
+    else:
+        stages = {"vertex_shader": shader("raster.vert.glsl"),
+                  "fragment_shader": shader("attributes.frag.glsl", defines)}
+    program = _program(ctx, ("raster", tuple(defines.items())), lambda: ctx.program(**stages))
     _set(program, uniforms)
     tiles = list(raster.tiles(grid))
     size = (max(t[2] for t in tiles), max(t[3] for t in tiles))
@@ -192,8 +205,7 @@ def _raster_pass(ctx: Any, resources: list[Any], grid: Grid, defines: dict[str, 
     raster.logic.depth_clamp(True)
     for u0, v0, tw, th in tiles:
         ctx.viewport = (0, 0, tw, th)
-        program["u_tile"].value = (float(u0), float(v0), float(tw), float(th))
-        program["u_origin"].value = (u0, v0)
+        _set(program, {"u_tile": (float(u0), float(v0), float(tw), float(th)), "u_origin": (u0, v0)})
         with timings.gpu_timed(ctx, f"attributes raster tile {u0},{v0}"):
             vao.render(ctx.TRIANGLES, vertices=3 * count)
     ctx.finish()

@@ -191,6 +191,74 @@ def _set_run(words, j, i, k0, k1):
 
 
 @njit(cache=True)
+def _column_run(ax, w_idx, n_w, cu, cv, kw0, kw1):
+    """(k0, k1): the slices of column centre (cu, cv) (within kw0..kw1) the triangle set up in
+    ``ax`` meets, by the exact axis test; k0 > k1 when none."""
+    # Slices: the intersection of every w axis's interval of box centres k + 1/2,
+    # widened by the margins (out) and narrowed by them (in: certainly exact).
+    lo_out = -math.inf
+    hi_out = math.inf
+    lo_in = -math.inf
+    hi_in = math.inf
+    for m in range(n_w):
+        x = w_idx[m]
+        base = cu * ax[x, 0] + cv * ax[x, 1]
+        t1 = (ax[x, 3] - base) * ax[x, 6]
+        t2 = (ax[x, 4] - base) * ax[x, 6]
+        if t1 > t2:
+            t1, t2 = t2, t1
+        margin = ax[x, 5]
+        lo_out = max(lo_out, t1 - margin)
+        hi_out = min(hi_out, t2 + margin)
+        lo_in = max(lo_in, t1 + margin)
+        hi_in = min(hi_in, t2 - margin)
+    kf0 = max(np.ceil(lo_out - 0.5), float(kw0))
+    kf1 = min(np.floor(hi_out - 0.5), float(kw1))
+    if not (kf0 <= kf1):
+        return 0, -1
+    k0 = int(kf0)
+    k1 = int(kf1)
+    # Trim the widened run to the exact test where its ends are within the margin
+    # of a bound; what is between the ends is exact too (the slices a convex set
+    # meets form one run).
+    while k0 <= k1:
+        c = k0 + 0.5
+        if (lo_in <= c and c <= hi_in) or _passes(ax, w_idx, n_w, cu, cv, c):
+            break
+        k0 += 1
+    while k1 > k0:
+        c = k1 + 0.5
+        if (lo_in <= c and c <= hi_in) or _passes(ax, w_idx, n_w, cu, cv, c):
+            break
+        k1 -= 1
+    return k0, k1
+
+
+@njit(cache=True)
+def triangle_box(tris, t, j_lo, j_hi, width, height, depth, ax, col_idx, w_idx):
+    """(ok, i0, i1, j0, j1, kw0, kw1, scale, n_col, n_w): triangle ``t``'s voxel bounding box
+    (rows within j_lo..j_hi - 1) and its axes set up in ``ax`` (``_setup``); not ok when it
+    is not finite or meets no voxel of the box."""
+    umin = min(tris[t, 0, 0], tris[t, 1, 0], tris[t, 2, 0])
+    umax = max(tris[t, 0, 0], tris[t, 1, 0], tris[t, 2, 0])
+    vmin = min(tris[t, 0, 1], tris[t, 1, 1], tris[t, 2, 1])
+    vmax = max(tris[t, 0, 1], tris[t, 1, 1], tris[t, 2, 1])
+    wmin = min(tris[t, 0, 2], tris[t, 1, 2], tris[t, 2, 2])
+    wmax = max(tris[t, 0, 2], tris[t, 1, 2], tris[t, 2, 2])
+    big = max(abs(umin), abs(umax), abs(vmin), abs(vmax), abs(wmin), abs(wmax))
+    if not math.isfinite(big):
+        return False, 0, -1, 0, -1, 0, -1, 0.0, 0, 0
+    i0, i1 = _index_range(umin, umax, 0, width - 1)
+    j0, j1 = _index_range(vmin, vmax, j_lo, j_hi - 1)
+    kw0, kw1 = _index_range(wmin, wmax, 0, depth - 1)
+    if i0 > i1 or j0 > j1 or kw0 > kw1:
+        return False, 0, -1, 0, -1, 0, -1, 0.0, 0, 0
+    scale = max(big, float(width), float(height), float(depth)) + 1.0
+    ok, n_col, n_w = _setup(tris, t, scale, ax, col_idx, w_idx)
+    return ok, i0, i1, j0, j1, kw0, kw1, scale, n_col, n_w
+
+
+@njit(cache=True)
 def _band(tris, order, first, last, j_lo, j_hi, width, height, depth, words):
     """Voxelize triangles ``order[first:last]`` into rows j_lo..j_hi - 1 of ``words``."""
     ax = np.zeros((_AXES, 8))
@@ -198,22 +266,8 @@ def _band(tris, order, first, last, j_lo, j_hi, width, height, depth, words):
     w_idx = np.zeros(_AXES, np.int64)
     for n in range(first, last):
         t = order[n]
-        umin = min(tris[t, 0, 0], tris[t, 1, 0], tris[t, 2, 0])
-        umax = max(tris[t, 0, 0], tris[t, 1, 0], tris[t, 2, 0])
-        vmin = min(tris[t, 0, 1], tris[t, 1, 1], tris[t, 2, 1])
-        vmax = max(tris[t, 0, 1], tris[t, 1, 1], tris[t, 2, 1])
-        wmin = min(tris[t, 0, 2], tris[t, 1, 2], tris[t, 2, 2])
-        wmax = max(tris[t, 0, 2], tris[t, 1, 2], tris[t, 2, 2])
-        big = max(abs(umin), abs(umax), abs(vmin), abs(vmax), abs(wmin), abs(wmax))
-        if not math.isfinite(big):
-            continue
-        i0, i1 = _index_range(umin, umax, 0, width - 1)
-        j0, j1 = _index_range(vmin, vmax, j_lo, j_hi - 1)
-        kw0, kw1 = _index_range(wmin, wmax, 0, depth - 1)
-        if i0 > i1 or j0 > j1 or kw0 > kw1:
-            continue
-        scale = max(big, float(width), float(height), float(depth)) + 1.0
-        ok, n_col, n_w = _setup(tris, t, scale, ax, col_idx, w_idx)
+        ok, i0, i1, j0, j1, kw0, kw1, scale, n_col, n_w = triangle_box(tris, t, j_lo, j_hi, width, height, depth,
+                                                                       ax, col_idx, w_idx)
         if not ok:
             continue
         wide = i1 - i0 >= _SPAN_MIN_WIDTH
@@ -226,43 +280,7 @@ def _band(tris, order, first, last, j_lo, j_hi, width, height, depth, words):
                 cu = i + 0.5
                 if not _passes(ax, col_idx, n_col, cu, cv, 0.0):
                     continue
-                # Slices: the intersection of every w axis's interval of box centres k + 1/2,
-                # widened by the margins (out) and narrowed by them (in: certainly exact).
-                lo_out = -math.inf
-                hi_out = math.inf
-                lo_in = -math.inf
-                hi_in = math.inf
-                for m in range(n_w):
-                    x = w_idx[m]
-                    base = cu * ax[x, 0] + cv * ax[x, 1]
-                    t1 = (ax[x, 3] - base) * ax[x, 6]
-                    t2 = (ax[x, 4] - base) * ax[x, 6]
-                    if t1 > t2:
-                        t1, t2 = t2, t1
-                    margin = ax[x, 5]
-                    lo_out = max(lo_out, t1 - margin)
-                    hi_out = min(hi_out, t2 + margin)
-                    lo_in = max(lo_in, t1 + margin)
-                    hi_in = min(hi_in, t2 - margin)
-                kf0 = max(np.ceil(lo_out - 0.5), float(kw0))
-                kf1 = min(np.floor(hi_out - 0.5), float(kw1))
-                if not (kf0 <= kf1):
-                    continue
-                k0 = int(kf0)
-                k1 = int(kf1)
-                # Trim the widened run to the exact test where its ends are within the margin
-                # of a bound; what is between the ends is exact too (the slices a convex set
-                # meets form one run).
-                while k0 <= k1:
-                    c = k0 + 0.5
-                    if (lo_in <= c and c <= hi_in) or _passes(ax, w_idx, n_w, cu, cv, c):
-                        break
-                    k0 += 1
-                while k1 > k0:
-                    c = k1 + 0.5
-                    if (lo_in <= c and c <= hi_in) or _passes(ax, w_idx, n_w, cu, cv, c):
-                        break
-                    k1 -= 1
+                k0, k1 = _column_run(ax, w_idx, n_w, cu, cv, kw0, kw1)
                 if k0 <= k1:
                     _set_run(words, j, i, k0, k1)
 

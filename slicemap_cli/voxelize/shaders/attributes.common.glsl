@@ -12,7 +12,10 @@
 //   6 words and 8 rank: the slicemap's words (D/32, H, W) and the records before each word;
 //   7 accum: per record u_stride words: colour sums (4, fixed point COLOR_ONE), normal sums (3,
 //     two's complement, fixed point COLOR_ONE), the sample count, then TALLY material counts.
-// Injected: WANT_COLOR, TALLY (materials tallied; 0: none).
+// Injected: WANT_COLOR, TALLY (materials tallied; 0: none), CONSERVATIVE (add_contact).
+#ifndef CONSERVATIVE
+#define CONSERVATIVE 0
+#endif
 layout(std430, binding = 3) readonly buffer Carry { uint carry_data[]; };
 layout(std430, binding = 4) readonly buffer FaceAttrs { uint face_attr[]; };
 layout(std430, binding = 5) readonly buffer Tables { uint table[]; };
@@ -75,20 +78,9 @@ int record_of(ivec2 column, int k) {
     return int(rank_data[at] + uint(bitCount(word & ((1u << bit) - 1u))));
 }
 
-// The sample of triangle t at pixel centre (x, y) into the set voxels among slices k_lo..k_hi.
-void add_sample(uint t, ivec2 column, int k_lo, int k_hi, int depth) {
-    vec3 a = vertex(face_data[3u * t]), b = vertex(face_data[3u * t + 1u]), c = vertex(face_data[3u * t + 2u]);
-    uint f = carry_data[10u * t + 9u];
-    uint base = 22u * f;
-    int mat = int(face_attr[base]);
-    vec4 color = vec4(1.0);
-#if WANT_COLOR
-    vec2 centre = vec2(column) + 0.5;
-    float bu = b.x - a.x, bv = b.y - a.y, cu = c.x - a.x, cv = c.y - a.y;
-    float area = bu * cv - bv * cu;
-    float l1 = ((centre.x - a.x) * cv - (centre.y - a.y) * cu) / area;
-    float l2 = (bu * (centre.y - a.y) - bv * (centre.x - a.x)) / area;
-    float l0 = 1.0 - l1 - l2;
+// Linear RGBA of triangle t (source face at face_attr[base], material mat) at barycentrics
+// (l0, l1, l2) of its clipped corners: factor x vertex colour x texture.
+vec4 surface_color(uint t, uint base, int mat, float l0, float l1, float l2) {
     vec2 uv = vec2(0.0);
     vec4 vc = vec4(0.0);
     for (uint m = 0u; m < 3u; ++m) {
@@ -97,11 +89,15 @@ void add_sample(uint t, ivec2 column, int k_lo, int k_hi, int depth) {
         uv += bm * vec2(uintBitsToFloat(face_attr[base + 1u + 2u * m]), uintBitsToFloat(face_attr[base + 2u + 2u * m]));
         for (uint ch = 0u; ch < 4u; ++ch) vc[ch] += bm * uintBitsToFloat(face_attr[base + 7u + 4u * m + ch]);
     }
-    color = vec4(tablef(5 * mat), tablef(5 * mat + 1), tablef(5 * mat + 2), tablef(5 * mat + 3)) * vc;
+    vec4 color = vec4(tablef(5 * mat), tablef(5 * mat + 1), tablef(5 * mat + 2), tablef(5 * mat + 3)) * vc;
     int ti = int(table[5 * mat + 4]);
     if (ti >= 0) color *= sample_texture(ti, uv);
-    color = clamp(color, 0.0, 1.0);
-#endif
+    return clamp(color, 0.0, 1.0);
+}
+
+// One sample of colour ``color`` of triangle t (source face at face_attr[base], material mat)
+// into the set voxels among slices k_lo..k_hi of ``column``.
+void add_to(uint base, int mat, vec4 color, ivec2 column, int k_lo, int k_hi, int depth) {
     vec3 normal = vec3(uintBitsToFloat(face_attr[base + 19u]), uintBitsToFloat(face_attr[base + 20u]),
                        uintBitsToFloat(face_attr[base + 21u]));
     for (int k = max(k_lo, 0); k <= min(k_hi, depth - 1); ++k) {
@@ -118,3 +114,71 @@ void add_sample(uint t, ivec2 column, int k_lo, int k_hi, int depth) {
 #endif
     }
 }
+
+// The sample of triangle t at pixel centre (x, y) into the set voxels among slices k_lo..k_hi.
+void add_sample(uint t, ivec2 column, int k_lo, int k_hi, int depth) {
+    uint f = carry_data[10u * t + 9u];
+    uint base = 22u * f;
+    int mat = int(face_attr[base]);
+    vec4 color = vec4(1.0);
+#if WANT_COLOR
+    vec3 a = vertex(face_data[3u * t]), b = vertex(face_data[3u * t + 1u]), c = vertex(face_data[3u * t + 2u]);
+    vec2 centre = vec2(column) + 0.5;
+    float bu = b.x - a.x, bv = b.y - a.y, cu = c.x - a.x, cv = c.y - a.y;
+    float area = bu * cv - bv * cu;
+    float l1 = ((centre.x - a.x) * cv - (centre.y - a.y) * cu) / area;
+    float l2 = (bu * (centre.y - a.y) - bv * (centre.x - a.x)) / area;
+    color = surface_color(t, base, mat, 1.0 - l1 - l2, l1, l2);
+#endif
+    add_to(base, mat, color, column, k_lo, k_hi, depth);
+}
+
+#if CONSERVATIVE
+// Barycentrics of the point of triangle (a, b, c) nearest p (attributes_conservative.closest_point).
+vec3 closest_point(vec3 a, vec3 b, vec3 c, vec3 p) {
+    vec3 ab = b - a, ac = c - a, ap = p - a;
+    float d1 = dot(ab, ap), d2 = dot(ac, ap);
+    if (d1 <= 0.0 && d2 <= 0.0) return vec3(1.0, 0.0, 0.0);
+    vec3 bp = ap - ab;
+    float d3 = dot(ab, bp), d4 = dot(ac, bp);
+    if (d3 >= 0.0 && d4 <= d3) return vec3(0.0, 1.0, 0.0);
+    float vc = d1 * d4 - d3 * d2;
+    if (vc <= 0.0 && d1 >= 0.0 && d3 <= 0.0) {
+        float s = d1 - d3 > 0.0 ? d1 / (d1 - d3) : 0.0;
+        return vec3(1.0 - s, s, 0.0);
+    }
+    vec3 cp = ap - ac;
+    float d5 = dot(ab, cp), d6 = dot(ac, cp);
+    if (d6 >= 0.0 && d5 <= d6) return vec3(0.0, 0.0, 1.0);
+    float vb = d5 * d2 - d1 * d6;
+    if (vb <= 0.0 && d2 >= 0.0 && d6 <= 0.0) {
+        float s = d2 - d6 > 0.0 ? d2 / (d2 - d6) : 0.0;
+        return vec3(1.0 - s, 0.0, s);
+    }
+    float va = d3 * d6 - d5 * d4;
+    if (va <= 0.0 && d4 - d3 >= 0.0 && d5 - d6 >= 0.0) {
+        float span = (d4 - d3) + (d5 - d6);
+        float s = span > 0.0 ? (d4 - d3) / span : 0.0;
+        return vec3(0.0, 1.0 - s, s);
+    }
+    float denom = va + vb + vc;
+    if (!(denom > 0.0)) return vec3(1.0, 0.0, 0.0);
+    float l1 = vb / denom, l2 = vc / denom;
+    return vec3(1.0 - l1 - l2, l1, l2);
+}
+
+// Conservative mode: the contact of triangle t with voxel (column, k), sampled at the point of
+// the triangle nearest the voxel's centre.
+void add_contact(uint t, ivec2 column, int k, int depth) {
+    uint f = carry_data[10u * t + 9u];
+    uint base = 22u * f;
+    int mat = int(face_attr[base]);
+    vec4 color = vec4(1.0);
+#if WANT_COLOR
+    vec3 a = vertex(face_data[3u * t]), b = vertex(face_data[3u * t + 1u]), c = vertex(face_data[3u * t + 2u]);
+    vec3 l = closest_point(a, b, c, vec3(vec2(column) + 0.5, float(k) + 0.5));
+    color = surface_color(t, base, mat, l.x, l.y, l.z);
+#endif
+    add_to(base, mat, color, column, k, k, depth);
+}
+#endif

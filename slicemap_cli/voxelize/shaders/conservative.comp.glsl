@@ -4,15 +4,28 @@
 // arithmetic, clipped to the grid) and ORs the voxels voxel_run finds into u_words with image
 // atomics. No per-primitive setup (what costs most on a software rasterizer), and the same
 // voxels as the fragment shader path, column for column.
-// Injected: LARGE, FITTED (see the common file).
+// ATTRS == 1: voxelize --attributes instead of the words: each voxel of the run is one contact
+// sample (attributes.common.glsl's add_contact) in the words made before; the image is not written.
+// Injected: LARGE, FITTED (see the common file), ATTRS (and, with ATTRS, WANT_COLOR, TALLY and
+// CONSERVATIVE = 1).
+#ifndef ATTRS
+#define ATTRS 0
+#endif
 #include "compute.common.glsl"
+#if ATTRS
+#include "attributes.common.glsl"
+#endif
 
 const float RECT_MARGIN = 1e-4;   // voxelize_conservative.geom.glsl's MARGIN
 #include "conservative.common.glsl"
 
-void column(vec2 pixel, vec3 a, vec3 b, vec3 c) {
+void column(uint t, vec2 pixel, vec3 a, vec3 b, vec3 c) {
     int k_first, k_last;
     if (!voxel_run(pixel, a, b, c, k_first, k_last)) return;
+#if ATTRS
+    for (int k = k_first; k <= k_last; ++k) add_contact(t, ivec2(pixel), k, u_depth);
+    return;
+#endif
     int word_first = k_first >> 5;
     int word_last = k_last >> 5;
     ivec2 texel = ivec2(pixel) - u_origin;
@@ -42,7 +55,7 @@ void main() {
 #if LARGE
     uint width = uint(size.x), n = uint(size.x) * uint(size.y);
     for (uint p = gl_LocalInvocationID.x; p < n; p += 64u) {
-        column(lo + vec2(float(p % width), float(p / width)), a, b, c);
+        column(i, lo + vec2(float(p % width), float(p / width)), a, b, c);
     }
 #else
     if (size.x * size.y > LARGE_PIXELS) {
@@ -51,7 +64,7 @@ void main() {
     }
     for (float y = lo.y; y < hi.y; y += 1.0) {
         for (float x = lo.x; x < hi.x; x += 1.0) {
-            column(vec2(x, y), a, b, c);
+            column(i, vec2(x, y), a, b, c);
         }
     }
 #endif

@@ -6,7 +6,12 @@
 // three corners handed over as flat varyings.
 // CULL_SMALL == 1: only rectangles wider than u_max_point pixels (the rest were drawn as points,
 // voxelize_conservative_points.vert.glsl, which decides with the same arithmetic).
-// Injected: CULL_SMALL.
+// ATTRS == 1 (voxelize --attributes, attributes_conservative.frag.glsl): also hands over the
+// triangle's index.
+// Injected: CULL_SMALL, ATTRS.
+#ifndef ATTRS
+#define ATTRS 0
+#endif
 layout(triangles) in;
 layout(triangle_strip, max_vertices = 4) out;
 
@@ -15,6 +20,9 @@ uniform vec4 u_tile;   // (u0, v0, tile width, tile height) in pixels
 flat out vec3 g_a;
 flat out vec3 g_b;
 flat out vec3 g_c;
+#if ATTRS
+flat out uint g_face;
+#endif
 
 const float MARGIN = 1e-4;
 #if CULL_SMALL
@@ -25,6 +33,9 @@ void emit(vec2 corner, vec3 a, vec3 b, vec3 c) {
     g_a = a;
     g_b = b;
     g_c = c;
+#if ATTRS
+    g_face = uint(gl_PrimitiveIDIn);
+#endif
     gl_Position = vec4(2.0 * (corner - u_tile.xy) / u_tile.zw - 1.0, 0.0, 1.0);
     EmitVertex();
 }

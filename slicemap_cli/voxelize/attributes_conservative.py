@@ -1,0 +1,114 @@
+"""``voxelize --attributes`` in conservative mode on the CPU (numba): the oracle of the GL path.
+
+Conservative mode sets every voxel whose closed box a triangle touches (``conservative_cpu``,
+the exact separating-axis test). Here each such *contact* (triangle, voxel) is one sample of
+weight one, found by that same test (so the voxels that get samples are exactly the voxels the
+words have): per triangle, the columns of its bounding box that pass the column axes, and in
+each the run of slices ``conservative_cpu._column_run`` gives.
+
+The sample is taken at the point of the triangle nearest the voxel's centre (i + 1/2, j + 1/2,
+k + 1/2), in grid coordinates (Ericson, *Real-Time Collision Detection*, 5.1.5: the Voronoi
+regions of the corners and edges, else the projection onto the plane). For a voxel on a face
+that is the orthogonal projection of its centre onto the face, the texel "under the voxel".
+Colour, normal and material at that point follow ``attributes_cpu`` (factor x texture x vertex
+colour, linear; the face's geometric normal; its material), and the per-voxel rules are the same:
+colour and normal are the means over the voxel's samples (every contact weighs one, so a voxel's
+coverage is the number of triangles touching it), the material the most frequent, ties to the
+lower index.
+
+Regular grids only (conservative attributes on a fitted grid are refused by ``attributes``).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from ..jit import njit
+from .attributes_cpu import _add, _record, sample_color
+from .conservative_cpu import _AXES, _SPAN_MIN_WIDTH, _column_run, _passes, _row_span, triangle_box
+
+
+@njit(cache=True)
+def closest_point(tris, t, pu, pv, pw):
+    """Barycentrics (l0, l1, l2) in triangle ``t`` of its point nearest (pu, pv, pw)."""
+    au, av, aw = tris[t, 0, 0], tris[t, 0, 1], tris[t, 0, 2]
+    abu, abv, abw = tris[t, 1, 0] - au, tris[t, 1, 1] - av, tris[t, 1, 2] - aw
+    acu, acv, acw = tris[t, 2, 0] - au, tris[t, 2, 1] - av, tris[t, 2, 2] - aw
+    apu, apv, apw = pu - au, pv - av, pw - aw
+    d1 = abu * apu + abv * apv + abw * apw
+    d2 = acu * apu + acv * apv + acw * apw
+    if d1 <= 0.0 and d2 <= 0.0:
+        return 1.0, 0.0, 0.0
+    bpu, bpv, bpw = apu - abu, apv - abv, apw - abw
+    d3 = abu * bpu + abv * bpv + abw * bpw
+    d4 = acu * bpu + acv * bpv + acw * bpw
+    if d3 >= 0.0 and d4 <= d3:
+        return 0.0, 1.0, 0.0
+    vc = d1 * d4 - d3 * d2
+    if vc <= 0.0 and d1 >= 0.0 and d3 <= 0.0:
+        s = d1 / (d1 - d3) if d1 - d3 > 0.0 else 0.0
+        return 1.0 - s, s, 0.0
+    cpu_, cpv, cpw = apu - acu, apv - acv, apw - acw
+    d5 = abu * cpu_ + abv * cpv + abw * cpw
+    d6 = acu * cpu_ + acv * cpv + acw * cpw
+    if d6 >= 0.0 and d5 <= d6:
+        return 0.0, 0.0, 1.0
+    vb = d5 * d2 - d1 * d6
+    if vb <= 0.0 and d2 >= 0.0 and d6 <= 0.0:
+        s = d2 / (d2 - d6) if d2 - d6 > 0.0 else 0.0
+        return 1.0 - s, 0.0, s
+    va = d3 * d6 - d5 * d4
+    if va <= 0.0 and d4 - d3 >= 0.0 and d5 - d6 >= 0.0:
+        span = (d4 - d3) + (d5 - d6)
+        s = (d4 - d3) / span if span > 0.0 else 0.0
+        return 0.0, 1.0 - s, s
+    denom = va + vb + vc
+    if not denom > 0.0:  # a degenerate triangle that no region above took
+        return 1.0, 0.0, 0.0
+    l1 = vb / denom
+    l2 = vc / denom
+    return 1.0 - l1 - l2, l1, l2
+
+
+@njit(cache=True)
+def accumulate_conservative(tris, carried, width, height, depth, words, rank, face_material, corner_uv, corner_color,
+                            face_normal, factors, tex_of, tex_data, tex_info, lut, want_color, color_sum, normal_sum,
+                            weight, tally, frag_rec, frag_mat):
+    """Add every contact's sample into the per-record sums (arguments as
+    ``attributes_cpu.accumulate``); returns the contact count."""
+    ax = np.zeros((_AXES, 8))
+    col_idx = np.zeros(_AXES, np.int64)
+    w_idx = np.zeros(_AXES, np.int64)
+    color = np.ones(4)
+    tex = np.ones(4)
+    normal = np.zeros(3)
+    n = 0
+    for t in range(tris.shape[0]):
+        ok, i0, i1, j0, j1, kw0, kw1, scale, n_col, n_w = triangle_box(tris, t, 0, height, width, height, depth,
+                                                                       ax, col_idx, w_idx)
+        if not ok:
+            continue
+        f = int(carried[t, 0, 3] + 0.5)
+        mat = face_material[f]
+        for c in range(3):
+            normal[c] = face_normal[f, c]
+        wide = i1 - i0 >= _SPAN_MIN_WIDTH
+        for j in range(j0, j1 + 1):
+            cv = j + 0.5
+            a, b = i0, i1
+            if wide:
+                a, b = _row_span(ax, col_idx, n_col, cv, i0, i1, scale)
+            for i in range(a, b + 1):
+                cu = i + 0.5
+                if not _passes(ax, col_idx, n_col, cu, cv, 0.0):
+                    continue
+                k0, k1 = _column_run(ax, w_idx, n_w, cu, cv, kw0, kw1)
+                for k in range(k0, k1 + 1):
+                    r = _record(words, rank, k, j, i)
+                    if r < 0:
+                        continue
+                    if want_color:
+                        l0, l1, l2 = closest_point(tris, t, cu, cv, k + 0.5)
+                        sample_color(t, f, mat, l0, l1, l2, carried, corner_uv, corner_color, factors, tex_of,
+                                     tex_data, tex_info, lut, color, tex)
+                    n = _add(r, color, normal, mat, color_sum, normal_sum, weight, tally, frag_rec, frag_mat, n)
+    return n

@@ -1,0 +1,31 @@
+#version 430
+// voxelize --attributes in conservative mode on the rasterizer path: the words pass's rectangles
+// again (conservative.vert.glsl, conservative.geom.glsl with ATTRS, same tiles); each fragment's
+// column gets the run of voxels conservative.common.glsl's voxel_run finds (the words pass's own
+// test), and each voxel of it one contact sample (attributes.common.glsl's add_contact; the rules
+// of attributes_conservative, the oracle). Writes nothing to its target.
+// Injected: WANT_COLOR, TALLY, CONSERVATIVE (= 1), FITTED (= 0).
+flat in vec3 g_a;
+flat in vec3 g_b;
+flat in vec3 g_c;
+flat in uint g_face;
+uniform vec4 u_tile;
+uniform int u_depth;
+layout(std430, binding = 0) readonly buffer Vertices { float vertex_data[]; };
+layout(std430, binding = 1) readonly buffer Faces { uint face_data[]; };
+layout(location = 0) out uint nothing;
+
+vec3 vertex(uint v) {
+    return vec3(vertex_data[3u * v], vertex_data[3u * v + 1u], vertex_data[3u * v + 2u]);
+}
+
+#include "attributes.common.glsl"
+#include "conservative.common.glsl"
+
+void main() {
+    vec2 pixel = floor(gl_FragCoord.xy) + u_tile.xy;
+    nothing = 0u;
+    int k_first, k_last;
+    if (!voxel_run(pixel, g_a, g_b, g_c, k_first, k_last)) discard;
+    for (int k = k_first; k <= k_last; ++k) add_contact(g_face, ivec2(pixel), k, u_depth);
+}
