@@ -153,6 +153,7 @@ def convert(
             "output_format": wrote_as,
             "input_grid": [before.width, before.height, before.depth],
             "voxels_set": count,
+            **({"palette": opts.report["palette"]} if "palette" in opts.report else {}),
         })
 
 

@@ -493,6 +493,7 @@ def _one(scene_path: str, target: str, mode: str, grid_opts: dict[str, Any], bac
                                     timings=timings, progress=progress)
             if grid_opts.get("attributes"):
                 _add_attributes(scene_path, scene, slicemap, grid_opts, timings, backend, gl_ctx)
+    written_report: dict[str, Any] = {}  # what a foreign writer measured (.vox: the palette error)
     if streamed is not None:
         written, count = streamed.path, streamed.voxels_set
     else:
@@ -503,8 +504,9 @@ def _one(scene_path: str, target: str, mode: str, grid_opts: dict[str, Any], bac
                 from .. import exchange
 
                 with options.progress_bar(f"writing {Path(target).name}", enabled=not quiet) as progress:
-                    written = exchange.write(slicemap, target, format=name, options=_exchange_options(
-                        scene, grid, name, grid_opts, backend, gl_ctx, progress))
+                    write_opts = _exchange_options(scene, grid, name, grid_opts, backend, gl_ctx, progress)
+                    written = exchange.write(slicemap, target, format=name, options=write_opts)
+                written_report = write_opts.report
         count = slicemap.count()
     total = time.perf_counter() - start
     voxels = grid.width * grid.height * grid.depth
@@ -518,6 +520,8 @@ def _one(scene_path: str, target: str, mode: str, grid_opts: dict[str, Any], bac
         log.info("%s -> %s: %s, %d voxels set (%.3g%%) in %.2f s", scene_path, written,
                  grid.describe(), count, 100.0 * count / voxels, total)
     record = _record(scene_path, written, mode, backend, gl_path, grid, count, scene, report, streamed, timings, total)
+    if "palette" in written_report:
+        record["palette"] = written_report["palette"]
     if watertight:
         record["watertight"] = all(o.watertight for o in scene.objects)
     if keep is not None and streamed is None:

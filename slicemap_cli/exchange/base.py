@@ -57,6 +57,9 @@ class Options:
     progress : Progress, optional
         ``progress(done, total)``, called by the writers as their work goes (``Meter``): done
         rises to ``total`` (``Meter.TOTAL``), reached when the bytes are made. Not compared.
+    report : dict
+        What a writer measured, for the caller's record (.vox with colours: ``palette``, the
+        quantizer's error, ``colors.palette``). Filled by the writer; not compared.
     """
 
     resample: bool = False
@@ -68,6 +71,7 @@ class Options:
     band: float = 3.0
     distance: Optional[Any] = field(default=None, compare=False, repr=False)
     progress: Optional[Progress] = field(default=None, compare=False, repr=False)
+    report: dict = field(default_factory=dict, compare=False, repr=False)
 
     def __post_init__(self) -> None:
         if self.mesh is not None and self.mesh not in MESH_KINDS:

@@ -148,9 +148,9 @@ def _nearest(points: np.ndarray, centres: np.ndarray, block: int = 1 << 14) -> n
     return out
 
 
-def vox_palette(slicemap: Slicemap, where: str) -> tuple[np.ndarray, bytes] | None:
-    """(per-record .vox index 1..255 as uint8, the 1024-byte RGBA chunk), or None without colour.
-    Logs the palette error."""
+def vox_palette(slicemap: Slicemap, where: str) -> tuple[np.ndarray, bytes, dict] | None:
+    """(per-record .vox index 1..255 as uint8, the 1024-byte RGBA chunk, the palette error of
+    ``palette``), or None without colour. Logs the palette error."""
     attrs = slicemap.attributes
     if attrs is None or attrs.color is None:
         return None
@@ -159,5 +159,5 @@ def vox_palette(slicemap: Slicemap, where: str) -> tuple[np.ndarray, bytes] | No
              where, error["entries"], error["colors"], error["mean_delta_e"], error["max_delta_e"])
     chunk = np.zeros((256, 4), np.uint8)
     chunk[:len(entries)] = entries  # the RGBA chunk's entry i is palette index i + 1
-    return (index + 1).astype(np.uint8), chunk.tobytes()
+    return (index + 1).astype(np.uint8), chunk.tobytes(), error
 

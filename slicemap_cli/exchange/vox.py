@@ -73,6 +73,7 @@ def encode(slicemap: Slicemap, where: str, options: Options) -> bytes:
     colored = vox_palette(slicemap, where) if slicemap.attributes is not None else None
     if colored is not None:  # --attributes color: each voxel its palette entry (exchange.colors)
         records = world_array(slicemap, record_dense(slicemap))
+        options.report["palette"] = colored[2]
     low = np.zeros(3, np.int64)
     if xyz.any():  # the box of the set voxels, from their projections on each axis
         spans = [np.flatnonzero(xyz.any(axis=tuple(b for b in range(3) if b != a))) for a in range(3)]

@@ -70,7 +70,7 @@ def _texture_tables(textures: list) -> tuple[np.ndarray, np.ndarray, np.ndarray]
 def voxel_attributes(scene: Scene, slicemap: Slicemap, names: Iterable[str], strict: bool = False,
                      timings: Timings | None = None, warnings: list[str] | None = None,
                      backend: str = "cpu", ctx: Any = None) -> VoxelAttributes:
-    """The records of ``slicemap``'s set voxels (surface or solid mode, any grid).
+    """The records of ``slicemap``'s set voxels (surface or solid mode on any grid, conservative on a regular one).
 
     ``names``: some of 'color', 'normal', 'material'. ``strict``: a texture that cannot be read
     is an error rather than a warning (its material's factor colour is used otherwise).
