@@ -130,9 +130,13 @@ def voxel_attributes(scene: Scene, slicemap: Slicemap, names: Iterable[str], str
 def _cpu_records(vertices: np.ndarray, faces: np.ndarray, carried: np.ndarray, grid: Any, slicemap: Slicemap,
                  words: np.ndarray, rank: np.ndarray, total: int, inputs: dict[str, np.ndarray], want_color: bool,
                  want_material: bool) -> tuple[np.ndarray, ...]:
-    """(sample count, colour, normal, material or None) of every record, by the numba kernels."""
+    """(sample count, colour, normal, material or None) of every record, by the numba kernels:
+    bands of rows in parallel with a dense material tally, else one serial pass that lists
+    (record, material) samples."""
     from . import attributes_cpu as kernels
-    from .attributes_conservative import accumulate_conservative
+    from .attributes_conservative import accumulate_conservative, accumulate_conservative_bands
+    from .conservative_cpu import BAND_ROWS, _bands
+    from ..jit import numba
 
     color_sum = np.zeros((total, 4))
     normal_sum = np.zeros((total, 3))
@@ -140,40 +144,46 @@ def _cpu_records(vertices: np.ndarray, faces: np.ndarray, carried: np.ndarray, g
     fitted = grid.column_range is not None
     ranges = np.ascontiguousarray(grid.column_range, np.float64) if fitted else np.zeros((2, 1, 1))
     materials = len(inputs["factors"])
-    dense_tally = want_material and total * materials <= TALLY_ENTRIES
-    tally = np.zeros((total, materials) if dense_tally else (1, 0), np.int32)
-    capacity = max(4 * total, 1 << 16) if want_material and not dense_tally else 0
+    dense_tally = not want_material or total * materials <= TALLY_ENTRIES
+    tally = np.zeros((total, materials) if dense_tally and want_material else (1, 0), np.int32)
+    capacity = 0 if dense_tally else max(4 * total, 1 << 16)
     frag_rec, frag_mat = np.zeros(capacity, np.int64), np.zeros(capacity, np.int32)
     used = 0
     corners = vertices.astype(np.float64)
+    conservative = slicemap.mode == "conservative"
     for start in range(0, len(faces), BLOCK):
         tris = corners[faces[start:start + BLOCK]]
         block = np.ascontiguousarray(carried[start:start + BLOCK])
-        saved = (color_sum.copy(), normal_sum.copy(), weight.copy(), tally.copy()) if capacity else None
+        head = (block, grid.width, grid.height, grid.depth) + (() if conservative else (
+            slicemap.mode == "solid", float(grid.eye_linear_ratio), fitted, ranges)) + (words, rank)
+        tables = (inputs["face_material"], inputs["corner_uv"], inputs["corner_color"], inputs["face_normal"],
+                  inputs["factors"], inputs["tex_of"], inputs["tex_data"], inputs["tex_info"], inputs["lut"],
+                  want_color, color_sum, normal_sum, weight, tally)
+        if not capacity:
+            order, offsets = _bands(tris, grid.height, BAND_ROWS)
+            workers = max(1, min(numba.get_num_threads(), len(offsets) - 1))
+            bands = accumulate_conservative_bands if conservative else kernels.accumulate_bands
+            bands(tris, order, offsets, BAND_ROWS, workers, *head, *tables)
+            continue
+        serial = accumulate_conservative if conservative else kernels.accumulate
+        everything = (tris, np.arange(len(tris)), 0, len(tris), 0, grid.height)
+        saved = (color_sum.copy(), normal_sum.copy(), weight.copy())
         while True:
-            tables = (inputs["face_material"], inputs["corner_uv"], inputs["corner_color"], inputs["face_normal"],
-                      inputs["factors"], inputs["tex_of"], inputs["tex_data"], inputs["tex_info"], inputs["lut"],
-                      want_color, color_sum, normal_sum, weight, tally, frag_rec[used:], frag_mat[used:])
-            if slicemap.mode == "conservative":
-                n = accumulate_conservative(tris, block, grid.width, grid.height, grid.depth, words, rank, *tables)
-            else:
-                n = kernels.accumulate(tris, block, grid.width, grid.height, grid.depth, slicemap.mode == "solid",
-                                       float(grid.eye_linear_ratio), fitted, ranges, words, rank, *tables)
-            if not capacity or used + n <= capacity:
+            n = serial(*everything, *head, *tables, frag_rec[used:], frag_mat[used:])
+            if used + n <= capacity:
                 break
             capacity = 2 * (used + n)  # the material list overflowed: grow, redo the block
             frag_rec = np.concatenate([frag_rec[:used], np.zeros(capacity - used, np.int64)])
             frag_mat = np.concatenate([frag_mat[:used], np.zeros(capacity - used, np.int32)])
-            color_sum[...], normal_sum[...], weight[...], tally[...] = saved
-        if capacity:
-            used += n
+            color_sum[...], normal_sum[...], weight[...] = saved
+        used += n
     color = np.zeros((total, 4), np.uint8)
     normal = np.zeros((total, 3), np.float32)
-    kernels.finish(color_sum, normal_sum, weight, color, normal)
-    material = None
-    if dense_tally:
-        material = np.where(tally.any(axis=1), np.argmax(tally, axis=1), NO_MATERIAL).astype(np.uint32)
-    elif want_material:
+    material = np.full(total, NO_MATERIAL, np.uint32)
+    kernels.resolve(color_sum, normal_sum, weight, tally, color, normal, material)
+    if not want_material:
+        return weight, color, normal, None
+    if not dense_tally:
         material = majority(frag_rec[:used], frag_mat[:used], total)
     return weight, color, normal, material
 

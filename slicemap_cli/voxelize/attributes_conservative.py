@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..jit import njit
+from ..jit import njit, prange
 from .attributes_cpu import _add, _record, sample_color
 from .conservative_cpu import _AXES, _SPAN_MIN_WIDTH, _column_run, _passes, _row_span, triangle_box
 
@@ -70,11 +70,11 @@ def closest_point(tris, t, pu, pv, pw):
 
 
 @njit(cache=True)
-def accumulate_conservative(tris, carried, width, height, depth, words, rank, face_material, corner_uv, corner_color,
-                            face_normal, factors, tex_of, tex_data, tex_info, lut, want_color, color_sum, normal_sum,
-                            weight, tally, frag_rec, frag_mat):
-    """Add every contact's sample into the per-record sums (arguments as
-    ``attributes_cpu.accumulate``); returns the contact count."""
+def accumulate_conservative(tris, order, first, last, j_lo, j_hi, carried, width, height, depth, words, rank,
+                            face_material, corner_uv, corner_color, face_normal, factors, tex_of, tex_data, tex_info,
+                            lut, want_color, color_sum, normal_sum, weight, tally, frag_rec, frag_mat):
+    """Add the samples of triangles ``order[first:last]``'s contacts in rows j_lo..j_hi - 1 into
+    the per-record sums (arguments as ``attributes_cpu.accumulate``); returns the contact count."""
     ax = np.zeros((_AXES, 8))
     col_idx = np.zeros(_AXES, np.int64)
     w_idx = np.zeros(_AXES, np.int64)
@@ -82,8 +82,9 @@ def accumulate_conservative(tris, carried, width, height, depth, words, rank, fa
     tex = np.ones(4)
     normal = np.zeros(3)
     n = 0
-    for t in range(tris.shape[0]):
-        ok, i0, i1, j0, j1, kw0, kw1, scale, n_col, n_w = triangle_box(tris, t, 0, height, width, height, depth,
+    for o in range(first, last):
+        t = order[o]
+        ok, i0, i1, j0, j1, kw0, kw1, scale, n_col, n_w = triangle_box(tris, t, j_lo, j_hi, width, height, depth,
                                                                        ax, col_idx, w_idx)
         if not ok:
             continue
@@ -112,3 +113,23 @@ def accumulate_conservative(tris, carried, width, height, depth, words, rank, fa
                                      tex_data, tex_info, lut, color, tex)
                     n = _add(r, color, normal, mat, color_sum, normal_sum, weight, tally, frag_rec, frag_mat, n)
     return n
+
+
+@njit(cache=True, parallel=True)
+def accumulate_conservative_bands(tris, order, offsets, band_rows, workers, carried, width, height, depth, words,
+                                  rank, face_material, corner_uv, corner_color, face_normal, factors, tex_of, tex_data,
+                                  tex_info, lut, want_color, color_sum, normal_sum, weight, tally):
+    """``accumulate_conservative`` over bands of rows in parallel (as
+    ``attributes_cpu.accumulate_bands``: the same sums; dense material tally only)."""
+    bands = offsets.shape[0] - 1
+    counts = np.zeros(workers, np.int64)
+    none_rec = np.zeros(0, np.int64)
+    none_mat = np.zeros(0, np.int32)
+    for wk in prange(workers):
+        for b in range(wk, bands, workers):
+            j_lo = b * band_rows
+            counts[wk] += accumulate_conservative(
+                tris, order, offsets[b], offsets[b + 1], j_lo, min(j_lo + band_rows, height), carried, width, height,
+                depth, words, rank, face_material, corner_uv, corner_color, face_normal, factors, tex_of, tex_data,
+                tex_info, lut, want_color, color_sum, normal_sum, weight, tally, none_rec, none_mat)
+    return counts.sum()

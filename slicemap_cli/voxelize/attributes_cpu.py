@@ -26,7 +26,7 @@ import math
 
 import numpy as np
 
-from ..jit import njit
+from ..jit import njit, prange
 from ..slicemap import linear_to_srgb8, srgb_to_linear  # noqa: F401 - re-exported
 from .cpu import _SPAN_MIN_WIDTH, _row_span, covers, eye_linear, fitted_depth, pixel_range, triangle_setup
 
@@ -171,22 +171,26 @@ def sample_color(t, f, mat, l0, l1, l2, carried, corner_uv, corner_color, factor
 
 
 @njit(cache=True)
-def accumulate(tris, carried, width, height, depth, solid, ratio, fitted, ranges, words, rank,
-               face_material, corner_uv, corner_color, face_normal, factors, tex_of, tex_data, tex_info,
+def accumulate(tris, order, first, last, j_lo, j_hi, carried, width, height, depth, solid, ratio, fitted, ranges,
+               words, rank, face_material, corner_uv, corner_color, face_normal, factors, tex_of, tex_data, tex_info,
                lut, want_color, color_sum, normal_sum, weight, tally, frag_rec, frag_mat):
-    """Add every fragment's sample into the per-record sums; returns the fragment count (the
-    material list ``frag_rec``/``frag_mat`` holds the first len(frag_rec) of them)."""
+    """Add the samples of triangles ``order[first:last]``'s fragments in rows j_lo..j_hi - 1
+    into the per-record sums; returns the fragment count (the material list
+    ``frag_rec``/``frag_mat`` holds the first len(frag_rec) of them)."""
     edges = np.zeros((3, 5))
     color = np.ones(4)
     tex = np.ones(4)
     normal = np.zeros(3)
     n = 0
-    for t in range(tris.shape[0]):
+    for o in range(first, last):
+        t = order[o]
         ok, u0, u1, v0, v1, au, av, aw, gu, gv, wmin, wmax = triangle_setup(tris, t, edges)
         if not ok:
             continue
         i0, i1 = pixel_range(u0, u1, width)
         j0, j1 = pixel_range(v0, v1, height)
+        j0 = max(j0, j_lo)
+        j1 = min(j1, j_hi - 1)
         if i0 > i1 or j0 > j1:
             continue
         bu = tris[t, 1, 0] - au
@@ -243,18 +247,76 @@ def accumulate(tris, carried, width, height, depth, solid, ratio, fitted, ranges
     return n
 
 
-@njit(cache=True)
+@njit(cache=True, parallel=True)
+def accumulate_bands(tris, order, offsets, band_rows, workers, carried, width, height, depth, solid, ratio, fitted,
+                     ranges, words, rank, face_material, corner_uv, corner_color, face_normal, factors, tex_of,
+                     tex_data, tex_info, lut, want_color, color_sum, normal_sum, weight, tally):
+    """``accumulate`` over bands of rows in parallel (``conservative_cpu._bands``: band b's
+    triangles, in their order, are order[offsets[b]:offsets[b + 1]]). Records are in row order,
+    so no two bands add into the same record, and each record gets its samples in triangle
+    order, as the serial pass adds them: the same sums. Dense material tally only."""
+    bands = offsets.shape[0] - 1
+    counts = np.zeros(workers, np.int64)
+    none_rec = np.zeros(0, np.int64)
+    none_mat = np.zeros(0, np.int32)
+    for wk in prange(workers):
+        for b in range(wk, bands, workers):
+            j_lo = b * band_rows
+            counts[wk] += accumulate(tris, order, offsets[b], offsets[b + 1], j_lo, min(j_lo + band_rows, height),
+                                     carried, width, height, depth, solid, ratio, fitted, ranges, words, rank,
+                                     face_material, corner_uv, corner_color, face_normal, factors, tex_of, tex_data,
+                                     tex_info, lut, want_color, color_sum, normal_sum, weight, tally, none_rec,
+                                     none_mat)
+    return counts.sum()
+
+
+@njit(cache=True, parallel=True)
+def resolve(color_sum, normal_sum, weight, tally, color_out, normal_out, material_out):
+    """``finish`` and, from a dense (N, M) ``tally`` (M > 0), the majority material (ties to the
+    lower index; NO_MATERIAL where no sample landed) into ``material_out``, records in parallel."""
+    for r in prange(len(weight)):
+        w = weight[r]
+        if w <= 0.0:
+            continue
+        for c in range(4):
+            x = min(max(color_sum[r, c] / w, 0.0), 1.0)
+            if c < 3:
+                x = x * 12.92 if x <= 0.0031308 else 1.055 * x ** (1.0 / 2.4) - 0.055
+            color_out[r, c] = np.uint8(math.floor(x * 255.0 + 0.5))
+        length = math.sqrt(normal_sum[r, 0] ** 2 + normal_sum[r, 1] ** 2 + normal_sum[r, 2] ** 2)
+        if length > 0.0:
+            for c in range(3):
+                normal_out[r, c] = normal_sum[r, c] / length
+        best = 0
+        for m in range(tally.shape[1]):
+            if tally[r, m] > best:
+                best = tally[r, m]
+                material_out[r] = m
+
+
+@njit(cache=True, parallel=True)
 def record_ranks(words):
     """(Q, H, W) int64: records before word q of column (j, i), records in voxel order (rows j,
     then columns i, then slices k); and the (H, W) int64 prefix count of set voxels per column."""
     nq, h, w = words.shape
-    rank = np.zeros((nq, h, w), np.int64)
+    counts = np.zeros((h, w), np.int64)
+    for j in prange(h):  # memory order: word q's row j, then the next word's
+        for q in range(nq):
+            for i in range(w):
+                if words[q, j, i] != 0:  # most words of a surface are empty
+                    counts[j, i] += _popcount(words[q, j, i])
     offsets = np.zeros((h, w), np.int64)
     total = 0
     for j in range(h):
         for i in range(w):
             offsets[j, i] = total
-            for q in range(nq):
-                rank[q, j, i] = total
-                total += _popcount(words[q, j, i])
+            total += counts[j, i]
+    rank = np.empty((nq, h, w), np.int64)
+    for j in prange(h):
+        for i in range(w):
+            rank[0, j, i] = offsets[j, i]
+        for q in range(1, nq):
+            for i in range(w):
+                below = words[q - 1, j, i]
+                rank[q, j, i] = rank[q - 1, j, i] + (_popcount(below) if below != 0 else 0)
     return rank, offsets, total
