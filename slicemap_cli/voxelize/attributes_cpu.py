@@ -75,9 +75,17 @@ def sample_texture(data, offset, w, h, wrap_s, wrap_t, nearest, u, v, lut, out):
     xb = _wrap(int(x0) + 1, w, wrap_s)
     ya = _wrap(int(y0), h, wrap_t)
     yb = _wrap(int(y0) + 1, h, wrap_t)
+    p00 = offset + (ya * w + xa) * 4
+    p10 = offset + (ya * w + xb) * 4
+    p01 = offset + (yb * w + xa) * 4
+    p11 = offset + (yb * w + xb) * 4
     for c in range(4):
-        top = (1.0 - ax) * _texel(data, offset, w, xa, ya, c, lut) + ax * _texel(data, offset, w, xb, ya, c, lut)
-        bottom = (1.0 - ax) * _texel(data, offset, w, xa, yb, c, lut) + ax * _texel(data, offset, w, xb, yb, c, lut)
+        if c < 3:
+            t00, t10, t01, t11 = lut[data[p00 + c]], lut[data[p10 + c]], lut[data[p01 + c]], lut[data[p11 + c]]
+        else:
+            t00, t10, t01, t11 = data[p00 + c] / 255.0, data[p10 + c] / 255.0, data[p01 + c] / 255.0, data[p11 + c] / 255.0
+        top = (1.0 - ax) * t00 + ax * t10
+        bottom = (1.0 - ax) * t01 + ax * t11
         out[c] = (1.0 - ay) * top + ay * bottom
 
 
@@ -118,42 +126,22 @@ def _add(r, color, normal, mat, color_sum, normal_sum, weight, tally, frag_rec, 
 
 
 @njit(cache=True)
-def finish(color_sum, normal_sum, weight, color_out, normal_out):
-    """Means -> 8-bit sRGB + alpha, and unit normals (zeros where no sample landed)."""
-    for r in range(len(weight)):
-        w = weight[r]
-        if w <= 0.0:
-            continue
-        for c in range(4):
-            x = min(max(color_sum[r, c] / w, 0.0), 1.0)
-            if c < 3:
-                x = x * 12.92 if x <= 0.0031308 else 1.055 * x ** (1.0 / 2.4) - 0.055
-            color_out[r, c] = np.uint8(math.floor(x * 255.0 + 0.5))
-        length = math.sqrt(normal_sum[r, 0] ** 2 + normal_sum[r, 1] ** 2 + normal_sum[r, 2] ** 2)
-        if length > 0.0:
-            for c in range(3):
-                normal_out[r, c] = normal_sum[r, c] / length
-
-
-@njit(cache=True)
 def sample_color(t, f, mat, l0, l1, l2, carried, corner_uv, corner_color, factors, tex_of, tex_data, tex_info,
                  lut, color, tex):
     """Linear RGBA into ``color`` (4,) at barycentrics (l0, l1, l2) of clipped triangle ``t``
     (source face ``f``, material ``mat``): factor x vertex colour x texture."""
     uu = 0.0
     vv = 0.0
-    for c in range(4):
-        color[c] = factors[mat, c]
-    for m in range(3):
-        bm = l0 * carried[t, 0, m] + l1 * carried[t, 1, m] + l2 * carried[t, 2, m]
-        uu += bm * corner_uv[f, m, 0]
-        vv += bm * corner_uv[f, m, 1]
     vc0 = 0.0
     vc1 = 0.0
     vc2 = 0.0
     vc3 = 0.0
-    for m in range(3):
+    for c in range(4):
+        color[c] = factors[mat, c]
+    for m in range(3):  # each sum in the order of the corners
         bm = l0 * carried[t, 0, m] + l1 * carried[t, 1, m] + l2 * carried[t, 2, m]
+        uu += bm * corner_uv[f, m, 0]
+        vv += bm * corner_uv[f, m, 1]
         vc0 += bm * corner_color[f, m, 0]
         vc1 += bm * corner_color[f, m, 1]
         vc2 += bm * corner_color[f, m, 2]
@@ -272,8 +260,9 @@ def accumulate_bands(tris, order, offsets, band_rows, workers, carried, width, h
 
 @njit(cache=True, parallel=True)
 def resolve(color_sum, normal_sum, weight, tally, color_out, normal_out, material_out):
-    """``finish`` and, from a dense (N, M) ``tally`` (M > 0), the majority material (ties to the
-    lower index; NO_MATERIAL where no sample landed) into ``material_out``, records in parallel."""
+    """Means -> 8-bit sRGB + alpha, unit normals (zeros where no sample landed) and, from a
+    dense (N, M) ``tally`` (M > 0), the majority material (ties to the lower index; NO_MATERIAL
+    where no sample landed) into ``material_out``, records in parallel."""
     for r in prange(len(weight)):
         w = weight[r]
         if w <= 0.0:
@@ -295,9 +284,8 @@ def resolve(color_sum, normal_sum, weight, tally, color_out, normal_out, materia
 
 
 @njit(cache=True, parallel=True)
-def record_ranks(words):
-    """(Q, H, W) int64: records before word q of column (j, i), records in voxel order (rows j,
-    then columns i, then slices k); and the (H, W) int64 prefix count of set voxels per column."""
+def _column_offsets(words):
+    """(H, W) int64 records before column (j, i) (voxel order), and the total."""
     nq, h, w = words.shape
     counts = np.zeros((h, w), np.int64)
     for j in prange(h):  # memory order: word q's row j, then the next word's
@@ -311,7 +299,12 @@ def record_ranks(words):
         for i in range(w):
             offsets[j, i] = total
             total += counts[j, i]
-    rank = np.empty((nq, h, w), np.int64)
+    return offsets, total
+
+
+@njit(cache=True, parallel=True)
+def _fill_ranks(words, offsets, rank):
+    nq, h, w = words.shape
     for j in prange(h):
         for i in range(w):
             rank[0, j, i] = offsets[j, i]
@@ -319,4 +312,13 @@ def record_ranks(words):
             for i in range(w):
                 below = words[q - 1, j, i]
                 rank[q, j, i] = rank[q - 1, j, i] + (_popcount(below) if below != 0 else 0)
-    return rank, offsets, total
+
+
+def record_ranks(words: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
+    """(Q, H, W) records before word q of column (j, i), records in voxel order (rows j, then
+    columns i, then slices k; int32 below 2^31 records, else int64); the (H, W) int64 prefix
+    count of set voxels per column; the number of records."""
+    offsets, total = _column_offsets(words)
+    rank = np.empty(words.shape, np.int32 if total < 2**31 else np.int64)
+    _fill_ranks(words, offsets, rank)
+    return rank, offsets, int(total)
