@@ -1,19 +1,24 @@
 """voxelize --attributes (issue 19): surface + colour against surface only, and against trimesh.
 
-    .venv-bench/bin/python bench/attributes.py             # CesiumMilkTruck and Duck at 512^3
-    .venv-bench/bin/python bench/attributes.py --quick     # at 256^3, trimesh peer at 128^3
-    (bench/run.py --parts attributes runs the same and writes results.json)
+    python bench/attributes.py             # CesiumMilkTruck and Duck at 512^3, a 1.3M-triangle sphere at 256^3
+    python bench/attributes.py --quick     # at 256^3, the sphere of 82k triangles at 128^3, trimesh at 128^3
+    (bench/run.py --parts attributes runs the same and writes results.json; the trimesh way needs
+    rtree, in BENCH_PACKAGES)
 
-In-process, best of --repeats, numba kernels compiled before timing:
+In-process, best of --repeats, numba kernels compiled and shaders built before timing:
 
-* surface only: ``voxelize(scene, grid, 'surface', 'cpu')`` (what ``--backend auto`` runs on
-  llvmpipe), the scene already loaded;
-* surface + colour: the same plus ``voxel_attributes(color, material, normal)``, textures
-  decoded inside the timing; the target is <= 2x surface only;
+* surface only: ``voxelize(scene, grid, 'surface', backend)``, the scene already loaded, on the
+  CPU (what ``--backend auto`` runs on llvmpipe) and on both GL paths;
+* surface + colour: the same plus ``voxel_attributes(color, material, normal)`` on the same
+  backend (the decoded texture is cached per process by its bytes' SHA-1, so the warm-up call
+  decodes it); the target is <= 2x surface only;
+* conservative only and conservative + colour, on the CPU (the voxels a triangle touches);
 * the usual way today: trimesh ``mesh.voxelized(pitch)`` (surface voxels), then
   ``visual.to_color()`` (trimesh samples the texture at each vertex's UV) and, per voxel centre,
   the colour of the nearest face (``trimesh.proximity.closest_point``, face colour = mean of its
-  vertex colours), at the same voxel size. Slower than linear: run at --peer-resolution.
+  vertex colours), at the same voxel size, in a child process stopped after --peer-limit
+  seconds (then reported as a lower bound). Slower than linear: run at the peer resolution,
+  against ours (CPU, surface + colour) at that resolution.
 """
 from __future__ import annotations
 
@@ -40,8 +45,9 @@ def _best(fn, repeats: int) -> tuple[float, object]:
     return best, out
 
 
-def ours(path: Path, resolution: int, repeats: int, backend: str = "cpu", scan: str | None = None) -> dict:
-    """Surface only and surface + colour on one backend ('gl' with ``scan`` 'raster' or
+def ours(path: Path, resolution: int, repeats: int, backend: str = "cpu", scan: str | None = None,
+         mode: str = "surface") -> dict:
+    """``mode`` only and ``mode`` + colour on one backend ('gl' with ``scan`` 'raster' or
     'compute': the GL path's words, then its attribute pass)."""
     import contextlib
 
@@ -59,17 +65,18 @@ def ours(path: Path, resolution: int, repeats: int, backend: str = "cpu", scan: 
             GLVoxelizer.of(ctx).scan = scan
 
         def surface_only():
-            return voxelize(scene, grid, "surface", backend, ctx=ctx)
+            return voxelize(scene, grid, mode, backend, ctx=ctx)
 
         def both():
-            out = voxelize(scene, grid, "surface", backend, ctx=ctx)
+            out = voxelize(scene, grid, mode, backend, ctx=ctx)
             out.attributes = voxel_attributes(scene, out, names, backend=backend, ctx=ctx)
             return out
 
         both()  # compile / warm (numba, shaders; the decoded texture stays cached)
         surface, _ = _best(surface_only, repeats)
         colour, out = _best(both, repeats)
-    return {"backend": backend if scan is None else f"gl-{scan}", "triangles": scene.triangle_count,
+    return {"backend": (backend if scan is None else f"gl-{scan}") + ("" if mode == "surface" else f"-{mode}"),
+            "triangles": scene.triangle_count,
             "grid": f"{grid.width}x{grid.height}x{grid.depth}", "voxels": out.count(), "surface_s": surface,
             "surface_colour_s": colour, "ratio": colour / surface, "pitch": float(grid.voxel_size[0])}
 
@@ -100,10 +107,13 @@ def _rows(path: Path, resolution: int, repeats: int) -> dict:
             rows[f"gl-{scan}"] = ours(path, resolution, repeats, "gl", scan)
         except Exception as exc:  # noqa: BLE001 - no GL here: reported, not fatal
             rows[f"gl-{scan}"] = {"skipped": f"{type(exc).__name__}: {exc}"}
+    # conservative mode (its own voxels: every voxel a triangle touches), conservative + colour
+    rows["cpu-conservative"] = ours(path, resolution, repeats, mode="conservative")
     return rows
 
 
-def trimesh_peer(path: Path, pitch: float) -> dict:
+def _trimesh_way(path: str, pitch: float) -> None:
+    """The usual way, in a child process (so that a time limit can stop it); prints its JSON."""
     import numpy as np
     import trimesh
 
@@ -115,17 +125,51 @@ def trimesh_peer(path: Path, pitch: float) -> dict:
     face_color = colors[mesh.faces].mean(axis=1)
     _, _, face = trimesh.proximity.closest_point(mesh, centres)
     rgba = face_color[face].astype(np.uint8)
-    return {"seconds": time.perf_counter() - t, "voxels": int(len(rgba)), "pitch": pitch}
+    print(json.dumps({"seconds": time.perf_counter() - t, "voxels": int(len(rgba)), "pitch": pitch}))
+
+
+def trimesh_peer(path: Path, pitch: float, limit: float = 600.0) -> dict:
+    """trimesh ``voxelized`` then the nearest face's colour per voxel centre, at ``pitch``; a
+    run past ``limit`` seconds is stopped and reported as a lower bound."""
+    import subprocess
+
+    code = f"import sys; sys.path.insert(0, {str(HERE)!r}); import attributes; attributes._trimesh_way({str(path)!r}, {pitch!r})"
+    t = time.perf_counter()
+    try:
+        done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=limit)
+    except subprocess.TimeoutExpired:
+        return {"seconds": time.perf_counter() - t, "timed_out": True, "voxels": None, "pitch": pitch}
+    if done.returncode != 0:
+        raise RuntimeError(done.stderr.strip().splitlines()[-1] if done.stderr.strip() else f"exit {done.returncode}")
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def _peer_row(path: Path, peer_resolution: int, limit: float) -> dict:
+    """The trimesh way against ours (surface + colour on the CPU) at the peer's resolution."""
+    coarse = ours(path, peer_resolution, 1)
+    shell = ours(path, peer_resolution, 1, mode="conservative")  # a shell like trimesh's voxels
+    try:
+        peer = trimesh_peer(path, coarse["pitch"], limit)
+        peer["ours_surface_colour_s"] = coarse["surface_colour_s"]
+        peer["ours_voxels"] = coarse["voxels"]
+        peer["ratio_trimesh_over_ours"] = peer["seconds"] / coarse["surface_colour_s"]
+        peer["ours_conservative_colour_s"] = shell["surface_colour_s"]
+        peer["ours_conservative_voxels"] = shell["voxels"]
+        peer["ratio_trimesh_over_conservative"] = peer["seconds"] / shell["surface_colour_s"]
+    except Exception as exc:  # noqa: BLE001 - a peer that fails is reported, not fatal
+        peer = {"skipped": f"{type(exc).__name__}: {exc}"}
+    return peer
 
 
 def measure(resolution: int = 512, peer_resolution: int = 256, repeats: int = 3, generated: int = 256,
-            subdivisions: int = 8) -> dict:
+            subdivisions: int = 8, peer_limit: float = 600.0) -> dict:
     import tempfile
 
     out = {"resolution": resolution, "peer_resolution": peer_resolution, "scenes": {}}
     with tempfile.TemporaryDirectory() as folder:
         path = generated_scene(Path(folder), subdivisions)
-        out["generated"] = {"resolution": generated, "name": path.stem, "backends": _rows(path, generated, repeats)}
+        out["generated"] = {"resolution": generated, "name": path.stem, "backends": _rows(path, generated, repeats),
+                            "trimesh": _peer_row(path, peer_resolution, peer_limit)}
     for name in ASSETS:
         path = SCENES / "gltf" / name
         if not path.exists():
@@ -133,14 +177,7 @@ def measure(resolution: int = 512, peer_resolution: int = 256, repeats: int = 3,
             continue
         rows = _rows(path, resolution, repeats)
         row = dict(rows["cpu"], backends=rows)
-        coarse = ours(path, peer_resolution, 1)
-        try:
-            peer = trimesh_peer(path, coarse["pitch"])
-            peer["ours_surface_colour_s"] = coarse["surface_colour_s"]
-            peer["ratio_trimesh_over_ours"] = peer["seconds"] / coarse["surface_colour_s"]
-        except Exception as exc:  # noqa: BLE001 - a peer that fails is reported, not fatal
-            peer = {"skipped": f"{type(exc).__name__}: {exc}"}
-        row["trimesh"] = peer
+        row["trimesh"] = _peer_row(path, peer_resolution, peer_limit)
         out["scenes"][name] = row
     return out
 
@@ -151,7 +188,8 @@ def _backend_lines(rows: dict) -> list[str]:
         if "skipped" in row:
             lines.append(f"    {key}: skipped ({row['skipped']})")
         else:
-            lines.append(f"    {key}: surface {row['surface_s']:.3f} s, surface + colour {row['surface_colour_s']:.3f} s"
+            what = "conservative" if key.endswith("conservative") else "surface"
+            lines.append(f"    {key}: {what} {row['surface_s']:.3f} s, {what} + colour {row['surface_colour_s']:.3f} s"
                          f" = {row['ratio']:.2f}x ({'PASS' if row['ratio'] <= 2 else 'FAIL'} <= 2x)")
     return lines
 
@@ -162,6 +200,8 @@ def report(result: dict) -> list[str]:
     if gen:
         lines.append(f"  generated {gen['name']} at {gen['resolution']}:")
         lines += _backend_lines(gen["backends"])
+        if "trimesh" in gen:
+            lines.append(_peer_line(gen["trimesh"], result["peer_resolution"]))
     for name, row in result["scenes"].items():
         if "skipped" in row:
             lines.append(f"  {name}: skipped ({row['skipped']})")
@@ -170,14 +210,20 @@ def report(result: dict) -> list[str]:
                      f"{row['surface_s']:.3f} s, surface + colour {row['surface_colour_s']:.3f} s = "
                      f"{row['ratio']:.2f}x (target <= 2x: {'PASS' if row['ratio'] <= 2 else 'FAIL'})")
         lines += _backend_lines(row.get("backends", {}))
-        peer = row["trimesh"]
-        if "skipped" in peer:
-            lines.append(f"    trimesh: skipped ({peer['skipped']})")
-        else:
-            lines.append(f"    at {result['peer_resolution']}: trimesh voxelized + nearest-face colour "
-                         f"{peer['seconds']:.2f} s ({peer['voxels']} voxels) vs ours {peer['ours_surface_colour_s']:.3f} s"
-                         f" = {peer['ratio_trimesh_over_ours']:.0f}x")
+        lines.append(_peer_line(row["trimesh"], result["peer_resolution"]))
     return lines
+
+
+def _peer_line(peer: dict, resolution: int) -> str:
+    if "skipped" in peer:
+        return f"    trimesh: skipped ({peer['skipped']})"
+    bound = "> " if peer.get("timed_out") else ""
+    voxels = "stopped" if peer.get("timed_out") else f"{peer['voxels']} voxels"
+    return (f"    at {resolution}: trimesh voxelized + nearest-face colour {bound}{peer['seconds']:.2f} s ({voxels}) "
+            f"vs ours surface + colour {peer['ours_surface_colour_s']:.3f} s ({peer['ours_voxels']} voxels) = "
+            f"{bound}{peer['ratio_trimesh_over_ours']:.0f}x, conservative + colour "
+            f"{peer['ours_conservative_colour_s']:.3f} s ({peer['ours_conservative_voxels']} voxels) = "
+            f"{bound}{peer['ratio_trimesh_over_conservative']:.0f}x")
 
 
 def main() -> None:
@@ -185,9 +231,10 @@ def main() -> None:
     parser.add_argument("--quick", action="store_true")
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--json", default=None)
+    parser.add_argument("--peer-limit", type=float, default=600.0, help="seconds before a trimesh run is stopped")
     args = parser.parse_args()
     result = measure(256 if args.quick else 512, 128 if args.quick else 256, args.repeats,
-                     128 if args.quick else 256, 6 if args.quick else 8)
+                     128 if args.quick else 256, 6 if args.quick else 8, args.peer_limit)
     print("\n".join(report(result)))
     if args.json:
         Path(args.json).write_text(json.dumps(result, indent=1))

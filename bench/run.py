@@ -1064,7 +1064,8 @@ def main() -> None:
 
             say("bench: voxelize --attributes ...")
             results["attributes"] = attributes.measure(256 if args.quick else 512, 128 if args.quick else 256,
-                                                       args.repeats)
+                                                       args.repeats, 128 if args.quick else 256,
+                                                       6 if args.quick else 8)
         if "scatter" in parts:
             import scatter
 
