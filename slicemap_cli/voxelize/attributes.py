@@ -116,7 +116,7 @@ def voxel_attributes(scene: Scene, slicemap: Slicemap, names: Iterable[str], str
         voxelizer = GLVoxelizer.of(ctx)
         path = voxelizer.last_path or ("compute" if voxelizer.uses_compute(slicemap.mode) else "raster")
         found = gl_records(ctx, path, vertices, faces, carried, grid, slicemap.mode, words, rank, total, inputs,
-                           want_color, materials if "material" in names else 0, timings)
+                           want_color, materials if "material" in names else 0, timings, "normal" in names)
     if found is None:
         with timings.timed("attributes"):
             found = _cpu_records(vertices, faces, carried, grid, slicemap, words, rank, total, inputs,

@@ -75,10 +75,11 @@ def _face_table(face_material: np.ndarray, corner_uv: np.ndarray, corner_color: 
 
 def gl_records(ctx: Any, path: str, vertices: np.ndarray, faces: np.ndarray, carried: np.ndarray, grid: Grid,
                mode: str, words: np.ndarray, rank: np.ndarray, total: int, inputs: dict[str, np.ndarray],
-               want_color: bool, tally: int, timings: Timings) -> tuple[np.ndarray, ...] | None:
+               want_color: bool, tally: int, timings: Timings, want_normal: bool = True) -> tuple[np.ndarray, ...] | None:
     """(count, colour (N, 4) uint8, normal (N, 3) float32, material (N,) uint32) of the
     ``total`` records of ``words``, sampled through ``path`` ('raster' or 'compute'); None where
-    this context cannot hold it. ``inputs``: the arrays of ``attributes._kernel_inputs``."""
+    this context cannot hold it. ``inputs``: the arrays ``attributes.voxel_attributes`` builds.
+    ``want_normal`` False: the normals are not summed (zeros; fewer atomics per sample)."""
     if ctx.version_code < 430 or total == 0 or tally > MAX_TALLY:
         return None
     stride = HEAD + tally
@@ -97,7 +98,8 @@ def gl_records(ctx: Any, path: str, vertices: np.ndarray, faces: np.ndarray, car
         log.debug("attributes: a buffer exceeds this GL's storage block size; using the CPU kernels")
         return None
     defines = {"SOLID": int(mode == "solid"), "FITTED": int(grid.column_range is not None),
-               "WANT_COLOR": int(want_color), "TALLY": tally, "CONSERVATIVE": int(mode == "conservative")}
+               "WANT_COLOR": int(want_color), "TALLY": tally, "CONSERVATIVE": int(mode == "conservative"),
+               "WANT_NORMAL": int(want_normal)}
     uniforms = {"u_columns": (grid.width, grid.height), "u_tex_base": tex_base, "u_lut_base": lut_base,
                 "u_texel_base": texel_base, "u_stride": stride, "u_depth": grid.depth,
                 "u_eye_ratio": float(grid.eye_linear_ratio)}

@@ -12,9 +12,13 @@
 //   6 words and 8 rank: the slicemap's words (D/32, H, W) and the records before each word;
 //   7 accum: per record u_stride words: colour sums (4, fixed point COLOR_ONE), normal sums (3,
 //     two's complement, fixed point COLOR_ONE), the sample count, then TALLY material counts.
-// Injected: WANT_COLOR, TALLY (materials tallied; 0: none), CONSERVATIVE (add_contact).
+// Injected: WANT_COLOR, TALLY (materials tallied; 0: none), CONSERVATIVE (add_contact), WANT_NORMAL
+// (0: the normal sums stay zero).
 #ifndef CONSERVATIVE
 #define CONSERVATIVE 0
+#endif
+#ifndef WANT_NORMAL
+#define WANT_NORMAL 1
 #endif
 layout(std430, binding = 3) readonly buffer Carry { uint carry_data[]; };
 layout(std430, binding = 4) readonly buffer FaceAttrs { uint face_attr[]; };
@@ -107,7 +111,9 @@ void add_to(uint base, int mat, vec4 color, ivec2 column, int k_lo, int k_hi, in
 #if WANT_COLOR
         for (uint ch = 0u; ch < 4u; ++ch) atomicAdd(accum[at + ch], uint(color[ch] * COLOR_ONE + 0.5));
 #endif
+#if WANT_NORMAL
         for (uint ch = 0u; ch < 3u; ++ch) atomicAdd(accum[at + 4u + ch], uint(int(round(normal[ch] * COLOR_ONE))));
+#endif
         atomicAdd(accum[at + 7u], 1u);
 #if TALLY
         if (mat < TALLY) atomicAdd(accum[at + 8u + uint(mat)], 1u);
