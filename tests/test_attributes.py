@@ -369,8 +369,6 @@ def test_huge_texture_is_refused_before_decoding(tmp_path, invoke):
 def test_usage_errors(tmp_path, invoke, sample_scenes):
     tree = sample_scenes / "tree.glb"
     assert voxelize_cli(invoke, tree, tmp_path / "o.exr", "--attributes", "smell").exit_code == 2
-    assert voxelize_cli(invoke, tree, tmp_path / "o.exr", "--attributes", "color", "--mode",
-                        "conservative", "--grid", "fitted").exit_code == 2
     assert voxelize_cli(invoke, tree, tmp_path / "o.exr", "--fill-attributes").exit_code == 2
 
 

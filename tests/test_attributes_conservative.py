@@ -51,6 +51,41 @@ def _contacts(tris, shape, halves):
     return out
 
 
+def fitted_counts(tris, grid, halves) -> list[dict[tuple[int, int, int], int]]:
+    """``_counts`` on a fitted grid: voxel (i, j, k) is the box [i, i+1] x [j, j+1] x
+    [near + k s, near + (k+1) s] in base slices (s = (far - near) / D, the column's range);
+    ``halves``: how much each half size grows (negative: shrinks)."""
+    ranges = np.asarray(grid.column_range, np.float64)
+    depth = grid.depth
+    counts: list[dict[tuple[int, int, int], int]] = [{} for _ in halves]
+    for tri in tris:
+        lo = np.maximum(np.floor(tri[:, :2].min(axis=0)).astype(int) - 1, 0)
+        hi = np.minimum(np.ceil(tri[:, :2].max(axis=0)).astype(int), [grid.width - 1, grid.height - 1])
+        if np.any(hi < lo):
+            continue
+        i, j, k = np.meshgrid(np.arange(lo[0], hi[0] + 1), np.arange(lo[1], hi[1] + 1), np.arange(depth),
+                              indexing="ij")
+        i, j, k = i.ravel(), j.ravel(), k.ravel()
+        near, far = ranges[0, j, i], ranges[1, j, i]
+        full = far > near  # empty columns are NaN
+        i, j, k, near, far = i[full], j[full], k[full], near[full], far[full]
+        step = (far - near) / depth
+        centre = np.stack([i + 0.5, j + 0.5, near + (k + 0.5) * step], -1)
+        size = np.stack([np.full_like(step, 0.5), np.full_like(step, 0.5), step / 2], -1)
+        rel = tri[None, :, :] - centre[:, None, :]
+        edges = [tri[1] - tri[0], tri[2] - tri[1], tri[0] - tri[2]]
+        tests = np.array(list(np.eye(3)) + [np.cross(edges[0], edges[1])]
+                         + [np.cross(np.eye(3)[a], e) for a in range(3) for e in edges])
+        p = rel @ tests.T
+        low, high = p.min(axis=1), p.max(axis=1)
+        for n, grow in enumerate(halves):
+            reach = (size + grow) @ np.abs(tests).T  # (n, 13)
+            meets = ~((low > reach) | (high < -reach)).any(axis=1)
+            for v in zip(i[meets].tolist(), j[meets].tolist(), k[meets].tolist()):
+                counts[n][v] = counts[n].get(v, 0) + 1
+    return counts
+
+
 def contact_counts(tris, shape, half=0.5) -> dict[tuple[int, int, int], int]:
     return _counts(tris, shape, (half,))[0]
 
@@ -75,8 +110,9 @@ def SIZE(grid) -> tuple[int, int, int]:  # noqa: N802 - (W, H, D), the (i, j, k)
 
 
 def grid_tris(scene, grid) -> np.ndarray:
+    """The triangles in grid coordinates (a fitted grid's: in its base grid's, w in base slices)."""
     tri = np.asarray(scene.vertices, np.float64)[np.asarray(scene.faces)]
-    return grid.to_grid(tri.reshape(-1, 3)).reshape(-1, 3, 3)
+    return grid.base().to_grid(tri.reshape(-1, 3)).reshape(-1, 3, 3)
 
 
 def test_checkerboard_box_conservative(tmp_path, invoke):
@@ -142,11 +178,16 @@ def test_checkerboard_box_conservative(tmp_path, invoke):
     assert record["mode"] == "conservative"
 
 
-def test_conservative_attributes_refuse_a_fitted_grid(tmp_path, invoke):
-    result = invoke("voxelize", checker_box(tmp_path), "-o", tmp_path / "f.npy", "--mode", "conservative",
-                    "--grid", "fitted", "-r", "16", "--attributes", "color")
-    assert result.exit_code == 2
-    assert "regular grid" in result.output
+def test_cli_conservative_attributes_on_a_fitted_grid(tmp_path, invoke):
+    from slicemap_cli.formats import read
+
+    out = tmp_path / "fitted.npy"
+    result = invoke("voxelize", checker_box(tmp_path), "-o", out, "--backend", "cpu", "--mode", "conservative",
+                    "--grid", "fitted", "-r", "16", "--attributes", "color,material")
+    assert result.exit_code == 0, result.output
+    sm = read(out)
+    assert sm.grid.is_fitted and sm.count() == sm.attributes.count > 0
+    assert np.all(sm.attributes.coverage > 0) and np.all(sm.attributes.material == 0)
 
 
 def _table(words):
@@ -212,5 +253,32 @@ def test_gl_conservative_equals_cpu_outside_the_ties(gl_ctx, monkeypatch, name):
     scene = load_scene(SHARED / "gltf" / SCENES[name], attributes=True)
     grid = _grid(scene, 40 if name == "BoxTextured" else 32)
     mask = ties(grid_tris(scene, grid), SIZE(grid))
+    for path in ("raster", "compute"):
+        assert compare_conservative(scene, grid, gl_ctx, path, monkeypatch, mask) > 10
+
+
+@pytest.mark.slow
+def test_fitted_grid_conservative_attributes(gl_ctx, monkeypatch):
+    """A fitted grid (each column its own slabs): every set voxel has a record with its contacts
+    (the CPU's counts are the oracle's outside ties), and both GL paths equal the CPU there."""
+    if SHARED is None:
+        pytest.skip("../shared/scenes is not present")
+    from slicemap_cli.scene import load_scene
+    from slicemap_cli.voxelize import fit_grid, voxelize
+    from slicemap_cli.voxelize.attributes import voxel_attributes
+
+    scene = load_scene(SHARED / "gltf" / SCENES["Duck"], attributes=True)
+    grid = fit_grid(scene, _grid(scene, 24), "conservative")
+    assert grid.is_fitted
+    exact, grown, shrunk = fitted_counts(grid_tris(scene, grid), grid, (0.0, TIE, -TIE))
+    mask = {v for v, n in grown.items() if shrunk.get(v, 0) != n}
+    cpu_map = voxelize(scene, grid, "conservative", "cpu")
+    cpu_attrs = voxel_attributes(scene, cpu_map, ["color"], backend="cpu")
+    table = _table(cpu_map.words)
+    assert np.all(cpu_attrs.coverage > 0)
+    assert (set(table) ^ set(exact)) <= mask  # the voxel set is the oracle's, up to ties
+    checked = [v for v in table if v not in mask]
+    assert len(checked) > 0.9 * len(table)
+    assert [int(cpu_attrs.coverage[table[v]]) for v in checked] == [exact.get(v, 0) for v in checked]
     for path in ("raster", "compute"):
         assert compare_conservative(scene, grid, gl_ctx, path, monkeypatch, mask) > 10

@@ -241,8 +241,6 @@ def _check_attribute_options(view: dict[str, Any], mode: str, robust: bool, stre
         view["attributes"] = parse_attributes(text)
     except SlicemapError as exc:
         raise click.UsageError(f"--attributes: {exc}") from None
-    if mode == "conservative" and view.get("grid_kind") == "fitted":
-        raise click.UsageError("--attributes with --mode conservative needs a regular grid (not --grid fitted)")
     if robust or stream:
         raise click.UsageError(f"--attributes cannot be combined with {'--robust' if robust else '--stream'}")
     if view.get("fill_attributes") and mode != "solid":

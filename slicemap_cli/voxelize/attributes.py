@@ -70,7 +70,7 @@ def _texture_tables(textures: list) -> tuple[np.ndarray, np.ndarray, np.ndarray]
 def voxel_attributes(scene: Scene, slicemap: Slicemap, names: Iterable[str], strict: bool = False,
                      timings: Timings | None = None, warnings: list[str] | None = None,
                      backend: str = "cpu", ctx: Any = None) -> VoxelAttributes:
-    """The records of ``slicemap``'s set voxels (surface or solid mode on any grid, conservative on a regular one).
+    """The records of ``slicemap``'s set voxels (surface, solid or conservative mode, any grid).
 
     ``names``: some of 'color', 'normal', 'material'. ``strict``: a texture that cannot be read
     is an error rather than a warning (its material's factor colour is used otherwise).
@@ -85,8 +85,6 @@ def voxel_attributes(scene: Scene, slicemap: Slicemap, names: Iterable[str], str
         raise SlicemapError("the scene was loaded without attributes (load_scene(..., attributes=True))")
     if slicemap.mode not in ("surface", "solid", "conservative"):
         raise SlicemapError(f"--attributes supports --mode surface, solid and conservative, not {slicemap.mode}")
-    if slicemap.mode == "conservative" and slicemap.grid.column_range is not None:
-        raise SlicemapError("--attributes with --mode conservative needs a regular grid (not a fitted one)")
     timings = timings if timings is not None else Timings()
     warnings = warnings if warnings is not None else []
     surface = scene.surface
@@ -135,7 +133,7 @@ def _cpu_records(vertices: np.ndarray, faces: np.ndarray, carried: np.ndarray, g
     (record, material) samples."""
     from . import attributes_cpu as kernels
     from .attributes_conservative import accumulate_conservative, accumulate_conservative_bands
-    from .conservative_cpu import BAND_ROWS, _bands
+    from .conservative_cpu import BAND_ROWS, _bands, fitted_scale
     from ..jit import numba
 
     color_sum = np.zeros((total, 4))
@@ -151,15 +149,17 @@ def _cpu_records(vertices: np.ndarray, faces: np.ndarray, carried: np.ndarray, g
     used = 0
     corners = vertices.astype(np.float64)
     conservative = slicemap.mode == "conservative"
+    # the fitted conservative test's tolerance scale, of all the triangles (as the words had it)
+    scale = fitted_scale(corners[faces], grid.width, grid.height, grid.depth) if conservative and fitted else 1.0
     for start in range(0, len(faces), BLOCK):
         tris = corners[faces[start:start + BLOCK]]
         block = np.ascontiguousarray(carried[start:start + BLOCK])
-        head = (block, grid.width, grid.height, grid.depth) + (() if conservative else (
+        head = (block, grid.width, grid.height, grid.depth) + ((fitted, ranges, scale) if conservative else (
             slicemap.mode == "solid", float(grid.eye_linear_ratio), fitted, ranges)) + (words, rank)
         tables = (inputs["face_material"], inputs["corner_uv"], inputs["corner_color"], inputs["face_normal"],
                   inputs["factors"], inputs["tex_of"], inputs["tex_data"], inputs["tex_info"], inputs["lut"],
                   want_color, color_sum, normal_sum, weight, tally)
-        if not capacity:
+        if not capacity and not (conservative and fitted):
             order, offsets = _bands(tris, grid.height, BAND_ROWS)
             workers = max(1, min(numba.get_num_threads(), len(offsets) - 1))
             bands = accumulate_conservative_bands if conservative else kernels.accumulate_bands
@@ -167,16 +167,16 @@ def _cpu_records(vertices: np.ndarray, faces: np.ndarray, carried: np.ndarray, g
             continue
         serial = accumulate_conservative if conservative else kernels.accumulate
         everything = (tris, np.arange(len(tris)), 0, len(tris), 0, grid.height)
-        saved = (color_sum.copy(), normal_sum.copy(), weight.copy())
+        saved = (color_sum.copy(), normal_sum.copy(), weight.copy()) if capacity else None
         while True:
             n = serial(*everything, *head, *tables, frag_rec[used:], frag_mat[used:])
-            if used + n <= capacity:
+            if not capacity or used + n <= capacity:
                 break
             capacity = 2 * (used + n)  # the material list overflowed: grow, redo the block
             frag_rec = np.concatenate([frag_rec[:used], np.zeros(capacity - used, np.int64)])
             frag_mat = np.concatenate([frag_mat[:used], np.zeros(capacity - used, np.int32)])
             color_sum[...], normal_sum[...], weight[...] = saved
-        used += n
+        used += n if capacity else 0
     color = np.zeros((total, 4), np.uint8)
     normal = np.zeros((total, 3), np.float32)
     material = np.full(total, NO_MATERIAL, np.uint32)

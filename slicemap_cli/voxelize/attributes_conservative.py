@@ -16,7 +16,9 @@ colour and normal are the means over the voxel's samples (every contact weighs o
 coverage is the number of triangles touching it), the material the most frequent, ties to the
 lower index.
 
-Regular grids only (conservative attributes on a fitted grid are refused by ``attributes``).
+On a fitted grid the contacts are ``conservative_cpu._fitted_kernel``'s (the triangle's depth range
+inside each closed column against the column's slabs) and a voxel's centre is its slab's middle in
+base slices; that pass is serial (``accumulate_conservative`` with ``fitted``).
 """
 from __future__ import annotations
 
@@ -24,7 +26,8 @@ import numpy as np
 
 from ..jit import njit, prange
 from .attributes_cpu import _add, _record, sample_color
-from .conservative_cpu import _AXES, _SPAN_MIN_WIDTH, _column_run, _passes, _row_span, triangle_box
+from .conservative_cpu import (_AXES, _SPAN_MIN_WIDTH, _column_run, _column_w_span, _passes, _row_span, slab_run,
+                               triangle_box)
 
 
 @njit(cache=True)
@@ -70,34 +73,83 @@ def closest_point(tris, t, pu, pv, pw):
 
 
 @njit(cache=True)
-def accumulate_conservative(tris, order, first, last, j_lo, j_hi, carried, width, height, depth, words, rank,
-                            face_material, corner_uv, corner_color, face_normal, factors, tex_of, tex_data, tex_info,
-                            lut, want_color, color_sum, normal_sum, weight, tally, frag_rec, frag_mat):
+def _fitted_triangle(tris, t, f, mat, normal, carried, width, height, depth, ranges, scale, words, rank, corner_uv,
+                     corner_color, factors, tex_of, tex_data, tex_info, lut, want_color, color_sum, normal_sum, weight,
+                     tally, frag_rec, frag_mat, n, bufs, color, tex):
+    """The contacts of triangle ``t`` on a fitted grid (``conservative_cpu._fitted_kernel``'s
+    test: the triangle's depth range inside the closed column against each column's slabs); the
+    voxel's centre is its slab's middle, in base slices. Returns the running contact count."""
+    tri = tris[t]
+    for c in range(3):
+        for a in range(3):
+            if not np.isfinite(tri[c, a]):
+                return n
+    tol = 1e-9 * scale
+    i0 = max(int(np.ceil(min(tri[0, 0], tri[1, 0], tri[2, 0]) - tol)) - 1, 0)
+    i1 = min(int(np.floor(max(tri[0, 0], tri[1, 0], tri[2, 0]) + tol)), width - 1)
+    j0 = max(int(np.ceil(min(tri[0, 1], tri[1, 1], tri[2, 1]) - tol)) - 1, 0)
+    j1 = min(int(np.floor(max(tri[0, 1], tri[1, 1], tri[2, 1]) + tol)), height - 1)
+    for j in range(j0, j1 + 1):
+        for i in range(i0, i1 + 1):
+            ok, w_lo, w_hi = _column_w_span(tri, i, j, tol, bufs)
+            if not ok or w_hi < -tol or w_lo > depth + tol:
+                continue
+            near = ranges[0, j, i]
+            far = ranges[1, j, i]
+            if not (far > near):
+                continue
+            k0, k1 = slab_run(near, far, depth, w_lo, w_hi, tol)
+            step = (far - near) / depth
+            for k in range(k0, k1 + 1):
+                r = _record(words, rank, k, j, i)
+                if r < 0:
+                    continue
+                if want_color:
+                    l0, l1, l2 = closest_point(tris, t, i + 0.5, j + 0.5, near + (k + 0.5) * step)
+                    sample_color(t, f, mat, l0, l1, l2, carried, corner_uv, corner_color, factors, tex_of,
+                                 tex_data, tex_info, lut, color, tex)
+                n = _add(r, color, normal, mat, color_sum, normal_sum, weight, tally, frag_rec, frag_mat, n)
+    return n
+
+
+@njit(cache=True)
+def accumulate_conservative(tris, order, first, last, j_lo, j_hi, carried, width, height, depth, fitted, ranges,
+                            scale, words, rank, face_material, corner_uv, corner_color, face_normal, factors, tex_of,
+                            tex_data, tex_info, lut, want_color, color_sum, normal_sum, weight, tally, frag_rec,
+                            frag_mat):
     """Add the samples of triangles ``order[first:last]``'s contacts in rows j_lo..j_hi - 1 into
-    the per-record sums (arguments as ``attributes_cpu.accumulate``); returns the contact count."""
+    the per-record sums (arguments as ``attributes_cpu.accumulate``); returns the contact count.
+    ``fitted``: a fitted grid of column ``ranges`` (2, H, W), every row, whatever j_lo and j_hi
+    say; ``scale``: ``conservative_cpu.fitted_scale`` of all the triangles."""
     ax = np.zeros((_AXES, 8))
     col_idx = np.zeros(_AXES, np.int64)
     w_idx = np.zeros(_AXES, np.int64)
+    bufs = np.empty((6, 8))
     color = np.ones(4)
     tex = np.ones(4)
     normal = np.zeros(3)
     n = 0
     for o in range(first, last):
         t = order[o]
-        ok, i0, i1, j0, j1, kw0, kw1, scale, n_col, n_w = triangle_box(tris, t, j_lo, j_hi, width, height, depth,
-                                                                       ax, col_idx, w_idx)
-        if not ok:
-            continue
         f = int(carried[t, 0, 3] + 0.5)
         mat = face_material[f]
         for c in range(3):
             normal[c] = face_normal[f, c]
+        if fitted:
+            n = _fitted_triangle(tris, t, f, mat, normal, carried, width, height, depth, ranges, scale, words, rank,
+                                 corner_uv, corner_color, factors, tex_of, tex_data, tex_info, lut, want_color,
+                                 color_sum, normal_sum, weight, tally, frag_rec, frag_mat, n, bufs, color, tex)
+            continue
+        ok, i0, i1, j0, j1, kw0, kw1, scale_t, n_col, n_w = triangle_box(tris, t, j_lo, j_hi, width, height, depth,
+                                                                         ax, col_idx, w_idx)
+        if not ok:
+            continue
         wide = i1 - i0 >= _SPAN_MIN_WIDTH
         for j in range(j0, j1 + 1):
             cv = j + 0.5
             a, b = i0, i1
             if wide:
-                a, b = _row_span(ax, col_idx, n_col, cv, i0, i1, scale)
+                a, b = _row_span(ax, col_idx, n_col, cv, i0, i1, scale_t)
             for i in range(a, b + 1):
                 cu = i + 0.5
                 if not _passes(ax, col_idx, n_col, cu, cv, 0.0):
@@ -116,8 +168,8 @@ def accumulate_conservative(tris, order, first, last, j_lo, j_hi, carried, width
 
 
 @njit(cache=True, parallel=True)
-def accumulate_conservative_bands(tris, order, offsets, band_rows, workers, carried, width, height, depth, words,
-                                  rank, face_material, corner_uv, corner_color, face_normal, factors, tex_of, tex_data,
+def accumulate_conservative_bands(tris, order, offsets, band_rows, workers, carried, width, height, depth, fitted,
+                                  ranges, scale, words, rank, face_material, corner_uv, corner_color, face_normal, factors, tex_of, tex_data,
                                   tex_info, lut, want_color, color_sum, normal_sum, weight, tally):
     """``accumulate_conservative`` over bands of rows in parallel (as
     ``attributes_cpu.accumulate_bands``: the same sums; dense material tally only)."""
@@ -130,6 +182,6 @@ def accumulate_conservative_bands(tris, order, offsets, band_rows, workers, carr
             j_lo = b * band_rows
             counts[wk] += accumulate_conservative(
                 tris, order, offsets[b], offsets[b + 1], j_lo, min(j_lo + band_rows, height), carried, width, height,
-                depth, words, rank, face_material, corner_uv, corner_color, face_normal, factors, tex_of, tex_data,
+                depth, fitted, ranges, scale, words, rank, face_material, corner_uv, corner_color, face_normal, factors, tex_of, tex_data,
                 tex_info, lut, want_color, color_sum, normal_sum, weight, tally, none_rec, none_mat)
     return counts.sum()

@@ -458,18 +458,30 @@ def _fitted_kernel(tris, width, height, depth, scale, ranges, words, lo_out, hi_
                 far = ranges[1, j, i]
                 if not (far > near):
                     continue  # empty column
-                step = (far - near) / depth
-                # slab k = [near + k step, near + (k+1) step] meets [w_lo, w_hi] (closed)
-                k0 = int(np.floor((w_lo - tol - near) / step))
-                k1 = int(np.floor((w_hi + tol - near) / step))
-                k0 = max(k0 - 1, 0)
-                k1 = min(k1 + 1, depth - 1)
+                k0, k1 = slab_run(near, far, depth, w_lo, w_hi, tol)
                 for k in range(k0, k1 + 1):
-                    if near + (k + 1) * step >= w_lo - tol and near + k * step <= w_hi + tol:
-                        words[k >> 5, j, i] |= np.uint32(1 << (k & 31))
+                    words[k >> 5, j, i] |= np.uint32(1 << (k & 31))
 
 
-def _scale(tris: np.ndarray, width: int, height: int, depth: int) -> float:
+@njit(cache=True)
+def slab_run(near, far, depth, w_lo, w_hi, tol):
+    """(k0, k1): the slabs k = [near + k step, near + (k+1) step] (step = (far - near) / D) of
+    a fitted column that meet [w_lo, w_hi] (closed, widened by tol); k0 > k1 when none. The
+    test holds on one run of k (its two halves are monotonic), found by trimming a window."""
+    step = (far - near) / depth
+    k0 = int(np.floor((w_lo - tol - near) / step))
+    k1 = int(np.floor((w_hi + tol - near) / step))
+    k0 = max(k0 - 1, 0)
+    k1 = min(k1 + 1, depth - 1)
+    while k0 <= k1 and not (near + (k0 + 1) * step >= w_lo - tol and near + k0 * step <= w_hi + tol):
+        k0 += 1
+    while k1 >= k0 and not (near + (k1 + 1) * step >= w_lo - tol and near + k1 * step <= w_hi + tol):
+        k1 -= 1
+    return k0, k1
+
+
+def fitted_scale(tris: np.ndarray, width: int, height: int, depth: int) -> float:
+    """The coordinate scale of the fitted kernels' contact tolerance (1e-9 of it)."""
     finite = tris[np.all(np.isfinite(tris), axis=(1, 2))]
     biggest = float(np.abs(finite).max()) if finite.size else 0.0
     return max(biggest, float(width), float(height), float(depth), 1.0)
@@ -488,7 +500,7 @@ def conservative_fitted_cpu(tri_grid: np.ndarray, width: int, height: int, depth
     ranges = np.ascontiguousarray(check_column_range(column_range, width, height), dtype=np.float64)
     words = np.zeros((depth // WORD_BITS, height, width), np.uint32)
     dummy = np.zeros((1, 1))
-    _fitted_kernel(tris, int(width), int(height), int(depth), _scale(tris, width, height, depth), ranges, words,
+    _fitted_kernel(tris, int(width), int(height), int(depth), fitted_scale(tris, width, height, depth), ranges, words,
                    dummy, dummy, True)
     return words
 
@@ -506,7 +518,7 @@ def conservative_range_cpu(tri_grid: np.ndarray, width: int, height: int, depth:
     lo = np.full((height, width), np.inf)
     hi = np.full((height, width), -np.inf)
     dummy_words = np.zeros((1, 1, 1), np.uint32)
-    _fitted_kernel(tris, int(width), int(height), int(depth), _scale(tris, width, height, depth),
+    _fitted_kernel(tris, int(width), int(height), int(depth), fitted_scale(tris, width, height, depth),
                    np.zeros((2, 1, 1)), dummy_words, lo, hi, False)
     full = np.isfinite(lo)
     return column_ranges(lo, np.maximum(hi, lo), full, depth, min_span)

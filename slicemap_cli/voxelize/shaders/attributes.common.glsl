@@ -174,15 +174,16 @@ vec3 closest_point(vec3 a, vec3 b, vec3 c, vec3 p) {
 }
 
 // Conservative mode: the contact of triangle t with voxel (column, k), sampled at the point of
-// the triangle nearest the voxel's centre.
-void add_contact(uint t, ivec2 column, int k, int depth) {
+// the triangle nearest the voxel's centre (column + 0.5, centre_w); centre_w: k + 0.5, or on a
+// fitted grid the middle of the column's slab k in base slices.
+void add_contact(uint t, ivec2 column, int k, float centre_w, int depth) {
     uint f = carry_data[10u * t + 9u];
     uint base = 22u * f;
     int mat = int(face_attr[base]);
     vec4 color = vec4(1.0);
 #if WANT_COLOR
     vec3 a = vertex(face_data[3u * t]), b = vertex(face_data[3u * t + 1u]), c = vertex(face_data[3u * t + 2u]);
-    vec3 l = closest_point(a, b, c, vec3(vec2(column) + 0.5, float(k) + 0.5));
+    vec3 l = closest_point(a, b, c, vec3(vec2(column) + 0.5, centre_w));
     color = surface_color(t, base, mat, l.x, l.y, l.z);
 #endif
     add_to(base, mat, color, column, k, k, depth);

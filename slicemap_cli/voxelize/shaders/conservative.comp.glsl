@@ -19,11 +19,23 @@
 const float RECT_MARGIN = 1e-4;   // voxelize_conservative.geom.glsl's MARGIN
 #include "conservative.common.glsl"
 
+#if ATTRS
+// The middle of voxel (pixel, k) in base slices (fitted: of the column's slab k).
+float voxel_centre_w(vec2 pixel, int k) {
+#if FITTED
+    vec2 range = texelFetch(u_range, ivec2(pixel), 0).xy;
+    return range.x + (float(k) + 0.5) * (range.y - range.x) / float(u_depth);
+#else
+    return float(k) + 0.5;
+#endif
+}
+#endif
+
 void column(uint t, vec2 pixel, vec3 a, vec3 b, vec3 c) {
     int k_first, k_last;
     if (!voxel_run(pixel, a, b, c, k_first, k_last)) return;
 #if ATTRS
-    for (int k = k_first; k <= k_last; ++k) add_contact(t, ivec2(pixel), k, u_depth);
+    for (int k = k_first; k <= k_last; ++k) add_contact(t, ivec2(pixel), k, voxel_centre_w(pixel, k), u_depth);
     return;
 #endif
     int word_first = k_first >> 5;
