@@ -39,11 +39,11 @@ def parse_attributes(text: str | Iterable[str]) -> tuple[str, ...]:
 
 
 def _face_normals(scene: Scene) -> np.ndarray:
-    tri = scene.vertices[scene.faces]
-    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    length = np.linalg.norm(n, axis=1, keepdims=True)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        return np.where(length > 0, n / length, 0.0)
+    """(F, 3) unit geometric normals (``attributes_cpu.face_normals``: numpy's cross and norm,
+    term for term, without the (F, 3, 3) temporaries)."""
+    from .attributes_cpu import face_normals
+
+    return face_normals(np.ascontiguousarray(scene.vertices, np.float64), np.ascontiguousarray(scene.faces, np.int64))
 
 
 def _texture_tables(textures: list) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -99,8 +99,8 @@ def voxel_attributes(scene: Scene, slicemap: Slicemap, names: Iterable[str], str
               "face_material": surface.face_material, "corner_uv": surface.corner_uv,
               "corner_color": surface.corner_color, "face_normal": _face_normals(scene)}
     with timings.timed("attributes"):
-        carry = np.zeros((len(scene.faces), 3, 4))
-        carry[:, [0, 1, 2], [0, 1, 2]] = 1.0
+        carry = np.empty((len(scene.faces), 3, 4))  # per corner: its barycentrics, the face index
+        carry[:, :, :3] = np.eye(3)
         carry[:, :, 3] = np.arange(len(scene.faces))[:, None]
         vertices, faces, carried = grid_triangles(scene, grid, carry)
         words = np.ascontiguousarray(slicemap.words)

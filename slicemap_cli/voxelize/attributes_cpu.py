@@ -235,6 +235,30 @@ def accumulate(tris, order, first, last, j_lo, j_hi, carried, width, height, dep
     return n
 
 
+@njit(cache=True)
+def face_normals(vertices, faces):
+    """(F, 3) float64 unit geometric normals (v1 - v0) x (v2 - v0) / |...| (glTF winding), zeros
+    for degenerate faces; numpy's cross and norm, term for term."""
+    out = np.zeros((faces.shape[0], 3))
+    for f in range(faces.shape[0]):
+        a, b, c = faces[f, 0], faces[f, 1], faces[f, 2]
+        e0 = vertices[b, 0] - vertices[a, 0]
+        e1 = vertices[b, 1] - vertices[a, 1]
+        e2 = vertices[b, 2] - vertices[a, 2]
+        g0 = vertices[c, 0] - vertices[a, 0]
+        g1 = vertices[c, 1] - vertices[a, 1]
+        g2 = vertices[c, 2] - vertices[a, 2]
+        n0 = e1 * g2 - e2 * g1
+        n1 = e2 * g0 - e0 * g2
+        n2 = e0 * g1 - e1 * g0
+        length = math.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
+        if length > 0:
+            out[f, 0] = n0 / length
+            out[f, 1] = n1 / length
+            out[f, 2] = n2 / length
+    return out
+
+
 @njit(cache=True, parallel=True)
 def accumulate_bands(tris, order, offsets, band_rows, workers, carried, width, height, depth, solid, ratio, fitted,
                      ranges, words, rank, face_material, corner_uv, corner_color, face_normal, factors, tex_of,
