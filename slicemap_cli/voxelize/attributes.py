@@ -39,11 +39,11 @@ def parse_attributes(text: str | Iterable[str]) -> tuple[str, ...]:
 
 
 def _face_normals(scene: Scene) -> np.ndarray:
-    tri = scene.vertices[scene.faces]
-    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    length = np.linalg.norm(n, axis=1, keepdims=True)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        return np.where(length > 0, n / length, 0.0)
+    """(F, 3) unit geometric normals (``attributes_cpu.face_normals``: numpy's cross and norm,
+    term for term, without the (F, 3, 3) temporaries)."""
+    from .attributes_cpu import face_normals
+
+    return face_normals(np.ascontiguousarray(scene.vertices, np.float64), np.ascontiguousarray(scene.faces, np.int64))
 
 
 def _texture_tables(textures: list) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -70,7 +70,7 @@ def _texture_tables(textures: list) -> tuple[np.ndarray, np.ndarray, np.ndarray]
 def voxel_attributes(scene: Scene, slicemap: Slicemap, names: Iterable[str], strict: bool = False,
                      timings: Timings | None = None, warnings: list[str] | None = None,
                      backend: str = "cpu", ctx: Any = None) -> VoxelAttributes:
-    """The records of ``slicemap``'s set voxels (surface or solid mode, any grid).
+    """The records of ``slicemap``'s set voxels (surface, solid or conservative mode, any grid).
 
     ``names``: some of 'color', 'normal', 'material'. ``strict``: a texture that cannot be read
     is an error rather than a warning (its material's factor colour is used otherwise).
@@ -83,8 +83,8 @@ def voxel_attributes(scene: Scene, slicemap: Slicemap, names: Iterable[str], str
     names = parse_attributes(names)
     if scene.surface is None:
         raise SlicemapError("the scene was loaded without attributes (load_scene(..., attributes=True))")
-    if slicemap.mode not in ("surface", "solid"):
-        raise SlicemapError(f"--attributes supports --mode surface and solid, not {slicemap.mode}")
+    if slicemap.mode not in ("surface", "solid", "conservative"):
+        raise SlicemapError(f"--attributes supports --mode surface, solid and conservative, not {slicemap.mode}")
     timings = timings if timings is not None else Timings()
     warnings = warnings if warnings is not None else []
     surface = scene.surface
@@ -99,8 +99,8 @@ def voxel_attributes(scene: Scene, slicemap: Slicemap, names: Iterable[str], str
               "face_material": surface.face_material, "corner_uv": surface.corner_uv,
               "corner_color": surface.corner_color, "face_normal": _face_normals(scene)}
     with timings.timed("attributes"):
-        carry = np.zeros((len(scene.faces), 3, 4))
-        carry[:, [0, 1, 2], [0, 1, 2]] = 1.0
+        carry = np.empty((len(scene.faces), 3, 4))  # per corner: its barycentrics, the face index
+        carry[:, :, :3] = np.eye(3)
         carry[:, :, 3] = np.arange(len(scene.faces))[:, None]
         vertices, faces, carried = grid_triangles(scene, grid, carry)
         words = np.ascontiguousarray(slicemap.words)
@@ -114,7 +114,7 @@ def voxel_attributes(scene: Scene, slicemap: Slicemap, names: Iterable[str], str
         voxelizer = GLVoxelizer.of(ctx)
         path = voxelizer.last_path or ("compute" if voxelizer.uses_compute(slicemap.mode) else "raster")
         found = gl_records(ctx, path, vertices, faces, carried, grid, slicemap.mode, words, rank, total, inputs,
-                           want_color, materials if "material" in names else 0, timings)
+                           want_color, materials if "material" in names else 0, timings, "normal" in names)
     if found is None:
         with timings.timed("attributes"):
             found = _cpu_records(vertices, faces, carried, grid, slicemap, words, rank, total, inputs,
@@ -128,8 +128,13 @@ def voxel_attributes(scene: Scene, slicemap: Slicemap, names: Iterable[str], str
 def _cpu_records(vertices: np.ndarray, faces: np.ndarray, carried: np.ndarray, grid: Any, slicemap: Slicemap,
                  words: np.ndarray, rank: np.ndarray, total: int, inputs: dict[str, np.ndarray], want_color: bool,
                  want_material: bool) -> tuple[np.ndarray, ...]:
-    """(sample count, colour, normal, material or None) of every record, by the numba kernels."""
+    """(sample count, colour, normal, material or None) of every record, by the numba kernels:
+    bands of rows in parallel with a dense material tally, else one serial pass that lists
+    (record, material) samples."""
     from . import attributes_cpu as kernels
+    from .attributes_conservative import accumulate_conservative, accumulate_conservative_bands
+    from .conservative_cpu import BAND_ROWS, _bands, fitted_scale
+    from ..jit import numba
 
     color_sum = np.zeros((total, 4))
     normal_sum = np.zeros((total, 3))
@@ -137,38 +142,48 @@ def _cpu_records(vertices: np.ndarray, faces: np.ndarray, carried: np.ndarray, g
     fitted = grid.column_range is not None
     ranges = np.ascontiguousarray(grid.column_range, np.float64) if fitted else np.zeros((2, 1, 1))
     materials = len(inputs["factors"])
-    dense_tally = want_material and total * materials <= TALLY_ENTRIES
-    tally = np.zeros((total, materials) if dense_tally else (1, 0), np.int32)
-    capacity = max(4 * total, 1 << 16) if want_material and not dense_tally else 0
+    dense_tally = not want_material or total * materials <= TALLY_ENTRIES
+    tally = np.zeros((total, materials) if dense_tally and want_material else (1, 0), np.int32)
+    capacity = 0 if dense_tally else max(4 * total, 1 << 16)
     frag_rec, frag_mat = np.zeros(capacity, np.int64), np.zeros(capacity, np.int32)
     used = 0
     corners = vertices.astype(np.float64)
+    conservative = slicemap.mode == "conservative"
+    # the fitted conservative test's tolerance scale, of all the triangles (as the words had it)
+    scale = fitted_scale(corners[faces], grid.width, grid.height, grid.depth) if conservative and fitted else 1.0
     for start in range(0, len(faces), BLOCK):
         tris = corners[faces[start:start + BLOCK]]
         block = np.ascontiguousarray(carried[start:start + BLOCK])
-        saved = (color_sum.copy(), normal_sum.copy(), weight.copy(), tally.copy()) if capacity else None
+        head = (block, grid.width, grid.height, grid.depth) + ((fitted, ranges, scale) if conservative else (
+            slicemap.mode == "solid", float(grid.eye_linear_ratio), fitted, ranges)) + (words, rank)
+        tables = (inputs["face_material"], inputs["corner_uv"], inputs["corner_color"], inputs["face_normal"],
+                  inputs["factors"], inputs["tex_of"], inputs["tex_data"], inputs["tex_info"], inputs["lut"],
+                  want_color, color_sum, normal_sum, weight, tally)
+        if not capacity and not (conservative and fitted):
+            order, offsets = _bands(tris, grid.height, BAND_ROWS)
+            workers = max(1, min(numba.get_num_threads(), len(offsets) - 1))
+            bands = accumulate_conservative_bands if conservative else kernels.accumulate_bands
+            bands(tris, order, offsets, BAND_ROWS, workers, *head, *tables)
+            continue
+        serial = accumulate_conservative if conservative else kernels.accumulate
+        everything = (tris, np.arange(len(tris)), 0, len(tris), 0, grid.height)
+        saved = (color_sum.copy(), normal_sum.copy(), weight.copy()) if capacity else None
         while True:
-            n = kernels.accumulate(
-                tris, block, grid.width, grid.height, grid.depth, slicemap.mode == "solid",
-                float(grid.eye_linear_ratio), fitted, ranges, words, rank, inputs["face_material"],
-                inputs["corner_uv"], inputs["corner_color"], inputs["face_normal"], inputs["factors"],
-                inputs["tex_of"], inputs["tex_data"], inputs["tex_info"], inputs["lut"], want_color,
-                color_sum, normal_sum, weight, tally, frag_rec[used:], frag_mat[used:])
+            n = serial(*everything, *head, *tables, frag_rec[used:], frag_mat[used:])
             if not capacity or used + n <= capacity:
                 break
             capacity = 2 * (used + n)  # the material list overflowed: grow, redo the block
             frag_rec = np.concatenate([frag_rec[:used], np.zeros(capacity - used, np.int64)])
             frag_mat = np.concatenate([frag_mat[:used], np.zeros(capacity - used, np.int32)])
-            color_sum[...], normal_sum[...], weight[...], tally[...] = saved
-        if capacity:
-            used += n
+            color_sum[...], normal_sum[...], weight[...] = saved
+        used += n if capacity else 0
     color = np.zeros((total, 4), np.uint8)
     normal = np.zeros((total, 3), np.float32)
-    kernels.finish(color_sum, normal_sum, weight, color, normal)
-    material = None
-    if dense_tally:
-        material = np.where(tally.any(axis=1), np.argmax(tally, axis=1), NO_MATERIAL).astype(np.uint32)
-    elif want_material:
+    material = np.full(total, NO_MATERIAL, np.uint32)
+    kernels.resolve(color_sum, normal_sum, weight, tally, color, normal, material)
+    if not want_material:
+        return weight, color, normal, None
+    if not dense_tally:
         material = majority(frag_rec[:used], frag_mat[:used], total)
     return weight, color, normal, material
 

@@ -26,7 +26,7 @@ import math
 
 import numpy as np
 
-from ..jit import njit
+from ..jit import njit, prange
 from ..slicemap import linear_to_srgb8, srgb_to_linear  # noqa: F401 - re-exported
 from .cpu import _SPAN_MIN_WIDTH, _row_span, covers, eye_linear, fitted_depth, pixel_range, triangle_setup
 
@@ -75,9 +75,17 @@ def sample_texture(data, offset, w, h, wrap_s, wrap_t, nearest, u, v, lut, out):
     xb = _wrap(int(x0) + 1, w, wrap_s)
     ya = _wrap(int(y0), h, wrap_t)
     yb = _wrap(int(y0) + 1, h, wrap_t)
+    p00 = offset + (ya * w + xa) * 4
+    p10 = offset + (ya * w + xb) * 4
+    p01 = offset + (yb * w + xa) * 4
+    p11 = offset + (yb * w + xb) * 4
     for c in range(4):
-        top = (1.0 - ax) * _texel(data, offset, w, xa, ya, c, lut) + ax * _texel(data, offset, w, xb, ya, c, lut)
-        bottom = (1.0 - ax) * _texel(data, offset, w, xa, yb, c, lut) + ax * _texel(data, offset, w, xb, yb, c, lut)
+        if c < 3:
+            t00, t10, t01, t11 = lut[data[p00 + c]], lut[data[p10 + c]], lut[data[p01 + c]], lut[data[p11 + c]]
+        else:
+            t00, t10, t01, t11 = data[p00 + c] / 255.0, data[p10 + c] / 255.0, data[p01 + c] / 255.0, data[p11 + c] / 255.0
+        top = (1.0 - ax) * t00 + ax * t10
+        bottom = (1.0 - ax) * t01 + ax * t11
         out[c] = (1.0 - ay) * top + ay * bottom
 
 
@@ -118,40 +126,59 @@ def _add(r, color, normal, mat, color_sum, normal_sum, weight, tally, frag_rec, 
 
 
 @njit(cache=True)
-def finish(color_sum, normal_sum, weight, color_out, normal_out):
-    """Means -> 8-bit sRGB + alpha, and unit normals (zeros where no sample landed)."""
-    for r in range(len(weight)):
-        w = weight[r]
-        if w <= 0.0:
-            continue
+def sample_color(t, f, mat, l0, l1, l2, carried, corner_uv, corner_color, factors, tex_of, tex_data, tex_info,
+                 lut, color, tex):
+    """Linear RGBA into ``color`` (4,) at barycentrics (l0, l1, l2) of clipped triangle ``t``
+    (source face ``f``, material ``mat``): factor x vertex colour x texture."""
+    uu = 0.0
+    vv = 0.0
+    vc0 = 0.0
+    vc1 = 0.0
+    vc2 = 0.0
+    vc3 = 0.0
+    for c in range(4):
+        color[c] = factors[mat, c]
+    for m in range(3):  # each sum in the order of the corners
+        bm = l0 * carried[t, 0, m] + l1 * carried[t, 1, m] + l2 * carried[t, 2, m]
+        uu += bm * corner_uv[f, m, 0]
+        vv += bm * corner_uv[f, m, 1]
+        vc0 += bm * corner_color[f, m, 0]
+        vc1 += bm * corner_color[f, m, 1]
+        vc2 += bm * corner_color[f, m, 2]
+        vc3 += bm * corner_color[f, m, 3]
+    color[0] *= vc0
+    color[1] *= vc1
+    color[2] *= vc2
+    color[3] *= vc3
+    ti = tex_of[mat]
+    if ti >= 0:
+        sample_texture(tex_data, tex_info[ti, 0], tex_info[ti, 1], tex_info[ti, 2], tex_info[ti, 3],
+                       tex_info[ti, 4], tex_info[ti, 5] != 0, uu, vv, lut, tex)
         for c in range(4):
-            x = min(max(color_sum[r, c] / w, 0.0), 1.0)
-            if c < 3:
-                x = x * 12.92 if x <= 0.0031308 else 1.055 * x ** (1.0 / 2.4) - 0.055
-            color_out[r, c] = np.uint8(math.floor(x * 255.0 + 0.5))
-        length = math.sqrt(normal_sum[r, 0] ** 2 + normal_sum[r, 1] ** 2 + normal_sum[r, 2] ** 2)
-        if length > 0.0:
-            for c in range(3):
-                normal_out[r, c] = normal_sum[r, c] / length
+            color[c] *= tex[c]
 
 
 @njit(cache=True)
-def accumulate(tris, carried, width, height, depth, solid, ratio, fitted, ranges, words, rank,
-               face_material, corner_uv, corner_color, face_normal, factors, tex_of, tex_data, tex_info,
+def accumulate(tris, order, first, last, j_lo, j_hi, carried, width, height, depth, solid, ratio, fitted, ranges,
+               words, rank, face_material, corner_uv, corner_color, face_normal, factors, tex_of, tex_data, tex_info,
                lut, want_color, color_sum, normal_sum, weight, tally, frag_rec, frag_mat):
-    """Add every fragment's sample into the per-record sums; returns the fragment count (the
-    material list ``frag_rec``/``frag_mat`` holds the first len(frag_rec) of them)."""
+    """Add the samples of triangles ``order[first:last]``'s fragments in rows j_lo..j_hi - 1
+    into the per-record sums; returns the fragment count (the material list
+    ``frag_rec``/``frag_mat`` holds the first len(frag_rec) of them)."""
     edges = np.zeros((3, 5))
     color = np.ones(4)
     tex = np.ones(4)
     normal = np.zeros(3)
     n = 0
-    for t in range(tris.shape[0]):
+    for o in range(first, last):
+        t = order[o]
         ok, u0, u1, v0, v1, au, av, aw, gu, gv, wmin, wmax = triangle_setup(tris, t, edges)
         if not ok:
             continue
         i0, i1 = pixel_range(u0, u1, width)
         j0, j1 = pixel_range(v0, v1, height)
+        j0 = max(j0, j_lo)
+        j1 = min(j1, j_hi - 1)
         if i0 > i1 or j0 > j1:
             continue
         bu = tris[t, 1, 0] - au
@@ -197,34 +224,8 @@ def accumulate(tris, carried, width, height, depth, solid, ratio, fitted, ranges
                     l1 = ((x - au) * cv - (y - av) * cu) / area
                     l2 = (bu * (y - av) - bv * (x - au)) / area
                     l0 = 1.0 - l1 - l2
-                    uu = 0.0
-                    vv = 0.0
-                    for c in range(4):
-                        color[c] = factors[mat, c]
-                    for m in range(3):
-                        bm = l0 * carried[t, 0, m] + l1 * carried[t, 1, m] + l2 * carried[t, 2, m]
-                        uu += bm * corner_uv[f, m, 0]
-                        vv += bm * corner_uv[f, m, 1]
-                    vc0 = 0.0
-                    vc1 = 0.0
-                    vc2 = 0.0
-                    vc3 = 0.0
-                    for m in range(3):
-                        bm = l0 * carried[t, 0, m] + l1 * carried[t, 1, m] + l2 * carried[t, 2, m]
-                        vc0 += bm * corner_color[f, m, 0]
-                        vc1 += bm * corner_color[f, m, 1]
-                        vc2 += bm * corner_color[f, m, 2]
-                        vc3 += bm * corner_color[f, m, 3]
-                    color[0] *= vc0
-                    color[1] *= vc1
-                    color[2] *= vc2
-                    color[3] *= vc3
-                    ti = tex_of[mat]
-                    if ti >= 0:
-                        sample_texture(tex_data, tex_info[ti, 0], tex_info[ti, 1], tex_info[ti, 2], tex_info[ti, 3],
-                                       tex_info[ti, 4], tex_info[ti, 5] != 0, uu, vv, lut, tex)
-                        for c in range(4):
-                            color[c] *= tex[c]
+                    sample_color(t, f, mat, l0, l1, l2, carried, corner_uv, corner_color, factors, tex_of,
+                                 tex_data, tex_info, lut, color, tex)
                 for k in range(k_lo, k_hi + 1):
                     if k < 0 or k >= depth:
                         continue
@@ -235,17 +236,113 @@ def accumulate(tris, carried, width, height, depth, solid, ratio, fitted, ranges
 
 
 @njit(cache=True)
-def record_ranks(words):
-    """(Q, H, W) int64: records before word q of column (j, i), records in voxel order (rows j,
-    then columns i, then slices k); and the (H, W) int64 prefix count of set voxels per column."""
+def face_normals(vertices, faces):
+    """(F, 3) float64 unit geometric normals (v1 - v0) x (v2 - v0) / |...| (glTF winding), zeros
+    for degenerate faces; numpy's cross and norm, term for term."""
+    out = np.zeros((faces.shape[0], 3))
+    for f in range(faces.shape[0]):
+        a, b, c = faces[f, 0], faces[f, 1], faces[f, 2]
+        e0 = vertices[b, 0] - vertices[a, 0]
+        e1 = vertices[b, 1] - vertices[a, 1]
+        e2 = vertices[b, 2] - vertices[a, 2]
+        g0 = vertices[c, 0] - vertices[a, 0]
+        g1 = vertices[c, 1] - vertices[a, 1]
+        g2 = vertices[c, 2] - vertices[a, 2]
+        n0 = e1 * g2 - e2 * g1
+        n1 = e2 * g0 - e0 * g2
+        n2 = e0 * g1 - e1 * g0
+        length = math.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
+        if length > 0:
+            out[f, 0] = n0 / length
+            out[f, 1] = n1 / length
+            out[f, 2] = n2 / length
+    return out
+
+
+@njit(cache=True, parallel=True)
+def accumulate_bands(tris, order, offsets, band_rows, workers, carried, width, height, depth, solid, ratio, fitted,
+                     ranges, words, rank, face_material, corner_uv, corner_color, face_normal, factors, tex_of,
+                     tex_data, tex_info, lut, want_color, color_sum, normal_sum, weight, tally):
+    """``accumulate`` over bands of rows in parallel (``conservative_cpu._bands``: band b's
+    triangles, in their order, are order[offsets[b]:offsets[b + 1]]). Records are in row order,
+    so no two bands add into the same record, and each record gets its samples in triangle
+    order, as the serial pass adds them: the same sums. Dense material tally only."""
+    bands = offsets.shape[0] - 1
+    counts = np.zeros(workers, np.int64)
+    none_rec = np.zeros(0, np.int64)
+    none_mat = np.zeros(0, np.int32)
+    for wk in prange(workers):
+        for b in range(wk, bands, workers):
+            j_lo = b * band_rows
+            counts[wk] += accumulate(tris, order, offsets[b], offsets[b + 1], j_lo, min(j_lo + band_rows, height),
+                                     carried, width, height, depth, solid, ratio, fitted, ranges, words, rank,
+                                     face_material, corner_uv, corner_color, face_normal, factors, tex_of, tex_data,
+                                     tex_info, lut, want_color, color_sum, normal_sum, weight, tally, none_rec,
+                                     none_mat)
+    return counts.sum()
+
+
+@njit(cache=True, parallel=True)
+def resolve(color_sum, normal_sum, weight, tally, color_out, normal_out, material_out):
+    """Means -> 8-bit sRGB + alpha, unit normals (zeros where no sample landed) and, from a
+    dense (N, M) ``tally`` (M > 0), the majority material (ties to the lower index; NO_MATERIAL
+    where no sample landed) into ``material_out``, records in parallel."""
+    for r in prange(len(weight)):
+        w = weight[r]
+        if w <= 0.0:
+            continue
+        for c in range(4):
+            x = min(max(color_sum[r, c] / w, 0.0), 1.0)
+            if c < 3:
+                x = x * 12.92 if x <= 0.0031308 else 1.055 * x ** (1.0 / 2.4) - 0.055
+            color_out[r, c] = np.uint8(math.floor(x * 255.0 + 0.5))
+        length = math.sqrt(normal_sum[r, 0] ** 2 + normal_sum[r, 1] ** 2 + normal_sum[r, 2] ** 2)
+        if length > 0.0:
+            for c in range(3):
+                normal_out[r, c] = normal_sum[r, c] / length
+        best = 0
+        for m in range(tally.shape[1]):
+            if tally[r, m] > best:
+                best = tally[r, m]
+                material_out[r] = m
+
+
+@njit(cache=True, parallel=True)
+def _column_offsets(words):
+    """(H, W) int64 records before column (j, i) (voxel order), and the total."""
     nq, h, w = words.shape
-    rank = np.zeros((nq, h, w), np.int64)
+    counts = np.zeros((h, w), np.int64)
+    for j in prange(h):  # memory order: word q's row j, then the next word's
+        for q in range(nq):
+            for i in range(w):
+                if words[q, j, i] != 0:  # most words of a surface are empty
+                    counts[j, i] += _popcount(words[q, j, i])
     offsets = np.zeros((h, w), np.int64)
     total = 0
     for j in range(h):
         for i in range(w):
             offsets[j, i] = total
-            for q in range(nq):
-                rank[q, j, i] = total
-                total += _popcount(words[q, j, i])
-    return rank, offsets, total
+            total += counts[j, i]
+    return offsets, total
+
+
+@njit(cache=True, parallel=True)
+def _fill_ranks(words, offsets, rank):
+    nq, h, w = words.shape
+    for j in prange(h):
+        for i in range(w):
+            rank[0, j, i] = offsets[j, i]
+        for q in range(1, nq):
+            for i in range(w):
+                below = words[q - 1, j, i]
+                rank[q, j, i] = rank[q - 1, j, i] + (_popcount(below) if below != 0 else 0)
+
+
+def record_ranks(words: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
+    """(Q, H, W) records before word q of column (j, i), records in voxel order (rows j, then
+    columns i, then slices k; int32 below 2^31 records, else int64); the (H, W) int64 prefix
+    count of set voxels per column; the number of records."""
+    offsets, total = _column_offsets(words)
+    rank = np.empty(words.shape, np.int32 if total < 2**31 else np.int64)
+    _fill_ranks(words, offsets, rank)
+    return rank, offsets, int(total)
