@@ -119,6 +119,7 @@ def test_shadow_frames_equal_the_posed_mesh_rendered_statically(tmp_path, invoke
     grids = {json.dumps(f["run"]["light_grid"], sort_keys=True) for f in doc["frames"]}
     cameras = {json.dumps(f["run"]["camera"], sort_keys=True) for f in doc["frames"]}
     assert len(grids) == 1 and len(cameras) == 1  # one light grid and one camera for the sequence
+    _assert_resident(doc, 4)
     camera = doc["frames"][0]["run"]["camera"]
     pictures = []
     for frame in doc["frames"]:
@@ -138,15 +139,29 @@ def test_shadow_frames_equal_the_posed_mesh_rendered_statically(tmp_path, invoke
     _assert_same_picture("one.png", "at07.png")
 
 
-def test_refract_frames_of_rigid_motion_equal_static_renders(tmp_path, invoke, monkeypatch):
+def _assert_resident(doc, frames):
+    """Every frame's voxels came from the resident rig: per frame only matrices and weights went up."""
+    resident = doc["resident"]
+    assert resident["frames"] == frames, resident
+    assert 0 < resident["bytes_per_frame"] < resident["bytes_once"], resident
+
+
+@pytest.mark.parametrize("backend,scan", [("gl", "compute"), ("gl", "raster"), ("cpu", None)])
+def test_refract_frames_of_rigid_motion_equal_static_renders(tmp_path, invoke, monkeypatch, backend, scan):
     from slicemap_cli.effects.refract import run_refract
 
     monkeypatch.chdir(tmp_path)
+    if scan:
+        monkeypatch.setenv("SLICEMAP_GL_SCAN", scan)
     scene = animated_gltf(tmp_path / "rigid.gltf", _rigid_only)
     result = invoke("refract", scene, "--frames", "0.2:1.7:0.75", "-r", "32", *SMALL, "-o", "rigid.png",
-                    "--json")
+                    "--backend", backend, "--json")
     assert result.exit_code == 0, result.output
     doc = json.loads(result.output[result.output.index("{"):])
+    if backend == "gl":
+        _assert_resident(doc, 3)
+    else:  # numba poses on the CPU: nothing goes up, but no frame takes the static route
+        assert doc["resident"]["frames"] == 3
     assert [f["file"] for f in doc["frames"]] == ["rigid_0000.png", "rigid_0001.png", "rigid_0002.png"]
     from PIL import Image
 
@@ -157,7 +172,7 @@ def test_refract_frames_of_rigid_motion_equal_static_renders(tmp_path, invoke, m
         obj = _write_obj(tmp_path / f"rigid_{frame['frame']}.obj", *posed(scene, frame["time"]), _face_counts(scene))
         static = tmp_path / f"static_{frame['frame']}.png"
         run_refract(str(obj), str(static), resolution=32, bounds=np.asarray(doc["bounds"]), size=(80, 60),
-                    samples=1)
+                    samples=1, backend=backend)
         _assert_same_picture(frame["file"], static)
 
 
@@ -198,10 +213,12 @@ def _reference_light_direction(keys, times, tilt, t):
     return rotate(q, rotate(tilt, np.array([0.0, 0.0, -1.0])))
 
 
-def test_light_from_scene_moves_with_its_animated_node(tmp_path, invoke, monkeypatch):
+@pytest.mark.parametrize("scan", ["compute", "raster"])
+def test_light_from_scene_moves_with_its_animated_node(tmp_path, invoke, monkeypatch, scan):
     from slicemap_cli.effects.shadow import run_shadow
 
     monkeypatch.chdir(tmp_path)
+    monkeypatch.setenv("SLICEMAP_GL_SCAN", scan)
     captured = {}
     scene = animated_gltf(tmp_path / "lit.gltf", lambda d: captured.setdefault("light", _light_scene(d)))
     result = invoke("shadow", scene, "--frames", "0:1.5:0.5", "--light-from-scene", "--light-resolution", "64",
@@ -209,6 +226,8 @@ def test_light_from_scene_moves_with_its_animated_node(tmp_path, invoke, monkeyp
     assert result.exit_code == 0, result.output
     doc = json.loads(result.output[result.output.index("{"):])
     camera = doc["frames"][0]["run"]["camera"]
+    _assert_resident(doc, 4)  # a light grid per frame (the light turns), the rig resident
+    assert len({json.dumps(f["run"]["light_grid"], sort_keys=True) for f in doc["frames"]}) == 4
     directions = []
     for frame in doc["frames"]:
         light = frame["run"]["light"]

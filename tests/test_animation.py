@@ -249,3 +249,44 @@ def test_interrupted_sequence_leaves_whole_frames_and_a_truthful_manifest(tmp_pa
     assert [f["frame"] for f in seq.frames] == [0, 1]
     assert all(formats.read(seq.frame_path(f)).count() == f["voxels"] for f in seq.frames)
     assert not list(tmp_path.glob(".*.tmp"))
+
+
+@pytest.mark.parametrize("scan", ["compute", "raster"])
+def test_object_subset_on_a_grid_per_frame_equals_the_static_sub_scene(tmp_path, gl_ctx, scan):
+    """What animated shadow/refract ask of the resident rig: only some objects (an opacity layer,
+    out of order), on a light grid that changes per frame (a light turning with its node)."""
+    from slicemap_cli.effects.sequence import FrameTime, sequence_bounds
+    from slicemap_cli.grid import Grid
+    from slicemap_cli.scene.rig import load_rig
+    from slicemap_cli.voxelize import GLVoxelizer
+    from slicemap_cli.voxelize.sequence import FrameVoxelizer
+
+    path = animated_gltf(tmp_path / "gen.gltf")
+    rig = load_rig(path)
+    frames = [FrameTime(k, t) for k, t in enumerate([0.2, 1.3])]
+    union, _ = sequence_bounds(rig, 0, frames)
+    corners = np.array([[x, y, z] for x in union[:, 0] for y in union[:, 1] for z in union[:, 2]])
+    subset = [len(rig.objects) - 1, 0]
+    gl_voxelizer = GLVoxelizer.of(gl_ctx)
+    saved, gl_voxelizer.scan = gl_voxelizer.scan, scan
+    voxelizer = None
+    try:
+        for f, direction in zip(frames, [(-0.4, -1.0, -0.3), (0.5, -1.0, 0.2)]):
+            grid = Grid.for_view(corners, direction, resolution=40)
+            if voxelizer is None:
+                voxelizer = FrameVoxelizer(rig, grid, "surface", "gl", gl_ctx, objects=subset)
+            got = voxelizer.frame(rig.pose(f.time), grid=grid)
+            assert got.grid is grid
+            vertices, faces = posed(path, f.time)
+            rows = [faces[o.first_face:o.first_face + o.face_count] for o in (rig.objects[k] for k in subset)]
+            expected, ties = _static_reference(vertices, np.concatenate(rows), grid, "surface")
+            assert expected.any()
+            assert not ((got.words ^ expected) & ~ties).any(), (f.time, scan)
+        assert gl_voxelizer.last_path == scan
+        assert voxelizer.resident_frames == len(frames)
+        # only the subset's faces went up once; per frame the matrices, weights and the box reset
+        assert voxelizer.bytes_per_frame == 48 * len(rig.slots) + 4 * rig.morph_target_count + 24
+    finally:
+        gl_voxelizer.scan = saved
+        if voxelizer is not None:
+            voxelizer.release()

@@ -16,10 +16,15 @@ A frame whose geometry reaches outside the grid's columns (``inside`` False: it 
 clipped), and grids the resident path does not cover (fitted, perspective), take the static
 route instead: the posed ``Scene`` through ``voxelize``. Results equal voxelizing the posed
 mesh as a static scene (outside the tie mask: float32 posing on the GPU).
+
+``objects`` (rig object indices) voxelizes only those objects' faces (their faces alone go up,
+in that order: an opacity layer of ``shadow``, the selected objects of ``refract``), and
+``frame(pose, grid=...)`` takes another grid of the same kind for one frame (a light that moves
+with its node gives a light grid per frame): the rig stays resident, only the matrices change.
 """
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Sequence
 
 import numpy as np
 
@@ -47,11 +52,17 @@ class FrameVoxelizer:
     """Frames of one rig on one grid (see the module doc)."""
 
     def __init__(self, rig: Rig, grid: Grid, mode: str, backend: str, ctx: Any = None,
-                 timings: Timings | None = None) -> None:
+                 timings: Timings | None = None, objects: Sequence[int] | None = None) -> None:
         check_request(grid, mode, backend)
         self.rig, self.grid, self.mode, self.backend, self.ctx = rig, grid, mode, backend, ctx
         self.timings = timings if timings is not None else Timings()
-        self.resident = grid.is_affine and grid.column_range is None
+        self.resident = _resident_grid(grid)
+        self.objects = list(range(len(rig.objects))) if objects is None else [int(k) for k in objects]
+        self._subset = objects is not None
+        spans = [(rig.objects[k].first_face, rig.objects[k].face_count) for k in self.objects]
+        self.faces = (rig.faces if not self._subset else
+                      np.concatenate([rig.faces[a:a + n] for a, n in spans] + [np.zeros((0, 3), rig.faces.dtype)]))
+        self._offsets = np.cumsum([0] + [n for _, n in spans])[:-1]  # each object's first row in self.faces
         self.bytes_once = 0
         self.bytes_per_frame = 0
         self.resident_frames = 0
@@ -68,12 +79,12 @@ class FrameVoxelizer:
         ints = np.empty((n, 11), dtype=np.int32)
         ints[:, :8], ints[:, 8:] = rig.joints, rig.morph
         deltas = rig.deltas.astype(np.float32) if len(rig.deltas) else np.zeros((1, 3), np.float32)
-        faces = np.ascontiguousarray(rig.faces, dtype=np.uint32)
+        faces = np.ascontiguousarray(self.faces, dtype=np.uint32)
         with self.timings.timed("upload"):
             self._gl = {
                 "posed": ctx.buffer(reserve=max(12 * n, 12)),
                 "floats": ctx.buffer(floats), "ints": ctx.buffer(ints), "deltas": ctx.buffer(deltas),
-                "faces": ctx.buffer(faces),
+                "faces": ctx.buffer(faces if len(faces) else np.zeros((1, 3), np.uint32)),
                 "matrices": ctx.buffer(reserve=max(48 * len(rig.slots), 48)),
                 "weights": ctx.buffer(reserve=max(4 * rig.morph_target_count, 4)),
                 "bounds": ctx.buffer(reserve=24),
@@ -88,47 +99,69 @@ class FrameVoxelizer:
             value.release()
         self._gl = {}
 
-    def grid_matrices(self, pose: Pose) -> np.ndarray:
+    def grid_matrices(self, pose: Pose, grid: Grid | None = None) -> np.ndarray:
         """(M, 4, 4) float64: the pose's matrix table followed by world -> grid."""
-        return np.einsum("ij,mjk->mik", self.grid.world_to_grid, pose.matrices)
+        return np.einsum("ij,mjk->mik", (grid or self.grid).world_to_grid, pose.matrices)
 
-    def frame(self, pose: Pose, extent: np.ndarray | None = None) -> Slicemap:
-        """The voxels of ``pose``. On GL the frame's box comes from the pose pass itself; the
-        CPU backend needs ``extent`` (2, 3), its world bounds (None: unknown, so the static
-        route)."""
+    def frame(self, pose: Pose, extent: np.ndarray | None = None, grid: Grid | None = None) -> Slicemap:
+        """The voxels of ``pose`` on ``grid`` (default the voxelizer's). On GL the frame's box
+        comes from the pose pass itself; the CPU backend needs ``extent`` (2, 3), its world
+        bounds (None: unknown, so the static route)."""
+        grid = self.grid if grid is None else grid
+        check_request(grid, self.mode, self.backend)
+        resident = _resident_grid(grid)
         words = None
-        if self._gl and np.isfinite(pose.matrices).all() and np.isfinite(pose.weights).all():
-            words = self._gl_frame(pose)
-        elif self.backend == "cpu" and self.resident and extent is not None and self._grid_extent(extent) is not None:
-            words = self._cpu_frame(pose)
+        if resident and self._gl and np.isfinite(pose.matrices).all() and np.isfinite(pose.weights).all():
+            words = self._gl_frame(pose, grid)
+        elif self.backend == "cpu" and resident and extent is not None and self._grid_extent(extent, grid) is not None:
+            words = self._cpu_frame(pose, grid)
         if words is None:
-            return voxelize(self.rig.scene_at(pose), self.grid, self.mode, self.backend, self.ctx, self.timings)
+            return voxelize(self.static_scene(pose), grid, self.mode, self.backend, self.ctx, self.timings)
         self.resident_frames += 1
         meta = {"source": self.rig.source.rsplit("/", 1)[-1], "source_sha256": self.rig.sha256,
-                "objects": [o.name for o in self.rig.objects], "backend": self.backend, "time": pose.time}
-        return Slicemap(words, self.grid, self.mode, meta)
+                "objects": [self.rig.objects[k].name for k in self.objects], "backend": self.backend,
+                "time": pose.time}
+        return Slicemap(words, grid, self.mode, meta)
 
-    def _grid_extent(self, extent: np.ndarray) -> np.ndarray | None:
+    def static_scene(self, pose: Pose) -> Any:
+        """The posed ``Scene`` of the voxelizer's objects (what the static route voxelizes)."""
+        scene = self.rig.scene_at(pose)
+        if not self._subset:
+            return scene
+        from ..scene.model import Scene, SceneObject
+
+        objects, rows, start = [], [], 0
+        for k in self.objects:
+            o = scene.objects[k]
+            rows.append(np.arange(o.first_face, o.first_face + o.face_count))
+            objects.append(SceneObject(o.id, o.name, start, o.face_count, o.base_color, o.opacity, o.alpha_mode,
+                                       o.watertight))
+            start += o.face_count
+        keep = np.concatenate(rows + [np.zeros(0, np.int64)])
+        return Scene(scene.vertices, scene.faces[keep], scene.face_object[keep], objects, scene.source,
+                     scene.sha256, [])
+
+    def _grid_extent(self, extent: np.ndarray, grid: Grid) -> np.ndarray | None:
         """Grid-space bounds (2, 3) of the world box ``extent``; None when it reaches outside
         the columns' clip margin (that frame must be clipped: the static route)."""
         lo, hi = np.asarray(extent, dtype=np.float64)
         corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
-        uvw = self.grid.to_grid(corners)
-        return self._inside(uvw.min(axis=0), uvw.max(axis=0))
+        uvw = grid.to_grid(corners)
+        return self._inside(uvw.min(axis=0), uvw.max(axis=0), grid)
 
-    def _inside(self, low: np.ndarray, high: np.ndarray) -> np.ndarray | None:
+    def _inside(self, low: np.ndarray, high: np.ndarray, grid: Grid) -> np.ndarray | None:
         """(2, 3) float32 grid-space box, or None when it is not finite or reaches outside the
         columns' clip margin."""
         if not (np.isfinite(low).all() and np.isfinite(high).all()):
             return None
         margin = CLIP_MARGIN * 0.5
-        if (low[:2] < -margin).any() or high[0] > self.grid.width + margin or high[1] > self.grid.height + margin:
+        if (low[:2] < -margin).any() or high[0] > grid.width + margin or high[1] > grid.height + margin:
             return None
         return np.stack([low, high]).astype(np.float32)
 
-    def _gl_frame(self, pose: Pose) -> np.ndarray | None:
+    def _gl_frame(self, pose: Pose, grid: Grid) -> np.ndarray | None:
         gl_state, ctx = self._gl, self.ctx
-        table = self.grid_matrices(pose)[:, :3, :].astype(np.float32)
+        table = self.grid_matrices(pose, grid)[:, :3, :].astype(np.float32)
         weights = pose.weights.astype(np.float32)
         with self.timings.timed("upload"):
             gl_state["matrices"].write(table.tobytes())
@@ -150,36 +183,48 @@ class FrameVoxelizer:
         ctx.memory_barrier()
         with self.timings.timed("bounds"):
             ordered = np.frombuffer(gl_state["bounds"].read(), dtype=np.uint32)
-        box = self._inside(*_from_ordered(ordered).reshape(2, 3))
+        box = self._inside(*_from_ordered(ordered).reshape(2, 3), grid)
         if box is None:
             return None
         voxelizer = GLVoxelizer.of(ctx)
-        return voxelizer.run_resident((gl_state["posed"], gl_state["faces"]), (n, len(self.rig.faces)), box,
-                                      self.grid, self.mode, self.timings)
+        return voxelizer.run_resident((gl_state["posed"], gl_state["faces"]), (n, len(self.faces)), box,
+                                      grid, self.mode, self.timings)
 
     def _sync_winding(self, pose: Pose) -> int:
         """Rewrite the resident faces of the objects whose mirroring changed; the bytes written."""
         flips = self.rig.mirrored(pose)
         written = 0
-        for obj in np.flatnonzero(flips != self._flips):
+        for k, obj in enumerate(self.objects):
+            if flips[obj] == self._flips[obj]:
+                continue
             o = self.rig.objects[obj]
             faces = self.rig.faces[o.first_face:o.first_face + o.face_count]
             data = np.ascontiguousarray(faces[:, [0, 2, 1]] if flips[obj] else faces, dtype=np.uint32).tobytes()
             with self.timings.timed("upload"):
-                self._gl["faces"].write(data, offset=12 * o.first_face)
+                if data:
+                    self._gl["faces"].write(data, offset=12 * int(self._offsets[k]))
             written += len(data)
         self._flips = flips
         return written
 
-    def _cpu_frame(self, pose: Pose) -> np.ndarray:
+    def _cpu_frame(self, pose: Pose, grid: Grid) -> np.ndarray:
         from ..scene.posing import pose_vertices
         from .api import _run_cpu
 
         with self.timings.timed("pose"):
-            vertices = pose_vertices(self.rig, self.grid_matrices(pose), pose.weights).astype(np.float32)
-        faces = np.ascontiguousarray(self.rig.faces_at(pose), dtype=np.uint32)
+            vertices = pose_vertices(self.rig, self.grid_matrices(pose, grid), pose.weights).astype(np.float32)
+        faces = self.rig.faces_at(pose)
+        if self._subset:
+            faces = np.concatenate([faces[self.rig.objects[k].first_face:][:self.rig.objects[k].face_count]
+                                    for k in self.objects] + [np.zeros((0, 3), faces.dtype)])
         self.bytes_per_frame = 0
-        return _run_cpu(vertices, faces, self.grid, self.mode, None, self.timings, None)
+        return _run_cpu(vertices, np.ascontiguousarray(faces, dtype=np.uint32), grid, self.mode, None,
+                        self.timings, None)
+
+
+def _resident_grid(grid: Grid) -> bool:
+    """Grids the resident path covers: orthographic, regular (no fitted column ranges)."""
+    return grid.is_affine and grid.column_range is None
 
 
 def _error_bound(rig: Rig, pose: Pose, radius: float, delta: float) -> float:

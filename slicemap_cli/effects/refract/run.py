@@ -79,6 +79,8 @@ def run_refract(
     samples: int = 1,
     scene: Scene | None = None,
     bounds: np.ndarray | None = None,
+    ctx: Any = None,
+    voxels: Any = None,
 ) -> RefractRun:
     """Render the objects of ``scene_path`` (those matching ``patterns``; default all) as glass
     into the PNG ``output``.
@@ -96,7 +98,9 @@ def run_refract(
     For an animated frame (``effects.sequence.effects``): ``scene`` is the posed scene (not read
     from ``scene_path``, which names it) and ``bounds`` (2, 3) the box the grid, the default
     camera and the backdrop are made for instead of the object's own (every frame's box, so the
-    frames of a sequence share them).
+    frames of a sequence share them); ``ctx`` a GL context to use (kept), ``voxels``
+    (callable(scene, grid) -> Slicemap) what voxelizes the solid on a regular grid instead of
+    ``voxelize`` (the frame's resident geometry).
     """
     start = time.perf_counter()
     timings = Timings()
@@ -117,9 +121,10 @@ def run_refract(
         if target is not None:
             check_target(Path(target))
 
-    gl_ctx = gl.create_context()
+    gl_ctx = gl.create_context() if ctx is None else ctx
     try:
-        solid = object_solid(scene, slicemap_path, fmt, resolution, grid_kind, backend, gl_ctx, timings, bounds)
+        solid = object_solid(scene, slicemap_path, fmt, resolution, grid_kind, backend, gl_ctx, timings, bounds,
+                             voxels)
         bar.step("voxels")
         camera = refract_camera(bounds, size, fov, up, eye, look_at)
         backdrop = Backdrop.behind(camera, bounds, checks=checks, image=backdrop_image)
@@ -132,7 +137,8 @@ def run_refract(
         bar.close()
         raise
     finally:
-        gl.release_context(gl_ctx)
+        if ctx is None:
+            gl.release_context(gl_ctx)
     with timings.timed("write"):
         write_picture(output, result.to_uint8())
         if thickness_path is not None:
@@ -159,7 +165,8 @@ def refract_camera(bounds: np.ndarray, size: tuple[int, int], fov: float, up: Ve
 
 
 def object_solid(scene: Scene, slicemap_path: str | None, fmt: str | None, resolution: int, grid_kind: str,
-                 backend: str, gl_ctx: Any, timings: Timings, bounds: np.ndarray | None = None) -> Slicemap:
+                 backend: str, gl_ctx: Any, timings: Timings, bounds: np.ndarray | None = None,
+                 voxels: Any = None) -> Slicemap:
     """The object's solid slicemap: read from ``slicemap_path`` (``fmt``; checked against the
     scene), or voxelized here on ``grid_kind`` (regular or fitted) with ``resolution`` voxels on
     the longest side, over ``bounds`` (default: the scene's). ``slicemap scatter`` marches the same one."""
@@ -173,6 +180,8 @@ def object_solid(scene: Scene, slicemap_path: str | None, fmt: str | None, resol
     with timings.timed("voxelize"):
         if grid_kind == "fitted":
             grid = fit_grid(scene, grid, "solid")
+        elif voxels is not None:
+            return voxels(scene, grid)
         return voxelize(scene, grid, mode="solid", backend=backend, ctx=gl_ctx)
 
 

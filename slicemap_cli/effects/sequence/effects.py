@@ -13,6 +13,13 @@ frames' bounds (``sequence_bounds``):
 - refract (rigid motion only: node TRS, no skins or morph targets): the solid grid, the default
   camera and the backdrop are made for that box.
 
+The voxels of every frame come from the rig's resident geometry (``voxelize.sequence.
+FrameVoxelizer``, one per opacity layer or selection, on one GL context for the whole sequence):
+the rig goes up once, and per frame only its matrix table and morph weights, on both GL paths
+(compute and raster scans); a grid the resident path does not cover (a spot light's perspective
+grid, ``--grid fitted``), or a frame that leaves the grid, takes the static route for that frame.
+The camera pass still draws each frame's posed mesh (posed in numba, ``Rig.scene_at``).
+
 A sequence writes ``STEM_{frame:04d}.png`` beside ``output`` and the animated picture (an APNG
 for .png, a GIF for .gif) to ``output`` itself, as ``view`` does for a manifest; one pose (``--time``)
 writes ``output`` alone.
@@ -46,11 +53,47 @@ class PictureSequence:
     fps: float
     sequence: bool
     runs: list[Any] = field(default_factory=list)
+    resident: dict[str, int] = field(default_factory=dict)
 
     def report(self, frame_report: Callable[[Any], dict[str, Any]]) -> dict[str, Any]:
         return {"output": self.output, "animated": self.sequence, "fps": self.fps,
-                "bounds": self.bounds.tolist(), "frames": [
+                "bounds": self.bounds.tolist(), "resident": self.resident, "frames": [
                     dict(f, **{"run": frame_report(run)}) for f, run in zip(self.frames, self.runs)]}
+
+
+class ResidentVoxels:
+    """The voxelizations of a sequence's frames from the rig's resident geometry: one
+    ``FrameVoxelizer`` per (objects, mode), made on first use, posed at ``pose`` (set per frame)."""
+
+    def __init__(self, rig: Rig, backend: str, ctx: Any) -> None:
+        self.rig, self.backend, self.ctx = rig, backend, ctx
+        self.rows = {o.id: k for k, o in enumerate(rig.objects)}
+        self.pool: dict[tuple, Any] = {}
+        self.pose: Pose | None = None
+        self.extent: np.ndarray | None = None  # the frame's world bounds (the CPU backend's resident route)
+
+    def voxels(self, objects: list[Any], grid: Any, mode: str = "surface") -> Any:
+        from ...voxelize.sequence import FrameVoxelizer
+
+        assert self.pose is not None
+        rows = tuple(self.rows[o.id] for o in objects)
+        voxelizer = self.pool.get((rows, mode))
+        if voxelizer is None:
+            whole = rows == tuple(range(len(self.rig.objects)))
+            voxelizer = FrameVoxelizer(self.rig, grid, mode, self.backend, self.ctx, objects=None if whole else rows)
+            self.pool[(rows, mode)] = voxelizer
+        return voxelizer.frame(self.pose, self.extent, grid)
+
+    def summary(self) -> dict[str, int]:
+        """Frames voxelized resident (per voxelization), bytes uploaded once and per frame."""
+        pool = self.pool.values()
+        return {"frames": sum(v.resident_frames for v in pool), "bytes_once": sum(v.bytes_once for v in pool),
+                "bytes_per_frame": sum(v.bytes_per_frame for v in pool)}
+
+    def release(self) -> None:
+        for voxelizer in self.pool.values():
+            voxelizer.release()
+        self.pool = {}
 
 
 def box_corners(bounds: np.ndarray) -> np.ndarray:
@@ -71,11 +114,15 @@ def scene_light(rig: Rig, pose: Pose, points: np.ndarray):
 
 
 def _render(rig: Rig, animation: int, frames: list[FrameTime], output: str, sequence: bool,
-            fps: float, draw: Callable[[Any, Pose, str], Any], progress: Any) -> tuple[list[Any], list[dict]]:
+            fps: float, draw: Callable[[Any, Pose, str], Any], progress: Any,
+            resident: ResidentVoxels | None = None,
+            extents: list[np.ndarray] | None = None) -> tuple[list[Any], list[dict]]:
     names = frame_pictures(output, [f.frame for f in frames]) if sequence else [output]
     runs, written = [], []
     for k, (f, name) in enumerate(zip(frames, names)):
         pose = rig.pose(f.time, animation)
+        if resident is not None:
+            resident.pose, resident.extent = pose, (extents[k] if extents is not None else None)
         scene = rig.scene_at(pose)
         scene.warnings = []  # said once, when the rig was loaded
         runs.append(draw(scene, pose, name))
@@ -86,11 +133,15 @@ def _render(rig: Rig, animation: int, frames: list[FrameTime], output: str, sequ
 
 
 def _finish(output: str, frames: list[FrameTime], runs: list[Any], written: list[dict], bounds: np.ndarray,
-            sequence: bool, fps: float, image: Callable[[Any], np.ndarray]) -> PictureSequence:
+            sequence: bool, fps: float, image: Callable[[Any], np.ndarray],
+            resident: ResidentVoxels) -> PictureSequence:
     rate = sequence_fps([f.time for f in frames], fps)
     if sequence:
         write_animation(output, [image(run) for run in runs], rate)
-    return PictureSequence(output, written, bounds, rate, sequence, runs)
+    return PictureSequence(output, written, bounds, rate, sequence, runs, resident.summary())
+
+
+
 
 
 def shadow_frames(rig: Rig, animation: int, frames: list[FrameTime], output: str, *, sequence: bool,
@@ -124,12 +175,21 @@ def shadow_frames(rig: Rig, animation: int, frames: list[FrameTime], output: str
                                        fov=shadow.get("fov", 40.0), up=shadow.get("up", (0.0, 1.0, 0.0)))
         eye, look_at = camera.eye.tolist(), camera.look_at.tolist()
 
+    from ... import gl
+
+    ctx = gl.create_context()
+    resident = ResidentVoxels(rig, "gl", ctx)
+
     def draw(scene: Any, pose: Pose, name: str) -> Any:
         return run_shadow(rig.source, name, scene=scene, light=light_at(scene, pose), cover=cover, eye=eye,
-                          look_at=look_at, **shadow)
+                          look_at=look_at, ctx=ctx, voxels=resident.voxels, **shadow)
 
-    runs, written = _render(rig, animation, frames, output, sequence, fps, draw, progress)
-    return _finish(output, frames, runs, written, union, sequence, fps, lambda run: run.render.image)
+    try:
+        runs, written = _render(rig, animation, frames, output, sequence, fps, draw, progress, resident)
+        return _finish(output, frames, runs, written, union, sequence, fps, lambda run: run.render.image, resident)
+    finally:
+        resident.release()
+        gl.release_context(ctx)
 
 
 def refract_frames(rig: Rig, animation: int, frames: list[FrameTime], output: str, *, sequence: bool,
@@ -141,18 +201,29 @@ def refract_frames(rig: Rig, animation: int, frames: list[FrameTime], output: st
     if rig.skins or rig.morph_target_count:
         raise SceneError(f"{rig.source}: refract takes rigid motion only (node transforms); this scene "
                          f"has {'skins' if rig.skins else 'morph targets'}")
-    union, _ = sequence_bounds(rig, animation, frames)
+    union, extents = sequence_bounds(rig, animation, frames)
     # Rigid motion keeps a closed object closed: test it once, on the first frame's pose.
     first = rig.scene_at(rig.pose(frames[0].time, animation))
     objects = [replace(o, watertight=is_watertight(first.vertices, first.faces[o.first_face:o.first_face + o.face_count]))
                for o in rig.objects]
     rig = replace(rig, objects=objects)
 
-    def draw(scene: Any, pose: Pose, name: str) -> Any:
-        return run_refract(rig.source, name, scene=scene, bounds=union, **refract)
+    from ... import gl
 
-    runs, written = _render(rig, animation, frames, output, sequence, fps, draw, progress)
-    return _finish(output, frames, runs, written, union, sequence, fps, lambda run: run.result.to_uint8())
+    ctx = gl.create_context()
+    resident = ResidentVoxels(rig, refract.get("backend", "gl"), ctx)
+
+    def draw(scene: Any, pose: Pose, name: str) -> Any:
+        return run_refract(rig.source, name, scene=scene, bounds=union, ctx=ctx,
+                           voxels=lambda part, grid: resident.voxels(part.objects, grid, "solid"), **refract)
+
+    try:
+        runs, written = _render(rig, animation, frames, output, sequence, fps, draw, progress, resident, extents)
+        return _finish(output, frames, runs, written, union, sequence, fps, lambda run: run.result.to_uint8(),
+                       resident)
+    finally:
+        resident.release()
+        gl.release_context(ctx)
 
 
 def names_written(output: str, frames: list[FrameTime], sequence: bool) -> list[str]:

@@ -136,7 +136,8 @@ def fit_light_grid(
 
 def _fit_light_grid(scene: Scene, light: Light, resolution: int, slices: int | None, fit: str,
                     opacity: float | None, scope: str, backend: str, ctx: Any,
-                    timings: Timings | None, points: np.ndarray | None = None) -> tuple[Grid, Slicemap | None]:
+                    timings: Timings | None, points: np.ndarray | None = None,
+                    voxels: Any = None) -> tuple[Grid, Slicemap | None]:
     """``fit_light_grid``, and its first voxelization when the grid is the one it was made on
     (so that a single opacity layer need not be voxelized again), else None."""
     if fit not in LIGHT_FITS:
@@ -147,7 +148,8 @@ def _fit_light_grid(scene: Scene, light: Light, resolution: int, slices: int | N
     blocking = [o for alpha, objects in opacity_classes(scene, opacity, scope) for o in objects]
     if not blocking:
         return base, None
-    probe = voxelize(sub_scene(scene, blocking), base, mode="surface", backend=backend, ctx=ctx, timings=timings)
+    probe = (voxels(blocking, base) if voxels is not None else
+             voxelize(sub_scene(scene, blocking), base, mode="surface", backend=backend, ctx=ctx, timings=timings))
     box = shadow_columns(probe)
     if box is None:
         return base, probe
@@ -171,6 +173,7 @@ def build_light_maps(
     timings: Timings | None = None,
     fit: str = "shadows",
     points: np.ndarray | None = None,
+    voxels: Any = None,
 ) -> LightMaps:
     """Voxelize each opacity class of ``scene`` from ``light`` into its own layer.
 
@@ -186,11 +189,14 @@ def build_light_maps(
         See ``fit_light_grid``.
     points : (N, 3) array, optional
         What the light grid covers instead of the scene's vertices (``light_grid``).
+    voxels : callable(objects, grid) -> Slicemap, optional
+        Voxelizes an opacity layer's objects (surface mode) instead of ``voxelize`` of their
+        sub-scene: an animated frame's resident geometry (``effects.sequence.effects``).
     """
     probe = None
     if grid is None:
         grid, probe = _fit_light_grid(scene, light, resolution, slices, fit, opacity, scope, backend, ctx, timings,
-                                      points)
+                                      points, voxels)
     if grid.is_affine != (light.kind == "directional"):
         raise GridError("a directional light needs an orthographic grid, a spot light a perspective one")
     classes = opacity_classes(scene, opacity, scope)
@@ -198,6 +204,8 @@ def build_light_maps(
     for index, (alpha, objects) in enumerate(classes):
         if probe is not None and len(classes) == 1:
             sm = probe  # the first pass voxelized exactly this layer's objects on this grid
+        elif voxels is not None:
+            sm = voxels(objects, grid)
         else:
             sm = voxelize(sub_scene(scene, objects), grid, mode="surface", backend=backend, ctx=ctx, timings=timings)
         sm.meta[META_KEY] = {"layer": index, "layers": len(classes), "alpha": alpha, "light": light.to_metadata()}

@@ -101,6 +101,8 @@ def run_shadow(
     scene: Scene | None = None,
     light: Light | Callable[[Scene], Light] | None = None,
     cover: Any = None,
+    ctx: Any = None,
+    voxels: Any = None,
 ) -> ShadowRun:
     """Render the scene at ``scene_path`` with transmittance shadows into the PNG ``output``.
 
@@ -117,7 +119,9 @@ def run_shadow(
     For an animated frame (``effects.shadow.sequence``): ``scene`` is the posed scene (not read
     from ``scene_path``, which names it), ``light`` the light (instead of the ``light_*``
     arguments; or a function of the loaded scene giving it) and ``cover`` (N, 3) the points the light grid covers instead of the scene's
-    vertices, so every frame of a sequence shares one light grid.
+    vertices, so every frame of a sequence shares one light grid; ``ctx`` a GL context to use
+    (kept: the sequence's, where its geometry is resident) and ``voxels`` what voxelizes a
+    layer's objects (``build_light_maps``: the frame's resident geometry).
     """
     start = time.perf_counter()
     timed = stages_or_default(stages)
@@ -129,7 +133,7 @@ def run_shadow(
         log.warning("%s: every object is opaque, so --opacity %g changes nothing; --opacity-for all "
                     "applies it to every object", scene_path, opacity)
 
-    gl_ctx = gl.create_context()
+    gl_ctx = gl.create_context() if ctx is None else ctx
     try:
         log.debug("GL renderer: %s", gl.renderer(gl_ctx))
         read: list[Path] = []
@@ -145,7 +149,7 @@ def run_shadow(
                 light = light(scene)
             maps = timed("light_maps", lambda: build_light_maps(
                 scene, light, resolution=light_resolution, slices=slices, opacity=opacity,
-                scope=opacity_for, ctx=gl_ctx, timings=light_timings, fit=light_fit, points=cover))
+                scope=opacity_for, ctx=gl_ctx, timings=light_timings, fit=light_fit, points=cover, voxels=voxels))
         log.info("%s: %s, light grid %s, %s", scene_path, maps.light.describe(), maps.grid.describe(),
                  describe_layers(maps))
         saved: list[Path] = []
@@ -167,7 +171,8 @@ def run_shadow(
                 receiver_plane=receiver_plane, ctx=gl_ctx))
             result = replace(result, image=block_gamma_mean(fine.image, side))
     finally:
-        gl.release_context(gl_ctx)
+        if ctx is None:
+            gl.release_context(gl_ctx)
 
     description = {"light": maps.light.to_metadata(), "camera": camera.to_metadata(), "bias": bias,
                    "receiver_plane": receiver_plane,
