@@ -201,8 +201,9 @@ def _bounds_scenes(tmp_path):
 
 
 def test_gpu_sequence_bounds_equal_cpu_posing(tmp_path, gl_ctx):
-    """The union (and each frame's box) from the GPU pose pass equals posing every vertex on the
-    CPU, exactly, so the sequence's grid is the same."""
+    """The union (and each frame's box) from the GPU pose pass, and from the numba bounds kernel
+    (what sequence_bounds uses on llvmpipe), equal posing every vertex on the CPU, exactly, so
+    the sequence's grid is the same."""
     from slicemap_cli.effects.sequence import FrameTime, sequence_bounds
     from slicemap_cli.grid import Grid
     from slicemap_cli.scene.rig import load_rig
@@ -215,8 +216,12 @@ def test_gpu_sequence_bounds_equal_cpu_posing(tmp_path, gl_ctx):
         anim = rig.animations[0]
         frames = [FrameTime(k, t) for k, t in enumerate(np.linspace(anim.start, anim.end, 7))]
         cpu_union, cpu_extents = sequence_bounds(rig, 0, frames)
-        gpu_union, gpu_extents = sequence_bounds(rig, 0, frames, gl_ctx)
-        assert posed_bounds(rig, [rig.pose(f.time) for f in frames], gl_ctx) is not None  # not the fallback
+        gpu_extents = posed_bounds(rig, [rig.pose(f.time) for f in frames], gl_ctx)
+        assert gpu_extents is not None  # not the fallback
+        gpu_union = np.stack([np.min([e[0] for e in gpu_extents], 0), np.max([e[1] for e in gpu_extents], 0)])
+        used = np.unique(rig.faces)
+        full = [rig.posed_vertices(rig.pose(f.time))[used] for f in frames]
+        assert all(np.array_equal(a, np.stack([v.min(0), v.max(0)])) for a, v in zip(cpu_extents, full)), path
         assert np.array_equal(cpu_union, gpu_union), path
         assert all(np.array_equal(a, b) for a, b in zip(cpu_extents, gpu_extents)), path
         assert Grid.for_bounds(gpu_union, resolution=64).same_as(Grid.for_bounds(cpu_union, resolution=64))

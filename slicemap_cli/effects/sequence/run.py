@@ -1,6 +1,6 @@
 """``slicemap voxelize --time/--frames`` as a library call.
 
-``sequence_bounds`` poses every frame (numba) and gives the union of their bounds, which the
+``sequence_bounds`` poses every frame (numba, reduced to its box) and gives the union of their bounds, which the
 one grid of the sequence is built on (so frames compare voxel for voxel). ``run_sequence``
 voxelizes each frame through ``voxelize.sequence.FrameVoxelizer`` (geometry resident, per frame
 only matrices and weights) and writes it to ``pattern.format(frame=n)`` in any format voxelize
@@ -50,26 +50,32 @@ def clamp_times(rig: Rig, animation: int, frames: list[FrameTime]) -> list[Frame
 def sequence_bounds(rig: Rig, animation: int, frames: list[FrameTime],
                     ctx: Any = None) -> tuple[np.ndarray, list[np.ndarray]]:
     """(union (2, 3), per-frame (2, 3)) world bounds of the vertices the faces use, posed.
-    With a GL context (4.3) the pose pass finds them on the GPU (``voxelize.sequence.
-    posed_bounds``: the same values, exactly); else every frame is posed on the CPU."""
-    from ...scene.posing import pose_vertices
+    Each frame's box comes from the numba kernel ``scene.posing.pose_bounds`` (posed and
+    reduced in one pass, nothing stored); with a GL context (4.3) on a hardware GPU the pose
+    pass finds them there instead (``voxelize.sequence.posed_bounds``: the same values,
+    exactly). On a software rasterizer (llvmpipe) the GPU route is 5-7x slower than numba."""
+    from ...scene.posing import pose_bounds
     from ...voxelize.sequence import posed_bounds
 
-    extents = posed_bounds(rig, [rig.pose(f.time, animation) for f in frames], ctx) if ctx is not None else None
-    if extents is not None:
-        stacked = np.stack(extents)
-        return np.stack([stacked[:, 0].min(axis=0), stacked[:, 1].max(axis=0)]), extents
-    used = np.zeros(len(rig.rest), dtype=bool)
-    used[rig.faces.ravel()] = True
-    extents = []
-    for f in frames:
-        pose = rig.pose(f.time, animation)
-        v = pose_vertices(rig, pose.matrices, pose.weights)[used]
-        if not np.isfinite(v).all():
-            from ...errors import SceneError
+    extents = None
+    if ctx is not None:
+        from ... import gl
 
-            raise SceneError(f"{rig.source}: posed vertices are not finite at t={f.time:g} s")
-        extents.append(np.stack([v.min(axis=0), v.max(axis=0)]))
+        if not gl.is_software(ctx):
+            extents = posed_bounds(rig, [rig.pose(f.time, animation) for f in frames], ctx)
+    if extents is None:
+        used = np.zeros(len(rig.rest), dtype=bool)
+        used[rig.faces.ravel()] = True
+        rows = np.flatnonzero(used)
+        extents = []
+        for f in frames:
+            pose = rig.pose(f.time, animation)
+            box = pose_bounds(rig, pose.matrices, pose.weights, rows)
+            if box is None:
+                from ...errors import SceneError
+
+                raise SceneError(f"{rig.source}: posed vertices are not finite at t={f.time:g} s")
+            extents.append(box)
     stacked = np.stack(extents)
     return np.stack([stacked[:, 0].min(axis=0), stacked[:, 1].max(axis=0)]), extents
 
