@@ -4,9 +4,12 @@
 
 Rows: per-frame voxelize time of a sequence at 256^3 (geometry resident, per frame matrices
 only) against (a) exporting each posed frame as an OBJ and running ``slicemap voxelize`` on it,
-the way a user scripts it today (a few frames timed, per frame), and (b) one static
-voxelization of the same pose in-process; the dragon rigidly animated at 512^3; bytes uploaded
-per frame. Nothing here is asserted.
+the way a user scripts it today (``--peer-frames`` frames spread over the sequence, seconds
+each, median), and (b) one static voxelization of the same pose in-process (interleaved with
+the resident frame of that pose, best of 5); the stages of a frame; the whole ``run_sequence``
+loop as the CLI runs it (bounds, voxelize, write .exr, manifest rewrite), per frame; the dragon
+rigidly animated at 512^3; bytes uploaded per frame; the load average before and after.
+Nothing here is asserted.
 """
 from __future__ import annotations
 
@@ -89,41 +92,89 @@ def skinned_dragon(path: Path, joints: int = 4, rigid: bool = False) -> Path:
     return path
 
 
-def sequence_seconds(path: Path, resolution: int, frames: int, ctx) -> dict:
+def _load() -> str:
+    return "%.2f %.2f %.2f" % os.getloadavg()
+
+
+def sequence_seconds(path: Path, resolution: int, frames: int, ctx, static_runs: int = 5) -> tuple[dict, object, list]:
+    """Per-frame seconds of ``FrameVoxelizer.frame`` over ``frames`` frames (the first, which
+    compiles, left out), the stages of a frame (pose pass, upload, scan, readback), and one static
+    in-process voxelization of a middle frame's pose (posed mesh given, as a static scene is),
+    best of ``static_runs``, interleaved with resident frames of that same pose."""
     from slicemap_cli.effects.sequence import FrameTime, sequence_bounds
     from slicemap_cli.grid import Grid
     from slicemap_cli.scene.rig import load_rig
+    from slicemap_cli.timings import Timings
     from slicemap_cli.voxelize import voxelize
     from slicemap_cli.voxelize.sequence import FrameVoxelizer
 
     rig = load_rig(path)
     times = [FrameTime(k, 2.0 * k / frames) for k in range(frames)]
-    union, extents = sequence_bounds(rig, 0, times)
+    start = time.perf_counter()
+    union, extents = sequence_bounds(rig, 0, times, ctx)
+    bounds_s = (time.perf_counter() - start) / frames
     grid = Grid.for_bounds(union, resolution=resolution)
-    vox = FrameVoxelizer(rig, grid, "surface", "gl", ctx)
+    stages = Timings()
+    vox = FrameVoxelizer(rig, grid, "surface", "gl", ctx, stages)
     per = []
     for f, e in zip(times, extents):
         start = time.perf_counter()
         vox.frame(rig.pose(f.time), e)
         per.append(time.perf_counter() - start)
-    scene = rig.scene_at(rig.pose(times[frames // 2].time))
-    static = []
-    for _ in range(3):
+    middle = rig.pose(times[frames // 2].time)
+    scene = rig.scene_at(middle)
+    static, same_pose = [], []
+    for _ in range(static_runs):  # interleaved: the same load for both
         start = time.perf_counter()
         voxelize(scene, grid, "surface", "gl", ctx)
         static.append(time.perf_counter() - start)
-    result = {"per_frame_s": float(np.median(per[1:] or per)), "static_s": float(min(static)),
-              "bytes_per_frame": vox.bytes_per_frame, "bytes_once": vox.bytes_once, "resident": vox.resident_frames}
+        start = time.perf_counter()
+        vox.frame(middle, extents[frames // 2])
+        same_pose.append(time.perf_counter() - start)
+    counted = len(times)
+    result = {"frames": frames, "grid": [grid.width, grid.height, grid.depth],
+              "per_frame_s": float(np.median(per[1:] or per)), "per_frame_min_s": float(np.min(per)),
+              "same_pose_resident_s": float(min(same_pose)), "static_s": float(min(static)),
+              "bounds_per_frame_s": bounds_s,
+              "stages_per_frame_s": {k: v / (counted + static_runs) for k, v in stages.stages.items()},
+              "bytes_per_frame": vox.bytes_per_frame, "bytes_once": vox.bytes_once, "resident": vox.resident_frames,
+              "vertices": len(rig.rest), "triangles": len(rig.faces)}
     vox.release()
     return result, rig, times
 
 
-def obj_per_frame(rig, times, resolution: int, count: int = 3) -> float:
+def sequence_end_to_end(path: Path, resolution: int, frames: int, ctx, folder: Path) -> dict:
+    """``run_sequence`` as the CLI runs it: every frame voxelized and written (.exr, atomic) and the
+    manifest rewritten after each; seconds per frame of the whole loop and of its stages."""
+    from slicemap_cli import formats
+    from slicemap_cli.effects.sequence import FrameTime, run_sequence, sequence_bounds
+    from slicemap_cli.grid import Grid
+    from slicemap_cli.scene.rig import load_rig
+
+    rig = load_rig(path)
+    times = [FrameTime(k, 2.0 * k / frames) for k in range(frames)]
+    start = time.perf_counter()
+    union, extents = sequence_bounds(rig, 0, times, ctx)
+    grid = Grid.for_bounds(union, resolution=resolution)
+    run = run_sequence(rig, 0, times, grid, "surface", "gl", str(folder / "f_{frame:04d}.exr"),
+                       lambda sm, name: formats.write(sm, name), ctx=ctx, extents=extents,
+                       manifest=folder / "f.json")
+    total = time.perf_counter() - start
+    stages = {k: v / frames for k, v in run.timings.stages.items()}
+    return {"frames": frames, "per_frame_s": total / frames, "voxelize_per_frame_s": float(np.median(run.seconds[1:])),
+            "stages_per_frame_s": stages, "resident": run.resident_frames}
+
+
+def obj_per_frame(rig, times, resolution: int, count: int = 3) -> dict:
+    """The peer: each posed frame exported as an OBJ (trimesh) and voxelized by its own
+    ``slicemap voxelize`` process, the way a user scripts it today; ``count`` frames spread over
+    the sequence (each takes seconds), median."""
     import trimesh
 
     per = []
+    picked = [times[k] for k in np.linspace(0, len(times) - 1, count).round().astype(int)]
     with tempfile.TemporaryDirectory() as tmp:
-        for f in times[:count]:
+        for f in picked:
             start = time.perf_counter()
             v = rig.posed_vertices(rig.pose(f.time))
             obj = Path(tmp) / f"f{f.frame}.obj"
@@ -131,42 +182,58 @@ def obj_per_frame(rig, times, resolution: int, count: int = 3) -> float:
             subprocess.run(["slicemap", "-q", "voxelize", str(obj), "-r", str(resolution), "-o", str(obj.with_suffix(".exr"))],
                            check=True, env=dict(os.environ, PYTHONPATH=str(REPO)))
             per.append(time.perf_counter() - start)
-    return float(np.median(per))
+    return {"per_frame_s": float(np.median(per)), "frames_timed": [f.frame for f in picked],
+            "all_s": [round(x, 3) for x in per]}
 
 
 def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--frames", type=int, default=120)
+    parser.add_argument("--peer-frames", type=int, default=5, help="frames of the OBJ peer timed (seconds each)")
     parser.add_argument("--json", default=None)
     args = parser.parse_args()
     from slicemap_cli import gl
 
     ctx = gl.create_context()
-    out = {"machine": gl.renderer(ctx)}
+    out = {"machine": f"{os.cpu_count()} CPUs (shared), GL {gl.renderer(ctx)}", "load_start": _load()}
     with tempfile.TemporaryDirectory() as tmp:
         skinned = skinned_dragon(Path(tmp) / "dragon_skinned.gltf")
         seq, rig, times = sequence_seconds(skinned, 256, args.frames, ctx)
-        seq["obj_per_frame_s"] = obj_per_frame(rig, times, 256)
+        seq["obj_peer"] = obj_per_frame(rig, times, 256, args.peer_frames)
+        seq["obj_per_frame_s"] = seq["obj_peer"]["per_frame_s"]
+        (Path(tmp) / "seq").mkdir()
+        seq["end_to_end"] = sequence_end_to_end(skinned, 256, args.frames, ctx, Path(tmp) / "seq")
         out["skinned_256"] = seq
         rigid = skinned_dragon(Path(tmp) / "dragon_rigid.gltf", rigid=True)
-        out["rigid_512"], _, _ = sequence_seconds(rigid, 512, max(4, args.frames // 10), ctx)
+        out["rigid_512"], _, _ = sequence_seconds(rigid, 512, max(4, args.frames // 10), ctx, static_runs=3)
+    out["load_end"] = _load()
     s = out["skinned_256"]
-    print(f"skinned dragon 256^3, {args.frames} frames: {s['per_frame_s']:.3f} s/frame; OBJ + slicemap voxelize "
-          f"{s['obj_per_frame_s']:.2f} s/frame ({s['obj_per_frame_s'] / s['per_frame_s']:.1f}x, target >= 20x); "
-          f"static {s['static_s']:.3f} s ({s['per_frame_s'] / s['static_s']:.2f}x of it, target <= 1.5x); "
-          f"{s['bytes_per_frame']} bytes uploaded per frame ({s['bytes_once']} once)")
+    e = s["end_to_end"]
+    print(f"load average {out['load_start']} -> {out['load_end']}; {out['machine']}")
+    print(f"skinned dragon 256^3 ({s['triangles']} triangles), {args.frames} frames: {s['per_frame_s']:.3f} s/frame "
+          f"(median; min {s['per_frame_min_s']:.3f}); OBJ + slicemap voxelize {s['obj_per_frame_s']:.2f} s/frame "
+          f"({len(s['obj_peer']['frames_timed'])} frames timed; {s['obj_per_frame_s'] / s['per_frame_s']:.1f}x, "
+          f"target >= 20x); static {s['static_s']:.3f} s against the same pose resident {s['same_pose_resident_s']:.3f} s "
+          f"({s['same_pose_resident_s'] / s['static_s']:.2f}x; median frame {s['per_frame_s'] / s['static_s']:.2f}x; "
+          f"target <= 1.5x); {s['bytes_per_frame']} bytes uploaded per frame ({s['bytes_once']} once)")
+    print("  stages per frame: " + ", ".join(f"{k} {v * 1000:.1f} ms" for k, v in s["stages_per_frame_s"].items())
+          + f"; sequence bounds (numba, up front) {s['bounds_per_frame_s'] * 1000:.1f} ms")
+    print(f"  end to end (run_sequence: voxelize, write .exr, rewrite manifest; bounds included): "
+          f"{e['per_frame_s']:.3f} s/frame (" + ", ".join(f"{k} {v * 1000:.1f} ms" for k, v in e["stages_per_frame_s"].items())
+          + f"); {s['obj_per_frame_s'] / e['per_frame_s']:.1f}x faster than the OBJ peer")
     r = out["rigid_512"]
-    print(f"rigid dragon 512^3: {r['per_frame_s']:.3f} s/frame, static {r['static_s']:.3f} s, "
+    print(f"rigid dragon 512^3, {r['frames']} frames: {r['per_frame_s']:.3f} s/frame, static {r['static_s']:.3f} s "
+          f"(same pose resident {r['same_pose_resident_s']:.3f} s: {r['same_pose_resident_s'] / r['static_s']:.2f}x), "
           f"{r['bytes_per_frame']} bytes per frame")
     if args.json:
         Path(args.json).write_text(json.dumps(out, indent=1))
 
 
-def measure(frames: int = 120) -> dict:
+def measure(frames: int = 120, peer_frames: int = 5) -> dict:
     """bench/run.py's part 'anim': prints the rows and returns them."""
     with tempfile.TemporaryDirectory() as tmp:
         target = Path(tmp) / "anim.json"
-        sys.argv = [sys.argv[0], "--frames", str(frames), "--json", str(target)]
+        sys.argv = [sys.argv[0], "--frames", str(frames), "--peer-frames", str(peer_frames), "--json", str(target)]
         main()
         return json.loads(target.read_text())
 

@@ -1058,7 +1058,7 @@ def main() -> None:
             import anim
 
             say("bench: animated dragon ...")
-            results["anim"] = anim.measure(8 if args.quick else 120)
+            results["anim"] = anim.measure(8 if args.quick else 120, 2 if args.quick else 5)
         if "attributes" in parts:  # issue 19: voxelize --attributes (bench/attributes.py)
             import attributes
 

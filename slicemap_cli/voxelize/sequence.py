@@ -88,11 +88,17 @@ class FrameVoxelizer:
                 "matrices": ctx.buffer(reserve=max(48 * len(rig.slots), 48)),
                 "weights": ctx.buffer(reserve=max(4 * rig.morph_target_count, 4)),
                 "bounds": ctx.buffer(reserve=24),
-                "program": ctx.compute_shader(shader("pose.comp.glsl")),
+                "program": ctx.compute_shader(shader("pose.comp.glsl", self._matrix_defines())),
             }
         used = np.flatnonzero((rig.influence != 0).any(axis=0))
         self._influences = int(used[-1]) + 1 if len(used) else 1
         self.bytes_once = floats.nbytes + ints.nbytes + deltas.nbytes + faces.nbytes
+
+    def _matrix_defines(self) -> dict[str, int]:
+        """The matrix table in a uniform block where it fits this GL's limit (faster loads)."""
+        rows = 3 * max(len(self.rig.slots), 1)
+        self._uniform_matrices = 16 * rows <= int(self.ctx.info.get("GL_MAX_UNIFORM_BLOCK_SIZE", 16384))
+        return {"UNIFORM_MATRICES": int(self._uniform_matrices), "MATRIX_ROWS": rows}
 
     def release(self) -> None:
         for value in self._gl.values():
@@ -172,15 +178,18 @@ class FrameVoxelizer:
         n = len(self.rig.rest)
         program = gl_state["program"]
         for binding, key in enumerate(("posed", "floats", "ints", "deltas", "matrices", "weights")):
-            gl_state[key].bind_to_storage_buffer(binding)
+            if key == "matrices" and self._uniform_matrices:
+                gl_state[key].bind_to_uniform_block(0)
+            else:
+                gl_state[key].bind_to_storage_buffer(binding)
         gl_state["bounds"].write(_EMPTY_BOUNDS)
         gl_state["bounds"].bind_to_storage_buffer(6)
         program["u_count"].value = n
         program["u_influences"].value = self._influences
         groups = -(-n // 64)
-        with self.timings.gpu_timed(ctx, "pose"):
+        with self.timings.timed("pose"), self.timings.gpu_timed(ctx, "pose"):
             program.run(min(groups, 65535), -(-groups // 65535))
-        ctx.memory_barrier()
+            ctx.memory_barrier()
         with self.timings.timed("bounds"):
             ordered = np.frombuffer(gl_state["bounds"].read(), dtype=np.uint32)
         box = self._inside(*_from_ordered(ordered).reshape(2, 3), grid)
@@ -263,7 +272,7 @@ def posed_bounds(rig: Rig, poses: list[Pose], ctx: Any) -> list[np.ndarray] | No
                "deltas": ctx.buffer(deltas), "matrices": ctx.buffer(reserve=max(48 * len(rig.slots), 48)),
                "weights": ctx.buffer(reserve=max(4 * rig.morph_target_count, 4)),
                "bounds": ctx.buffer(reserve=24), "picked": ctx.buffer(reserve=4 * (capacity + 1))}
-    program = ctx.compute_shader(shader("pose.comp.glsl"))
+    program = ctx.compute_shader(shader("pose.comp.glsl", {"UNIFORM_MATRICES": 0, "MATRIX_ROWS": 1}))
     try:
         for binding, key in enumerate(("posed", "floats", "ints", "deltas", "matrices", "weights", "bounds", "picked")):
             buffers[key].bind_to_storage_buffer(binding)

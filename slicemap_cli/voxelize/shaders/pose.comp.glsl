@@ -14,7 +14,13 @@ layout(std430, binding = 0) writeonly buffer Posed { float posed[]; };        //
 layout(std430, binding = 1) readonly buffer Floats { float rest_influence[]; }; // x, y, z, 8 weights
 layout(std430, binding = 2) readonly buffer Ints { int joints_morph[]; };      // 8 joints, first delta, first weight, count
 layout(std430, binding = 3) readonly buffer Deltas { float deltas[]; };        // x, y, z per row
+#if UNIFORM_MATRICES
+// The matrix table in a uniform block where it fits (FrameVoxelizer): on llvmpipe its loads cost
+// half what a storage buffer's do (the whole pass 0.09 -> 0.05 s for 437k skinned vertices).
+layout(std140, binding = 0) uniform Matrices { vec4 matrices[MATRIX_ROWS]; };  // 3 rows per entry
+#else
 layout(std430, binding = 4) readonly buffer Matrices { vec4 matrices[]; };     // 3 rows per entry
+#endif
 layout(std430, binding = 5) readonly buffer Weights { float weights[]; };
 layout(std430, binding = 6) coherent buffer Bounds { uint bounds[6]; };
 layout(std430, binding = 7) buffer Picked { uint picked_count; uint picked[]; };
