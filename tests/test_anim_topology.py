@@ -146,7 +146,7 @@ def test_mirrored_frames_voxels_and_resident_faces(tmp_path, gl_ctx, backend, mo
         voxelizer.release()
     assert voxelizer.resident_frames == len(frames)
     if backend == "gl":  # the faces (12 bytes each) go up in the frame where the sign changes, only
-        base = 48 * len(rig.slots) + 24
+        base = 48 * len(rig.slots)  # the frame's box is known (its extent): no 24-byte box reset
         assert sent == [base, base, base + 12 * len(rig.faces), base]
 
 

@@ -147,8 +147,10 @@ def _frames_case(path, times, backend, mode, gl_ctx, scan=None):
     if scan:
         gl_voxelizer.scan = scan
     try:
-        for f, extent in zip(frames, extents):
-            got = voxelizer.frame(rig.pose(f.time), extent).words
+        for k, (f, extent) in enumerate(zip(frames, extents)):
+            # on GL every other frame without its extent: the pose pass reduces the box on the GPU
+            known = extent if backend == "cpu" or k % 2 == 0 else None
+            got = voxelizer.frame(rig.pose(f.time), known).words
             expected, ties = _static_reference(*posed(path, f.time), grid, mode)
             assert expected.any()
             assert not ((got ^ expected) & ~ties).any(), (path, f.time, backend, mode)
@@ -166,8 +168,9 @@ def _frames_case(path, times, backend, mode, gl_ctx, scan=None):
 def test_frames_equal_the_posed_mesh_voxelized_statically(tmp_path, gl_ctx, backend, scan, mode):
     path = animated_gltf(tmp_path / "gen.gltf")
     voxelizer = _frames_case(path, [0.2, 0.9, 1.7], backend, mode, gl_ctx, scan)
-    if backend == "gl":  # per frame only the matrix table (3 rows of 4 float32), the morph weights, the box reset
-        assert voxelizer.bytes_per_frame == 48 * len(voxelizer.rig.slots) + 4 * voxelizer.rig.morph_target_count + 24
+    if backend == "gl":  # per frame only the matrix table (3 rows of 4 float32) and the morph weights (the
+        # last frame's box was known; the others' also reset the 24-byte box the pose pass reduces)
+        assert voxelizer.bytes_per_frame == 48 * len(voxelizer.rig.slots) + 4 * voxelizer.rig.morph_target_count
 
 
 @pytest.mark.skipif(not SHARED_FILES, reason="../shared/scenes/animated is not present")

@@ -68,6 +68,7 @@ class FrameVoxelizer:
         self.resident_frames = 0
         self._gl: dict[str, Any] = {}
         self._flips = np.zeros(len(rig.objects), dtype=bool)  # the winding the face buffer holds
+        self._reach: tuple[float, float] | None = None  # |rest| and |delta| at most (the error bound)
         if backend == "gl" and self.resident and ctx is not None and ctx.version_code >= 430:
             self._upload()
 
@@ -110,15 +111,17 @@ class FrameVoxelizer:
         return np.einsum("ij,mjk->mik", (grid or self.grid).world_to_grid, pose.matrices)
 
     def frame(self, pose: Pose, extent: np.ndarray | None = None, grid: Grid | None = None) -> Slicemap:
-        """The voxels of ``pose`` on ``grid`` (default the voxelizer's). On GL the frame's box
-        comes from the pose pass itself; the CPU backend needs ``extent`` (2, 3), its world
-        bounds (None: unknown, so the static route)."""
+        """The voxels of ``pose`` on ``grid`` (default the voxelizer's). ``extent`` (2, 3): the
+        frame's exact world bounds where known (``sequence_bounds``); on GL the frame's box then
+        comes from it (grown by the float32 posing's error bound), else the pose pass reduces it
+        on the GPU and it is read back (a sync before the voxelizers); the CPU backend needs it
+        (None: the static route)."""
         grid = self.grid if grid is None else grid
         check_request(grid, self.mode, self.backend)
         resident = _resident_grid(grid)
         words = None
         if resident and self._gl and np.isfinite(pose.matrices).all() and np.isfinite(pose.weights).all():
-            words = self._gl_frame(pose, grid)
+            words = self._gl_frame(pose, grid, extent)
         elif self.backend == "cpu" and resident and extent is not None and self._grid_extent(extent, grid) is not None:
             words = self._cpu_frame(pose, grid)
         if words is None:
@@ -165,7 +168,7 @@ class FrameVoxelizer:
             return None
         return np.stack([low, high]).astype(np.float32)
 
-    def _gl_frame(self, pose: Pose, grid: Grid) -> np.ndarray | None:
+    def _gl_frame(self, pose: Pose, grid: Grid, extent: np.ndarray | None = None) -> np.ndarray | None:
         gl_state, ctx = self._gl, self.ctx
         table = self.grid_matrices(pose, grid)[:, :3, :].astype(np.float32)
         weights = pose.weights.astype(np.float32)
@@ -173,7 +176,8 @@ class FrameVoxelizer:
             gl_state["matrices"].write(table.tobytes())
             if len(weights):
                 gl_state["weights"].write(weights.tobytes())
-        self.bytes_per_frame = table.nbytes + weights.nbytes + len(_EMPTY_BOUNDS)  # + the box's reset
+        known = self._known_box(pose, grid, extent) if extent is not None else None
+        self.bytes_per_frame = table.nbytes + weights.nbytes + (0 if known is not None else len(_EMPTY_BOUNDS))
         self.bytes_per_frame += self._sync_winding(pose)
         n = len(self.rig.rest)
         program = gl_state["program"]
@@ -182,22 +186,41 @@ class FrameVoxelizer:
                 gl_state[key].bind_to_uniform_block(0)
             else:
                 gl_state[key].bind_to_storage_buffer(binding)
-        gl_state["bounds"].write(_EMPTY_BOUNDS)
+        if known is None:
+            gl_state["bounds"].write(_EMPTY_BOUNDS)
         gl_state["bounds"].bind_to_storage_buffer(6)
+        program["u_pick"].value = 0 if known is None else 2  # 2: pose only, the box is known
         program["u_count"].value = n
         program["u_influences"].value = self._influences
         groups = -(-n // 64)
         with self.timings.timed("pose"), self.timings.gpu_timed(ctx, "pose"):
             program.run(min(groups, 65535), -(-groups // 65535))
             ctx.memory_barrier()
-        with self.timings.timed("bounds"):
-            ordered = np.frombuffer(gl_state["bounds"].read(), dtype=np.uint32)
-        box = self._inside(*_from_ordered(ordered).reshape(2, 3), grid)
+        if known is not None:
+            box = known
+        else:
+            with self.timings.timed("bounds"):
+                ordered = np.frombuffer(gl_state["bounds"].read(), dtype=np.uint32)
+            box = self._inside(*_from_ordered(ordered).reshape(2, 3), grid)
         if box is None:
             return None
         voxelizer = GLVoxelizer.of(ctx)
         return voxelizer.run_resident((gl_state["posed"], gl_state["faces"]), (n, len(self.faces)), box,
                                       grid, self.mode, self.timings)
+
+    def _known_box(self, pose: Pose, grid: Grid, extent: np.ndarray) -> np.ndarray | None:
+        """The grid-space box of the world box ``extent``, grown by twice the float32 posing's
+        error bound so it holds every vertex the pose pass writes; None as ``_inside`` says."""
+        box = self._grid_extent(extent, grid)
+        if box is None:
+            return None
+        if self._reach is None:
+            rest, deltas = self.rig.rest, self.rig.deltas
+            self._reach = (float(np.abs(rest).max()) if len(rest) else 0.0,
+                           float(np.abs(deltas).max()) if len(deltas) else 0.0)
+        in_grid = Pose(pose.time, self.grid_matrices(pose, grid), pose.weights, pose.node_world)
+        tol = 2.0 * _error_bound(self.rig, in_grid, *self._reach)
+        return np.stack([box[0] - tol, box[1] + tol]).astype(np.float32)
 
     def _sync_winding(self, pose: Pose) -> int:
         """Rewrite the resident faces of the objects whose mirroring changed; the bytes written."""

@@ -27,7 +27,8 @@ layout(std430, binding = 7) buffer Picked { uint picked_count; uint picked[]; };
 uniform uint u_count;
 uniform uint u_influences;
 // u_pick == 1 (sequence bounds, voxelize/sequence.py posed_bounds): instead of the box, list the
-// vertices with a coordinate <= u_low or >= u_high (those that may hold the exact box's faces).
+// vertices with a coordinate <= u_low or >= u_high (those that may hold the exact box's faces);
+// u_pick == 2: pose only (the caller knows the box).
 uniform int u_pick;
 uniform vec3 u_low;
 uniform vec3 u_high;
@@ -73,6 +74,7 @@ void main() {
         }
         return;
     }
+    if (u_pick == 2) return;  // the frame's box is known (FrameVoxelizer: the sequence's bounds)
     // an atomic only where this vertex may widen the box (after the first few, hardly ever)
     for (int c = 0; c < 3; ++c) {
         uint key = ordered(p[c]);
