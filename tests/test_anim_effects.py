@@ -246,6 +246,32 @@ def test_light_from_scene_moves_with_its_animated_node(tmp_path, invoke, monkeyp
     assert np.degrees(np.arccos(np.clip(np.dot(a, b), -1, 1))) > 90  # it turned about y
 
 
+@pytest.mark.parametrize("scan", ["compute", "raster"])
+def test_spot_light_frames_are_resident_on_their_perspective_grid(tmp_path, invoke, monkeypatch, scan):
+    """A spot light's light grid is a perspective one: its frames come from the resident rig too
+    (the pose pass divides) and equal the posed mesh rendered statically."""
+    from slicemap_cli.effects.shadow import run_shadow
+
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setenv("SLICEMAP_GL_SCAN", scan)
+    scene = animated_gltf(tmp_path / "spot.gltf", _with_ground)
+    light = ("--light-pos", "1.5", "5", "3", "--light-target", "0", "0", "0")
+    result = invoke("shadow", scene, "--frames", "0:36:18f", *light, "--light-resolution", "48", *SMALL,
+                    "-o", "spot.png", "--json")
+    assert result.exit_code == 0, result.output
+    doc = json.loads(result.output[result.output.index("{"):])
+    assert doc["frames"][0]["run"]["light"]["kind"] == "spot"
+    _assert_resident(doc, 3)
+    camera = doc["frames"][0]["run"]["camera"]
+    for frame in doc["frames"]:
+        obj = _write_obj(tmp_path / f"spot_{frame['frame']}.obj", *posed(scene, frame["time"]), _face_counts(scene))
+        static = tmp_path / f"static_{frame['frame']}.png"
+        run_shadow(str(obj), str(static), light_pos=(1.5, 5, 3), light_target=(0, 0, 0), light_resolution=48,
+                   light_fit="scene", cover=_corners(doc["bounds"]), eye=camera["eye"], look_at=camera["look_at"],
+                   size=(80, 60), samples=1)
+        _assert_same_picture(frame["file"], static)
+
+
 def test_light_from_scene_spot_and_point_at_one_time(tmp_path, invoke, monkeypatch):
     monkeypatch.chdir(tmp_path)
     for kind in ("spot", "point"):

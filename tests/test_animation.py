@@ -126,8 +126,9 @@ def _static_reference(vertices, faces, grid, mode):
 
     v, f = grid_triangles(Scene.from_arrays(vertices, faces), grid)
     tris = v.astype(np.float64)[f]
-    return voxelize_cpu(tris, grid.width, grid.height, grid.depth, mode), ambiguous_cpu(
-        tris, grid.width, grid.height, grid.depth, mode)
+    ratio = grid.eye_linear_ratio  # the slice mapping of a perspective grid (1 on orthographic ones)
+    return voxelize_cpu(tris, grid.width, grid.height, grid.depth, mode, ratio), ambiguous_cpu(
+        tris, grid.width, grid.height, grid.depth, mode, eye_linear_ratio=ratio)
 
 
 def _frames_case(path, times, backend, mode, gl_ctx, scan=None):
@@ -224,6 +225,11 @@ def test_cli_time_clamps_with_a_warning_and_bad_input_is_one_line(tmp_path, invo
     assert usage.exit_code == 2 and "{frame}" in usage.output
     missing = invoke("voxelize", scene, "--time", "1", "--animation", "nope", "-o", "x.exr")
     assert missing.exit_code == 1 and "no animation 'nope'" in missing.output
+    for extra, says in ((("--grid", "fitted"), "leave out --grid fitted"), (("--mode", "solid", "--robust"), "not with --robust")):
+        refused = invoke("voxelize", scene, "--frames", "0:1:0.5", *extra, "-o", "r_{frame}.exr")
+        lines = refused.output.strip().splitlines()
+        assert refused.exit_code == 2 and says in refused.output and len(lines) == 1, refused.output
+    assert not list(tmp_path.glob("r_*.exr"))
 
 
 def test_interrupted_sequence_leaves_whole_frames_and_a_truthful_manifest(tmp_path, monkeypatch):
@@ -293,3 +299,41 @@ def test_object_subset_on_a_grid_per_frame_equals_the_static_sub_scene(tmp_path,
         gl_voxelizer.scan = saved
         if voxelizer is not None:
             voxelizer.release()
+
+
+@pytest.mark.parametrize("scan,mode", [("compute", "surface"), ("raster", "surface"), ("compute", "solid")])
+def test_perspective_frames_are_resident_and_equal_the_static_voxels(tmp_path, gl_ctx, scan, mode):
+    """A perspective grid (--eye/--look-at, a spot light's grid): the pose pass divides by q;
+    each frame equals the reference-posed mesh voxelized statically on that grid."""
+    from slicemap_cli.effects.sequence import FrameTime, sequence_bounds
+    from slicemap_cli.grid import Grid
+    from slicemap_cli.scene.rig import load_rig
+    from slicemap_cli.voxelize import GLVoxelizer
+    from slicemap_cli.voxelize.sequence import FrameVoxelizer
+
+    path = animated_gltf(tmp_path / "gen.gltf")
+    rig = load_rig(path)
+    frames = [FrameTime(k, t) for k, t in enumerate([0.2, 0.9, 1.7])]
+    union, extents = sequence_bounds(rig, 0, frames)
+    corners = np.array([[x, y, z] for x in union[:, 0] for y in union[:, 1] for z in union[:, 2]])
+    centre = union.mean(axis=0)
+    grid = Grid.for_perspective(centre + [1.5, 2.0, 6.0], centre, 50.0, points=corners, size=(40, 40, 64))
+    assert not grid.is_affine
+    gl_voxelizer = GLVoxelizer.of(gl_ctx)
+    saved, gl_voxelizer.scan = gl_voxelizer.scan, scan
+    voxelizer = FrameVoxelizer(rig, grid, mode, "gl", gl_ctx)
+    try:
+        for f, extent in zip(frames, extents):
+            got = voxelizer.frame(rig.pose(f.time), extent).words
+            expected, ties = _static_reference(*posed(path, f.time), grid, mode)
+            assert expected.any()
+            assert not ((got ^ expected) & ~ties).any(), (f.time, scan, mode)
+        assert gl_voxelizer.last_path == scan
+        assert voxelizer.resident_frames == len(frames)
+        assert voxelizer.bytes_per_frame == 64 * len(rig.slots) + 4 * rig.morph_target_count  # 4 rows per matrix
+        # without the extent (the box unknown) a perspective frame takes the static route
+        voxelizer.frame(rig.pose(0.5))
+        assert voxelizer.resident_frames == len(frames)
+    finally:
+        gl_voxelizer.scan = saved
+        voxelizer.release()

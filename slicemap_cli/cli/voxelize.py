@@ -185,9 +185,13 @@ def _run_animated(scenes: tuple[str, ...], output: str | None, mode: str, grid_o
 
     if len(scenes) > 1:
         raise click.UsageError("--time/--frames take one animated scene")
-    if grid_opts.get("robust") or grid_opts.get("stream") or grid_opts.get("grid_kind") == "fitted":
-        raise click.UsageError("--time/--frames use one regular grid for every frame: not with --robust, "
-                               "--stream or --grid fitted")
+    if grid_opts.get("grid_kind") == "fitted":
+        raise click.UsageError("--grid fitted fits each column's slices to one static mesh; the frames of "
+                               "--time/--frames share one regular grid over every frame's bounds (orthographic, "
+                               "or perspective with --eye/--look-at): leave out --grid fitted")
+    if grid_opts.get("robust") or grid_opts.get("stream"):
+        raise click.UsageError(f"--time/--frames voxelize posed frames in memory, one grid for every frame: not "
+                               f"with {'--robust' if grid_opts.get('robust') else '--stream'}")
     rig, index, frames = animated.prepare(scenes[0], time_opts, grid_opts.get("allow_external_uris", False))
     pattern = animated.output_pattern(output, scenes[0], fmt, len(frames))
     kind, name = writer_for(pattern.format(frame=frames[0].frame), fmt)

@@ -13,8 +13,10 @@ object's node starts or stops mirroring (its determinant changes sign: ``Rig.fac
 rewrites that object's faces, winding reversed, in the resident face buffer (counted too).
 
 A frame whose geometry reaches outside the grid's columns (``inside`` False: it must be
-clipped), and grids the resident path does not cover (fitted, perspective), take the static
-route instead: the posed ``Scene`` through ``voxelize``. Results equal voxelizing the posed
+clipped), and grids the resident path does not cover (fitted), take the static route instead:
+the posed ``Scene`` through ``voxelize``. Perspective grids are resident on GL when the frame's
+world extent is known and lies wholly in front of the eye (nothing to clip): the matrix table
+then has the grid's 4th row too, and the pose pass divides by it. Results equal voxelizing the posed
 mesh as a static scene (outside the tie mask: float32 posing on the GPU).
 
 ``objects`` (rig object indices) voxelizes only those objects' faces (their faces alone go up,
@@ -56,7 +58,7 @@ class FrameVoxelizer:
         check_request(grid, mode, backend)
         self.rig, self.grid, self.mode, self.backend, self.ctx = rig, grid, mode, backend, ctx
         self.timings = timings if timings is not None else Timings()
-        self.resident = _resident_grid(grid)
+        self.resident = _resident_grid(grid, backend)
         self.objects = list(range(len(rig.objects))) if objects is None else [int(k) for k in objects]
         self._subset = objects is not None
         spans = [(rig.objects[k].first_face, rig.objects[k].face_count) for k in self.objects]
@@ -86,20 +88,25 @@ class FrameVoxelizer:
                 "posed": ctx.buffer(reserve=max(12 * n, 12)),
                 "floats": ctx.buffer(floats), "ints": ctx.buffer(ints), "deltas": ctx.buffer(deltas),
                 "faces": ctx.buffer(faces if len(faces) else np.zeros((1, 3), np.uint32)),
-                "matrices": ctx.buffer(reserve=max(48 * len(rig.slots), 48)),
+                "matrices": ctx.buffer(reserve=max(64 * len(rig.slots), 64)),
                 "weights": ctx.buffer(reserve=max(4 * rig.morph_target_count, 4)),
                 "bounds": ctx.buffer(reserve=24),
-                "program": ctx.compute_shader(shader("pose.comp.glsl", self._matrix_defines())),
             }
         used = np.flatnonzero((rig.influence != 0).any(axis=0))
         self._influences = int(used[-1]) + 1 if len(used) else 1
         self.bytes_once = floats.nbytes + ints.nbytes + deltas.nbytes + faces.nbytes
 
-    def _matrix_defines(self) -> dict[str, int]:
-        """The matrix table in a uniform block where it fits this GL's limit (faster loads)."""
-        rows = 3 * max(len(self.rig.slots), 1)
-        self._uniform_matrices = 16 * rows <= int(self.ctx.info.get("GL_MAX_UNIFORM_BLOCK_SIZE", 16384))
-        return {"UNIFORM_MATRICES": int(self._uniform_matrices), "MATRIX_ROWS": rows}
+    def _program(self, projective: bool) -> tuple[Any, bool]:
+        """(the pose pass for an orthographic or a perspective grid, compiled on first use; does
+        it read the matrix table from a uniform block?) The table goes in a uniform block where
+        it fits this GL's limit (faster loads)."""
+        key = "program_projective" if projective else "program"
+        rows = (4 if projective else 3) * max(len(self.rig.slots), 1)
+        uniform = 16 * rows <= int(self.ctx.info.get("GL_MAX_UNIFORM_BLOCK_SIZE", 16384))
+        if key not in self._gl:
+            defines = {"UNIFORM_MATRICES": int(uniform), "MATRIX_ROWS": rows, "PROJECTIVE": int(projective)}
+            self._gl[key] = self.ctx.compute_shader(shader("pose.comp.glsl", defines))
+        return self._gl[key], uniform
 
     def release(self) -> None:
         for value in self._gl.values():
@@ -118,7 +125,7 @@ class FrameVoxelizer:
         (None: the static route)."""
         grid = self.grid if grid is None else grid
         check_request(grid, self.mode, self.backend)
-        resident = _resident_grid(grid)
+        resident = _resident_grid(grid, self.backend)
         words = None
         if resident and self._gl and np.isfinite(pose.matrices).all() and np.isfinite(pose.weights).all():
             words = self._gl_frame(pose, grid, extent)
@@ -170,7 +177,10 @@ class FrameVoxelizer:
 
     def _gl_frame(self, pose: Pose, grid: Grid, extent: np.ndarray | None = None) -> np.ndarray | None:
         gl_state, ctx = self._gl, self.ctx
-        table = self.grid_matrices(pose, grid)[:, :3, :].astype(np.float32)
+        projective = not grid.is_affine
+        if projective and extent is None:  # the box (and that nothing needs clipping) comes from the extent
+            return None
+        table = self.grid_matrices(pose, grid)[:, :4 if projective else 3, :].astype(np.float32)
         weights = pose.weights.astype(np.float32)
         with self.timings.timed("upload"):
             gl_state["matrices"].write(table.tobytes())
@@ -179,10 +189,12 @@ class FrameVoxelizer:
         known = self._known_box(pose, grid, extent) if extent is not None else None
         self.bytes_per_frame = table.nbytes + weights.nbytes + (0 if known is not None else len(_EMPTY_BOUNDS))
         self.bytes_per_frame += self._sync_winding(pose)
+        if known is None and projective:
+            return None
         n = len(self.rig.rest)
-        program = gl_state["program"]
+        program, uniform_matrices = self._program(projective)
         for binding, key in enumerate(("posed", "floats", "ints", "deltas", "matrices", "weights")):
-            if key == "matrices" and self._uniform_matrices:
+            if key == "matrices" and uniform_matrices:
                 gl_state[key].bind_to_uniform_block(0)
             else:
                 gl_state[key].bind_to_storage_buffer(binding)
@@ -210,16 +222,34 @@ class FrameVoxelizer:
 
     def _known_box(self, pose: Pose, grid: Grid, extent: np.ndarray) -> np.ndarray | None:
         """The grid-space box of the world box ``extent``, grown by twice the float32 posing's
-        error bound so it holds every vertex the pose pass writes; None as ``_inside`` says."""
-        box = self._grid_extent(extent, grid)
-        if box is None:
-            return None
+        error bound so it holds every vertex the pose pass writes; None as ``_inside`` says.
+        On a perspective grid also None where a corner of ``extent`` is nearer the eye than
+        half the near distance (the static route's clipping may apply): with every corner in
+        front, the divided corners' box holds every divided vertex (the box is convex)."""
         if self._reach is None:
             rest, deltas = self.rig.rest, self.rig.deltas
             self._reach = (float(np.abs(rest).max()) if len(rest) else 0.0,
                            float(np.abs(deltas).max()) if len(deltas) else 0.0)
         in_grid = Pose(pose.time, self.grid_matrices(pose, grid), pose.weights, pose.node_world)
-        tol = 2.0 * _error_bound(self.rig, in_grid, *self._reach)
+        if grid.is_affine:
+            box = self._grid_extent(extent, grid)
+            if box is None:
+                return None
+            tol = 2.0 * _error_bound(self.rig, in_grid, *self._reach)
+            return np.stack([box[0] - tol, box[1] + tol]).astype(np.float32)
+        lo, hi = np.asarray(extent, dtype=np.float64)
+        corners = np.array([[x, y, z, 1.0] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+        h = corners @ grid.world_to_grid.T
+        q = h[:, 3]
+        near = float(grid.view.get("near", 0.0)) or float(np.abs(q).max()) * 1e-3
+        if not np.isfinite(h).all() or q.min() < 0.5 * near:
+            return None
+        uvw = h[:, :3] / q[:, None]
+        box = self._inside(uvw.min(axis=0), uvw.max(axis=0), grid)
+        if box is None:
+            return None
+        error = 2.0 * _error_bound(self.rig, in_grid, *self._reach, rows=4)  # of x, y, z and q, before dividing
+        tol = error * (1.0 + float(np.abs(uvw).max())) / (float(q.min()) - error) * 4.0
         return np.stack([box[0] - tol, box[1] + tol]).astype(np.float32)
 
     def _sync_winding(self, pose: Pose) -> int:
@@ -254,16 +284,17 @@ class FrameVoxelizer:
                         self.timings, None)
 
 
-def _resident_grid(grid: Grid) -> bool:
-    """Grids the resident path covers: orthographic, regular (no fitted column ranges)."""
-    return grid.is_affine and grid.column_range is None
+def _resident_grid(grid: Grid, backend: str = "gl") -> bool:
+    """Grids the resident path covers: regular (no fitted column ranges), orthographic, or
+    perspective on GL (the pose pass divides)."""
+    return grid.column_range is None and (grid.is_affine or backend == "gl")
 
 
-def _error_bound(rig: Rig, pose: Pose, radius: float, delta: float) -> float:
+def _error_bound(rig: Rig, pose: Pose, radius: float, delta: float, rows: int = 3) -> float:
     """A bound on |float32 pose - float64 pose| of any vertex (generous: 1e-5 ~ 170 float32
-    ulps of the largest term a posed coordinate sums)."""
-    linear = np.abs(pose.matrices[:, :3, :3]).sum(axis=2).max(axis=1)
-    shift = np.abs(pose.matrices[:, :3, 3]).max(axis=1)
+    ulps of the largest term a posed coordinate sums); ``rows`` 4: of q too (perspective)."""
+    linear = np.abs(pose.matrices[:, :rows, :3]).sum(axis=2).max(axis=1)
+    shift = np.abs(pose.matrices[:, :rows, 3]).max(axis=1)
     reach = radius + float(np.abs(pose.weights).sum()) * delta
     return 1e-5 * float((linear * reach + shift).max()) + 1e-30
 
@@ -295,7 +326,7 @@ def posed_bounds(rig: Rig, poses: list[Pose], ctx: Any) -> list[np.ndarray] | No
                "deltas": ctx.buffer(deltas), "matrices": ctx.buffer(reserve=max(48 * len(rig.slots), 48)),
                "weights": ctx.buffer(reserve=max(4 * rig.morph_target_count, 4)),
                "bounds": ctx.buffer(reserve=24), "picked": ctx.buffer(reserve=4 * (capacity + 1))}
-    program = ctx.compute_shader(shader("pose.comp.glsl", {"UNIFORM_MATRICES": 0, "MATRIX_ROWS": 1}))
+    program = ctx.compute_shader(shader("pose.comp.glsl", {"UNIFORM_MATRICES": 0, "MATRIX_ROWS": 1, "PROJECTIVE": 0}))
     try:
         for binding, key in enumerate(("posed", "floats", "ints", "deltas", "matrices", "weights", "bounds", "picked")):
             buffers[key].bind_to_storage_buffer(binding)

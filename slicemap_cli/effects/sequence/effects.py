@@ -16,8 +16,9 @@ frames' bounds (``sequence_bounds``):
 The voxels of every frame come from the rig's resident geometry (``voxelize.sequence.
 FrameVoxelizer``, one per opacity layer or selection, on one GL context for the whole sequence):
 the rig goes up once, and per frame only its matrix table and morph weights, on both GL paths
-(compute and raster scans); a grid the resident path does not cover (a spot light's perspective
-grid, ``--grid fitted``), or a frame that leaves the grid, takes the static route for that frame.
+(compute and raster scans), orthographic or perspective (a spot light's) light grids; a grid the
+resident path does not cover (``--grid fitted``), or a frame that leaves the grid, takes the
+static route for that frame.
 The camera pass still draws each frame's posed mesh (posed in numba, ``Rig.scene_at``).
 
 A sequence writes ``STEM_{frame:04d}.png`` beside ``output`` and the animated picture (an APNG
@@ -152,7 +153,7 @@ def shadow_frames(rig: Rig, animation: int, frames: list[FrameTime], output: str
     from ..shadow import run_shadow, shadow_light
     from ..shadow.framing import framed_points
 
-    union, _ = sequence_bounds(rig, animation, frames)
+    union, extents = sequence_bounds(rig, animation, frames)
     cover = box_corners(union)
     light_args = {k: shadow.pop(k, None) for k in ("light_dir", "light_pos", "light_target", "light_fov")}
     shadow["light_fit"] = "scene"
@@ -185,7 +186,7 @@ def shadow_frames(rig: Rig, animation: int, frames: list[FrameTime], output: str
                           look_at=look_at, ctx=ctx, voxels=resident.voxels, **shadow)
 
     try:
-        runs, written = _render(rig, animation, frames, output, sequence, fps, draw, progress, resident)
+        runs, written = _render(rig, animation, frames, output, sequence, fps, draw, progress, resident, extents)
         return _finish(output, frames, runs, written, union, sequence, fps, lambda run: run.render.image, resident)
     finally:
         resident.release()

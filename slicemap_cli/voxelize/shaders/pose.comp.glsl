@@ -9,6 +9,12 @@
 // here too (atomics on order-preserving uint images of
 // the floats in Bounds: min x, y, z, max x, y, z; an atomic only where a vertex may widen the
 // box), so the voxelizers get a tight footprint and word span without posing on the CPU.
+// PROJECTIVE (a perspective grid): 4 rows per entry, the 4th giving q, and x, y, z divided by q.
+#if PROJECTIVE
+#define ROWS 4
+#else
+#define ROWS 3
+#endif
 layout(local_size_x = 64) in;
 layout(std430, binding = 0) writeonly buffer Posed { float posed[]; };        // x, y, z per vertex
 layout(std430, binding = 1) readonly buffer Floats { float rest_influence[]; }; // x, y, z, 8 weights
@@ -51,12 +57,19 @@ vec3 posed_at(uint v) {
         }
     }
     vec3 out_p = vec3(0.0);
+    float q = 0.0;
     for (uint j = 0u; j < u_influences; ++j) {
         float w = rest_influence[f + 3u + j];
         if (w == 0.0) continue;
-        int m = joints_morph[i + j] * 3;
+        int m = joints_morph[i + j] * ROWS;
         out_p += w * vec3(dot(matrices[m], p), dot(matrices[m + 1], p), dot(matrices[m + 2], p));
+#if PROJECTIVE
+        q += w * dot(matrices[m + 3], p);
+#endif
     }
+#if PROJECTIVE
+    out_p /= q;
+#endif
     posed[v * 3u] = out_p.x;
     posed[v * 3u + 1u] = out_p.y;
     posed[v * 3u + 2u] = out_p.z;
