@@ -155,12 +155,14 @@ def sequence_end_to_end(path: Path, resolution: int, frames: int, ctx, folder: P
     times = [FrameTime(k, 2.0 * k / frames) for k in range(frames)]
     start = time.perf_counter()
     union, extents = sequence_bounds(rig, 0, times, ctx)
+    bounds_s = (time.perf_counter() - start) / frames
     grid = Grid.for_bounds(union, resolution=resolution)
     run = run_sequence(rig, 0, times, grid, "surface", "gl", str(folder / "f_{frame:04d}.exr"),
                        lambda sm, name: formats.write(sm, name), ctx=ctx, extents=extents,
                        manifest=folder / "f.json")
     total = time.perf_counter() - start
     stages = {k: v / frames for k, v in run.timings.stages.items()}
+    stages["bounds (up front)"] = bounds_s
     return {"frames": frames, "per_frame_s": total / frames, "voxelize_per_frame_s": float(np.median(run.seconds[1:])),
             "stages_per_frame_s": stages, "resident": run.resident_frames}
 

@@ -130,7 +130,8 @@ def run_sequence(rig: Rig, animation: int, frames: list[FrameTime], grid: Grid, 
                                   "voxels": slicemap.count()})
             doc["complete"] = k + 1 == len(frames)
             if target is not None:
-                write_manifest(target, doc)
+                with timings.timed("manifest"):
+                    write_manifest(target, doc)
             if progress:
                 progress(k + 1, len(frames))
     finally:
