@@ -34,11 +34,13 @@ def corner_attributes(scene: Scene) -> tuple[np.ndarray, np.ndarray]:
     color_of = {o.id: tuple(float(c) for c in o.base_color[:3]) for o in scene.objects}
     face_color = np.array([color_of.get(int(i), DEFAULT_COLOR) for i in range(int(scene.face_object.max()) + 1)])
     face_color = face_color[scene.face_object]
-    attributes = np.concatenate([
-        (triangles - origin).reshape(-1, 3), np.repeat(face_normals(triangles), 3, axis=0),
-        np.repeat(face_color, 3, axis=0),
-    ], axis=1).astype(np.float32)
-    return np.ascontiguousarray(attributes), origin
+    # Written in place, each float64 value cast to float32 as astype would (the same bits), with
+    # no (F*3, 9) float64 concatenation and repeats on the way (0.67 -> 0.43 s on 871k triangles).
+    attributes = np.empty((len(triangles), 3, 9), dtype=np.float32)
+    attributes[:, :, 0:3] = triangles - origin
+    attributes[:, :, 3:6] = face_normals(triangles)[:, None, :]
+    attributes[:, :, 6:9] = face_color[:, None, :]
+    return attributes.reshape(-1, 9), origin
 
 
 def vertex_shader() -> str:
