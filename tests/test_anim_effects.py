@@ -120,6 +120,7 @@ def test_shadow_frames_equal_the_posed_mesh_rendered_statically(tmp_path, invoke
     cameras = {json.dumps(f["run"]["camera"], sort_keys=True) for f in doc["frames"]}
     assert len(grids) == 1 and len(cameras) == 1  # one light grid and one camera for the sequence
     _assert_resident(doc, 4)
+    assert doc["resident"]["camera_frames"] == 4  # the camera pass's corners built on the GPU too
     camera = doc["frames"][0]["run"]["camera"]
     pictures = []
     for frame in doc["frames"]:
@@ -262,6 +263,7 @@ def test_spot_light_frames_are_resident_on_their_perspective_grid(tmp_path, invo
     doc = json.loads(result.output[result.output.index("{"):])
     assert doc["frames"][0]["run"]["light"]["kind"] == "spot"
     _assert_resident(doc, 3)
+    assert doc["resident"]["camera_frames"] == 3
     camera = doc["frames"][0]["run"]["camera"]
     for frame in doc["frames"]:
         obj = _write_obj(tmp_path / f"spot_{frame['frame']}.obj", *posed(scene, frame["time"]), _face_counts(scene))

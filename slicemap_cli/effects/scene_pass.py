@@ -25,15 +25,20 @@ def face_normals(triangles: np.ndarray) -> np.ndarray:
     return np.divide(n, length, out=np.zeros_like(n), where=length > 0)
 
 
+def face_colors(scene: Scene) -> np.ndarray:
+    """(F, 3) float64: each face's object's base colour (``DEFAULT_COLOR`` where it has none)."""
+    color_of = {o.id: tuple(float(c) for c in o.base_color[:3]) for o in scene.objects}
+    face_color = np.array([color_of.get(int(i), DEFAULT_COLOR) for i in range(int(scene.face_object.max()) + 1)])
+    return face_color[scene.face_object]
+
+
 def corner_attributes(scene: Scene) -> tuple[np.ndarray, np.ndarray]:
     """((F*3, 9) float32 local position, face normal, colour per corner; (3,) float64 origin:
     the centre of the scene's bounds, which local positions are relative to)."""
     bounds = scene.bounds()
     origin = (bounds[0] + bounds[1]) / 2
     triangles = scene.triangles()  # (F, 3, 3) float64
-    color_of = {o.id: tuple(float(c) for c in o.base_color[:3]) for o in scene.objects}
-    face_color = np.array([color_of.get(int(i), DEFAULT_COLOR) for i in range(int(scene.face_object.max()) + 1)])
-    face_color = face_color[scene.face_object]
+    face_color = face_colors(scene)
     # Written in place, each float64 value cast to float32 as astype would (the same bits), with
     # no (F*3, 9) float64 concatenation and repeats on the way (0.67 -> 0.43 s on 871k triangles).
     attributes = np.empty((len(triangles), 3, 9), dtype=np.float32)

@@ -180,34 +180,11 @@ class FrameVoxelizer:
         projective = not grid.is_affine
         if projective and extent is None:  # the box (and that nothing needs clipping) comes from the extent
             return None
-        table = self.grid_matrices(pose, grid)[:, :4 if projective else 3, :].astype(np.float32)
-        weights = pose.weights.astype(np.float32)
-        with self.timings.timed("upload"):
-            gl_state["matrices"].write(table.tobytes())
-            if len(weights):
-                gl_state["weights"].write(weights.tobytes())
         known = self._known_box(pose, grid, extent) if extent is not None else None
-        self.bytes_per_frame = table.nbytes + weights.nbytes + (0 if known is not None else len(_EMPTY_BOUNDS))
-        self.bytes_per_frame += self._sync_winding(pose)
         if known is None and projective:
             return None
+        self.bytes_per_frame = self._pose_pass(pose, self.grid_matrices(pose, grid), projective, reduce=known is None)
         n = len(self.rig.rest)
-        program, uniform_matrices = self._program(projective)
-        for binding, key in enumerate(("posed", "floats", "ints", "deltas", "matrices", "weights")):
-            if key == "matrices" and uniform_matrices:
-                gl_state[key].bind_to_uniform_block(0)
-            else:
-                gl_state[key].bind_to_storage_buffer(binding)
-        if known is None:
-            gl_state["bounds"].write(_EMPTY_BOUNDS)
-        gl_state["bounds"].bind_to_storage_buffer(6)
-        program["u_pick"].value = 0 if known is None else 2  # 2: pose only, the box is known
-        program["u_count"].value = n
-        program["u_influences"].value = self._influences
-        groups = -(-n // 64)
-        with self.timings.timed("pose"), self.timings.gpu_timed(ctx, "pose"):
-            program.run(min(groups, 65535), -(-groups // 65535))
-            ctx.memory_barrier()
         if known is not None:
             box = known
         else:
@@ -219,6 +196,50 @@ class FrameVoxelizer:
         voxelizer = GLVoxelizer.of(ctx)
         return voxelizer.run_resident((gl_state["posed"], gl_state["faces"]), (n, len(self.faces)), box,
                                       grid, self.mode, self.timings)
+
+    def _pose_pass(self, pose: Pose, table: np.ndarray, projective: bool, reduce: bool) -> int:
+        """Upload ``table`` ((M, 4, 4): the pose's matrices followed by a map) and the morph
+        weights, bring the resident faces' winding to ``pose`` and pose every vertex into the
+        posed buffer; ``reduce``: also the box, into the bounds buffer (24 bytes reset). Returns
+        the bytes uploaded."""
+        gl_state, ctx = self._gl, self.ctx
+        table = table[:, :4 if projective else 3, :].astype(np.float32)
+        weights = pose.weights.astype(np.float32)
+        with self.timings.timed("upload"):
+            gl_state["matrices"].write(table.tobytes())
+            if len(weights):
+                gl_state["weights"].write(weights.tobytes())
+        sent = table.nbytes + weights.nbytes + (len(_EMPTY_BOUNDS) if reduce else 0) + self._sync_winding(pose)
+        n = len(self.rig.rest)
+        program, uniform_matrices = self._program(projective)
+        for binding, key in enumerate(("posed", "floats", "ints", "deltas", "matrices", "weights")):
+            if key == "matrices" and uniform_matrices:
+                gl_state[key].bind_to_uniform_block(0)
+            else:
+                gl_state[key].bind_to_storage_buffer(binding)
+        if reduce:
+            gl_state["bounds"].write(_EMPTY_BOUNDS)
+        gl_state["bounds"].bind_to_storage_buffer(6)
+        program["u_pick"].value = 0 if reduce else 2  # 2: pose only, the box is known
+        program["u_count"].value = n
+        program["u_influences"].value = self._influences
+        groups = -(-n // 64)
+        with self.timings.timed("pose"), self.timings.gpu_timed(ctx, "pose"):
+            program.run(min(groups, 65535), -(-groups // 65535))
+            ctx.memory_barrier()
+        return sent
+
+    def pose_world(self, pose: Pose, matrix: np.ndarray) -> tuple[Any, Any] | None:
+        """Pose every vertex through ``matrix`` (4, 4) affine (e.g. world minus a centre) into
+        the posed buffer, the faces' winding that of ``pose``: (posed buffer, face buffer), valid
+        until the next pose; None where there is no resident geometry (no GL 4.3) or the pose
+        is not finite. A camera pass reads them (``effects.sequence.effects.ResidentCorners``)."""
+        if not self._gl or not (np.isfinite(pose.matrices).all() and np.isfinite(pose.weights).all()):
+            return None
+        # counted with the frame's voxels (this pass follows them in a frame)
+        self.bytes_per_frame += self._pose_pass(pose, np.einsum("ij,mjk->mik", matrix, pose.matrices), False,
+                                                reduce=False)
+        return self._gl["posed"], self._gl["faces"]
 
     def _known_box(self, pose: Pose, grid: Grid, extent: np.ndarray) -> np.ndarray | None:
         """The grid-space box of the world box ``extent``, grown by twice the float32 posing's

@@ -19,7 +19,9 @@ the rig goes up once, and per frame only its matrix table and morph weights, on 
 (compute and raster scans), orthographic or perspective (a spot light's) light grids; a grid the
 resident path does not cover (``--grid fitted``), or a frame that leaves the grid, takes the
 static route for that frame.
-The camera pass still draws each frame's posed mesh (posed in numba, ``Rig.scene_at``).
+A shadow sequence's camera pass gets its vertex buffer from the same rig (``ResidentCorners``:
+the pose pass and ``corners.comp.glsl``), not from corners built and uploaded per frame; the
+posed ``Scene`` (numba, ``Rig.scene_at``) still gives the framing, the light and the depth range.
 
 A sequence writes ``STEM_{frame:04d}.png`` beside ``output`` and the animated picture (an APNG
 for .png, a GIF for .gif) to ``output`` itself, as ``view`` does for a manifest; one pose (``--time``)
@@ -29,6 +31,7 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass, field, replace
+from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
@@ -72,18 +75,23 @@ class ResidentVoxels:
         self.pool: dict[tuple, Any] = {}
         self.pose: Pose | None = None
         self.extent: np.ndarray | None = None  # the frame's world bounds (the CPU backend's resident route)
+        self.grid: Any = None  # the last grid voxelized on
 
     def voxels(self, objects: list[Any], grid: Any, mode: str = "surface") -> Any:
+        assert self.pose is not None
+        self.grid = grid
+        return self.voxelizer(tuple(self.rows[o.id] for o in objects), mode, grid).frame(self.pose, self.extent, grid)
+
+    def voxelizer(self, rows: tuple[int, ...], mode: str, grid: Any) -> Any:
+        """The pool's ``FrameVoxelizer`` of these rig objects and mode (made on first use)."""
         from ...voxelize.sequence import FrameVoxelizer
 
-        assert self.pose is not None
-        rows = tuple(self.rows[o.id] for o in objects)
         voxelizer = self.pool.get((rows, mode))
         if voxelizer is None:
             whole = rows == tuple(range(len(self.rig.objects)))
             voxelizer = FrameVoxelizer(self.rig, grid, mode, self.backend, self.ctx, objects=None if whole else rows)
             self.pool[(rows, mode)] = voxelizer
-        return voxelizer.frame(self.pose, self.extent, grid)
+        return voxelizer
 
     def summary(self) -> dict[str, int]:
         """Frames voxelized resident (per voxelization), bytes uploaded once and per frame."""
@@ -95,6 +103,60 @@ class ResidentVoxels:
         for voxelizer in self.pool.values():
             voxelizer.release()
         self.pool = {}
+
+
+class ResidentCorners:
+    """The camera pass's vertex buffer of each frame, built on the GPU from the resident rig
+    (``corners.comp.glsl``): the pose pass poses every vertex relative to the frame's centre
+    (``FrameVoxelizer.pose_world``, the faces in the frame's winding) and a compute pass writes
+    the (F*3, 9) corners ``scene_pass.corner_attributes`` gives, in float32 arithmetic (normals
+    may differ from float64's in the last bits); the faces' colours go up once. Built once per
+    frame, for the render and its supersampled render (``render_shadows``' ``corners``)."""
+
+    def __init__(self, resident: ResidentVoxels) -> None:
+        self.resident = resident
+        self.gl: dict[str, Any] = {}
+        self.built: tuple[Any, Any] | None = None  # (pose, origin) the corners buffer holds
+        self.frames = 0
+
+    def __call__(self, ctx: Any, scene: Any) -> tuple[Any, np.ndarray]:
+        from .. import scene_pass
+
+        pose, resident = self.resident.pose, self.resident
+        if self.built is not None and self.built[0] is pose:
+            return self.gl["corners"], self.built[1]
+        bounds = scene.bounds()
+        origin = (bounds[0] + bounds[1]) / 2
+        shift = np.eye(4)
+        shift[:3, 3] = -origin
+        whole = tuple(range(len(resident.rig.objects)))
+        got = None
+        if resident.grid is not None and ctx is resident.ctx and len(scene.faces) == len(resident.rig.faces):
+            got = resident.voxelizer(whole, "surface", resident.grid).pose_world(pose, shift)
+        if got is None:  # no resident geometry: the corners from the posed scene
+            return scene_pass.corner_attributes(scene)
+        if not self.gl:
+            from ... import gl
+
+            colors = np.ascontiguousarray(scene_pass.face_colors(scene), dtype=np.float32)
+            self.gl = {"colors": ctx.buffer(colors), "corners": ctx.buffer(reserve=max(108 * len(colors), 36)),
+                       "program": ctx.compute_shader(gl.shader_source(Path(__file__).parent, "corners.comp.glsl"))}
+        posed, faces = got
+        for binding, buffer in enumerate((posed, faces, self.gl["colors"], self.gl["corners"])):
+            buffer.bind_to_storage_buffer(binding)
+        program = self.gl["program"]
+        program["u_faces"].value = len(scene.faces)
+        groups = -(-len(scene.faces) // 64)
+        program.run(min(groups, 65535), -(-groups // 65535))
+        ctx.memory_barrier()
+        self.built = (pose, origin)
+        self.frames += 1
+        return self.gl["corners"], origin
+
+    def release(self) -> None:
+        for value in self.gl.values():
+            value.release()
+        self.gl = {}
 
 
 def box_corners(bounds: np.ndarray) -> np.ndarray:
@@ -180,15 +242,20 @@ def shadow_frames(rig: Rig, animation: int, frames: list[FrameTime], output: str
 
     ctx = gl.create_context()
     resident = ResidentVoxels(rig, "gl", ctx)
+    corners = ResidentCorners(resident)  # a sequence's camera pass; one pose renders as a static scene
 
     def draw(scene: Any, pose: Pose, name: str) -> Any:
         return run_shadow(rig.source, name, scene=scene, light=light_at(scene, pose), cover=cover, eye=eye,
-                          look_at=look_at, ctx=ctx, voxels=resident.voxels, **shadow)
+                          look_at=look_at, ctx=ctx, voxels=resident.voxels, corners=corners if sequence else None,
+                          **shadow)
 
     try:
         runs, written = _render(rig, animation, frames, output, sequence, fps, draw, progress, resident, extents)
-        return _finish(output, frames, runs, written, union, sequence, fps, lambda run: run.render.image, resident)
+        done = _finish(output, frames, runs, written, union, sequence, fps, lambda run: run.render.image, resident)
+        done.resident["camera_frames"] = corners.frames
+        return done
     finally:
+        corners.release()
         resident.release()
         gl.release_context(ctx)
 

@@ -120,6 +120,7 @@ def render_shadows(
     ctx: Any = None,
     timings: Timings | None = None,
     solid: SolidLayer | None = None,
+    corners: Any = None,
 ) -> ShadowRender:
     """Render ``scene`` from ``camera`` with transmittance shadows from ``maps``, on GL.
 
@@ -141,6 +142,10 @@ def render_shadows(
     solid : SolidLayer, optional
         A closed object (not in ``scene``) that absorbs the light through it: the lit term is
         also multiplied by exp(-sigma * d_light) per channel, its coloured shadow.
+    corners : callable(ctx, scene) -> (buffer, origin), optional
+        The camera pass's vertex buffer already on ``ctx`` (``scene_pass.corner_attributes``'
+        layout; an animated frame's, built from its resident rig) and the centre it is relative
+        to, instead of building and uploading the corners here; the buffer stays the caller's.
     """
     check_bias(bias)
     if not 0.0 <= ambient <= 1.0:
@@ -150,15 +155,16 @@ def render_shadows(
     timings = timings if timings is not None else Timings()
     if ctx is None:
         with gl.context() as own:
-            return _render(own, scene, maps, camera, bias, ambient, receiver_plane, timings, solid)
-    return _render(ctx, scene, maps, camera, bias, ambient, receiver_plane, timings, solid)
+            return _render(own, scene, maps, camera, bias, ambient, receiver_plane, timings, solid, corners)
+    return _render(ctx, scene, maps, camera, bias, ambient, receiver_plane, timings, solid, corners)
 
 
 def _render(ctx: Any, scene: Scene, maps: LightMaps, camera: Camera, bias: float, ambient: float,
-            receiver_plane: bool, timings: Timings, solid: SolidLayer | None = None) -> ShadowRender:
+            receiver_plane: bool, timings: Timings, solid: SolidLayer | None = None,
+            corners: Any = None) -> ShadowRender:
     grid = maps.grid
     with timings.timed("prepare"):
-        attributes, origin = scene_pass.corner_attributes(scene)
+        attributes, origin = scene_pass.corner_attributes(scene) if corners is None else corners(ctx, scene)
         near, far = camera.depth_range(scene.used_vertices())
         clip = camera.projection_matrix(near, far) @ camera.view_matrix(origin)
         # The grid matrix takes local coordinates: world = local + origin.
@@ -232,8 +238,11 @@ def _upload(ctx: Any, program: Any, attributes: np.ndarray, texture_data: np.nda
     GL: (vertex array, word texture, range texture, framebuffer); each GL object also goes to
     ``resources`` as it is made, to be released."""
     grid = maps.grid
-    vbo = ctx.buffer(attributes)
-    resources.append(vbo)
+    if isinstance(attributes, np.ndarray):
+        vbo = ctx.buffer(attributes)
+        resources.append(vbo)
+    else:  # already on the GPU (``render_shadows``' corners), the caller's to release
+        vbo = attributes
     vao = ctx.vertex_array(program, [(vbo, *scene_pass.ATTRIBUTES)])
     resources.append(vao)
     bits = ctx.texture_array((grid.width, grid.height, texture_data.shape[0]), 4,

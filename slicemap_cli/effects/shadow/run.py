@@ -103,6 +103,7 @@ def run_shadow(
     cover: Any = None,
     ctx: Any = None,
     voxels: Any = None,
+    corners: Any = None,
 ) -> ShadowRun:
     """Render the scene at ``scene_path`` with transmittance shadows into the PNG ``output``.
 
@@ -121,7 +122,8 @@ def run_shadow(
     arguments; or a function of the loaded scene giving it) and ``cover`` (N, 3) the points the light grid covers instead of the scene's
     vertices, so every frame of a sequence shares one light grid; ``ctx`` a GL context to use
     (kept: the sequence's, where its geometry is resident) and ``voxels`` what voxelizes a
-    layer's objects (``build_light_maps``: the frame's resident geometry).
+    layer's objects (``build_light_maps``: the frame's resident geometry), ``corners`` what gives
+    the camera pass its vertex buffer on ``ctx`` (``render_shadows``).
     """
     start = time.perf_counter()
     timed = stages_or_default(stages)
@@ -164,11 +166,11 @@ def run_shadow(
         side = samples_side(samples)
         result = timed("render", lambda: render_shadows(
             scene, maps, camera, bias=bias, ambient=ambient, receiver_plane=receiver_plane, ctx=gl_ctx,
-            timings=render_timings))
+            timings=render_timings, corners=corners))
         if side > 1:
             fine = timed("supersample", lambda: render_shadows(
                 scene, maps, sample_camera(camera, side), bias=bias, ambient=ambient,
-                receiver_plane=receiver_plane, ctx=gl_ctx))
+                receiver_plane=receiver_plane, ctx=gl_ctx, corners=corners))
             result = replace(result, image=block_gamma_mean(fine.image, side))
     finally:
         if ctx is None:
