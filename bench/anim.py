@@ -167,6 +167,36 @@ def sequence_end_to_end(path: Path, resolution: int, frames: int, ctx, folder: P
             "stages_per_frame_s": stages, "resident": run.resident_frames}
 
 
+def shadow_sequence(path: Path, frames: int, folder: Path) -> dict:
+    """``shadow --frames`` in-process (light maps voxelized from the resident rig, the camera
+    pass's corners built on the GPU) against ``run_shadow`` of each posed frame as a static
+    scene with the same light grid box and camera (the route every frame took before), per
+    frame, 400x300, light resolution 256, 2x2 samples (the CLI's default)."""
+    from slicemap_cli.effects.sequence import FrameTime
+    from slicemap_cli.effects.sequence.effects import box_corners, shadow_frames
+    from slicemap_cli.effects.shadow import run_shadow
+    from slicemap_cli.scene.rig import load_rig
+
+    rig = load_rig(path)
+    times = [FrameTime(k, 2.0 * k / frames) for k in range(frames)]
+    start = time.perf_counter()
+    done = shadow_frames(rig, 0, times, str(folder / "shadow.png"), sequence=True, light_resolution=256,
+                         size=(400, 300), samples=4)
+    resident_s = (time.perf_counter() - start) / frames
+    run = done.runs[0]
+    camera = run.camera
+    static = []
+    for f in times:
+        scene = rig.scene_at(rig.pose(f.time))
+        start = time.perf_counter()
+        run_shadow(str(path), str(folder / f"static_{f.frame}.png"), scene=scene, light_resolution=256,
+                   size=(400, 300), light_fit="scene", cover=box_corners(done.bounds), eye=camera.eye.tolist(),
+                   look_at=camera.look_at.tolist(), light_dir=run.maps.light.direction.tolist(), samples=4)
+        static.append(time.perf_counter() - start)
+    return {"frames": frames, "per_frame_s": resident_s, "static_per_frame_s": float(np.median(static)),
+            "resident": done.resident}
+
+
 def obj_per_frame(rig, times, resolution: int, count: int = 3) -> dict:
     """The peer: each posed frame exported as an OBJ (trimesh) and voxelized by its own
     ``slicemap voxelize`` process, the way a user scripts it today; ``count`` frames spread over
@@ -208,6 +238,7 @@ def main() -> None:
         out["skinned_256"] = seq
         rigid = skinned_dragon(Path(tmp) / "dragon_rigid.gltf", rigid=True)
         out["rigid_512"], _, _ = sequence_seconds(rigid, 512, max(4, args.frames // 10), ctx, static_runs=3)
+        out["shadow_400x300"] = shadow_sequence(skinned, max(3, min(args.frames // 20, 6)), Path(tmp))
     out["load_end"] = _load()
     s = out["skinned_256"]
     e = s["end_to_end"]
@@ -227,6 +258,10 @@ def main() -> None:
     print(f"rigid dragon 512^3, {r['frames']} frames: {r['per_frame_s']:.3f} s/frame, static {r['static_s']:.3f} s "
           f"(same pose resident {r['same_pose_resident_s']:.3f} s: {r['same_pose_resident_s'] / r['static_s']:.2f}x), "
           f"{r['bytes_per_frame']} bytes per frame")
+    h = out["shadow_400x300"]
+    print(f"shadow of the skinned dragon, {h['frames']} frames at 400x300 (light 256, 2x2 samples): "
+          f"{h['per_frame_s']:.2f} s/frame as a sequence (whole loop: posing, framing, light maps, render, "
+          f"write), {h['static_per_frame_s']:.2f} s/frame rendering each posed frame as a static scene")
     if args.json:
         Path(args.json).write_text(json.dumps(out, indent=1))
 
