@@ -5,10 +5,12 @@ works: on GL, storage buffers uploaded once (rest positions and joint weights, j
 and morph ranges, morph deltas, the faces) and a pose compute shader (``pose.comp.glsl``) that
 writes each frame's grid coordinates into the vertex buffer both GL paths read; on the CPU, the
 numba posing kernel (``scene.posing``). Per frame only the matrix table (each entry already
-multiplied by the grid's world -> grid matrix, float32 3x4 rows) and the morph weights go to
-the GPU, and 24 bytes reset the frame's box, which the pose pass reduces on the GPU (min and
-max grid coordinates, read back before the voxelizers run: their footprint and word span, so
-no vertex is posed on the CPU per frame): ``bytes_per_frame`` says how many. A frame where an
+multiplied by the grid's world -> grid matrix, float32 3x4 rows; in a uniform block where it
+fits) and the morph weights go to the GPU: ``bytes_per_frame`` says how many. The frame's box
+(the voxelizers' footprint and word span) comes from its known world extent (the sequence's
+bounds), grown by the float32 error bound; without one, the pose pass reduces it on the GPU
+(24 bytes reset, read back before the voxelizers run), so no vertex is posed on the CPU per
+frame either way. A frame where an
 object's node starts or stops mirroring (its determinant changes sign: ``Rig.faces_at``) also
 rewrites that object's faces, winding reversed, in the resident face buffer (counted too).
 
