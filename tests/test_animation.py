@@ -127,8 +127,9 @@ def _static_reference(vertices, faces, grid, mode):
     v, f = grid_triangles(Scene.from_arrays(vertices, faces), grid)
     tris = v.astype(np.float64)[f]
     ratio = grid.eye_linear_ratio  # the slice mapping of a perspective grid (1 on orthographic ones)
-    return voxelize_cpu(tris, grid.width, grid.height, grid.depth, mode, ratio), ambiguous_cpu(
-        tris, grid.width, grid.height, grid.depth, mode, eye_linear_ratio=ratio)
+    ranges = grid.column_range  # a fitted grid's (None on regular ones)
+    return voxelize_cpu(tris, grid.width, grid.height, grid.depth, mode, ratio, ranges), ambiguous_cpu(
+        tris, grid.width, grid.height, grid.depth, mode, eye_linear_ratio=ratio, column_range=ranges)
 
 
 def _frames_case(path, times, backend, mode, gl_ctx, scan=None):
@@ -225,11 +226,19 @@ def test_cli_time_clamps_with_a_warning_and_bad_input_is_one_line(tmp_path, invo
     assert usage.exit_code == 2 and "{frame}" in usage.output
     missing = invoke("voxelize", scene, "--time", "1", "--animation", "nope", "-o", "x.exr")
     assert missing.exit_code == 1 and "no animation 'nope'" in missing.output
-    for extra, says in ((("--grid", "fitted"), "leave out --grid fitted"), (("--mode", "solid", "--robust"), "not with --robust")):
-        refused = invoke("voxelize", scene, "--frames", "0:1:0.5", *extra, "-o", "r_{frame}.exr")
-        lines = refused.output.strip().splitlines()
-        assert refused.exit_code == 2 and says in refused.output and len(lines) == 1, refused.output
+    refused = invoke("voxelize", scene, "--frames", "0:1:0.5", "--mode", "solid", "--robust", "-o", "r_{frame}.exr")
+    lines = refused.output.strip().splitlines()
+    assert refused.exit_code == 2 and "not with --robust" in refused.output and len(lines) == 1, refused.output
     assert not list(tmp_path.glob("r_*.exr"))
+    fitted = invoke("voxelize", scene, "--frames", "0:1:0.5", "--grid", "fitted", "-r", "32", "-o", "f_{frame}.exr",
+                    "--json")
+    assert fitted.exit_code == 0, fitted.output
+    doc = json.loads(fitted.output[fitted.output.index("{"):])
+    assert doc["resident_frames"] == 3
+    grids = [formats.read(f"f_{k}.exr").grid for k in range(3)]
+    assert all(g.is_fitted and g.same_as(grids[0]) for g in grids)  # one fitted grid for the sequence
+    shown = invoke("info", "f.json")  # the manifest's grid: its ranges from the frames' files
+    assert shown.exit_code == 0 and "fitted" in shown.output and "f_2.exr" in shown.output, shown.output
 
 
 def test_interrupted_sequence_leaves_whole_frames_and_a_truthful_manifest(tmp_path, monkeypatch):
@@ -333,6 +342,43 @@ def test_perspective_frames_are_resident_and_equal_the_static_voxels(tmp_path, g
         assert voxelizer.bytes_per_frame == 64 * len(rig.slots) + 4 * rig.morph_target_count  # 4 rows per matrix
         # without the extent (the box unknown) a perspective frame takes the static route
         voxelizer.frame(rig.pose(0.5))
+        assert voxelizer.resident_frames == len(frames)
+    finally:
+        gl_voxelizer.scan = saved
+        voxelizer.release()
+
+
+@pytest.mark.parametrize("scan,mode", [("compute", "surface"), ("raster", "surface"), ("raster", "solid")])
+def test_fitted_sequence_grid_holds_every_frame_and_frames_are_resident(tmp_path, gl_ctx, scan, mode):
+    """One fitted grid for the sequence (each column's range the union of the frames' own fits);
+    each frame, voxelized from the resident rig, equals the reference-posed mesh voxelized
+    statically on that fitted grid, whose ranges hold each frame's own fitted ranges."""
+    from slicemap_cli.effects.sequence import FrameTime, fit_sequence_grid, sequence_bounds
+    from slicemap_cli.grid import Grid
+    from slicemap_cli.scene.rig import load_rig
+    from slicemap_cli.voxelize import GLVoxelizer, fit_grid
+    from slicemap_cli.voxelize.sequence import FrameVoxelizer
+
+    path = animated_gltf(tmp_path / "gen.gltf")
+    rig = load_rig(path)
+    frames = [FrameTime(k, t) for k, t in enumerate([0.2, 0.9, 1.7])]
+    union, extents = sequence_bounds(rig, 0, frames)
+    grid = fit_sequence_grid(rig, 0, frames, Grid.for_bounds(union, resolution=40), mode)
+    assert grid.is_fitted and grid.empty_columns.any() and not grid.empty_columns.all()
+    gl_voxelizer = GLVoxelizer.of(gl_ctx)
+    saved, gl_voxelizer.scan = gl_voxelizer.scan, scan
+    voxelizer = FrameVoxelizer(rig, grid, mode, "gl", gl_ctx)
+    try:
+        for f, extent in zip(frames, extents):
+            got = voxelizer.frame(rig.pose(f.time), extent)
+            expected, ties = _static_reference(*posed(path, f.time), grid, mode)
+            assert expected.any()
+            assert not ((got.words ^ expected) & ~ties).any(), (f.time, scan, mode)
+            own = fit_grid(rig.scene_at(rig.pose(f.time)), grid.base(), mode).column_range
+            full = ~np.isnan(own[0])  # the sequence's range holds the frame's own wherever it has one
+            assert not np.isnan(grid.column_range[0][full]).any()
+            assert (grid.column_range[0][full] <= own[0][full]).all() and (grid.column_range[1][full] >= own[1][full]).all()
+        assert gl_voxelizer.last_path == scan
         assert voxelizer.resident_frames == len(frames)
     finally:
         gl_voxelizer.scan = saved

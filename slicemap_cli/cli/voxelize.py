@@ -178,17 +178,14 @@ def voxelize(
 def _run_animated(scenes: tuple[str, ...], output: str | None, mode: str, grid_opts: dict[str, Any], backend: str,
                   fmt: str | None, time_opts: dict[str, Any], quiet: bool, as_json: bool) -> None:
     """--time / --frames: one animated glTF posed per frame on one grid (the union of the frames'
-    bounds, or --bounds), each frame written to -o's pattern, plus the sequence manifest."""
+    bounds, or --bounds; --grid fitted: fitted to every frame), each frame written to -o's
+    pattern, plus the sequence manifest."""
     from .. import formats
-    from ..effects.sequence import report, run_sequence, sequence_bounds
+    from ..effects.sequence import fit_sequence_grid, report, run_sequence, sequence_bounds
     from ..formats.manifest import manifest_path
 
     if len(scenes) > 1:
         raise click.UsageError("--time/--frames take one animated scene")
-    if grid_opts.get("grid_kind") == "fitted":
-        raise click.UsageError("--grid fitted fits each column's slices to one static mesh; the frames of "
-                               "--time/--frames share one regular grid over every frame's bounds (orthographic, "
-                               "or perspective with --eye/--look-at): leave out --grid fitted")
     if grid_opts.get("robust") or grid_opts.get("stream"):
         raise click.UsageError(f"--time/--frames voxelize posed frames in memory, one grid for every frame: not "
                                f"with {'--robust' if grid_opts.get('robust') else '--stream'}")
@@ -213,6 +210,8 @@ def _run_animated(scenes: tuple[str, ...], output: str | None, mode: str, grid_o
         bounds = grid_opts.get("bounds")
         corners = [[x, y, z] for x in union[:, 0] for y in union[:, 1] for z in union[:, 2]]
         grid = options.build_grid(corners, union if bounds is None else bounds, grid_opts)
+        if grid_opts.get("grid_kind") == "fitted":  # one fit for every frame: the union of their ranges
+            grid = fit_sequence_grid(rig, index, frames, grid, mode)
         with options.progress_bar(f"voxelizing {len(frames)} frames", enabled=not quiet) as progress:
             run = run_sequence(rig, index, frames, grid, mode, backend, pattern, write, ctx=gl_ctx, extents=extents,
                                fps=time_opts.get("fps") or 24.0, progress=progress,

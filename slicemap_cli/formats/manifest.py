@@ -11,7 +11,8 @@
      "planned": 49, "complete": true,
      "frames": [{"frame": 0, "time": 0.0, "file": "walk_0000.exr", "voxels": 1234}, ...]}
 
-``file`` is relative to the manifest's folder. Every frame uses the one grid. The manifest is
+``file`` is relative to the manifest's folder. Every frame uses the one grid (a fitted grid's
+column ranges are in the frames' files, the manifest's grid says ``"fitted": true``). The manifest is
 rewritten (atomically) after each frame, so after an interruption it lists exactly the frames
 whose files are whole, with ``complete: false``. See docs/FORMAT.md.
 """
@@ -46,9 +47,18 @@ class Sequence:
         return self.path.parent / frame["file"]
 
     def grid(self):
+        """The sequence's grid; a fitted one (``"fitted": true``, from ``--grid fitted``) with the
+        column ranges its frames' files carry (the first frame's: every frame has the same)."""
         from ..grid import Grid
 
-        return Grid.from_metadata(self.doc["grid"])
+        meta = self.doc["grid"]
+        if meta.get("fitted"):
+            if self.frames:
+                from . import read
+
+                return read(self.frame_path(self.frames[0])).grid
+            meta = {k: v for k, v in meta.items() if k != "fitted"}  # no frame yet: the grid it was fitted on
+        return Grid.from_metadata(meta)
 
 
 def manifest_path(pattern: str) -> Path:

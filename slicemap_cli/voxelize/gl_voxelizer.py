@@ -143,10 +143,13 @@ class GLVoxelizer:
         """``run`` on geometry already on the GPU: ``buffers`` (vertex buffer of float32 grid
         coordinates, index buffer of uint32 triangles), ``counts`` (vertices, faces) and
         ``extent`` (2, 3) grid-space bounds that hold every vertex (for the footprint and the
-        words). Regular grids, surface and solid (and conservative through compute); None where
-        it cannot run so (the caller then uploads the vertices and calls ``run``)."""
-        if grid.column_range is not None or (mode == "conservative" and not self.compute):
+        words). Regular and fitted grids, surface and solid (and conservative through compute);
+        None where it cannot run so (the caller then uploads the vertices and calls ``run``)."""
+        if mode == "conservative" and not self.compute:
             return None
+        if (grid.column_range is not None and mode == "conservative"
+                and max(grid.width, grid.height) > self.limits["max_texture_size"]):
+            return None  # ``run`` says why (its ranges are one texture)
         words = np.zeros((grid.words, grid.height, grid.width), dtype=np.uint32)
         if counts[1] == 0:
             return words

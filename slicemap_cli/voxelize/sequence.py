@@ -308,9 +308,11 @@ class FrameVoxelizer:
 
 
 def _resident_grid(grid: Grid, backend: str = "gl") -> bool:
-    """Grids the resident path covers: regular (no fitted column ranges), orthographic, or
-    perspective on GL (the pose pass divides)."""
-    return grid.column_range is None and (grid.is_affine or backend == "gl")
+    """Grids the resident path covers: orthographic (regular, or fitted on GL: the ranges ride
+    with the grid), or regular perspective on GL (the pose pass divides)."""
+    if grid.column_range is not None:
+        return grid.is_affine and backend == "gl"
+    return grid.is_affine or backend == "gl"
 
 
 def _error_bound(rig: Rig, pose: Pose, radius: float, delta: float, rows: int = 3) -> float:

@@ -80,6 +80,22 @@ def sequence_bounds(rig: Rig, animation: int, frames: list[FrameTime],
     return np.stack([stacked[:, 0].min(axis=0), stacked[:, 1].max(axis=0)]), extents
 
 
+def fit_sequence_grid(rig: Rig, animation: int, frames: list[FrameTime], grid: Grid, mode: str) -> Grid:
+    """``grid`` (regular, orthographic) fitted to every frame at once: each column's range is
+    the union of the ranges ``voxelize.fit_grid`` gives each posed frame (the nearest near, the
+    farthest far; empty where every frame's is), so one fitted grid serves the whole sequence
+    and holds every voxel each frame's own fit would."""
+    from ...voxelize import fit_grid
+
+    near = far = None
+    for f in frames:
+        ranges = fit_grid(rig.scene_at(rig.pose(f.time, animation)), grid, mode).column_range
+        near = ranges[0] if near is None else np.fmin(near, ranges[0])
+        far = ranges[1] if far is None else np.fmax(far, ranges[1])
+    assert near is not None and far is not None
+    return grid.fitted(np.ascontiguousarray(np.stack([near, far]), dtype=np.float32))
+
+
 @dataclass
 class SequenceRun:
     manifest: Path | None
