@@ -383,3 +383,35 @@ def test_fitted_sequence_grid_holds_every_frame_and_frames_are_resident(tmp_path
     finally:
         gl_voxelizer.scan = saved
         voxelizer.release()
+
+
+def test_conservative_frames_are_resident_and_miss_no_voxel(tmp_path, gl_ctx):
+    """Conservative mode (GL compute): each resident frame holds every voxel the exact
+    triangle/box test gives the reference-posed mesh, and matches the static GL run of the
+    posed scene but for voxels the float32 posing puts on the other side of a box face."""
+    from slicemap_cli.effects.sequence import FrameTime, sequence_bounds
+    from slicemap_cli.grid import Grid
+    from slicemap_cli.scene import Scene
+    from slicemap_cli.scene.rig import load_rig
+    from slicemap_cli.slicemap import popcount
+    from slicemap_cli.voxelize import grid_triangles, voxelize
+    from slicemap_cli.voxelize.conservative_cpu import conservative_cpu
+    from slicemap_cli.voxelize.sequence import FrameVoxelizer
+
+    path = animated_gltf(tmp_path / "gen.gltf")
+    rig = load_rig(path)
+    frames = [FrameTime(k, t) for k, t in enumerate([0.4, 1.4])]
+    union, extents = sequence_bounds(rig, 0, frames)
+    grid = Grid.for_bounds(union, resolution=40)
+    voxelizer = FrameVoxelizer(rig, grid, "conservative", "gl", gl_ctx)
+    try:
+        for f, extent in zip(frames, extents):
+            got = voxelizer.frame(rig.pose(f.time), extent).words
+            v, faces = grid_triangles(Scene.from_arrays(*posed(path, f.time)), grid)
+            exact = conservative_cpu(v.astype(np.float64)[faces], grid.width, grid.height, grid.depth)
+            assert exact.any() and not (exact & ~got).any(), f.time
+            static = voxelize(rig.scene_at(rig.pose(f.time)), grid, "conservative", "gl", gl_ctx).words
+            assert int(popcount(got ^ static).sum()) <= 0.002 * int(popcount(static).sum()), f.time
+        assert voxelizer.resident_frames == len(frames)
+    finally:
+        voxelizer.release()
