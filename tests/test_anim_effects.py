@@ -147,8 +147,9 @@ def _assert_resident(doc, frames):
     assert 0 < resident["bytes_per_frame"] < resident["bytes_once"], resident
 
 
-@pytest.mark.parametrize("backend,scan", [("gl", "compute"), ("gl", "raster"), ("cpu", None)])
-def test_refract_frames_of_rigid_motion_equal_static_renders(tmp_path, invoke, monkeypatch, backend, scan):
+@pytest.mark.parametrize("backend,scan,kind", [("gl", "compute", "regular"), ("gl", "raster", "regular"),
+                                               ("cpu", None, "regular"), ("gl", "raster", "fitted")])
+def test_refract_frames_of_rigid_motion_equal_static_renders(tmp_path, invoke, monkeypatch, backend, scan, kind):
     from slicemap_cli.effects.refract import run_refract
 
     monkeypatch.chdir(tmp_path)
@@ -156,7 +157,7 @@ def test_refract_frames_of_rigid_motion_equal_static_renders(tmp_path, invoke, m
         monkeypatch.setenv("SLICEMAP_GL_SCAN", scan)
     scene = animated_gltf(tmp_path / "rigid.gltf", _rigid_only)
     result = invoke("refract", scene, "--frames", "0.2:1.7:0.75", "-r", "32", *SMALL, "-o", "rigid.png",
-                    "--backend", backend, "--json")
+                    "--backend", backend, "--grid", kind, "--json")
     assert result.exit_code == 0, result.output
     doc = json.loads(result.output[result.output.index("{"):])
     if backend == "gl":
@@ -168,12 +169,14 @@ def test_refract_frames_of_rigid_motion_equal_static_renders(tmp_path, invoke, m
 
     with Image.open("rigid.png") as animation:
         assert animation.format == "PNG" and animation.n_frames == 3
-    assert len({json.dumps(f["run"]["grid"], sort_keys=True) for f in doc["frames"]}) == 1
+    # one grid for the sequence (fitted: each frame's solid fitted on that one grid, as its static render is)
+    assert len({json.dumps({k: v for k, v in f["run"]["grid"].items() if k != "fitted"}, sort_keys=True)
+                for f in doc["frames"]}) == 1
     for frame in doc["frames"]:
         obj = _write_obj(tmp_path / f"rigid_{frame['frame']}.obj", *posed(scene, frame["time"]), _face_counts(scene))
         static = tmp_path / f"static_{frame['frame']}.png"
         run_refract(str(obj), str(static), resolution=32, bounds=np.asarray(doc["bounds"]), size=(80, 60),
-                    samples=1, backend=backend)
+                    samples=1, backend=backend, grid_kind=kind)
         _assert_same_picture(frame["file"], static)
 
 

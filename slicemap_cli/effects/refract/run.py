@@ -99,8 +99,8 @@ def run_refract(
     from ``scene_path``, which names it) and ``bounds`` (2, 3) the box the grid, the default
     camera and the backdrop are made for instead of the object's own (every frame's box, so the
     frames of a sequence share them); ``ctx`` a GL context to use (kept), ``voxels``
-    (callable(scene, grid) -> Slicemap) what voxelizes the solid on a regular grid instead of
-    ``voxelize`` (the frame's resident geometry).
+    (callable(scene, grid) -> Slicemap) what voxelizes the solid on its grid (regular or fitted)
+    instead of ``voxelize`` (the frame's resident geometry).
     """
     start = time.perf_counter()
     timings = Timings()
@@ -180,7 +180,7 @@ def object_solid(scene: Scene, slicemap_path: str | None, fmt: str | None, resol
     with timings.timed("voxelize"):
         if grid_kind == "fitted":
             grid = fit_grid(scene, grid, "solid")
-        elif voxels is not None:
+        if voxels is not None:
             return voxels(scene, grid)
         return voxelize(scene, grid, mode="solid", backend=backend, ctx=gl_ctx)
 
