@@ -340,9 +340,17 @@ def test_perspective_frames_are_resident_and_equal_the_static_voxels(tmp_path, g
         assert gl_voxelizer.last_path == scan
         assert voxelizer.resident_frames == len(frames)
         assert voxelizer.bytes_per_frame == 64 * len(rig.slots) + 4 * rig.morph_target_count  # 4 rows per matrix
-        # without the extent (the box unknown) a perspective frame takes the static route
-        voxelizer.frame(rig.pose(0.5))
-        assert voxelizer.resident_frames == len(frames)
+        # without the extent the pose pass reduces the box and the least q on the GPU
+        got = voxelizer.frame(rig.pose(0.5)).words
+        expected, ties = _static_reference(*posed(path, 0.5), grid, mode)
+        assert not ((got ^ expected) & ~ties).any()
+        assert voxelizer.resident_frames == len(frames) + 1
+        assert voxelizer.bytes_per_frame == 64 * len(rig.slots) + 4 * rig.morph_target_count + 28
+        # an eye amid the geometry (some vertices behind it): that frame is clipped by the static route
+        inside = Grid.for_perspective(centre, centre + [1.0, 0.0, 0.0], 50.0, points=corners[corners[:, 0] > centre[0]],
+                                      size=(40, 40, 64))
+        clipped = voxelizer.frame(rig.pose(0.5), grid=inside)
+        assert voxelizer.resident_frames == len(frames) + 1 and clipped.grid is inside
     finally:
         gl_voxelizer.scan = saved
         voxelizer.release()

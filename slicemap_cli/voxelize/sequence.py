@@ -16,9 +16,11 @@ rewrites that object's faces, winding reversed, in the resident face buffer (cou
 
 A frame whose geometry reaches outside the grid's columns (``inside`` False: it must be
 clipped), and grids the resident path does not cover (fitted), take the static route instead:
-the posed ``Scene`` through ``voxelize``. Perspective grids are resident on GL when the frame's
-world extent is known and lies wholly in front of the eye (nothing to clip): the matrix table
-then has the grid's 4th row too, and the pose pass divides by it. Results equal voxelizing the posed
+the posed ``Scene`` through ``voxelize``. Perspective grids are resident on GL when nothing needs
+clipping at the eye: the matrix table then has the grid's 4th row too, and the pose pass divides
+by it; the frame's box comes from its world extent where every corner of that lies in front of
+the eye, else from the pose pass's reduction, which then also finds the least q (a frame with
+a vertex nearer than half the grid's near distance takes the static route). Results equal voxelizing the posed
 mesh as a static scene (outside the tie mask: float32 posing on the GPU).
 
 ``objects`` (rig object indices) voxelizes only those objects' faces (their faces alone go up,
@@ -92,7 +94,7 @@ class FrameVoxelizer:
                 "faces": ctx.buffer(faces if len(faces) else np.zeros((1, 3), np.uint32)),
                 "matrices": ctx.buffer(reserve=max(64 * len(rig.slots), 64)),
                 "weights": ctx.buffer(reserve=max(4 * rig.morph_target_count, 4)),
-                "bounds": ctx.buffer(reserve=24),
+                "bounds": ctx.buffer(reserve=28),  # min x, y, z, max x, y, z (+ min q, perspective)
             }
         used = np.flatnonzero((rig.influence != 0).any(axis=0))
         self._influences = int(used[-1]) + 1 if len(used) else 1
@@ -180,19 +182,20 @@ class FrameVoxelizer:
     def _gl_frame(self, pose: Pose, grid: Grid, extent: np.ndarray | None = None) -> np.ndarray | None:
         gl_state, ctx = self._gl, self.ctx
         projective = not grid.is_affine
-        if projective and extent is None:  # the box (and that nothing needs clipping) comes from the extent
-            return None
         known = self._known_box(pose, grid, extent) if extent is not None else None
-        if known is None and projective:
-            return None
+        near = float(grid.view.get("near", 0.0)) if projective else 0.0
+        if known is None and projective and not near > 0.0:
+            return None  # the static route's clipping distance depends on every vertex
         self.bytes_per_frame = self._pose_pass(pose, self.grid_matrices(pose, grid), projective, reduce=known is None)
         n = len(self.rig.rest)
         if known is not None:
             box = known
-        else:
+        else:  # the box the pose pass reduced (and, perspective, its least q: nothing to clip?)
             with self.timings.timed("bounds"):
-                ordered = np.frombuffer(gl_state["bounds"].read(), dtype=np.uint32)
-            box = self._inside(*_from_ordered(ordered).reshape(2, 3), grid)
+                ordered = _from_ordered(np.frombuffer(gl_state["bounds"].read(28 if projective else 24), dtype=np.uint32))
+            if projective and not ordered[6] >= 0.5 * near * (1.0 + 1e-5):  # (float32 q: a hair's margin)
+                return None
+            box = self._inside(*ordered[:6].reshape(2, 3), grid)
         if box is None:
             return None
         voxelizer = GLVoxelizer.of(ctx)
@@ -211,7 +214,8 @@ class FrameVoxelizer:
             gl_state["matrices"].write(table.tobytes())
             if len(weights):
                 gl_state["weights"].write(weights.tobytes())
-        sent = table.nbytes + weights.nbytes + (len(_EMPTY_BOUNDS) if reduce else 0) + self._sync_winding(pose)
+        reset = _EMPTY_BOUNDS + (_EMPTY_BOUNDS[:4] if projective else b"")  # + min q
+        sent = table.nbytes + weights.nbytes + (len(reset) if reduce else 0) + self._sync_winding(pose)
         n = len(self.rig.rest)
         program, uniform_matrices = self._program(projective)
         for binding, key in enumerate(("posed", "floats", "ints", "deltas", "matrices", "weights")):
@@ -220,7 +224,7 @@ class FrameVoxelizer:
             else:
                 gl_state[key].bind_to_storage_buffer(binding)
         if reduce:
-            gl_state["bounds"].write(_EMPTY_BOUNDS)
+            gl_state["bounds"].write(reset)
         gl_state["bounds"].bind_to_storage_buffer(6)
         program["u_pick"].value = 0 if reduce else 2  # 2: pose only, the box is known
         program["u_count"].value = n

@@ -28,7 +28,7 @@ layout(std140, binding = 0) uniform Matrices { vec4 matrices[MATRIX_ROWS]; };  /
 layout(std430, binding = 4) readonly buffer Matrices { vec4 matrices[]; };     // 3 rows per entry
 #endif
 layout(std430, binding = 5) readonly buffer Weights { float weights[]; };
-layout(std430, binding = 6) coherent buffer Bounds { uint bounds[6]; };
+layout(std430, binding = 6) coherent buffer Bounds { uint bounds[]; };  // 6 (+ min q: PROJECTIVE)
 layout(std430, binding = 7) buffer Picked { uint picked_count; uint picked[]; };
 uniform uint u_count;
 uniform uint u_influences;
@@ -44,6 +44,8 @@ uint ordered(float x) {  // a uint that sorts as the float does
     uint b = floatBitsToUint(x);
     return (b & 0x80000000u) != 0u ? ~b : b | 0x80000000u;
 }
+
+float posed_q = 1.0;  // the last posed vertex's q (PROJECTIVE)
 
 vec3 posed_at(uint v) {
     uint f = v * 11u, i = v * 11u;
@@ -68,6 +70,7 @@ vec3 posed_at(uint v) {
 #endif
     }
 #if PROJECTIVE
+    posed_q = q;
     out_p /= q;
 #endif
     posed[v * 3u] = out_p.x;
@@ -94,4 +97,9 @@ void main() {
         if (key < bounds[c]) atomicMin(bounds[c], key);
         if (key > bounds[3 + c]) atomicMax(bounds[3 + c], key);
     }
+#if PROJECTIVE
+    // the least q, so the caller knows whether any vertex is too near the eye (it must be clipped)
+    uint key_q = ordered(posed_q);
+    if (key_q < bounds[6]) atomicMin(bounds[6], key_q);
+#endif
 }
