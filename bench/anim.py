@@ -96,24 +96,31 @@ def _load() -> str:
     return "%.2f %.2f %.2f" % os.getloadavg()
 
 
-def sequence_seconds(path: Path, resolution: int, frames: int, ctx, static_runs: int = 5) -> tuple[dict, object, list]:
-    """Per-frame seconds of ``FrameVoxelizer.frame`` over ``frames`` frames (the first, which
-    compiles, left out), the stages of a frame (pose pass, upload, scan, readback), and one static
-    in-process voxelization of a middle frame's pose (posed mesh given, as a static scene is),
-    best of ``static_runs``, interleaved with resident frames of that same pose."""
+def _sequence_grid(path: Path, frames: int, resolution: int, ctx) -> tuple:
+    """(rig, frame times over the 2 s clip, per-frame extents, the sequence's grid, seconds per
+    frame of the up-front bounds)."""
     from slicemap_cli.effects.sequence import FrameTime, sequence_bounds
     from slicemap_cli.grid import Grid
     from slicemap_cli.scene.rig import load_rig
-    from slicemap_cli.timings import Timings
-    from slicemap_cli.voxelize import voxelize
-    from slicemap_cli.voxelize.sequence import FrameVoxelizer
 
     rig = load_rig(path)
     times = [FrameTime(k, 2.0 * k / frames) for k in range(frames)]
     start = time.perf_counter()
     union, extents = sequence_bounds(rig, 0, times, ctx)
     bounds_s = (time.perf_counter() - start) / frames
-    grid = Grid.for_bounds(union, resolution=resolution)
+    return rig, times, extents, Grid.for_bounds(union, resolution=resolution), bounds_s
+
+
+def sequence_seconds(path: Path, resolution: int, frames: int, ctx, static_runs: int = 5) -> tuple[dict, object, list]:
+    """Per-frame seconds of ``FrameVoxelizer.frame`` over ``frames`` frames (the first, which
+    compiles, left out), the stages of a frame (pose pass, upload, scan, readback), and one static
+    in-process voxelization of a middle frame's pose (posed mesh given, as a static scene is),
+    best of ``static_runs``, interleaved with resident frames of that same pose."""
+    from slicemap_cli.timings import Timings
+    from slicemap_cli.voxelize import voxelize
+    from slicemap_cli.voxelize.sequence import FrameVoxelizer
+
+    rig, times, extents, grid, bounds_s = _sequence_grid(path, frames, resolution, ctx)
     stages = Timings()
     vox = FrameVoxelizer(rig, grid, "surface", "gl", ctx, stages)
     per = []
@@ -147,20 +154,14 @@ def sequence_end_to_end(path: Path, resolution: int, frames: int, ctx, folder: P
     """``run_sequence`` as the CLI runs it: every frame voxelized and written (.exr, atomic) and the
     manifest rewritten after each; seconds per frame of the whole loop and of its stages."""
     from slicemap_cli import formats
-    from slicemap_cli.effects.sequence import FrameTime, run_sequence, sequence_bounds
-    from slicemap_cli.grid import Grid
-    from slicemap_cli.scene.rig import load_rig
+    from slicemap_cli.effects.sequence import run_sequence
 
-    rig = load_rig(path)
-    times = [FrameTime(k, 2.0 * k / frames) for k in range(frames)]
+    rig, times, extents, grid, bounds_s = _sequence_grid(path, frames, resolution, ctx)
     start = time.perf_counter()
-    union, extents = sequence_bounds(rig, 0, times, ctx)
-    bounds_s = (time.perf_counter() - start) / frames
-    grid = Grid.for_bounds(union, resolution=resolution)
     run = run_sequence(rig, 0, times, grid, "surface", "gl", str(folder / "f_{frame:04d}.exr"),
                        lambda sm, name: formats.write(sm, name), ctx=ctx, extents=extents,
                        manifest=folder / "f.json")
-    total = time.perf_counter() - start
+    total = time.perf_counter() - start + bounds_s * frames  # the up-front bounds included
     stages = {k: v / frames for k, v in run.timings.stages.items()}
     stages["bounds (up front)"] = bounds_s
     return {"frames": frames, "per_frame_s": total / frames, "voxelize_per_frame_s": float(np.median(run.seconds[1:])),
