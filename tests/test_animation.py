@@ -126,8 +126,10 @@ def _static_reference(vertices, faces, grid, mode):
 
     v, f = grid_triangles(Scene.from_arrays(vertices, faces), grid)
     tris = v.astype(np.float64)[f]
-    return voxelize_cpu(tris, grid.width, grid.height, grid.depth, mode), ambiguous_cpu(
-        tris, grid.width, grid.height, grid.depth, mode)
+    ratio = grid.eye_linear_ratio  # the slice mapping of a perspective grid (1 on orthographic ones)
+    ranges = grid.column_range  # a fitted grid's (None on regular ones)
+    return voxelize_cpu(tris, grid.width, grid.height, grid.depth, mode, ratio, ranges), ambiguous_cpu(
+        tris, grid.width, grid.height, grid.depth, mode, eye_linear_ratio=ratio, column_range=ranges)
 
 
 def _frames_case(path, times, backend, mode, gl_ctx, scan=None):
@@ -147,8 +149,10 @@ def _frames_case(path, times, backend, mode, gl_ctx, scan=None):
     if scan:
         gl_voxelizer.scan = scan
     try:
-        for f, extent in zip(frames, extents):
-            got = voxelizer.frame(rig.pose(f.time), extent).words
+        for k, (f, extent) in enumerate(zip(frames, extents)):
+            # on GL every other frame without its extent: the pose pass reduces the box on the GPU
+            known = extent if backend == "cpu" or k % 2 == 0 else None
+            got = voxelizer.frame(rig.pose(f.time), known).words
             expected, ties = _static_reference(*posed(path, f.time), grid, mode)
             assert expected.any()
             assert not ((got ^ expected) & ~ties).any(), (path, f.time, backend, mode)
@@ -166,8 +170,9 @@ def _frames_case(path, times, backend, mode, gl_ctx, scan=None):
 def test_frames_equal_the_posed_mesh_voxelized_statically(tmp_path, gl_ctx, backend, scan, mode):
     path = animated_gltf(tmp_path / "gen.gltf")
     voxelizer = _frames_case(path, [0.2, 0.9, 1.7], backend, mode, gl_ctx, scan)
-    if backend == "gl":  # per frame only the matrix table (3 rows of 4 float32), the morph weights, the box reset
-        assert voxelizer.bytes_per_frame == 48 * len(voxelizer.rig.slots) + 4 * voxelizer.rig.morph_target_count + 24
+    if backend == "gl":  # per frame only the matrix table (3 rows of 4 float32) and the morph weights (the
+        # last frame's box was known; the others' also reset the 24-byte box the pose pass reduces)
+        assert voxelizer.bytes_per_frame == 48 * len(voxelizer.rig.slots) + 4 * voxelizer.rig.morph_target_count
 
 
 @pytest.mark.skipif(not SHARED_FILES, reason="../shared/scenes/animated is not present")
@@ -221,6 +226,19 @@ def test_cli_time_clamps_with_a_warning_and_bad_input_is_one_line(tmp_path, invo
     assert usage.exit_code == 2 and "{frame}" in usage.output
     missing = invoke("voxelize", scene, "--time", "1", "--animation", "nope", "-o", "x.exr")
     assert missing.exit_code == 1 and "no animation 'nope'" in missing.output
+    refused = invoke("voxelize", scene, "--frames", "0:1:0.5", "--mode", "solid", "--robust", "-o", "r_{frame}.exr")
+    lines = refused.output.strip().splitlines()
+    assert refused.exit_code == 2 and "not with --robust" in refused.output and len(lines) == 1, refused.output
+    assert not list(tmp_path.glob("r_*.exr"))
+    fitted = invoke("voxelize", scene, "--frames", "0:1:0.5", "--grid", "fitted", "-r", "32", "-o", "f_{frame}.exr",
+                    "--json")
+    assert fitted.exit_code == 0, fitted.output
+    doc = json.loads(fitted.output[fitted.output.index("{"):])
+    assert doc["resident_frames"] == 3
+    grids = [formats.read(f"f_{k}.exr").grid for k in range(3)]
+    assert all(g.is_fitted and g.same_as(grids[0]) for g in grids)  # one fitted grid for the sequence
+    shown = invoke("info", "f.json")  # the manifest's grid: its ranges from the frames' files
+    assert shown.exit_code == 0 and "fitted" in shown.output and "f_2.exr" in shown.output, shown.output
 
 
 def test_interrupted_sequence_leaves_whole_frames_and_a_truthful_manifest(tmp_path, monkeypatch):
@@ -249,3 +267,159 @@ def test_interrupted_sequence_leaves_whole_frames_and_a_truthful_manifest(tmp_pa
     assert [f["frame"] for f in seq.frames] == [0, 1]
     assert all(formats.read(seq.frame_path(f)).count() == f["voxels"] for f in seq.frames)
     assert not list(tmp_path.glob(".*.tmp"))
+
+
+@pytest.mark.parametrize("scan", ["compute", "raster"])
+def test_object_subset_on_a_grid_per_frame_equals_the_static_sub_scene(tmp_path, gl_ctx, scan):
+    """What animated shadow/refract ask of the resident rig: only some objects (an opacity layer,
+    out of order), on a light grid that changes per frame (a light turning with its node)."""
+    from slicemap_cli.effects.sequence import FrameTime, sequence_bounds
+    from slicemap_cli.grid import Grid
+    from slicemap_cli.scene.rig import load_rig
+    from slicemap_cli.voxelize import GLVoxelizer
+    from slicemap_cli.voxelize.sequence import FrameVoxelizer
+
+    path = animated_gltf(tmp_path / "gen.gltf")
+    rig = load_rig(path)
+    frames = [FrameTime(k, t) for k, t in enumerate([0.2, 1.3])]
+    union, _ = sequence_bounds(rig, 0, frames)
+    corners = np.array([[x, y, z] for x in union[:, 0] for y in union[:, 1] for z in union[:, 2]])
+    subset = [len(rig.objects) - 1, 0]
+    gl_voxelizer = GLVoxelizer.of(gl_ctx)
+    saved, gl_voxelizer.scan = gl_voxelizer.scan, scan
+    voxelizer = None
+    try:
+        for f, direction in zip(frames, [(-0.4, -1.0, -0.3), (0.5, -1.0, 0.2)]):
+            grid = Grid.for_view(corners, direction, resolution=40)
+            if voxelizer is None:
+                voxelizer = FrameVoxelizer(rig, grid, "surface", "gl", gl_ctx, objects=subset)
+            got = voxelizer.frame(rig.pose(f.time), grid=grid)
+            assert got.grid is grid
+            vertices, faces = posed(path, f.time)
+            rows = [faces[o.first_face:o.first_face + o.face_count] for o in (rig.objects[k] for k in subset)]
+            expected, ties = _static_reference(vertices, np.concatenate(rows), grid, "surface")
+            assert expected.any()
+            assert not ((got.words ^ expected) & ~ties).any(), (f.time, scan)
+        assert gl_voxelizer.last_path == scan
+        assert voxelizer.resident_frames == len(frames)
+        # only the subset's faces went up once; per frame the matrices, weights and the box reset
+        assert voxelizer.bytes_per_frame == 48 * len(rig.slots) + 4 * rig.morph_target_count + 24
+    finally:
+        gl_voxelizer.scan = saved
+        if voxelizer is not None:
+            voxelizer.release()
+
+
+@pytest.mark.parametrize("scan,mode", [("compute", "surface"), ("raster", "surface"), ("compute", "solid")])
+def test_perspective_frames_are_resident_and_equal_the_static_voxels(tmp_path, gl_ctx, scan, mode):
+    """A perspective grid (--eye/--look-at, a spot light's grid): the pose pass divides by q;
+    each frame equals the reference-posed mesh voxelized statically on that grid."""
+    from slicemap_cli.effects.sequence import FrameTime, sequence_bounds
+    from slicemap_cli.grid import Grid
+    from slicemap_cli.scene.rig import load_rig
+    from slicemap_cli.voxelize import GLVoxelizer
+    from slicemap_cli.voxelize.sequence import FrameVoxelizer
+
+    path = animated_gltf(tmp_path / "gen.gltf")
+    rig = load_rig(path)
+    frames = [FrameTime(k, t) for k, t in enumerate([0.2, 0.9, 1.7])]
+    union, extents = sequence_bounds(rig, 0, frames)
+    corners = np.array([[x, y, z] for x in union[:, 0] for y in union[:, 1] for z in union[:, 2]])
+    centre = union.mean(axis=0)
+    grid = Grid.for_perspective(centre + [1.5, 2.0, 6.0], centre, 50.0, points=corners, size=(40, 40, 64))
+    assert not grid.is_affine
+    gl_voxelizer = GLVoxelizer.of(gl_ctx)
+    saved, gl_voxelizer.scan = gl_voxelizer.scan, scan
+    voxelizer = FrameVoxelizer(rig, grid, mode, "gl", gl_ctx)
+    try:
+        for f, extent in zip(frames, extents):
+            got = voxelizer.frame(rig.pose(f.time), extent).words
+            expected, ties = _static_reference(*posed(path, f.time), grid, mode)
+            assert expected.any()
+            assert not ((got ^ expected) & ~ties).any(), (f.time, scan, mode)
+        assert gl_voxelizer.last_path == scan
+        assert voxelizer.resident_frames == len(frames)
+        assert voxelizer.bytes_per_frame == 64 * len(rig.slots) + 4 * rig.morph_target_count  # 4 rows per matrix
+        # without the extent the pose pass reduces the box and the least q on the GPU
+        got = voxelizer.frame(rig.pose(0.5)).words
+        expected, ties = _static_reference(*posed(path, 0.5), grid, mode)
+        assert not ((got ^ expected) & ~ties).any()
+        assert voxelizer.resident_frames == len(frames) + 1
+        assert voxelizer.bytes_per_frame == 64 * len(rig.slots) + 4 * rig.morph_target_count + 28
+        # an eye amid the geometry (some vertices behind it): that frame is clipped by the static route
+        inside = Grid.for_perspective(centre, centre + [1.0, 0.0, 0.0], 50.0, points=corners[corners[:, 0] > centre[0]],
+                                      size=(40, 40, 64))
+        clipped = voxelizer.frame(rig.pose(0.5), grid=inside)
+        assert voxelizer.resident_frames == len(frames) + 1 and clipped.grid is inside
+    finally:
+        gl_voxelizer.scan = saved
+        voxelizer.release()
+
+
+@pytest.mark.parametrize("scan,mode", [("compute", "surface"), ("raster", "surface"), ("raster", "solid")])
+def test_fitted_sequence_grid_holds_every_frame_and_frames_are_resident(tmp_path, gl_ctx, scan, mode):
+    """One fitted grid for the sequence (each column's range the union of the frames' own fits);
+    each frame, voxelized from the resident rig, equals the reference-posed mesh voxelized
+    statically on that fitted grid, whose ranges hold each frame's own fitted ranges."""
+    from slicemap_cli.effects.sequence import FrameTime, fit_sequence_grid, sequence_bounds
+    from slicemap_cli.grid import Grid
+    from slicemap_cli.scene.rig import load_rig
+    from slicemap_cli.voxelize import GLVoxelizer, fit_grid
+    from slicemap_cli.voxelize.sequence import FrameVoxelizer
+
+    path = animated_gltf(tmp_path / "gen.gltf")
+    rig = load_rig(path)
+    frames = [FrameTime(k, t) for k, t in enumerate([0.2, 0.9, 1.7])]
+    union, extents = sequence_bounds(rig, 0, frames)
+    grid = fit_sequence_grid(rig, 0, frames, Grid.for_bounds(union, resolution=40), mode)
+    assert grid.is_fitted and grid.empty_columns.any() and not grid.empty_columns.all()
+    gl_voxelizer = GLVoxelizer.of(gl_ctx)
+    saved, gl_voxelizer.scan = gl_voxelizer.scan, scan
+    voxelizer = FrameVoxelizer(rig, grid, mode, "gl", gl_ctx)
+    try:
+        for f, extent in zip(frames, extents):
+            got = voxelizer.frame(rig.pose(f.time), extent)
+            expected, ties = _static_reference(*posed(path, f.time), grid, mode)
+            assert expected.any()
+            assert not ((got.words ^ expected) & ~ties).any(), (f.time, scan, mode)
+            own = fit_grid(rig.scene_at(rig.pose(f.time)), grid.base(), mode).column_range
+            full = ~np.isnan(own[0])  # the sequence's range holds the frame's own wherever it has one
+            assert not np.isnan(grid.column_range[0][full]).any()
+            assert (grid.column_range[0][full] <= own[0][full]).all() and (grid.column_range[1][full] >= own[1][full]).all()
+        assert gl_voxelizer.last_path == scan
+        assert voxelizer.resident_frames == len(frames)
+    finally:
+        gl_voxelizer.scan = saved
+        voxelizer.release()
+
+
+def test_conservative_frames_are_resident_and_miss_no_voxel(tmp_path, gl_ctx):
+    """Conservative mode (GL compute): each resident frame holds every voxel the exact
+    triangle/box test gives the reference-posed mesh, and matches the static GL run of the
+    posed scene but for voxels the float32 posing puts on the other side of a box face."""
+    from slicemap_cli.effects.sequence import FrameTime, sequence_bounds
+    from slicemap_cli.grid import Grid
+    from slicemap_cli.scene import Scene
+    from slicemap_cli.scene.rig import load_rig
+    from slicemap_cli.slicemap import popcount
+    from slicemap_cli.voxelize import grid_triangles, voxelize
+    from slicemap_cli.voxelize.conservative_cpu import conservative_cpu
+    from slicemap_cli.voxelize.sequence import FrameVoxelizer
+
+    path = animated_gltf(tmp_path / "gen.gltf")
+    rig = load_rig(path)
+    frames = [FrameTime(k, t) for k, t in enumerate([0.4, 1.4])]
+    union, extents = sequence_bounds(rig, 0, frames)
+    grid = Grid.for_bounds(union, resolution=40)
+    voxelizer = FrameVoxelizer(rig, grid, "conservative", "gl", gl_ctx)
+    try:
+        for f, extent in zip(frames, extents):
+            got = voxelizer.frame(rig.pose(f.time), extent).words
+            v, faces = grid_triangles(Scene.from_arrays(*posed(path, f.time)), grid)
+            exact = conservative_cpu(v.astype(np.float64)[faces], grid.width, grid.height, grid.depth)
+            assert exact.any() and not (exact & ~got).any(), f.time
+            static = voxelize(rig.scene_at(rig.pose(f.time)), grid, "conservative", "gl", gl_ctx).words
+            assert int(popcount(got ^ static).sum()) <= 0.002 * int(popcount(static).sum()), f.time
+        assert voxelizer.resident_frames == len(frames)
+    finally:
+        voxelizer.release()

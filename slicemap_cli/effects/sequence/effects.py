@@ -13,6 +13,16 @@ frames' bounds (``sequence_bounds``):
 - refract (rigid motion only: node TRS, no skins or morph targets): the solid grid, the default
   camera and the backdrop are made for that box.
 
+The voxels of every frame come from the rig's resident geometry (``voxelize.sequence.
+FrameVoxelizer``, one per opacity layer or selection, on one GL context for the whole sequence):
+the rig goes up once, and per frame only its matrix table and morph weights, on both GL paths
+(compute and raster scans), orthographic or perspective (a spot light's) light grids; a grid the
+resident path does not cover (``--grid fitted``), or a frame that leaves the grid, takes the
+static route for that frame.
+A shadow sequence's camera pass gets its vertex buffer from the same rig (``ResidentCorners``:
+the pose pass and ``corners.comp.glsl``), not from corners built and uploaded per frame; the
+posed ``Scene`` (numba, ``Rig.scene_at``) still gives the framing, the light and the depth range.
+
 A sequence writes ``STEM_{frame:04d}.png`` beside ``output`` and the animated picture (an APNG
 for .png, a GIF for .gif) to ``output`` itself, as ``view`` does for a manifest; one pose (``--time``)
 writes ``output`` alone.
@@ -21,6 +31,7 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass, field, replace
+from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
@@ -46,11 +57,106 @@ class PictureSequence:
     fps: float
     sequence: bool
     runs: list[Any] = field(default_factory=list)
+    resident: dict[str, int] = field(default_factory=dict)
 
     def report(self, frame_report: Callable[[Any], dict[str, Any]]) -> dict[str, Any]:
         return {"output": self.output, "animated": self.sequence, "fps": self.fps,
-                "bounds": self.bounds.tolist(), "frames": [
+                "bounds": self.bounds.tolist(), "resident": self.resident, "frames": [
                     dict(f, **{"run": frame_report(run)}) for f, run in zip(self.frames, self.runs)]}
+
+
+class ResidentVoxels:
+    """The voxelizations of a sequence's frames from the rig's resident geometry: one
+    ``FrameVoxelizer`` per (objects, mode), made on first use, posed at ``pose`` (set per frame)."""
+
+    def __init__(self, rig: Rig, backend: str, ctx: Any) -> None:
+        self.rig, self.backend, self.ctx = rig, backend, ctx
+        self.rows = {o.id: k for k, o in enumerate(rig.objects)}
+        self.pool: dict[tuple, Any] = {}
+        self.pose: Pose | None = None
+        self.extent: np.ndarray | None = None  # the frame's world bounds (the CPU backend's resident route)
+        self.grid: Any = None  # the last grid voxelized on
+
+    def voxels(self, objects: list[Any], grid: Any, mode: str = "surface") -> Any:
+        assert self.pose is not None
+        self.grid = grid
+        return self.voxelizer(tuple(self.rows[o.id] for o in objects), mode, grid).frame(self.pose, self.extent, grid)
+
+    def voxelizer(self, rows: tuple[int, ...], mode: str, grid: Any) -> Any:
+        """The pool's ``FrameVoxelizer`` of these rig objects and mode (made on first use)."""
+        from ...voxelize.sequence import FrameVoxelizer
+
+        voxelizer = self.pool.get((rows, mode))
+        if voxelizer is None:
+            whole = rows == tuple(range(len(self.rig.objects)))
+            voxelizer = FrameVoxelizer(self.rig, grid, mode, self.backend, self.ctx, objects=None if whole else rows)
+            self.pool[(rows, mode)] = voxelizer
+        return voxelizer
+
+    def summary(self) -> dict[str, int]:
+        """Frames voxelized resident (per voxelization), bytes uploaded once and per frame."""
+        pool = self.pool.values()
+        return {"frames": sum(v.resident_frames for v in pool), "bytes_once": sum(v.bytes_once for v in pool),
+                "bytes_per_frame": sum(v.bytes_per_frame for v in pool)}
+
+    def release(self) -> None:
+        for voxelizer in self.pool.values():
+            voxelizer.release()
+        self.pool = {}
+
+
+class ResidentCorners:
+    """The camera pass's vertex buffer of each frame, built on the GPU from the resident rig
+    (``corners.comp.glsl``): the pose pass poses every vertex relative to the frame's centre
+    (``FrameVoxelizer.pose_world``, the faces in the frame's winding) and a compute pass writes
+    the (F*3, 9) corners ``scene_pass.corner_attributes`` gives, in float32 arithmetic (normals
+    may differ from float64's in the last bits); the faces' colours go up once. Built once per
+    frame, for the render and its supersampled render (``render_shadows``' ``corners``)."""
+
+    def __init__(self, resident: ResidentVoxels) -> None:
+        self.resident = resident
+        self.gl: dict[str, Any] = {}
+        self.built: tuple[Any, Any] | None = None  # (pose, origin) the corners buffer holds
+        self.frames = 0
+
+    def __call__(self, ctx: Any, scene: Any) -> tuple[Any, np.ndarray]:
+        from .. import scene_pass
+
+        pose, resident = self.resident.pose, self.resident
+        if self.built is not None and self.built[0] is pose:
+            return self.gl["corners"], self.built[1]
+        bounds = scene.bounds()
+        origin = (bounds[0] + bounds[1]) / 2
+        shift = np.eye(4)
+        shift[:3, 3] = -origin
+        whole = tuple(range(len(resident.rig.objects)))
+        got = None
+        if resident.grid is not None and ctx is resident.ctx and len(scene.faces) == len(resident.rig.faces):
+            got = resident.voxelizer(whole, "surface", resident.grid).pose_world(pose, shift)
+        if got is None:  # no resident geometry: the corners from the posed scene
+            return scene_pass.corner_attributes(scene)
+        if not self.gl:
+            from ... import gl
+
+            colors = np.ascontiguousarray(scene_pass.face_colors(scene), dtype=np.float32)
+            self.gl = {"colors": ctx.buffer(colors), "corners": ctx.buffer(reserve=max(108 * len(colors), 36)),
+                       "program": ctx.compute_shader(gl.shader_source(Path(__file__).parent, "corners.comp.glsl"))}
+        posed, faces = got
+        for binding, buffer in enumerate((posed, faces, self.gl["colors"], self.gl["corners"])):
+            buffer.bind_to_storage_buffer(binding)
+        program = self.gl["program"]
+        program["u_faces"].value = len(scene.faces)
+        groups = -(-len(scene.faces) // 64)
+        program.run(min(groups, 65535), -(-groups // 65535))
+        ctx.memory_barrier()
+        self.built = (pose, origin)
+        self.frames += 1
+        return self.gl["corners"], origin
+
+    def release(self) -> None:
+        for value in self.gl.values():
+            value.release()
+        self.gl = {}
 
 
 def box_corners(bounds: np.ndarray) -> np.ndarray:
@@ -71,11 +177,15 @@ def scene_light(rig: Rig, pose: Pose, points: np.ndarray):
 
 
 def _render(rig: Rig, animation: int, frames: list[FrameTime], output: str, sequence: bool,
-            fps: float, draw: Callable[[Any, Pose, str], Any], progress: Any) -> tuple[list[Any], list[dict]]:
+            fps: float, draw: Callable[[Any, Pose, str], Any], progress: Any,
+            resident: ResidentVoxels | None = None,
+            extents: list[np.ndarray] | None = None) -> tuple[list[Any], list[dict]]:
     names = frame_pictures(output, [f.frame for f in frames]) if sequence else [output]
     runs, written = [], []
     for k, (f, name) in enumerate(zip(frames, names)):
         pose = rig.pose(f.time, animation)
+        if resident is not None:
+            resident.pose, resident.extent = pose, (extents[k] if extents is not None else None)
         scene = rig.scene_at(pose)
         scene.warnings = []  # said once, when the rig was loaded
         runs.append(draw(scene, pose, name))
@@ -86,11 +196,15 @@ def _render(rig: Rig, animation: int, frames: list[FrameTime], output: str, sequ
 
 
 def _finish(output: str, frames: list[FrameTime], runs: list[Any], written: list[dict], bounds: np.ndarray,
-            sequence: bool, fps: float, image: Callable[[Any], np.ndarray]) -> PictureSequence:
+            sequence: bool, fps: float, image: Callable[[Any], np.ndarray],
+            resident: ResidentVoxels) -> PictureSequence:
     rate = sequence_fps([f.time for f in frames], fps)
     if sequence:
         write_animation(output, [image(run) for run in runs], rate)
-    return PictureSequence(output, written, bounds, rate, sequence, runs)
+    return PictureSequence(output, written, bounds, rate, sequence, runs, resident.summary())
+
+
+
 
 
 def shadow_frames(rig: Rig, animation: int, frames: list[FrameTime], output: str, *, sequence: bool,
@@ -101,7 +215,7 @@ def shadow_frames(rig: Rig, animation: int, frames: list[FrameTime], output: str
     from ..shadow import run_shadow, shadow_light
     from ..shadow.framing import framed_points
 
-    union, _ = sequence_bounds(rig, animation, frames)
+    union, extents = sequence_bounds(rig, animation, frames)
     cover = box_corners(union)
     light_args = {k: shadow.pop(k, None) for k in ("light_dir", "light_pos", "light_target", "light_fov")}
     shadow["light_fit"] = "scene"
@@ -124,12 +238,26 @@ def shadow_frames(rig: Rig, animation: int, frames: list[FrameTime], output: str
                                        fov=shadow.get("fov", 40.0), up=shadow.get("up", (0.0, 1.0, 0.0)))
         eye, look_at = camera.eye.tolist(), camera.look_at.tolist()
 
+    from ... import gl
+
+    ctx = gl.create_context()
+    resident = ResidentVoxels(rig, "gl", ctx)
+    corners = ResidentCorners(resident)  # a sequence's camera pass; one pose renders as a static scene
+
     def draw(scene: Any, pose: Pose, name: str) -> Any:
         return run_shadow(rig.source, name, scene=scene, light=light_at(scene, pose), cover=cover, eye=eye,
-                          look_at=look_at, **shadow)
+                          look_at=look_at, ctx=ctx, voxels=resident.voxels, corners=corners if sequence else None,
+                          **shadow)
 
-    runs, written = _render(rig, animation, frames, output, sequence, fps, draw, progress)
-    return _finish(output, frames, runs, written, union, sequence, fps, lambda run: run.render.image)
+    try:
+        runs, written = _render(rig, animation, frames, output, sequence, fps, draw, progress, resident, extents)
+        done = _finish(output, frames, runs, written, union, sequence, fps, lambda run: run.render.image, resident)
+        done.resident["camera_frames"] = corners.frames
+        return done
+    finally:
+        corners.release()
+        resident.release()
+        gl.release_context(ctx)
 
 
 def refract_frames(rig: Rig, animation: int, frames: list[FrameTime], output: str, *, sequence: bool,
@@ -141,18 +269,29 @@ def refract_frames(rig: Rig, animation: int, frames: list[FrameTime], output: st
     if rig.skins or rig.morph_target_count:
         raise SceneError(f"{rig.source}: refract takes rigid motion only (node transforms); this scene "
                          f"has {'skins' if rig.skins else 'morph targets'}")
-    union, _ = sequence_bounds(rig, animation, frames)
+    union, extents = sequence_bounds(rig, animation, frames)
     # Rigid motion keeps a closed object closed: test it once, on the first frame's pose.
     first = rig.scene_at(rig.pose(frames[0].time, animation))
     objects = [replace(o, watertight=is_watertight(first.vertices, first.faces[o.first_face:o.first_face + o.face_count]))
                for o in rig.objects]
     rig = replace(rig, objects=objects)
 
-    def draw(scene: Any, pose: Pose, name: str) -> Any:
-        return run_refract(rig.source, name, scene=scene, bounds=union, **refract)
+    from ... import gl
 
-    runs, written = _render(rig, animation, frames, output, sequence, fps, draw, progress)
-    return _finish(output, frames, runs, written, union, sequence, fps, lambda run: run.result.to_uint8())
+    ctx = gl.create_context()
+    resident = ResidentVoxels(rig, refract.get("backend", "gl"), ctx)
+
+    def draw(scene: Any, pose: Pose, name: str) -> Any:
+        return run_refract(rig.source, name, scene=scene, bounds=union, ctx=ctx,
+                           voxels=lambda part, grid: resident.voxels(part.objects, grid, "solid"), **refract)
+
+    try:
+        runs, written = _render(rig, animation, frames, output, sequence, fps, draw, progress, resident, extents)
+        return _finish(output, frames, runs, written, union, sequence, fps, lambda run: run.result.to_uint8(),
+                       resident)
+    finally:
+        resident.release()
+        gl.release_context(ctx)
 
 
 def names_written(output: str, frames: list[FrameTime], sequence: bool) -> list[str]:

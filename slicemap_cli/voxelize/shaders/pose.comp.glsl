@@ -9,19 +9,32 @@
 // here too (atomics on order-preserving uint images of
 // the floats in Bounds: min x, y, z, max x, y, z; an atomic only where a vertex may widen the
 // box), so the voxelizers get a tight footprint and word span without posing on the CPU.
+// PROJECTIVE (a perspective grid): 4 rows per entry, the 4th giving q, and x, y, z divided by q.
+#if PROJECTIVE
+#define ROWS 4
+#else
+#define ROWS 3
+#endif
 layout(local_size_x = 64) in;
 layout(std430, binding = 0) writeonly buffer Posed { float posed[]; };        // x, y, z per vertex
 layout(std430, binding = 1) readonly buffer Floats { float rest_influence[]; }; // x, y, z, 8 weights
 layout(std430, binding = 2) readonly buffer Ints { int joints_morph[]; };      // 8 joints, first delta, first weight, count
 layout(std430, binding = 3) readonly buffer Deltas { float deltas[]; };        // x, y, z per row
+#if UNIFORM_MATRICES
+// The matrix table in a uniform block where it fits (FrameVoxelizer): on llvmpipe its loads cost
+// half what a storage buffer's do (the whole pass 0.09 -> 0.05 s for 437k skinned vertices).
+layout(std140, binding = 0) uniform Matrices { vec4 matrices[MATRIX_ROWS]; };  // 3 rows per entry
+#else
 layout(std430, binding = 4) readonly buffer Matrices { vec4 matrices[]; };     // 3 rows per entry
+#endif
 layout(std430, binding = 5) readonly buffer Weights { float weights[]; };
-layout(std430, binding = 6) coherent buffer Bounds { uint bounds[6]; };
+layout(std430, binding = 6) coherent buffer Bounds { uint bounds[]; };  // 6 (+ min q: PROJECTIVE)
 layout(std430, binding = 7) buffer Picked { uint picked_count; uint picked[]; };
 uniform uint u_count;
 uniform uint u_influences;
 // u_pick == 1 (sequence bounds, voxelize/sequence.py posed_bounds): instead of the box, list the
-// vertices with a coordinate <= u_low or >= u_high (those that may hold the exact box's faces).
+// vertices with a coordinate <= u_low or >= u_high (those that may hold the exact box's faces);
+// u_pick == 2: pose only (the caller knows the box).
 uniform int u_pick;
 uniform vec3 u_low;
 uniform vec3 u_high;
@@ -31,6 +44,8 @@ uint ordered(float x) {  // a uint that sorts as the float does
     uint b = floatBitsToUint(x);
     return (b & 0x80000000u) != 0u ? ~b : b | 0x80000000u;
 }
+
+float posed_q = 1.0;  // the last posed vertex's q (PROJECTIVE)
 
 vec3 posed_at(uint v) {
     uint f = v * 11u, i = v * 11u;
@@ -44,12 +59,20 @@ vec3 posed_at(uint v) {
         }
     }
     vec3 out_p = vec3(0.0);
+    float q = 0.0;
     for (uint j = 0u; j < u_influences; ++j) {
         float w = rest_influence[f + 3u + j];
         if (w == 0.0) continue;
-        int m = joints_morph[i + j] * 3;
+        int m = joints_morph[i + j] * ROWS;
         out_p += w * vec3(dot(matrices[m], p), dot(matrices[m + 1], p), dot(matrices[m + 2], p));
+#if PROJECTIVE
+        q += w * dot(matrices[m + 3], p);
+#endif
     }
+#if PROJECTIVE
+    posed_q = q;
+    out_p /= q;
+#endif
     posed[v * 3u] = out_p.x;
     posed[v * 3u + 1u] = out_p.y;
     posed[v * 3u + 2u] = out_p.z;
@@ -67,10 +90,16 @@ void main() {
         }
         return;
     }
+    if (u_pick == 2) return;  // the frame's box is known (FrameVoxelizer: the sequence's bounds)
     // an atomic only where this vertex may widen the box (after the first few, hardly ever)
     for (int c = 0; c < 3; ++c) {
         uint key = ordered(p[c]);
         if (key < bounds[c]) atomicMin(bounds[c], key);
         if (key > bounds[3 + c]) atomicMax(bounds[3 + c], key);
     }
+#if PROJECTIVE
+    // the least q, so the caller knows whether any vertex is too near the eye (it must be clipped)
+    uint key_q = ordered(posed_q);
+    if (key_q < bounds[6]) atomicMin(bounds[6], key_q);
+#endif
 }
