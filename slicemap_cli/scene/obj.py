@@ -2,19 +2,22 @@
 
 ``obj_instances`` reads the ``mtllib`` files the sandbox allows (the first one, as trimesh does,
 plus any others declared), parses the few .mtl lines that matter (``Kd``, ``d``, ``Tr``) itself,
-and has trimesh split the geometry by object, group and material: one ``Instance`` per piece,
-in file order.
+and splits the geometry by object, group and material: one ``Instance`` per piece, in file
+order. ``obj_direct`` reads the common files straight into numpy, piece for piece what trimesh
+gives; whatever it declines goes through trimesh (``_trimesh_pieces``).
 """
 from __future__ import annotations
 
 import os
 import re
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 
 from ..errors import SceneError
 from .messages import fail, quote_uri, short_error
+from . import obj_direct
 from .model import DEFAULT_MATERIAL, Instance
 from .sandbox import mesh_nodes, trimesh_scene, uri_paths
 
@@ -143,18 +146,12 @@ def obj_instances(path: Path, data: bytes, allow_external: bool, warnings: list[
         if lib == first_name:
             first_count = len(parsed)
 
-    # split by 'o' and 'g', and by material so each piece has one material
-    # hand trimesh the text as UTF-8: it chokes on other encodings (latin-1 comments are common)
-    tscene = trimesh_scene(
-        path, text.encode("utf-8"), allowed, split_objects=True, split_groups=True, group_material=True
-    )
+    walked = _direct_pieces(text, path, allowed.get(first_name) if first_name else None, mtl)
+    if walked is None:
+        walked = _trimesh_pieces(path, text, allowed, warnings)
     try:
-        walked = mesh_nodes(tscene, warnings)
         instances = []
-        # trimesh builds OBJ geometry by popping chunks off the end: reversed is file order
-        for frame, transform, geom_name, geom in reversed(walked):
-            material = getattr(getattr(geom, "visual", None), "material", None)
-            mname = getattr(material, "name", None) if material is not None else None
+        for geom_name, transform, vertices, faces, mname, material, uv in walked:
             name = str(geom_name)
             # with more than one material trimesh appends '_<material>' to the object/group
             # name; the material is kept separately, so take it off again
@@ -170,10 +167,10 @@ def obj_instances(path: Path, data: bytes, allow_external: bool, warnings: list[
             if name in ("", path.name):
                 name = path.stem
             entry = mtl.get(mname) if mname else None
-            inst = Instance(name, transform, geom.vertices, geom.faces,
+            inst = Instance(name, transform, vertices, faces,
                             _obj_material(entry, material if (mname and entry is None) else None))
             if attributes:
-                _add_obj_attributes(inst, geom, mname, entry, folder, allow_external, warnings)
+                _add_obj_attributes(inst, uv, mname, entry, folder, allow_external, warnings)
             instances.append(inst)
     except SceneError:
         raise
@@ -182,13 +179,12 @@ def obj_instances(path: Path, data: bytes, allow_external: bool, warnings: list[
     return instances
 
 
-def _add_obj_attributes(inst: Instance, geom: object, mname: str | None, entry: dict | None, folder: str,
+def _add_obj_attributes(inst: Instance, uv: object, mname: str | None, entry: dict | None, folder: str,
                         allow_external: bool, warnings: list[str]) -> None:
     """UVs and the Material of one OBJ piece (``voxelize --attributes``)."""
     from .materials import Material, TextureRef
 
     inst.source = mname
-    uv = getattr(getattr(geom, "visual", None), "uv", None)
     if uv is not None and len(uv) == len(inst.vertices):
         uv = np.asarray(uv, dtype=np.float64).reshape(-1, 2)
         inst.uv = np.stack([uv[:, 0], 1.0 - uv[:, 1]], axis=1)  # OBJ's v points up the image
@@ -214,3 +210,53 @@ def _add_obj_attributes(inst: Instance, geom: object, mname: str | None, entry: 
         if paths:
             texture = TextureRef(f"map_Kd {quote_uri(image)}", load, key=paths[0])
     inst.surface_material = Material(mname, tuple(color), texture)
+
+
+def _direct_pieces(text: str, path: Path, first_paths: list[str] | None, mtl: dict) -> list | None:
+    """The pieces from ``obj_direct`` (no trimesh), as ``_trimesh_pieces`` lists them; None when
+    the reader declines or trimesh would know a material that our .mtl parse does not."""
+    if not obj_direct.ENABLED:
+        return None
+    names: set[str] | None = set()
+    for candidate in first_paths or ():
+        if os.path.isfile(candidate):  # the file trimesh's resolver would serve it
+            try:
+                with open(candidate, "rb") as f:
+                    names = obj_direct.trimesh_material_names(f.read())
+            except OSError:
+                return None
+            break
+    if names is None:
+        return None
+    pieces = obj_direct.read_pieces(text, path.name, names)
+    if pieces is None or any(p.material not in (None, obj_direct.UNTITLED) and p.material not in mtl
+                             for p in pieces):
+        return None
+    # trimesh's empty material, as _obj_material reads it when the .mtl does not name it
+    untitled = SimpleNamespace(diffuse=np.array(obj_direct.UNTITLED_DIFFUSE, dtype=np.uint8), kwargs={})
+    eye = np.eye(4)
+    return [(p.name, eye, p.vertices, p.faces, p.material, untitled if p.material == obj_direct.UNTITLED else None,
+             p.uv) for p in pieces]
+
+
+def _trimesh_pieces(path: Path, text: str, allowed: dict, warnings: list[str]) -> list:
+    """(name, transform, vertices, faces, material name, trimesh material, uv) per piece that
+    trimesh splits the OBJ into (by 'o', 'g' and material), file order."""
+    # hand trimesh the text as UTF-8: it chokes on other encodings (latin-1 comments are common)
+    tscene = trimesh_scene(
+        path, text.encode("utf-8"), allowed, split_objects=True, split_groups=True, group_material=True
+    )
+    try:
+        walked = []
+        # trimesh builds OBJ geometry by popping chunks off the end: reversed is file order
+        for frame, transform, geom_name, geom in reversed(mesh_nodes(tscene, warnings)):
+            visual = getattr(geom, "visual", None)
+            material = getattr(visual, "material", None)
+            mname = getattr(material, "name", None) if material is not None else None
+            walked.append((geom_name, transform, geom.vertices, geom.faces, mname, material,
+                           getattr(visual, "uv", None)))
+    except SceneError:
+        raise
+    except Exception as exc:
+        raise fail(path, f"malformed OBJ ({short_error(exc)})") from None
+    return walked
