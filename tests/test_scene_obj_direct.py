@@ -12,12 +12,14 @@ to trimesh (polygons, lines, malformed files), where it must decline rather than
 from __future__ import annotations
 
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import given, strategies as st
 
 from slicemap_cli.errors import SceneError
 from slicemap_cli.scene import load_scene, obj, obj_direct
@@ -227,3 +229,12 @@ def test_no_trimesh_import(tmp_path):
     )
     out = subprocess.run([sys.executable, "-c", code, str(path)], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "[]", out.stdout + out.stderr
+
+
+@given(st.lists(st.sampled_from(["mtllib", "usemtl", " ", "\t", "\n", "\r", "a.mtl", "x", "#"]), max_size=14))
+def test_lines_with_keeps_the_regex_matches(words):
+    """obj.py runs its line-anchored mtllib/usemtl regexes over only the lines holding the word."""
+    text = "".join(words)
+    for word in ("mtllib", "usemtl"):
+        pattern = rf"^[ \t]*{word}[ \t]+(.+?)[ \t]*$"
+        assert re.findall(pattern, obj._lines_with(text, word), flags=re.M) == re.findall(pattern, text, flags=re.M)

@@ -94,6 +94,18 @@ def _normalise_color(value: object) -> tuple[float, ...]:
     return tuple(float(c) for c in arr[:4])
 
 
+def _lines_with(text: str, word: str) -> str:
+    """The lines of ``text`` that contain ``word``, joined by newlines: what a line-anchored
+    regex for it matches, without scanning every line of a large file (re's ``^`` is slow)."""
+    lines, pos = [], text.find(word)
+    while pos >= 0:
+        end = text.find("\n", pos)
+        end = len(text) if end < 0 else end
+        lines.append(text[text.rfind("\n", 0, pos) + 1 : end])
+        pos = text.find(word, end)
+    return "\n".join(lines)
+
+
 def obj_instances(path: Path, data: bytes, allow_external: bool, warnings: list[str],
                   attributes: bool = False) -> list[Instance]:
     """One Instance per (object, group, material) piece trimesh splits the OBJ into, file order.
@@ -112,11 +124,11 @@ def obj_instances(path: Path, data: bytes, allow_external: bool, warnings: list[
     if first >= 0:
         end = text.find("\n", first)
         first_name = text[first + 6 : end if end >= 0 else len(text)].strip()
-    libraries = re.findall(r"^[ \t]*mtllib[ \t]+(.+?)[ \t]*$", text, flags=re.M)
+    libraries = re.findall(r"^[ \t]*mtllib[ \t]+(.+?)[ \t]*$", _lines_with(text, "mtllib"), flags=re.M)
     declared = set(libraries)  # real mtllib lines: the only ones worth a warning
     if first_name and first_name not in declared:
         libraries.insert(0, first_name)
-    usemtl = set(re.findall(r"^[ \t]*usemtl[ \t]+(.+?)[ \t]*$", text, flags=re.M))
+    usemtl = set(re.findall(r"^[ \t]*usemtl[ \t]+(.+?)[ \t]*$", _lines_with(text, "usemtl"), flags=re.M))
 
     allowed: dict[str, list[str]] = {}
     mtl: dict[str, dict] = {}
