@@ -12,21 +12,27 @@ with ``split_objects``, ``split_groups`` and ``group_material`` (what ``obj.py``
   ``object_group[_material]`` (the material only when the first ``mtllib`` defines more than one
   material), made unique as trimesh does (``name_1``...), handing out names from the last piece;
 - each piece keeps only the vertices its faces use, ascending; when its faces carry ``vt`` or
-  ``vn`` indices a vertex is split per distinct (position, uv[, normal]) as trimesh's
+  ``vn`` indices a vertex is split per distinct (v, vt[, vn]) index tuple as trimesh's
   ``unmerge_faces`` does, in the same order;
-- faces: ``a``, ``a/b``, ``a//c`` and ``a/b/c``, triangles, or quads (every face of the piece
-  one or the other) split into ``[0, 1, 2]`` for all quads then ``[2, 3, 0]``, as trimesh's
-  ``triangulate_quads``; positive indices count from 1, negative ones from the end of all the
-  file's vertices (as trimesh reads them); ``v`` rows may carry ``w`` or RGB columns;
+- faces: ``a``, ``a/b``, ``a//c`` and ``a/b/c``. When every face line of a piece holds as many
+  numbers, trimesh reads them as one table, each line as the piece's first line reads, and then
+  splits polygons: quads into ``[0, 1, 2]`` for all quads then ``[2, 3, 0]``, larger ones into
+  fans; when the lines differ (triangles mixed with quads or larger polygons) it reads line by
+  line, each quad into ``[0, 1, 2], [2, 3, 0]`` and larger polygons into fans in place, using the
+  ``vt`` (``vn``) indices only when every corner of the piece has one. Both are reproduced.
+  Positive indices count from 1, negative ones from the end of all the file's vertices (as
+  trimesh reads them); ``v`` rows may carry ``w`` or RGB columns;
 - comments, blank lines, ``s``, ``mtllib``, bare ``g``/``o`` lines are skipped.
 
 Anything else returns None and ``obj.py`` hands the file to trimesh, which knows every corner
-and words the errors: pieces mixing triangles, quads or larger polygons, polygons of five or
-more, ``l``/``p``/``vp``/curve lines, a line indented or keyword followed by a tab, ragged or
-unparsable ``v``/``vt``/``vn`` rows, an index out of range, ``usemtl`` text outside a
-``usemtl`` line, backslash continuations, unusual whitespace (``\\r``, form feeds, Unicode
-spaces), non-ASCII bytes in number lines, an ``mtllib`` whose contents trimesh might read
-differently (``_trimesh_material_names``), files without faces. Nothing here imports trimesh.
+and words the errors: a face line of fewer than three corners, a ``+`` or other characters in
+a piece read line by line, ``l``/``p``/``vp``/curve lines, an indented line or a keyword
+followed by a tab, ragged or unparsable ``v``/``vt``/``vn`` rows, an index out of range,
+``usemtl`` text outside a ``usemtl`` line, backslash continuations, unusual whitespace (``\r``,
+form feeds, Unicode spaces), non-ASCII bytes in number lines, a first ``mtllib`` that trimesh
+might read differently (``trimesh_material_names``), files without faces. The first ``mtllib``
+decides the names, as for trimesh; the colours come from ``obj.py``'s own .mtl parse either way.
+Nothing here imports trimesh.
 """
 from __future__ import annotations
 
@@ -174,8 +180,8 @@ def _read(text: str, path_name: str, materials: set[str]) -> list[Piece]:
     # faces: numbers per line (a/b/c counts 3, a//c 2) and the numbers themselves
     f_lines = np.flatnonzero(is_f)
     fs, fe = starts[f_lines] + 2, ends[f_lines]
-    seg, first = _select(wbuf, starts[f_lines], fe)
-    seg = seg.copy()
+    raw, first = _select(wbuf, starts[f_lines], fe)
+    seg = raw.copy()
     seg[seg == _SLASH] = _SPACE
     columns = _tokens(seg, first, slash=False)
     values = np.fromstring(seg.tobytes(), dtype=np.int64, sep=" ")
@@ -191,14 +197,20 @@ def _read(text: str, path_name: str, materials: set[str]) -> list[Piece]:
     seg_to_key = np.array([seg_key.setdefault(k, len(seg_key)) for k in key_list], dtype=np.int64)
     line_key = seg_to_key[segment]
     # keys in order of their first face
-    uniq, first = np.unique(line_key, return_index=True)
-    order = uniq[np.argsort(first)]
+    uniq, first_face = np.unique(line_key, return_index=True)
+    order = uniq[np.argsort(first_face)]
     key_of = {i: k for k, i in seg_key.items()}
 
-    built = []
+    built, corners = [], None
     for kid in order.tolist():
         rows = np.flatnonzero(line_key == kid)
-        built.append((key_of[kid], _piece_faces(data, fs, fe, rows, columns, offsets, values)))
+        if np.all(columns[rows] == columns[rows[0]]):
+            built.append((key_of[kid], _piece_faces(data, fs, fe, rows, columns, offsets, values)))
+            continue
+        # lines of different lengths: trimesh reads them one by one (_mixed_faces)
+        if corners is None:
+            corners = _Corners(raw, first, values)
+        built.append((key_of[kid], corners.faces(rows)))
 
     multi = len(materials) > 1
     taken: set[str] = set()
@@ -211,8 +223,7 @@ def _read(text: str, path_name: str, materials: set[str]) -> list[Piece]:
         name = _unique_name(name, taken)
         taken.add(name)
         vertices, new_faces, uv = _remap(v, vt, has_vn, faces, faces_tex, faces_norm)
-        if new_faces.shape[1] == 4:
-            new_faces = np.vstack((new_faces[:, [0, 1, 2]], new_faces[:, [2, 3, 0]]))
+        new_faces = _triangulate(new_faces)
         if mtl in materials:
             attached = mtl
         elif uv is not None:
@@ -263,13 +274,12 @@ def _rows(wbuf: np.ndarray, starts: np.ndarray, stops: np.ndarray) -> np.ndarray
 
 
 def _piece_faces(data: bytes, fs, fe, rows, columns, offsets, values):
-    """(faces, faces_tex, faces_norm) of one piece's face lines, 0-based as trimesh makes them."""
+    """(faces, faces_tex, faces_norm) of a piece whose face lines all hold as many numbers:
+    trimesh reads them as one table, each line as its first line reads (0-based indices)."""
     width = int(columns[rows[0]])
-    if np.any(columns[rows] != width):
-        raise _Unsupported  # mixed polygons: trimesh's per-line fallback
     sample = data[fs[rows[0]] : fe[rows[0]]].decode("ascii").strip()
     groups = len(sample.split())
-    if groups not in (3, 4) or width % groups or width // groups not in (1, 2, 3):
+    if groups < 3 or width % groups or width // groups not in (1, 2, 3):
         raise _Unsupported
     if len(rows) == len(columns):
         array = values.reshape(-1, width).copy()
@@ -289,6 +299,90 @@ def _piece_faces(data: bytes, fs, fe, rows, columns, offsets, values):
     elif width == 3 * groups:
         faces_tex, faces_norm = array[:, index + 1], array[:, index + 2]
     return faces, faces_tex, faces_norm
+
+
+class _Corners:
+    """The face lines token by token, for pieces whose lines differ in length: trimesh then reads
+    each line itself, triangle as is, quad as [0, 1, 2], [2, 3, 0], larger polygons as fans
+    [0, i + 1, i + 2]; a corner's ``v/vt/vn`` fields are Python ints (so only ``-?digits`` are
+    taken here), and the vt (vn) indices are used only when every corner of the piece has one."""
+
+    def __init__(self, raw: np.ndarray, first: np.ndarray, values: np.ndarray):
+        space = raw <= _SPACE
+        slash = raw == _SLASH
+        digit = (raw - np.uint8(48)) < 10
+        minus = raw == ord("-")
+        if not np.all(space | slash | digit | minus):
+            raise _Unsupported
+        sep = space | slash
+        after_sep = np.ones(len(raw), dtype=bool)
+        after_sep[1:] = sep[:-1]
+        before_digit = np.zeros(len(raw), dtype=bool)
+        before_digit[:-1] = digit[1:]
+        if np.any(minus & ~(after_sep & before_digit)):
+            raise _Unsupported  # '-' only as a sign
+        token_start = ~space
+        token_start[1:] &= space[:-1]
+        if np.any(token_start & ~(digit | minus)):
+            raise _Unsupported  # every corner starts with its vertex index
+        run_start = np.flatnonzero(~sep & after_sep)
+        if len(run_start) != len(values):
+            raise _Unsupported
+        run_end = np.flatnonzero(~sep & np.append(sep[1:], True))
+        if np.any(run_end - run_start >= 18):
+            raise _Unsupported  # Python ints and numpy's int64 part ways past 18 digits
+        tokens = np.cumsum(token_start)
+        slashes = np.cumsum(slash)
+        token_pos = np.flatnonzero(token_start)
+        run_token = tokens[run_start] - 1
+        run_field = slashes[run_start] - slashes[token_pos[run_token]]
+        count = len(token_pos)
+        self.fields = []
+        for k in range(3):
+            chosen = run_field == k
+            value = np.zeros(count, dtype=np.int64)
+            value[run_token[chosen]] = values[chosen]
+            has = np.zeros(count, dtype=bool)
+            has[run_token[chosen]] = True
+            self.fields.append((value, has))
+        bounds = np.append(first, len(raw))
+        before = np.concatenate(([0], tokens))
+        self.line_first = before[bounds[:-1]]
+        self.line_tokens = before[bounds[1:]] - self.line_first
+
+    def faces(self, rows: np.ndarray) -> tuple:
+        groups = self.line_tokens[rows]
+        if np.any(groups < 3):
+            raise _Unsupported  # trimesh skips such lines
+        per_line = groups - 2
+        line = np.repeat(np.arange(len(rows)), per_line)
+        before = np.zeros(len(rows), dtype=np.int64)
+        np.cumsum(per_line[:-1], out=before[1:])
+        j = np.arange(len(line)) - before[line]
+        local = np.stack([np.zeros_like(j), j + 1, j + 2], axis=1)
+        local[(groups[line] == 4) & (j == 1)] = (2, 3, 0)
+        corner = self.line_first[rows][line][:, None] + local
+        out = []
+        for k, (value, has) in enumerate(self.fields):
+            if k and not has[corner].all():
+                out.append(None)
+                continue
+            array = value[corner]
+            array[array > 0] -= 1
+            out.append(array)
+        return tuple(out)
+
+
+def _triangulate(faces: np.ndarray) -> np.ndarray:
+    """trimesh's triangulate_quads for a table of polygons of one size: all the quads' [0, 1, 2]
+    then all their [2, 3, 0]; larger polygons as fans, polygon after polygon."""
+    size = faces.shape[1]
+    if size == 3:
+        return faces
+    if size == 4:
+        return np.vstack((faces[:, [0, 1, 2]], faces[:, [2, 3, 0]]))
+    fan = [(0, j + 1, j + 2) for j in range(size - 2)]
+    return faces[:, np.asarray(fan).reshape(-1)].reshape(-1, 3)
 
 
 def _remap(v, vt, has_vn, faces, faces_tex, faces_norm):
