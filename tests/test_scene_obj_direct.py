@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import given, strategies as st
+from hypothesis import given, settings, strategies as st
 
 from slicemap_cli.errors import SceneError
 from slicemap_cli.scene import load_scene, obj, obj_direct
@@ -250,3 +250,66 @@ def test_lines_with_keeps_the_regex_matches(words):
     for word in ("mtllib", "usemtl"):
         pattern = rf"^[ \t]*{word}[ \t]+(.+?)[ \t]*$"
         assert re.findall(pattern, obj._lines_with(text, word), flags=re.M) == re.findall(pattern, text, flags=re.M)
+
+
+NUMBERS = ["0", "1", "-1", "0.5", "2.25", "-0.125", "1e-3", "3.0E2", "-0.0", "7"]
+NAMES = ["a", "b", "a_b", "b_1", "red", "blue", "x y"]
+
+
+@st.composite
+def obj_files(draw):
+    """(OBJ text, .mtl text or None): random vertices, faces of every form and size, and
+    objects, groups, materials, comments and blank lines in any order."""
+    number = st.sampled_from(NUMBERS)
+    nv, nt, nn = draw(st.integers(3, 9)), draw(st.integers(0, 4)), draw(st.integers(0, 3))
+    width = draw(st.sampled_from([3, 3, 4, 6]))
+    sep = draw(st.sampled_from([" ", " ", "\t"]))
+    vertex_lines = ["v " + sep.join(draw(number) for _ in range(width)) for _ in range(nv)]
+    lines = ["vt " + " ".join(draw(number) for _ in range(2)) for _ in range(nt)]
+    lines += ["vn " + " ".join(draw(number) for _ in range(3)) for _ in range(nn)]
+    lines += vertex_lines
+    form = draw(st.sampled_from(["{v}", "{v}/{t}", "{v}//{n}", "{v}/{t}/{n}", "mixed"]))
+
+    def corner():
+        v = draw(st.integers(1, nv)) * draw(st.sampled_from([1, 1, 1, -1]))
+        t, n = draw(st.integers(1, max(nt, 1))), draw(st.integers(1, max(nn, 1)))
+        f = draw(st.sampled_from(["{v}", "{v}/{t}", "{v}//{n}", "{v}/{t}/{n}"])) if form == "mixed" else form
+        return f.format(v=v, t=t, n=n)
+
+    sizes = draw(st.sampled_from([[3], [4], [3, 4], [3, 4, 5, 6]]))
+    for _ in range(draw(st.integers(1, 12))):
+        kind = draw(st.sampled_from(["f"] * 6 + ["o", "g", "usemtl", "s", "bare", "#", "", "v"]))
+        if kind == "f":
+            lines.append("f " + " ".join(corner() for _ in range(draw(st.sampled_from(sizes)))))
+        elif kind in ("o", "g", "usemtl"):
+            lines.append(f"{kind} {draw(st.sampled_from(NAMES))}")
+        elif kind == "s":
+            lines.append("s " + draw(st.sampled_from(["1", "off"])))
+        elif kind == "bare":
+            lines.append(draw(st.sampled_from(["g", "o"])))
+        elif kind == "#":
+            lines.append("# " + draw(st.sampled_from(NAMES)))
+        elif kind == "v":
+            lines.append(draw(st.sampled_from(vertex_lines)))  # vertices after faces
+        else:
+            lines.append("")
+    mtl = None
+    if draw(st.booleans()):
+        lines.insert(0, "mtllib scene.mtl")
+        defined = draw(st.lists(st.sampled_from(["red", "blue", "b", "x y"]), max_size=3, unique=True))
+        mtl = "".join(f"newmtl {m}\nKd 0.{i} 0.5 1\n" for i, m in enumerate(defined))
+    return "\n".join(lines) + draw(st.sampled_from(["", "\n"])), mtl
+
+
+@settings(max_examples=150, deadline=None)
+@given(obj_files(), st.booleans())
+def test_random_files_same_as_trimesh(case, attributes):
+    import tempfile
+
+    text, mtl = case
+    with tempfile.TemporaryDirectory() as folder:
+        path = Path(folder) / "scene.obj"
+        path.write_text(text)
+        if mtl is not None:
+            (Path(folder) / "scene.mtl").write_text(mtl)
+        assert_same_as_trimesh(path, attributes=attributes)
