@@ -313,3 +313,22 @@ def test_random_files_same_as_trimesh(case, attributes):
         if mtl is not None:
             (Path(folder) / "scene.mtl").write_text(mtl)
         assert_same_as_trimesh(path, attributes=attributes)
+
+
+BAD = sorted((REPO / "tests" / "data" / "bad").glob("*.obj"))
+
+
+@pytest.mark.parametrize("path", BAD, ids=lambda p: p.name)
+def test_bad_files_same_scene_or_error(path):
+    """The committed bad files: load_scene gives the same Scene or the same one-line error."""
+    results = []
+    for flag in (True, False):
+        obj_direct.ENABLED = flag
+        try:
+            s = load_scene(path)
+            results.append((s.vertices.tobytes(), s.faces.tobytes(), s.face_object.tobytes(), s.objects, s.warnings))
+        except SceneError as exc:
+            results.append(str(exc))
+        finally:
+            obj_direct.ENABLED = True
+    assert results[0] == results[1]
