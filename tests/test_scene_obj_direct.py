@@ -75,13 +75,32 @@ def assert_same_as_trimesh(path: Path, attributes: bool = False) -> None:
 
 
 def _direct(path: Path) -> bool:
-    """Whether the direct reader takes the file (rather than handing it to trimesh)."""
+    """Whether the direct reader takes the OBJ text (rather than handing it to trimesh)."""
     data = path.read_bytes()
     try:
         text = data.decode("utf-8-sig")
     except UnicodeDecodeError:
         text = data.decode("latin-1")
     return obj_direct.read_pieces(text.replace("\r\n", "\n"), path.name, set()) is not None
+
+
+def _taken(path: Path) -> bool:
+    """Whether obj_instances took the direct path (the file and its .mtl)."""
+    calls = []
+    saved = obj._trimesh_pieces
+
+    def spy(*args, **kwargs):
+        calls.append(1)
+        return saved(*args, **kwargs)
+
+    obj._trimesh_pieces = spy
+    try:
+        obj.obj_instances(path, path.read_bytes(), False, [])
+    except SceneError:
+        pass
+    finally:
+        obj._trimesh_pieces = saved
+    return not calls
 
 
 @pytest.mark.parametrize("path", REAL, ids=lambda p: p.name)
@@ -161,6 +180,13 @@ CASES = [
      + TRIS[40:], ONE_MTL, True),
     ("mtl-objects-groups", "mtllib scene.mtl\no body\n" + CUBE_V + "g top\nusemtl red\n" + TRIS[:40]
      + "usemtl green\n" + TRIS[40:80] + "g bottom\n" + TRIS[80:], MTL, True),
+    ("mtl-outside-folder", "mtllib ../scene.mtl\n" + CUBE_V + "usemtl red\n" + TRIS[:40] + "usemtl blue\n"
+     + TRIS[40:], MTL, True),
+    ("two-mtllibs", "mtllib one.mtl\nmtllib scene.mtl\n" + CUBE_V + "usemtl red\n" + TRIS[:40] + "usemtl blue\n"
+     + TRIS[40:80] + "usemtl green\n" + TRIS[80:], MTL, True),
+    ("mtl-first-two", "mtllib scene.mtl\nmtllib one.mtl\n" + CUBE_V + "usemtl red\n" + TRIS[:40] + "usemtl only\n"
+     + TRIS[40:], MTL, True),
+    ("mtl-odd-colour", "mtllib scene.mtl\n" + CUBE_V + "usemtl red\n" + TRIS, "newmtl red\nKd 1 0\n", False),
     ("mtl-uv", "mtllib scene.mtl\n" + CUBE_V + VT + "usemtl green\n" + _tris("{v}/{t}"), MTL, True),
     ("faces-before-usemtl", "mtllib scene.mtl\n" + CUBE_V + TRIS[:40] + "usemtl red\n" + TRIS[40:], MTL, True),
     ("empty-piece", CUBE_V + "o empty\no full\n" + TRIS, None, True),
@@ -204,8 +230,9 @@ def test_generated(tmp_path, case):
     path.write_bytes(text if isinstance(text, bytes) else text.encode("utf-8"))
     if mtl is not None:
         (tmp_path / "scene.mtl").write_text(mtl)
+        (tmp_path / "one.mtl").write_text("newmtl only\nKd 0 1 1\n")
         (tmp_path / "tex.png").write_bytes(b"not read")
-    assert _direct(path) == direct
+    assert _taken(path) == direct
     assert_same_as_trimesh(path)
     assert_same_as_trimesh(path, attributes=True)
 

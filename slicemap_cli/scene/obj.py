@@ -132,7 +132,7 @@ def obj_instances(path: Path, data: bytes, allow_external: bool, warnings: list[
 
     allowed: dict[str, list[str]] = {}
     mtl: dict[str, dict] = {}
-    first_count = 0
+    first_count, first_data = 0, b""  # trimesh reads the first library only: its names count
     for lib in libraries:
         try:
             paths = uri_paths(lib, folder, allow_external)
@@ -147,7 +147,8 @@ def obj_instances(path: Path, data: bytes, allow_external: bool, warnings: list[
             continue
         try:
             with open(found[0], "rb") as f:
-                parsed = _parse_mtl(f.read().decode("utf-8", errors="replace"))
+                raw = f.read()
+            parsed = _parse_mtl(raw.decode("utf-8", errors="replace"))
         except OSError as exc:
             warnings.append(f"material library {quote_uri(lib)} unreadable ({exc.strerror or exc})")
             continue
@@ -156,9 +157,9 @@ def obj_instances(path: Path, data: bytes, allow_external: bool, warnings: list[
             entry["_folder"] = os.path.dirname(found[0])
             mtl.setdefault(name, entry)
         if lib == first_name:
-            first_count = len(parsed)
+            first_count, first_data = len(parsed), raw
 
-    walked = _direct_pieces(text, path, allowed.get(first_name) if first_name else None, mtl)
+    walked = _direct_pieces(text, path, first_data, mtl)
     if walked is None:
         walked = _trimesh_pieces(path, text, allowed, warnings)
     try:
@@ -224,20 +225,14 @@ def _add_obj_attributes(inst: Instance, uv: object, mname: str | None, entry: di
     inst.surface_material = Material(mname, tuple(color), texture)
 
 
-def _direct_pieces(text: str, path: Path, first_paths: list[str] | None, mtl: dict) -> list | None:
+def _direct_pieces(text: str, path: Path, first_data: bytes, mtl: dict) -> list | None:
     """The pieces from ``obj_direct`` (no trimesh), as ``_trimesh_pieces`` lists them; None when
-    the reader declines or trimesh would know a material that our .mtl parse does not."""
+    the reader declines or trimesh would know a material that our .mtl parse does not.
+    ``first_data``: the bytes of the first ``mtllib`` (b"" when it was not read), which is the
+    file trimesh's resolver serves it."""
     if not obj_direct.ENABLED:
         return None
-    names: set[str] | None = set()
-    for candidate in first_paths or ():
-        if os.path.isfile(candidate):  # the file trimesh's resolver would serve it
-            try:
-                with open(candidate, "rb") as f:
-                    names = obj_direct.trimesh_material_names(f.read())
-            except OSError:
-                return None
-            break
+    names = obj_direct.trimesh_material_names(first_data) if first_data else set()
     if names is None:
         return None
     pieces = obj_direct.read_pieces(text, path.name, names)
