@@ -216,6 +216,7 @@ CASES = [
     ("indented", CUBE_V + "  f 1 2 3\n" + TRIS, None, False),
     ("index-out-of-range", CUBE_V + TRIS + "f 1 2 30\n", None, False),
     ("bad-number", CUBE_V.replace("v 1 1 0", "v 1 x 0") + TRIS, None, False),
+    ("ragged-v-that-fits", CUBE_V.replace("v 1 1 0", "v 1 1").replace("v 0 0 1", "v 0 0 1 2") + TRIS, None, True),
     ("ragged-v", CUBE_V.replace("v 1 1 0", "v 1 1") + TRIS, None, False),
     ("continuation", CUBE_V + "f 1 2 \\\n3\n" + TRIS, None, False),
     ("usemtl-in-comment", CUBE_V + "# usemtl red\n" + TRIS, None, False),

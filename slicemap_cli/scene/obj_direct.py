@@ -111,8 +111,6 @@ def read_pieces(text: str, path_name: str, materials: set[str]) -> list[Piece] |
 
 
 def _read(text: str, path_name: str, materials: set[str]) -> list[Piece]:
-    if "\\\n" in text or "+e" in text or "-e" in text:
-        raise _Unsupported  # continuations; trimesh rewrites '+e'/'-e' inside numbers
     t = text.strip()
     if not t or (not t.isascii() and _ODD_SPACE.search(t)):
         raise _Unsupported
@@ -122,10 +120,16 @@ def _read(text: str, path_name: str, materials: set[str]) -> list[Piece]:
     data = t.encode("utf-8")
     n = len(data)
     buf = np.frombuffer(data + b"\n\0\0\0", dtype=np.uint8)
-    control = buf[:n] < _SPACE
-    if control.any() and np.any(control & (buf[:n] != _TAB) & (buf[:n] != _NL)):
-        raise _Unsupported  # \r, form feeds, NUL ...: str.split() and numpy may disagree
     ends = np.flatnonzero(buf[: n + 1] == _NL)
+    control = np.count_nonzero(buf[:n] < _SPACE)
+    if control > len(ends) - 1 and control > len(ends) - 1 + np.count_nonzero(buf[:n] == _TAB):
+        raise _Unsupported  # \r, form feeds, NUL ...: str.split() and numpy may disagree
+    backslash = np.flatnonzero(buf[:n] == ord("\\"))
+    if len(backslash) and np.any(buf[backslash + 1] == _NL):
+        raise _Unsupported  # trimesh joins continued lines
+    e = np.flatnonzero(buf[:n] == ord("e"))
+    if len(e) and np.any((buf[e - 1] == ord("+")) | (buf[e - 1] == ord("-"))):
+        raise _Unsupported  # trimesh rewrites '+e' and '-e' inside its vertex lines
     starts = np.empty(len(ends), dtype=np.int64)
     starts[0] = 0
     starts[1:] = ends[:-1] + 1
@@ -261,14 +265,14 @@ def _tokens(seg: np.ndarray, first: np.ndarray, slash: bool) -> np.ndarray:
 
 
 def _rows(wbuf: np.ndarray, starts: np.ndarray, stops: np.ndarray) -> np.ndarray:
-    """(rows, columns) float64 of the 'v'/'vt'/'vn' lines; every row must have as many numbers."""
+    """(rows, columns) float64 of the 'v'/'vt'/'vn' lines, as many columns as the first row has."""
     seg, first = _select(wbuf, starts, stops)
-    counts = _tokens(seg, first, slash=False)
-    width = int(counts[0])
-    if width == 0 or np.any(counts != width):
+    # trimesh takes the width from the first row and reshapes when the count fits: so here
+    width = len(seg[: (first[1] if len(first) > 1 else len(seg))].tobytes().split())
+    if width == 0:
         raise _Unsupported
     values = np.fromstring(seg.tobytes(), dtype=np.float64, sep=" ")
-    if len(values) != width * len(counts):
+    if len(values) != width * len(first):
         raise _Unsupported
     return values.reshape(-1, width)
 
