@@ -138,8 +138,16 @@ def _tris(form: str) -> str:
     return "\n".join(lines) + "\n"
 
 
+#: 400 vertices and 40 small groups (two with a material), some indices negative: pieces that
+#: use few of the file's vertices
+MANY = "".join(f"v {i % 7} {i % 11}.5 -{i % 13}\n" for i in range(400)) + "".join(
+    f"g part{g}\n" + ("usemtl red\n" if g == 5 else "usemtl blue\n" if g == 30 else "")
+    + f"f {g * 9 + 1} {g * 9 + 2} -{g + 1}\nf {g * 7 + 3} -{g * 3 + 5} {400 - g}\n" for g in range(40))
+
 # (id, OBJ text, .mtl text or None, the direct reader takes it)
 CASES = [
+    ("many-small-pieces", MANY, None, True),
+    ("many-small-pieces-mtl", "mtllib scene.mtl\n" + MANY, MTL, True),
     ("plain", CUBE_V + TRIS, None, True),
     ("quads", CUBE_V + QUADS, None, True),
     ("no-final-newline", (CUBE_V + TRIS).rstrip("\n"), None, True),

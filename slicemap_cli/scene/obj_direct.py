@@ -206,12 +206,18 @@ def _read(text: str, path_name: str, materials: set[str]) -> list[Piece]:
     key_of = {i: k for k, i in seg_key.items()}
 
     built, corners = [], None
+    if len(order) == 1:
+        groups_of = {int(order[0]): np.arange(len(line_key))}
+    else:  # each key's face lines in file order, without a pass over all lines per key
+        by_key = np.argsort(line_key, kind="stable")
+        cuts = np.flatnonzero(np.diff(line_key[by_key])) + 1
+        groups_of = {int(line_key[g[0]]): g for g in np.split(by_key, cuts)}
     for kid in order.tolist():
-        rows = np.flatnonzero(line_key == kid)
+        rows = groups_of[kid]
         if np.all(columns[rows] == columns[rows[0]]):
             built.append((key_of[kid], _piece_faces(data, fs, fe, rows, columns, offsets, values)))
             continue
-        # lines of different lengths: trimesh reads them one by one (_mixed_faces)
+        # lines of different lengths: trimesh reads them one by one (_Corners)
         if corners is None:
             corners = _Corners(raw, first, values)
         built.append((key_of[kid], corners.faces(rows)))
@@ -406,6 +412,12 @@ def _remap(v, vt, has_vn, faces, faces_tex, faces_norm):
     if has_vn and faces_norm is not None and faces_norm.shape == faces.shape:
         new_faces, mask_v, _ = _unmerge(faces, faces_norm)
         return v[mask_v], new_faces, None
+    if faces.size * 16 < len(v):  # a small piece of a large file: no pass over all vertices
+        wrapped = np.where(faces < 0, faces + len(v), faces)
+        if wrapped.min() < 0 or wrapped.max() >= len(v):
+            raise _Unsupported  # trimesh raises IndexError
+        used = np.unique(wrapped)  # ascending, as trimesh's mask keeps them
+        return v[used], np.searchsorted(used, wrapped), None
     used = np.zeros(len(v), dtype=bool)
     used[faces] = True
     inverse = np.zeros(len(v), dtype=np.int64)
