@@ -228,6 +228,10 @@ CASES = [
     ("ragged-v", CUBE_V.replace("v 1 1 0", "v 1 1") + TRIS, None, False),
     ("continuation", CUBE_V + "f 1 2 \\\n3\n" + TRIS, None, False),
     ("usemtl-in-comment", CUBE_V + "# usemtl red\n" + TRIS, None, False),
+    ("cr-only", (CUBE_V + TRIS).replace("\n", "\r"), None, False),
+    ("vp-line", CUBE_V + "vp 0.5 0.5\n" + TRIS, None, False),
+    ("point-element", CUBE_V + TRIS + "p 1\n", None, False),
+    ("face-comment", CUBE_V + TRIS + "f 1 2 3 # a comment\n", None, False),
     ("tab-keyword", CUBE_V + "o\tname\n" + TRIS, None, False),
 ]
 

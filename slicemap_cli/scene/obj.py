@@ -242,8 +242,8 @@ def _direct_pieces(text: str, path: Path, first_data: bytes, mtl: dict) -> list 
     # trimesh's empty material, as _obj_material reads it when the .mtl does not name it
     untitled = SimpleNamespace(diffuse=np.array(obj_direct.UNTITLED_DIFFUSE, dtype=np.uint8), kwargs={})
     eye = np.eye(4)
-    return [(p.name, eye, p.vertices, p.faces, p.material, untitled if p.material == obj_direct.UNTITLED else None,
-             p.uv) for p in pieces]
+    return [(p.name, eye, p.vertices, p.faces, p.material,
+             untitled if p.material == obj_direct.UNTITLED else None, p.uv) for p in pieces]
 
 
 def _trimesh_pieces(path: Path, text: str, allowed: dict, warnings: list[str]) -> list:

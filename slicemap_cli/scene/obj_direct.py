@@ -21,14 +21,17 @@ with ``split_objects``, ``split_groups`` and ``group_material`` (what ``obj.py``
   line, each quad into ``[0, 1, 2], [2, 3, 0]`` and larger polygons into fans in place, using the
   ``vt`` (``vn``) indices only when every corner of the piece has one. Both are reproduced.
   Positive indices count from 1, negative ones from the end of all the file's vertices (as
-  trimesh reads them); ``v`` rows may carry ``w`` or RGB columns;
+  trimesh reads them); ``v`` rows may carry ``w`` or RGB columns (the first three are kept);
+- a small piece of a large file finds its vertices by ``np.unique``, not a mask over all of
+  them, and each key's lines come from one stable argsort: many pieces cost n log n;
 - comments, blank lines, ``s``, ``mtllib``, bare ``g``/``o`` lines are skipped.
 
 Anything else returns None and ``obj.py`` hands the file to trimesh, which knows every corner
 and words the errors: a face line of fewer than three corners, a ``+`` or other characters in
 a piece read line by line, ``l``/``p``/``vp``/curve lines, an indented line or a keyword
-followed by a tab, ragged or unparsable ``v``/``vt``/``vn`` rows, an index out of range,
-``usemtl`` text outside a ``usemtl`` line, backslash continuations, unusual whitespace (``\r``,
+followed by a tab, ``v``/``vt``/``vn`` numbers that do not fill a table as wide as the first
+row (trimesh then clips each row) or that numpy cannot parse, an index out of range,
+``usemtl`` text outside a ``usemtl`` line, backslash continuations, unusual whitespace (``\\r``,
 form feeds, Unicode spaces), non-ASCII bytes in number lines, a first ``mtllib`` that trimesh
 might read differently (``trimesh_material_names``), files without faces. The first ``mtllib``
 decides the names, as for trimesh; the colours come from ``obj.py``'s own .mtl parse either way.
