@@ -15,7 +15,8 @@ scene, GL context or numba kernels, the work, the write. Rows:
   script that reads the PLY with the peer's own reader, voxelizes a grid of the same voxel size
   over the same box and writes the voxels with numpy;
 * loading the dragon in-process (``load_scene``, surface and solid mode), best of --repeats;
-* numba's first-run compile time: the CPU commands run once with an empty kernel cache, then
+* numba's first-run compile time: the CPU commands (numba imported first, so the kernels run
+  rather than voxelize/cpu_numpy.py's numpy rules) once with an empty kernel cache, then
   again with the filled one; the difference is what a fresh install pays once.
 
 The timed numbers are never asserted anywhere; bench/run.py prints the targets beside them.
@@ -126,14 +127,20 @@ def load_times(python: Path, repeats: int) -> dict:
     return json.loads(proc.stdout)
 
 
+#: The CLI with numba imported first, so that a small CPU job runs (and compiles) the numba
+#: kernels instead of voxelize/cpu_numpy.py's numpy rules.
+WITH_KERNELS = "import sys, slicemap_cli.jit\nfrom slicemap_cli.cli.main import cli\ncli(sys.argv[1:], prog_name='slicemap')"
+
+
 def compile_times(exe: Path, out: Path) -> dict:
-    """Each CPU mode once with an empty numba cache and once with the cache it filled."""
+    """Each CPU mode's numba kernels once with an empty numba cache and once with the cache it
+    filled (what the first CPU job past cpu_numpy's size pays once per install)."""
     rows = {}
     with tempfile.TemporaryDirectory(prefix="numba-cold-") as cache:
         env = dict(os.environ, NUMBA_CACHE_DIR=cache)
         for mode in ("surface", "solid", "conservative"):
-            cmd = [str(exe), "-q", "voxelize", str(DRAGON), "-r", "64", "--mode", mode, "--backend", "cpu",
-                   "-o", str(out / "cold.npy")]
+            cmd = [str(exe.parent / "python"), "-c", WITH_KERNELS, "-q", "voxelize", str(DRAGON), "-r", "64",
+                   "--mode", mode, "--backend", "cpu", "-o", str(out / "cold.npy")]
             cold = timed(cmd, 1, env)
             warm = timed(cmd, 3, env)
             if "error" in cold or "error" in warm:

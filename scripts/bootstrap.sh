@@ -157,9 +157,11 @@ export NUMBA_CACHE_DIR=${NUMBA_CACHE_DIR:-$PWD/$VENV/numba-cache}
 if [[ -z $(ls -A "$NUMBA_CACHE_DIR" 2>/dev/null) ]]; then
     say "compiling the numba CPU kernels once (~20 s; cached in $NUMBA_CACHE_DIR)"
     warm_dir=$(mktemp -d)
+    # numba imported first: so small a job would otherwise run in numpy (voxelize/cpu_numpy.py)
+    # and compile nothing
     for mode in surface solid conservative; do
-        "$VENV/bin/python" -m slicemap_cli.cli.main -q voxelize sample_scenes/creature.obj --backend cpu \
-            --mode "$mode" -r 8 -o "$warm_dir/warm.npy" ||
+        "$VENV/bin/python" -c 'import sys, slicemap_cli.jit; from slicemap_cli.cli.main import cli; cli(sys.argv[1:], prog_name="slicemap")' \
+            -q voxelize sample_scenes/creature.obj --backend cpu --mode "$mode" -r 8 -o "$warm_dir/warm.npy" ||
             say "numba warm-up ($mode) failed; the kernels will compile on first use instead"
     done
     rm -rf "$warm_dir"

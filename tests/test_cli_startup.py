@@ -115,7 +115,10 @@ def test_numba_cache_goes_to_the_user_cache_when_the_package_is_read_only(tmp_pa
         env = {k: v for k, v in os.environ.items() if k != "NUMBA_CACHE_DIR"}
         env.update(PYTHONPATH=str(mounted), XDG_CACHE_HOME=str(cache), HOME=str(tmp_path))
         scene = Path(__file__).resolve().parents[1] / "sample_scenes" / "creature.obj"
-        subprocess.run([sys.executable, "-m", "slicemap_cli.cli.main", "-q", "voxelize", str(scene), "-r", "16",
+        # numba imported first: a job this small would otherwise run in numpy (voxelize/cpu_numpy.py)
+        run_with_kernels = ("import sys, slicemap_cli.jit\nfrom slicemap_cli.cli.main import cli\n"
+                            "cli(sys.argv[1:], prog_name='slicemap')")
+        subprocess.run([sys.executable, "-c", run_with_kernels, "-q", "voxelize", str(scene), "-r", "16",
                         "--backend", "cpu", "-o", str(tmp_path / "c.npy")], env=env, check=True, cwd=tmp_path)
         assert list((cache / "numba").rglob("*.nbi")), "no kernel cached in the user cache folder"
         assert not list(mounted.rglob("*.nbi"))
