@@ -74,7 +74,9 @@ def test_numpy_rules_in_blocks(monkeypatch):
         np.testing.assert_array_equal(cpu_numpy.voxelize_numpy(vertices, faces, _Grid(30, 30, 64), mode), expected)
 
 
-def test_prefix_xor_equals_the_kernel():
+@pytest.mark.parametrize("band", [1 << 16, 7])
+def test_prefix_xor_equals_the_kernel(monkeypatch, band):
+    monkeypatch.setattr(cpu_numpy, "BLOCK_CANDIDATES", band)  # 7: one row per band
     from slicemap_cli.voxelize.cpu import _prefix_xor
 
     rng = np.random.default_rng(8)

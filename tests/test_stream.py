@@ -292,21 +292,23 @@ def test_verbose_prints_peak_rss(invoke, tmp_path):
 
 def test_streaming_bounds_peak_memory(tmp_path):
     """A 1024 x 1024 x 2048 grid (256 MiB of words) in bands of 8 MiB: the process's peak RSS
-    stays well under what the in-memory run needs."""
+    stays well under what the in-memory run needs. Solid mode, so that the in-memory run
+    touches every page of its words (a surface touches a few planes only)."""
     box = write_box_obj(tmp_path / "box.obj", 0.25, 0.75)
 
     def peak(*extra: str) -> float:
         out = tmp_path / "o.npy"
-        proc = subprocess.run(SLICEMAP + ["voxelize", str(box), "--backend", "cpu", "--size", "1024", "1024", "2048",
+        proc = subprocess.run(SLICEMAP + ["voxelize", str(box), "--backend", "cpu", "--mode", "solid",
+                                          "--size", "1024", "1024", "2048",
                                           "-o", str(out), "--json", *extra], capture_output=True, text=True)
         assert proc.returncode == 0, proc.stderr
         assert out.stat().st_size == 1024 * 1024 * 2048 // 8 + 128
         return json.loads(proc.stdout)["peak_rss_mib"]
 
-    # Compile (and cache) the numba kernels first: LLVM's memory would otherwise land in
-    # whichever run comes first (a fresh checkout has no cache).
-    subprocess.run(SLICEMAP + ["voxelize", str(box), "--backend", "cpu", "-r", "8", "-o", str(tmp_path / "w.npy")],
-                   capture_output=True, check=True)
+    # Compile (and cache) whatever kernels the runs use first: LLVM's memory would otherwise
+    # land in whichever run comes first (a fresh checkout has no cache).
+    subprocess.run(SLICEMAP + ["voxelize", str(box), "--backend", "cpu", "--mode", "solid", "-r", "8",
+                               "-o", str(tmp_path / "w.npy")], capture_output=True, check=True)
     streamed = peak("--stream", "--band-memory", "8")
     in_memory = peak()
     assert in_memory - streamed > 200, (in_memory, streamed)

@@ -145,16 +145,21 @@ def _fragments(s: dict[str, np.ndarray], t: np.ndarray, r: np.ndarray, depth: in
 
 
 def prefix_xor(words: np.ndarray) -> None:
-    """cpu._prefix_xor in numpy: toggle bits become spans along each column, in place."""
-    x = words.astype(np.uint64)
-    for shift in (1, 2, 4, 8, 16):
-        x ^= x << np.uint64(shift)
-    x &= np.uint64(0xFFFFFFFF)
-    top = (x >> np.uint64(31)) & np.uint64(1)  # each word's own parity
-    before = np.zeros_like(top)
-    np.bitwise_xor.accumulate(top[:-1], axis=0, out=before[1:])  # parity of the words below it
-    x ^= before * np.uint64(0xFFFFFFFF)
-    words[...] = x.astype(np.uint32)
+    """cpu._prefix_xor in numpy: toggle bits become spans along each column, in place, a band
+    of rows at a time (its uint64 temporaries a few MB, not 2x the grid)."""
+    nq, h, w = words.shape
+    rows = max(1, BLOCK_CANDIDATES // max(1, nq * w))
+    for j in range(0, h, rows):
+        band = words[:, j:j + rows]
+        x = band.astype(np.uint64)
+        for shift in (1, 2, 4, 8, 16):
+            x ^= x << np.uint64(shift)
+        x &= np.uint64(0xFFFFFFFF)
+        top = (x >> np.uint64(31)) & np.uint64(1)  # each word's own parity
+        before = np.zeros_like(top)
+        np.bitwise_xor.accumulate(top[:-1], axis=0, out=before[1:])  # parity of the words below it
+        x ^= before * np.uint64(0xFFFFFFFF)
+        band[...] = x.astype(np.uint32)
 
 
 def voxelize_numpy(vertices: np.ndarray, faces: np.ndarray, grid: Grid, mode: str) -> np.ndarray | None:
