@@ -82,7 +82,8 @@ def sphere_hits(origins: np.ndarray, dirs: np.ndarray, radius: float) -> tuple[n
     t = np.where((disc[:, None] > 0) & (t > 1e-9), t, np.inf)
     t.sort(axis=1)
     points = origins[:, None, :] + t[..., None] * dirs[:, None, :]
-    cos = np.abs(np.sum(np.nan_to_num(points) * dirs[:, None, :], axis=2)) / radius
+    finite = np.where(np.isfinite(points), points, 0.0)  # misses: replaced by 1.0 below
+    cos = np.abs(np.sum(finite * dirs[:, None, :], axis=2)) / radius
     return t, np.isfinite(t).sum(axis=1), np.where(np.isfinite(t), cos, 1.0)
 
 
