@@ -102,6 +102,13 @@ def every_edge_twice(codes: np.ndarray) -> bool:
     """True when each value of ``codes`` (edge codes) occurs exactly twice; sorts ``codes`` in place."""
     if len(codes) % 2:
         return False
+    # An edge that occurs an odd number of times (an open boundary's once) leaves its hash
+    # bucket with an odd count, unless other odd edges share the bucket: one linear pass proves
+    # most open meshes open without the sort; a mesh that passes is sorted and checked exactly.
+    with np.errstate(over="ignore"):
+        buckets = (codes.view(np.uint64) * _MIX[0]) >> np.uint64(48)
+    if np.any(np.bincount(buckets.astype(np.intp), minlength=1 << 16) & 1):
+        return False
     codes.sort()
     pairs = codes.reshape(-1, 2)
     # sorted, every edge exactly twice: equal pairs, and no pair equal to the next one
