@@ -162,8 +162,17 @@ def test_refract_frames_of_rigid_motion_equal_static_renders(tmp_path, invoke, m
     doc = json.loads(result.output[result.output.index("{"):])
     if backend == "gl":
         _assert_resident(doc, 3)
-    else:  # numba poses on the CPU: nothing goes up, but no frame takes the static route
+    else:  # numba poses the solid on the CPU (nothing goes up for it); no frame takes the static route
         assert doc["resident"]["frames"] == 3
+    # the camera pass's triangles and normals came from the resident rig too: per frame only
+    # the matrix table (3x4 float32 per slot; a rigid scene has no morph weights) of the camera's
+    # pose pass and (GL) the solid's, with a 24-byte box reset where the GPU reduces the box
+    # (fitted): fewer bytes than one frame's corners would be (72 per triangle)
+    from slicemap_cli.scene.rig import load_rig
+
+    table, resident = 48 * len(load_rig(scene).slots), doc["resident"]
+    assert resident["camera_frames"] == 3, resident
+    assert table <= resident["bytes_per_frame"] <= 2 * table + 24 < 72 * 24, resident
     assert [f["file"] for f in doc["frames"]] == ["rigid_0000.png", "rigid_0001.png", "rigid_0002.png"]
     from PIL import Image
 
@@ -178,6 +187,42 @@ def test_refract_frames_of_rigid_motion_equal_static_renders(tmp_path, invoke, m
         run_refract(str(obj), str(static), resolution=32, bounds=np.asarray(doc["bounds"]), size=(80, 60),
                     samples=1, backend=backend, grid_kind=kind)
         _assert_same_picture(frame["file"], static)
+
+
+@pytest.mark.parametrize("backend", ["gl", "cpu"])
+def test_refract_camera_pass_from_the_resident_rig_matches_the_posed_scene(tmp_path, gl_ctx, backend):
+    """The GPU-built corners (world position, smooth normal) of each frame against the static
+    render's upload (float64 posing, trimesh's angle-weighted normals, cast to float32), on a
+    scene whose node mirrors in some frames (winding reversed) and squashes to 2% in x: float32
+    posing and normals, so within 1e-6 of the scene's size and 1e-5 per normal component."""
+    from test_anim_topology import TIMES, _scene
+
+    from slicemap_cli.effects.refract.render import vertex_normals
+    from slicemap_cli.effects.sequence.effects import ResidentSurface, ResidentVoxels
+    from slicemap_cli.grid import Grid
+    from slicemap_cli.scene.rig import load_rig
+
+    rig = load_rig(_scene(tmp_path / "mirror.gltf"))
+    resident = ResidentVoxels(rig, backend, gl_ctx)
+    surface = ResidentSurface(resident)
+    try:
+        for t in TIMES:
+            resident.pose = rig.pose(t, 0)
+            scene = rig.scene_at(resident.pose)
+            resident.grid = Grid.for_bounds(scene.bounds(), axis="z", resolution=32)
+            buffer = surface(gl_ctx, scene)
+            assert buffer is not None and surface(gl_ctx, scene) is buffer  # built once per frame
+            got = np.frombuffer(buffer.read(), np.float32).reshape(-1, 6)
+            corners = scene.faces.reshape(-1)
+            want = np.hstack([scene.vertices[corners], vertex_normals(scene)[corners]]).astype(np.float32)
+            assert np.abs(got[:, :3] - want[:, :3]).max() <= 1e-6 * np.abs(scene.vertices).max(), t
+            assert np.abs(got[:, 3:] - want[:, 3:]).max() <= 1e-5, t
+        assert surface.summary()["camera_frames"] == len(TIMES)
+        part = scene.select(["band*"])  # not the whole rig: the caller uploads the posed scene's own
+        assert len(part.faces) < len(rig.faces) and surface(gl_ctx, part) is None
+    finally:
+        surface.release()
+        resident.release()
 
 
 def _light_scene(doc, kind="directional"):

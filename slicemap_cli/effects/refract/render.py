@@ -200,12 +200,14 @@ class RefractRenderer:
         timings: Timings | None = None,
         jitter: tuple[float, float] = (0.0, 0.0),
         flags: np.ndarray | None = None,
+        corners: Any = None,
     ) -> RefractResult:
         """Render; see ``render_refraction``. ``scene=None`` renders the thickness map only.
 
         ``jitter`` (pixels, x right and y up) moves every ray off its pixel's centre, the layers'
         too. ``flags`` (H, W) bool, row 0 at the top: march only those pixels (the others come
         back as background-less zeros: a refining pass reads the flagged pixels alone).
+        ``corners``: see ``render_refraction``.
         """
         sigma = _check_arguments(slicemap, ior, absorb, kernel_radius, layers, max_exits)
         timings = timings if timings is not None else Timings()
@@ -224,7 +226,7 @@ class RefractRenderer:
         gl.bind_default_framebuffer(ctx)
         try:
             with timings.timed("upload"):
-                textures = self._upload(slicemap, backdrop, drawn, w, h, peeled, resources)
+                textures = self._upload(slicemap, backdrop, drawn, w, h, peeled, resources, corners)
                 if flags is not None:
                     textures.flags = self._flags_texture(flags, resources)
             with timings.timed("gbuffer"):
@@ -256,7 +258,7 @@ class RefractRenderer:
         return _result(planes, thickness, timings)
 
     def _upload(self, slicemap: Slicemap, backdrop: Backdrop, scene: Scene | None, w: int, h: int, peeled: int,
-                resources: list[Any]) -> _Textures:
+                resources: list[Any], corners: Any = None) -> _Textures:
         """The voxels, column ranges and background image as textures, empty surface layers, and
         (``scene``) the triangles with their vertex normals; every GL object also goes to
         ``resources``."""
@@ -281,10 +283,10 @@ class RefractRenderer:
         resources.extend(surfaces)
         for tex in surfaces:
             tex.filter = (ctx.NEAREST, ctx.NEAREST)
-        vbo = None
-        if scene is not None:
-            corners = scene.faces.reshape(-1)
-            interleaved = np.hstack([scene.vertices[corners], vertex_normals(scene)[corners]])
+        vbo = None if scene is None or corners is None else corners(ctx, scene)  # the caller's
+        if scene is not None and vbo is None:
+            index = scene.faces.reshape(-1)
+            interleaved = np.hstack([scene.vertices[index], vertex_normals(scene)[index]])
             vbo = ctx.buffer(np.ascontiguousarray(interleaved, dtype=np.float32).tobytes())
             resources.append(vbo)
         return _Textures(bits, range_tex, bg_tex, surfaces, vbo, w, h)
@@ -436,6 +438,7 @@ def render_refraction(
     timings: Timings | None = None,
     samples: int = 1,
     refine: bool = True,
+    corners: Any = None,
 ) -> RefractResult:
     """Render ``scene`` as a refracting solid through its solid slicemap.
 
@@ -479,11 +482,15 @@ def render_refraction(
         With ``samples`` > 1: pixels whose samples disagree (``REFINE_CONTRAST``) take the mean
         of 4 s^2 rays instead (``REFINE_OFFSETS``: four more passes over those pixels alone).
         The other planes stay those of the s x s samples.
+    corners : callable(ctx, scene) -> buffer or None, optional
+        The triangles' vertex buffer already on ``ctx`` ((F*3, 6) float32: world position and
+        vertex normal per corner of ``scene.faces``; an animated frame's, built from its resident
+        rig), kept by the caller; None from it: built and uploaded here.
     """
     side = samples_side(samples)
     kwargs = dict(ior=ior, absorb=absorb, backdrop=backdrop, thickness=thickness, fresnel=fresnel,
                   kernel_radius=kernel_radius, refine_steps=refine_steps, max_exits=max_exits,
-                  layers=layers, timings=timings)
+                  layers=layers, timings=timings, corners=corners)
 
     def run(renderer: RefractRenderer) -> RefractResult:
         if side == 1:

@@ -81,6 +81,7 @@ def run_refract(
     bounds: np.ndarray | None = None,
     ctx: Any = None,
     voxels: Any = None,
+    corners: Any = None,
 ) -> RefractRun:
     """Render the objects of ``scene_path`` (those matching ``patterns``; default all) as glass
     into the PNG ``output``.
@@ -100,7 +101,8 @@ def run_refract(
     camera and the backdrop are made for instead of the object's own (every frame's box, so the
     frames of a sequence share them); ``ctx`` a GL context to use (kept), ``voxels``
     (callable(scene, grid) -> Slicemap) what voxelizes the solid on its grid (regular or fitted)
-    instead of ``voxelize`` (the frame's resident geometry).
+    instead of ``voxelize`` (the frame's resident geometry), ``corners`` what gives the camera
+    pass its vertex buffer on ``ctx`` (``render_refraction``).
     """
     start = time.perf_counter()
     timings = Timings()
@@ -131,7 +133,7 @@ def run_refract(
         result = bar("render", lambda: render_refraction(
             scene, solid, camera, ior=ior, absorb=absorb, backdrop=backdrop,
             thickness=thickness_path is not None, fresnel=fresnel, kernel_radius=smoothing,
-            layers=layers, ctx=gl_ctx, timings=timings, samples=samples,
+            layers=layers, ctx=gl_ctx, timings=timings, samples=samples, corners=corners,
         ))
     except BaseException:
         bar.close()

@@ -22,6 +22,8 @@ static route for that frame.
 A shadow sequence's camera pass gets its vertex buffer from the same rig (``ResidentCorners``:
 the pose pass and ``corners.comp.glsl``), not from corners built and uploaded per frame; the
 posed ``Scene`` (numba, ``Rig.scene_at``) still gives the framing, the light and the depth range.
+A refract sequence's camera pass likewise (``ResidentSurface``: the pose pass into world space
+and ``surface.comp.glsl``: smooth normals by trimesh's rule, then position and normal per corner).
 
 A sequence writes ``STEM_{frame:04d}.png`` beside ``output`` and the animated picture (an APNG
 for .png, a GIF for .gif) to ``output`` itself, as ``view`` does for a manifest; one pose (``--time``)
@@ -159,6 +161,101 @@ class ResidentCorners:
         self.gl = {}
 
 
+class ResidentSurface:
+    """A refract sequence's camera-pass vertex buffer of each frame, built on the GPU from the
+    resident rig (``surface.comp.glsl``): the pose pass poses every vertex into world space
+    (``FrameVoxelizer.pose_world``, the faces in the frame's winding; the solid's voxelizer,
+    or one of its own on GL where the solid is voxelized on the CPU), one compute pass gives each
+    vertex its angle-weighted smooth normal (trimesh's rule, ``refract.render.vertex_normals``)
+    and one writes the (F*3, 6) float32 corners (position, normal) the static render uploads.
+    Each vertex's faces (which never change: rigid motion keeps the topology) go up once; per
+    frame only the pose pass's matrix table. float32 arithmetic: normals may differ from
+    float64's in the last bits. Built once per frame, for every pass of its render."""
+
+    def __init__(self, resident: ResidentVoxels) -> None:
+        self.resident = resident
+        self.gl: dict[str, Any] = {}
+        self.own: Any = None  # a GL FrameVoxelizer where the solid's backend is the CPU
+        self.built: Any = None  # the pose the corners buffer holds
+        self.frames = 0
+        self.bytes_once = 0
+
+    def _rig_voxelizer(self, ctx: Any) -> Any:
+        from ...voxelize.sequence import FrameVoxelizer
+
+        resident = self.resident
+        whole = tuple(range(len(resident.rig.objects)))
+        if resident.backend == "gl":
+            return resident.voxelizer(whole, "solid", resident.grid)
+        if self.own is None:
+            self.own = FrameVoxelizer(resident.rig, resident.grid, "solid", "gl", ctx)
+        return self.own
+
+    def __call__(self, ctx: Any, scene: Any) -> Any:
+        """The corners buffer on ``ctx`` (the caller must not release it), or None where the
+        rig is not resident on it (the caller uploads the posed scene's corners)."""
+        resident, pose = self.resident, self.resident.pose
+        if resident.grid is None or ctx is not resident.ctx or len(scene.faces) != len(resident.rig.faces):
+            return None
+        if self.built is not None and self.built is pose:
+            return self.gl["corners"]
+        voxelizer = self._rig_voxelizer(ctx)
+        if voxelizer is self.own:  # its bytes are this frame's pose pass alone
+            voxelizer.bytes_per_frame = 0
+        got = voxelizer.pose_world(pose, np.eye(4))
+        if got is None:
+            return None
+        if not self.gl:
+            self._upload(ctx)
+        posed, faces = got
+        for binding, buffer in enumerate((posed, faces, self.gl["start"], self.gl["incident"], self.gl["normals"],
+                                          self.gl["corners"])):
+            buffer.bind_to_storage_buffer(binding)
+        for stage, count in ((0, len(resident.rig.rest)), (1, len(resident.rig.faces))):
+            program = self.gl[f"stage{stage}"]
+            program["u_count"].value = count
+            groups = max(-(-count // 64), 1)
+            program.run(min(groups, 65535), -(-groups // 65535))
+            ctx.memory_barrier()
+        self.built = pose
+        self.frames += 1
+        return self.gl["corners"]
+
+    def _upload(self, ctx: Any) -> None:
+        from ... import gl
+
+        rig = self.resident.rig
+        corners = np.asarray(rig.faces, dtype=np.int64).reshape(-1)
+        order = np.argsort(corners, kind="stable")
+        incident = np.ascontiguousarray(order // 3, dtype=np.uint32)  # each vertex's faces, in face order
+        start = np.zeros(len(rig.rest) + 1, dtype=np.uint32)
+        start[1:] = np.cumsum(np.bincount(corners, minlength=len(rig.rest)))
+        source = Path(__file__).parent
+        self.gl = {"start": ctx.buffer(start), "incident": ctx.buffer(incident if len(incident) else start[:1]),
+                   "normals": ctx.buffer(reserve=max(12 * len(rig.rest), 12)),
+                   "corners": ctx.buffer(reserve=max(72 * len(rig.faces), 72))}
+        for stage in (0, 1):
+            self.gl[f"stage{stage}"] = ctx.compute_shader(gl.shader_source(source, "surface.comp.glsl",
+                                                                           {"STAGE": stage}))
+        self.bytes_once = start.nbytes + incident.nbytes
+
+    def summary(self) -> dict[str, int]:
+        """What the camera pass adds to ``ResidentVoxels.summary``: its frames, and its own
+        uploads (the incidences; a GL rig of its own where the solid is voxelized on the CPU)."""
+        own = self.own
+        return {"camera_frames": self.frames,
+                "bytes_once": self.bytes_once + (own.bytes_once if own is not None else 0),
+                "bytes_per_frame": own.bytes_per_frame if own is not None else 0}
+
+    def release(self) -> None:
+        for value in self.gl.values():
+            value.release()
+        self.gl = {}
+        if self.own is not None:
+            self.own.release()
+            self.own = None
+
+
 def box_corners(bounds: np.ndarray) -> np.ndarray:
     lo, hi = np.asarray(bounds, dtype=np.float64).reshape(2, 3)
     return np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
@@ -281,15 +378,24 @@ def refract_frames(rig: Rig, animation: int, frames: list[FrameTime], output: st
     ctx = gl.create_context()
     resident = ResidentVoxels(rig, refract.get("backend", "gl"), ctx)
 
+    surface = ResidentSurface(resident)  # a sequence's camera pass; one pose renders as a static scene
+
     def draw(scene: Any, pose: Pose, name: str) -> Any:
         return run_refract(rig.source, name, scene=scene, bounds=union, ctx=ctx,
-                           voxels=lambda part, grid: resident.voxels(part.objects, grid, "solid"), **refract)
+                           voxels=lambda part, grid: resident.voxels(part.objects, grid, "solid"),
+                           corners=surface if sequence else None, **refract)
 
     try:
         runs, written = _render(rig, animation, frames, output, sequence, fps, draw, progress, resident, extents)
-        return _finish(output, frames, runs, written, union, sequence, fps, lambda run: run.result.to_uint8(),
+        done = _finish(output, frames, runs, written, union, sequence, fps, lambda run: run.result.to_uint8(),
                        resident)
+        camera = surface.summary()
+        done.resident["camera_frames"] = camera["camera_frames"]
+        done.resident["bytes_once"] += camera["bytes_once"]
+        done.resident["bytes_per_frame"] += camera["bytes_per_frame"]
+        return done
     finally:
+        surface.release()
         resident.release()
         gl.release_context(ctx)
 
