@@ -6,7 +6,7 @@ prints the same version line for ``--version`` given with other words (tests/tes
 keeps the two equal).
 
 When a command is done, the process ends without the interpreter's teardown (freeing every
-module and array one by one, the GL driver's exit handlers): 50-100 ms of a one-file run on the
+module and array one by one, the GL driver's exit handlers): 40-60 ms of a one-file run on the
 dragon, for nothing, since every output is already written and renamed into place. Standard
 streams are flushed and ``atexit`` handlers run first; with other Python threads still alive the
 normal exit runs instead, so that they finish.
