@@ -137,19 +137,10 @@ def first_grid_only(data: bytes) -> bytes:
     count set to 1 and the file ended at the first grid's end offset, so every offset stays
     valid. Files that do not parse so are returned unchanged (lagrange then says why)."""
     try:
-        pos = 8 + 4 + 8 + 1 + 36
-        count, = struct.unpack_from("<i", data, pos)
-        pos += 4
-        for _ in range(count):
-            pos = _skip_meta_item(data, pos)
-        grids, = struct.unpack_from("<i", data, pos)
+        count_at, pos = _first_grid_descriptor(data)
+        grids, = struct.unpack_from("<i", data, count_at)
         if grids <= 1:
             return data
-        count_at = pos
-        pos += 4
-        for _ in range(3):  # unique name, type, instance parent
-            size, = struct.unpack_from("<I", data, pos)
-            pos += 4 + size
         end, = struct.unpack_from("<q", data, pos + 16)
         if not pos < end <= len(data):
             return data
@@ -181,15 +172,7 @@ def encode_nvdb(slicemap: Slicemap, where: str, options: Options) -> bytes:
 def _our_description(data: bytes) -> dict[str, Any] | None:
     """The ``slicemap`` metadata item of the first grid, when the file is one of ours."""
     try:
-        pos = 8 + 4 + 8 + 1 + 36
-        count, = struct.unpack_from("<i", data, pos)
-        pos += 4
-        for _ in range(count):
-            pos = _skip_meta_item(data, pos)
-        pos += 4  # grid count
-        for _ in range(3):  # unique name, type, instance parent
-            size, = struct.unpack_from("<I", data, pos)
-            pos += 4 + size
+        _, pos = _first_grid_descriptor(data)
         grid_pos, = struct.unpack_from("<q", data, pos)
         pos = grid_pos + 4  # compression flags
         count, = struct.unpack_from("<i", data, pos)
@@ -201,6 +184,22 @@ def _our_description(data: bytes) -> dict[str, Any] | None:
     except (struct.error, ValueError, UnicodeDecodeError):
         return None
     return None
+
+
+def _first_grid_descriptor(data: bytes) -> tuple[int, int]:
+    """(offset of the grid count, offset of the first grid's three offsets: grid, block, end)
+    in a .vdb file's bytes, past the header, the file metadata and the grid's three names."""
+    pos = 8 + 4 + 8 + 1 + 36
+    count, = struct.unpack_from("<i", data, pos)
+    pos += 4
+    for _ in range(count):
+        pos = _skip_meta_item(data, pos)
+    count_at = pos
+    pos += 4
+    for _ in range(3):  # unique name, type, instance parent
+        size, = struct.unpack_from("<I", data, pos)
+        pos += 4 + size
+    return count_at, pos
 
 
 def _meta_item(data: bytes, pos: int) -> tuple[str, str, bytes, int]:

@@ -295,8 +295,7 @@ class BandWriter:
 
 def _count(words: np.ndarray) -> int:
     # one word plane at a time: the per-word counts are never as big as the band
-    count = getattr(np, "bitwise_count", None) or popcount
-    return sum(int(count(words[q]).sum(dtype=np.int64)) for q in range(words.shape[0]))
+    return sum(int(popcount(words[q]).sum(dtype=np.int64)) for q in range(words.shape[0]))
 
 
 def _pwrite_all(fd: int, data: memoryview, offset: int) -> None:
