@@ -15,6 +15,7 @@ from slicemap_cli import formats
 from slicemap_cli.cli.main import COMMANDS
 
 from scenes import write_box_obj
+from terminal import stderr_on_a_terminal
 
 SLICEMAP = [sys.executable, "-m", "slicemap_cli.cli.main"]
 
@@ -356,33 +357,13 @@ def test_a_killed_worker_fails_its_scene_and_leaves_no_partial_file(tmp_path):
     assert list(out.glob(".*.tmp")) == []
 
 
-def _stderr_on_a_terminal(args: list[str]) -> tuple[int, str]:
-    """Run ``args`` with stderr on a pseudo-terminal; (exit code, what the terminal got)."""
-    master, slave = os.openpty()
-    try:
-        proc = subprocess.run(args, stderr=slave, stdout=subprocess.DEVNULL, timeout=300)
-        os.close(slave)
-        chunks = []
-        while True:
-            try:
-                data = os.read(master, 65536)
-            except OSError:
-                break
-            if not data:
-                break
-            chunks.append(data)
-    finally:
-        os.close(master)
-    return proc.returncode, b"".join(chunks).decode(errors="replace")
-
-
 @pytest.mark.skipif(not hasattr(os, "openpty"), reason="needs a pseudo-terminal")
 def test_progress_bars_only_on_a_terminal(sample_scenes, tmp_path):
     out = tmp_path / "out"
     out.mkdir()
     args = SLICEMAP + ["voxelize", str(sample_scenes / "creature.obj"), str(sample_scenes / "tree.glb"),
                        "--backend", "cpu", "-r", "16", "-o", str(out)]
-    code, on_terminal = _stderr_on_a_terminal(args)
+    code, on_terminal = stderr_on_a_terminal(args)
     assert code == 0
     assert "voxelizing 2 scenes" in on_terminal and "100%" in on_terminal
     piped = subprocess.run(args, capture_output=True, text=True, timeout=120)
@@ -403,7 +384,7 @@ def test_renders_show_their_stages_on_a_terminal(sample_scenes, tmp_path, comman
         "cull": ["cull", str(sample_scenes / "room.gltf"), "--receivers", "floor,wall_*", "--size", "64", "48",
                  "--light-resolution", "64", "--render", png],
     }[command]
-    code, on_terminal = _stderr_on_a_terminal(SLICEMAP + args)
+    code, on_terminal = stderr_on_a_terminal(SLICEMAP + args)
     assert code == 0, on_terminal
     assert f"{command}  [" in on_terminal and "100%" in on_terminal
     piped = subprocess.run(SLICEMAP + args, capture_output=True, text=True, timeout=300)

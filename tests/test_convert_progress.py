@@ -20,6 +20,8 @@ from slicemap_cli.exchange import base
 from slicemap_cli.grid import Grid
 from slicemap_cli.slicemap import Slicemap
 
+from terminal import stderr_on_a_terminal
+
 SLICEMAP = [sys.executable, "-m", "slicemap_cli.cli.main"]
 
 #: sha256 of the writers' bytes, made by main's single-shot writers (commit f4f04a2).
@@ -93,25 +95,6 @@ def test_meter_phases():
     base.Meter(None, 1)(0)  # without a callback: nothing to call
 
 
-def _stderr_on_a_terminal(args: list[str]) -> tuple[int, str]:
-    master, slave = os.openpty()
-    try:
-        proc = subprocess.run(args, stderr=slave, stdout=subprocess.DEVNULL, timeout=300)
-        os.close(slave)
-        chunks = []
-        while True:
-            try:
-                data = os.read(master, 65536)
-            except OSError:
-                break
-            if not data:
-                break
-            chunks.append(data)
-    finally:
-        os.close(master)
-    return proc.returncode, b"".join(chunks).decode(errors="replace")
-
-
 @pytest.mark.slow
 @pytest.mark.skipif(not hasattr(os, "openpty"), reason="needs a pseudo-terminal")
 def test_convert_bar_advances_and_is_cleared(tmp_path):
@@ -121,7 +104,7 @@ def test_convert_bar_advances_and_is_cleared(tmp_path):
     from slicemap_cli import formats
 
     formats.write(Slicemap.from_dense(rng.random(grid.shape) < 0.3, grid), source)
-    code, shown = _stderr_on_a_terminal(SLICEMAP + ["convert", str(source), str(tmp_path / "a.obj")])
+    code, shown = stderr_on_a_terminal(SLICEMAP + ["convert", str(source), str(tmp_path / "a.obj")])
     assert code == 0, shown
     percents = [int(p) for p in re.findall(r"converting a\.exr +\[[#-]*\] +(\d+)%", shown)]
     assert percents[0] == 0 and percents[-1] == 100
@@ -136,5 +119,5 @@ def test_convert_bar_advances_and_is_cleared(tmp_path):
     piped = subprocess.run(SLICEMAP + ["convert", str(source), str(tmp_path / "b.obj")],
                            capture_output=True, text=True, timeout=300)
     assert piped.returncode == 0 and "converting" not in piped.stderr and "%" not in piped.stderr
-    code, quiet = _stderr_on_a_terminal(SLICEMAP + ["-q", "convert", str(source), str(tmp_path / "c.obj")])
+    code, quiet = stderr_on_a_terminal(SLICEMAP + ["-q", "convert", str(source), str(tmp_path / "c.obj")])
     assert code == 0 and quiet == ""
