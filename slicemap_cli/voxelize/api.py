@@ -57,10 +57,11 @@ def _run_cpu(vertices: np.ndarray, faces: np.ndarray, grid: Grid, mode: str, ctx
 
             words = conservative_cpu(vertices.astype(np.float64)[faces], grid.width, grid.height, grid.depth)
         else:
-            from .cpu_numpy import small_enough, voxelize_numpy
+            from .cpu_numpy import plan_small, voxelize_numpy
 
             # a small job in numpy rather than pay numba's start (~1 s) for milliseconds of work
-            words = voxelize_numpy(vertices, faces, grid, mode) if small_enough(vertices, faces, grid, mode) else None
+            plan = plan_small(vertices, faces, grid, mode)
+            words = voxelize_numpy(vertices, faces, grid, mode, plan) if plan is not None else None
             if words is None:
                 from .cpu import voxelize_cpu_indexed
 

@@ -2,9 +2,10 @@
 
 A process that runs a numba kernel first spends about a second importing numba and setting up
 its CPU target, cached kernels or not; voxelizing a few thousand triangles at 64^3 is a few
-milliseconds of work. So ``api._run_cpu`` sends small jobs here (``small_enough``: at most
+milliseconds of work. So ``api._run_cpu`` sends small jobs here (``plan_small``: at most
 ``SMALL_CANDIDATES`` pixel centres in the triangles' bounding boxes, a regular grid, finite
-coordinates, numba not loaded already) and the rest to :mod:`.cpu`'s kernels.
+coordinates, numba not loaded already; the bounding boxes found there are the ones the
+rasterization uses) and the rest to :mod:`.cpu`'s kernels.
 
 The rules are :mod:`.cpu`'s (its module docstring defines them), and so is the arithmetic: the
 same float64 operations in the same order (``triangle_setup``, ``_edge_value``,
@@ -54,22 +55,19 @@ def _ranges(corners: np.ndarray, width: int, height: int) -> tuple[np.ndarray, .
     return i0, i1, j0, j1
 
 
-def _setup(tris: np.ndarray, width: int, height: int) -> dict[str, np.ndarray]:
-    """cpu.triangle_setup for the triangles that can cover a centre (non-zero area, a pixel
-    range inside the grid), plus their pixel ranges."""
-    i0, i1, j0, j1 = _ranges(tris, width, height)
-    reach = np.flatnonzero((i0 <= i1) & (j0 <= j1))
-    tris = tris[reach]
+def _setup(tris: np.ndarray, ranges: tuple[np.ndarray, ...]) -> dict[str, np.ndarray]:
+    """cpu.triangle_setup for triangles whose pixel ranges (``_plan``) hold a centre: those of
+    non-zero area, with their ranges."""
+    i0, i1, j0, j1 = ranges
     au, av, aw = tris[:, 0, 0], tris[:, 0, 1], tris[:, 0, 2]
     bu, bv, bw = tris[:, 1, 0], tris[:, 1, 1], tris[:, 1, 2]
     cu, cv, cw = tris[:, 2, 0], tris[:, 2, 1], tris[:, 2, 2]
     area = (bu - au) * (cv - av) - (bv - av) * (cu - au)
-    keep = np.flatnonzero(area != 0.0)
-    tris, area = tris[keep], area[keep]
-    au, av, aw = au[keep], av[keep], aw[keep]
-    bu, bv, bw = bu[keep], bv[keep], bw[keep]
-    cu, cv, cw = cu[keep], cv[keep], cw[keep]
-    kept = reach[keep]
+    kept = np.flatnonzero(area != 0.0)
+    tris, area = tris[kept], area[kept]
+    au, av, aw = au[kept], av[kept], aw[kept]
+    bu, bv, bw = bu[kept], bv[kept], bw[kept]
+    cu, cv, cw = cu[kept], cv[kept], cw[kept]
     orient = np.where(area > 0.0, 1.0, -1.0)
     setup = {"au": au, "av": av, "aw": aw, "i0": i0[kept], "i1": i1[kept], "j0": j0[kept], "j1": j1[kept]}
     for e in range(3):
@@ -87,23 +85,41 @@ def _setup(tris: np.ndarray, width: int, height: int) -> dict[str, np.ndarray]:
     return setup
 
 
-def _candidates(vertices: np.ndarray, faces: np.ndarray, width: int, height: int) -> int:
-    """Pixel centres in the triangles' (clipped) bounding boxes, block by block."""
-    total = 0
+#: Per block of faces: (the faces whose bounding box holds a pixel centre, their (i0, i1, j0, j1)).
+Plan = list[tuple[np.ndarray, tuple[np.ndarray, ...]]]
+
+
+def _plan(vertices: np.ndarray, faces: np.ndarray, width: int, height: int, limit: int) -> Plan | None:
+    """The triangles that reach a pixel centre and their pixel ranges, block by block; None
+    once their bounding boxes hold more than ``limit`` candidate centres."""
     uv = vertices[:, :2].astype(np.float64)
+    plan: Plan = []
+    total = 0
     for start in range(0, len(faces), TRIANGLE_BLOCK):
-        i0, i1, j0, j1 = _ranges(uv[faces[start:start + TRIANGLE_BLOCK]], width, height)
-        total += int(np.sum(np.maximum(i1 - i0 + 1, 0) * np.maximum(j1 - j0 + 1, 0)))
-    return total
+        block = faces[start:start + TRIANGLE_BLOCK]
+        i0, i1, j0, j1 = _ranges(uv[block], width, height)
+        reach = np.flatnonzero((i0 <= i1) & (j0 <= j1))
+        ranges = (i0[reach], i1[reach], j0[reach], j1[reach])
+        total += int(np.sum((ranges[1] - ranges[0] + 1) * (ranges[3] - ranges[2] + 1)))
+        if total > limit:
+            return None
+        plan.append((block[reach], ranges))
+    return plan
+
+
+def plan_small(vertices: np.ndarray, faces: np.ndarray, grid: Grid, mode: str) -> Plan | None:
+    """The plan ``voxelize_numpy`` follows when the numpy rules are the faster way for this job
+    (see the module docstring), else None."""
+    if mode not in MODES or grid.is_fitted or "numba" in sys.modules:
+        return None
+    if len(faces) > SMALL_CANDIDATES or not np.isfinite(vertices).all():
+        return None
+    return _plan(vertices, faces, grid.width, grid.height, SMALL_CANDIDATES)
 
 
 def small_enough(vertices: np.ndarray, faces: np.ndarray, grid: Grid, mode: str) -> bool:
     """Whether the numpy rules are the faster way for this job (see the module docstring)."""
-    if mode not in MODES or grid.is_fitted or "numba" in sys.modules:
-        return False
-    if len(faces) > SMALL_CANDIDATES or not np.isfinite(vertices).all():
-        return False
-    return _candidates(vertices, faces, grid.width, grid.height) <= SMALL_CANDIDATES
+    return plan_small(vertices, faces, grid, mode) is not None
 
 
 class _NotFinite(Exception):
@@ -162,17 +178,19 @@ def prefix_xor(words: np.ndarray) -> None:
         band[...] = x.astype(np.uint32)
 
 
-def voxelize_numpy(vertices: np.ndarray, faces: np.ndarray, grid: Grid, mode: str) -> np.ndarray | None:
+def voxelize_numpy(vertices: np.ndarray, faces: np.ndarray, grid: Grid, mode: str,
+                   plan: Plan | None = None) -> np.ndarray | None:
     """``cpu.voxelize_cpu_indexed``'s words for a regular grid, or None when a depth is NaN
-    (then the kernels decide)."""
+    (then the kernels decide). ``plan``: from ``plan_small`` (made here when not given)."""
     width, height, depth = grid.width, grid.height, grid.depth
+    if plan is None:
+        plan = _plan(vertices, faces, width, height, limit=len(faces) * width * height)
     words = np.zeros((depth // WORD_BITS, height, width), np.uint32)
     corners = vertices.astype(np.float64)
     solid = mode == "solid"
     ratio = float(grid.eye_linear_ratio)
-    for start in range(0, len(faces), TRIANGLE_BLOCK):
-        setup = _setup(corners[faces[start:start + TRIANGLE_BLOCK]], width, height)
-        if not _rasterize(setup, words, ratio, solid):
+    for reaching, ranges in plan:
+        if len(reaching) and not _rasterize(_setup(corners[reaching], ranges), words, ratio, solid):
             return None
     if solid:
         prefix_xor(words)
