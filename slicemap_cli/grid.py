@@ -16,6 +16,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from .bounds import column_bounds
 from .errors import GridError
 
 #: Slices are stored 32 to a uint32 word, so D is always a multiple of this.
@@ -173,7 +174,7 @@ class Grid:
         if len(pts) == 0 or not np.all(np.isfinite(pts)):
             raise GridError("cannot fit a view grid to no points or to non-finite points")
         local = pts @ axes
-        lo, hi = local.min(axis=0), local.max(axis=0)
+        lo, hi = column_bounds(local)
         view = {"kind": "ortho", "direction": w_axis.tolist(), "up": v_axis.tolist()}
         return cls._fit(axes @ lo, axes, hi - lo, resolution, size, voxel_size, view)
 

@@ -12,6 +12,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from ..bounds import column_bounds
 from ..errors import SceneError
 
 #: (base_color, opacity, alpha_mode) of a mesh without a material (OBJ without .mtl, PLY).
@@ -69,6 +70,8 @@ class Scene:
     sha256: str = ""
     warnings: list[str] = field(default_factory=list)
     surface: Any = None
+    # (vertices, faces, used vertices) of the last used_vertices(): a grid asks for it twice
+    _used: Any = field(default=None, init=False, repr=False, compare=False)
 
     @classmethod
     def from_arrays(cls, vertices: np.ndarray, faces: np.ndarray, name: str = "mesh") -> "Scene":
@@ -89,16 +92,21 @@ class Scene:
     def bounds(self) -> np.ndarray:
         """(2, 3) float64 axis-aligned world bounds of the vertices the faces use."""
         used = self.used_vertices()
-        return np.stack([used.min(axis=0), used.max(axis=0)])
+        return np.stack(column_bounds(used))
 
     def used_vertices(self) -> np.ndarray:
         """(N, 3) float64: the vertices some face refers to (in vertex order)."""
         if len(self.faces) == 0:
             raise SceneError(f"{self.source or 'scene'}: no triangles")
+        cached = self._used
+        if cached is not None and cached[0] is self.vertices and cached[1] is self.faces:
+            return cached[2]
         # A mask, not np.unique: no sort of the 3F indices (0.7 s on a 1M-triangle scene).
         used = np.zeros(len(self.vertices), dtype=bool)
         used[self.faces.ravel()] = True
-        return self.vertices if used.all() else self.vertices[used]
+        result = self.vertices if used.all() else self.vertices[used]
+        self._used = (self.vertices, self.faces, result)
+        return result
 
     def object_names(self) -> list[str]:
         return [o.name for o in self.objects]

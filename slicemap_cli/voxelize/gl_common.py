@@ -13,6 +13,7 @@ from typing import Any
 import numpy as np
 
 from .. import gl
+from ..bounds import column_bounds
 from ..grid import WORD_BITS, Grid
 
 #: The voxelization shaders: ``<pass>.<stage>.glsl`` (stage vert, frag, geom or comp) and the
@@ -55,7 +56,7 @@ def footprint(vertices: np.ndarray, grid: Grid) -> Footprint:
     centre or, conservative, its square must meet a triangle's bounding box)."""
     if not len(vertices):
         return 0, 0, 0, 0
-    low, high = vertices[:, :2].min(axis=0), vertices[:, :2].max(axis=0)
+    low, high = column_bounds(vertices[:, :2])
     if not (np.isfinite(low).all() and np.isfinite(high).all()):
         return 0, 0, grid.width, grid.height
     u0, v0 = (int(max(min(np.floor(x) - 1, n), 0)) for x, n in zip(low, (grid.width, grid.height)))
