@@ -77,7 +77,8 @@ def merged_labels(keys: np.ndarray, mixed: np.ndarray | None = None) -> np.ndarr
     same = ranked[1:] == ranked[:-1]
     if not same.any():
         return None
-    repeated = np.unique(ranked[1:][same])
+    repeated = ranked[1:][same]  # sorted; np.unique would import numpy.ma (20 ms) to dedupe it
+    repeated = repeated[np.concatenate(([True], repeated[1:] != repeated[:-1]))]
     if len(repeated) * 8 > len(keys):
         return merged_vertex_ids(keys, mixed)
     # rows whose mix repeats: a 64 KB table of the mixes' low 16 bits narrows them to a few
@@ -100,19 +101,28 @@ def merged_labels(keys: np.ndarray, mixed: np.ndarray | None = None) -> np.ndarr
 
 def every_edge_twice(codes: np.ndarray) -> bool:
     """True when each value of ``codes`` (edge codes) occurs exactly twice; sorts ``codes`` in place."""
-    if len(codes) % 2:
-        return False
-    # An edge that occurs an odd number of times (an open boundary's once) leaves its hash
-    # bucket with an odd count, unless other odd edges share the bucket: one linear pass proves
-    # most open meshes open without the sort; a mesh that passes is sorted and checked exactly.
-    with np.errstate(over="ignore"):
-        buckets = (codes.view(np.uint64) * _MIX[0]) >> np.uint64(48)
-    if np.any(np.bincount(buckets.astype(np.intp), minlength=1 << 16) & 1):
+    if len(codes) % 2 or odd_code_seen(codes):
         return False
     codes.sort()
     pairs = codes.reshape(-1, 2)
     # sorted, every edge exactly twice: equal pairs, and no pair equal to the next one
     return bool(np.all(pairs[:, 0] == pairs[:, 1]) and np.all(pairs[1:, 0] != pairs[:-1, 0]))
+
+
+def odd_code_seen(codes: np.ndarray) -> bool:
+    """True only when some value of int64 ``codes`` occurs an odd number of times (an open
+    boundary's edges occur once). Values that occur an even number of times cancel in an XOR of
+    their mixes, so a non-zero XOR proves an odd count; odd values whose mixes happen to cancel
+    are missed (False), which the exact sort after it catches. One pass in blocks, no sort: it
+    proves most open meshes open without the sort."""
+    parity = np.uint64(0)
+    with np.errstate(over="ignore"):
+        for start in range(0, len(codes), 3 * BLOCK):
+            x = codes[start:start + 3 * BLOCK].view(np.uint64) * _MIX[0]
+            x ^= x >> np.uint64(29)
+            x *= _MIX[1]
+            parity ^= np.bitwise_xor.reduce(x)
+    return bool(parity)
 
 
 def is_watertight(vertices: np.ndarray, faces: np.ndarray) -> bool:
