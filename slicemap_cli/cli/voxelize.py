@@ -4,6 +4,7 @@ from __future__ import annotations
 import logging
 import resource
 import time
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -255,13 +256,17 @@ def _run_serial(work: list[tuple[str, str]], mode: str, grid_opts: dict[str, Any
     """One GL context for every scene; a failed scene of a batch is reported and the rest done."""
     results: list[dict[str, Any]] = []
     gl_ctx = None
+    # the first scene is read on a thread while the GL context is made (both are start-up cost)
+    ahead = SceneAhead(work[0][0], mode, grid_opts) if work else None
     try:
         backend, gl_ctx = open_backend(backend)
         # A batch gets one bar over its scenes (on a terminal) instead of one per scene.
         with options.progress_bar(f"voxelizing {len(work)} scenes", enabled=batch and not quiet) as overall:
             for done, (scene_path, target) in enumerate(work, start=1):
                 try:
-                    results.append(_one(scene_path, target, mode, grid_opts, backend, fmt, gl_ctx, quiet or batch))
+                    loaded = ahead if done == 1 else None
+                    results.append(_one(scene_path, target, mode, grid_opts, backend, fmt, gl_ctx, quiet or batch,
+                                        ahead=loaded))
                 except SlicemapError as exc:
                     if not batch:
                         raise
@@ -450,27 +455,92 @@ def _make_folder(folder: str) -> None:
         raise SlicemapError(f"{folder}: cannot create the output folder ({exc.strerror or exc})") from None
 
 
+class SceneAhead:
+    """``load_scene`` of one scene on a thread, then (solid mode, or when asked) its watertight
+    check: the caller makes its GL context and voxelizes meanwhile. Reading the file lets go of
+    the GIL and numpy lets go of it inside each large operation, so on two cores the load of a
+    1M-triangle scene (0.1 s) hides the context's creation (0.05 s) and the check (0.1-0.3 s)
+    runs beside the grid, the transform and the upload."""
+
+    def __init__(self, scene_path: str, mode: str, grid_opts: dict[str, Any], watertight: bool = False) -> None:
+        import threading
+
+        self.started = time.perf_counter()
+        self.load_seconds = 0.0
+        self._path, self._grid_opts = scene_path, grid_opts
+        # Watertightness only matters for the solid warning and --json's flag.
+        self._check = watertight or (mode == "solid" and not grid_opts.get("robust", False))
+        self._scene: Any = None
+        self._tight: list[bool] | None = None
+        self._failure: BaseException | None = None
+        self._loaded = threading.Event()
+        self._worker = threading.Thread(target=self._run, name="scene-ahead", daemon=True)
+        self._worker.start()
+
+    def _run(self) -> None:
+        from ..scene import load_scene
+        from ..scene.checks import is_watertight
+
+        try:
+            self._scene = load_scene(self._path, allow_external_uris=self._grid_opts.get("allow_external_uris", False),
+                                     compute_watertight=False, attributes=bool(self._grid_opts.get("attributes")))
+            self.load_seconds = time.perf_counter() - self.started
+        except BaseException as exc:  # re-raised in the caller's thread
+            self._failure = exc
+            return
+        finally:
+            self._loaded.set()
+        if self._check:
+            try:
+                scene = self._scene
+                self._tight = [is_watertight(*_object_mesh(scene, o)) for o in scene.objects]
+            except BaseException as exc:
+                self._failure = exc
+
+    def scene(self) -> Any:
+        """The loaded Scene (its objects' ``watertight`` not filled in yet); load errors raise here."""
+        self._loaded.wait()
+        if self._scene is None and self._failure is not None:
+            raise self._failure
+        return self._scene
+
+    def watertight(self) -> list[bool] | None:
+        """Each object's flag, once the check is done; None when it was not asked for."""
+        self._worker.join()
+        if self._failure is not None:
+            raise self._failure
+        return self._tight if self._check else None
+
+
+def _object_mesh(scene: Any, obj: Any) -> tuple[Any, Any]:
+    """(vertices, faces) of one object: its vertices are one contiguous run of the joined array."""
+    faces = scene.faces[obj.first_face:obj.first_face + obj.face_count]
+    if len(faces) == 0:
+        return scene.vertices[:0], faces
+    low, high = int(faces.min()), int(faces.max())
+    return scene.vertices[low:high + 1], faces - low if low else faces
+
+
 def _one(scene_path: str, target: str, mode: str, grid_opts: dict[str, Any], backend: str,
          fmt: str | None, gl_ctx: Any, quiet: bool, watertight: bool = False,
-         keep: dict[str, Any] | None = None) -> dict[str, Any]:
+         keep: dict[str, Any] | None = None, ahead: SceneAhead | None = None) -> dict[str, Any]:
     """Voxelize one scene into ``target``; its ``--json`` record. ``watertight`` adds whether
-    every object is closed; ``keep`` (a dict) receives the slicemap when it was not streamed."""
+    every object is closed; ``keep`` (a dict) receives the slicemap when it was not streamed;
+    ``ahead`` is this scene's load, already started."""
     from .. import formats
-    from ..scene import load_scene
     from ..voxelize import GLVoxelizer, voxelize as run_voxelize, voxelize_robust
     from ..voxelize import stream as streaming
 
     timings = Timings()
-    start = time.perf_counter()
-    with timings.timed("load"):
-        # Watertightness only matters for the solid warning (0.25 s of a 1M-triangle load).
-        scene = load_scene(scene_path, allow_external_uris=grid_opts.get("allow_external_uris", False),
-                           compute_watertight=watertight or (mode == "solid" and not grid_opts.get("robust", False)),
-                           attributes=bool(grid_opts.get("attributes")))
+    if ahead is None:
+        ahead = SceneAhead(scene_path, mode, grid_opts, watertight=watertight)
+    start = ahead.started
+    robust = grid_opts.get("robust", False)
+    scene = ahead.scene()
+    timings.add("load", ahead.load_seconds)
     for warning in scene.warnings:
         log.warning("%s: %s", scene_path, warning)
     grid = _grid_for(scene_path, scene, mode, grid_opts, timings)
-    robust = grid_opts.get("robust", False)
     report, streamed = None, None
     kind, name = writer_for(target, fmt)
     use_stream = kind == "ours" and (grid_opts.get("stream", False) or (
@@ -509,6 +579,11 @@ def _one(scene_path: str, target: str, mode: str, grid_opts: dict[str, Any], bac
                     written = exchange.write(slicemap, target, format=name, options=write_opts)
                 written_report = write_opts.report
         count = slicemap.count()
+    flags = ahead.watertight()  # after the write, which lets go of the GIL while the check finishes
+    if flags is not None:
+        scene.objects = [replace(o, watertight=flag) for o, flag in zip(scene.objects, flags)]
+        if mode == "solid" and not robust:
+            _warn_open(scene_path, scene)
     total = time.perf_counter() - start
     voxels = grid.width * grid.height * grid.depth
     # 'compute' or 'raster': how the context's voxelizer reached the pixel centres
@@ -566,8 +641,7 @@ def _exchange_options(scene: Any, grid: Any, name: str, grid_opts: dict[str, Any
 
 
 def _grid_for(scene_path: str, scene: Any, mode: str, grid_opts: dict[str, Any], timings: Timings) -> Any:
-    """The grid the options describe for ``scene`` (fitted when asked), saying what it rounded
-    and warning about open objects in solid mode."""
+    """The grid the options describe for ``scene`` (fitted when asked), saying what it rounded."""
     from ..grid import fitted_summary
     from ..voxelize import fit_grid
 
@@ -577,14 +651,6 @@ def _grid_for(scene_path: str, scene: Any, mode: str, grid_opts: dict[str, Any],
     if requested != grid.depth:
         log.info("depth rounded up from %d to %d slices (a multiple of 32); the grid extends "
                  "past the far bound", requested, grid.depth)
-    robust = grid_opts.get("robust", False)
-    if mode == "solid" and not robust:
-        open_objects = [o.name for o in scene.objects if not o.watertight]
-        if open_objects:
-            shown = ", ".join(open_objects[:5]) + (" ..." if len(open_objects) > 5 else "")
-            log.warning("%s: not watertight (%s); solid voxels may be wrong in columns that "
-                        "cross an open surface (--robust votes over three axes to fix them)",
-                        scene_path, shown)
     if grid_opts.get("grid_kind") == "fitted":
         with timings.timed("fit"):
             grid = fit_grid(scene, grid, mode)
@@ -592,6 +658,16 @@ def _grid_for(scene_path: str, scene: Any, mode: str, grid_opts: dict[str, Any],
         log.info("fitted grid: %d of %d columns empty, mean depth resolution gain %.3gx over the regular grid",
                  fit["empty_columns"], fit["columns"], grid.depth_gain())
     return grid
+
+
+def _warn_open(scene_path: str, scene: Any) -> None:
+    """Solid mode: name the objects that are not watertight."""
+    open_objects = [o.name for o in scene.objects if not o.watertight]
+    if open_objects:
+        shown = ", ".join(open_objects[:5]) + (" ..." if len(open_objects) > 5 else "")
+        log.warning("%s: not watertight (%s); solid voxels may be wrong in columns that "
+                    "cross an open surface (--robust votes over three axes to fix them)",
+                    scene_path, shown)
 
 
 def _record(scene_path: str, written: Any, mode: str, backend: str, gl_path: str | None, grid: Any, count: int,
