@@ -119,6 +119,24 @@ def test_batch_reports_failures_and_does_the_rest(invoke, sample_scenes, tmp_pat
 
 
 @pytest.mark.gl
+def test_a_broken_first_scene_is_reported_like_the_others(invoke, sample_scenes, tmp_path, gl_ctx):
+    """The first scene is read on a thread while the GL context is made: its failure must still
+    be one line, in a batch the rest done; alone, exit 1 with no traceback."""
+    bad = tmp_path / "broken.glb"
+    bad.write_bytes(b"glTF\x02\x00\x00\x00garbage")
+    out_dir = tmp_path / "out"
+    result = invoke("voxelize", bad, sample_scenes / "room.gltf", "--mode", "solid", "-r", "32", "-o", out_dir)
+    assert result.exit_code == 1
+    assert sorted(p.name for p in out_dir.iterdir()) == ["room.exr"]
+    assert "broken.glb" in result.stderr and "1 of 2 scenes voxelized" in result.stderr
+    assert "not watertight" in result.stderr  # the second scene's check, done beside its voxelization
+    alone = invoke("voxelize", bad, "-r", "32", "-o", tmp_path / "b.npy")
+    assert alone.exit_code == 1 and "Traceback" not in alone.stderr
+    assert len(alone.stderr.strip().splitlines()) == 1 and "broken.glb" in alone.stderr
+    assert not (tmp_path / "b.npy").exists()
+
+
+@pytest.mark.gl
 def test_pipe_exr_through_stdout_into_info(sample_scenes, tmp_path, gl_ctx):
     producer = subprocess.run(SLICEMAP + ["-q", "voxelize", str(sample_scenes / "creature.obj"), "-r", "32",
                                           "-f", "exr", "-o", "-"], capture_output=True, check=True)

@@ -115,3 +115,39 @@ def test_checks_across_blocks(monkeypatch):
     f2 = f.copy()
     f2[100:110, 2] = f2[100:110, 1]  # ten triangles with a repeated corner
     assert checks.count_zero_area(v, f2) == 10
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_every_edge_twice_against_counting(seed):
+    """Edge codes with each value twice, and with one value once, three or four times: the XOR
+    proof of an odd count and the sort agree with a Counter."""
+    from collections import Counter
+
+    rng = np.random.default_rng(seed)
+    values = rng.choice(2**38, size=3000, replace=False)
+    twice = np.repeat(values, 2)
+    rng.shuffle(twice)
+    assert checks.every_edge_twice(twice.copy())
+    assert not checks.odd_code_seen(twice)
+    for extra in (1, 2):  # a value three or four times: odd (the XOR sees it), even (only the sort)
+        codes = np.concatenate([twice, np.repeat(values[:1], extra)])
+        counts = Counter(codes.tolist())
+        expected = all(n == 2 for n in counts.values())
+        assert checks.every_edge_twice(codes.copy()) == expected == False  # noqa: E712
+        assert checks.odd_code_seen(codes) == (extra % 2 == 1)
+    assert not checks.every_edge_twice(twice[1:].copy())  # one value once (odd length)
+
+
+def test_column_bounds_equal_numpy_reduction():
+    from slicemap_cli.bounds import column_bounds
+
+    rng = np.random.default_rng(2)
+    for shape in ((5, 3), (1000, 3), (4096, 2)):
+        points = rng.normal(size=shape)
+        low, high = column_bounds(points)
+        np.testing.assert_array_equal(low, points.min(axis=0))
+        np.testing.assert_array_equal(high, points.max(axis=0))
+    points[7, 1] = np.nan  # NaN propagates the same way
+    low, high = column_bounds(points)
+    np.testing.assert_array_equal(low, points.min(axis=0))
+    np.testing.assert_array_equal(high, points.max(axis=0))
