@@ -14,7 +14,8 @@ scene, GL context or numba kernels, the work, the write. Rows:
   vtkPolyDataToImageStencil (solid) and Open3D's VoxelGrid (conservative) run the same way: a
   script that reads the PLY with the peer's own reader, voxelizes a grid of the same voxel size
   over the same box and writes the voxels with numpy;
-* loading the dragon in-process (``load_scene``, surface and solid mode), best of --repeats;
+* loading the dragon in-process (``load_scene``, surface and solid mode), best of --repeats, and
+  solid mode's watertight check alone (``voxelize`` runs it on a thread beside the voxelization);
 * numba's first-run compile time: the CPU commands (numba imported first, so the kernels run
   rather than voxelize/cpu_numpy.py's numpy rules) once with an empty kernel cache, then
   again with the filled one; the difference is what a fresh install pays once.
@@ -108,7 +109,8 @@ def timed(cmd: list[str], repeats: int, env: dict | None = None) -> dict:
 
 
 def load_times(python: Path, repeats: int) -> dict:
-    """load_scene of the dragon in one process after its imports, best of ``repeats``."""
+    """load_scene of the dragon in one process after its imports, best of ``repeats``, and the
+    watertight check alone (solid mode's part of the load)."""
     code = (
         "import sys, time, json\n"
         "from slicemap_cli.scene import load_scene\n"
@@ -119,6 +121,13 @@ def load_times(python: Path, repeats: int) -> dict:
         "        t = time.perf_counter(); load_scene(sys.argv[1], compute_watertight=tight)\n"
         "        best = min(best, time.perf_counter() - t)\n"
         "    out[mode] = best\n"
+        "from slicemap_cli.scene.checks import is_watertight\n"
+        "scene = load_scene(sys.argv[1], compute_watertight=False)\n"
+        "best = 1e9\n"
+        f"for _ in range({repeats}):\n"
+        "    t = time.perf_counter(); is_watertight(scene.vertices, scene.faces)\n"
+        "    best = min(best, time.perf_counter() - t)\n"
+        "out['watertight'] = best\n"
         "print(json.dumps(out))\n"
     )
     proc = subprocess.run([str(python), "-c", code, str(DRAGON)], capture_output=True, text=True)
@@ -235,6 +244,9 @@ def report(result: dict, kernel_ratios: dict | None = None) -> list[str]:
             ok = load[mode] <= TARGETS["dragon-load"]
             lines.append(f"{'load_scene(dragon), ' + mode + ' mode':34s} {load[mode]:8.3f}  "
                          f"<= {TARGETS['dragon-load']:g} s  {'PASS' if ok else 'FAIL'}")
+    if "watertight" in load:  # the part of solid mode's load that `voxelize` runs on a thread
+        lines.append(f"{'  of it the watertight check':34s} {load['watertight']:8.3f}  "
+                     "(voxelize runs it beside the voxelization)")
     for mode, row in rows.get("numba-compile", {}).items():
         if "compile" in row:
             lines.append(f"numba first run, cpu {mode:12s}       {row['compile']:8.2f}  (cold {row['cold']:.2f} s, "
