@@ -9,11 +9,11 @@ library imports moderngl.
 from __future__ import annotations
 
 import ctypes
-import ctypes.util
 import functools
 import logging
 import os
 import weakref
+from collections import deque
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -34,20 +34,30 @@ EGL_PACKAGES = "libegl1 libgl1-mesa-dri libegl-mesa0"
 EGL_DRIVER = "libEGL_mesa.so.0"
 
 
+#: The sonames of libglvnd's dispatch libraries, behind which both Mesa's and NVIDIA's EGL sit.
+#: Naming them spares ``ctypes.util.find_library``: importing it (subprocess, shutil, tempfile,
+#: bz2, lzma ...) and its ldconfig runs cost 30-45 ms of every GL command's start. It stays the
+#: fallback where these names do not load.
+LIBEGL, LIBGL = "libEGL.so.1", "libGL.so.1"
+
+
 @functools.lru_cache(maxsize=1)
 def _egl_library() -> ctypes.CDLL:
-    # Cached: find_library runs a subprocess (ldconfig) each time.
-    name = ctypes.util.find_library("EGL") or "libEGL.so.1"
     try:
-        return ctypes.CDLL(name)
-    except OSError:
+        return ctypes.CDLL(LIBEGL)
+    except OSError as exc:
+        from ctypes.util import find_library
+
+        name = find_library("EGL")
         try:
-            return ctypes.CDLL("libEGL.so.1")
-        except OSError as exc:
-            raise GLUnavailable(
-                f"libEGL.so.1 not found ({exc}); install it with: apt-get install {EGL_PACKAGES}, "
-                "or use --backend cpu"
-            ) from None
+            if name:
+                return ctypes.CDLL(name)
+        except OSError as again:
+            exc = again
+        raise GLUnavailable(
+            f"libEGL.so.1 not found ({exc}); install it with: apt-get install {EGL_PACKAGES}, "
+            "or use --backend cpu"
+        ) from None
 
 
 class LogicOp:
@@ -142,7 +152,7 @@ def create_context() -> Any:
     _egl_library()
     previous = _current_egl()
     try:
-        ctx = moderngl.create_standalone_context(backend="egl", require=330)
+        ctx = _egl_context(moderngl)
     except Exception as exc:  # moderngl/glcontext raise plain Exceptions with driver text
         reason = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         raise GLUnavailable(
@@ -152,6 +162,45 @@ def create_context() -> Any:
     session(ctx).previous = previous  # for release_context
     if log.isEnabledFor(logging.DEBUG):  # ctx.info queries ~100 GL values
         log.debug("GL: %s, %s", ctx.info.get("GL_RENDERER"), ctx.info.get("GL_VERSION"))
+    return ctx
+
+
+#: glcontext's environment overrides of its EGL backend (applied as its own backend does).
+_GLCONTEXT_ENV = (("device_index", "GLCONTEXT_DEVICE_INDEX", int), ("glversion", "GLCONTEXT_GLVERSION", int),
+                  ("libgl", "GLCONTEXT_LINUX_LIBGL", str), ("libegl", "GLCONTEXT_LINUX_LIBEGL", str))
+
+
+def _egl_context(moderngl: Any) -> Any:
+    """``moderngl.create_standalone_context(backend="egl", require=330)`` with the libraries named.
+
+    moderngl's own path asks glcontext's EGL backend, which looks both libraries up with
+    ``find_library`` (see LIBEGL). This makes the same glcontext context with the sonames and
+    hands it to moderngl as its ``context`` loader, then fills in the Context as
+    ``moderngl.create_context`` does (tests/test_gl.py compares the two). Where that fails
+    (no glcontext module, other names), moderngl's own path runs.
+    """
+    try:
+        from glcontext import egl
+        from moderngl import mgl
+    except ImportError:
+        return moderngl.create_standalone_context(backend="egl", require=330)
+    settings: dict[str, Any] = {"glversion": 330, "mode": "standalone", "libgl": LIBGL, "libegl": LIBEGL}
+    for key, name, kind in _GLCONTEXT_ENV:
+        if os.environ.get(name):
+            settings[key] = kind(os.environ[name])
+    try:
+        raw = egl.create_context(**settings)
+    except Exception:  # e.g. no libGL.so.1 by that name: glcontext's own lookup
+        return moderngl.create_standalone_context(backend="egl", require=330)
+    ctx = moderngl.Context.__new__(moderngl.Context)
+    ctx.mglo, ctx.version_code = mgl.create_context(glversion=330, mode="standalone", context=raw)
+    ctx._info, ctx._extensions, ctx.extra, ctx._gc_mode = None, None, None, None
+    ctx._objects = deque()
+    ctx._screen, ctx.fbo = None, None
+    if ctx.version_code < 330:
+        version = ctx.version_code
+        ctx.release()
+        raise ValueError(f"Requested OpenGL version 330, got version {version}")
     return ctx
 
 

@@ -411,6 +411,40 @@ def test_what_a_context_caches_is_its_gl_session_and_goes_with_it(gl_ctx):
     assert gl.session(gl_ctx) is not session and words.any()
 
 
+@pytest.mark.gl
+def test_the_named_library_context_is_what_moderngl_makes(gl_ctx):
+    """gl.create_context hands glcontext's EGL context, made with the sonames, to moderngl: the
+    Context must carry the same attributes as moderngl.create_standalone_context's (a moderngl
+    release that adds one fails here), draw, and leave ctypes.util unimported."""
+    import subprocess
+    import sys
+
+    import moderngl
+
+    from slicemap_cli import gl
+
+    theirs = moderngl.create_standalone_context(backend="egl", require=330)
+    try:
+        with gl.context() as ours:
+            assert sorted(vars(ours)) == sorted(vars(theirs))
+            assert ours.version_code == theirs.version_code
+            assert ours.info["GL_RENDERER"] == theirs.info["GL_RENDERER"]
+            buffer = ours.buffer(reserve=16)
+            program = ours.compute_shader("#version 430\nlayout(local_size_x=4) in;\n"
+                                          "layout(std430, binding=0) buffer B { uint v[]; };\n"
+                                          "void main() { v[gl_GlobalInvocationID.x] = gl_GlobalInvocationID.x * 3u; }")
+            buffer.bind_to_storage_buffer(0)
+            program.run(1)
+            assert np.frombuffer(buffer.read(), dtype=np.uint32).tolist() == [0, 3, 6, 9]
+            assert ours.error == "GL_NO_ERROR"
+    finally:
+        theirs.release()
+    code = ("import sys; from slicemap_cli import gl; ctx = gl.create_context(); "
+            "print('ctypes.util' in sys.modules, 'subprocess' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.split() == ["False", "False"]
+
+
 def test_gl_py_is_the_only_module_that_imports_moderngl():
     """The GL boundary stays narrow: other modules take GL constants from the context."""
     import re
