@@ -423,7 +423,9 @@ def test_the_named_library_context_is_what_moderngl_makes(gl_ctx):
 
     from slicemap_cli import gl
 
+    previous = gl._current_egl()  # made current by moderngl: put back after, as release_context does
     theirs = moderngl.create_standalone_context(backend="egl", require=330)
+    gl.session(theirs).previous = previous
     try:
         with gl.context() as ours:
             assert sorted(vars(ours)) == sorted(vars(theirs))
@@ -438,7 +440,8 @@ def test_the_named_library_context_is_what_moderngl_makes(gl_ctx):
             assert np.frombuffer(buffer.read(), dtype=np.uint32).tolist() == [0, 3, 6, 9]
             assert ours.error == "GL_NO_ERROR"
     finally:
-        theirs.release()
+        gl.release_context(theirs)
+    assert gl_ctx.error == "GL_NO_ERROR"
     code = ("import sys; from slicemap_cli import gl; ctx = gl.create_context(); "
             "print('ctypes.util' in sys.modules, 'subprocess' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout

@@ -69,8 +69,6 @@ class ComputePath:
         try:
             if fitted:
                 resources.append(range_texture(ctx, grid, RANGE_UNIT))
-                for program in programs:
-                    program["u_range"].value = RANGE_UNIT
             with timings.timed("upload"):
                 if resident is None:
                     vbo = ctx.buffer(np.ascontiguousarray(vertices, dtype=np.float32))
@@ -89,7 +87,7 @@ class ComputePath:
                     queue.write(np.zeros(2, dtype=np.uint32))
                 with timings.timed("raster"):
                     overflow = self._scan_band(programs, (vbo, ibo, queue, image), faces, grid, mode,
-                                               (footprint[0], v0), (size[0], rows), span, timings)
+                                               (footprint[0], v0), (size[0], rows), span, timings, fitted)
                 if overflow:
                     log.debug("a compute run reached outside the image: using the rasterizer path")
                     words[:] = 0
@@ -115,26 +113,29 @@ class ComputePath:
                     or max(faces.nbytes, vertices.nbytes, 4 * len(faces) + 8) > storage)
 
     def programs(self, mode: str, fitted: bool) -> list[Any]:
-        """[small triangles, queued large ones] of ``mode`` (and, solid, the prefix program
-        kept as ('prefix',))."""
-        programs = []
-        for large in (0, 1):
-            key = ("compute", mode, large, fitted)
-            if key not in self._programs:
-                if mode == "conservative":
-                    source = shader("conservative.comp.glsl", {"LARGE": large, "FITTED": int(fitted)})
-                else:
-                    source = shader("scan.comp.glsl",
-                                    {"LARGE": large, "SOLID": int(mode == "solid"), "FITTED": int(fitted)})
-                self._programs[key] = self.ctx.compute_shader(source)
-            programs.append(self._programs[key])
+        """[small triangles] of ``mode``; ``large`` makes the queued large ones' program when a
+        run first queues some (most scenes never do: a compile saved per process), and solid
+        mode's prefix program is kept as ('prefix',)."""
+        programs = [self.program(mode, 0, fitted)]
         if mode == "solid" and ("prefix",) not in self._programs:
             self._programs[("prefix",)] = self.ctx.compute_shader(shader("prefix.comp.glsl"))
         return programs
 
+    def program(self, mode: str, large: int, fitted: bool) -> Any:
+        """The scan program of ``mode`` for small (0) or queued large (1) triangles, made on first use."""
+        key = ("compute", mode, large, fitted)
+        if key not in self._programs:
+            if mode == "conservative":
+                source = shader("conservative.comp.glsl", {"LARGE": large, "FITTED": int(fitted)})
+            else:
+                source = shader("scan.comp.glsl",
+                                {"LARGE": large, "SOLID": int(mode == "solid"), "FITTED": int(fitted)})
+            self._programs[key] = self.ctx.compute_shader(source)
+        return self._programs[key]
+
     def _scan_band(self, programs: list[Any], resources: tuple[Any, Any, Any, Any], faces: np.ndarray, grid: Grid,
                    mode: str, origin: tuple[int, int], size: tuple[int, int], span: tuple[int, int],
-                   timings: Timings) -> int:
+                   timings: Timings, fitted: bool) -> int:
         """Run every triangle over the band of ``size`` (width, rows) at ``origin``, then the
         large ones, then (solid) the prefix; returns the overflow count (0: all bits landed)."""
         ctx = self.ctx
@@ -144,7 +145,8 @@ class ComputePath:
         ibo.bind_to_storage_buffer(1)
         queue.bind_to_storage_buffer(2)
         image.bind_to_image(0, read=True, write=True)
-        for program in programs:
+
+        def prepared(program: Any) -> Any:
             program["u_origin"].value = origin
             program["u_size"].value = size
             program["u_layers"].value = span[1] - span[0]
@@ -153,15 +155,21 @@ class ComputePath:
             program["u_depth"].value = grid.depth
             if mode != "conservative":
                 program["u_eye_ratio"].value = grid.eye_linear_ratio
-        programs[0]["u_count"].value = len(faces)
+            if fitted:
+                program["u_range"].value = RANGE_UNIT
+            return program
+
+        small = prepared(programs[0])
+        small["u_count"].value = len(faces)
         groups = -(-len(faces) // 64)
         with timings.gpu_timed(ctx, f"{mode} compute rows {v0}+{rows}"):
-            programs[0].run(min(groups, 65535), -(-groups // 65535))
+            small.run(min(groups, 65535), -(-groups // 65535))
         ctx.memory_barrier()
         overflow, large = np.frombuffer(queue.read(size=8), dtype=np.uint32)
         if large:
+            queued = prepared(self.program(mode, 1, fitted))
             with timings.gpu_timed(ctx, f"{mode} compute rows {v0}+{rows}, {int(large)} large triangles"):
-                programs[1].run(min(int(large), 65535), -(-int(large) // 65535))
+                queued.run(min(int(large), 65535), -(-int(large) // 65535))
             ctx.memory_barrier()
             overflow = np.frombuffer(queue.read(size=4), dtype=np.uint32)[0]
         if mode == "solid" and not overflow:
