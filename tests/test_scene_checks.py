@@ -151,3 +151,25 @@ def test_column_bounds_equal_numpy_reduction():
     low, high = column_bounds(points)
     np.testing.assert_array_equal(low, points.min(axis=0))
     np.testing.assert_array_equal(high, points.max(axis=0))
+
+
+def test_scene_ahead_gives_load_scene_and_its_flags(tmp_path, sample_scenes):
+    """The thread's scene and flags equal load_scene's inline ones; a load error raises in the
+    caller's thread, from scene()."""
+    from slicemap_cli.errors import SceneError
+    from slicemap_cli.scene import load_scene
+    from slicemap_cli.scene.ahead import SceneAhead
+
+    for name in ("room.gltf", "tree.glb", "creature.obj"):
+        inline = load_scene(sample_scenes / name)
+        ahead = SceneAhead(sample_scenes / name, check_watertight=True)
+        scene = ahead.scene()
+        np.testing.assert_array_equal(scene.vertices, inline.vertices)
+        np.testing.assert_array_equal(scene.faces, inline.faces)
+        assert ahead.watertight() == [o.watertight for o in inline.objects]
+    assert SceneAhead(sample_scenes / "room.gltf").watertight() is None
+    broken = tmp_path / "broken.ply"
+    broken.write_bytes(b"ply\nformat binary_little_endian 1.0\nelement vertex 3\n")
+    ahead = SceneAhead(broken, check_watertight=True)
+    with pytest.raises(SceneError, match="broken.ply"):
+        ahead.scene()

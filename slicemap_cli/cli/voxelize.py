@@ -257,7 +257,7 @@ def _run_serial(work: list[tuple[str, str]], mode: str, grid_opts: dict[str, Any
     results: list[dict[str, Any]] = []
     gl_ctx = None
     # the first scene is read on a thread while the GL context is made (both are start-up cost)
-    ahead = SceneAhead(work[0][0], mode, grid_opts) if work else None
+    ahead = _load_ahead(work[0][0], mode, grid_opts) if work else None
     try:
         backend, gl_ctx = open_backend(backend)
         # A batch gets one bar over its scenes (on a terminal) instead of one per scene.
@@ -455,85 +455,29 @@ def _make_folder(folder: str) -> None:
         raise SlicemapError(f"{folder}: cannot create the output folder ({exc.strerror or exc})") from None
 
 
-class SceneAhead:
-    """``load_scene`` of one scene on a thread, then (solid mode, or when asked) its watertight
-    check: the caller makes its GL context and voxelizes meanwhile. Reading the file lets go of
-    the GIL and numpy lets go of it inside each large operation, so on two cores the load of a
-    1M-triangle scene (0.1 s) hides the context's creation (0.05 s) and the check (0.1-0.3 s)
-    runs beside the grid, the transform and the upload."""
+def _load_ahead(scene_path: str, mode: str, grid_opts: dict[str, Any], watertight: bool = False) -> Any:
+    """The scene's load started on a thread (``scene.ahead``); the watertight check follows it
+    there where the solid warning or --json's flag needs it."""
+    from ..scene.ahead import SceneAhead
 
-    def __init__(self, scene_path: str, mode: str, grid_opts: dict[str, Any], watertight: bool = False) -> None:
-        import threading
-
-        self.started = time.perf_counter()
-        self.load_seconds = 0.0
-        self._path, self._grid_opts = scene_path, grid_opts
-        # Watertightness only matters for the solid warning and --json's flag.
-        self._check = watertight or (mode == "solid" and not grid_opts.get("robust", False))
-        self._scene: Any = None
-        self._tight: list[bool] | None = None
-        self._failure: BaseException | None = None
-        self._loaded = threading.Event()
-        self._worker = threading.Thread(target=self._run, name="scene-ahead", daemon=True)
-        self._worker.start()
-
-    def _run(self) -> None:
-        from ..scene import load_scene
-        from ..scene.checks import is_watertight
-
-        try:
-            self._scene = load_scene(self._path, allow_external_uris=self._grid_opts.get("allow_external_uris", False),
-                                     compute_watertight=False, attributes=bool(self._grid_opts.get("attributes")))
-            self.load_seconds = time.perf_counter() - self.started
-        except BaseException as exc:  # re-raised in the caller's thread
-            self._failure = exc
-            return
-        finally:
-            self._loaded.set()
-        if self._check:
-            try:
-                scene = self._scene
-                self._tight = [is_watertight(*_object_mesh(scene, o)) for o in scene.objects]
-            except BaseException as exc:
-                self._failure = exc
-
-    def scene(self) -> Any:
-        """The loaded Scene (its objects' ``watertight`` not filled in yet); load errors raise here."""
-        self._loaded.wait()
-        if self._scene is None and self._failure is not None:
-            raise self._failure
-        return self._scene
-
-    def watertight(self) -> list[bool] | None:
-        """Each object's flag, once the check is done; None when it was not asked for."""
-        self._worker.join()
-        if self._failure is not None:
-            raise self._failure
-        return self._tight if self._check else None
-
-
-def _object_mesh(scene: Any, obj: Any) -> tuple[Any, Any]:
-    """(vertices, faces) of one object: its vertices are one contiguous run of the joined array."""
-    faces = scene.faces[obj.first_face:obj.first_face + obj.face_count]
-    if len(faces) == 0:
-        return scene.vertices[:0], faces
-    low, high = int(faces.min()), int(faces.max())
-    return scene.vertices[low:high + 1], faces - low if low else faces
+    return SceneAhead(scene_path, allow_external_uris=grid_opts.get("allow_external_uris", False),
+                      attributes=bool(grid_opts.get("attributes")),
+                      check_watertight=watertight or (mode == "solid" and not grid_opts.get("robust", False)))
 
 
 def _one(scene_path: str, target: str, mode: str, grid_opts: dict[str, Any], backend: str,
          fmt: str | None, gl_ctx: Any, quiet: bool, watertight: bool = False,
-         keep: dict[str, Any] | None = None, ahead: SceneAhead | None = None) -> dict[str, Any]:
+         keep: dict[str, Any] | None = None, ahead: Any = None) -> dict[str, Any]:
     """Voxelize one scene into ``target``; its ``--json`` record. ``watertight`` adds whether
     every object is closed; ``keep`` (a dict) receives the slicemap when it was not streamed;
-    ``ahead`` is this scene's load, already started."""
+    ``ahead`` is this scene's load, already started (``_load_ahead``)."""
     from .. import formats
     from ..voxelize import GLVoxelizer, voxelize as run_voxelize, voxelize_robust
     from ..voxelize import stream as streaming
 
     timings = Timings()
     if ahead is None:
-        ahead = SceneAhead(scene_path, mode, grid_opts, watertight=watertight)
+        ahead = _load_ahead(scene_path, mode, grid_opts, watertight)
     start = ahead.started
     robust = grid_opts.get("robust", False)
     scene = ahead.scene()

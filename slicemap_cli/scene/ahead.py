@@ -1,0 +1,79 @@
+"""``SceneAhead``: ``load_scene`` on a thread, then the watertight check, while the caller goes on.
+
+A command's start-up is the scene's load and the GL context's creation, one after the other;
+reading the file lets go of the GIL and numpy lets go of it inside each large operation, so on
+two cores the load of a 1M-triangle scene (0.1 s) hides the context's creation (0.05 s). The
+watertight check (0.1-0.3 s of such a scene) is needed only for a warning or a flag reported at
+the end, so it follows on the same thread beside the caller's voxelization.
+"""
+from __future__ import annotations
+
+import threading
+import time
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from .model import Scene, SceneObject
+
+
+class SceneAhead:
+    """Load ``path`` (``load_scene``'s options; its objects' ``watertight`` left False) on a
+    thread started here; with ``check_watertight`` the same thread then tests each object."""
+
+    def __init__(self, path: str | Path, *, allow_external_uris: bool = False, attributes: bool = False,
+                 check_watertight: bool = False) -> None:
+        self.started = time.perf_counter()
+        self.load_seconds = 0.0  # the load's own time, once it is done
+        self._options = {"allow_external_uris": allow_external_uris, "attributes": attributes}
+        self._path, self._check = path, check_watertight
+        self._scene: "Scene | None" = None
+        self._tight: list[bool] | None = None
+        self._failure: BaseException | None = None
+        self._loaded = threading.Event()
+        self._worker = threading.Thread(target=self._run, name="scene-ahead", daemon=True)
+        self._worker.start()
+
+    def _run(self) -> None:
+        # imported here, on the thread: the parser's modules load beside the caller's own imports
+        from .checks import is_watertight
+        from .load import load_scene
+
+        try:
+            self._scene = load_scene(self._path, compute_watertight=False, **self._options)
+            self.load_seconds = time.perf_counter() - self.started
+        except BaseException as exc:  # re-raised in the caller's thread
+            self._failure = exc
+            return
+        finally:
+            self._loaded.set()
+        if self._check:
+            try:
+                self._tight = [is_watertight(*object_mesh(self._scene, o)) for o in self._scene.objects]
+            except BaseException as exc:
+                self._failure = exc
+
+    def scene(self) -> "Scene":
+        """The loaded Scene, waiting for it; the load's error (a SceneError ...) raises here."""
+        self._loaded.wait()
+        if self._scene is None:
+            assert self._failure is not None
+            raise self._failure
+        return self._scene
+
+    def watertight(self) -> list[bool] | None:
+        """Each object's flag in object order, waiting for the check; None when not asked for."""
+        self._worker.join()
+        if self._failure is not None:
+            raise self._failure
+        return self._tight if self._check else None
+
+
+def object_mesh(scene: "Scene", obj: "SceneObject") -> tuple[Any, Any]:
+    """(vertices, faces) of one object, the faces renumbered into its vertices: an object's
+    vertices are one contiguous run of the joined array (``load``)."""
+    faces = scene.faces[obj.first_face:obj.first_face + obj.face_count]
+    if len(faces) == 0:
+        return scene.vertices[:0], faces
+    low, high = int(faces.min()), int(faces.max())
+    return scene.vertices[low:high + 1], faces - low if low else faces
