@@ -10,6 +10,7 @@ here, and only when colour is asked for.
 """
 from __future__ import annotations
 
+import sys
 from typing import Any, Iterable
 
 import numpy as np
@@ -40,8 +41,11 @@ def parse_attributes(text: str | Iterable[str]) -> tuple[str, ...]:
 
 def _face_normals(scene: Scene) -> np.ndarray:
     """(F, 3) unit geometric normals (``attributes_cpu.face_normals``: numpy's cross and norm,
-    term for term, without the (F, 3, 3) temporaries)."""
-    from .attributes_cpu import face_normals
+    term for term, without the (F, 3, 3) temporaries; its numpy twin where numba is not loaded)."""
+    if "numba" in sys.modules:
+        from .attributes_cpu import face_normals
+    else:
+        from .attributes_numpy import face_normals
 
     return face_normals(np.ascontiguousarray(scene.vertices, np.float64), np.ascontiguousarray(scene.faces, np.int64))
 
@@ -78,7 +82,7 @@ def voxel_attributes(scene: Scene, slicemap: Slicemap, names: Iterable[str], str
     the CPU kernels where that context cannot), 'cpu' in numba.
     """
     from ..scene.textures import decode_textures
-    from . import attributes_cpu as kernels
+    from .attributes_numpy import SRGB_LUT, record_ranks
 
     names = parse_attributes(names)
     if scene.surface is None:
@@ -95,7 +99,7 @@ def voxel_attributes(scene: Scene, slicemap: Slicemap, names: Iterable[str], str
             else [None] * len(surface.materials)
     tex_of, tex_data, tex_info = _texture_tables(textures)
     inputs = {"factors": np.array([m.factor for m in surface.materials], np.float64).reshape(-1, 4),
-              "tex_of": tex_of, "tex_data": tex_data, "tex_info": tex_info, "lut": kernels.SRGB_LUT,
+              "tex_of": tex_of, "tex_data": tex_data, "tex_info": tex_info, "lut": SRGB_LUT,
               "face_material": surface.face_material, "corner_uv": surface.corner_uv,
               "corner_color": surface.corner_color, "face_normal": _face_normals(scene)}
     with timings.timed("attributes"):
@@ -104,7 +108,7 @@ def voxel_attributes(scene: Scene, slicemap: Slicemap, names: Iterable[str], str
         carry[:, :, 3] = np.arange(len(scene.faces))[:, None]
         vertices, faces, carried = grid_triangles(scene, grid, carry)
         words = np.ascontiguousarray(slicemap.words)
-        rank, _offsets, total = kernels.record_ranks(words)
+        rank, _offsets, total = record_ranks(words)
     materials = len(surface.materials)
     found = None
     if backend == "gl" and ctx is not None:
@@ -116,9 +120,15 @@ def voxel_attributes(scene: Scene, slicemap: Slicemap, names: Iterable[str], str
         found = gl_records(ctx, path, vertices, faces, carried, grid, slicemap.mode, words, rank, total, inputs,
                            want_color, materials if "material" in names else 0, timings, "normal" in names)
     if found is None:
+        from .attributes_numpy import records_numpy
+
         with timings.timed("attributes"):
-            found = _cpu_records(vertices, faces, carried, grid, slicemap, words, rank, total, inputs,
-                                 want_color, "material" in names)
+            # a small job in numpy rather than pay numba's start (~1 s) for milliseconds of work
+            found = records_numpy(vertices, faces, carried, grid, slicemap.mode, words, rank, total, inputs,
+                                  want_color, "material" in names)
+            if found is None:
+                found = _cpu_records(vertices, faces, carried, grid, slicemap, words, rank, total, inputs,
+                                     want_color, "material" in names)
     weight, color, normal, material = found
     coverage = np.minimum(weight, 2**32 - 1).astype(np.uint32)
     return VoxelAttributes(coverage, color if want_color else None, normal if "normal" in names else None,

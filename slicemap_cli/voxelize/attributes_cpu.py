@@ -28,13 +28,9 @@ import numpy as np
 
 from ..jit import njit, prange
 from ..slicemap import linear_to_srgb8, srgb_to_linear  # noqa: F401 - re-exported
+from ..scene.materials import CLAMP_TO_EDGE, MIRRORED_REPEAT
+from .attributes_numpy import SRGB_LUT  # noqa: F401 - re-exported
 from .cpu import _SPAN_MIN_WIDTH, _row_span, covers, eye_linear, fitted_depth, pixel_range, triangle_setup
-
-REPEAT, CLAMP_TO_EDGE, MIRRORED_REPEAT = 10497, 33071, 33648
-
-
-#: sRGB byte -> linear, for the kernels.
-SRGB_LUT = srgb_to_linear(np.arange(256) / 255.0)
 
 
 @njit(cache=True)

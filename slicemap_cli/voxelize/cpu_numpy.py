@@ -69,7 +69,8 @@ def _setup(tris: np.ndarray, ranges: tuple[np.ndarray, ...]) -> dict[str, np.nda
     bu, bv, bw = bu[kept], bv[kept], bw[kept]
     cu, cv, cw = cu[kept], cv[kept], cw[kept]
     orient = np.where(area > 0.0, 1.0, -1.0)
-    setup = {"au": au, "av": av, "aw": aw, "i0": i0[kept], "i1": i1[kept], "j0": j0[kept], "j1": j1[kept]}
+    setup = {"au": au, "av": av, "aw": aw, "i0": i0[kept], "i1": i1[kept], "j0": j0[kept], "j1": j1[kept],
+             "index": kept}
     for e in range(3):
         pu, pv = tris[:, e, 0], tris[:, e, 1]
         qu, qv = tris[:, (e + 1) % 3, 0], tris[:, (e + 1) % 3, 1]
@@ -126,8 +127,9 @@ class _NotFinite(Exception):
     """A depth came out NaN: the kernels' float rules for it are theirs alone."""
 
 
-def _fragments(s: dict[str, np.ndarray], t: np.ndarray, r: np.ndarray, depth: int, ratio: float, solid: bool):
-    """(i, j, k) of the fragments that candidate r of triangle t makes, in cpu._rasterize's rules."""
+def _covered(s: dict[str, np.ndarray], t: np.ndarray, r: np.ndarray, depth: int, ratio: float):
+    """(t, i, j, x, y, w) of the covered pixel centres among candidates r of set-up triangles t,
+    w the depth in slices (cpu.eye_linear applied); _NotFinite when a depth is NaN."""
     nx = s["i1"][t] - s["i0"][t] + 1
     i = s["i0"][t] + r % nx
     j = s["j0"][t] + r // nx
@@ -150,6 +152,12 @@ def _fragments(s: dict[str, np.ndarray], t: np.ndarray, r: np.ndarray, depth: in
             w = np.where(denominator > 0.0, depth * ratio * q / denominator, np.inf)
     if np.isnan(w).any():
         raise _NotFinite
+    return t, i, j, x, y, w
+
+
+def _fragments(s: dict[str, np.ndarray], t: np.ndarray, r: np.ndarray, depth: int, ratio: float, solid: bool):
+    """(i, j, k) of the fragments that candidate r of triangle t makes, in cpu._rasterize's rules."""
+    t, i, j, x, y, w = _covered(s, t, r, depth, ratio)
     if solid:
         ks = np.minimum(np.maximum(np.floor(w - 0.5) + 1.0, 0.0), float(depth))
         inside = ks < depth
