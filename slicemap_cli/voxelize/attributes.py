@@ -190,7 +190,10 @@ def _cpu_records(vertices: np.ndarray, faces: np.ndarray, carried: np.ndarray, g
     color = np.zeros((total, 4), np.uint8)
     normal = np.zeros((total, 3), np.float32)
     material = np.full(total, NO_MATERIAL, np.uint32)
-    kernels.resolve(color_sum, normal_sum, weight, tally, color, normal, material)
+    from .attributes_numpy import srgb8_table
+
+    thresholds, base, _steps = srgb8_table()
+    kernels.resolve(color_sum, normal_sum, weight, tally, thresholds, base, color, normal, material)
     if not want_material:
         return weight, color, normal, None
     if not dense_tally:

@@ -35,6 +35,8 @@ from .cpu import _SPAN_MIN_WIDTH, _row_span, covers, eye_linear, fitted_depth, p
 
 @njit(cache=True)
 def _wrap(i, n, mode):
+    if 0 <= i < n:  # inside the texture: every mode leaves it (and no integer division)
+        return i
     if mode == CLAMP_TO_EDGE:
         return min(max(i, 0), n - 1)
     if mode == MIRRORED_REPEAT:
@@ -278,11 +280,25 @@ def accumulate_bands(tris, order, offsets, band_rows, workers, carried, width, h
     return counts.sum()
 
 
+@njit(cache=True)
+def srgb8(x, thresholds, base, buckets):
+    """8-bit sRGB byte of a clamped linear value: the thresholds at or below it, from its
+    bucket's lower end (``attributes_numpy.srgb8_table``; x ** (1 / 2.4) before, the same bytes)."""
+    if not (x >= 0.0 and x <= 1.0):  # NaN (a NaN factor): no table index
+        return 0
+    byte = base[int(x * buckets)]
+    while x >= thresholds[byte]:
+        byte += 1
+    return byte
+
+
 @njit(cache=True, parallel=True)
-def resolve(color_sum, normal_sum, weight, tally, color_out, normal_out, material_out):
-    """Means -> 8-bit sRGB + alpha, unit normals (zeros where no sample landed) and, from a
+def resolve(color_sum, normal_sum, weight, tally, thresholds, base, color_out, normal_out, material_out):
+    """Means -> 8-bit sRGB + alpha (``srgb8``: ``thresholds``, ``base`` from
+    ``attributes_numpy.srgb8_table``), unit normals (zeros where no sample landed) and, from a
     dense (N, M) ``tally`` (M > 0), the majority material (ties to the lower index; NO_MATERIAL
     where no sample landed) into ``material_out``, records in parallel."""
+    buckets = len(base) - 1
     for r in prange(len(weight)):
         w = weight[r]
         if w <= 0.0:
@@ -290,8 +306,9 @@ def resolve(color_sum, normal_sum, weight, tally, color_out, normal_out, materia
         for c in range(4):
             x = min(max(color_sum[r, c] / w, 0.0), 1.0)
             if c < 3:
-                x = x * 12.92 if x <= 0.0031308 else 1.055 * x ** (1.0 / 2.4) - 0.055
-            color_out[r, c] = np.uint8(math.floor(x * 255.0 + 0.5))
+                color_out[r, c] = np.uint8(srgb8(x, thresholds, base, buckets))
+            else:
+                color_out[r, c] = np.uint8(math.floor(x * 255.0 + 0.5))
         length = math.sqrt(normal_sum[r, 0] ** 2 + normal_sum[r, 1] ** 2 + normal_sum[r, 2] ** 2)
         if length > 0.0:
             for c in range(3):
@@ -335,9 +352,7 @@ def _fill_ranks(words, offsets, rank):
 
 
 def record_ranks(words: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
-    """(Q, H, W) records before word q of column (j, i), records in voxel order (rows j, then
-    columns i, then slices k; int32 below 2^31 records, else int64); the (H, W) int64 prefix
-    count of set voxels per column; the number of records."""
+    """``attributes_numpy.record_ranks`` (which calls this where numba is loaded) in numba."""
     offsets, total = _column_offsets(words)
     rank = np.empty(words.shape, np.int32 if total < 2**31 else np.int64)
     _fill_ranks(words, offsets, rank)

@@ -12,9 +12,9 @@ operations as ``cpu``'s rasterizer), each sample's colour is ``attributes_cpu.sa
 operations in the same order, and the per-record sums are added one sample at a time in the
 kernels' order (``np.add.at``: ascending triangle, as the serial and banded kernels add them),
 so the records are bit-identical to theirs (tests/test_attributes_numpy.py compares them).
-The 8-bit sRGB encoding of the resolve uses, instead of a power per record, the 255 exact
-thresholds of the kernels' encoding (``srgb8_thresholds``: found by bisection with the same
-libm ``pow``), so the bytes are the same.
+The 8-bit sRGB encoding of the resolve (here and in the kernels) uses, instead of a power
+per record, the 255 exact thresholds of the encoding (``srgb8_thresholds``: found by bisection
+with libm's ``pow``, which the kernels called before), through a table of buckets.
 """
 from __future__ import annotations
 
@@ -44,20 +44,25 @@ RECORDS = 1 << 21
 def record_ranks(words: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
     """(Q, H, W) records before word q of column (j, i), records in voxel order (rows j, then
     columns i, then slices k; int32 below 2^31 records, else int64); the (H, W) int64 prefix
-    count of set voxels per column; the number of records."""
+    count of set voxels per column; the number of records. ``attributes_cpu.record_ranks``
+    where numba is loaded (the same numbers, faster), else numpy a word plane at a time (a
+    reduction along the strided first axis is several times slower)."""
+    if "numba" in sys.modules:
+        from .attributes_cpu import record_ranks as kernel
+
+        return kernel(words)
     counts = np.bitwise_count(words)
-    per_column = counts.sum(axis=0, dtype=np.int64)
-    flat = per_column.reshape(-1)
-    offsets = np.empty_like(flat)
-    offsets[:1] = 0
-    np.cumsum(flat[:-1], out=offsets[1:])
-    total = int(offsets[-1] + flat[-1]) if flat.size else 0
-    offsets = offsets.reshape(per_column.shape)
-    rank = np.empty(words.shape, np.int32 if total < 2**31 else np.int64)
-    rank[0] = offsets
-    if len(words) > 1:
-        np.cumsum(counts[:-1], axis=0, dtype=rank.dtype, out=rank[1:])
-        rank[1:] += offsets.astype(rank.dtype)
+    nq, h, w = words.shape
+    below = np.zeros((nq, h, w), np.int64 if nq * 32 >= 2**31 else np.int32)  # in the column, below word q
+    for q in range(1, nq):
+        np.add(below[q - 1], counts[q - 1], out=below[q])
+    per_column = (below[-1] + counts[-1]).astype(np.int64).reshape(-1) if nq else np.zeros(h * w, np.int64)
+    offsets = np.zeros(h * w, np.int64)
+    np.cumsum(per_column[:-1], out=offsets[1:])
+    total = int(offsets[-1] + per_column[-1]) if per_column.size else 0
+    offsets = offsets.reshape(h, w)
+    rank = below if below.dtype == (np.int32 if total < 2**31 else np.int64) else below.astype(np.int64)
+    rank += offsets.astype(rank.dtype)
     return rank, offsets, total
 
 
@@ -83,36 +88,57 @@ def _srgb8(x: float) -> int:
     return math.floor(x * 255.0 + 0.5)
 
 
-def _bits(x: float) -> int:
-    return int(np.float64(x).view(np.int64))
-
-
-def _double(b: int) -> float:
-    return float(np.int64(b).view(np.float64))
-
-
 @lru_cache(maxsize=1)
 def srgb8_thresholds() -> np.ndarray:
     """(255,) float64: entry b - 1 is the least x in [0, 1] the kernels encode as byte >= b, so
     a clamped value's byte is the number of thresholds at or below it (the encoding rises with
-    x). Bisection over the doubles' bit patterns, from a bracket around the analytic inverse."""
+    x). Bisection between adjacent doubles, from a bracket around the analytic inverse."""
     out = np.empty(255)
     for b in range(1, 256):
         target = (b - 0.5) / 255.0
         guess = target / 12.92 if target <= 0.04045 else ((target + 0.055) / 1.055) ** 2.4
-        lo, hi = _bits(max(guess * (1 - 1e-9), 0.0)), _bits(min(guess * (1 + 1e-9), 1.0))
-        if _srgb8(_double(lo)) >= b and lo > 0:
-            lo = 0
-        if _srgb8(_double(hi)) < b:
-            hi = _bits(1.0)
-        while hi - lo > 1:  # invariant: byte(lo) < b <= byte(hi), or lo == 0 and byte(0) >= b
-            mid = (lo + hi) // 2
-            if _srgb8(_double(mid)) >= b:
+        lo, hi = max(guess * (1 - 1e-9), 0.0), min(guess * (1 + 1e-9), 1.0)
+        if _srgb8(lo) >= b:
+            lo = 0.0
+        if _srgb8(hi) < b:
+            hi = 1.0
+        while True:  # byte(lo) < b <= byte(hi), unless lo is 0 and already >= b
+            mid = 0.5 * (lo + hi)
+            if mid <= lo or mid >= hi:
+                break
+            if _srgb8(mid) >= b:
                 hi = mid
             else:
                 lo = mid
-        out[b - 1] = _double(lo) if _srgb8(_double(lo)) >= b else _double(hi)
+        out[b - 1] = lo if _srgb8(lo) >= b else hi
     return out
+
+
+#: Buckets of the sRGB table over [0, 1] (a power of two: x * BUCKETS and its floor are exact).
+BUCKETS = 4096
+
+
+@lru_cache(maxsize=1)
+def srgb8_table() -> tuple[np.ndarray, np.ndarray, int]:
+    """The kernels' 8-bit sRGB encoding as a table: (``srgb8_thresholds`` with +inf appended,
+    (BUCKETS + 1,) int64 byte at each bucket's lower end, most thresholds inside one bucket).
+    The byte of x is base[q] (q = floor(x * BUCKETS)) plus the thresholds in (q / BUCKETS, x]:
+    at most ``steps`` comparisons, ``srgb8``."""
+    thresholds = srgb8_thresholds()
+    lower = np.arange(BUCKETS + 1) / BUCKETS
+    base = np.searchsorted(thresholds, lower, side="right")
+    steps = int((np.diff(base).max() if len(base) > 1 else 0) + 1)
+    return np.append(thresholds, np.inf), base.astype(np.int64), steps
+
+
+def srgb8(x: np.ndarray) -> np.ndarray:
+    """The kernels' 8-bit sRGB bytes (int64) of clamped linear values (``srgb8_table``)."""
+    thresholds, base, steps = srgb8_table()
+    x = np.where(x == x, x, 0.0)  # NaN (a NaN factor) as 0, as the kernels' ``srgb8``
+    byte = base[(x * BUCKETS).astype(np.int64)]
+    for _ in range(steps):
+        byte += x >= thresholds[byte]
+    return byte
 
 
 def resolve(color_sum: list[np.ndarray] | None, normal_sum: list[np.ndarray], weight: np.ndarray,
@@ -126,11 +152,10 @@ def resolve(color_sum: list[np.ndarray] | None, normal_sum: list[np.ndarray], we
     w = weight[hit]
     color = np.zeros((total, 4), np.uint8)
     if color_sum is not None:
-        thresholds = srgb8_thresholds()
         for c in range(4):
             x = np.minimum(np.maximum(color_sum[c][hit] / w, 0.0), 1.0)
             if c < 3:
-                color[hit, c] = np.searchsorted(thresholds, x, side="right")
+                color[hit, c] = srgb8(x)
             else:
                 color[hit, c] = np.floor(x * 255.0 + 0.5)
     normal = np.zeros((total, 3), np.float32)
@@ -244,14 +269,15 @@ def _candidates(s: dict[str, np.ndarray], block: int):
 
 def records_numpy(vertices: np.ndarray, faces: np.ndarray, carried: np.ndarray, grid: Grid, mode: str,
                   words: np.ndarray, rank: np.ndarray, total: int, inputs: dict[str, Any], want_color: bool,
-                  want_material: bool) -> tuple[np.ndarray, ...] | None:
+                  want_material: bool, even_with_numba: bool = False) -> tuple[np.ndarray, ...] | None:
     """``attributes._cpu_records``'s (sample count, colour, normal, material or None) for a
-    small regular surface or solid job, or None where the kernels must run (numba loaded, a
-    fitted grid, another mode, too many candidates, a non-finite triangle or depth)."""
+    small regular surface or solid job, or None where the kernels must run (numba loaded,
+    unless ``even_with_numba``; a fitted grid, another mode, too many candidates or records,
+    a non-finite triangle or depth)."""
     from . import cpu_numpy
 
     materials = len(inputs["factors"]) if want_material else 0
-    if mode not in cpu_numpy.MODES or grid.is_fitted or "numba" in sys.modules:
+    if mode not in cpu_numpy.MODES or grid.is_fitted or ("numba" in sys.modules and not even_with_numba):
         return None
     if total > RECORDS or total * materials > TALLY_ENTRIES:
         return None
