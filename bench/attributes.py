@@ -13,6 +13,10 @@ In-process, best of --repeats, numba kernels compiled and shaders built before t
   backend (the decoded texture is cached per process by its bytes' SHA-1, so the warm-up call
   decodes it); the target is <= 2x surface only;
 * conservative only and conservative + colour, on the CPU (the voxels a triangle touches);
+* whole process: ``slicemap voxelize SCENE -r N --attributes color -o out.npy`` against the same
+  without ``--attributes``, median of --whole-runs subprocess runs each (spawn to exit: Python,
+  imports, scene load, GL context or none, the pass, the write), with the default backend
+  (``gl``) and with ``--backend auto`` (the CPU backend on llvmpipe); the target is <= 2x too;
 * the usual way today: trimesh ``mesh.voxelized(pitch)`` (surface voxels), then
   ``visual.to_color()`` (trimesh samples the texture at each vertex's UV) and, per voxel centre,
   the colour of the nearest face (``trimesh.proximity.closest_point``, face colour = mean of its
@@ -99,6 +103,40 @@ def generated_scene(folder: Path, subdivisions: int = 8) -> Path:
     return path
 
 
+def whole_process(path: Path, resolution: int, runs: int, backend: str | None = None) -> dict:
+    """Median wall time of ``slicemap voxelize`` without and with ``--attributes color``, the
+    two alternating, each to a new .npy (startup.slicemap_exe: $SLICEMAP_EXE names another)."""
+    import statistics
+    import subprocess
+    import tempfile
+
+    from startup import slicemap_exe
+
+    exe = str(slicemap_exe())
+    extra = ["--backend", backend] if backend else []
+    times: dict[str, list[float]] = {"surface": [], "colour": []}
+    with tempfile.TemporaryDirectory() as folder:
+        for run in range(runs):
+            for key, more in (("surface", []), ("colour", ["--attributes", "color"])):
+                cmd = [exe, "voxelize", str(path), "-r", str(resolution), *extra, *more, "-o",
+                       str(Path(folder) / f"{key}{run}.npy")]
+                start = time.perf_counter()
+                done = subprocess.run(cmd, capture_output=True, text=True)
+                times[key].append(time.perf_counter() - start)
+                if done.returncode != 0:
+                    return {"skipped": (done.stderr.strip().splitlines() or [f"exit {done.returncode}"])[-1]}
+    surface, colour = statistics.median(times["surface"]), statistics.median(times["colour"])
+    return {"backend": backend or "default (gl)", "runs": runs, "surface_s": surface, "surface_colour_s": colour,
+            "ratio": colour / surface, "all_surface_s": times["surface"], "all_colour_s": times["colour"]}
+
+
+def _whole_rows(path: Path, resolution: int, runs: int) -> dict:
+    """Whole-process rows: the default backend and --backend auto."""
+    if runs <= 0:
+        return {}
+    return {"default": whole_process(path, resolution, runs), "auto": whole_process(path, resolution, runs, "auto")}
+
+
 def _rows(path: Path, resolution: int, repeats: int) -> dict:
     """The CPU backend and both GL paths, side by side (GL skipped where no context)."""
     rows = {"cpu": ours(path, resolution, repeats)}
@@ -162,23 +200,28 @@ def _peer_row(path: Path, peer_resolution: int, limit: float) -> dict:
 
 
 def measure(resolution: int = 512, peer_resolution: int = 256, repeats: int = 3, generated: int = 256,
-            subdivisions: int = 8, peer_limit: float = 600.0) -> dict:
+            subdivisions: int = 8, peer_limit: float = 600.0, whole_runs: int = 5, peers: bool = True) -> dict:
+    import os
     import tempfile
 
-    out = {"resolution": resolution, "peer_resolution": peer_resolution, "scenes": {}}
+    out = {"resolution": resolution, "peer_resolution": peer_resolution, "scenes": {}, "load1": os.getloadavg()[0]}
     with tempfile.TemporaryDirectory() as folder:
         path = generated_scene(Path(folder), subdivisions)
         out["generated"] = {"resolution": generated, "name": path.stem, "backends": _rows(path, generated, repeats),
-                            "trimesh": _peer_row(path, peer_resolution, peer_limit)}
+                            "whole": _whole_rows(path, generated, whole_runs)}
+        if peers:
+            out["generated"]["trimesh"] = _peer_row(path, peer_resolution, peer_limit)
     for name in ASSETS:
         path = SCENES / "gltf" / name
         if not path.exists():
             out["scenes"][name] = {"skipped": f"{path} not found"}
             continue
         rows = _rows(path, resolution, repeats)
-        row = dict(rows["cpu"], backends=rows)
-        row["trimesh"] = _peer_row(path, peer_resolution, peer_limit)
+        row = dict(rows["cpu"], backends=rows, whole=_whole_rows(path, resolution, whole_runs))
+        if peers:
+            row["trimesh"] = _peer_row(path, peer_resolution, peer_limit)
         out["scenes"][name] = row
+    out["load1_after"] = os.getloadavg()[0]
     return out
 
 
@@ -189,28 +232,43 @@ def _backend_lines(rows: dict) -> list[str]:
             lines.append(f"    {key}: skipped ({row['skipped']})")
         else:
             what = "conservative" if key.endswith("conservative") else "surface"
-            lines.append(f"    {key}: {what} {row['surface_s']:.3f} s, {what} + colour {row['surface_colour_s']:.3f} s"
+            lines.append(f"    kernel {key}: {what} {row['surface_s']:.3f} s, {what} + colour {row['surface_colour_s']:.3f} s"
                          f" = {row['ratio']:.2f}x ({'PASS' if row['ratio'] <= 2 else 'FAIL'} <= 2x)")
     return lines
 
 
+def _whole_lines(rows: dict) -> list[str]:
+    lines = []
+    for row in rows.values():
+        if "skipped" in row:
+            lines.append(f"    whole process: skipped ({row['skipped']})")
+            continue
+        lines.append(f"    whole process, {row['backend']}: surface {row['surface_s']:.2f} s, surface + colour "
+                     f"{row['surface_colour_s']:.2f} s = {row['ratio']:.2f}x ({'PASS' if row['ratio'] <= 2 else 'FAIL'}"
+                     f" <= 2x; median of {row['runs']})")
+    return lines
+
+
 def report(result: dict) -> list[str]:
-    lines = [f"voxelize --attributes color,material,normal, {result['resolution']} on the longest side:"]
+    load = f"load average {result['load1']:.2f} -> {result['load1_after']:.2f}" if "load1_after" in result else ""
+    lines = [f"voxelize --attributes color,material,normal (kernel: in-process, best of repeats; whole process: "
+             f"--attributes color), {result['resolution']} on the longest side; {load}:"]
     gen = result.get("generated")
     if gen:
         lines.append(f"  generated {gen['name']} at {gen['resolution']}:")
         lines += _backend_lines(gen["backends"])
+        lines += _whole_lines(gen.get("whole", {}))
         if "trimesh" in gen:
             lines.append(_peer_line(gen["trimesh"], result["peer_resolution"]))
     for name, row in result["scenes"].items():
         if "skipped" in row:
             lines.append(f"  {name}: skipped ({row['skipped']})")
             continue
-        lines.append(f"  {name} ({row['triangles']} triangles, {row['grid']}, {row['voxels']} voxels): surface "
-                     f"{row['surface_s']:.3f} s, surface + colour {row['surface_colour_s']:.3f} s = "
-                     f"{row['ratio']:.2f}x (target <= 2x: {'PASS' if row['ratio'] <= 2 else 'FAIL'})")
+        lines.append(f"  {name} ({row['triangles']} triangles, {row['grid']}, {row['voxels']} voxels):")
         lines += _backend_lines(row.get("backends", {}))
-        lines.append(_peer_line(row["trimesh"], result["peer_resolution"]))
+        lines += _whole_lines(row.get("whole", {}))
+        if "trimesh" in row:
+            lines.append(_peer_line(row["trimesh"], result["peer_resolution"]))
     return lines
 
 
@@ -232,9 +290,12 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--json", default=None)
     parser.add_argument("--peer-limit", type=float, default=600.0, help="seconds before a trimesh run is stopped")
+    parser.add_argument("--whole-runs", type=int, default=5, help="subprocess runs per whole-process time (0: none)")
+    parser.add_argument("--no-peers", action="store_true", help="skip the trimesh way")
     args = parser.parse_args()
     result = measure(256 if args.quick else 512, 128 if args.quick else 256, args.repeats,
-                     128 if args.quick else 256, 6 if args.quick else 8, args.peer_limit)
+                     128 if args.quick else 256, 6 if args.quick else 8, args.peer_limit, args.whole_runs,
+                     not args.no_peers)
     print("\n".join(report(result)))
     if args.json:
         Path(args.json).write_text(json.dumps(result, indent=1))
