@@ -103,10 +103,7 @@ def voxel_attributes(scene: Scene, slicemap: Slicemap, names: Iterable[str], str
               "face_material": surface.face_material, "corner_uv": surface.corner_uv,
               "corner_color": surface.corner_color, "face_normal": _face_normals(scene)}
     with timings.timed("attributes"):
-        carry = np.empty((len(scene.faces), 3, 4))  # per corner: its barycentrics, the face index
-        carry[:, :, :3] = np.eye(3)
-        carry[:, :, 3] = np.arange(len(scene.faces))[:, None]
-        vertices, faces, carried = grid_triangles(scene, grid, carry)
+        vertices, faces, carried = _triangles(scene, grid, need_carry=backend == "gl" and ctx is not None)
         words = np.ascontiguousarray(slicemap.words)
         rank, _offsets, total = record_ranks(words)
     materials = len(surface.materials)
@@ -117,6 +114,7 @@ def voxel_attributes(scene: Scene, slicemap: Slicemap, names: Iterable[str], str
 
         voxelizer = GLVoxelizer.of(ctx)
         path = voxelizer.last_path or ("compute" if voxelizer.uses_compute(slicemap.mode) else "raster")
+        carried = _carry(len(faces)) if carried is None else carried
         found = gl_records(ctx, path, vertices, faces, carried, grid, slicemap.mode, words, rank, total, inputs,
                            want_color, materials if "material" in names else 0, timings, "normal" in names)
     if found is None:
@@ -135,7 +133,29 @@ def voxel_attributes(scene: Scene, slicemap: Slicemap, names: Iterable[str], str
                            material if "material" in names else None, [m.name for m in surface.materials])
 
 
-def _cpu_records(vertices: np.ndarray, faces: np.ndarray, carried: np.ndarray, grid: Any, slicemap: Slicemap,
+def _carry(faces: int) -> np.ndarray:
+    """(F, 3, 4) identity carry: per corner its barycentrics, then the face index."""
+    carry = np.empty((faces, 3, 4))
+    carry[:, :, :3] = np.eye(3)
+    carry[:, :, 3] = np.arange(faces)[:, None]
+    return carry
+
+
+def _triangles(scene: Scene, grid: Any, need_carry: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """``grid_triangles`` with what each clipped triangle carries from its source face: (V, 3)
+    vertices, (F, 3) faces, (F, 3, 4) carried barycentrics and face index, or None where
+    nothing was clipped (triangle t is face t; ``need_carry`` asks for the identity array
+    then too)."""
+    from .prepare import _affine_inside
+
+    inside = _affine_inside(grid, scene.vertices) if grid.is_affine else None
+    if inside is not None:  # as grid_triangles does: no triangle reaches outside the columns
+        faces = np.ascontiguousarray(scene.faces, dtype=np.uint32)
+        return inside, faces, (_carry(len(faces)) if need_carry else None)
+    return grid_triangles(scene, grid, _carry(len(scene.faces)))
+
+
+def _cpu_records(vertices: np.ndarray, faces: np.ndarray, carried: np.ndarray | None, grid: Any, slicemap: Slicemap,
                  words: np.ndarray, rank: np.ndarray, total: int, inputs: dict[str, np.ndarray], want_color: bool,
                  want_material: bool) -> tuple[np.ndarray, ...]:
     """(sample count, colour, normal, material or None) of every record, by the numba kernels:
@@ -161,10 +181,12 @@ def _cpu_records(vertices: np.ndarray, faces: np.ndarray, carried: np.ndarray, g
     conservative = slicemap.mode == "conservative"
     # the fitted conservative test's tolerance scale, of all the triangles (as the words had it)
     scale = fitted_scale(corners[faces], grid.width, grid.height, grid.depth) if conservative and fitted else 1.0
+    no_carry = np.zeros((1, 3, 4))
     for start in range(0, len(faces), BLOCK):
-        tris = corners[faces[start:start + BLOCK]]
-        block = np.ascontiguousarray(carried[start:start + BLOCK])
-        head = (block, grid.width, grid.height, grid.depth) + ((fitted, ranges, scale) if conservative else (
+        tris = kernels.gather(corners, faces, start, min(start + BLOCK, len(faces)))
+        block = no_carry if carried is None else np.ascontiguousarray(carried[start:start + BLOCK])
+        face_base = start if carried is None else -1  # nothing clipped: triangle t is face face_base + t
+        head = (block, face_base, grid.width, grid.height, grid.depth) + ((fitted, ranges, scale) if conservative else (
             slicemap.mode == "solid", float(grid.eye_linear_ratio), fitted, ranges)) + (words, rank)
         tables = (inputs["face_material"], inputs["corner_uv"], inputs["corner_color"], inputs["face_normal"],
                   inputs["factors"], inputs["tex_of"], inputs["tex_data"], inputs["tex_info"], inputs["lut"],

@@ -25,7 +25,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..jit import njit, prange
-from .attributes_cpu import _add, _record, sample_color
+from .attributes_cpu import _add, _record, sample_color, source_face
 from .conservative_cpu import (_AXES, _SPAN_MIN_WIDTH, _column_run, _column_w_span, _passes, _row_span, slab_run,
                                triangle_box)
 
@@ -73,9 +73,9 @@ def closest_point(tris, t, pu, pv, pw):
 
 
 @njit(cache=True)
-def _fitted_triangle(tris, t, f, mat, normal, carried, width, height, depth, ranges, scale, words, rank, corner_uv,
-                     corner_color, factors, tex_of, tex_data, tex_info, lut, want_color, color_sum, normal_sum, weight,
-                     tally, frag_rec, frag_mat, n, bufs, color, tex):
+def _fitted_triangle(tris, t, f, mat, normal, carried, face_base, width, height, depth, ranges, scale, words, rank,
+                     corner_uv, corner_color, factors, tex_of, tex_data, tex_info, lut, want_color, color_sum,
+                     normal_sum, weight, tally, frag_rec, frag_mat, n, bufs, color, tex):
     """The contacts of triangle ``t`` on a fitted grid (``conservative_cpu._fitted_kernel``'s
     test: the triangle's depth range inside the closed column against each column's slabs); the
     voxel's centre is its slab's middle, in base slices. Returns the running contact count."""
@@ -106,17 +106,17 @@ def _fitted_triangle(tris, t, f, mat, normal, carried, width, height, depth, ran
                     continue
                 if want_color:
                     l0, l1, l2 = closest_point(tris, t, i + 0.5, j + 0.5, near + (k + 0.5) * step)
-                    sample_color(t, f, mat, l0, l1, l2, carried, corner_uv, corner_color, factors, tex_of,
+                    sample_color(t, f, mat, l0, l1, l2, carried, face_base, corner_uv, corner_color, factors, tex_of,
                                  tex_data, tex_info, lut, color, tex)
                 n = _add(r, color, normal, mat, color_sum, normal_sum, weight, tally, frag_rec, frag_mat, n)
     return n
 
 
 @njit(cache=True)
-def accumulate_conservative(tris, order, first, last, j_lo, j_hi, carried, width, height, depth, fitted, ranges,
-                            scale, words, rank, face_material, corner_uv, corner_color, face_normal, factors, tex_of,
-                            tex_data, tex_info, lut, want_color, color_sum, normal_sum, weight, tally, frag_rec,
-                            frag_mat):
+def accumulate_conservative(tris, order, first, last, j_lo, j_hi, carried, face_base, width, height, depth, fitted,
+                            ranges, scale, words, rank, face_material, corner_uv, corner_color, face_normal, factors,
+                            tex_of, tex_data, tex_info, lut, want_color, color_sum, normal_sum, weight, tally,
+                            frag_rec, frag_mat):
     """Add the samples of triangles ``order[first:last]``'s contacts in rows j_lo..j_hi - 1 into
     the per-record sums (arguments as ``attributes_cpu.accumulate``); returns the contact count.
     ``fitted``: a fitted grid of column ``ranges`` (2, H, W), every row, whatever j_lo and j_hi
@@ -131,14 +131,15 @@ def accumulate_conservative(tris, order, first, last, j_lo, j_hi, carried, width
     n = 0
     for o in range(first, last):
         t = order[o]
-        f = int(carried[t, 0, 3] + 0.5)
+        f = source_face(carried, face_base, t)
         mat = face_material[f]
         for c in range(3):
             normal[c] = face_normal[f, c]
         if fitted:
-            n = _fitted_triangle(tris, t, f, mat, normal, carried, width, height, depth, ranges, scale, words, rank,
-                                 corner_uv, corner_color, factors, tex_of, tex_data, tex_info, lut, want_color,
-                                 color_sum, normal_sum, weight, tally, frag_rec, frag_mat, n, bufs, color, tex)
+            n = _fitted_triangle(tris, t, f, mat, normal, carried, face_base, width, height, depth, ranges, scale,
+                                 words, rank, corner_uv, corner_color, factors, tex_of, tex_data, tex_info, lut,
+                                 want_color, color_sum, normal_sum, weight, tally, frag_rec, frag_mat, n, bufs, color,
+                                 tex)
             continue
         ok, i0, i1, j0, j1, kw0, kw1, scale_t, n_col, n_w = triangle_box(tris, t, j_lo, j_hi, width, height, depth,
                                                                          ax, col_idx, w_idx)
@@ -161,16 +162,17 @@ def accumulate_conservative(tris, order, first, last, j_lo, j_hi, carried, width
                         continue
                     if want_color:
                         l0, l1, l2 = closest_point(tris, t, cu, cv, k + 0.5)
-                        sample_color(t, f, mat, l0, l1, l2, carried, corner_uv, corner_color, factors, tex_of,
-                                     tex_data, tex_info, lut, color, tex)
+                        sample_color(t, f, mat, l0, l1, l2, carried, face_base, corner_uv, corner_color, factors,
+                                     tex_of, tex_data, tex_info, lut, color, tex)
                     n = _add(r, color, normal, mat, color_sum, normal_sum, weight, tally, frag_rec, frag_mat, n)
     return n
 
 
 @njit(cache=True, parallel=True)
-def accumulate_conservative_bands(tris, order, offsets, band_rows, workers, carried, width, height, depth, fitted,
-                                  ranges, scale, words, rank, face_material, corner_uv, corner_color, face_normal, factors, tex_of, tex_data,
-                                  tex_info, lut, want_color, color_sum, normal_sum, weight, tally):
+def accumulate_conservative_bands(tris, order, offsets, band_rows, workers, carried, face_base, width, height, depth,
+                                  fitted, ranges, scale, words, rank, face_material, corner_uv, corner_color,
+                                  face_normal, factors, tex_of, tex_data, tex_info, lut, want_color, color_sum,
+                                  normal_sum, weight, tally):
     """``accumulate_conservative`` over bands of rows in parallel (as
     ``attributes_cpu.accumulate_bands``: the same sums; dense material tally only)."""
     bands = offsets.shape[0] - 1
@@ -181,7 +183,8 @@ def accumulate_conservative_bands(tris, order, offsets, band_rows, workers, carr
         for b in range(wk, bands, workers):
             j_lo = b * band_rows
             counts[wk] += accumulate_conservative(
-                tris, order, offsets[b], offsets[b + 1], j_lo, min(j_lo + band_rows, height), carried, width, height,
+                tris, order, offsets[b], offsets[b + 1], j_lo, min(
+                    j_lo + band_rows, height), carried, face_base, width, height,
                 depth, fitted, ranges, scale, words, rank, face_material, corner_uv, corner_color, face_normal, factors, tex_of, tex_data,
                 tex_info, lut, want_color, color_sum, normal_sum, weight, tally, none_rec, none_mat)
     return counts.sum()

@@ -124,10 +124,22 @@ def _add(r, color, normal, mat, color_sum, normal_sum, weight, tally, frag_rec, 
 
 
 @njit(cache=True)
-def sample_color(t, f, mat, l0, l1, l2, carried, corner_uv, corner_color, factors, tex_of, tex_data, tex_info,
-                 lut, color, tex):
+def source_face(carried, face_base, t):
+    """The scene face clipped triangle ``t`` came from: ``face_base + t`` where nothing was
+    clipped (``face_base`` >= 0, ``carried`` unused), else the index ``carried`` holds."""
+    if face_base >= 0:
+        return face_base + t
+    return int(carried[t, 0, 3] + 0.5)
+
+
+@njit(cache=True)
+def sample_color(t, f, mat, l0, l1, l2, carried, face_base, corner_uv, corner_color, factors, tex_of, tex_data,
+                 tex_info, lut, color, tex):
     """Linear RGBA into ``color`` (4,) at barycentrics (l0, l1, l2) of clipped triangle ``t``
-    (source face ``f``, material ``mat``): factor x vertex colour x texture."""
+    (source face ``f``, material ``mat``): factor x vertex colour x texture. Where nothing was
+    clipped (``face_base`` >= 0) the source barycentrics are (l0, l1, l2) themselves: the
+    identity rows of ``carried`` give l0 * 1 + l1 * 0 + l2 * 0 = l0 (the sign of a zero aside,
+    which no sum from +0.0 keeps), so the same sums."""
     uu = 0.0
     vv = 0.0
     vc0 = 0.0
@@ -137,7 +149,10 @@ def sample_color(t, f, mat, l0, l1, l2, carried, corner_uv, corner_color, factor
     for c in range(4):
         color[c] = factors[mat, c]
     for m in range(3):  # each sum in the order of the corners
-        bm = l0 * carried[t, 0, m] + l1 * carried[t, 1, m] + l2 * carried[t, 2, m]
+        if face_base >= 0:
+            bm = l0 if m == 0 else (l1 if m == 1 else l2)
+        else:
+            bm = l0 * carried[t, 0, m] + l1 * carried[t, 1, m] + l2 * carried[t, 2, m]
         uu += bm * corner_uv[f, m, 0]
         vv += bm * corner_uv[f, m, 1]
         vc0 += bm * corner_color[f, m, 0]
@@ -157,9 +172,9 @@ def sample_color(t, f, mat, l0, l1, l2, carried, corner_uv, corner_color, factor
 
 
 @njit(cache=True)
-def accumulate(tris, order, first, last, j_lo, j_hi, carried, width, height, depth, solid, ratio, fitted, ranges,
-               words, rank, face_material, corner_uv, corner_color, face_normal, factors, tex_of, tex_data, tex_info,
-               lut, want_color, color_sum, normal_sum, weight, tally, frag_rec, frag_mat):
+def accumulate(tris, order, first, last, j_lo, j_hi, carried, face_base, width, height, depth, solid, ratio, fitted,
+               ranges, words, rank, face_material, corner_uv, corner_color, face_normal, factors, tex_of, tex_data,
+               tex_info, lut, want_color, color_sum, normal_sum, weight, tally, frag_rec, frag_mat):
     """Add the samples of triangles ``order[first:last]``'s fragments in rows j_lo..j_hi - 1
     into the per-record sums; returns the fragment count (the material list
     ``frag_rec``/``frag_mat`` holds the first len(frag_rec) of them)."""
@@ -184,7 +199,7 @@ def accumulate(tris, order, first, last, j_lo, j_hi, carried, width, height, dep
         cu = tris[t, 2, 0] - au
         cv = tris[t, 2, 1] - av
         area = bu * cv - bv * cu
-        f = int(carried[t, 0, 3] + 0.5)
+        f = source_face(carried, face_base, t)
         mat = face_material[f]
         for c in range(3):
             normal[c] = face_normal[f, c]
@@ -222,8 +237,8 @@ def accumulate(tris, order, first, last, j_lo, j_hi, carried, width, height, dep
                     l1 = ((x - au) * cv - (y - av) * cu) / area
                     l2 = (bu * (y - av) - bv * (x - au)) / area
                     l0 = 1.0 - l1 - l2
-                    sample_color(t, f, mat, l0, l1, l2, carried, corner_uv, corner_color, factors, tex_of,
-                                 tex_data, tex_info, lut, color, tex)
+                    sample_color(t, f, mat, l0, l1, l2, carried, face_base, corner_uv, corner_color, factors,
+                                 tex_of, tex_data, tex_info, lut, color, tex)
                 for k in range(k_lo, k_hi + 1):
                     if k < 0 or k >= depth:
                         continue
@@ -231,6 +246,18 @@ def accumulate(tris, order, first, last, j_lo, j_hi, carried, width, height, dep
                     if r >= 0:
                         n = _add(r, color, normal, mat, color_sum, normal_sum, weight, tally, frag_rec, frag_mat, n)
     return n
+
+
+@njit(cache=True)
+def gather(corners, faces, start, stop):
+    """(stop - start, 3, 3) float64 corners of faces start..stop - 1 (``corners[faces[start:stop]]``)."""
+    out = np.empty((stop - start, 3, 3))
+    for t in range(start, stop):
+        for c in range(3):
+            v = faces[t, c]
+            for k in range(3):
+                out[t - start, c, k] = corners[v, k]
+    return out
 
 
 @njit(cache=True)
@@ -258,9 +285,9 @@ def face_normals(vertices, faces):
 
 
 @njit(cache=True, parallel=True)
-def accumulate_bands(tris, order, offsets, band_rows, workers, carried, width, height, depth, solid, ratio, fitted,
-                     ranges, words, rank, face_material, corner_uv, corner_color, face_normal, factors, tex_of,
-                     tex_data, tex_info, lut, want_color, color_sum, normal_sum, weight, tally):
+def accumulate_bands(tris, order, offsets, band_rows, workers, carried, face_base, width, height, depth, solid, ratio,
+                     fitted, ranges, words, rank, face_material, corner_uv, corner_color, face_normal, factors,
+                     tex_of, tex_data, tex_info, lut, want_color, color_sum, normal_sum, weight, tally):
     """``accumulate`` over bands of rows in parallel (``conservative_cpu._bands``: band b's
     triangles, in their order, are order[offsets[b]:offsets[b + 1]]). Records are in row order,
     so no two bands add into the same record, and each record gets its samples in triangle
@@ -273,10 +300,10 @@ def accumulate_bands(tris, order, offsets, band_rows, workers, carried, width, h
         for b in range(wk, bands, workers):
             j_lo = b * band_rows
             counts[wk] += accumulate(tris, order, offsets[b], offsets[b + 1], j_lo, min(j_lo + band_rows, height),
-                                     carried, width, height, depth, solid, ratio, fitted, ranges, words, rank,
-                                     face_material, corner_uv, corner_color, face_normal, factors, tex_of, tex_data,
-                                     tex_info, lut, want_color, color_sum, normal_sum, weight, tally, none_rec,
-                                     none_mat)
+                                     carried, face_base, width, height, depth, solid, ratio, fitted, ranges, words,
+                                     rank, face_material, corner_uv, corner_color, face_normal, factors, tex_of,
+                                     tex_data, tex_info, lut, want_color, color_sum, normal_sum, weight, tally,
+                                     none_rec, none_mat)
     return counts.sum()
 
 

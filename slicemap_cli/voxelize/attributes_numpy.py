@@ -223,7 +223,7 @@ def _texture(inputs: dict[str, np.ndarray], ti: np.ndarray, u: np.ndarray, v: np
     return out
 
 
-def _colors(inputs: dict[str, np.ndarray], tris: np.ndarray, carried: np.ndarray, t: np.ndarray, f: np.ndarray,
+def _colors(inputs: dict[str, np.ndarray], tris: np.ndarray, carried: np.ndarray | None, t: np.ndarray, f: np.ndarray,
             mat: np.ndarray, x: np.ndarray, y: np.ndarray) -> list[np.ndarray]:
     """``attributes_cpu.sample_color`` per fragment (with the kernel's barycentrics): linear RGBA."""
     au, av = tris[t, 0, 0], tris[t, 0, 1]
@@ -237,7 +237,10 @@ def _colors(inputs: dict[str, np.ndarray], tris: np.ndarray, carried: np.ndarray
     zero = np.zeros(len(t))
     uu, vv, vcol = zero, zero, [zero] * 4
     for m in range(3):  # each sum in the order of the corners
-        bm = l0 * carried[t, 0, m] + l1 * carried[t, 1, m] + l2 * carried[t, 2, m]
+        if carried is None:  # nothing clipped: the identity rows' sums (attributes_cpu.sample_color)
+            bm = (l0, l1, l2)[m]
+        else:
+            bm = l0 * carried[t, 0, m] + l1 * carried[t, 1, m] + l2 * carried[t, 2, m]
         uu = uu + bm * uv[f, m, 0]
         vv = vv + bm * uv[f, m, 1]
         vcol = [vcol[c] + bm * vc[f, m, c] for c in range(4)]
@@ -267,7 +270,7 @@ def _candidates(s: dict[str, np.ndarray], block: int):
         first = last
 
 
-def records_numpy(vertices: np.ndarray, faces: np.ndarray, carried: np.ndarray, grid: Grid, mode: str,
+def records_numpy(vertices: np.ndarray, faces: np.ndarray, carried: np.ndarray | None, grid: Grid, mode: str,
                   words: np.ndarray, rank: np.ndarray, total: int, inputs: dict[str, Any], want_color: bool,
                   want_material: bool, even_with_numba: bool = False) -> tuple[np.ndarray, ...] | None:
     """``attributes._cpu_records``'s (sample count, colour, normal, material or None) for a
@@ -297,7 +300,7 @@ def records_numpy(vertices: np.ndarray, faces: np.ndarray, carried: np.ndarray, 
                 continue
             rec, t, x, y = found
             t = index[s["index"][t]]  # the clipped triangle
-            f = (carried[t, 0, 3] + 0.5).astype(np.int64)
+            f = t.astype(np.int64) if carried is None else (carried[t, 0, 3] + 0.5).astype(np.int64)
             colors = _colors(inputs, tris, carried, t, f, inputs["face_material"][f], x, y) if want_color else []
             samples.append((rec, f, *colors))
     return _sums(samples, total, inputs, materials, want_color)
