@@ -101,7 +101,9 @@ def voxel_attributes(scene: Scene, slicemap: Slicemap, names: Iterable[str], str
     inputs = {"factors": np.array([m.factor for m in surface.materials], np.float64).reshape(-1, 4),
               "tex_of": tex_of, "tex_data": tex_data, "tex_info": tex_info, "lut": SRGB_LUT,
               "face_material": surface.face_material, "corner_uv": surface.corner_uv,
-              "corner_color": surface.corner_color, "face_normal": _face_normals(scene)}
+              "corner_color": surface.corner_color,
+              # unasked, the normal sums are not kept: zeros stand in (calloc pages, never written)
+              "face_normal": _face_normals(scene) if "normal" in names else np.zeros((len(scene.faces), 3))}
     with timings.timed("attributes"):
         vertices, faces, carried = _triangles(scene, grid, need_carry=backend == "gl" and ctx is not None)
         words = np.ascontiguousarray(slicemap.words)
@@ -123,7 +125,7 @@ def voxel_attributes(scene: Scene, slicemap: Slicemap, names: Iterable[str], str
         with timings.timed("attributes"):
             # a small job in numpy rather than pay numba's start (~1 s) for milliseconds of work
             found = records_numpy(vertices, faces, carried, grid, slicemap.mode, words, rank, total, inputs,
-                                  want_color, "material" in names)
+                                  want_color, "material" in names, "normal" in names)
             if found is None:
                 found = _cpu_records(vertices, faces, carried, grid, slicemap, words, rank, total, inputs,
                                      want_color, "material" in names)

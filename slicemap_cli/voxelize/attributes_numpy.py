@@ -141,11 +141,11 @@ def srgb8(x: np.ndarray) -> np.ndarray:
     return byte
 
 
-def resolve(color_sum: list[np.ndarray] | None, normal_sum: list[np.ndarray], weight: np.ndarray,
+def resolve(color_sum: list[np.ndarray] | None, normal_sum: list[np.ndarray] | None, weight: np.ndarray,
             tally: np.ndarray | None, materials: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``attributes_cpu.resolve`` in numpy: (colour uint8 (N, 4), normal float32 (N, 3),
     material uint32 (N,)) from the per-channel sums (``color_sum`` None: colour not asked,
-    zeros) and the flat (N * materials) tally."""
+    zeros; ``normal_sum`` None: normal not asked, zeros) and the flat (N * materials) tally."""
     total = len(weight)
     everywhere = bool(total) and bool(weight.min() > 0.0)  # surface mode: every record has samples
     hit = slice(None) if everywhere else np.flatnonzero(weight > 0.0)
@@ -159,12 +159,13 @@ def resolve(color_sum: list[np.ndarray] | None, normal_sum: list[np.ndarray], we
             else:
                 color[hit, c] = np.floor(x * 255.0 + 0.5)
     normal = np.zeros((total, 3), np.float32)
-    n0, n1, n2 = normal_sum[0][hit], normal_sum[1][hit], normal_sum[2][hit]
-    length = np.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
-    ok = np.flatnonzero(length > 0.0)
-    rows = ok if everywhere else hit[ok]
-    for c, n in enumerate((n0, n1, n2)):
-        normal[rows, c] = n[ok] / length[ok]
+    if normal_sum is not None:
+        n0, n1, n2 = normal_sum[0][hit], normal_sum[1][hit], normal_sum[2][hit]
+        length = np.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
+        ok = np.flatnonzero(length > 0.0)
+        rows = ok if everywhere else hit[ok]
+        for c, n in enumerate((n0, n1, n2)):
+            normal[rows, c] = n[ok] / length[ok]
     material = np.full(total, NO_MATERIAL, np.uint32)
     if tally is not None and materials:
         counts = tally.reshape(total, materials)[hit]
@@ -223,12 +224,13 @@ def _texture(inputs: dict[str, np.ndarray], ti: np.ndarray, u: np.ndarray, v: np
     return out
 
 
-def _colors(inputs: dict[str, np.ndarray], tris: np.ndarray, carried: np.ndarray | None, t: np.ndarray, f: np.ndarray,
-            mat: np.ndarray, x: np.ndarray, y: np.ndarray) -> list[np.ndarray]:
-    """``attributes_cpu.sample_color`` per fragment (with the kernel's barycentrics): linear RGBA."""
-    au, av = tris[t, 0, 0], tris[t, 0, 1]
-    bu, bv = tris[t, 1, 0] - au, tris[t, 1, 1] - av
-    cu, cv = tris[t, 2, 0] - au, tris[t, 2, 1] - av
+def _colors(inputs: dict[str, np.ndarray], tri: np.ndarray, carried: np.ndarray | None, t: np.ndarray,
+            f: np.ndarray, mat: np.ndarray, x: np.ndarray, y: np.ndarray) -> list[np.ndarray]:
+    """``attributes_cpu.sample_color`` per fragment (with the kernel's barycentrics): linear RGBA.
+    ``tri``: (N, 3, 3) corners of each fragment's clipped triangle ``t``."""
+    au, av = tri[:, 0, 0], tri[:, 0, 1]
+    bu, bv = tri[:, 1, 0] - au, tri[:, 1, 1] - av
+    cu, cv = tri[:, 2, 0] - au, tri[:, 2, 1] - av
     area = bu * cv - bv * cu
     l1 = ((x - au) * cv - (y - av) * cu) / area
     l2 = (bu * (y - av) - bv * (x - au)) / area
@@ -272,7 +274,8 @@ def _candidates(s: dict[str, np.ndarray], block: int):
 
 def records_numpy(vertices: np.ndarray, faces: np.ndarray, carried: np.ndarray | None, grid: Grid, mode: str,
                   words: np.ndarray, rank: np.ndarray, total: int, inputs: dict[str, Any], want_color: bool,
-                  want_material: bool, even_with_numba: bool = False) -> tuple[np.ndarray, ...] | None:
+                  want_material: bool, want_normal: bool = True,
+                  even_with_numba: bool = False) -> tuple[np.ndarray, ...] | None:
     """``attributes._cpu_records``'s (sample count, colour, normal, material or None) for a
     small regular surface or solid job, or None where the kernels must run (numba loaded,
     unless ``even_with_numba``; a fitted grid, another mode, too many candidates or records,
@@ -284,8 +287,8 @@ def records_numpy(vertices: np.ndarray, faces: np.ndarray, carried: np.ndarray |
         return None
     if total > RECORDS or total * materials > TALLY_ENTRIES:
         return None
-    tris = vertices.astype(np.float64)[faces]
-    plans = _plan(tris, grid)
+    corners = vertices.astype(np.float64)
+    plans = _plan(corners, faces, grid) if np.isfinite(corners).all() else None
     if plans is None:
         return None
     samples: list[tuple[np.ndarray, ...]] = []
@@ -299,23 +302,22 @@ def records_numpy(vertices: np.ndarray, faces: np.ndarray, carried: np.ndarray |
             if found is None:
                 continue
             rec, t, x, y = found
-            t = index[s["index"][t]]  # the clipped triangle
+            rows = s["index"][t]  # of the block
+            t = index[rows]  # the clipped triangle
             f = t.astype(np.int64) if carried is None else (carried[t, 0, 3] + 0.5).astype(np.int64)
-            colors = _colors(inputs, tris, carried, t, f, inputs["face_material"][f], x, y) if want_color else []
+            colors = _colors(inputs, block[rows], carried, t, f, inputs["face_material"][f], x, y) if want_color else []
             samples.append((rec, f, *colors))
-    return _sums(samples, total, inputs, materials, want_color)
+    return _sums(samples, total, inputs, materials, want_color, want_normal)
 
 
-def _plan(tris: np.ndarray, grid: Grid) -> list[tuple[np.ndarray, np.ndarray, tuple]] | None:
+def _plan(corners: np.ndarray, faces: np.ndarray, grid: Grid) -> list[tuple[np.ndarray, np.ndarray, tuple]] | None:
     """Per block of triangles: (the indices of those whose bounding box holds a pixel centre,
-    their corners, their pixel ranges); None for a non-finite corner or past ``CANDIDATES``."""
+    their float64 corners, their pixel ranges); None past ``CANDIDATES`` candidate centres."""
     from . import cpu_numpy
 
-    if not np.isfinite(tris).all():
-        return None
     plans, candidates = [], 0
-    for start in range(0, len(tris), cpu_numpy.TRIANGLE_BLOCK):
-        block = tris[start:start + cpu_numpy.TRIANGLE_BLOCK]
+    for start in range(0, len(faces), cpu_numpy.TRIANGLE_BLOCK):
+        block = corners[faces[start:start + cpu_numpy.TRIANGLE_BLOCK]]
         ranges = cpu_numpy._ranges(block, grid.width, grid.height)
         reach = np.flatnonzero((ranges[0] <= ranges[1]) & (ranges[2] <= ranges[3]))
         ranges = tuple(r[reach] for r in ranges)
@@ -356,13 +358,14 @@ def _samples(s: dict[str, np.ndarray], t: np.ndarray, r: np.ndarray, grid: Grid,
 
 
 def _sums(samples: list[tuple[np.ndarray, ...]], total: int, inputs: dict[str, Any], materials: int,
-          want_color: bool) -> tuple[np.ndarray, ...]:
+          want_color: bool, want_normal: bool) -> tuple[np.ndarray, ...]:
     """The records from all samples, in order: ``np.bincount`` adds its weights one at a time in
     input order, from 0.0, as the kernels add a record's samples."""
     rec = np.concatenate([s[0] for s in samples]) if samples else np.zeros(0, np.int64)
     f = np.concatenate([s[1] for s in samples]) if samples else np.zeros(0, np.int64)
     weight = np.bincount(rec, minlength=total).astype(np.float64)
-    normal_sum = [np.bincount(rec, inputs["face_normal"][f, c], minlength=total) for c in range(3)]
+    normal_sum = [np.bincount(rec, inputs["face_normal"][f, c], minlength=total) for c in range(3)] \
+        if want_normal else None
     color_sum = None
     if want_color:
         color_sum = [np.bincount(rec, np.concatenate([s[2 + c] for s in samples]) if samples else None,
