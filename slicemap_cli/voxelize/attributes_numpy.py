@@ -256,22 +256,6 @@ def _colors(inputs: dict[str, np.ndarray], tri: np.ndarray, carried: np.ndarray 
     return color
 
 
-def _candidates(s: dict[str, np.ndarray], block: int):
-    """(t, r) candidate centres of set-up triangles, whole triangles up to ``block`` at once
-    (``cpu_numpy._rasterize``'s blocks), in triangle order."""
-    counts = (s["i1"] - s["i0"] + 1) * (s["j1"] - s["j0"] + 1)
-    ends = np.cumsum(counts)
-    first = 0
-    while first < len(counts):
-        start = ends[first] - counts[first]
-        last = max(first + 1, int(np.searchsorted(ends, start + block, side="right")))
-        t = np.repeat(np.arange(first, last), counts[first:last])
-        r = np.arange(len(t), dtype=np.int64) - np.repeat(ends[first:last] - counts[first:last] - start,
-                                                          counts[first:last])
-        yield t, r
-        first = last
-
-
 def records_numpy(vertices: np.ndarray, faces: np.ndarray, carried: np.ndarray | None, grid: Grid, mode: str,
                   words: np.ndarray, rank: np.ndarray, total: int, inputs: dict[str, Any], want_color: bool,
                   want_material: bool, want_normal: bool = True,
@@ -294,7 +278,7 @@ def records_numpy(vertices: np.ndarray, faces: np.ndarray, carried: np.ndarray |
     samples: list[tuple[np.ndarray, ...]] = []
     for index, block, ranges in plans:
         s = cpu_numpy._setup(block, ranges)
-        for t, r in _candidates(s, cpu_numpy.BLOCK_CANDIDATES):
+        for t, r in cpu_numpy.candidates(s):
             try:
                 found = _samples(s, t, r, grid, mode, words, rank)
             except cpu_numpy._NotFinite:

@@ -205,27 +205,33 @@ def voxelize_numpy(vertices: np.ndarray, faces: np.ndarray, grid: Grid, mode: st
     return words
 
 
+def candidates(s: dict[str, np.ndarray], block: int = BLOCK_CANDIDATES):
+    """(t, r): candidate centre r of set-up triangle t, whole triangles up to ``block`` centres
+    at once (a bigger triangle alone), in triangle order."""
+    counts = (s["i1"] - s["i0"] + 1) * (s["j1"] - s["j0"] + 1)
+    ends = np.cumsum(counts)
+    first = 0
+    while first < len(counts):
+        start = ends[first] - counts[first]
+        last = max(first + 1, int(np.searchsorted(ends, start + block, side="right")))
+        t = np.repeat(np.arange(first, last), counts[first:last])
+        r = np.arange(len(t), dtype=np.int64) - np.repeat(ends[first:last] - counts[first:last] - start,
+                                                          counts[first:last])
+        yield t, r
+        first = last
+
+
 def _rasterize(s: dict[str, np.ndarray], words: np.ndarray, ratio: float, solid: bool) -> bool:
     """OR (surface) or XOR (solid toggles) the fragments of set-up triangles into ``words``;
     False when a depth is NaN."""
     depth, height, width = words.shape[0] * WORD_BITS, words.shape[1], words.shape[2]
-    counts = (s["i1"] - s["i0"] + 1) * (s["j1"] - s["j0"] + 1)
-    ends = np.cumsum(counts)
     flat = words.reshape(-1)
     combine = np.bitwise_xor if solid else np.bitwise_or
-    first = 0
-    while first < len(counts):
-        # whole triangles up to BLOCK_CANDIDATES centres (a bigger triangle alone)
-        start = ends[first] - counts[first]
-        last = max(first + 1, int(np.searchsorted(ends, start + BLOCK_CANDIDATES, side="right")))
-        t = np.repeat(np.arange(first, last), counts[first:last])
-        r = np.arange(len(t), dtype=np.int64) - np.repeat(ends[first:last] - counts[first:last] - start,
-                                                          counts[first:last])
+    for t, r in candidates(s):
         try:
             i, j, k = _fragments(s, t, r, depth, ratio, solid)
         except _NotFinite:
             return False
         index = ((k >> 5) * height + j) * width + i
         combine.at(flat, index, (np.uint32(1) << (k & 31).astype(np.uint32)))
-        first = last
     return True
