@@ -16,7 +16,8 @@ In-process, best of --repeats, numba kernels compiled and shaders built before t
 * whole process: ``slicemap voxelize SCENE -r N --attributes color -o out.npy`` against the same
   without ``--attributes``, median of --whole-runs subprocess runs each (spawn to exit: Python,
   imports, scene load, GL context or none, the pass, the write), with the default backend
-  (``gl``) and with ``--backend auto`` (the CPU backend on llvmpipe); the target is <= 2x too;
+  (``gl``) and with ``--backend auto`` (the CPU backend on llvmpipe), stale .pyc files written
+  first (``startup.compile_bytecode``); the target is <= 2x too;
 * the usual way today: trimesh ``mesh.voxelized(pitch)`` (surface voxels), then
   ``visual.to_color()`` (trimesh samples the texture at each vertex's UV) and, per voxel centre,
   the colour of the nearest face (``trimesh.proximity.closest_point``, face colour = mean of its
@@ -110,9 +111,10 @@ def whole_process(path: Path, resolution: int, runs: int, backend: str | None = 
     import subprocess
     import tempfile
 
-    from startup import slicemap_exe
+    from startup import compile_bytecode, slicemap_exe
 
     exe = str(slicemap_exe())
+    compile_bytecode(Path(sys.executable))  # else an edited checkout times its own compilation
     extra = ["--backend", backend] if backend else []
     times: dict[str, list[float]] = {"surface": [], "colour": []}
     with tempfile.TemporaryDirectory() as folder:
