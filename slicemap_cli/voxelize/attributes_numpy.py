@@ -3,15 +3,16 @@
 A process that runs a numba kernel first spends about a second importing numba and setting up
 its CPU target; the attribute pass of a few thousand triangles at 512^3 is tens of milliseconds
 of work. So, as ``cpu_numpy`` does for the words, ``records_numpy`` takes the small regular
-surface and solid jobs (``cpu_numpy.plan_small``'s limits, numba not loaded already), and
+surface and solid jobs (``CANDIDATES``, ``RECORDS``; numba not loaded already), and
 ``record_ranks``/``face_normals`` here serve every backend, so that the GL path never loads
 numba at all.
 
 The arithmetic is the kernels': the fragments are ``cpu_numpy``'s (the same float64
 operations as ``cpu``'s rasterizer), each sample's colour is ``attributes_cpu.sample_color``'s
-operations in the same order, and the per-record sums are added one sample at a time in the
-kernels' order (``np.add.at``: ascending triangle, as the serial and banded kernels add them),
-so the records are bit-identical to theirs (tests/test_attributes_numpy.py compares them).
+operations in the same order, and the per-record sums are added one sample at a time from 0.0
+in the kernels' order (one ``np.bincount`` over all samples, listed by ascending triangle, as
+the serial and banded kernels add them), so the records are bit-identical to theirs
+(tests/test_attributes_numpy.py compares them).
 The 8-bit sRGB encoding of the resolve (here and in the kernels) uses, instead of a power
 per record, the 255 exact thresholds of the encoding (``srgb8_thresholds``: found by bisection
 with libm's ``pow``, which the kernels called before), through a table of buckets.
