@@ -28,17 +28,15 @@ import numpy as np
 
 from ..jit import njit, prange
 from ..slicemap import linear_to_srgb8, srgb_to_linear  # noqa: F401 - re-exported
+from ..scene.materials import CLAMP_TO_EDGE, MIRRORED_REPEAT
+from .attributes_numpy import SRGB_LUT  # noqa: F401 - re-exported
 from .cpu import _SPAN_MIN_WIDTH, _row_span, covers, eye_linear, fitted_depth, pixel_range, triangle_setup
-
-REPEAT, CLAMP_TO_EDGE, MIRRORED_REPEAT = 10497, 33071, 33648
-
-
-#: sRGB byte -> linear, for the kernels.
-SRGB_LUT = srgb_to_linear(np.arange(256) / 255.0)
 
 
 @njit(cache=True)
 def _wrap(i, n, mode):
+    if 0 <= i < n:  # inside the texture: every mode leaves it (and no integer division)
+        return i
     if mode == CLAMP_TO_EDGE:
         return min(max(i, 0), n - 1)
     if mode == MIRRORED_REPEAT:
@@ -126,10 +124,22 @@ def _add(r, color, normal, mat, color_sum, normal_sum, weight, tally, frag_rec, 
 
 
 @njit(cache=True)
-def sample_color(t, f, mat, l0, l1, l2, carried, corner_uv, corner_color, factors, tex_of, tex_data, tex_info,
-                 lut, color, tex):
+def source_face(carried, face_base, t):
+    """The scene face clipped triangle ``t`` came from: ``face_base + t`` where nothing was
+    clipped (``face_base`` >= 0, ``carried`` unused), else the index ``carried`` holds."""
+    if face_base >= 0:
+        return face_base + t
+    return int(carried[t, 0, 3] + 0.5)
+
+
+@njit(cache=True)
+def sample_color(t, f, mat, l0, l1, l2, carried, face_base, corner_uv, corner_color, factors, tex_of, tex_data,
+                 tex_info, lut, color, tex):
     """Linear RGBA into ``color`` (4,) at barycentrics (l0, l1, l2) of clipped triangle ``t``
-    (source face ``f``, material ``mat``): factor x vertex colour x texture."""
+    (source face ``f``, material ``mat``): factor x vertex colour x texture. Where nothing was
+    clipped (``face_base`` >= 0) the source barycentrics are (l0, l1, l2) themselves: the
+    identity rows of ``carried`` give l0 * 1 + l1 * 0 + l2 * 0 = l0 (the sign of a zero aside,
+    which no sum from +0.0 keeps), so the same sums."""
     uu = 0.0
     vv = 0.0
     vc0 = 0.0
@@ -139,7 +149,10 @@ def sample_color(t, f, mat, l0, l1, l2, carried, corner_uv, corner_color, factor
     for c in range(4):
         color[c] = factors[mat, c]
     for m in range(3):  # each sum in the order of the corners
-        bm = l0 * carried[t, 0, m] + l1 * carried[t, 1, m] + l2 * carried[t, 2, m]
+        if face_base >= 0:
+            bm = l0 if m == 0 else (l1 if m == 1 else l2)
+        else:
+            bm = l0 * carried[t, 0, m] + l1 * carried[t, 1, m] + l2 * carried[t, 2, m]
         uu += bm * corner_uv[f, m, 0]
         vv += bm * corner_uv[f, m, 1]
         vc0 += bm * corner_color[f, m, 0]
@@ -159,9 +172,9 @@ def sample_color(t, f, mat, l0, l1, l2, carried, corner_uv, corner_color, factor
 
 
 @njit(cache=True)
-def accumulate(tris, order, first, last, j_lo, j_hi, carried, width, height, depth, solid, ratio, fitted, ranges,
-               words, rank, face_material, corner_uv, corner_color, face_normal, factors, tex_of, tex_data, tex_info,
-               lut, want_color, color_sum, normal_sum, weight, tally, frag_rec, frag_mat):
+def accumulate(tris, order, first, last, j_lo, j_hi, carried, face_base, width, height, depth, solid, ratio, fitted,
+               ranges, words, rank, face_material, corner_uv, corner_color, face_normal, factors, tex_of, tex_data,
+               tex_info, lut, want_color, color_sum, normal_sum, weight, tally, frag_rec, frag_mat):
     """Add the samples of triangles ``order[first:last]``'s fragments in rows j_lo..j_hi - 1
     into the per-record sums; returns the fragment count (the material list
     ``frag_rec``/``frag_mat`` holds the first len(frag_rec) of them)."""
@@ -186,7 +199,7 @@ def accumulate(tris, order, first, last, j_lo, j_hi, carried, width, height, dep
         cu = tris[t, 2, 0] - au
         cv = tris[t, 2, 1] - av
         area = bu * cv - bv * cu
-        f = int(carried[t, 0, 3] + 0.5)
+        f = source_face(carried, face_base, t)
         mat = face_material[f]
         for c in range(3):
             normal[c] = face_normal[f, c]
@@ -224,8 +237,8 @@ def accumulate(tris, order, first, last, j_lo, j_hi, carried, width, height, dep
                     l1 = ((x - au) * cv - (y - av) * cu) / area
                     l2 = (bu * (y - av) - bv * (x - au)) / area
                     l0 = 1.0 - l1 - l2
-                    sample_color(t, f, mat, l0, l1, l2, carried, corner_uv, corner_color, factors, tex_of,
-                                 tex_data, tex_info, lut, color, tex)
+                    sample_color(t, f, mat, l0, l1, l2, carried, face_base, corner_uv, corner_color, factors,
+                                 tex_of, tex_data, tex_info, lut, color, tex)
                 for k in range(k_lo, k_hi + 1):
                     if k < 0 or k >= depth:
                         continue
@@ -233,6 +246,18 @@ def accumulate(tris, order, first, last, j_lo, j_hi, carried, width, height, dep
                     if r >= 0:
                         n = _add(r, color, normal, mat, color_sum, normal_sum, weight, tally, frag_rec, frag_mat, n)
     return n
+
+
+@njit(cache=True)
+def gather(corners, faces, start, stop):
+    """(stop - start, 3, 3) float64 corners of faces start..stop - 1 (``corners[faces[start:stop]]``)."""
+    out = np.empty((stop - start, 3, 3))
+    for t in range(start, stop):
+        for c in range(3):
+            v = faces[t, c]
+            for k in range(3):
+                out[t - start, c, k] = corners[v, k]
+    return out
 
 
 @njit(cache=True)
@@ -260,9 +285,9 @@ def face_normals(vertices, faces):
 
 
 @njit(cache=True, parallel=True)
-def accumulate_bands(tris, order, offsets, band_rows, workers, carried, width, height, depth, solid, ratio, fitted,
-                     ranges, words, rank, face_material, corner_uv, corner_color, face_normal, factors, tex_of,
-                     tex_data, tex_info, lut, want_color, color_sum, normal_sum, weight, tally):
+def accumulate_bands(tris, order, offsets, band_rows, workers, carried, face_base, width, height, depth, solid, ratio,
+                     fitted, ranges, words, rank, face_material, corner_uv, corner_color, face_normal, factors,
+                     tex_of, tex_data, tex_info, lut, want_color, color_sum, normal_sum, weight, tally):
     """``accumulate`` over bands of rows in parallel (``conservative_cpu._bands``: band b's
     triangles, in their order, are order[offsets[b]:offsets[b + 1]]). Records are in row order,
     so no two bands add into the same record, and each record gets its samples in triangle
@@ -275,18 +300,32 @@ def accumulate_bands(tris, order, offsets, band_rows, workers, carried, width, h
         for b in range(wk, bands, workers):
             j_lo = b * band_rows
             counts[wk] += accumulate(tris, order, offsets[b], offsets[b + 1], j_lo, min(j_lo + band_rows, height),
-                                     carried, width, height, depth, solid, ratio, fitted, ranges, words, rank,
-                                     face_material, corner_uv, corner_color, face_normal, factors, tex_of, tex_data,
-                                     tex_info, lut, want_color, color_sum, normal_sum, weight, tally, none_rec,
-                                     none_mat)
+                                     carried, face_base, width, height, depth, solid, ratio, fitted, ranges, words,
+                                     rank, face_material, corner_uv, corner_color, face_normal, factors, tex_of,
+                                     tex_data, tex_info, lut, want_color, color_sum, normal_sum, weight, tally,
+                                     none_rec, none_mat)
     return counts.sum()
 
 
+@njit(cache=True)
+def srgb8(x, thresholds, base, buckets):
+    """8-bit sRGB byte of a clamped linear value: the thresholds at or below it, from its
+    bucket's lower end (``attributes_numpy.srgb8_table``; x ** (1 / 2.4) before, the same bytes)."""
+    if not (x >= 0.0 and x <= 1.0):  # NaN (a NaN factor): no table index
+        return 0
+    byte = base[int(x * buckets)]
+    while x >= thresholds[byte]:
+        byte += 1
+    return byte
+
+
 @njit(cache=True, parallel=True)
-def resolve(color_sum, normal_sum, weight, tally, color_out, normal_out, material_out):
-    """Means -> 8-bit sRGB + alpha, unit normals (zeros where no sample landed) and, from a
+def resolve(color_sum, normal_sum, weight, tally, thresholds, base, color_out, normal_out, material_out):
+    """Means -> 8-bit sRGB + alpha (``srgb8``: ``thresholds``, ``base`` from
+    ``attributes_numpy.srgb8_table``), unit normals (zeros where no sample landed) and, from a
     dense (N, M) ``tally`` (M > 0), the majority material (ties to the lower index; NO_MATERIAL
     where no sample landed) into ``material_out``, records in parallel."""
+    buckets = len(base) - 1
     for r in prange(len(weight)):
         w = weight[r]
         if w <= 0.0:
@@ -294,8 +333,9 @@ def resolve(color_sum, normal_sum, weight, tally, color_out, normal_out, materia
         for c in range(4):
             x = min(max(color_sum[r, c] / w, 0.0), 1.0)
             if c < 3:
-                x = x * 12.92 if x <= 0.0031308 else 1.055 * x ** (1.0 / 2.4) - 0.055
-            color_out[r, c] = np.uint8(math.floor(x * 255.0 + 0.5))
+                color_out[r, c] = np.uint8(srgb8(x, thresholds, base, buckets))
+            else:
+                color_out[r, c] = np.uint8(math.floor(x * 255.0 + 0.5))
         length = math.sqrt(normal_sum[r, 0] ** 2 + normal_sum[r, 1] ** 2 + normal_sum[r, 2] ** 2)
         if length > 0.0:
             for c in range(3):
@@ -339,9 +379,7 @@ def _fill_ranks(words, offsets, rank):
 
 
 def record_ranks(words: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
-    """(Q, H, W) records before word q of column (j, i), records in voxel order (rows j, then
-    columns i, then slices k; int32 below 2^31 records, else int64); the (H, W) int64 prefix
-    count of set voxels per column; the number of records."""
+    """``attributes_numpy.record_ranks`` (which calls this where numba is loaded) in numba."""
     offsets, total = _column_offsets(words)
     rank = np.empty(words.shape, np.int32 if total < 2**31 else np.int64)
     _fill_ranks(words, offsets, rank)

@@ -69,7 +69,8 @@ def _setup(tris: np.ndarray, ranges: tuple[np.ndarray, ...]) -> dict[str, np.nda
     bu, bv, bw = bu[kept], bv[kept], bw[kept]
     cu, cv, cw = cu[kept], cv[kept], cw[kept]
     orient = np.where(area > 0.0, 1.0, -1.0)
-    setup = {"au": au, "av": av, "aw": aw, "i0": i0[kept], "i1": i1[kept], "j0": j0[kept], "j1": j1[kept]}
+    setup = {"au": au, "av": av, "aw": aw, "i0": i0[kept], "i1": i1[kept], "j0": j0[kept], "j1": j1[kept],
+             "index": kept}
     for e in range(3):
         pu, pv = tris[:, e, 0], tris[:, e, 1]
         qu, qv = tris[:, (e + 1) % 3, 0], tris[:, (e + 1) % 3, 1]
@@ -126,8 +127,9 @@ class _NotFinite(Exception):
     """A depth came out NaN: the kernels' float rules for it are theirs alone."""
 
 
-def _fragments(s: dict[str, np.ndarray], t: np.ndarray, r: np.ndarray, depth: int, ratio: float, solid: bool):
-    """(i, j, k) of the fragments that candidate r of triangle t makes, in cpu._rasterize's rules."""
+def _covered(s: dict[str, np.ndarray], t: np.ndarray, r: np.ndarray, depth: int, ratio: float):
+    """(t, i, j, x, y, w) of the covered pixel centres among candidates r of set-up triangles t,
+    w the depth in slices (cpu.eye_linear applied); _NotFinite when a depth is NaN."""
     nx = s["i1"][t] - s["i0"][t] + 1
     i = s["i0"][t] + r % nx
     j = s["j0"][t] + r // nx
@@ -150,6 +152,12 @@ def _fragments(s: dict[str, np.ndarray], t: np.ndarray, r: np.ndarray, depth: in
             w = np.where(denominator > 0.0, depth * ratio * q / denominator, np.inf)
     if np.isnan(w).any():
         raise _NotFinite
+    return t, i, j, x, y, w
+
+
+def _fragments(s: dict[str, np.ndarray], t: np.ndarray, r: np.ndarray, depth: int, ratio: float, solid: bool):
+    """(i, j, k) of the fragments that candidate r of triangle t makes, in cpu._rasterize's rules."""
+    t, i, j, x, y, w = _covered(s, t, r, depth, ratio)
     if solid:
         ks = np.minimum(np.maximum(np.floor(w - 0.5) + 1.0, 0.0), float(depth))
         inside = ks < depth
@@ -197,27 +205,33 @@ def voxelize_numpy(vertices: np.ndarray, faces: np.ndarray, grid: Grid, mode: st
     return words
 
 
+def candidates(s: dict[str, np.ndarray], block: int = BLOCK_CANDIDATES):
+    """(t, r): candidate centre r of set-up triangle t, whole triangles up to ``block`` centres
+    at once (a bigger triangle alone), in triangle order."""
+    counts = (s["i1"] - s["i0"] + 1) * (s["j1"] - s["j0"] + 1)
+    ends = np.cumsum(counts)
+    first = 0
+    while first < len(counts):
+        start = ends[first] - counts[first]
+        last = max(first + 1, int(np.searchsorted(ends, start + block, side="right")))
+        t = np.repeat(np.arange(first, last), counts[first:last])
+        r = np.arange(len(t), dtype=np.int64) - np.repeat(ends[first:last] - counts[first:last] - start,
+                                                          counts[first:last])
+        yield t, r
+        first = last
+
+
 def _rasterize(s: dict[str, np.ndarray], words: np.ndarray, ratio: float, solid: bool) -> bool:
     """OR (surface) or XOR (solid toggles) the fragments of set-up triangles into ``words``;
     False when a depth is NaN."""
     depth, height, width = words.shape[0] * WORD_BITS, words.shape[1], words.shape[2]
-    counts = (s["i1"] - s["i0"] + 1) * (s["j1"] - s["j0"] + 1)
-    ends = np.cumsum(counts)
     flat = words.reshape(-1)
     combine = np.bitwise_xor if solid else np.bitwise_or
-    first = 0
-    while first < len(counts):
-        # whole triangles up to BLOCK_CANDIDATES centres (a bigger triangle alone)
-        start = ends[first] - counts[first]
-        last = max(first + 1, int(np.searchsorted(ends, start + BLOCK_CANDIDATES, side="right")))
-        t = np.repeat(np.arange(first, last), counts[first:last])
-        r = np.arange(len(t), dtype=np.int64) - np.repeat(ends[first:last] - counts[first:last] - start,
-                                                          counts[first:last])
+    for t, r in candidates(s):
         try:
             i, j, k = _fragments(s, t, r, depth, ratio, solid)
         except _NotFinite:
             return False
         index = ((k >> 5) * height + j) * width + i
         combine.at(flat, index, (np.uint32(1) << (k & 31).astype(np.uint32)))
-        first = last
     return True
