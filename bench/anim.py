@@ -27,6 +27,8 @@ import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from startup import slicemap_exe  # noqa: E402 - the user's slicemap, as the start-up rows run it
 DRAGON = next(p for p in (REPO.parent / "shared/scenes/classic/dragon_vrip.ply",
                           REPO.parent.parent / "shared/scenes/classic/dragon_vrip.ply") if p.exists())
 
@@ -212,7 +214,7 @@ def obj_per_frame(rig, times, resolution: int, count: int = 3) -> dict:
             v = rig.posed_vertices(rig.pose(f.time))
             obj = Path(tmp) / f"f{f.frame}.obj"
             trimesh.Trimesh(v, rig.faces, process=False).export(obj)
-            subprocess.run(["slicemap", "-q", "voxelize", str(obj), "-r", str(resolution), "-o", str(obj.with_suffix(".exr"))],
+            subprocess.run([str(slicemap_exe()), "-q", "voxelize", str(obj), "-r", str(resolution), "-o", str(obj.with_suffix(".exr"))],
                            check=True, env=dict(os.environ, PYTHONPATH=str(REPO)))
             per.append(time.perf_counter() - start)
     return {"per_frame_s": float(np.median(per)), "frames_timed": [f.frame for f in picked],
