@@ -105,7 +105,8 @@ def voxel_attributes(scene: Scene, slicemap: Slicemap, names: Iterable[str], str
               # unasked, the normal sums are not kept: zeros stand in (calloc pages, never written)
               "face_normal": _face_normals(scene) if "normal" in names else np.zeros((len(scene.faces), 3))}
     with timings.timed("attributes"):
-        vertices, faces, carried = _triangles(scene, grid, need_carry=backend == "gl" and ctx is not None)
+        # what clipped triangles carry from their source face; None where nothing was clipped
+        vertices, faces, carried = grid_triangles(scene, grid, lambda: _carry(len(scene.faces)))
         words = np.ascontiguousarray(slicemap.words)
         rank, _offsets, total = record_ranks(words)
     materials = len(surface.materials)
@@ -141,20 +142,6 @@ def _carry(faces: int) -> np.ndarray:
     carry[:, :, :3] = np.eye(3)
     carry[:, :, 3] = np.arange(faces)[:, None]
     return carry
-
-
-def _triangles(scene: Scene, grid: Any, need_carry: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
-    """``grid_triangles`` with what each clipped triangle carries from its source face: (V, 3)
-    vertices, (F, 3) faces, (F, 3, 4) carried barycentrics and face index, or None where
-    nothing was clipped (triangle t is face t; ``need_carry`` asks for the identity array
-    then too)."""
-    from .prepare import _affine_inside
-
-    inside = _affine_inside(grid, scene.vertices) if grid.is_affine else None
-    if inside is not None:  # as grid_triangles does: no triangle reaches outside the columns
-        faces = np.ascontiguousarray(scene.faces, dtype=np.uint32)
-        return inside, faces, (_carry(len(faces)) if need_carry else None)
-    return grid_triangles(scene, grid, _carry(len(scene.faces)))
 
 
 def _cpu_records(vertices: np.ndarray, faces: np.ndarray, carried: np.ndarray | None, grid: Any, slicemap: Slicemap,

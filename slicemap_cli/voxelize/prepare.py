@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import logging
 import os
+from collections.abc import Callable
 
 import numpy as np
 
@@ -25,8 +26,13 @@ log = logging.getLogger(__name__)
 CLIP_MARGIN = 2.0
 
 
-def grid_triangles(scene: Scene, grid: Grid, carry: np.ndarray | None = None) -> tuple[np.ndarray, ...]:
+def grid_triangles(scene: Scene, grid: Grid,
+                   carry: np.ndarray | Callable[[], np.ndarray] | None = None) -> tuple[np.ndarray, ...]:
     """Scene triangles in grid coordinates: ((V, 3) float32 vertices, (F, 3) uint32 faces).
+
+    ``carry`` (F, 3, K), per corner of each face, is interpolated onto the clipped triangles'
+    corners and returned third; given as a function that makes it, it is made only when some
+    triangle is clipped, and None comes back third when none was (triangle t is face t).
 
     The third coordinate is the one ``grid_to_world`` takes (projective depth for perspective
     grids); the slice mapping is applied per fragment. Triangles reaching outside the grid's
@@ -41,7 +47,7 @@ def grid_triangles(scene: Scene, grid: Grid, carry: np.ndarray | None = None) ->
         inside = _affine_inside(grid, scene.vertices)
         if inside is not None:
             faces = np.ascontiguousarray(scene.faces, dtype=np.uint32)
-            return (inside, faces) if carry is None else (inside, faces, carry)
+            return (inside, faces) if carry is None else (inside, faces, None if callable(carry) else carry)
     homogeneous = _transform(grid.world_to_grid, scene.vertices)
     q_min = 1.0
     if not grid.is_affine:
@@ -61,7 +67,9 @@ def grid_triangles(scene: Scene, grid: Grid, carry: np.ndarray | None = None) ->
     if grid.is_affine and not outside.any():
         faces = np.ascontiguousarray(scene.faces, dtype=np.uint32)
         vertices = homogeneous[:, :3].astype(np.float32)
-        return (vertices, faces) if carry is None else (vertices, faces, carry)
+        return (vertices, faces) if carry is None else (vertices, faces, None if callable(carry) else carry)
+    if callable(carry):
+        carry = carry()
     corners = homogeneous[scene.faces]
     if carry is not None:  # as homogeneous coordinates (times q), so that they interpolate in world space
         corners = np.concatenate([corners, carry * corners[:, :, 3:4]], axis=2)
