@@ -7,11 +7,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Iterable
 
 import numpy as np
 
-from .errors import FormatError
+from .errors import FormatError, SlicemapError
 from .grid import WORD_BITS, Grid
 
 MODES = ("surface", "solid", "conservative")
@@ -150,6 +150,17 @@ class Slicemap:
 NO_MATERIAL = 0xFFFFFFFF
 #: The attributes ``voxelize --attributes`` computes, in record field order after ``coverage``.
 ATTRIBUTE_NAMES = ("color", "normal", "material")
+
+
+def parse_attributes(text: str | Iterable[str]) -> tuple[str, ...]:
+    """'color,material' -> ('color', 'material') in ``ATTRIBUTE_NAMES`` order; SlicemapError on
+    an unknown name."""
+    names = [n.strip().lower() for n in (text.split(",") if isinstance(text, str) else text) if n.strip()]
+    names = ["color" if n == "colour" else n for n in names]
+    unknown = [n for n in names if n not in ATTRIBUTE_NAMES]
+    if unknown or not names:
+        raise SlicemapError(f"unknown attribute {', '.join(unknown) or repr(text)} (known: {', '.join(ATTRIBUTE_NAMES)})")
+    return tuple(n for n in ATTRIBUTE_NAMES if n in names)
 
 
 @dataclass(eq=False)

@@ -399,3 +399,46 @@ def test_material_list_path_equals_the_dense_tally(monkeypatch):
     monkeypatch.setattr(attributes, "TALLY_ENTRIES", 0)
     listed = attributes.voxel_attributes(scene, sm, ["material"])
     assert np.array_equal(dense.material, listed.material) and len(set(dense.material.tolist())) >= 3
+
+
+# -- what loading keeps, and the decode ahead of the pass ------------------------------------
+
+def test_vertex_colours_are_kept_only_where_the_mesh_has_some(tmp_path):
+    from slicemap_cli.scene import load_scene
+
+    p = quad_front(0.5)
+    plain = load_scene(write_gltf(tmp_path, p, name="plain.gltf"), attributes=True).surface
+    assert plain.vertex_color is None and not plain.has_vertex_color
+    assert plain.corner_color.shape == (2, 3, 4) and np.all(plain.corner_color == 1.0)
+    colors = np.linspace(0.1, 0.9, 24).reshape(6, 4)
+    coloured = load_scene(write_gltf(tmp_path, p, colors=colors, name="c.gltf"), attributes=True).surface
+    assert coloured.has_vertex_color
+    assert np.allclose(coloured.corner_color, colors.reshape(2, 3, 4).astype(np.float32))
+    assert plain.select(np.array([1])).vertex_color is None
+    assert coloured.select(np.array([1])).corner_color.shape == (1, 3, 4)
+
+
+def test_scene_ahead_decodes_the_textures_into_the_cache(tmp_path):
+    from slicemap_cli.scene import textures
+    from slicemap_cli.scene.ahead import SceneAhead
+
+    rgba = np.zeros((8, 8, 4), np.uint8)
+    rgba[..., 0] = np.arange(8)[None, :] * 30  # unlike any other test's image: a fresh SHA-1
+    rgba[..., 3] = 255
+    (tmp_path / "ahead.png").write_bytes(png_bytes(rgba))
+    uv = quad_front(0.5)[:, :2] * [1, -1] + [0, 1]
+    path = write_gltf(tmp_path, quad_front(0.5), uvs=uv, image="ahead.png")
+    before = len(textures._cache)
+    ahead = SceneAhead(path, attributes=True, textures=True)
+    scene = ahead.scene()
+    ahead.watertight()  # the thread's work is done
+    assert len(textures._cache) == before + 1
+    decoded = [t for t in textures.decode_textures(scene.surface.materials, "scene") if t is not None]
+    assert len(decoded) == 1 and np.array_equal(decoded[0].pixels, rgba)
+    # a texture that cannot be read is left to the caller's decode, which warns
+    (tmp_path / "ahead.png").write_bytes(b"not a png")
+    warnings: list[str] = []
+    ahead = SceneAhead(path, attributes=True, textures=True)
+    ahead.watertight()
+    assert not any(textures.decode_textures(ahead.scene().surface.materials, "scene", False, warnings))
+    assert len(warnings) == 1 and "cannot be decoded" in warnings[0]

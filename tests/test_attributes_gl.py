@@ -101,6 +101,37 @@ def test_gl_equals_cpu_on_the_checkerboard_box(gl_ctx, monkeypatch, tmp_path, pa
     assert compare(scene, _grid(scene, 40), "surface", gl_ctx, path, monkeypatch) == 2  # red and blue
 
 
+def painted_ball(folder):
+    """A ball of 1280 triangles with random corner colours (COLOR_0) over a smooth texture."""
+    import trimesh
+
+    ball = trimesh.creation.icosphere(subdivisions=3)
+    corners = ball.vertices[ball.faces].reshape(-1, 3)
+    rng = np.random.default_rng(7)
+    colors = rng.uniform(0.2, 1.0, (len(corners), 4))
+    uv = 0.5 + 0.45 * corners[:, :2]
+    y, x = np.mgrid[0:16, 0:16]
+    (folder / "smooth.png").write_bytes(png_bytes(np.stack([x * 16, y * 16, 255 - x * 8, np.full_like(x, 255)], -1)))
+    return write_gltf(folder, corners, uvs=uv, colors=colors, image="smooth.png", name="ball.gltf")
+
+
+@pytest.mark.parametrize("path", ["raster", "compute"])
+@pytest.mark.parametrize("clipped", [False, True])
+def test_gl_equals_cpu_with_vertex_colours_clipped_or_not(gl_ctx, monkeypatch, tmp_path, path, clipped):
+    """Vertex colours (the face table's colour columns) and the triangles' carry from their
+    faces (clipped by the grid box) or the identity (nothing clipped)."""
+    from slicemap_cli.grid import Grid
+    from slicemap_cli.scene import load_scene
+    from slicemap_cli.voxelize import grid_triangles
+
+    scene = load_scene(painted_ball(tmp_path), attributes=True)
+    assert scene.surface.has_vertex_color
+    grid = Grid.for_bounds([[-0.71, -1.13, -0.43], [1.17, 1.11, 1.19]], resolution=56) if clipped \
+        else _grid(scene, 48)
+    assert (grid_triangles(scene, grid, lambda: np.zeros((len(scene.faces), 3, 1)))[2] is None) != clipped
+    assert compare(scene, grid, "surface", gl_ctx, path, monkeypatch) > 100
+
+
 @pytest.mark.parametrize("path", ["raster", "compute"])
 def test_cli_gl_attributes_follow_the_scan_path(tmp_path, invoke, monkeypatch, path):
     """From the CLI: --backend gl gives the checker box its red and blue on either path."""

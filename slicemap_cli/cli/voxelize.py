@@ -239,7 +239,7 @@ def _check_attribute_options(view: dict[str, Any], mode: str, robust: bool, stre
         if view.get("fill_attributes"):
             raise click.UsageError("--fill-attributes needs --attributes")
         return
-    from ..voxelize.attributes import parse_attributes
+    from ..slicemap import parse_attributes  # not voxelize's package: its import runs beside the load
 
     try:
         view["attributes"] = parse_attributes(text)
@@ -461,7 +461,7 @@ def _load_ahead(scene_path: str, mode: str, grid_opts: dict[str, Any], watertigh
     from ..scene.ahead import SceneAhead
 
     return SceneAhead(scene_path, allow_external_uris=grid_opts.get("allow_external_uris", False),
-                      attributes=bool(grid_opts.get("attributes")),
+                      attributes=bool(grid_opts.get("attributes")), textures="color" in (grid_opts.get("attributes") or ()),
                       check_watertight=watertight or (mode == "solid" and not grid_opts.get("robust", False)))
 
 

@@ -4,7 +4,8 @@ A command's start-up is the scene's load and the GL context's creation, one afte
 reading the file lets go of the GIL and numpy lets go of it inside each large operation, so on
 two cores the load of a 1M-triangle scene (0.1 s) hides the context's creation (0.05 s). The
 watertight check (0.1-0.3 s of such a scene) is needed only for a warning or a flag reported at
-the end, so it follows on the same thread beside the caller's voxelization.
+the end, so it follows on the same thread beside the caller's voxelization; so does the decode
+of the textures that ``voxelize --attributes color`` samples after the voxels are made.
 """
 from __future__ import annotations
 
@@ -19,14 +20,15 @@ if TYPE_CHECKING:
 
 class SceneAhead:
     """Load ``path`` (``load_scene``'s options; its objects' ``watertight`` left False) on a
-    thread started here; with ``check_watertight`` the same thread then tests each object."""
+    thread started here; with ``textures`` (and ``attributes``) the same thread then decodes the
+    scene's textures into ``textures``' cache, and with ``check_watertight`` tests each object."""
 
     def __init__(self, path: str | Path, *, allow_external_uris: bool = False, attributes: bool = False,
-                 check_watertight: bool = False) -> None:
+                 check_watertight: bool = False, textures: bool = False) -> None:
         self.started = time.perf_counter()
         self.load_seconds = 0.0  # the load's own time, once it is done
         self._options = {"allow_external_uris": allow_external_uris, "attributes": attributes}
-        self._path, self._check = path, check_watertight
+        self._path, self._check, self._textures = path, check_watertight, textures and attributes
         self._scene: "Scene | None" = None
         self._tight: list[bool] | None = None
         self._failure: BaseException | None = None
@@ -47,6 +49,10 @@ class SceneAhead:
             return
         finally:
             self._loaded.set()
+        if self._textures and self._scene.surface is not None:
+            from .textures import prefetch
+
+            prefetch(self._scene.surface.materials, self._scene.source or str(self._path))
         if self._check:
             try:
                 self._tight = [is_watertight(*object_mesh(self._scene, o)) for o in self._scene.objects]

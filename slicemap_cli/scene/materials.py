@@ -68,7 +68,9 @@ class SurfaceAttributes:
         UV of each corner in the material's texCoord set (glTF convention, transform applied);
         0 where the mesh has none.
     corner_color : (F, 3, 4) float64
-        Linear RGBA vertex colour of each corner; 1 where the mesh has none.
+        Linear RGBA vertex colour of each corner; 1 where the mesh has none. Made on first use
+        when no instance has vertex colours (``vertex_color`` is None then): 48 bytes a face of
+        ones that the GL and numpy passes never read (``has_vertex_color``).
     warnings : list of str
         What could not be read (a missing UV set, an unreadable accessor).
     """
@@ -76,12 +78,23 @@ class SurfaceAttributes:
     materials: list[Material]
     face_material: np.ndarray
     corner_uv: np.ndarray
-    corner_color: np.ndarray
+    vertex_color: np.ndarray | None
     warnings: list[str] = field(default_factory=list)
 
+    @property
+    def has_vertex_color(self) -> bool:
+        return self.vertex_color is not None
+
+    @property
+    def corner_color(self) -> np.ndarray:
+        if self.vertex_color is None:
+            return np.ones((len(self.face_material), 3, 4))
+        return self.vertex_color
+
     def select(self, rows: np.ndarray) -> "SurfaceAttributes":
-        return SurfaceAttributes(self.materials, self.face_material[rows], self.corner_uv[rows],
-                                 self.corner_color[rows], list(self.warnings))
+        color = None if self.vertex_color is None else self.vertex_color[rows]
+        return SurfaceAttributes(self.materials, self.face_material[rows], self.corner_uv[rows], color,
+                                 list(self.warnings))
 
 
 def texture_transform(info: dict) -> tuple[np.ndarray | None, int | None]:

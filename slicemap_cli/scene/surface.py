@@ -43,12 +43,15 @@ def surface_of(instances: list[Instance], scene: Scene, ext: str) -> SurfaceAttr
                 index = index_of[id(m)]
         face_material.append(np.full(len(faces), index, dtype=np.int32))
         uv = inst.uv if inst.uv is not None else np.zeros((len(inst.vertices), 2))
-        color = inst.color if inst.color is not None else np.ones((len(inst.vertices), 4))
         uvs.append(np.asarray(uv, dtype=np.float64)[faces])
-        colors.append(np.asarray(color, dtype=np.float64)[faces])
+        colors.append(None if inst.color is None else np.asarray(inst.color, dtype=np.float64)[faces])
+    if any(c is not None for c in colors):
+        # 1 where an instance has none (``SurfaceAttributes.corner_color``)
+        vertex_color = np.concatenate([np.ones((len(u), 3, 4)) if c is None else c for u, c in zip(uvs, colors)])
+    else:
+        vertex_color = None
     warnings: list[str] = []
-    return SurfaceAttributes(materials, np.concatenate(face_material), np.concatenate(uvs), np.concatenate(colors),
-                             warnings)
+    return SurfaceAttributes(materials, np.concatenate(face_material), np.concatenate(uvs), vertex_color, warnings)
 
 
 def _gltf_list(instances: list[Instance]) -> list[Material]:

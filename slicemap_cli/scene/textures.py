@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import hashlib
 import io
+import threading
 import warnings as pywarnings
 from collections import OrderedDict
 from dataclasses import dataclass
@@ -30,6 +31,9 @@ MAX_TOTAL_BYTES = 1 << 30
 #: beyond ``CACHE_BYTES``. The arrays are read-only.
 CACHE_BYTES = 256 << 20
 _cache: "OrderedDict[bytes, np.ndarray]" = OrderedDict()
+#: One decode at a time: ``prefetch`` on a loading thread and the caller's own decode share
+#: the cache (and Pillow's MAX_IMAGE_PIXELS, which a decode sets and restores).
+_lock = threading.Lock()
 
 
 @dataclass
@@ -45,6 +49,22 @@ class Texture:
 def decode_textures(materials: list[Material], source: str, strict: bool = False,
                     warnings: list[str] | None = None) -> list[Texture | None]:
     """One ``Texture`` (or None: untextured, or unreadable with a warning) per material."""
+    with _lock:
+        return _decode_all(materials, source, strict, warnings)
+
+
+def prefetch(materials: list[Material], source: str) -> None:
+    """Decode ``materials``' textures into this process's cache, for a ``decode_textures`` that
+    follows (``SceneAhead`` runs it on its thread, beside the voxelization: Pillow lets go of
+    the GIL while it inflates). What cannot be decoded here is left for that call to report."""
+    try:
+        decode_textures(materials, source)
+    except Exception:  # noqa: BLE001 - the caller's own decode raises or warns in its place
+        pass
+
+
+def _decode_all(materials: list[Material], source: str, strict: bool,
+                warnings: list[str] | None) -> list[Texture | None]:
     from PIL import Image
 
     warnings = warnings if warnings is not None else []

@@ -17,7 +17,7 @@ import numpy as np
 
 from ..errors import SlicemapError
 from ..scene import Scene
-from ..slicemap import ATTRIBUTE_NAMES, NO_MATERIAL, Slicemap, VoxelAttributes
+from ..slicemap import NO_MATERIAL, Slicemap, VoxelAttributes, parse_attributes
 from ..timings import Timings
 from .prepare import grid_triangles
 
@@ -26,17 +26,6 @@ BLOCK = 1 << 18
 #: The material majority is tallied in a dense (records x materials) int32 array up to this
 #: many entries (256 MiB); beyond, from a list of (record, material) samples (``majority``).
 TALLY_ENTRIES = 1 << 26
-
-
-def parse_attributes(text: str | Iterable[str]) -> tuple[str, ...]:
-    """'color,material' -> ('color', 'material') in ``ATTRIBUTE_NAMES`` order; SlicemapError on
-    an unknown name."""
-    names = [n.strip().lower() for n in (text.split(",") if isinstance(text, str) else text) if n.strip()]
-    names = ["color" if n == "colour" else n for n in names]
-    unknown = [n for n in names if n not in ATTRIBUTE_NAMES]
-    if unknown or not names:
-        raise SlicemapError(f"unknown attribute {', '.join(unknown) or repr(text)} (known: {', '.join(ATTRIBUTE_NAMES)})")
-    return tuple(n for n in ATTRIBUTE_NAMES if n in names)
 
 
 def _face_normals(scene: Scene) -> np.ndarray:
@@ -101,7 +90,7 @@ def voxel_attributes(scene: Scene, slicemap: Slicemap, names: Iterable[str], str
     inputs = {"factors": np.array([m.factor for m in surface.materials], np.float64).reshape(-1, 4),
               "tex_of": tex_of, "tex_data": tex_data, "tex_info": tex_info, "lut": SRGB_LUT,
               "face_material": surface.face_material, "corner_uv": surface.corner_uv,
-              "corner_color": surface.corner_color,
+              "corner_color": surface.vertex_color,  # None: no vertex colours (1 everywhere)
               # unasked, the normal sums are not kept: zeros stand in (calloc pages, never written)
               "face_normal": _face_normals(scene) if "normal" in names else np.zeros((len(scene.faces), 3))}
     with timings.timed("attributes"):
@@ -117,7 +106,6 @@ def voxel_attributes(scene: Scene, slicemap: Slicemap, names: Iterable[str], str
 
         voxelizer = GLVoxelizer.of(ctx)
         path = voxelizer.last_path or ("compute" if voxelizer.uses_compute(slicemap.mode) else "raster")
-        carried = _carry(len(faces)) if carried is None else carried
         found = gl_records(ctx, path, vertices, faces, carried, grid, slicemap.mode, words, rank, total, inputs,
                            want_color, materials if "material" in names else 0, timings, "normal" in names)
     if found is None:
@@ -171,13 +159,16 @@ def _cpu_records(vertices: np.ndarray, faces: np.ndarray, carried: np.ndarray | 
     # the fitted conservative test's tolerance scale, of all the triangles (as the words had it)
     scale = fitted_scale(corners[faces], grid.width, grid.height, grid.depth) if conservative and fitted else 1.0
     no_carry = np.zeros((1, 3, 4))
+    corner_color = inputs["corner_color"]
+    if corner_color is None:  # the kernels read every corner's colour: 1 without vertex colours
+        corner_color = np.ones((len(inputs["face_material"]), 3, 4))
     for start in range(0, len(faces), BLOCK):
         tris = kernels.gather(corners, faces, start, min(start + BLOCK, len(faces)))
         block = no_carry if carried is None else np.ascontiguousarray(carried[start:start + BLOCK])
         face_base = start if carried is None else -1  # nothing clipped: triangle t is face face_base + t
         head = (block, face_base, grid.width, grid.height, grid.depth) + ((fitted, ranges, scale) if conservative else (
             slicemap.mode == "solid", float(grid.eye_linear_ratio), fitted, ranges)) + (words, rank)
-        tables = (inputs["face_material"], inputs["corner_uv"], inputs["corner_color"], inputs["face_normal"],
+        tables = (inputs["face_material"], inputs["corner_uv"], corner_color, inputs["face_normal"],
                   inputs["factors"], inputs["tex_of"], inputs["tex_data"], inputs["tex_info"], inputs["lut"],
                   want_color, color_sum, normal_sum, weight, tally)
         if not capacity and not (conservative and fitted):

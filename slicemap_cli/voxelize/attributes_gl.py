@@ -63,33 +63,52 @@ def _tables(factors: np.ndarray, tex_of: np.ndarray, tex_data: np.ndarray, tex_i
     return np.concatenate(parts), int(bases[1]), int(bases[2]), int(bases[3])
 
 
-def _face_table(face_material: np.ndarray, corner_uv: np.ndarray, corner_color: np.ndarray,
-                face_normal: np.ndarray) -> np.ndarray:
-    out = np.zeros((len(face_material), 22), np.uint32)
+def _face_table(face_material: np.ndarray, corner_uv: np.ndarray, corner_color: np.ndarray | None,
+                face_normal: np.ndarray, want_color: bool, want_normal: bool) -> tuple[np.ndarray, dict[str, int]]:
+    """Per source face: material, then what the pass reads of it (3 corner UVs when colour is
+    asked, the normal when asked, 3 corner RGBA colours when asked and the mesh has some), and
+    the layout's defines for attributes.common.glsl. Floats are written straight into the
+    table's float32 view (the same rounding as astype, without a float32 copy first)."""
+    columns = [("FACE_UV", 6 if want_color else 0), ("FACE_NORMAL", 3 if want_normal else 0),
+               ("FACE_COLOR", 12 if want_color and corner_color is not None else 0)]
+    defines, width = {"VERTEX_COLOR": int(want_color and corner_color is not None)}, 1
+    for name, size in columns:
+        defines[name] = width
+        width += size
+    defines["FACE_WORDS"] = width
+    out = np.empty((len(face_material), width), np.uint32)
     out[:, 0] = face_material
-    out[:, 1:7] = _bits(corner_uv).reshape(-1, 6)
-    out[:, 7:19] = _bits(corner_color).reshape(-1, 12)
-    out[:, 19:22] = _bits(face_normal).reshape(-1, 3)
-    return out
+    floats = out.view(np.float32)
+    if want_color:
+        floats[:, defines["FACE_UV"]:defines["FACE_UV"] + 6] = corner_uv.reshape(-1, 6)
+    if want_normal:
+        floats[:, defines["FACE_NORMAL"]:defines["FACE_NORMAL"] + 3] = face_normal
+    if defines["VERTEX_COLOR"]:
+        floats[:, defines["FACE_COLOR"]:defines["FACE_COLOR"] + 12] = corner_color.reshape(-1, 12)
+    return out, defines
 
 
-def gl_records(ctx: Any, path: str, vertices: np.ndarray, faces: np.ndarray, carried: np.ndarray, grid: Grid,
+def gl_records(ctx: Any, path: str, vertices: np.ndarray, faces: np.ndarray, carried: np.ndarray | None, grid: Grid,
                mode: str, words: np.ndarray, rank: np.ndarray, total: int, inputs: dict[str, np.ndarray],
                want_color: bool, tally: int, timings: Timings, want_normal: bool = True) -> tuple[np.ndarray, ...] | None:
     """(count, colour (N, 4) uint8, normal (N, 3) float32, material (N,) uint32) of the
     ``total`` records of ``words``, sampled through ``path`` ('raster' or 'compute'); None where
     this context cannot hold it. ``inputs``: the arrays ``attributes.voxel_attributes`` builds.
+    ``carried``: what each clipped triangle carries from its face (None: nothing was clipped).
     ``want_normal`` False: the normals are not summed (zeros; fewer atomics per sample)."""
     if ctx.version_code < 430 or total == 0 or tally > MAX_TALLY:
         return None
     stride = HEAD + tally
-    carry = np.zeros((len(faces), 10), np.uint32)
-    carry[:, :9] = _bits(carried[:, :, :3]).reshape(-1, 9)
-    carry[:, 9] = np.rint(carried[:, 0, 3]).astype(np.uint32)
+    if carried is None:  # nothing was clipped: triangle t is face t with the identity barycentrics
+        carry = np.zeros(1, np.uint32)
+    else:
+        carry = np.zeros((len(faces), 10), np.uint32)
+        carry[:, :9] = _bits(carried[:, :, :3]).reshape(-1, 9)
+        carry[:, 9] = np.rint(carried[:, 0, 3]).astype(np.uint32)
     tables, tex_base, lut_base, texel_base = _tables(inputs["factors"], inputs["tex_of"], inputs["tex_data"],
                                                      inputs["tex_info"], inputs["lut"])
-    face_table = _face_table(inputs["face_material"], inputs["corner_uv"], inputs["corner_color"],
-                             inputs["face_normal"])
+    face_table, layout = _face_table(inputs["face_material"], inputs["corner_uv"], inputs["corner_color"],
+                                     inputs["face_normal"], want_color, want_normal)
     arrays = {0: np.ascontiguousarray(vertices, np.float32), 1: np.ascontiguousarray(faces, np.uint32), 3: carry,
               4: face_table, 5: tables, 6: np.ascontiguousarray(words, np.uint32),
               8: np.ascontiguousarray(rank, np.uint32)}
@@ -99,7 +118,7 @@ def gl_records(ctx: Any, path: str, vertices: np.ndarray, faces: np.ndarray, car
         return None
     defines = {"SOLID": int(mode == "solid"), "FITTED": int(grid.column_range is not None),
                "WANT_COLOR": int(want_color), "TALLY": tally, "CONSERVATIVE": int(mode == "conservative"),
-               "WANT_NORMAL": int(want_normal)}
+               "WANT_NORMAL": int(want_normal), "IDENTITY_CARRY": int(carried is None), **layout}
     uniforms = {"u_columns": (grid.width, grid.height), "u_tex_base": tex_base, "u_lut_base": lut_base,
                 "u_texel_base": texel_base, "u_stride": stride, "u_depth": grid.depth,
                 "u_eye_ratio": float(grid.eye_linear_ratio)}
@@ -164,19 +183,21 @@ def _compute_pass(ctx: Any, resources: list[Any], faces: np.ndarray, grid: Grid,
     resources.append(queue)
     queue.bind_to_storage_buffer(2)
     source = "conservative.comp.glsl" if defines["CONSERVATIVE"] else "scan.comp.glsl"
-    programs = [_program(ctx, ("scan", large, tuple(defines.items())), lambda large=large: ctx.compute_shader(
-        shader(source, {**defines, "LARGE": large, "ATTRS": 1}))) for large in (0, 1)]
-    for program in programs:
-        _set(program, {**uniforms, "u_origin": (0, 0), "u_size": (grid.width, grid.height),
-                       "u_grid": (float(grid.width), float(grid.height)), "u_count": len(faces)})
+    def program(large: int) -> Any:  # the large triangles' program is made only when some are queued
+        made = _program(ctx, ("scan", large, tuple(defines.items())), lambda: ctx.compute_shader(
+            shader(source, {**defines, "LARGE": large, "ATTRS": 1})))
+        _set(made, {**uniforms, "u_origin": (0, 0), "u_size": (grid.width, grid.height),
+                    "u_grid": (float(grid.width), float(grid.height)), "u_count": len(faces)})
+        return made
+
     groups = -(-len(faces) // 64)
     with timings.gpu_timed(ctx, "attributes compute"):
-        programs[0].run(min(groups, 65535), -(-groups // 65535))
+        program(0).run(min(groups, 65535), -(-groups // 65535))
     ctx.memory_barrier()
     large = int(np.frombuffer(queue.read(size=8), dtype=np.uint32)[1])
     if large:
         with timings.gpu_timed(ctx, f"attributes compute, {large} large triangles"):
-            programs[1].run(min(large, 65535), -(-large // 65535))
+            program(1).run(min(large, 65535), -(-large // 65535))
 
 
 def _raster_pass(ctx: Any, resources: list[Any], grid: Grid, defines: dict[str, int], uniforms: dict[str, Any],

@@ -246,7 +246,10 @@ def _colors(inputs: dict[str, np.ndarray], tri: np.ndarray, carried: np.ndarray 
             bm = l0 * carried[t, 0, m] + l1 * carried[t, 1, m] + l2 * carried[t, 2, m]
         uu = uu + bm * uv[f, m, 0]
         vv = vv + bm * uv[f, m, 1]
-        vcol = [vcol[c] + bm * vc[f, m, c] for c in range(4)]
+        if vc is None:  # no vertex colours: each is 1, and bm * 1.0 is bm exactly (the same sums)
+            vcol = [vcol[0] + bm] * 4
+        else:
+            vcol = [vcol[c] + bm * vc[f, m, c] for c in range(4)]
     color = [inputs["factors"][mat, c] * vcol[c] for c in range(4)]
     ti = inputs["tex_of"][mat]
     textured = np.flatnonzero(ti >= 0)

@@ -4,8 +4,11 @@
 // buffers (binding 0: x, y, z per vertex; binding 1: 3 indices per triangle; vertex(v)).
 // Buffers (uint words; floats as their bits):
 //   3 carry: per triangle 10: the barycentrics (in the source face) of its 3 corners, then the
-//     source face index (prepare.grid_triangles clips and carries them);
-//   4 faces: per source face 22: material, 3 corner UVs (u, v), 3 corner RGBA colours, normal;
+//     source face index (prepare.grid_triangles clips and carries them); unread with
+//     IDENTITY_CARRY (nothing clipped: triangle t is face t, its corners the face's own);
+//   4 faces: per source face FACE_WORDS: material, then from FACE_UV 3 corner UVs (u, v) when
+//     WANT_COLOR, from FACE_NORMAL the normal when WANT_NORMAL, from FACE_COLOR 3 corner RGBA
+//     colours when VERTEX_COLOR (else each is 1) (attributes_gl._face_table);
 //   5 tables: per material 5 (factor RGBA, texture index or -1) from 0, per texture 6 (first
 //     texel, width, height, wrap_s, wrap_t, nearest) from u_tex_base, the sRGB byte -> linear
 //     table (256 floats) from u_lut_base, the texels (RGBA8, r in the low byte) from u_texel_base;
@@ -19,6 +22,18 @@
 #endif
 #ifndef WANT_NORMAL
 #define WANT_NORMAL 1
+#endif
+#ifndef IDENTITY_CARRY
+#define IDENTITY_CARRY 0
+#endif
+#ifndef VERTEX_COLOR
+#define VERTEX_COLOR 1
+#endif
+#ifndef FACE_WORDS  // the full layout
+#define FACE_UV 1
+#define FACE_NORMAL 7
+#define FACE_COLOR 10
+#define FACE_WORDS 22
 #endif
 layout(std430, binding = 3) readonly buffer Carry { uint carry_data[]; };
 layout(std430, binding = 4) readonly buffer FaceAttrs { uint face_attr[]; };
@@ -37,6 +52,24 @@ const int CLAMP_TO_EDGE = 33071;
 const int MIRRORED_REPEAT = 33648;
 
 float tablef(int i) { return uintBitsToFloat(table[i]); }
+
+// Barycentric i (corner i / 3, source corner i % 3) of triangle t's corners in its source face.
+float carried_bary(uint t, uint i) {
+#if IDENTITY_CARRY
+    return i % 4u == 0u ? 1.0 : 0.0;
+#else
+    return uintBitsToFloat(carry_data[10u * t + i]);
+#endif
+}
+
+// The source face of triangle t.
+uint carried_face(uint t) {
+#if IDENTITY_CARRY
+    return t;
+#else
+    return carry_data[10u * t + 9u];
+#endif
+}
 
 int wrap_index(int i, int n, int mode) {
     if (mode == CLAMP_TO_EDGE) return clamp(i, 0, n - 1);
@@ -88,10 +121,14 @@ vec4 surface_color(uint t, uint base, int mat, float l0, float l1, float l2) {
     vec2 uv = vec2(0.0);
     vec4 vc = vec4(0.0);
     for (uint m = 0u; m < 3u; ++m) {
-        float bm = l0 * uintBitsToFloat(carry_data[10u * t + m]) + l1 * uintBitsToFloat(carry_data[10u * t + 3u + m])
-                 + l2 * uintBitsToFloat(carry_data[10u * t + 6u + m]);
-        uv += bm * vec2(uintBitsToFloat(face_attr[base + 1u + 2u * m]), uintBitsToFloat(face_attr[base + 2u + 2u * m]));
-        for (uint ch = 0u; ch < 4u; ++ch) vc[ch] += bm * uintBitsToFloat(face_attr[base + 7u + 4u * m + ch]);
+        float bm = l0 * carried_bary(t, m) + l1 * carried_bary(t, 3u + m) + l2 * carried_bary(t, 6u + m);
+        uv += bm * vec2(uintBitsToFloat(face_attr[base + uint(FACE_UV) + 2u * m]),
+                        uintBitsToFloat(face_attr[base + uint(FACE_UV) + 1u + 2u * m]));
+#if VERTEX_COLOR
+        for (uint ch = 0u; ch < 4u; ++ch) vc[ch] += bm * uintBitsToFloat(face_attr[base + uint(FACE_COLOR) + 4u * m + ch]);
+#else
+        vc += vec4(bm);  // each colour is 1, and bm * 1.0 is bm: the same sums
+#endif
     }
     vec4 color = vec4(tablef(5 * mat), tablef(5 * mat + 1), tablef(5 * mat + 2), tablef(5 * mat + 3)) * vc;
     int ti = int(table[5 * mat + 4]);
@@ -102,8 +139,11 @@ vec4 surface_color(uint t, uint base, int mat, float l0, float l1, float l2) {
 // One sample of colour ``color`` of triangle t (source face at face_attr[base], material mat)
 // into the set voxels among slices k_lo..k_hi of ``column``.
 void add_to(uint base, int mat, vec4 color, ivec2 column, int k_lo, int k_hi, int depth) {
-    vec3 normal = vec3(uintBitsToFloat(face_attr[base + 19u]), uintBitsToFloat(face_attr[base + 20u]),
-                       uintBitsToFloat(face_attr[base + 21u]));
+#if WANT_NORMAL
+    vec3 normal = vec3(uintBitsToFloat(face_attr[base + uint(FACE_NORMAL)]),
+                       uintBitsToFloat(face_attr[base + uint(FACE_NORMAL) + 1u]),
+                       uintBitsToFloat(face_attr[base + uint(FACE_NORMAL) + 2u]));
+#endif
     for (int k = max(k_lo, 0); k <= min(k_hi, depth - 1); ++k) {
         int r = record_of(column, k);
         if (r < 0) continue;
@@ -123,8 +163,7 @@ void add_to(uint base, int mat, vec4 color, ivec2 column, int k_lo, int k_hi, in
 
 // The sample of triangle t at pixel centre (x, y) into the set voxels among slices k_lo..k_hi.
 void add_sample(uint t, ivec2 column, int k_lo, int k_hi, int depth) {
-    uint f = carry_data[10u * t + 9u];
-    uint base = 22u * f;
+    uint base = uint(FACE_WORDS) * carried_face(t);
     int mat = int(face_attr[base]);
     vec4 color = vec4(1.0);
 #if WANT_COLOR
@@ -177,8 +216,7 @@ vec3 closest_point(vec3 a, vec3 b, vec3 c, vec3 p) {
 // the triangle nearest the voxel's centre (column + 0.5, centre_w); centre_w: k + 0.5, or on a
 // fitted grid the middle of the column's slab k in base slices.
 void add_contact(uint t, ivec2 column, int k, float centre_w, int depth) {
-    uint f = carry_data[10u * t + 9u];
-    uint base = 22u * f;
+    uint base = uint(FACE_WORDS) * carried_face(t);
     int mat = int(face_attr[base]);
     vec4 color = vec4(1.0);
 #if WANT_COLOR
