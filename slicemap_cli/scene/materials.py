@@ -64,26 +64,39 @@ class SurfaceAttributes:
     materials : list of Material
     face_material : (F,) int32
         Index into ``materials``.
-    corner_uv : (F, 3, 2) float64
-        UV of each corner in the material's texCoord set (glTF convention, transform applied);
-        0 where the mesh has none.
-    corner_color : (F, 3, 4) float64
-        Linear RGBA vertex colour of each corner; 1 where the mesh has none. Made on first use
-        when no instance has vertex colours (``vertex_color`` is None then): 48 bytes a face of
-        ones that the GL and numpy passes never read (``has_vertex_color``).
+    vertex_uv : (V, 2) float64
+        UV of each vertex of the parsed instances, joined, in the material's texCoord set (glTF
+        convention, transform applied); 0 where the mesh has none.
+    corner_index : (F, 3) int32 or int64
+        Row of ``vertex_uv`` (and of ``vertex_color``'s source) of each corner: the UVs stay
+        per vertex, as the file has them, until a pass asks for ``corner_uv``.
+    vertex_color : (F, 3, 4) float64 or None
+        Linear RGBA vertex colour of each corner (1 for an instance without); None where no
+        instance has vertex colours (``has_vertex_color``).
     warnings : list of str
         What could not be read (a missing UV set, an unreadable accessor).
+
+    ``corner_uv`` (F, 3, 2) and ``corner_color`` (F, 3, 4) float64 are made on first use: the
+    CPU kernels read them per corner; the GL pass gathers its float32 table from the vertices.
     """
 
     materials: list[Material]
     face_material: np.ndarray
-    corner_uv: np.ndarray
+    vertex_uv: np.ndarray
+    corner_index: np.ndarray
     vertex_color: np.ndarray | None
     warnings: list[str] = field(default_factory=list)
+    _corner_uv: np.ndarray | None = field(default=None, repr=False, compare=False)
 
     @property
     def has_vertex_color(self) -> bool:
         return self.vertex_color is not None
+
+    @property
+    def corner_uv(self) -> np.ndarray:
+        if self._corner_uv is None:
+            self._corner_uv = self.vertex_uv[self.corner_index]
+        return self._corner_uv
 
     @property
     def corner_color(self) -> np.ndarray:
@@ -93,8 +106,8 @@ class SurfaceAttributes:
 
     def select(self, rows: np.ndarray) -> "SurfaceAttributes":
         color = None if self.vertex_color is None else self.vertex_color[rows]
-        return SurfaceAttributes(self.materials, self.face_material[rows], self.corner_uv[rows], color,
-                                 list(self.warnings))
+        return SurfaceAttributes(self.materials, self.face_material[rows], self.vertex_uv, self.corner_index[rows],
+                                 color, list(self.warnings))
 
 
 def texture_transform(info: dict) -> tuple[np.ndarray | None, int | None]:

@@ -20,7 +20,8 @@ def surface_of(instances: list[Instance], scene: Scene, ext: str) -> SurfaceAttr
     gltf = ext in (".glb", ".gltf")
     if gltf:
         materials = _gltf_list(instances)
-    face_material, uvs, colors = [], [], []
+    face_material, uvs, corners, colors = [], [], [], []
+    first = 0  # of this instance's vertices in the joined vertex_uv
     default = None
     for inst in kept:
         faces = np.asarray(inst.faces, dtype=np.int64)
@@ -42,16 +43,19 @@ def surface_of(instances: list[Instance], scene: Scene, ext: str) -> SurfaceAttr
                         materials.append(m)
                 index = index_of[id(m)]
         face_material.append(np.full(len(faces), index, dtype=np.int32))
-        uv = inst.uv if inst.uv is not None else np.zeros((len(inst.vertices), 2))
-        uvs.append(np.asarray(uv, dtype=np.float64)[faces])
+        uvs.append(np.asarray(inst.uv, dtype=np.float64) if inst.uv is not None else np.zeros((len(inst.vertices), 2)))
+        corners.append(faces + first if first else faces)
+        first += len(uvs[-1])
         colors.append(None if inst.color is None else np.asarray(inst.color, dtype=np.float64)[faces])
     if any(c is not None for c in colors):
         # 1 where an instance has none (``SurfaceAttributes.corner_color``)
-        vertex_color = np.concatenate([np.ones((len(u), 3, 4)) if c is None else c for u, c in zip(uvs, colors)])
+        vertex_color = np.concatenate([np.ones((len(f), 3, 4)) if c is None else c for f, c in zip(corners, colors)])
     else:
         vertex_color = None
+    corner_index = np.concatenate(corners).astype(np.int32 if first < 2**31 else np.int64, copy=False)
     warnings: list[str] = []
-    return SurfaceAttributes(materials, np.concatenate(face_material), np.concatenate(uvs), vertex_color, warnings)
+    return SurfaceAttributes(materials, np.concatenate(face_material), np.concatenate(uvs), corner_index,
+                             vertex_color, warnings)
 
 
 def _gltf_list(instances: list[Instance]) -> list[Material]:

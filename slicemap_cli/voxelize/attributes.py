@@ -89,7 +89,8 @@ def voxel_attributes(scene: Scene, slicemap: Slicemap, names: Iterable[str], str
     tex_of, tex_data, tex_info = _texture_tables(textures)
     inputs = {"factors": np.array([m.factor for m in surface.materials], np.float64).reshape(-1, 4),
               "tex_of": tex_of, "tex_data": tex_data, "tex_info": tex_info, "lut": SRGB_LUT,
-              "face_material": surface.face_material, "corner_uv": surface.corner_uv,
+              "face_material": surface.face_material, "vertex_uv": surface.vertex_uv,
+              "corner_index": surface.corner_index,
               "corner_color": surface.vertex_color,  # None: no vertex colours (1 everywhere)
               # unasked, the normal sums are not kept: zeros stand in (calloc pages, never written)
               "face_normal": _face_normals(scene) if "normal" in names else np.zeros((len(scene.faces), 3))}
@@ -110,6 +111,8 @@ def voxel_attributes(scene: Scene, slicemap: Slicemap, names: Iterable[str], str
                            want_color, materials if "material" in names else 0, timings, "normal" in names)
     if found is None:
         from .attributes_numpy import records_numpy
+
+        inputs["corner_uv"] = surface.corner_uv  # the CPU passes read UVs per corner
 
         with timings.timed("attributes"):
             # a small job in numpy rather than pay numba's start (~1 s) for milliseconds of work

@@ -63,12 +63,14 @@ def _tables(factors: np.ndarray, tex_of: np.ndarray, tex_data: np.ndarray, tex_i
     return np.concatenate(parts), int(bases[1]), int(bases[2]), int(bases[3])
 
 
-def _face_table(face_material: np.ndarray, corner_uv: np.ndarray, corner_color: np.ndarray | None,
-                face_normal: np.ndarray, want_color: bool, want_normal: bool) -> tuple[np.ndarray, dict[str, int]]:
+def _face_table(face_material: np.ndarray, vertex_uv: np.ndarray, corner_index: np.ndarray,
+                corner_color: np.ndarray | None, face_normal: np.ndarray, want_color: bool,
+                want_normal: bool) -> tuple[np.ndarray, dict[str, int]]:
     """Per source face: material, then what the pass reads of it (3 corner UVs when colour is
     asked, the normal when asked, 3 corner RGBA colours when asked and the mesh has some), and
     the layout's defines for attributes.common.glsl. Floats are written straight into the
-    table's float32 view (the same rounding as astype, without a float32 copy first)."""
+    table's float32 view (the same rounding as astype, without a float32 copy first); the
+    corners' UVs are gathered from the vertices' float32 UVs (rounding commutes with gathering)."""
     columns = [("FACE_UV", 6 if want_color else 0), ("FACE_NORMAL", 3 if want_normal else 0),
                ("FACE_COLOR", 12 if want_color and corner_color is not None else 0)]
     defines, width = {"VERTEX_COLOR": int(want_color and corner_color is not None)}, 1
@@ -80,7 +82,8 @@ def _face_table(face_material: np.ndarray, corner_uv: np.ndarray, corner_color: 
     out[:, 0] = face_material
     floats = out.view(np.float32)
     if want_color:
-        floats[:, defines["FACE_UV"]:defines["FACE_UV"] + 6] = corner_uv.reshape(-1, 6)
+        uv32 = vertex_uv.astype(np.float32)
+        floats[:, defines["FACE_UV"]:defines["FACE_UV"] + 6] = uv32[corner_index].reshape(-1, 6)
     if want_normal:
         floats[:, defines["FACE_NORMAL"]:defines["FACE_NORMAL"] + 3] = face_normal
     if defines["VERTEX_COLOR"]:
@@ -107,8 +110,8 @@ def gl_records(ctx: Any, path: str, vertices: np.ndarray, faces: np.ndarray, car
         carry[:, 9] = np.rint(carried[:, 0, 3]).astype(np.uint32)
     tables, tex_base, lut_base, texel_base = _tables(inputs["factors"], inputs["tex_of"], inputs["tex_data"],
                                                      inputs["tex_info"], inputs["lut"])
-    face_table, layout = _face_table(inputs["face_material"], inputs["corner_uv"], inputs["corner_color"],
-                                     inputs["face_normal"], want_color, want_normal)
+    face_table, layout = _face_table(inputs["face_material"], inputs["vertex_uv"], inputs["corner_index"],
+                                     inputs["corner_color"], inputs["face_normal"], want_color, want_normal)
     arrays = {0: np.ascontiguousarray(vertices, np.float32), 1: np.ascontiguousarray(faces, np.uint32), 3: carry,
               4: face_table, 5: tables, 6: np.ascontiguousarray(words, np.uint32),
               8: np.ascontiguousarray(rank, np.uint32)}
