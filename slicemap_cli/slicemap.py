@@ -7,11 +7,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Any
 
 import numpy as np
 
-from .errors import FormatError, SlicemapError
+from .attribute_names import ATTRIBUTE_NAMES, parse_attributes  # noqa: F401 - re-exported
+from .errors import FormatError
 from .grid import WORD_BITS, Grid
 
 MODES = ("surface", "solid", "conservative")
@@ -148,19 +149,6 @@ class Slicemap:
 
 #: ``VoxelAttributes.material`` of a voxel that no surface sample reached (a solid's interior).
 NO_MATERIAL = 0xFFFFFFFF
-#: The attributes ``voxelize --attributes`` computes, in record field order after ``coverage``.
-ATTRIBUTE_NAMES = ("color", "normal", "material")
-
-
-def parse_attributes(text: str | Iterable[str]) -> tuple[str, ...]:
-    """'color,material' -> ('color', 'material') in ``ATTRIBUTE_NAMES`` order; SlicemapError on
-    an unknown name."""
-    names = [n.strip().lower() for n in (text.split(",") if isinstance(text, str) else text) if n.strip()]
-    names = ["color" if n == "colour" else n for n in names]
-    unknown = [n for n in names if n not in ATTRIBUTE_NAMES]
-    if unknown or not names:
-        raise SlicemapError(f"unknown attribute {', '.join(unknown) or repr(text)} (known: {', '.join(ATTRIBUTE_NAMES)})")
-    return tuple(n for n in ATTRIBUTE_NAMES if n in names)
 
 
 @dataclass(eq=False)

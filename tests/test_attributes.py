@@ -8,6 +8,7 @@ pyvox, midvoxio, plyfile and numpy.
 from __future__ import annotations
 
 import base64
+import io
 import json
 import struct
 import zlib
@@ -442,3 +443,81 @@ def test_scene_ahead_decodes_the_textures_into_the_cache(tmp_path):
     ahead.watertight()
     assert not any(textures.decode_textures(ahead.scene().surface.materials, "scene", False, warnings))
     assert len(warnings) == 1 and "cannot be decoded" in warnings[0]
+
+
+def _glb_with_image(path: Path, image: bytes) -> Path:
+    """A one-triangle .glb whose material's base colour texture is ``image`` in its BIN chunk."""
+    positions = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0]], np.float32).tobytes()
+    uv = np.array([[0, 0], [1, 0], [0, 1]], np.float32).tobytes()
+    pad = b"\x00" * (-len(image) % 4)
+    binary = positions + uv + image + pad
+    doc = {"asset": {"version": "2.0"}, "scene": 0, "scenes": [{"nodes": [0]}], "nodes": [{"mesh": 0}],
+           "meshes": [{"primitives": [{"attributes": {"POSITION": 0, "TEXCOORD_0": 1}, "material": 0}]}],
+           "materials": [{"name": "m", "pbrMetallicRoughness": {"baseColorTexture": {"index": 0}}}],
+           "textures": [{"source": 0}], "images": [{"bufferView": 2, "mimeType": "image/png"}],
+           "buffers": [{"byteLength": len(binary)}],
+           "bufferViews": [{"buffer": 0, "byteOffset": 0, "byteLength": 36},
+                           {"buffer": 0, "byteOffset": 36, "byteLength": 24},
+                           {"buffer": 0, "byteOffset": 60, "byteLength": len(image)}],
+           "accessors": [{"bufferView": 0, "componentType": 5126, "count": 3, "type": "VEC3",
+                          "min": [0, 0, 0], "max": [1, 1, 0]},
+                         {"bufferView": 1, "componentType": 5126, "count": 3, "type": "VEC2"}]}
+    text = json.dumps(doc).encode()
+    text += b" " * (-len(text) % 4)
+    body = struct.pack("<I4s", len(text), b"JSON") + text + struct.pack("<I4s", len(binary), b"BIN\x00") + binary
+    path.write_bytes(struct.pack("<4sII", b"glTF", 2, 12 + len(body)) + body)
+    return path
+
+
+def test_image_sizes_from_png_and_jpeg_headers():
+    from PIL import Image
+
+    from slicemap_cli.scene.texture_ahead import header_size
+
+    assert header_size(png_bytes(np.zeros((5, 7, 4), np.uint8))) == (7, 5)
+    assert header_size(huge_png_header(50_000, 40_000)) == (50_000, 40_000)
+    out = io.BytesIO()
+    Image.fromarray(np.zeros((9, 13, 3), np.uint8)).save(out, format="JPEG")
+    assert header_size(out.getvalue()) == (13, 9)
+    assert header_size(b"GIF89a....") is None
+
+
+def test_glb_images_decoded_ahead_are_what_the_loader_decodes(tmp_path, monkeypatch):
+    """texture_ahead reads the .glb's image and decodes it on its thread; textures takes that
+    image for the same bytes (then the thread holds nothing), equal to its own decode."""
+    from slicemap_cli.scene import load_scene, texture_ahead, textures
+
+    rgba = np.zeros((16, 8, 4), np.uint8)
+    rgba[..., 1] = np.arange(16)[:, None] * 13 + 3  # unlike any other test's image
+    rgba[..., 3] = 200
+    path = _glb_with_image(tmp_path / "ahead.glb", png_bytes(rgba))
+    monkeypatch.setattr(texture_ahead, "_worker", None)
+    monkeypatch.setattr(texture_ahead, "_images", {})
+    monkeypatch.setattr(textures, "_cache", type(textures._cache)())
+    texture_ahead.start(path)
+    texture_ahead._worker.join()
+    assert len(texture_ahead._images) == 1
+    scene = load_scene(path, attributes=True)
+    decoded = [t for t in textures.decode_textures(scene.surface.materials, "ahead.glb") if t is not None]
+    assert len(decoded) == 1 and np.array_equal(decoded[0].pixels, rgba)
+    assert texture_ahead._images == {}  # taken
+    texture_ahead.start(path)  # once per process
+    assert texture_ahead._images == {}
+
+
+@pytest.mark.parametrize("image", [huge_png_header(50_000, 50_000), b"\x89PNG\r\n\x1a\n but broken"])
+def test_images_ahead_leave_refusals_and_errors_to_the_loader(tmp_path, monkeypatch, invoke, image):
+    """Too large or undecodable: nothing is decoded ahead, and the command says what the loader
+    says (an error for the bomb, a warning for the broken image), with no warning text of Pillow's."""
+    from slicemap_cli.scene import texture_ahead
+
+    path = _glb_with_image(tmp_path / "bad.glb", image)
+    monkeypatch.setattr(texture_ahead, "_worker", None)
+    monkeypatch.setattr(texture_ahead, "_images", {})
+    result = invoke("voxelize", path, "-r", "16", "--attributes", "color", "-o", tmp_path / "bad.npy")
+    assert texture_ahead._worker is not None and texture_ahead._images == {}
+    if image[12:16] == b"IHDR":
+        assert result.exit_code != 0 and "over the limit" in result.output
+    else:
+        assert result.exit_code == 0 and "cannot be decoded" in result.output
+    assert "Warning" not in result.output and "Traceback" not in result.output

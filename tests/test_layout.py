@@ -13,7 +13,7 @@ PACKAGE = Path(__file__).resolve().parents[1] / "slicemap_cli"
 #: Each top-level unit of slicemap_cli and its layer: a unit imports only from its own layer or
 #: lower ones (cli -> effects -> voxelize/formats/exchange -> scene/grid/slicemap -> gl/io/errors).
 LAYERS = {
-    "errors": 0, "io": 0, "timings": 0, "gl": 0, "jit": 0, "bounds": 0,
+    "errors": 0, "io": 0, "timings": 0, "gl": 0, "jit": 0, "bounds": 0, "attribute_names": 0,
     "grid": 1, "slicemap": 1, "scene": 1,
     "voxelize": 2, "formats": 2, "exchange": 2, "sdf": 2,
     "effects": 3, "batch": 3,

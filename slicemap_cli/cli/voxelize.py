@@ -124,6 +124,10 @@ def voxelize(
     """
     time_opts = {k: view.pop(k) for k in ("at_time", "frames_spec", "fps", "animation")}
     _check_attribute_options(view, mode, robust, stream)
+    if "color" in (view.get("attributes") or ()) and scenes[0] != "-":
+        from ..scene import texture_ahead  # the first scene's images inflate beside the imports
+
+        texture_ahead.start(scenes[0])
     if robust and mode != "solid":
         raise click.UsageError("--robust applies to --mode solid")
     if output == "-":
@@ -239,7 +243,7 @@ def _check_attribute_options(view: dict[str, Any], mode: str, robust: bool, stre
         if view.get("fill_attributes"):
             raise click.UsageError("--fill-attributes needs --attributes")
         return
-    from ..slicemap import parse_attributes  # not voxelize's package: its import runs beside the load
+    from ..attribute_names import parse_attributes  # no numpy yet: the texture decode starts first
 
     try:
         view["attributes"] = parse_attributes(text)

@@ -20,10 +20,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import SceneError
+from . import texture_ahead
 from .materials import Material
 
-#: Pixels one texture may decode to (8192 x 8192), and RGBA8 bytes all of a scene's may take.
-MAX_TEXTURE_PIXELS = 8192 * 8192
+from .texture_ahead import MAX_TEXTURE_PIXELS  # pixels one texture may decode to (8192 x 8192)
+
+#: RGBA8 bytes all of a scene's textures may take.
 MAX_TOTAL_BYTES = 1 << 30
 
 #: Decoded textures kept in this process, by the SHA-1 of their encoded bytes (a batch or a
@@ -101,6 +103,9 @@ def _decode(Image, ref, material: str, source: str, strict: bool, warnings: list
     if digest in _cache:
         _cache.move_to_end(digest)
         return _cache[digest]
+    early = texture_ahead.take(digest)  # the same bytes, opened and converted as below
+    if early is not None:
+        return _keep(digest, np.asarray(early, dtype=np.uint8), where, source, strict, warnings)
     limit = Image.MAX_IMAGE_PIXELS
     try:
         with pywarnings.catch_warnings():
@@ -121,6 +126,12 @@ def _decode(Image, ref, material: str, source: str, strict: bool, warnings: list
                          source, strict, warnings)
     finally:
         Image.MAX_IMAGE_PIXELS = limit
+    return _keep(digest, pixels, where, source, strict, warnings)
+
+
+def _keep(digest: bytes, pixels: np.ndarray, where: str, source: str, strict: bool,
+          warnings: list[str]) -> np.ndarray | None:
+    """Decoded ``pixels`` checked, made read-only and cached by ``digest``."""
     if pixels.ndim != 3 or pixels.shape[2] != 4 or pixels.size == 0:
         return _unusable(f"{where} decoded to an empty image", source, strict, warnings)
     pixels = np.ascontiguousarray(pixels)
