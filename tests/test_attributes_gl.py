@@ -132,6 +132,41 @@ def test_gl_equals_cpu_with_vertex_colours_clipped_or_not(gl_ctx, monkeypatch, t
     assert compare(scene, grid, "surface", gl_ctx, path, monkeypatch) > 100
 
 
+@pytest.mark.parametrize("mode", ["surface", "solid"])
+def test_compute_path_sample_list_reruns_or_falls_back_with_the_same_records(gl_ctx, monkeypatch, tmp_path, mode):
+    """The compute path lists its samples for a second pass: a list too short runs the scan
+    again with room for all, one that cannot fit a storage block adds the samples in the scan;
+    the records are the same each way (integer sums: the order of the atomics does not matter)."""
+    from slicemap_cli.scene import load_scene
+    from slicemap_cli.voxelize import GLVoxelizer, voxelize
+    from slicemap_cli.voxelize import attributes_gl
+    from slicemap_cli.voxelize.attributes import voxel_attributes
+
+    scene = load_scene(painted_ball(tmp_path), attributes=True)
+    grid = _grid(scene, 40)
+    monkeypatch.setattr(GLVoxelizer.of(gl_ctx), "scan", "compute")
+    words = voxelize(scene, grid, mode, "gl", ctx=gl_ctx)
+    names = ["color", "normal", "material"]
+    scans = []
+    real_scan = attributes_gl._scan
+    monkeypatch.setattr(attributes_gl, "_scan", lambda *a: scans.append(a[-1]) or real_scan(*a))
+
+    def records():
+        scans.clear()
+        got = voxel_attributes(scene, words, names, backend="gl", ctx=gl_ctx)
+        return [getattr(got, n).tobytes() for n in ("coverage", *names)], list(scans)
+
+    listed, first = records()
+    assert len(first) == 1 and first[0] >= attributes_gl.MIN_SAMPLES
+    monkeypatch.setattr(attributes_gl, "MIN_SAMPLES", 1)
+    monkeypatch.setattr(attributes_gl, "SAMPLES_PER_RECORD", 0)
+    again, runs = records()
+    assert runs[0] == 1 and len(runs) == 2 and runs[1] > 1 and again == listed
+    monkeypatch.setattr(attributes_gl, "SAMPLES_PER_RECORD", 10**9)  # no storage block holds that
+    scan_added, runs = records()
+    assert runs == [0] and scan_added == listed
+
+
 @pytest.mark.parametrize("path", ["raster", "compute"])
 def test_cli_gl_attributes_follow_the_scan_path(tmp_path, invoke, monkeypatch, path):
     """From the CLI: --backend gl gives the checker box its red and blue on either path."""

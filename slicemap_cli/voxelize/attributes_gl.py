@@ -43,6 +43,10 @@ HEAD = 8
 RESOLVED = 6
 #: Materials tallied on the GPU at most (one word each per record).
 MAX_TALLY = 64
+#: Room in the compute path's sample list per record at first (surface: about one sample per
+#: voxel; a scan that finds more runs again with room for all).
+SAMPLES_PER_RECORD = 2
+MIN_SAMPLES = 1 << 12
 
 
 def _bits(a: np.ndarray) -> np.ndarray:
@@ -141,7 +145,7 @@ def gl_records(ctx: Any, path: str, vertices: np.ndarray, faces: np.ndarray, car
                 uniforms["u_range"] = RANGE_UNIT
         with timings.timed("attributes"):
             if path == "compute":
-                _compute_pass(ctx, resources, faces, grid, defines, uniforms, timings)
+                _compute_pass(ctx, resources, faces, grid, defines, uniforms, timings, total, limit)
             else:
                 _raster_pass(ctx, resources, grid, defines, uniforms, len(faces), timings)
             ctx.memory_barrier()
@@ -179,17 +183,54 @@ def _set(program: Any, uniforms: dict[str, Any]) -> None:
 
 
 def _compute_pass(ctx: Any, resources: list[Any], faces: np.ndarray, grid: Grid, defines: dict[str, int],
-                  uniforms: dict[str, Any], timings: Timings) -> None:
+                  uniforms: dict[str, Any], timings: Timings, total: int, limit: int) -> None:
     """scan.comp.glsl (conservative: conservative.comp.glsl) with ATTRS over every column: the
-    small triangles, then the queued large ones."""
+    small triangles, then the queued large ones. Surface and solid list their samples there
+    (DEFER) for attributes_samples.comp.glsl to add, one invocation each; the list starts with
+    room for ``SAMPLES_PER_RECORD`` a record, and the scan runs again with room for every sample
+    where it needs more (in one storage block of ``limit`` bytes; else the scan adds them itself)."""
     queue = ctx.buffer(np.zeros(2 + len(faces), np.uint32))
     resources.append(queue)
     queue.bind_to_storage_buffer(2)
+    capacity = max(SAMPLES_PER_RECORD * total, MIN_SAMPLES)
+    defer = not defines["CONSERVATIVE"] and 4 + 12 * capacity <= limit
+    while True:
+        samples = _scan(ctx, resources, queue, faces, grid, {**defines, "DEFER": int(defer)}, uniforms, timings,
+                        capacity if defer else 0)
+        if not defer or samples <= capacity:
+            break
+        capacity = samples  # the list was short: again, with room for all of them
+        if 4 + 12 * capacity > limit:
+            defer = False
+    if not defer or samples == 0:
+        return
+    ctx.memory_barrier()
+    adder = _program(ctx, ("samples", tuple(defines.items())), lambda: ctx.compute_shader(
+        shader("attributes_samples.comp.glsl", {**defines, "DEFER": 2})))
+    _set(adder, {**uniforms, "u_samples": samples})
+    groups = -(-samples // 64)
+    with timings.gpu_timed(ctx, f"attributes compute, {samples} samples"):
+        adder.run(min(groups, 65535), -(-groups // 65535))
+
+
+def _scan(ctx: Any, resources: list[Any], queue: Any, faces: np.ndarray, grid: Grid, defines: dict[str, int],
+          uniforms: dict[str, Any], timings: Timings, capacity: int) -> int:
+    """One run of the scan (the small triangles, then the queued large ones); with DEFER, the
+    number of samples it found (listed up to ``capacity``), else 0."""
+    queue.write(np.zeros(2, np.uint32))  # overflow, large_count
+    extra: dict[str, Any] = {}
+    if defines["DEFER"]:
+        listed = ctx.buffer(reserve=4 + 12 * capacity)
+        listed.write(np.zeros(1, np.uint32))
+        listed.bind_to_storage_buffer(9)
+        resources.append(listed)
+        extra["u_sample_capacity"] = capacity
     source = "conservative.comp.glsl" if defines["CONSERVATIVE"] else "scan.comp.glsl"
+
     def program(large: int) -> Any:  # the large triangles' program is made only when some are queued
         made = _program(ctx, ("scan", large, tuple(defines.items())), lambda: ctx.compute_shader(
             shader(source, {**defines, "LARGE": large, "ATTRS": 1})))
-        _set(made, {**uniforms, "u_origin": (0, 0), "u_size": (grid.width, grid.height),
+        _set(made, {**uniforms, **extra, "u_origin": (0, 0), "u_size": (grid.width, grid.height),
                     "u_grid": (float(grid.width), float(grid.height)), "u_count": len(faces)})
         return made
 
@@ -201,6 +242,10 @@ def _compute_pass(ctx: Any, resources: list[Any], faces: np.ndarray, grid: Grid,
     if large:
         with timings.gpu_timed(ctx, f"attributes compute, {large} large triangles"):
             program(1).run(min(large, 65535), -(-large // 65535))
+    if not defines["DEFER"]:
+        return 0
+    ctx.memory_barrier()
+    return int(np.frombuffer(listed.read(size=4), dtype=np.uint32)[0])
 
 
 def _raster_pass(ctx: Any, resources: list[Any], grid: Grid, defines: dict[str, int], uniforms: dict[str, Any],

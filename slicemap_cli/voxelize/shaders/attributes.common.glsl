@@ -16,12 +16,16 @@
 //   7 accum: per record u_stride words: colour sums (4, fixed point COLOR_ONE), normal sums (3,
 //     two's complement, fixed point COLOR_ONE), the sample count, then TALLY material counts.
 // Injected: WANT_COLOR, TALLY (materials tallied; 0: none), CONSERVATIVE (add_contact), WANT_NORMAL
-// (0: the normal sums stay zero).
+// (0: the normal sums stay zero), DEFER (1: take_sample lists the sample in binding 9 for
+// attributes_samples.comp.glsl, which has DEFER 2, to add; 0: take_sample adds it at once).
 #ifndef CONSERVATIVE
 #define CONSERVATIVE 0
 #endif
 #ifndef WANT_NORMAL
 #define WANT_NORMAL 1
+#endif
+#ifndef DEFER
+#define DEFER 0
 #endif
 #ifndef IDENTITY_CARRY
 #define IDENTITY_CARRY 0
@@ -227,3 +231,25 @@ void add_contact(uint t, ivec2 column, int k, float centre_w, int depth) {
     add_to(base, mat, color, column, k, k, depth);
 }
 #endif
+
+// The sample of triangle t at pixel centre ``column`` into slices k_lo..k_hi (k_hi is k_lo, or
+// k_lo + 1 in solid mode): added here, or with DEFER listed as (t, x | y << 16, k_lo) for
+// attributes_samples.comp.glsl. There every invocation takes one sample, so a software
+// rasterizer runs add_sample with all its SIMD lanes busy instead of one lane in eight (a
+// triangle per lane in the scan, covered centres few and far between).
+#if DEFER
+layout(std430, binding = 9) buffer Samples { uint sample_count; uint sample_data[]; };
+uniform uint u_sample_capacity;
+#endif
+void take_sample(uint t, ivec2 column, int k_lo, int k_hi, int depth) {
+#if DEFER == 1
+    uint i = atomicAdd(sample_count, 1u);
+    if (i < u_sample_capacity) {
+        sample_data[3u * i] = t;
+        sample_data[3u * i + 1u] = uint(column.x) | (uint(column.y) << 16);
+        sample_data[3u * i + 2u] = uint(k_lo);
+    }
+#else
+    add_sample(t, column, k_lo, k_hi, depth);
+#endif
+}

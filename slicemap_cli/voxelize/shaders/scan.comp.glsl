@@ -17,7 +17,7 @@
 // ATTRS == 1: voxelize --attributes instead of the words: each covered centre is one sample
 // (attributes.common.glsl) in the set voxels of the words made before (surface: its slice; solid:
 // the two slices whose centres straddle the crossing); the image is not written.
-// Injected: SOLID, LARGE, FITTED, ATTRS (and, with ATTRS, WANT_COLOR and TALLY).
+// Injected: SOLID, LARGE, FITTED, ATTRS (and, with ATTRS, WANT_COLOR, TALLY and DEFER).
 #ifndef ATTRS
 #define ATTRS 0
 #endif
@@ -75,11 +75,11 @@ void test_centre(uint t, ivec2 column, Edge e0, Edge e1, Edge e2, vec3 a, vec2 g
     if (!slice_depth(w, range)) return;
 #if ATTRS && SOLID
     int ks = clamp(int(floor(w - 0.5)) + 1, 0, u_depth);
-    add_sample(t, column, ks - 1, ks, u_depth);
+    take_sample(t, column, ks - 1, ks, u_depth);
 #elif ATTRS
     if (w < 0.0 || w > float(u_depth)) return;
     int k = min(int(floor(w)), u_depth - 1);
-    add_sample(t, column, k, k, u_depth);
+    take_sample(t, column, k, k, u_depth);
 #elif SOLID
     int kstart = clamp(int(floor(w - 0.5)) + 1, 0, u_depth);   // first slice whose centre is beyond w
     if (kstart < u_depth) set_bit(column, kstart);
