@@ -39,9 +39,10 @@ def _face_normals(scene: Scene) -> np.ndarray:
     return face_normals(np.ascontiguousarray(scene.vertices, np.float64), np.ascontiguousarray(scene.faces, np.int64))
 
 
-def _texture_tables(textures: list) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(per-material texture index or -1, all texels as one uint8 array, (T, 6) int64 rows of
-    offset, width, height, wrap_s, wrap_t, nearest)."""
+def _texture_tables(textures: list) -> tuple[np.ndarray, list[np.ndarray], np.ndarray]:
+    """(per-material texture index or -1, each distinct texture's texels as a flat uint8 array,
+    (T, 6) int64 rows of byte offset (into the texels joined in that order), width, height,
+    wrap_s, wrap_t, nearest)."""
     tex_of = np.full(max(len(textures), 1), -1, np.int64)
     chunks, info, offset = [], [], 0
     seen: dict[int, int] = {}
@@ -56,8 +57,7 @@ def _texture_tables(textures: list) -> tuple[np.ndarray, np.ndarray, np.ndarray]
             chunks.append(tex.pixels.reshape(-1))
             offset += tex.pixels.size
         tex_of[m] = seen[key]
-    data = np.concatenate(chunks) if chunks else np.zeros(4, np.uint8)
-    return tex_of, data, np.array(info, np.int64).reshape(-1, 6) if info else np.zeros((1, 6), np.int64)
+    return tex_of, chunks, np.array(info, np.int64).reshape(-1, 6) if info else np.zeros((1, 6), np.int64)
 
 
 def voxel_attributes(scene: Scene, slicemap: Slicemap, names: Iterable[str], strict: bool = False,
@@ -86,9 +86,9 @@ def voxel_attributes(scene: Scene, slicemap: Slicemap, names: Iterable[str], str
     with timings.timed("textures"):
         textures = decode_textures(surface.materials, scene.source or "scene", strict, warnings) if want_color \
             else [None] * len(surface.materials)
-    tex_of, tex_data, tex_info = _texture_tables(textures)
+    tex_of, tex_chunks, tex_info = _texture_tables(textures)
     inputs = {"factors": np.array([m.factor for m in surface.materials], np.float64).reshape(-1, 4),
-              "tex_of": tex_of, "tex_data": tex_data, "tex_info": tex_info, "lut": SRGB_LUT,
+              "tex_of": tex_of, "tex_chunks": tex_chunks, "tex_info": tex_info, "lut": SRGB_LUT,
               "face_material": surface.face_material, "vertex_uv": surface.vertex_uv,
               "corner_index": surface.corner_index,
               "corner_color": surface.vertex_color,  # None: no vertex colours (1 everywhere)
@@ -113,6 +113,8 @@ def voxel_attributes(scene: Scene, slicemap: Slicemap, names: Iterable[str], str
         from .attributes_numpy import records_numpy
 
         inputs["corner_uv"] = surface.corner_uv  # the CPU passes read UVs per corner
+        # and every texel from one writable array (GL writes the textures into its buffer as they are)
+        inputs["tex_data"] = np.concatenate(tex_chunks) if tex_chunks else np.zeros(4, np.uint8)
 
         with timings.timed("attributes"):
             # a small job in numpy rather than pay numba's start (~1 s) for milliseconds of work

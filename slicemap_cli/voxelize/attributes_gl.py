@@ -53,18 +53,24 @@ def _bits(a: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(a, dtype=np.float32).view(np.uint32)
 
 
-def _tables(factors: np.ndarray, tex_of: np.ndarray, tex_data: np.ndarray, tex_info: np.ndarray,
-            lut: np.ndarray) -> tuple[np.ndarray, int, int, int]:
-    """The tables buffer (see attributes.common.glsl) and its (tex, lut, texel) bases."""
+def _tables(factors: np.ndarray, tex_of: np.ndarray, tex_chunks: list[np.ndarray], tex_info: np.ndarray,
+            lut: np.ndarray) -> tuple[list[tuple[int, np.ndarray]], int, int, int, int]:
+    """The tables buffer (see attributes.common.glsl) as (word offset, uint32 or uint8 array)
+    parts to write, its size in words and its (tex, lut, texel) bases. The textures are parts of
+    their own: written into the buffer as decoded, never joined in a numpy array first."""
     materials = np.zeros((len(factors), 5), np.uint32)
     materials[:, :4] = _bits(factors).reshape(-1, 4)
     materials[:, 4] = tex_of[: len(factors)].astype(np.int64).astype(np.uint32)
     info = np.array(tex_info, np.int64).reshape(-1, 6).copy()
     info[:, 0] //= 4  # byte offset -> texel offset
-    texels = tex_data.view(np.uint32) if tex_data.size % 4 == 0 else np.zeros(1, np.uint32)
-    parts = [materials.reshape(-1), info.astype(np.uint32).reshape(-1), _bits(lut), texels]
-    bases = np.cumsum([0] + [len(p) for p in parts])
-    return np.concatenate(parts), int(bases[1]), int(bases[2]), int(bases[3])
+    heads = [materials.reshape(-1), info.astype(np.uint32).reshape(-1), _bits(lut)]
+    bases = [int(b) for b in np.cumsum([0] + [len(p) for p in heads])]
+    parts = list(zip(bases[:3], heads))
+    texel_base, at = bases[3], bases[3]
+    for chunk in tex_chunks:  # RGBA8 texels: 4 bytes, one word each
+        parts.append((at, chunk))
+        at += chunk.size // 4
+    return parts, max(at, texel_base + 1), bases[1], bases[2], texel_base
 
 
 def _face_table(face_material: np.ndarray, vertex_uv: np.ndarray, corner_index: np.ndarray,
@@ -112,15 +118,15 @@ def gl_records(ctx: Any, path: str, vertices: np.ndarray, faces: np.ndarray, car
         carry = np.zeros((len(faces), 10), np.uint32)
         carry[:, :9] = _bits(carried[:, :, :3]).reshape(-1, 9)
         carry[:, 9] = np.rint(carried[:, 0, 3]).astype(np.uint32)
-    tables, tex_base, lut_base, texel_base = _tables(inputs["factors"], inputs["tex_of"], inputs["tex_data"],
-                                                     inputs["tex_info"], inputs["lut"])
+    table_parts, table_words, tex_base, lut_base, texel_base = _tables(
+        inputs["factors"], inputs["tex_of"], inputs["tex_chunks"], inputs["tex_info"], inputs["lut"])
     face_table, layout = _face_table(inputs["face_material"], inputs["vertex_uv"], inputs["corner_index"],
                                      inputs["corner_color"], inputs["face_normal"], want_color, want_normal)
     arrays = {0: np.ascontiguousarray(vertices, np.float32), 1: np.ascontiguousarray(faces, np.uint32), 3: carry,
-              4: face_table, 5: tables, 6: np.ascontiguousarray(words, np.uint32),
+              4: face_table, 6: np.ascontiguousarray(words, np.uint32),
               8: np.ascontiguousarray(rank, np.uint32)}
     limit = int(ctx.info.get("GL_MAX_SHADER_STORAGE_BLOCK_SIZE", 0))
-    if max([a.nbytes for a in arrays.values()] + [total * stride * 4, total * RESOLVED * 4]) > limit:
+    if max([a.nbytes for a in arrays.values()] + [table_words * 4, total * stride * 4, total * RESOLVED * 4]) > limit:
         log.debug("attributes: a buffer exceeds this GL's storage block size; using the CPU kernels")
         return None
     defines = {"SOLID": int(mode == "solid"), "FITTED": int(grid.column_range is not None),
@@ -136,6 +142,11 @@ def gl_records(ctx: Any, path: str, vertices: np.ndarray, faces: np.ndarray, car
                 buffer = ctx.buffer(array)
                 buffer.bind_to_storage_buffer(binding)
                 resources.append(buffer)
+            tables = ctx.buffer(reserve=table_words * 4)
+            resources.append(tables)
+            for offset, part in table_parts:
+                tables.write(np.ascontiguousarray(part), offset=offset * 4)
+            tables.bind_to_storage_buffer(5)
             accum = ctx.buffer(reserve=total * stride * 4)
             accum.clear()
             accum.bind_to_storage_buffer(7)
