@@ -521,3 +521,52 @@ def test_images_ahead_leave_refusals_and_errors_to_the_loader(tmp_path, monkeypa
     else:
         assert result.exit_code == 0 and "cannot be decoded" in result.output
     assert "Warning" not in result.output and "Traceback" not in result.output
+
+
+def _palette_images():
+    """Palette images of every kind Pillow makes RGBA from, and a few that are not palettes."""
+    from PIL import Image
+
+    rng = np.random.default_rng(11)
+    index = rng.integers(0, 54, (9, 13)).astype(np.uint8)
+    made = []
+    for transparency in (None, bytes(rng.integers(0, 256, 20).tolist()), 7):
+        image = Image.fromarray(index, mode="P")
+        image.putpalette(rng.integers(0, 256, 54 * 3).astype(np.uint8).tobytes())
+        if transparency is not None:
+            image.info["transparency"] = transparency
+        made.append(image)
+    rgba_palette = Image.fromarray(index, mode="P")
+    rgba_palette.putpalette(rng.integers(0, 256, 54 * 4).astype(np.uint8).tobytes(), rawmode="RGBA")
+    made.append(rgba_palette)
+    # through PNG bytes, as textures arrive: PLTE + tRNS chunks
+    for image in list(made[:3]):
+        out = io.BytesIO()
+        image.save(out, format="PNG", **({"transparency": image.info["transparency"]}
+                                        if "transparency" in image.info else {}))
+        made.append(Image.open(io.BytesIO(out.getvalue())))
+    made += [Image.fromarray(rng.integers(0, 256, (5, 6, 3)).astype(np.uint8)),
+             Image.fromarray(rng.integers(0, 256, (5, 6)).astype(np.uint8)),
+             Image.fromarray(rng.integers(0, 256, (5, 6, 2)).astype(np.uint8), mode="LA")]
+    return made
+
+
+def test_rgba_pixels_equal_pillows_conversion():
+    from slicemap_cli.scene.textures import rgba_pixels
+
+    images = _palette_images()
+    if SHARED is not None:
+        from PIL import Image
+
+        from slicemap_cli.scene import load_scene
+
+        for name in ("CesiumMilkTruck.glb", "Duck.glb"):
+            for m in load_scene(SHARED / "gltf" / name, attributes=True).surface.materials:
+                if m.texture is not None:
+                    images.append(Image.open(io.BytesIO(m.texture.load())))
+    for image in images:
+        image.load()
+        expected = np.asarray(image.convert("RGBA"), dtype=np.uint8)
+        got = rgba_pixels(image)
+        assert got.dtype == np.uint8 and got.shape == expected.shape
+        assert np.array_equal(got, expected), (image.mode, image.info.get("transparency"))

@@ -6,7 +6,7 @@ before the command's first numpy import (~0.1 s of the interpreter's time) decod
 This module needs neither numpy nor the scene: it reads the file's JSON chunk, follows each
 material's ``pbrMetallicRoughness.baseColorTexture`` to its image, and reads the images held in
 the BIN chunk or in data: URIs (files beside a .gltf are left to the loader's rules). The decoded
-RGBA images wait here by the SHA-1 of their encoded bytes; ``textures`` takes one when it meets
+images wait here, decoded, by the SHA-1 of their encoded bytes; ``textures`` takes one when it meets
 the same bytes and decodes them itself otherwise. What fails here is silent: that decode says it.
 
 Images are opened only when their header's size is within ``MAX_TEXTURE_PIXELS`` (PNG and JPEG
@@ -49,7 +49,7 @@ def start(path: str | Path) -> None:
 
 
 def take(digest: bytes) -> Any:
-    """The RGBA ``PIL.Image`` decoded ahead from the bytes of SHA-1 ``digest``, or None (waits for
+    """The ``PIL.Image`` decoded ahead from the bytes of SHA-1 ``digest``, or None (waits for
     the thread: it decodes nothing but the scene's images)."""
     if _worker is None:
         return None
@@ -72,7 +72,9 @@ def _run(path: Path) -> None:
                 continue
             digest = hashlib.sha1(data).digest()
             if digest not in _images:
-                _images[digest] = Image.open(io.BytesIO(data)).convert("RGBA")
+                image = Image.open(io.BytesIO(data))
+                image.load()  # textures.rgba_pixels makes the RGBA array (numpy)
+                _images[digest] = image
     except Exception:  # noqa: BLE001 - the loader's own decode reports what is wrong
         return
     finally:

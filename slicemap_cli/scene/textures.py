@@ -103,9 +103,9 @@ def _decode(Image, ref, material: str, source: str, strict: bool, warnings: list
     if digest in _cache:
         _cache.move_to_end(digest)
         return _cache[digest]
-    early = texture_ahead.take(digest)  # the same bytes, opened and converted as below
+    early = texture_ahead.take(digest)  # the same bytes, opened and decoded as below
     if early is not None:
-        return _keep(digest, np.asarray(early, dtype=np.uint8), where, source, strict, warnings)
+        return _keep(digest, rgba_pixels(early), where, source, strict, warnings)
     limit = Image.MAX_IMAGE_PIXELS
     try:
         with pywarnings.catch_warnings():
@@ -118,7 +118,7 @@ def _decode(Image, ref, material: str, source: str, strict: bool, warnings: list
                     f"{source}: {where} is {width} x {height} pixels, over the limit of {MAX_TEXTURE_PIXELS} "
                     f"({int(MAX_TEXTURE_PIXELS ** 0.5)}^2) for a decoded texture; refused")
             Image.MAX_IMAGE_PIXELS = MAX_TEXTURE_PIXELS
-            pixels = np.asarray(image.convert("RGBA"), dtype=np.uint8)
+            pixels = rgba_pixels(image)
     except SceneError:
         raise
     except Exception as exc:  # noqa: BLE001 - Pillow: UnidentifiedImageError, OSError, SyntaxError ...
@@ -127,6 +127,34 @@ def _decode(Image, ref, material: str, source: str, strict: bool, warnings: list
     finally:
         Image.MAX_IMAGE_PIXELS = limit
     return _keep(digest, pixels, where, source, strict, warnings)
+
+
+def rgba_pixels(image) -> np.ndarray:
+    """(H, W, 4) uint8 of ``image.convert("RGBA")``. A palette image (most PNG textures) is
+    looked up in numpy from its indices instead: Pillow's conversion and its copy out of the
+    16 MiB RGBA image of a 2048^2 texture took 20-45 ms, the indices and the lookup ~16 ms. The lookup follows
+    Pillow's rules (the palette's RGB or RGBA; tRNS as per-index alphas or one transparent index);
+    any other palette goes through Pillow (tests compare the two)."""
+    palette = image.palette if image.mode == "P" else None
+    if palette is not None and palette.mode in ("RGB", "RGBA"):
+        indices = np.asarray(image, dtype=np.uint8)
+        channels = len(palette.mode)
+        table = np.array(image.getpalette(palette.mode), dtype=np.uint8)
+        entries = len(table) // channels
+        if entries and indices.size and int(indices.max()) < entries:
+            rgba = np.full((entries, 4), 255, np.uint8)
+            rgba[:, :channels] = table[:entries * channels].reshape(entries, channels)
+            transparency = image.info.get("transparency")
+            if isinstance(transparency, bytes):
+                alphas = np.frombuffer(transparency, dtype=np.uint8)[:entries]
+                rgba[:len(alphas), 3] = alphas
+            elif isinstance(transparency, int) and 0 <= transparency < entries:
+                rgba[transparency, 3] = 0
+            elif transparency is not None:
+                return np.asarray(image.convert("RGBA"), dtype=np.uint8)
+            # one 4-byte word a texel: numpy gathers words several times faster than (N, 4) rows
+            return rgba.view(np.uint32)[:, 0][indices].view(np.uint8).reshape(*indices.shape, 4)
+    return np.asarray(image.convert("RGBA"), dtype=np.uint8)
 
 
 def _keep(digest: bytes, pixels: np.ndarray, where: str, source: str, strict: bool,
