@@ -173,3 +173,38 @@ def test_scene_ahead_gives_load_scene_and_its_flags(tmp_path, sample_scenes):
     ahead = SceneAhead(broken, check_watertight=True)
     with pytest.raises(SceneError, match="broken.ply"):
         ahead.scene()
+
+
+def test_edge_codes_near_and_far_pair_up_like_trimesh():
+    """Edges of distant ids (far, int64) and of nearby ids (near, 32 bits) are checked apart:
+    a sphere whose vertices sit at random rows of a million-row array has mostly far edges, and
+    the answers are still trimesh's; with too many vertices for 32-bit codes every edge is far."""
+    sphere = trimesh.creation.icosphere(subdivisions=3)
+    rng = np.random.default_rng(5)
+    rows = rng.choice(1 << 20, size=len(sphere.vertices), replace=False)
+    vertices = rng.uniform(-10, 10, ((1 << 20), 3))  # unreferenced rows: distinct, never merged
+    vertices[rows] = sphere.vertices
+    faces = rows[np.asarray(sphere.faces)]
+    near, far = checks.edge_codes(faces, len(vertices))
+    assert near.dtype == np.uint32 and far.dtype == np.int64
+    assert len(far) > len(near) > 0 and len(near) + len(far) == 3 * len(faces)
+    assert checks.is_watertight(vertices, faces) == sphere.is_watertight == True  # noqa: E712
+    assert not checks.is_watertight(vertices, faces[:-1])
+    split = faces.copy()
+    split[:2] = faces[:2][:, [0, 2, 1]]  # winding flipped: still every edge twice
+    assert checks.is_watertight(vertices, split)
+    near, far = checks.edge_codes(np.asarray(sphere.faces), 1 << 25)  # 25 bits of ids: 7 left
+    assert len(near) == 0 and len(far) == 3 * len(sphere.faces)
+    assert checks.every_edge_twice(far)
+
+
+def test_odd_code_seen_on_32_bit_codes():
+    rng = np.random.default_rng(8)
+    values = rng.choice(2**32, size=5000, replace=False).astype(np.uint32)
+    twice = np.repeat(values, 2)
+    rng.shuffle(twice)
+    assert not checks.odd_code_seen(twice) and checks.every_edge_twice(twice.copy())
+    thrice = np.concatenate([twice, values[:1]])
+    assert checks.odd_code_seen(thrice) and not checks.every_edge_twice(thrice.copy())
+    four = np.concatenate([twice, np.repeat(values[:1], 2)])
+    assert not checks.odd_code_seen(four) and not checks.every_edge_twice(four.copy())
