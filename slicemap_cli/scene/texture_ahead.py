@@ -20,19 +20,12 @@ import hashlib
 import io
 import json
 import struct
-import sys
 import threading
 from pathlib import Path
 from typing import Any
 
 #: Pixels one texture may decode to (8192 x 8192); ``textures`` refuses more.
 MAX_TEXTURE_PIXELS = 8192 * 8192
-
-#: The interpreter's thread switch interval while the images decode. Pillow hands each chunk of
-#: compressed data (a PNG's IDAT) to C and takes the GIL back for the next; at the default 5 ms
-#: this thread waited behind the main thread's imports for every chunk (a 2048^2 PNG: 0.3 s
-#: instead of 75 ms).
-SWITCH_SECONDS = 0.0002
 
 _images: dict[bytes, Any] = {}
 _worker: threading.Thread | None = None
@@ -58,8 +51,6 @@ def take(digest: bytes) -> Any:
 
 
 def _run(path: Path) -> None:
-    interval = sys.getswitchinterval()
-    sys.setswitchinterval(SWITCH_SECONDS)
     try:
         blobs = _base_color_images(path)
         if not blobs:
@@ -77,8 +68,6 @@ def _run(path: Path) -> None:
                 _images[digest] = image
     except Exception:  # noqa: BLE001 - the loader's own decode reports what is wrong
         return
-    finally:
-        sys.setswitchinterval(interval)
 
 
 def _base_color_images(path: Path) -> list[bytes]:
