@@ -170,20 +170,21 @@ def edge_codes(faces: np.ndarray, count: int) -> tuple[np.ndarray, np.ndarray]:
     near = np.empty(3 * len(faces), dtype=np.uint32)
     far: list[np.ndarray] = []
     filled = 0
+    # ids fit 32 bits whenever near codes are made: half the memory traffic of int64
+    kind = np.uint32 if free else np.int64
     for start in range(0, len(faces), BLOCK):
-        a = np.ascontiguousarray(faces[start:start + BLOCK].T, dtype=np.int64)
+        a = np.ascontiguousarray(faces[start:start + BLOCK].T, dtype=kind)
         b = a[[1, 2, 0]]
         low = np.minimum(a, b).reshape(-1)
         high = np.maximum(a, b).reshape(-1)
+        if not free:
+            far.append(low * count + high)
+            continue
         high -= low
-        if free:
-            beyond = high >= (1 << free)
-            code = (low << free) | high
-        else:
-            beyond = np.ones(len(low), dtype=bool)
-            code = low
+        beyond = high >= kind(1 << free)
+        code = (low << kind(free)) | high
         if beyond.any():
-            far.append(low[beyond] * count + (high[beyond] + low[beyond]))
+            far.append(low[beyond].astype(np.int64) * count + (high[beyond].astype(np.int64) + low[beyond]))
             code = code[~beyond]
         near[filled:filled + len(code)] = code
         filled += len(code)
