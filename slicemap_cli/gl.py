@@ -264,20 +264,30 @@ def limits(ctx: Any) -> dict[str, int]:
 def shader_source(folder: str | os.PathLike[str], name: str, defines: dict[str, Any] | None = None) -> str:
     """Text of the ``.glsl`` file ``name`` in ``folder``, with ``#define``s inserted after its
     ``#version`` line and each ``#include "file"`` line replaced by that file's text (from the
-    same folder; one level)."""
+    same folder; an included file's own includes too, each file once)."""
     folder = Path(folder)
-    text = (folder / name).read_text()
-    if "#include" in text:
-        text = "\n".join(
-            (folder / line.split('"')[1]).read_text().rstrip("\n") if line.startswith('#include "') else line
-            for line in text.splitlines()
-        ) + "\n"
+    text = _included(folder, name, set()) + "\n"
     if not defines:
         return text
     lines = text.splitlines()
     block = [f"#define {key} {value}" for key, value in defines.items()]
     version_at = next((n for n, line in enumerate(lines) if line.startswith("#version")), -1)
     return "\n".join(lines[: version_at + 1] + block + lines[version_at + 1 :]) + "\n"
+
+
+def _included(folder: Path, name: str, seen: set[str]) -> str:
+    """``name``'s text with its includes expanded; a file already included is left out (a
+    common file that two others include is declared once)."""
+    seen.add(name)
+    lines = []
+    for line in (folder / name).read_text().rstrip("\n").splitlines():
+        if line.startswith('#include "'):
+            other = line.split('"')[1]
+            if other not in seen:
+                lines.append(_included(folder, other, seen))
+        else:
+            lines.append(line)
+    return "\n".join(lines)
 
 
 #: Renderer names of software rasterizers (Mesa's llvmpipe, softpipe, swrast; SwiftShader).

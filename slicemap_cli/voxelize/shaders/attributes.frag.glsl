@@ -11,13 +11,8 @@ uniform ivec2 u_origin;   // the tile's first column
 #if FITTED
 uniform sampler2D u_range;   // RG32F (near, far), texel (i, j) = column (i, j)
 #endif
-layout(std430, binding = 0) readonly buffer Vertices { float vertex_data[]; };
-layout(std430, binding = 1) readonly buffer Faces { uint face_data[]; };
+#include "triangles.common.glsl"
 layout(location = 0) out uint nothing;
-
-vec3 vertex(uint v) {
-    return vec3(vertex_data[3u * v], vertex_data[3u * v + 1u], vertex_data[3u * v + 2u]);
-}
 
 #include "attributes.common.glsl"
 #include "depth.common.glsl"

@@ -11,13 +11,8 @@ flat in vec3 g_c;
 flat in uint g_face;
 uniform vec4 u_tile;
 uniform int u_depth;
-layout(std430, binding = 0) readonly buffer Vertices { float vertex_data[]; };
-layout(std430, binding = 1) readonly buffer Faces { uint face_data[]; };
+#include "triangles.common.glsl"
 layout(location = 0) out uint nothing;
-
-vec3 vertex(uint v) {
-    return vec3(vertex_data[3u * v], vertex_data[3u * v + 1u], vertex_data[3u * v + 2u]);
-}
 
 #include "attributes.common.glsl"
 #include "conservative.common.glsl"

@@ -4,14 +4,9 @@
 // by attributes.common.glsl's add_sample as the scan would have added it (solid: that slice and
 // the next). Injected: SOLID, DEFER 2 and attributes.common.glsl's defines.
 layout(local_size_x = 64) in;
-layout(std430, binding = 0) readonly buffer Vertices { float vertex_data[]; };   // x, y, z per vertex
-layout(std430, binding = 1) readonly buffer Faces { uint face_data[]; };   // 3 indices per triangle
+#include "triangles.common.glsl"
 uniform int u_depth;
 uniform uint u_samples;
-
-vec3 vertex(uint v) {
-    return vec3(vertex_data[3u * v], vertex_data[3u * v + 1u], vertex_data[3u * v + 2u]);
-}
 
 #include "attributes.common.glsl"
 

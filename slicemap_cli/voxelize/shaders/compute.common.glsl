@@ -5,8 +5,7 @@
 // a whole work group of 64. u_words layer l holds word u_first_word + l of column
 // u_origin + (x, y); what reaches outside counts in overflow (the caller then falls back).
 layout(local_size_x = 64) in;
-layout(std430, binding = 0) readonly buffer Vertices { float vertex_data[]; };   // x, y, z per vertex
-layout(std430, binding = 1) readonly buffer Faces { uint face_data[]; };   // 3 indices per triangle
+#include "triangles.common.glsl"
 layout(std430, binding = 2) buffer Queue { uint overflow; uint large_count; uint large[]; };
 layout(r32ui, binding = 0) uniform coherent uimage2DArray u_words;
 uniform ivec2 u_origin;
@@ -18,10 +17,6 @@ uniform int u_depth;
 uniform uint u_count;  // triangles
 
 const float LARGE_PIXELS = 64.0;
-
-vec3 vertex(uint v) {
-    return vec3(vertex_data[3u * v], vertex_data[3u * v + 1u], vertex_data[3u * v + 2u]);
-}
 
 // The triangle this invocation (LARGE: this work group) takes; false when there is none.
 bool this_triangle(out uint t, out vec3 a, out vec3 b, out vec3 c) {
