@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import SceneError
+from .glb import GLB_BIN, GLB_JSON, GLB_MAGIC, parse_glb, parse_json
 from .gltf_direct import Placement, direct_placements, fan_indices, fan_vertex_count
 from .messages import fail, quote_uri, short_error
 from .model import Instance
@@ -41,7 +42,6 @@ _SHORT_FAN = "short TRIANGLE_FAN"
 _GLTF_MODE_NAMES = {2: "LINE_LOOP", 3: "LINE_STRIP", 6: "TRIANGLE_FAN"}
 #: An accessor without a bufferView is allocated as zeros: refuse absurd ones before numpy tries.
 _MAX_ZERO_ACCESSOR_BYTES = 1 << 30
-_GLB_MAGIC, _GLB_JSON, _GLB_BIN = b"glTF", 0x4E4F534A, 0x004E4942
 #: glTF's default material (spec 3.9.2): white, opaque.
 _GLTF_DEFAULT = ((1.0, 1.0, 1.0, 1.0), 1.0, "OPAQUE")
 
@@ -64,55 +64,6 @@ def _list(header: dict, key: str) -> list:
     if not isinstance(value, list) or not all(isinstance(v, dict) for v in value):
         raise ValueError(f"'{key}' is not a list of objects")
     return value
-
-
-def _parse_glb(path: Path, data: bytes) -> tuple[dict, bytes | None]:
-    """The JSON chunk (parsed) and the BIN chunk of a .glb."""
-    if len(data) < 12:
-        raise fail(path, f"truncated .glb: {len(data)} bytes, shorter than the 12-byte header")
-    magic, version, length = struct.unpack_from("<4sII", data, 0)
-    if magic != _GLB_MAGIC:
-        raise fail(path, f"not a .glb file (starts with {magic!r}, expected b'glTF')")
-    if version != 2:
-        raise fail(path, f"glTF binary version {version} is not supported (only 2)")
-    if length > len(data):
-        raise fail(path, f"truncated .glb: the header says {length} bytes, the file has {len(data)}")
-    chunks, offset = [], 12
-    while offset < length:
-        if offset + 8 > length:
-            raise fail(path, f"truncated .glb: chunk header at byte {offset} runs past the end ({length})")
-        chunk_length, chunk_type = struct.unpack_from("<II", data, offset)
-        offset += 8
-        if offset + chunk_length > length:
-            raise fail(
-                path, f"truncated .glb: chunk {len(chunks)} needs {chunk_length} bytes at byte "
-                f"{offset}, the file ends at {length}"
-            )
-        chunks.append((chunk_type, data[offset : offset + chunk_length]))
-        offset += chunk_length
-    if not chunks or chunks[0][0] != _GLB_JSON:
-        raise fail(path, "malformed .glb: the first chunk is not JSON")
-    header = _parse_json(path, chunks[0][1])
-    binary = chunks[1][1] if len(chunks) > 1 and chunks[1][0] == _GLB_BIN else None
-    return header, binary
-
-
-def _parse_json(path: Path, raw: bytes) -> dict:
-    try:
-        header = json.loads(raw.decode("utf-8-sig"))
-    except UnicodeDecodeError as exc:
-        raise fail(path, f"invalid JSON: not UTF-8 (byte {exc.start})") from None
-    except json.JSONDecodeError as exc:
-        raise fail(path, f"invalid JSON (line {exc.lineno} column {exc.colno}: {exc.msg})") from None
-    except (ValueError, RecursionError) as exc:
-        raise fail(path, f"invalid JSON ({short_error(exc)})") from None
-    if not isinstance(header, dict):
-        raise fail(path, "invalid glTF: the JSON is not an object")
-    asset = header.get("asset", {})
-    version = asset.get("version", "2.0") if isinstance(asset, dict) else "2.0"
-    if not str(version).startswith("2"):
-        raise fail(path, f"glTF version {version} is not supported (only 2.x)")
-    return header
 
 
 def _check_gltf(
@@ -439,10 +390,10 @@ def _fans_as_triangles(
     if not glb:
         return header, text
     text += b" " * (-len(text) % 4)
-    chunks = struct.pack("<II", len(text), _GLB_JSON) + text
+    chunks = struct.pack("<II", len(text), GLB_JSON) + text
     if binary is not None:
-        chunks += struct.pack("<II", len(binary), _GLB_BIN) + binary
-    return header, struct.pack("<4sII", _GLB_MAGIC, 2, 12 + len(chunks)) + chunks
+        chunks += struct.pack("<II", len(binary), GLB_BIN) + binary
+    return header, struct.pack("<4sII", GLB_MAGIC, 2, 12 + len(chunks)) + chunks
 
 
 def gltf_instances(
@@ -453,7 +404,7 @@ def gltf_instances(
     ``attributes``: also read each primitive's UVs, COLOR_0 and material index (``gltf_attrs``),
     the same way whichever path read the geometry."""
     glb = ext == ".glb"
-    header, binary = _parse_glb(path, data) if glb else (_parse_json(path, data), None)
+    header, binary = parse_glb(path, data) if glb else (parse_json(path, data), None)
     try:
         allowed, skipped_modes = _check_gltf(path, header, binary, glb, allow_external)
     except SceneError:
@@ -544,7 +495,7 @@ def gltf_document(path: Path, data: bytes, allow_external: bool) -> tuple[dict, 
     from .accessors import accessor_reader
 
     glb = path.suffix.lower() == ".glb"
-    header, binary = _parse_glb(path, data) if glb else (_parse_json(path, data), None)
+    header, binary = parse_glb(path, data) if glb else (parse_json(path, data), None)
     try:
         allowed, _ = _check_gltf(path, header, binary, glb, allow_external)
     except SceneError:

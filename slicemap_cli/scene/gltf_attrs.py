@@ -8,12 +8,12 @@ way. Nothing here decodes an image (``textures`` does, and only for the colour a
 """
 from __future__ import annotations
 
-import base64
 import os
 from pathlib import Path
 
 import numpy as np
 
+from .glb import data_uri_bytes
 from .gltf_direct import accessor_values, buffer_views
 from .materials import NEAREST, REPEAT, WRAP_MODES, Material, TextureRef, apply_uv_transform, texture_transform
 from .messages import quote_uri
@@ -45,10 +45,7 @@ def _image_loader(path: Path, header: dict, views: list | None, index: int, allo
     uri = image.get("uri")
     if isinstance(uri, str) and uri[:5].lower() == "data:":
         def load() -> bytes:
-            head, sep, payload = uri.partition(",")
-            if not sep or not head.lower().endswith(";base64"):
-                raise ValueError("only base64 data: URIs are supported")
-            return base64.b64decode(payload)
+            return data_uri_bytes(uri)
         return f"image {index} (data: URI)", load
     if isinstance(uri, str):
         paths = uri_paths(uri, os.path.abspath(path.parent), allow_external)  # checked before, by gltf

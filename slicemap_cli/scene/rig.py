@@ -180,12 +180,12 @@ def quaternion_matrix(q: np.ndarray) -> np.ndarray:
 
 def has_animation_data(path: str | Path) -> bool:
     """Does a glTF file (already readable as a scene) declare animations, skins or morph targets?"""
-    from .gltf import _parse_glb, _parse_json
+    from .glb import parse_glb, parse_json
 
     path = Path(path)
     try:
         data = path.read_bytes()
-        header = _parse_glb(path, data)[0] if path.suffix.lower() == ".glb" else _parse_json(path, data)
+        header = parse_glb(path, data)[0] if path.suffix.lower() == ".glb" else parse_json(path, data)
     except Exception:
         return False
     meshes = header.get("meshes", [])

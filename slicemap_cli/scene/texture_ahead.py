@@ -15,14 +15,15 @@ headers are read here), so Pillow never warns from this thread; larger ones are 
 """
 from __future__ import annotations
 
-import base64
 import hashlib
 import io
-import json
+import mmap
 import struct
 import threading
 from pathlib import Path
 from typing import Any
+
+from .glb import GLB_BIN, data_uri_bytes, glb_chunks, parse_json
 
 #: Pixels one texture may decode to (8192 x 8192); ``textures`` refuses more.
 MAX_TEXTURE_PIXELS = 8192 * 8192
@@ -71,45 +72,43 @@ def _run(path: Path) -> None:
 
 
 def _base_color_images(path: Path) -> list[bytes]:
-    """The encoded bytes of the images the materials' base colours use, where the file holds them."""
-    with open(path, "rb") as f:
-        if path.suffix.lower() == ".gltf":
-            header, binary = json.loads(f.read()), None
-        else:
-            magic, _version, _length = struct.unpack("<4sII", f.read(12))
-            if magic != b"glTF":
-                return []
-            size, kind = struct.unpack("<I4s", f.read(8))
-            if kind != b"JSON":
-                return []
-            header = json.loads(f.read(size))
-            binary = None
-            chunk = f.read(8)
-            if len(chunk) == 8 and struct.unpack("<I4s", chunk)[1] == b"BIN\x00":
-                binary = (f.tell(), struct.unpack("<I4s", chunk)[0])
-        wanted = []
-        for material in header.get("materials", []):
-            index = material.get("pbrMetallicRoughness", {}).get("baseColorTexture", {}).get("index")
-            if isinstance(index, int) and 0 <= index < len(header.get("textures", [])):
-                source = header["textures"][index].get("source")
-                if isinstance(source, int) and 0 <= source < len(header.get("images", [])) and source not in wanted:
-                    wanted.append(source)
-        blobs = []
-        for source in wanted:
-            image = header["images"][source]
-            uri = image.get("uri")
-            if isinstance(uri, str) and uri[:5].lower() == "data:" and "base64," in uri:
-                blobs.append(base64.b64decode(uri[uri.find("base64,") + 7:]))
-            elif uri is None and isinstance(image.get("bufferView"), int) and binary is not None:
-                view = header["bufferViews"][image["bufferView"]]
-                if view.get("buffer", 0) != 0 or "uri" in header["buffers"][0]:
-                    continue
-                offset, length = int(view.get("byteOffset", 0)), int(view["byteLength"])
-                if offset + length > binary[1]:
-                    continue
-                f.seek(binary[0] + offset)
-                blobs.append(f.read(length))
-        return blobs
+    """The encoded bytes of the images the materials' base colours use, where the file holds
+    them. A .glb is mapped, not read: only its JSON chunk and those images are copied out."""
+    if path.suffix.lower() == ".gltf":
+        return _images_of(parse_json(path, path.read_bytes()), None)
+    with open(path, "rb") as f, mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as data:
+        chunks = glb_chunks(path, data)
+        _, start, length = chunks[0]
+        binary = (data, chunks[1][1], chunks[1][2]) if len(chunks) > 1 and chunks[1][0] == GLB_BIN else None
+        return _images_of(parse_json(path, data[start:start + length]), binary)
+
+
+def _images_of(header: dict, binary: tuple[Any, int, int] | None) -> list[bytes]:
+    """Bytes of each base-colour image in a data: URI or in the BIN chunk ((data, first byte,
+    length) of it); the glTF references followed as ``gltf_attrs`` follows them."""
+    textures, images = header.get("textures", []), header.get("images", [])
+    wanted: list[int] = []
+    for material in header.get("materials", []):
+        index = material.get("pbrMetallicRoughness", {}).get("baseColorTexture", {}).get("index")
+        if isinstance(index, int) and 0 <= index < len(textures):
+            source = textures[index].get("source")
+            if isinstance(source, int) and 0 <= source < len(images) and source not in wanted:
+                wanted.append(source)
+    blobs = []
+    for source in wanted:
+        image = images[source]
+        uri = image.get("uri")
+        if isinstance(uri, str) and uri[:5].lower() == "data:":
+            blobs.append(data_uri_bytes(uri))
+        elif uri is None and isinstance(image.get("bufferView"), int) and binary is not None:
+            view = header["bufferViews"][image["bufferView"]]
+            if view.get("buffer", 0) != 0 or "uri" in header["buffers"][0]:
+                continue
+            data, first, size = binary
+            offset, length = int(view.get("byteOffset", 0)), int(view["byteLength"])
+            if offset + length <= size:
+                blobs.append(data[first + offset:first + offset + length])
+    return blobs
 
 
 def header_size(data: bytes) -> tuple[int, int] | None:

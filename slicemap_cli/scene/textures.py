@@ -22,7 +22,6 @@ import numpy as np
 from ..errors import SceneError
 from . import texture_ahead
 from .materials import Material
-
 from .texture_ahead import MAX_TEXTURE_PIXELS  # pixels one texture may decode to (8192 x 8192)
 
 #: RGBA8 bytes all of a scene's textures may take.
