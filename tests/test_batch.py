@@ -164,6 +164,19 @@ def dask_cluster(tmp_path) -> Iterator[dict[str, Any]]:
         log.close()
 
 
+def test_a_result_lost_with_its_worker_is_waited_for_again() -> None:
+    """wait() hands back a finished future; if its worker dies before the row is fetched, the
+    future turns "lost" (the scheduler computes it again): that is no outcome yet, not a failure
+    with no exception ("NoneType: None", which a killed worker once gave)."""
+    from types import SimpleNamespace
+
+    from slicemap_cli.batch import engine
+
+    ended = [s for s in ("finished", "error", "cancelled", "lost", "pending")
+             if engine._settled(SimpleNamespace(status=s))]
+    assert ended == ["finished", "error", "cancelled"]
+
+
 @pytest.mark.slow
 def test_external_cluster_option_change_and_a_killed_worker(library, dask_cluster, tmp_path) -> None:
     procs = dask_cluster["procs"]

@@ -139,6 +139,9 @@ def run(client: Any, jobs: list[dict[str, Any]], task: Callable[[dict[str, Any]]
                 done = wait(list(running), timeout=patience, return_when="FIRST_COMPLETED").done
             except TimeoutError:
                 done = set()
+            # a task whose worker died after it finished, before its row was fetched, turns from
+            # done to "lost" and is computed again: it is waited for once more
+            done = {future for future in done if _settled(future)}
             if done:
                 # the scheduler's count of deaths under each task, asked only once a worker has left
                 retried = _retried(client, [f.key for f in done]) if workers.changed() else {}
@@ -172,6 +175,12 @@ class Workers:
     def changed(self) -> bool:
         self.threads()
         return self.left
+
+
+def _settled(future: Any) -> bool:
+    """Whether a future ``wait`` gave back as done has its end: a result, an error or a cancel
+    (not "lost" with its worker, nor pending again)."""
+    return future.status in ("finished", "error", "cancelled")
 
 
 def _outcome(future: Any, job: dict[str, Any], suspicious: int) -> Outcome:
