@@ -7,6 +7,8 @@ per edge (32 bits for the edges of nearby ids), never the rows themselves.
 """
 from __future__ import annotations
 
+from typing import Callable
+
 import numpy as np
 
 #: trimesh rounds positions to this many decimals before merging (trimesh.tol.merge = 1e-8).
@@ -29,13 +31,34 @@ def _mix(keys: np.ndarray) -> np.ndarray:
     """One 64-bit value per row of (N, 3) int64 ``keys``; equal rows mix alike."""
     u = np.ascontiguousarray(keys, dtype=np.int64).view(np.uint64)
     mixed = np.empty(len(u), dtype=np.uint64)
+    for start in range(0, len(u), BLOCK):
+        mixed[start:start + BLOCK] = _mix_rows(u[start:start + BLOCK])
+    return mixed
+
+
+def _mix_rows(block: np.ndarray) -> np.ndarray:
     with np.errstate(over="ignore"):
-        for start in range(0, len(u), BLOCK):
-            block = u[start:start + BLOCK]
-            part = block[:, 0] * _MIX[0]
-            part ^= block[:, 1] * _MIX[1]
-            part ^= block[:, 2] * _MIX[2]
-            mixed[start:start + BLOCK] = part
+        part = block[:, 0] * _MIX[0]
+        part ^= block[:, 1] * _MIX[1]
+        part ^= block[:, 2] * _MIX[2]
+    return part
+
+
+def rounded_keys(vertices: np.ndarray, scale: float) -> np.ndarray:
+    """(N, 3) int64: each coordinate times ``scale``, rounded (what trimesh merges on)."""
+    keys = np.empty((len(vertices), 3), dtype=np.int64)
+    for start in range(0, len(vertices), BLOCK):
+        keys[start:start + BLOCK] = np.round(vertices[start:start + BLOCK] * scale)
+    return keys
+
+
+def rounded_mix(vertices: np.ndarray, scale: float) -> np.ndarray:
+    """``_mix(rounded_keys(vertices, scale))`` without the (N, 3) keys: a block's keys are made,
+    mixed and dropped, so only the (N,) mixes are new memory."""
+    mixed = np.empty(len(vertices), dtype=np.uint64)
+    for start in range(0, len(vertices), BLOCK):
+        keys = np.round(vertices[start:start + BLOCK] * scale).astype(np.int64)
+        mixed[start:start + BLOCK] = _mix_rows(keys.view(np.uint64))
     return mixed
 
 
@@ -73,16 +96,20 @@ def merged_labels(keys: np.ndarray, mixed: np.ndarray | None = None) -> np.ndarr
     mixes (the duplicates, usually few) are sorted exactly. Many duplicates (a triangle soup)
     go through ``merged_vertex_ids``.
     """
-    if mixed is None:
-        mixed = _mix(keys)
+    return _labels(_mix(keys) if mixed is None else mixed, lambda rows: keys if rows is None else keys[rows])
+
+
+def _labels(mixed: np.ndarray, keys_at: Callable[[np.ndarray | None], np.ndarray]) -> np.ndarray | None:
+    """``merged_labels`` from the rows' mixes, asking ``keys_at(rows)`` for the exact keys of
+    the few rows it compares (``keys_at(None)``: every row's, for a triangle soup)."""
     ranked = np.sort(mixed)
     same = ranked[1:] == ranked[:-1]
     if not same.any():
         return None
     repeated = ranked[1:][same]  # sorted; np.unique would import numpy.ma (20 ms) to dedupe it
     repeated = repeated[np.concatenate(([True], repeated[1:] != repeated[:-1]))]
-    if len(repeated) * 8 > len(keys):
-        return merged_vertex_ids(keys, mixed)
+    if len(repeated) * 8 > len(mixed):
+        return merged_vertex_ids(keys_at(None), mixed)
     # rows whose mix repeats: a 64 KB table of the mixes' low 16 bits narrows them to a few
     # (a binary search of every row would cost 4x the sort), which are then looked up exactly
     table = np.zeros(1 << 16, dtype=bool)
@@ -90,13 +117,13 @@ def merged_labels(keys: np.ndarray, mixed: np.ndarray | None = None) -> np.ndarr
     rows = np.flatnonzero(table[(mixed & np.uint64(0xFFFF)).astype(np.intp)])
     slot = np.minimum(np.searchsorted(repeated, mixed[rows]), len(repeated) - 1)
     rows = rows[repeated[slot] == mixed[rows]]  # ascending row indices
-    sub = keys[rows]
+    sub = keys_at(rows)
     order = np.lexsort(sub.T[::-1])  # stable: equal rows keep ascending indices
     ranked_rows = rows[order]
     ranked_keys = sub[order]
     first = np.ones(len(rows), dtype=bool)
     first[1:] = np.any(ranked_keys[1:] != ranked_keys[:-1], axis=1)
-    labels = np.arange(len(keys), dtype=np.int64)
+    labels = np.arange(len(mixed), dtype=np.int64)
     labels[ranked_rows] = ranked_rows[np.flatnonzero(first)[np.cumsum(first) - 1]]
     return labels
 
@@ -147,19 +174,18 @@ def is_watertight(vertices: np.ndarray, faces: np.ndarray) -> bool:
     if extent * 10.0**digits > 2.0**62:  # keep the rounded keys inside int64
         digits = int(np.floor(np.log10(2.0**62 / extent)))
     scale = 10.0**digits
-    keys = np.empty((len(vertices), 3), dtype=np.int64)
-    for start in range(0, len(vertices), BLOCK):
-        keys[start:start + BLOCK] = np.round(vertices[start:start + BLOCK] * scale)
     # vertices that merge share a label; renaming them otherwise does not change which edges
     # pair up, so labels (not 0..K-1 ids) will do
-    merged = merged_labels(keys)
-    near, far = edge_codes(faces if merged is None else merged[faces], len(vertices))
+    merged = _labels(rounded_mix(vertices, scale),
+                     lambda rows: rounded_keys(vertices if rows is None else vertices[rows], scale))
+    near, far = edge_codes(faces, len(vertices), merged)
     # an edge's code is either near or far (by its two ids alone): each set must pair up itself
     return len(far) % 2 == 0 and every_edge_twice(far) and every_edge_twice(near)
 
 
-def edge_codes(faces: np.ndarray, count: int) -> tuple[np.ndarray, np.ndarray]:
-    """One code per corner's edge to the next corner, from the ids (0..count-1) of ``faces``:
+def edge_codes(faces: np.ndarray, count: int, labels: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """One code per corner's edge to the next corner, from the ids (0..count-1) of ``faces``, or
+    of ``labels[faces]`` when given (looked up a block at a time, never as a whole (F, 3) copy):
     (near, far). An edge (low, high) whose ids differ by less than 2^(32 - bits of count) is
     ``near``, coded in 32 bits as low << (32 - bits) | high - low; any other is ``far``, coded
     low * count + high in int64. Neighbouring triangles mostly have nearby ids (99.4 % of the
@@ -173,7 +199,8 @@ def edge_codes(faces: np.ndarray, count: int) -> tuple[np.ndarray, np.ndarray]:
     # ids fit 32 bits whenever near codes are made: half the memory traffic of int64
     kind = np.uint32 if free else np.int64
     for start in range(0, len(faces), BLOCK):
-        a = np.ascontiguousarray(faces[start:start + BLOCK].T, dtype=kind)
+        block = faces[start:start + BLOCK]
+        a = np.ascontiguousarray((block if labels is None else labels[block]).T, dtype=kind)
         b = a[[1, 2, 0]]
         low = np.minimum(a, b).reshape(-1)
         high = np.maximum(a, b).reshape(-1)
