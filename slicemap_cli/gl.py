@@ -12,6 +12,7 @@ import ctypes
 import functools
 import logging
 import os
+import threading
 import weakref
 from collections import deque
 from contextlib import contextmanager
@@ -111,6 +112,49 @@ def clear_texture(texture: Any) -> None:
 _clear_tex_image: Any = None
 
 
+def dispatch(program: Any, x: int, y: int = 1, z: int = 1) -> None:
+    """``program.run(x, y, z)`` (glUseProgram + glDispatchCompute) with the GIL let go.
+
+    llvmpipe runs a dispatch to its end inside glDispatchCompute, on its own threads, while the
+    calling thread waits; moderngl waits holding the GIL, so the process's other Python threads
+    (the scene checks on a 1M-triangle solid, 0.05-0.1 s) stop for the whole scan. ctypes calls
+    let go of it. A vendor driver returns at once either way.
+    """
+    entry = _gl_entry_points()
+    if entry is None:
+        program.run(x, y, z)
+        return
+    entry["glUseProgram"](program.glo)
+    entry["glDispatchCompute"](x, y, z)
+
+
+def finish(ctx: Any) -> None:
+    """``ctx.finish()`` with the GIL let go (see ``dispatch``): a draw queued on llvmpipe is
+    rasterized while this waits."""
+    entry = _gl_entry_points()
+    if entry is None:
+        ctx.finish()
+    else:
+        entry["glFinish"]()
+
+
+@functools.lru_cache(maxsize=1)
+def _gl_entry_points() -> dict[str, Any] | None:
+    """glUseProgram, glDispatchCompute and glFinish as ctypes functions (libglvnd's entry
+    points dispatch to whichever context is current), or None where EGL lacks one."""
+    egl = _egl_library()
+    egl.eglGetProcAddress.restype = ctypes.c_void_p
+    egl.eglGetProcAddress.argtypes = [ctypes.c_char_p]
+    entry = {}
+    for name, argtypes in (("glUseProgram", [ctypes.c_uint]), ("glFinish", []),
+                           ("glDispatchCompute", [ctypes.c_uint, ctypes.c_uint, ctypes.c_uint])):
+        address = egl.eglGetProcAddress(name.encode())
+        if not address:
+            return None
+        entry[name] = ctypes.CFUNCTYPE(None, *argtypes)(address)
+    return entry
+
+
 @dataclass(eq=False)
 class Session:
     """What the library keeps with one GL context, in named slots: ``session(ctx)`` makes it on
@@ -149,6 +193,7 @@ def create_context() -> Any:
         import moderngl
     except ImportError as exc:  # pragma: no cover - moderngl is a hard dependency
         raise GLUnavailable(f"moderngl is not installed ({exc}); use --backend cpu") from None
+    finish_warm_up()
     _egl_library()
     previous = _current_egl()
     try:
@@ -163,6 +208,59 @@ def create_context() -> Any:
     if log.isEnabledFor(logging.DEBUG):  # ctx.info queries ~100 GL values
         log.debug("GL: %s, %s", ctx.info.get("GL_RENDERER"), ctx.info.get("GL_VERSION"))
     return ctx
+
+
+EGL_PLATFORM_DEVICE_EXT = 0x313F
+
+_warm_up: threading.Thread | None = None
+
+
+def warm_up() -> None:
+    """Start initialising the EGL display that ``create_context`` will use, on a thread.
+
+    ``eglInitialize`` loads and starts the driver (llvmpipe: ~30 ms; a vendor driver more).
+    glcontext calls it with the GIL held, so nothing else in the process runs meanwhile;
+    through ctypes the GIL is let go, and a command that calls this before its own imports
+    (numpy's 0.1 s) gets the driver started beside them. The display is the one glcontext's
+    EGL backend opens (the device platform, device GLCONTEXT_DEVICE_INDEX or 0); initialising
+    it again there is a no-op (EGL 1.5, 3.2). Any failure is left for ``create_context`` to
+    report, so this never raises.
+    """
+    global _warm_up
+    if _warm_up is None:
+        _warm_up = threading.Thread(target=_initialize_display, name="egl-warm-up", daemon=True)
+        _warm_up.start()
+
+
+def finish_warm_up() -> None:
+    """Wait for ``warm_up``'s thread, when one was started (before the process exits, too:
+    a driver still starting must not meet its own exit handlers)."""
+    if _warm_up is not None:
+        _warm_up.join()
+
+
+def _initialize_display() -> None:
+    try:
+        egl = ctypes.CDLL(LIBEGL)
+        address = egl.eglGetProcAddress
+        address.restype, address.argtypes = ctypes.c_void_p, [ctypes.c_char_p]
+        query, display_of = address(b"eglQueryDevicesEXT"), address(b"eglGetPlatformDisplayEXT")
+        if not query or not display_of:
+            return
+        query_devices = ctypes.CFUNCTYPE(ctypes.c_uint, ctypes.c_int, ctypes.POINTER(ctypes.c_void_p),
+                                         ctypes.POINTER(ctypes.c_int))(query)
+        platform_display = ctypes.CFUNCTYPE(ctypes.c_void_p, ctypes.c_uint, ctypes.c_void_p,
+                                            ctypes.c_void_p)(display_of)
+        index = int(os.environ.get("GLCONTEXT_DEVICE_INDEX") or 0)
+        devices, count = (ctypes.c_void_p * 32)(), ctypes.c_int(0)
+        if not query_devices(32, devices, ctypes.byref(count)) or not 0 <= index < count.value:
+            return
+        display = platform_display(EGL_PLATFORM_DEVICE_EXT, devices[index], None)
+        if display:
+            egl.eglInitialize.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p]
+            egl.eglInitialize(display, None, None)
+    except Exception:  # no libEGL, no device extension, a bad index: create_context says what is wrong
+        return
 
 
 #: glcontext's environment overrides of its EGL backend (applied as its own backend does).

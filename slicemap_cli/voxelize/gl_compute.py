@@ -163,13 +163,13 @@ class ComputePath:
         small["u_count"].value = len(faces)
         groups = -(-len(faces) // 64)
         with timings.gpu_timed(ctx, f"{mode} compute rows {v0}+{rows}"):
-            small.run(min(groups, 65535), -(-groups // 65535))
+            gl.dispatch(small, min(groups, 65535), -(-groups // 65535))
         ctx.memory_barrier()
         overflow, large = np.frombuffer(queue.read(size=8), dtype=np.uint32)
         if large:
             queued = prepared(self.program(mode, 1, fitted))
             with timings.gpu_timed(ctx, f"{mode} compute rows {v0}+{rows}, {int(large)} large triangles"):
-                queued.run(min(int(large), 65535), -(-int(large) // 65535))
+                gl.dispatch(queued, min(int(large), 65535), -(-int(large) // 65535))
             ctx.memory_barrier()
             overflow = np.frombuffer(queue.read(size=4), dtype=np.uint32)[0]
         if mode == "solid" and not overflow:
@@ -177,7 +177,7 @@ class ComputePath:
             prefix["u_size"].value = size
             prefix["u_layers"].value = span[1] - span[0]
             with timings.gpu_timed(ctx, f"prefix rows {v0}+{rows}"):
-                prefix.run(-(-size[0] // 8), -(-rows // 8))
+                gl.dispatch(prefix, -(-size[0] // 8), -(-rows // 8))
             ctx.memory_barrier()
         ctx.finish()
         return overflow
