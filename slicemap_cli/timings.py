@@ -1,4 +1,4 @@
-"""Where a run's time goes, and how it reports progress.
+"""Where a run's time (and memory: ``peak_rss_mib``) goes, and how it reports progress.
 
 ``Timings`` collects seconds per stage (``with timings.timed("raster"):``) and, when asked, the
 GPU's own time per draw or dispatch; ``Progress`` is the ``progress(done, total)`` callback the
@@ -9,6 +9,7 @@ voxelizers and effects call after each step. Both are shared by ``voxelize``, ``
 from __future__ import annotations
 
 import contextlib
+import resource
 import time
 from dataclasses import dataclass, field
 from typing import Any, Callable, TypeVar
@@ -122,3 +123,19 @@ def stages_or_default(stages: Stages | None) -> Stages:
     """``stages``, or a plain ``Stages`` when None."""
     return stages if stages is not None else Stages()
 
+
+def peak_rss_mib() -> float:
+    """The process's peak resident set so far, in MiB.
+
+    /proc's VmHWM belongs to this program's memory map; ru_maxrss would also count the parent's
+    resident set at fork time (Linux keeps it across exec), so a run started from a big
+    process would report that process's size.
+    """
+    try:
+        with open("/proc/self/status") as status:
+            for line in status:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) / 1024.0
+    except OSError:
+        pass
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0

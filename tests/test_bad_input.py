@@ -176,6 +176,9 @@ def test_zero_area_triangles_load_and_voxelize(invoke, tmp_path):
     result = invoke("voxelize", BAD / "zero_area.obj", "--backend", "cpu", "--mode", "solid",
                     "--bounds", "0", "0", "0", "1", "1", "1", "-r", "32", "-o", out)
     assert result.exit_code == 0, result.output
+    # counted on the load's thread after the scene is handed over: still said once, as a warning
+    assert result.output.count("2 zero-area triangles kept") == 1
+    assert "warning: " in result.output.split("2 zero-area triangles kept")[0].splitlines()[-1]
     expected = np.zeros((32, 32, 32), bool)
     expected[8:24, 8:24, 8:24] = True
     assert np.array_equal(formats.read(out).to_dense(), expected)

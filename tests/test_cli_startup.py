@@ -178,3 +178,25 @@ def test_installed_program_exits_normally_while_threads_run(tmp_path):
              f"threading.Thread(target=lambda: (time.sleep(0.5), pathlib.Path({str(marker)!r}).touch())).start()\n")
     out = _entry(["--help"], extra)
     assert out.returncode == 0 and marker.exists()
+
+
+def test_installed_program_ends_at_once_beside_helper_threads(tmp_path):
+    """Daemon threads (the scene read ahead, its hash, the EGL warm-up) only read: the program
+    ends with its code and whole output while one still runs, without waiting for it."""
+    extra = "import threading, time\nthreading.Thread(target=time.sleep, args=(60,), daemon=True).start()\n"
+    out = _entry(["--help"], extra, timeout=30)
+    assert out.returncode == 0 and "Commands:" in out.stdout and out.stderr == ""
+    usage = _entry(["voxelize", "--no-such-option"], extra, timeout=30)
+    assert usage.returncode == 2 and len(usage.stderr.strip().splitlines()) >= 1
+
+
+def test_installed_program_holds_openblas_to_one_thread_unless_told():
+    """OPENBLAS_NUM_THREADS is set before numpy is imported (its spinning pool would take the
+    core the scene's load and llvmpipe use), and a user's own value is kept."""
+    extra = ("import os, slicemap_cli.cli.main as m\n"
+             "m.cli = lambda **k: print('threads', os.environ.get('OPENBLAS_NUM_THREADS'))\n")
+    import os
+
+    env = {k: v for k, v in os.environ.items() if k != "OPENBLAS_NUM_THREADS"}
+    assert _entry(["voxelize"], extra, env=env).stdout.split() == ["threads", "1"]
+    assert _entry(["voxelize"], extra, env=dict(env, OPENBLAS_NUM_THREADS="3")).stdout.split() == ["threads", "3"]

@@ -2,6 +2,8 @@
 row-wise unique, and a cross product per triangle."""
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 import trimesh
@@ -168,6 +170,12 @@ def test_scene_ahead_gives_load_scene_and_its_flags(tmp_path, sample_scenes):
         np.testing.assert_array_equal(scene.faces, inline.faces)
         assert ahead.watertight() == [o.watertight for o in inline.objects]
     assert SceneAhead(sample_scenes / "room.gltf").watertight() is None
+    # the zero-area count runs after the load: its warning is late, and load_scene's own
+    degenerate = Path(__file__).parent / "data" / "bad" / "zero_area.obj"
+    ahead = SceneAhead(degenerate, check_watertight=True)
+    assert not any("zero-area" in w for w in ahead.scene().warnings)
+    ahead.watertight()
+    assert ahead.late_warnings == [w for w in load_scene(degenerate).warnings if "zero-area" in w] != []
     broken = tmp_path / "broken.ply"
     broken.write_bytes(b"ply\nformat binary_little_endian 1.0\nelement vertex 3\n")
     ahead = SceneAhead(broken, check_watertight=True)
@@ -193,6 +201,10 @@ def test_edge_codes_near_and_far_pair_up_like_trimesh():
     split = faces.copy()
     split[:2] = faces[:2][:, [0, 2, 1]]  # winding flipped: still every edge twice
     assert checks.is_watertight(vertices, split)
+    labels = rng.permutation(1 << 20)  # looked up a block at a time: the codes of labels[faces]
+    for got, expected in zip(checks.edge_codes(faces, len(vertices), labels),
+                             checks.edge_codes(labels[faces], len(vertices))):
+        np.testing.assert_array_equal(got, expected)
     near, far = checks.edge_codes(np.asarray(sphere.faces), 1 << 25)  # 25 bits of ids: 7 left
     assert len(near) == 0 and len(far) == 3 * len(sphere.faces)
     assert checks.every_edge_twice(far)

@@ -10,6 +10,10 @@ module and array one by one, the GL driver's exit handlers): 40-60 ms of a one-f
 dragon, for nothing, since every output is already written and renamed into place. Standard
 streams are flushed and ``atexit`` handlers run first; with other Python threads still alive the
 normal exit runs instead, so that they finish.
+
+numpy's OpenBLAS is held to one thread unless the user says otherwise: the program's matrix
+products are 3x3 and 4x4, and OpenBLAS's pool, started when numpy is imported, spins on the
+second core for ~0.1 s of CPU, which the scene's load on its thread and the GL rasterizer need.
 """
 from __future__ import annotations
 
@@ -27,6 +31,7 @@ def main() -> None:
     if sys.argv[1:] == ["--version"]:
         print(VERSION_LINE)
         return
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # before numpy is imported (see above)
     from .main import cli
 
     try:
@@ -41,7 +46,12 @@ def _exit_now(code: object) -> None:
     running the ``atexit`` handlers; return (for the normal exit) while other threads run."""
     import threading
 
-    if threading.active_count() > 1:
+    # helper threads (daemons: a scene read ahead, a hash, a texture decode) only read, and the
+    # normal exit would abandon them too; any other thread is left to finish
+    if any(t.is_alive() and not t.daemon for t in threading.enumerate() if t is not threading.current_thread()):
+        gl = sys.modules.get("slicemap_cli.gl")
+        if gl is not None:  # the driver's exit handlers run in the normal exit: not mid-start
+            gl.finish_warm_up()
         return
     if code is None:
         status = 0

@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import logging
-import resource
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -11,7 +10,7 @@ from typing import Any
 import click
 
 from ..errors import FormatError, SlicemapError
-from ..timings import Timings
+from ..timings import Timings, peak_rss_mib
 from . import animated, options
 
 log = logging.getLogger("slicemap")
@@ -122,6 +121,10 @@ def voxelize(
       slicemap voxelize walk.glb --frames 0:2:0.1 -o 'walk_{frame:04d}.exr'   (+ walk.json)
       slicemap voxelize Duck.glb --attributes color,material -o duck.vox   (coloured voxels)
     """
+    if backend != "cpu" and not (len(scenes) > 1 and jobs > 1):  # this process will make a GL context
+        from .. import gl
+
+        gl.warm_up()  # the driver starts beside the imports below
     time_opts = {k: view.pop(k) for k in ("at_time", "frames_spec", "fps", "animation")}
     _check_attribute_options(view, mode, robust, stream)
     if "color" in (view.get("attributes") or ()) and scenes[0] != "-":
@@ -156,6 +159,9 @@ def voxelize(
     if animated.animated(time_opts):
         _run_animated(scenes, output, mode, grid_opts, backend, fmt, time_opts, quiet, as_json)
         return
+    # the first scene's load starts now, before the imports below (numpy, the writers): one
+    # process voxelizes the scenes in turn unless --jobs hands them to workers
+    ahead = _load_ahead(scenes[0], mode, grid_opts) if not (batch and jobs > 1) else None
     work = [(scene_path, _output_for(scene_path, output, fmt, batch)) for scene_path in scenes]
     kinds = {writer_for(target, fmt)[0] for _, target in work}  # an unknown format fails here, before work
     if stream and "foreign" in kinds:
@@ -167,7 +173,7 @@ def voxelize(
     if batch and jobs > 1:
         results = _run_parallel(work, mode, grid_opts, backend, fmt, jobs)
     else:
-        results = _run_serial(work, mode, grid_opts, backend, fmt, quiet, batch)
+        results = _run_serial(work, mode, grid_opts, backend, fmt, quiet, batch, ahead)
     failures = sum(1 for r in results if "error" in r)
     log.debug("peak RSS %.0f MiB", peak_rss_mib())
 
@@ -256,12 +262,14 @@ def _check_attribute_options(view: dict[str, Any], mode: str, robust: bool, stre
 
 
 def _run_serial(work: list[tuple[str, str]], mode: str, grid_opts: dict[str, Any], backend: str,
-                fmt: str | None, quiet: bool, batch: bool) -> list[dict[str, Any]]:
-    """One GL context for every scene; a failed scene of a batch is reported and the rest done."""
+                fmt: str | None, quiet: bool, batch: bool, ahead: Any = None) -> list[dict[str, Any]]:
+    """One GL context for every scene; a failed scene of a batch is reported and the rest done.
+    ``ahead``: the first scene's load, already started (``_load_ahead``)."""
     results: list[dict[str, Any]] = []
     gl_ctx = None
     # the first scene is read on a thread while the GL context is made (both are start-up cost)
-    ahead = _load_ahead(work[0][0], mode, grid_opts) if work else None
+    if ahead is None and work:
+        ahead = _load_ahead(work[0][0], mode, grid_opts)
     try:
         backend, gl_ctx = open_backend(backend)
         # A batch gets one bar over its scenes (on a terminal) instead of one per scene.
@@ -379,23 +387,6 @@ def _run_parallel(work: list[tuple[str, str]], mode: str, grid_opts: dict[str, A
         raise
     pool.shutdown(wait=True)
     return results
-
-
-def peak_rss_mib() -> float:
-    """The process's peak resident set so far, in MiB.
-
-    /proc's VmHWM belongs to this program's memory map; ru_maxrss would also count the parent's
-    resident set at fork time (Linux keeps it across exec), so a run started from a big
-    process would report that process's size.
-    """
-    try:
-        with open("/proc/self/status") as status:
-            for line in status:
-                if line.startswith("VmHWM:"):
-                    return int(line.split()[1]) / 1024.0
-    except OSError:
-        pass
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
 def writer_for(target: str, fmt: str | None) -> tuple[str, str]:
@@ -528,6 +519,9 @@ def _one(scene_path: str, target: str, mode: str, grid_opts: dict[str, Any], bac
                 written_report = write_opts.report
         count = slicemap.count()
     flags = ahead.watertight()  # after the write, which lets go of the GIL while the check finishes
+    for warning in ahead.late_warnings:  # the zero-area count, made on the load's thread
+        log.warning("%s: %s", scene_path, warning)
+        scene.warnings.append(warning)
     if flags is not None:
         scene.objects = [replace(o, watertight=flag) for o, flag in zip(scene.objects, flags)]
         if mode == "solid" and not robust:

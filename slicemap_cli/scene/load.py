@@ -7,16 +7,15 @@ unique, and flag watertight objects.
 """
 from __future__ import annotations
 
-import hashlib
 from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 
 from .checks import count_zero_area, is_watertight
-from .extensions import EXTENSIONS
 from .messages import fail
 from .model import Instance, Scene, SceneObject
+from .source import read_source, sha256_beside
 
 
 def load_scene(
@@ -76,8 +75,17 @@ def load_scene(
     winding reversed so that front faces stay front faces, as glTF requires.
     """
     path = Path(path)
-    data = _read_source(path)
-    digest = _sha256_beside(data)
+    data = read_source(path)
+    return load_scene_bytes(path, data, sha256_beside(data), allow_external_uris=allow_external_uris,
+                            compute_watertight=compute_watertight, attributes=attributes)
+
+
+def load_scene_bytes(path: Path, data: bytes, digest: Callable[[], str], *, allow_external_uris: bool = False,
+                     compute_watertight: bool = True, attributes: bool = False,
+                     count_degenerate: bool = True) -> Scene:
+    """``load_scene`` of the file's bytes ``data`` (``source.read_source``) and ``digest`` (their
+    ``source.sha256_beside``), read already. ``count_degenerate=False`` leaves out the zero-area
+    count and its warning, for a caller that counts later (``zero_area_warning``)."""
     ext = path.suffix.lower()
     warnings: list[str] = []
     # each parser is imported for its own format only (start-up time of a one-file run)
@@ -101,7 +109,7 @@ def load_scene(
         from .ply import ply_instances
 
         instances = ply_instances(path, data, warnings)
-    scene = _assemble(path, instances, warnings, compute_watertight)
+    scene = _assemble(path, instances, warnings, compute_watertight, count_degenerate)
     if attributes:
         from .surface import surface_of
 
@@ -109,49 +117,6 @@ def load_scene(
     scene.source = str(path)
     scene.sha256 = digest()
     return scene
-
-
-def _sha256_beside(data: bytes) -> Callable[[], str]:
-    """The file's SHA-256, hashed on another thread while the parser runs (hashlib lets go of
-    the GIL for large buffers: 15-20 ms of a 9 MB scan off the critical path); call the result
-    for the hex digest."""
-    if len(data) < 1 << 20:
-        value = hashlib.sha256(data).hexdigest()
-        return lambda: value
-    import threading
-
-    box: list[str] = []
-    worker = threading.Thread(target=lambda: box.append(hashlib.sha256(data).hexdigest()), daemon=True)
-    worker.start()
-
-    def result() -> str:
-        worker.join()
-        return box[0]
-
-    return result
-
-
-
-def _read_source(path: Path) -> bytes:
-    """The file's bytes, after the checks that need no parsing."""
-    try:
-        if not path.exists():
-            raise fail(path, "file not found")
-        if path.is_dir():
-            raise fail(path, "is a folder, not a scene file")
-    except OSError as exc:  # e.g. a parent folder without search permission
-        raise fail(path, f"cannot access ({exc.strerror or exc})") from None
-    ext = path.suffix.lower()
-    if ext not in EXTENSIONS:
-        known = ", ".join(sorted(EXTENSIONS))
-        raise fail(path, f"unknown scene format '{ext or path.name}' (known: {known})")
-    try:
-        return path.read_bytes()
-    except PermissionError:
-        raise fail(path, "permission denied") from None
-    except OSError as exc:
-        raise fail(path, f"cannot read ({exc.strerror or exc})") from None
-
 
 
 def _unique_names(names: list[str]) -> list[str]:
@@ -177,7 +142,8 @@ def _unique_names(names: list[str]) -> list[str]:
     return out
 
 
-def _assemble(path: Path, instances: list[Instance], warnings: list[str], compute_watertight: bool) -> Scene:
+def _assemble(path: Path, instances: list[Instance], warnings: list[str], compute_watertight: bool,
+              count_degenerate: bool = True) -> Scene:
     """Transform, check and join the instances into one Scene."""
     kept: list[tuple[Instance, np.ndarray, np.ndarray]] = []  # (instance, world vertices, local faces)
     for inst in instances:
@@ -217,9 +183,10 @@ def _assemble(path: Path, instances: list[Instance], warnings: list[str], comput
         bad = int(np.count_nonzero(~np.isfinite(vertices).all(axis=1)))
         raise fail(path, f"{bad} vertices are not finite (NaN or inf)")
 
-    degenerate = count_zero_area(vertices, faces)
-    if degenerate:
-        warnings.append(f"{degenerate} zero-area triangles kept (surface and solid modes skip them; conservative mode sets the voxels they touch)")
+    if count_degenerate:
+        warning = zero_area_warning(vertices, faces)
+        if warning:
+            warnings.append(warning)
 
     names = _unique_names([inst.name for inst, _, _ in kept])
     counts = [len(f) for _, _, f in kept]
@@ -231,3 +198,12 @@ def _assemble(path: Path, instances: list[Instance], warnings: list[str], comput
         objects.append(SceneObject(i, name, first, len(f), tuple(color), float(opacity), mode, tight))
         first += len(f)
     return Scene(vertices, faces, face_object, objects, warnings=warnings)
+
+
+def zero_area_warning(vertices: np.ndarray, faces: np.ndarray) -> str | None:
+    """The warning for the triangles of zero area (``count_zero_area``), or None when none is."""
+    degenerate = count_zero_area(vertices, faces)
+    if not degenerate:
+        return None
+    return (f"{degenerate} zero-area triangles kept (surface and solid modes skip them; conservative mode sets "
+            "the voxels they touch)")

@@ -200,10 +200,10 @@ def load_rig(path: str | Path, *, allow_external_uris: bool = False) -> Rig:
     import hashlib
 
     from .gltf import gltf_document
-    from .load import _read_source
+    from .source import read_source
 
     path = Path(path)
-    data = _read_source(path)
+    data = read_source(path)
     if path.suffix.lower() not in (".gltf", ".glb"):
         raise fail(path, "animation needs a glTF scene (.gltf or .glb)")
     header, accessor, warnings = gltf_document(path, data, allow_external_uris)
