@@ -33,7 +33,7 @@ class SceneAhead:
     def __init__(self, path: str | Path, *, allow_external_uris: bool = False, attributes: bool = False,
                  check_watertight: bool = False, textures: bool = False) -> None:
         self.started = time.perf_counter()
-        self.load_seconds = 0.0  # the load's own time, once it is done
+        self.load_seconds = 0.0  # the load's own time (read + parse), once it is done
         self.late_warnings: list[str] = []
         self._options = {"allow_external_uris": allow_external_uris, "attributes": attributes}
         self._path, self._check, self._textures = Path(path), check_watertight, textures and attributes
@@ -48,15 +48,19 @@ class SceneAhead:
         try:
             from .source import read_source, sha256_beside  # no numpy: the read goes first
 
+            reading = time.perf_counter()
             data = read_source(self._path)
+            read = time.perf_counter() - reading
             digest = sha256_beside(data)
             # imported here, on the thread: the parser's modules load beside the caller's own imports
             from .load import load_scene_bytes
 
+            parsing = time.perf_counter()
             self._scene = load_scene_bytes(self._path, data, digest, compute_watertight=False,
                                            count_degenerate=False, **self._options)
             del data
-            self.load_seconds = time.perf_counter() - self.started
+            # the read and the parse, not the wait for numpy's import between them
+            self.load_seconds = read + time.perf_counter() - parsing
         except BaseException as exc:  # re-raised in the caller's thread
             self._failure = exc
             return
