@@ -168,7 +168,7 @@ def gl_records(ctx: Any, path: str, vertices: np.ndarray, faces: np.ndarray, car
             resolve["u_records"].value = total
             resolve["u_stride"].value = stride
             groups = -(-total // 64)
-            resolve.run(min(groups, 65535), -(-groups // 65535))
+            gl.dispatch(resolve, min(groups, 65535), -(-groups // 65535))
             ctx.memory_barrier()
         with timings.timed("readback"):
             records = np.frombuffer(out.read(), dtype=np.uint32).reshape(total, RESOLVED)
@@ -221,7 +221,7 @@ def _compute_pass(ctx: Any, resources: list[Any], faces: np.ndarray, grid: Grid,
     _set(adder, {**uniforms, "u_samples": samples})
     groups = -(-samples // 64)
     with timings.gpu_timed(ctx, f"attributes compute, {samples} samples"):
-        adder.run(min(groups, 65535), -(-groups // 65535))
+        gl.dispatch(adder, min(groups, 65535), -(-groups // 65535))
 
 
 def _scan(ctx: Any, resources: list[Any], queue: Any, faces: np.ndarray, grid: Grid, defines: dict[str, int],
@@ -247,12 +247,12 @@ def _scan(ctx: Any, resources: list[Any], queue: Any, faces: np.ndarray, grid: G
 
     groups = -(-len(faces) // 64)
     with timings.gpu_timed(ctx, "attributes compute"):
-        program(0).run(min(groups, 65535), -(-groups // 65535))
+        gl.dispatch(program(0), min(groups, 65535), -(-groups // 65535))
     ctx.memory_barrier()
     large = int(np.frombuffer(queue.read(size=8), dtype=np.uint32)[1])
     if large:
         with timings.gpu_timed(ctx, f"attributes compute, {large} large triangles"):
-            program(1).run(min(large, 65535), -(-large // 65535))
+            gl.dispatch(program(1), min(large, 65535), -(-large // 65535))
     if not defines["DEFER"]:
         return 0
     ctx.memory_barrier()
