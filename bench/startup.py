@@ -3,7 +3,8 @@
     .venv-bench/bin/python bench/startup.py            # ~2-3 min; prints a table, writes JSON
     .venv-bench/bin/python bench/startup.py --json out.json --repeats 5
 
-Every row is a fresh process timed from spawn to exit (median of --repeats, default 5), so it
+Every row is a fresh process timed from spawn to exit (median of --repeats, default 5, run in
+rounds: each round runs every row once, so a slow spell of the machine is shared out), so it
 holds everything a shell loop or a Makefile pays per file: interpreter, imports, reading the
 scene, GL context or numba kernels, the work, the write. Rows:
 
@@ -98,14 +99,28 @@ def slicemap_exe() -> Path:
 
 def timed(cmd: list[str], repeats: int, env: dict | None = None) -> dict:
     """Median wall time of ``cmd`` from spawn to exit; the error line when it fails."""
-    times = []
+    return timed_rounds({"row": cmd}, repeats, env)["row"]
+
+
+def timed_rounds(commands: dict[str, list[str]], repeats: int, env: dict | None = None) -> dict[str, dict]:
+    """``timed`` for every command, run in ``repeats`` rounds of one run each (in order) rather
+    than each command ``repeats`` times in a row: this shared machine has slow spells of tens of
+    seconds, which would otherwise fall on one row (or on the peers and not on us) and skew
+    its median and the ratios. A command that fails is reported with its error line and not
+    run again."""
+    times: dict[str, list[float]] = {name: [] for name in commands}
+    failed: dict[str, dict] = {}
     for _ in range(repeats):
-        start = time.perf_counter()
-        proc = subprocess.run(cmd, capture_output=True, text=True, env=env)
-        times.append(time.perf_counter() - start)
-        if proc.returncode != 0:
-            return {"error": (proc.stderr.strip().splitlines() or ["exit %d" % proc.returncode])[-1]}
-    return {"seconds": statistics.median(times), "all_seconds": times}
+        for name, cmd in commands.items():
+            if name in failed:
+                continue
+            start = time.perf_counter()
+            proc = subprocess.run(cmd, capture_output=True, text=True, env=env)
+            times[name].append(time.perf_counter() - start)
+            if proc.returncode != 0:
+                failed[name] = {"error": (proc.stderr.strip().splitlines() or ["exit %d" % proc.returncode])[-1]}
+    return {name: failed.get(name) or {"seconds": statistics.median(times[name]), "all_seconds": times[name]}
+            for name in commands}
 
 
 def load_times(python: Path, repeats: int) -> dict:
@@ -174,25 +189,29 @@ def measure(repeats: int) -> dict:
     rows: dict = {}
     with tempfile.TemporaryDirectory(prefix="slicemap-startup-") as tmp:
         out = Path(tmp)
-        rows["floor"] = timed([str(python), "-c", "import numpy"], repeats)
-        rows["version"] = timed([str(exe), "--version"], repeats)
-        rows["help"] = timed([str(exe), "--help"], repeats)
-        rows["voxelize-help"] = timed([str(exe), "voxelize", "--help"], repeats)
+        commands = {"floor": [str(python), "-c", "import numpy"], "version": [str(exe), "--version"],
+                    "help": [str(exe), "--help"], "voxelize-help": [str(exe), "voxelize", "--help"]}
         if DUCK.is_file():
             for backend in ("gl", "cpu"):
-                rows[f"duck-{backend}"] = timed([str(exe), "-q", "voxelize", str(DUCK), "-r", "64", "--backend", backend,
-                                                 "-o", str(out / "d.npy")], repeats)
+                commands[f"duck-{backend}"] = [str(exe), "-q", "voxelize", str(DUCK), "-r", "64", "--backend", backend,
+                                               "-o", str(out / "d.npy")]
+        peers = {}
         if DRAGON.is_file():
             for mode in ("solid", "conservative"):
                 for backend in ("gl", "cpu"):
-                    rows[f"dragon-{mode}-{backend}"] = timed(
-                        [str(exe), "-q", "voxelize", str(DRAGON), "-r", "512", "--mode", mode, "--backend", backend,
-                         "-o", str(out / "d.npy")], repeats)
+                    commands[f"dragon-{mode}-{backend}"] = [
+                        str(exe), "-q", "voxelize", str(DRAGON), "-r", "512", "--mode", mode, "--backend", backend,
+                        "-o", str(out / "d.npy")]
             for peer, script, module in (("vtk", VTK_SCRIPT, "vtk"), ("open3d", OPEN3D_SCRIPT, "open3d")):
                 probe = subprocess.run([sys.executable, "-c", f"import {module}"], capture_output=True)
-                rows[f"dragon-{peer}"] = (
-                    timed([sys.executable, "-c", script, str(DRAGON), "512", str(out / f"{peer}.npy")], repeats)
-                    if probe.returncode == 0 else {"error": f"{module} does not import in {sys.executable}"})
+                if probe.returncode == 0:
+                    commands[f"dragon-{peer}"] = [sys.executable, "-c", script, str(DRAGON), "512",
+                                                  str(out / f"{peer}.npy")]
+                else:
+                    peers[f"dragon-{peer}"] = {"error": f"{module} does not import in {sys.executable}"}
+        rows.update(timed_rounds(commands, repeats))
+        rows.update(peers)
+        if DRAGON.is_file():
             rows["dragon-load"] = load_times(python, repeats)
             rows["numba-compile"] = compile_times(exe, out)
     return {"executable": str(exe), "repeats": repeats, "load1": os.getloadavg()[0], "rows": rows}
