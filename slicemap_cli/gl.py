@@ -61,22 +61,32 @@ def _egl_library() -> ctypes.CDLL:
         ) from None
 
 
+def _proc(name: str, restype: Any, *argtypes: Any, egl: ctypes.CDLL | None = None) -> Any:
+    """The GL or EGL entry point ``name`` from ``eglGetProcAddress`` (of ``egl``, else of
+    ``_egl_library()``) as a ctypes function, or None where EGL has none. ctypes calls let go
+    of the GIL."""
+    egl = egl if egl is not None else _egl_library()
+    lookup = egl.eglGetProcAddress
+    lookup.restype, lookup.argtypes = ctypes.c_void_p, [ctypes.c_char_p]
+    address = lookup(name.encode())
+    return ctypes.CFUNCTYPE(restype, *argtypes)(address) if address else None
+
+
+def _required(name: str, *argtypes: Any, advice: str = "; use --backend cpu") -> Any:
+    """``_proc(name, None, *argtypes)``; GLUnavailable (``advice`` after the name) where EGL has none."""
+    function = _proc(name, None, *argtypes)
+    if function is None:
+        raise GLUnavailable(f"EGL does not provide {name}{advice}")
+    return function
+
+
 class LogicOp:
     """``glEnable(GL_COLOR_LOGIC_OP)`` / ``glLogicOp`` for the current context, via EGL."""
 
     def __init__(self) -> None:
-        egl = _egl_library()
-        egl.eglGetProcAddress.restype = ctypes.c_void_p
-        egl.eglGetProcAddress.argtypes = [ctypes.c_char_p]
-        functions = {}
-        for name, argtypes in (("glEnable", [ctypes.c_uint]), ("glDisable", [ctypes.c_uint]), ("glLogicOp", [ctypes.c_uint])):
-            address = egl.eglGetProcAddress(name.encode())
-            if not address:
-                raise GLUnavailable(f"EGL does not provide {name}; use --backend cpu")
-            functions[name] = ctypes.CFUNCTYPE(None, *argtypes)(address)
-        self._enable = functions["glEnable"]
-        self._disable = functions["glDisable"]
-        self._logic_op = functions["glLogicOp"]
+        self._enable = _required("glEnable", ctypes.c_uint)
+        self._disable = _required("glDisable", ctypes.c_uint)
+        self._logic_op = _required("glLogicOp", ctypes.c_uint)
 
     def set(self, op: str) -> None:
         """Combine fragments with ``op`` ('or', 'xor', 'copy') on every draw buffer."""
@@ -98,14 +108,8 @@ def clear_texture(texture: Any) -> None:
     """Zero a 32-bit unsigned integer texture (``glClearTexImage``, GL 4.4), without uploading."""
     global _clear_tex_image
     if _clear_tex_image is None:
-        egl = _egl_library()
-        egl.eglGetProcAddress.restype = ctypes.c_void_p
-        egl.eglGetProcAddress.argtypes = [ctypes.c_char_p]
-        address = egl.eglGetProcAddress(b"glClearTexImage")
-        if not address:
-            raise GLUnavailable("EGL does not provide glClearTexImage")
-        _clear_tex_image = ctypes.CFUNCTYPE(None, ctypes.c_uint, ctypes.c_int, ctypes.c_uint, ctypes.c_uint,
-                                            ctypes.c_void_p)(address)
+        _clear_tex_image = _required("glClearTexImage", ctypes.c_uint, ctypes.c_int, ctypes.c_uint, ctypes.c_uint,
+                                     ctypes.c_void_p, advice="")
     _clear_tex_image(texture.glo, 0, GL_RED_INTEGER, GL_UNSIGNED_INT, None)
 
 
@@ -142,17 +146,10 @@ def finish(ctx: Any) -> None:
 def _gl_entry_points() -> dict[str, Any] | None:
     """glUseProgram, glDispatchCompute and glFinish as ctypes functions (libglvnd's entry
     points dispatch to whichever context is current), or None where EGL lacks one."""
-    egl = _egl_library()
-    egl.eglGetProcAddress.restype = ctypes.c_void_p
-    egl.eglGetProcAddress.argtypes = [ctypes.c_char_p]
-    entry = {}
-    for name, argtypes in (("glUseProgram", [ctypes.c_uint]), ("glFinish", []),
-                           ("glDispatchCompute", [ctypes.c_uint, ctypes.c_uint, ctypes.c_uint])):
-        address = egl.eglGetProcAddress(name.encode())
-        if not address:
-            return None
-        entry[name] = ctypes.CFUNCTYPE(None, *argtypes)(address)
-    return entry
+    entry = {name: _proc(name, None, *argtypes) for name, argtypes in (
+        ("glUseProgram", [ctypes.c_uint]), ("glFinish", []),
+        ("glDispatchCompute", [ctypes.c_uint, ctypes.c_uint, ctypes.c_uint]))}
+    return entry if all(entry.values()) else None
 
 
 @dataclass(eq=False)
@@ -241,16 +238,13 @@ def finish_warm_up() -> None:
 
 def _initialize_display() -> None:
     try:
-        egl = ctypes.CDLL(LIBEGL)
-        address = egl.eglGetProcAddress
-        address.restype, address.argtypes = ctypes.c_void_p, [ctypes.c_char_p]
-        query, display_of = address(b"eglQueryDevicesEXT"), address(b"eglGetPlatformDisplayEXT")
-        if not query or not display_of:
+        egl = ctypes.CDLL(LIBEGL)  # its own handle: no find_library fallback on this thread
+        query_devices = _proc("eglQueryDevicesEXT", ctypes.c_uint, ctypes.c_int, ctypes.POINTER(ctypes.c_void_p),
+                              ctypes.POINTER(ctypes.c_int), egl=egl)
+        platform_display = _proc("eglGetPlatformDisplayEXT", ctypes.c_void_p, ctypes.c_uint, ctypes.c_void_p,
+                                 ctypes.c_void_p, egl=egl)
+        if query_devices is None or platform_display is None:
             return
-        query_devices = ctypes.CFUNCTYPE(ctypes.c_uint, ctypes.c_int, ctypes.POINTER(ctypes.c_void_p),
-                                         ctypes.POINTER(ctypes.c_int))(query)
-        platform_display = ctypes.CFUNCTYPE(ctypes.c_void_p, ctypes.c_uint, ctypes.c_void_p,
-                                            ctypes.c_void_p)(display_of)
         index = int(os.environ.get("GLCONTEXT_DEVICE_INDEX") or 0)
         devices, count = (ctypes.c_void_p * 32)(), ctypes.c_int(0)
         if not query_devices(32, devices, ctypes.byref(count)) or not 0 <= index < count.value:
