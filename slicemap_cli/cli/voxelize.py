@@ -121,7 +121,8 @@ def voxelize(
       slicemap voxelize walk.glb --frames 0:2:0.1 -o 'walk_{frame:04d}.exr'   (+ walk.json)
       slicemap voxelize Duck.glb --attributes color,material -o duck.vox   (coloured voxels)
     """
-    if backend != "cpu" and not (len(scenes) > 1 and jobs > 1):  # this process will make a GL context
+    parallel = len(scenes) > 1 and jobs > 1  # worker processes voxelize the scenes, not this one
+    if backend != "cpu" and not parallel:  # this process will make a GL context
         from .. import gl
 
         gl.warm_up()  # the driver starts beside the imports below
@@ -161,7 +162,7 @@ def voxelize(
         return
     # the first scene's load starts now, before the imports below (numpy, the writers): one
     # process voxelizes the scenes in turn unless --jobs hands them to workers
-    ahead = _load_ahead(scenes[0], mode, grid_opts) if not (batch and jobs > 1) else None
+    ahead = None if parallel else _load_ahead(scenes[0], mode, grid_opts)
     work = [(scene_path, _output_for(scene_path, output, fmt, batch)) for scene_path in scenes]
     kinds = {writer_for(target, fmt)[0] for _, target in work}  # an unknown format fails here, before work
     if stream and "foreign" in kinds:
@@ -170,7 +171,7 @@ def voxelize(
     options.no_overwrite({"SCENE": list(scenes)}, {"-o" if output else "output": [t for _, t in work]})
     if into_folder:
         _make_folder(output)
-    if batch and jobs > 1:
+    if parallel:
         results = _run_parallel(work, mode, grid_opts, backend, fmt, jobs)
     else:
         results = _run_serial(work, mode, grid_opts, backend, fmt, quiet, batch, ahead)
@@ -262,14 +263,12 @@ def _check_attribute_options(view: dict[str, Any], mode: str, robust: bool, stre
 
 
 def _run_serial(work: list[tuple[str, str]], mode: str, grid_opts: dict[str, Any], backend: str,
-                fmt: str | None, quiet: bool, batch: bool, ahead: Any = None) -> list[dict[str, Any]]:
+                fmt: str | None, quiet: bool, batch: bool, ahead: Any) -> list[dict[str, Any]]:
     """One GL context for every scene; a failed scene of a batch is reported and the rest done.
-    ``ahead``: the first scene's load, already started (``_load_ahead``)."""
+    ``ahead``: the first scene's load, already started (``_load_ahead``): it is read on a thread
+    while the GL context is made (both are start-up cost)."""
     results: list[dict[str, Any]] = []
     gl_ctx = None
-    # the first scene is read on a thread while the GL context is made (both are start-up cost)
-    if ahead is None and work:
-        ahead = _load_ahead(work[0][0], mode, grid_opts)
     try:
         backend, gl_ctx = open_backend(backend)
         # A batch gets one bar over its scenes (on a terminal) instead of one per scene.
