@@ -238,6 +238,11 @@ def work_slicemap(spec: dict) -> list[dict]:
     if scan:
         os.environ[SCAN_ENV] = scan
     mode = spec["mode"]
+    if backend == "cpu":
+        # The numba kernels, as a process runs them once it has started numba: a fresh process's
+        # first jobs may run in the numpy rules instead (cpu_numpy), whose cost the whole-process
+        # rows of the start-up part measure.
+        import slicemap_cli.voxelize.cpu  # noqa: F401
     ctx = gl.create_context() if backend == "gl" else None
     renderer = gl.renderer(ctx) if ctx is not None else None
     gl_path = GLVoxelizer.of(ctx).scan if ctx is not None else None

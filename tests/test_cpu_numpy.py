@@ -112,6 +112,29 @@ def test_small_enough_picks_only_what_it_can_do():
     assert run.stdout.split() == ["True", "True", "False", "False", "False", "False", "False"]
 
 
+
+def test_a_process_that_keeps_voxelizing_moves_to_the_kernels():
+    """The numpy rules run a fresh process's small jobs until it has spent NUMBA_START_SECONDS
+    in them; later jobs start numba, and the words are the same either way."""
+    code = (
+        "import sys\n"
+        "import numpy as np\n"
+        "from slicemap_cli.grid import Grid\n"
+        "from slicemap_cli.scene import Scene\n"
+        "from slicemap_cli.voxelize import cpu_numpy, voxelize\n"
+        "rng = np.random.default_rng(3)\n"
+        "scene = Scene.from_arrays(rng.uniform(0, 1, (30, 3)), rng.integers(0, 30, (40, 3)))\n"
+        "grid = Grid.for_bounds([[0, 0, 0], [1, 1, 1]], resolution=32)\n"
+        "first = voxelize(scene, grid, mode='solid', backend='cpu').words\n"
+        "print('numba' in sys.modules, cpu_numpy._numpy_seconds > 0)\n"
+        "cpu_numpy._numpy_seconds = cpu_numpy.NUMBA_START_SECONDS  # as if it had run that long\n"
+        "later = voxelize(scene, grid, mode='solid', backend='cpu').words\n"
+        "print('numba' in sys.modules, np.array_equal(first, later), int(np.count_nonzero(first)) > 0)\n"
+    )
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert run.returncode == 0, run.stderr
+    assert run.stdout.split() == ["False", "True", "True", "True", "True"]
+
 SCENES = [p for p in (SHARED_SCENES / "gltf" / "Duck.glb", SAMPLE_SCENES / "creature.obj") if p.is_file()]
 
 

@@ -7,6 +7,13 @@ milliseconds of work. So ``api._run_cpu`` sends small jobs here (``plan_small``:
 coordinates, numba not loaded already; the bounding boxes found there are the ones the
 rasterization uses) and the rest to :mod:`.cpu`'s kernels.
 
+A process that goes on voxelizing (a library loop over a model folder, a batch of scenes) would
+pay numpy's rules for ever where numba's kernels, once started, are 3-8x faster a job, so
+the numpy rules stop being chosen once the process has spent ``NUMBA_START_SECONDS`` in them
+(about what starting numba costs): the rent-or-buy rule, whose total stays within a few
+times the better choice made in hindsight. Both give the same words, so which one ran never
+shows in a result.
+
 The rules are :mod:`.cpu`'s (its module docstring defines them), and so is the arithmetic: the
 same float64 operations in the same order (``triangle_setup``, ``_edge_value``,
 ``eye_linear``), evaluated for all candidate centres of a block of triangles at once, so the
@@ -17,6 +24,7 @@ tie-heavy and real scenes). Fragments are combined with ``np.bitwise_or.at`` /
 from __future__ import annotations
 
 import sys
+import time
 
 import numpy as np
 
@@ -32,6 +40,13 @@ BLOCK_CANDIDATES = 1 << 16
 TRIANGLE_BLOCK = 1 << 15
 
 MODES = ("surface", "solid")
+
+#: Seconds of numpy rules after which a process starts numba instead: numba's import, its CPU
+#: target and a cached kernel's load took 0.5-0.7 s on the 2-core test machine.
+NUMBA_START_SECONDS = 0.5
+
+#: Seconds this process has spent in ``voxelize_numpy``.
+_numpy_seconds = 0.0
 
 
 def _pixel_range(lo: np.ndarray, hi: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
@@ -111,7 +126,7 @@ def _plan(vertices: np.ndarray, faces: np.ndarray, width: int, height: int, limi
 def plan_small(vertices: np.ndarray, faces: np.ndarray, grid: Grid, mode: str) -> Plan | None:
     """The plan ``voxelize_numpy`` follows when the numpy rules are the faster way for this job
     (see the module docstring), else None."""
-    if mode not in MODES or grid.is_fitted or "numba" in sys.modules:
+    if mode not in MODES or grid.is_fitted or "numba" in sys.modules or _numpy_seconds >= NUMBA_START_SECONDS:
         return None
     if len(faces) > SMALL_CANDIDATES or not np.isfinite(vertices).all():
         return None
@@ -190,6 +205,15 @@ def voxelize_numpy(vertices: np.ndarray, faces: np.ndarray, grid: Grid, mode: st
                    plan: Plan | None = None) -> np.ndarray | None:
     """``cpu.voxelize_cpu_indexed``'s words for a regular grid, or None when a depth is NaN
     (then the kernels decide). ``plan``: from ``plan_small`` (made here when not given)."""
+    global _numpy_seconds
+    start = time.perf_counter()
+    try:
+        return _voxelize(vertices, faces, grid, mode, plan)
+    finally:
+        _numpy_seconds += time.perf_counter() - start
+
+
+def _voxelize(vertices: np.ndarray, faces: np.ndarray, grid: Grid, mode: str, plan: Plan | None) -> np.ndarray | None:
     width, height, depth = grid.width, grid.height, grid.depth
     if plan is None:
         plan = _plan(vertices, faces, width, height, limit=len(faces) * width * height)
