@@ -15,6 +15,11 @@ scene, GL context or numba kernels, the work, the write. Rows:
   vtkPolyDataToImageStencil (solid) and Open3D's VoxelGrid (conservative) run the same way: a
   script that reads the PLY with the peer's own reader, voxelizes a grid of the same voxel size
   over the same box and writes the voxels with numpy;
+* the same on a 512 x 512 x 512 cube (``--bounds`` the mesh's box grown to a cube from its low
+  corner, ``--size 512 512 512``; the peers get the same cube): the grid of bench/run.py's side
+  by side part, where issue 16's VTK time (19.6 s) comes from. VTK's work grows with the grid's
+  voxels (it fills a dense image), so its ratio depends on which grid is asked for; both are
+  printed;
 * loading the dragon in-process (``load_scene``, surface and solid mode), best of --repeats, and
   solid mode's watertight check alone (``voxelize`` runs it on a thread beside the voxelization);
 * numba's first-run compile time: the CPU commands (numba imported first, so the kernels run
@@ -51,10 +56,14 @@ TARGETS = {
     "dragon-load": 0.1,
 }
 TARGET_VTK_RATIO = 25.0
+#: The dragon's two grids (row prefix, label): `-r 512` over its own box (512 x 361 x 256), and
+#: the 512^3 cube of the side-by-side part; every tool gets the same grid in each.
+GRIDS = (("dragon", "dragon -r 512"), ("cube", "dragon 512^3 cube"))
 TARGET_OPEN3D_RATIO = 7.0
 
 # The peers' whole processes: read with their own reader, the same box and voxel size as
-# slicemap's `-r 512` (longest side 512 voxels, the others rounded up), write with numpy.
+# slicemap's `-r 512` (longest side 512 voxels, the others rounded up), or with a fourth
+# argument `cube` an r x r x r grid from the box's low corner, write with numpy.
 VTK_SCRIPT = r"""
 import sys, math
 import numpy as np
@@ -65,6 +74,8 @@ poly = reader.GetOutput()
 x0, x1, y0, y1, z0, z1 = poly.GetBounds()
 r = int(sys.argv[2]); voxel = max(x1 - x0, y1 - y0, z1 - z0) / r
 dims = [max(1, math.ceil((hi - lo) / voxel)) for lo, hi in ((x0, x1), (y0, y1), (z0, z1))]
+if sys.argv[4:] == ["cube"]:
+    dims = [r, r, r]
 stencil = vtk.vtkPolyDataToImageStencil(); stencil.SetInputData(poly)
 stencil.SetOutputOrigin(x0 + voxel / 2, y0 + voxel / 2, z0 + voxel / 2)
 stencil.SetOutputSpacing(voxel, voxel, voxel)
@@ -81,6 +92,8 @@ import open3d as o3d
 mesh = o3d.io.read_triangle_mesh(sys.argv[1])
 low, high = mesh.get_min_bound(), mesh.get_max_bound()
 voxel = float(np.max(high - low)) / int(sys.argv[2])
+if sys.argv[4:] == ["cube"]:
+    high = low + float(np.max(high - low))
 grid = o3d.geometry.VoxelGrid.create_from_triangle_mesh_within_bounds(mesh, voxel, low, high)
 np.save(sys.argv[3], np.array([v.grid_index for v in grid.get_voxels()], dtype=np.int32))
 """
@@ -121,6 +134,17 @@ def timed_rounds(commands: dict[str, list[str]], repeats: int, env: dict | None 
                 failed[name] = {"error": (proc.stderr.strip().splitlines() or ["exit %d" % proc.returncode])[-1]}
     return {name: failed.get(name) or {"seconds": statistics.median(times[name]), "all_seconds": times[name]}
             for name in commands}
+
+
+def cube_bounds(python: Path) -> list[str]:
+    """``--bounds`` of the dragon's box grown to a cube from its low corner (the peers' cube
+    grid), as exact decimal strings."""
+    code = ("import sys\nfrom slicemap_cli.scene import load_scene\n"
+            "lo, hi = load_scene(sys.argv[1], compute_watertight=False).bounds()\n"
+            "side = float((hi - lo).max())\n"
+            "print(' '.join(repr(float(x)) for x in [*lo, *(lo + side)]))\n")
+    proc = subprocess.run([str(python), "-c", code, str(DRAGON)], capture_output=True, text=True, check=True)
+    return proc.stdout.split()
 
 
 def load_times(python: Path, repeats: int) -> dict:
@@ -202,13 +226,20 @@ def measure(repeats: int) -> dict:
                     commands[f"dragon-{mode}-{backend}"] = [
                         str(exe), "-q", "voxelize", str(DRAGON), "-r", "512", "--mode", mode, "--backend", backend,
                         "-o", str(out / "d.npy")]
+            cube = cube_bounds(python)
+            for mode in ("solid", "conservative"):
+                for backend in ("gl", "cpu"):
+                    commands[f"cube-{mode}-{backend}"] = [
+                        str(exe), "-q", "voxelize", str(DRAGON), "--bounds", *cube, "--size", "512", "512", "512",
+                        "--mode", mode, "--backend", backend, "-o", str(out / "d.npy")]
             for peer, script, module in (("vtk", VTK_SCRIPT, "vtk"), ("open3d", OPEN3D_SCRIPT, "open3d")):
                 probe = subprocess.run([sys.executable, "-c", f"import {module}"], capture_output=True)
-                if probe.returncode == 0:
-                    commands[f"dragon-{peer}"] = [sys.executable, "-c", script, str(DRAGON), "512",
-                                                  str(out / f"{peer}.npy")]
-                else:
-                    peers[f"dragon-{peer}"] = {"error": f"{module} does not import in {sys.executable}"}
+                for grid in ("dragon", "cube"):
+                    if probe.returncode == 0:
+                        commands[f"{grid}-{peer}"] = [sys.executable, "-c", script, str(DRAGON), "512",
+                                                      str(out / f"{peer}.npy")] + (["cube"] if grid == "cube" else [])
+                    else:
+                        peers[f"{grid}-{peer}"] = {"error": f"{module} does not import in {sys.executable}"}
         rows.update(timed_rounds(commands, repeats))
         rows.update(peers)
         if DRAGON.is_file():
@@ -227,15 +258,15 @@ def report(result: dict, kernel_ratios: dict | None = None) -> list[str]:
     run, when it ran) are printed beside the whole-process ratios."""
     rows = result["rows"]
     lines = [f"whole processes (median of {result['repeats']}, spawn to exit; load average {result['load1']:.2f})",
-             f"{'what':34s} {'seconds':>8s}  target"]
+             f"{'what':38s} {'seconds':>8s}  target"]
 
     def line(label: str, name: str, target: float | None = None) -> None:
         row = rows.get(name, {})
         if "seconds" not in row:
-            lines.append(f"{label:34s} {'-':>8s}  {row.get('error', 'not measured')}")
+            lines.append(f"{label:38s} {'-':>8s}  {row.get('error', 'not measured')}")
             return
         mark = "" if target is None else f"<= {target:g} s  {'PASS' if row['seconds'] <= target else 'FAIL'}"
-        lines.append(f"{label:34s} {row['seconds']:8.3f}  {mark}")
+        lines.append(f"{label:38s} {row['seconds']:8.3f}  {mark}")
 
     line('python -c "import numpy" (floor)', "floor")
     line("slicemap --version", "version", TARGETS["version"])
@@ -243,35 +274,37 @@ def report(result: dict, kernel_ratios: dict | None = None) -> list[str]:
     line("slicemap voxelize --help", "voxelize-help", TARGETS["voxelize-help"])
     line("voxelize Duck.glb -r 64 (gl)", "duck-gl", TARGETS["duck-gl"])
     line("voxelize Duck.glb -r 64 (cpu)", "duck-cpu", TARGETS["duck-cpu"])
-    for mode in ("solid", "conservative"):
-        for backend in ("gl", "cpu"):
-            line(f"dragon 512 {mode} ({backend})", f"dragon-{mode}-{backend}", TARGETS[f"dragon-{mode}"])
-    line("VTK stencil, whole process", "dragon-vtk")
-    line("Open3D VoxelGrid, whole process", "dragon-open3d")
-    for mode, peer, target in (("solid", "vtk", TARGET_VTK_RATIO), ("conservative", "open3d", TARGET_OPEN3D_RATIO)):
-        ours = best_of(rows, f"dragon-{mode}-gl", f"dragon-{mode}-cpu")
-        theirs = rows.get(f"dragon-{peer}", {}).get("seconds")
-        if ours and theirs:
-            ratio = theirs / ours[1]
-            kernel = (kernel_ratios or {}).get(mode)
-            beside = f"; kernel only {kernel:.1f}x" if kernel else ""
-            lines.append(f"  {mode}: {peer} / slicemap ({ours[0].rsplit('-', 1)[1]}) = {ratio:.1f}x whole process"
-                         f" (target >= {target:g}x: {'PASS' if ratio >= target else 'FAIL'}){beside}")
+    for grid, title in GRIDS:
+        for mode in ("solid", "conservative"):
+            for backend in ("gl", "cpu"):
+                line(f"{title} {mode} ({backend})", f"{grid}-{mode}-{backend}", TARGETS[f"dragon-{mode}"])
+        line(f"{title}: VTK stencil", f"{grid}-vtk")
+        line(f"{title}: Open3D VoxelGrid", f"{grid}-open3d")
+        for mode, peer, target in (("solid", "vtk", TARGET_VTK_RATIO), ("conservative", "open3d", TARGET_OPEN3D_RATIO)):
+            ours = best_of(rows, f"{grid}-{mode}-gl", f"{grid}-{mode}-cpu")
+            theirs = rows.get(f"{grid}-{peer}", {}).get("seconds")
+            if ours and theirs:
+                ratio = theirs / ours[1]
+                # the side-by-side part's kernels run on the 512^3 cube
+                kernel = (kernel_ratios or {}).get(mode) if grid == "cube" else None
+                beside = f"; kernel only {kernel:.1f}x" if kernel else ""
+                lines.append(f"  {mode}: {peer} / slicemap ({ours[0].rsplit('-', 1)[1]}) = {ratio:.1f}x whole process"
+                             f" (target >= {target:g}x: {'PASS' if ratio >= target else 'FAIL'}){beside}")
     load = rows.get("dragon-load", {})
     for mode in ("surface", "solid"):
         if mode in load:
             ok = load[mode] <= TARGETS["dragon-load"]
-            lines.append(f"{'load_scene(dragon), ' + mode + ' mode':34s} {load[mode]:8.3f}  "
+            lines.append(f"{'load_scene(dragon), ' + mode + ' mode':38s} {load[mode]:8.3f}  "
                          f"<= {TARGETS['dragon-load']:g} s  {'PASS' if ok else 'FAIL'}")
     if "watertight" in load:  # the part of solid mode's load that `voxelize` runs on a thread
-        lines.append(f"{'  of it the watertight check':34s} {load['watertight']:8.3f}  "
+        lines.append(f"{'  of it the watertight check':38s} {load['watertight']:8.3f}  "
                      "(voxelize runs it beside the voxelization)")
     for mode, row in rows.get("numba-compile", {}).items():
         if "compile" in row:
-            lines.append(f"numba first run, cpu {mode:12s}       {row['compile']:8.2f}  (cold {row['cold']:.2f} s, "
+            lines.append(f"numba first run, cpu {mode:12s}           {row['compile']:8.2f}  (cold {row['cold']:.2f} s, "
                          f"cached {row['warm']:.2f} s)")
         else:
-            lines.append(f"numba first run, cpu {mode:12s}       {'-':>8s}  {row.get('error')}")
+            lines.append(f"numba first run, cpu {mode:12s}           {'-':>8s}  {row.get('error')}")
     return lines
 
 
@@ -284,15 +317,16 @@ def verdicts(result: dict) -> list[tuple[str, bool | None, str]]:
         s = rows.get(name, {}).get("seconds")
         out.append((f"{label} <= {TARGETS[name]:g} s", None if s is None else s <= TARGETS[name],
                     "-" if s is None else f"{s:.3f} s"))
-    for mode, peer, target in (("solid", "vtk", TARGET_VTK_RATIO), ("conservative", "open3d", TARGET_OPEN3D_RATIO)):
-        ours = best_of(rows, f"dragon-{mode}-gl", f"dragon-{mode}-cpu")
-        limit = TARGETS[f"dragon-{mode}"]
-        out.append((f"dragon 512 {mode} whole process <= {limit:g} s", None if ours is None else ours[1] <= limit,
-                    "-" if ours is None else f"{ours[1]:.3f} s ({ours[0].rsplit('-', 1)[1]})"))
-        theirs = rows.get(f"dragon-{peer}", {}).get("seconds")
-        ratio = theirs / ours[1] if ours and theirs else None
-        out.append((f"dragon 512 {mode}: >= {target:g}x {peer} whole process", None if ratio is None else ratio >= target,
-                    "-" if ratio is None else f"{ratio:.1f}x"))
+    for grid, title in GRIDS:
+        for mode, peer, target in (("solid", "vtk", TARGET_VTK_RATIO), ("conservative", "open3d", TARGET_OPEN3D_RATIO)):
+            ours = best_of(rows, f"{grid}-{mode}-gl", f"{grid}-{mode}-cpu")
+            limit = TARGETS[f"dragon-{mode}"]
+            out.append((f"{title} {mode} whole process <= {limit:g} s", None if ours is None else ours[1] <= limit,
+                        "-" if ours is None else f"{ours[1]:.3f} s ({ours[0].rsplit('-', 1)[1]})"))
+            theirs = rows.get(f"{grid}-{peer}", {}).get("seconds")
+            ratio = theirs / ours[1] if ours and theirs else None
+            out.append((f"{title} {mode}: >= {target:g}x {peer} whole process", None if ratio is None else ratio >= target,
+                        "-" if ratio is None else f"{ratio:.1f}x"))
     load = rows.get("dragon-load", {})
     for mode in ("surface", "solid"):
         s = load.get(mode)
