@@ -68,8 +68,10 @@ def check(scene_path: str, mode: str, show: int, axis: str, resolution: int, bou
     with gl.context() as gl_ctx:
         slicemap = vox.voxelize(scene, grid, mode=mode, backend="gl", ctx=gl_ctx)
     seconds_gl = time.perf_counter() - start
+    from ..voxelize.prepare import triangle_corners
+
     vertices, faces = vox.grid_triangles(scene, grid)
-    report = run_check(vertices.astype("float64")[faces], grid, slicemap.words, mode, show)
+    report = run_check(triangle_corners(vertices, faces), grid, slicemap.words, mode, show)
     report = {"input": scene_path, "grid": [grid.width, grid.height, grid.depth],
               "fitted": fitted_summary(grid),
               "triangles": scene.triangle_count, "seconds_gl": seconds_gl} | report

@@ -24,7 +24,7 @@ from ..scene import Scene
 from ..slicemap import Slicemap
 from ..timings import Progress, Timings
 from .gl_voxelizer import GLVoxelizer
-from .prepare import available_memory, check_memory, grid_triangles
+from .prepare import available_memory, check_memory, grid_triangles, triangle_corners
 
 VOXEL_MODES = ("surface", "solid", "conservative")
 
@@ -50,12 +50,12 @@ def _run_cpu(vertices: np.ndarray, faces: np.ndarray, grid: Grid, mode: str, ctx
         if mode == "conservative" and grid.is_fitted:
             from .conservative_cpu import conservative_fitted_cpu
 
-            words = conservative_fitted_cpu(vertices.astype(np.float64)[faces], grid.width, grid.height,
+            words = conservative_fitted_cpu(triangle_corners(vertices, faces), grid.width, grid.height,
                                             grid.depth, grid.column_range)
         elif mode == "conservative":
             from .conservative_cpu import conservative_cpu
 
-            words = conservative_cpu(vertices.astype(np.float64)[faces], grid.width, grid.height, grid.depth)
+            words = conservative_cpu(triangle_corners(vertices, faces), grid.width, grid.height, grid.depth)
         else:
             from .cpu_numpy import plan_small, voxelize_numpy
 
@@ -113,10 +113,10 @@ def fit_grid(scene: Scene, grid: Grid, mode: str = "surface") -> Grid:
     if mode == "conservative":
         from .conservative_cpu import conservative_range_cpu
 
-        column_range = conservative_range_cpu(vertices.astype(np.float64)[faces], base.width, base.height,
+        column_range = conservative_range_cpu(triangle_corners(vertices, faces), base.width, base.height,
                                               base.depth)
     else:
-        column_range = depth_range_cpu(vertices.astype(np.float64)[faces], base.width, base.height, base.depth,
+        column_range = depth_range_cpu(triangle_corners(vertices, faces), base.width, base.height, base.depth,
                                        mode, base.eye_linear_ratio)
     return base.fitted(column_range)
 
@@ -236,7 +236,7 @@ def voxelize_robust(
         votes += dense
         with timings.timed("parity"):
             vertices, faces = grid_triangles(scene, view)
-            crossings = count_fragments(vertices.astype(np.float64)[faces], view.width, view.height)
+            crossings = count_fragments(triangle_corners(vertices, faces), view.width, view.height)
         odd[name] = int(np.count_nonzero(crossings & 1))
         columns[name] = int(view.width * view.height)
     voted = votes >= 2

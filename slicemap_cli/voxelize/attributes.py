@@ -19,7 +19,7 @@ from ..errors import SlicemapError
 from ..scene import Scene
 from ..slicemap import NO_MATERIAL, Slicemap, VoxelAttributes, parse_attributes
 from ..timings import Timings
-from .prepare import grid_triangles
+from .prepare import grid_triangles, triangle_corners
 
 #: Triangles per kernel call (bounds the float64 copies of the clipped triangles).
 BLOCK = 1 << 18
@@ -162,7 +162,7 @@ def _cpu_records(vertices: np.ndarray, faces: np.ndarray, carried: np.ndarray | 
     corners = vertices.astype(np.float64)
     conservative = slicemap.mode == "conservative"
     # the fitted conservative test's tolerance scale, of all the triangles (as the words had it)
-    scale = fitted_scale(corners[faces], grid.width, grid.height, grid.depth) if conservative and fitted else 1.0
+    scale = fitted_scale(triangle_corners(corners, faces), grid.width, grid.height, grid.depth) if conservative and fitted else 1.0
     no_carry = np.zeros((1, 3, 4))
     corner_color = inputs["corner_color"]
     if corner_color is None:  # the kernels read every corner's colour: 1 without vertex colours

@@ -29,6 +29,7 @@ import numpy as np
 from ..grid import Grid
 from ..scene.materials import CLAMP_TO_EDGE, MIRRORED_REPEAT
 from ..slicemap import NO_MATERIAL, srgb_to_linear
+from .prepare import triangle_corners
 
 #: sRGB byte -> linear, for the kernels and shaders.
 SRGB_LUT = srgb_to_linear(np.arange(256) / 255.0)
@@ -305,7 +306,7 @@ def _plan(corners: np.ndarray, faces: np.ndarray, grid: Grid) -> list[tuple[np.n
 
     plans, candidates = [], 0
     for start in range(0, len(faces), cpu_numpy.TRIANGLE_BLOCK):
-        block = corners[faces[start:start + cpu_numpy.TRIANGLE_BLOCK]]
+        block = triangle_corners(corners, faces[start:start + cpu_numpy.TRIANGLE_BLOCK])
         ranges = cpu_numpy._ranges(block, grid.width, grid.height)
         reach = np.flatnonzero((ranges[0] <= ranges[1]) & (ranges[2] <= ranges[3]))
         ranges = tuple(r[reach] for r in ranges)

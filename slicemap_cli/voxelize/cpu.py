@@ -73,6 +73,7 @@ import numpy as np
 from ..errors import GridError
 from ..grid import MAX_DIMENSION, WORD_BITS, Grid, check_column_range
 from ..jit import njit, prange
+from .prepare import triangle_corners
 
 #: Modes this backend rasterizes.
 MODES = ("surface", "solid")
@@ -432,7 +433,7 @@ def voxelize_cpu_indexed(vertices: np.ndarray, faces: np.ndarray, grid: Grid, mo
     words = None
     corners = vertices.astype(np.float64)
     for start in range(0, max(len(faces), 1), GATHER_BLOCK):
-        triangles = corners[faces[start:start + GATHER_BLOCK]] if len(faces) else np.zeros((0, 3, 3))
+        triangles = triangle_corners(corners, faces[start:start + GATHER_BLOCK])
         words = voxelize_cpu(triangles, grid.width, grid.height, grid.depth, mode, grid.eye_linear_ratio,
                              grid.column_range, words=words, finish=start + GATHER_BLOCK >= len(faces))
     return words

@@ -29,6 +29,7 @@ import time
 import numpy as np
 
 from ..grid import WORD_BITS, Grid
+from .prepare import triangle_corners
 
 #: Most candidate pixel centres (summed bounding-box areas) a job may have to run here. Numpy
 #: costs ~0.1 us a candidate; numba's start costs ~1 s, its kernel ~0.01 us a candidate.
@@ -222,7 +223,7 @@ def _voxelize(vertices: np.ndarray, faces: np.ndarray, grid: Grid, mode: str, pl
     solid = mode == "solid"
     ratio = float(grid.eye_linear_ratio)
     for reaching, ranges in plan:
-        if len(reaching) and not _rasterize(_setup(corners[reaching], ranges), words, ratio, solid):
+        if len(reaching) and not _rasterize(_setup(triangle_corners(corners, reaching), ranges), words, ratio, solid):
             return None
     if solid:
         prefix_xor(words)

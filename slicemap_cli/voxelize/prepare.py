@@ -88,6 +88,17 @@ def grid_triangles(scene: Scene, grid: Grid,
     return vertices, faces, corners[..., 4:] / corners[..., 3:4]
 
 
+def triangle_corners(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(F, 3, 3) float64: the three corners of each face, as the CPU kernels take triangles.
+
+    Each vertex is one 24-byte item for ``np.take``, which copies an item per index (the (F, 3)
+    index array as it is, uint32 or not): 2-3x faster than indexing the (V, 3) rows, whose
+    per-row copies took 80-180 ms for the dragon's 871k faces (same bytes)."""
+    rows = np.ascontiguousarray(vertices, dtype=np.float64).reshape(-1, 3)
+    items = rows.view(np.dtype((np.void, rows.itemsize * 3))).reshape(-1)
+    return np.take(items, np.asarray(faces), axis=0).view(np.float64).reshape(len(faces), 3, 3)
+
+
 #: Vertices per block of ``_affine_inside``: its float64 temporaries stay a few MB, which the
 #: allocator reuses, instead of fresh pages per call (5.2M triangles took 7x the time of 1.3M).
 TRANSFORM_BLOCK = 1 << 17
