@@ -107,10 +107,14 @@ def test_small_enough_picks_only_what_it_can_do():
         "import slicemap_cli.jit\n"
         "print(cpu_numpy.small_enough(v, f, G(), 'surface'))\n"
     )
+    assert _printed(code) == ["True", "True", "False", "False", "False", "False", "False"]
+
+
+def _printed(code: str) -> list[str]:
+    """What ``code`` prints, word by word, run in a fresh interpreter (no numba loaded yet)."""
     run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert run.returncode == 0, run.stderr
-    assert run.stdout.split() == ["True", "True", "False", "False", "False", "False", "False"]
-
+    return run.stdout.split()
 
 
 def test_a_process_that_keeps_voxelizing_moves_to_the_kernels():
@@ -131,9 +135,8 @@ def test_a_process_that_keeps_voxelizing_moves_to_the_kernels():
         "later = voxelize(scene, grid, mode='solid', backend='cpu').words\n"
         "print('numba' in sys.modules, np.array_equal(first, later), int(np.count_nonzero(first)) > 0)\n"
     )
-    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
-    assert run.returncode == 0, run.stderr
-    assert run.stdout.split() == ["False", "True", "True", "True", "True"]
+    assert _printed(code) == ["False", "True", "True", "True", "True"]
+
 
 SCENES = [p for p in (SHARED_SCENES / "gltf" / "Duck.glb", SAMPLE_SCENES / "creature.obj") if p.is_file()]
 
