@@ -319,6 +319,25 @@ def test_voxelize_cpu_backend_conservative_is_the_exact_set(sample_scenes):
     assert np.array_equal(slicemap.words, expected) and slicemap.count() > 0
 
 
+def test_triangle_corners_are_the_indexed_rows():
+    """prepare.triangle_corners (np.take of 24-byte vertex items) gives what indexing the rows
+    gives, for float32 and float64 vertices, uint32 and int64 faces, no faces, and refuses an
+    index past the vertices as indexing does."""
+    from slicemap_cli.voxelize.prepare import triangle_corners
+
+    rng = np.random.default_rng(5)
+    for dtype in (np.float32, np.float64):
+        vertices = rng.normal(size=(50, 3)).astype(dtype)
+        for index in (np.uint32, np.int64):
+            faces = rng.integers(0, 50, (70, 3)).astype(index)
+            got = triangle_corners(vertices, faces)
+            assert got.dtype == np.float64 and got.shape == (70, 3, 3)
+            assert np.array_equal(got, vertices.astype(np.float64)[faces])
+        assert triangle_corners(vertices, np.zeros((0, 3), np.uint32)).shape == (0, 3, 3)
+    with pytest.raises(IndexError):
+        triangle_corners(np.zeros((4, 3)), np.array([[0, 1, 4]]))
+
+
 # -- fitted grids: the clipping method ----------------------------------------------------------
 
 
