@@ -290,4 +290,4 @@ def _raster_pass(ctx: Any, resources: list[Any], grid: Grid, defines: dict[str, 
         _set(program, {"u_tile": (float(u0), float(v0), float(tw), float(th)), "u_origin": (u0, v0)})
         with timings.gpu_timed(ctx, f"attributes raster tile {u0},{v0}"):
             vao.render(ctx.TRIANGLES, vertices=3 * count)
-    ctx.finish()
+    gl.finish(ctx)

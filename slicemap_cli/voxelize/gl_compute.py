@@ -179,7 +179,7 @@ class ComputePath:
             with timings.gpu_timed(ctx, f"prefix rows {v0}+{rows}"):
                 gl.dispatch(prefix, -(-size[0] // 8), -(-rows // 8))
             ctx.memory_barrier()
-        ctx.finish()
+        gl.finish(ctx)
         return overflow
 
     @staticmethod

@@ -372,7 +372,7 @@ class _Render:
                 with self.timings.gpu_timed(ctx, what):
                     draw.vaos[0].render(ctx.TRIANGLES)
             logic.off()
-            ctx.finish()
+            gl.finish(ctx)
 
     def _bind_ranges(self, stages: list[Any], tile: Tile) -> None:
         if self.range_tex is not None and self.conservative:
@@ -400,7 +400,7 @@ class _Render:
         ctx.disable(ctx.PROGRAM_POINT_SIZE)
         large = True
         if draw.flagged:
-            ctx.finish()
+            gl.finish(ctx)
             flag = self.flag_view(region)
             draw.fbo.read_into(flag, viewport=region, components=1, attachment=slab.targets, dtype="u1")
             large = bool(np.bitwise_and(flag, 2).any())
